@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import sys
 
 from models.errors import PwmpError
@@ -31,7 +32,11 @@ VERBS: dict[str, tuple[str, str]] = {
 def _available() -> dict[str, tuple[str, str]]:
     out = {}
     for verb, (module, help_) in VERBS.items():
-        if importlib.util.find_spec(module) is not None:
+        try:
+            found = importlib.util.find_spec(module) is not None
+        except ModuleNotFoundError:  # its package is not installed / not written
+            found = False
+        if found:
             out[verb] = (module, help_)
     return out
 

@@ -1,0 +1,413 @@
+"""Agent configuration: a TOML file, validated once, with command-line overrides.
+
+Example (``deploy/agent.toml`` carries a commented one)::
+
+    [agent]
+    prefix = "robots"          # key prefix; a robot may override it
+    format = "msgpack"         # or "json" for SCADA clients
+    queue_size = 8192          # input FIFO; overflow is counted, never blocks zenoh
+
+    [zenoh]
+    mode = "client"            # client | peer | router
+    connect = ["tcp/127.0.0.1:7447"]
+    listen = []
+    # config_file = "zenoh.json5"   # base zenoh config; the keys above override it
+    [zenoh.tls]                # optional; paths relative to this file
+    root_ca_certificate = "ca.pem"
+
+    [detector]
+    window = 200               # samples in the windowed metric M
+    fa = 1e-4                  # false-alarm rate behind eta
+    r = 3                      # consecutive windows to confirm (see agent/detector.py)
+    publish_period = 0.1       # seconds between residual telemetry messages
+
+    [join]
+    tolerance = 0.0005
+    max_wait = 0.1
+    max_pending = 4096
+    max_gap = 0.1
+
+    [limits]
+    max_payload_bytes = 1048576
+    max_batch = 10000
+
+    [[robots]]
+    name = "r1"
+    model = "r1.pwmp"          # relative to this file
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from agent.join import JoinParams
+from agent.wire import FORMATS, Limits
+from models.errors import PwmpError
+
+MODES = ("client", "peer", "router")
+TLS_FILES = ("root_ca_certificate", "listen_certificate", "listen_private_key",
+             "connect_certificate", "connect_private_key")
+_CHUNK = re.compile(r"^[^/*$?#\s]+$")
+_ENDPOINT = re.compile(r"^[a-z0-9+\-]+/\S+$")
+
+
+class ConfigError(PwmpError):
+    """An agent configuration that cannot be used, naming the key at fault."""
+
+    def __init__(self, source, key: str, reason: str):
+        self.source, self.key, self.reason = str(source), key, reason
+        super().__init__(f"{source}: [{key}] {reason}")
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    name: str
+    model: Path
+    prefix: str
+
+    def key(self, suffix: str) -> str:
+        """``<prefix>/<name>/<suffix>``."""
+        return f"{self.prefix}/{self.name}/{suffix}"
+
+
+@dataclass(frozen=True)
+class TlsSettings:
+    root_ca_certificate: Path | None = None
+    listen_certificate: Path | None = None
+    listen_private_key: Path | None = None
+    connect_certificate: Path | None = None
+    connect_private_key: Path | None = None
+    enable_mtls: bool = False
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    mode: str = "client"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config_file: Path | None = None
+    tls: TlsSettings | None = None
+    multicast_scouting: bool = False
+
+    def json5_items(self) -> list[tuple[str, str]]:
+        """``(key, json5 value)`` pairs for ``zenoh.Config.insert_json5``, in order."""
+        import json
+
+        items = [("mode", json.dumps(self.mode)),
+                 ("scouting/multicast/enabled", json.dumps(self.multicast_scouting))]
+        if self.connect:
+            items.append(("connect/endpoints", json.dumps(list(self.connect))))
+        if self.listen:
+            items.append(("listen/endpoints", json.dumps(list(self.listen))))
+        if self.tls is not None:
+            for name in TLS_FILES:
+                value = getattr(self.tls, name)
+                if value is not None:
+                    items.append((f"transport/link/tls/{name}", json.dumps(str(value))))
+            if self.tls.enable_mtls:
+                items.append(("transport/link/tls/enable_mtls", "true"))
+        return items
+
+
+@dataclass(frozen=True)
+class DetectorSettings:
+    """Parameters handed to the pipeline (``RobotPipeline(model, detector_config)``)."""
+
+    window: int = 200
+    fa: float = 1e-4
+    r: int = 3
+    publish_period: float = 0.1
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    robots: tuple[RobotConfig, ...]
+    zenoh: ZenohSettings = field(default_factory=ZenohSettings)
+    detector: DetectorSettings = field(default_factory=DetectorSettings)
+    join: JoinParams = field(default_factory=JoinParams)
+    limits: Limits = field(default_factory=Limits)
+    format: str = "msgpack"
+    queue_size: int = 8192
+    prefix: str = "robots"
+
+
+# --------------------------------------------------------------------------- parsing
+
+
+class _Table:
+    """A TOML table being validated: typed getters that name the key on failure."""
+
+    def __init__(self, data: Any, source, name: str):
+        if not isinstance(data, dict):
+            raise ConfigError(source, name, f"must be a table, got {type(data).__name__}")
+        self.data, self.source, self.name = data, source, name
+        self.used: set[str] = set()
+
+    def _err(self, key: str, reason: str) -> ConfigError:
+        return ConfigError(self.source, f"{self.name}.{key}" if self.name else key,
+                           reason)
+
+    def get(self, key: str, types: tuple, default: Any, *, required: bool = False):
+        self.used.add(key)
+        if key not in self.data:
+            if required:
+                raise self._err(key, "is required")
+            return default
+        value = self.data[key]
+        if isinstance(value, bool) and bool not in types:
+            raise self._err(key, f"must be {_names(types)}, got a boolean")
+        if not isinstance(value, types):
+            raise self._err(key, f"must be {_names(types)}, got {type(value).__name__}")
+        return value
+
+    def number(self, key: str, default: float, *, lo: float | None = None,
+               lo_open: bool = False, hi_open: float | None = None) -> float:
+        value = float(self.get(key, (int, float), default))
+        if lo is not None and (value < lo or (lo_open and value == lo)):
+            raise self._err(key, f"must be {'>' if lo_open else '>='} {lo}, got {value}")
+        if hi_open is not None and value >= hi_open:
+            raise self._err(key, f"must be < {hi_open}, got {value}")
+        return value
+
+    def integer(self, key: str, default: int, *, lo: int) -> int:
+        value = self.get(key, (int,), default)
+        if value < lo:
+            raise self._err(key, f"must be >= {lo}, got {value}")
+        return value
+
+    def strings(self, key: str) -> tuple[str, ...]:
+        value = self.get(key, (list, str), [])
+        value = [value] if isinstance(value, str) else value
+        if not all(isinstance(v, str) for v in value):
+            raise self._err(key, "must be a list of strings")
+        return tuple(value)
+
+    def path(self, key: str, base: Path, *, must_exist: bool, required: bool = False):
+        value = self.get(key, (str,), None, required=required)
+        if value is None:
+            return None
+        p = Path(value).expanduser()
+        p = p if p.is_absolute() else base / p
+        if must_exist and not p.is_file():
+            raise self._err(key, f"file not found: {p}")
+        return p
+
+    def finish(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            raise self._err(unknown[0], f"unknown key (known: {', '.join(sorted(self.used))})")
+
+
+def _names(types: tuple) -> str:
+    return " or ".join({int: "an integer", float: "a number", str: "a string",
+                        bool: "a boolean", list: "a list", dict: "a table"}[t]
+                       for t in types)
+
+
+def _check_prefix(source, key: str, prefix: str) -> str:
+    chunks = prefix.split("/")
+    if not prefix or not all(_CHUNK.match(c) for c in chunks):
+        raise ConfigError(source, key, f"{prefix!r} is not a key prefix: non-empty "
+                          "'/'-separated chunks without wildcards or spaces")
+    return prefix
+
+
+def _check_endpoints(source, key: str, endpoints: tuple[str, ...]) -> tuple[str, ...]:
+    for ep in endpoints:
+        if not _ENDPOINT.match(ep):
+            raise ConfigError(source, key, f"{ep!r} is not an endpoint "
+                              "'<protocol>/<address>', e.g. 'tcp/127.0.0.1:7447'")
+    return endpoints
+
+
+def parse_config(data: dict, source: str | Path = "<config>",
+                 base_dir: Path | None = None, *,
+                 check_files: bool = True) -> AgentConfig:
+    """Validate a parsed TOML document into an :class:`AgentConfig`.
+
+    Relative paths are resolved against ``base_dir`` (the config file's folder).
+    ``check_files=False`` skips the existence check of model and TLS files.
+
+    Raises
+    ------
+    ConfigError
+        Naming the first offending key.
+    """
+    base = Path(base_dir) if base_dir is not None else Path.cwd()
+    top = _Table(data, source, "")
+
+    agent = _Table(top.get("agent", (dict,), {}), source, "agent")
+    prefix = _check_prefix(source, "agent.prefix", agent.get("prefix", (str,), "robots"))
+    fmt = agent.get("format", (str,), "msgpack")
+    if fmt not in FORMATS:
+        raise ConfigError(source, "agent.format",
+                          f"{fmt!r} is not one of {sorted(FORMATS)}")
+    queue_size = agent.integer("queue_size", 8192, lo=1)
+    agent.finish()
+
+    z = _Table(top.get("zenoh", (dict,), {}), source, "zenoh")
+    mode = z.get("mode", (str,), "client")
+    if mode not in MODES:
+        raise ConfigError(source, "zenoh.mode", f"{mode!r} is not one of {list(MODES)}")
+    connect = _check_endpoints(source, "zenoh.connect", z.strings("connect"))
+    listen = _check_endpoints(source, "zenoh.listen", z.strings("listen"))
+    zfile = z.path("config_file", base, must_exist=check_files)
+    multicast = z.get("multicast_scouting", (bool,), False)
+    tls = None
+    if "tls" in z.data:
+        t = _Table(z.get("tls", (dict,), {}), source, "zenoh.tls")
+        files = {n: t.path(n, base, must_exist=check_files) for n in TLS_FILES}
+        tls = TlsSettings(**files, enable_mtls=t.get("enable_mtls", (bool,), False))
+        t.finish()
+        if tls.enable_mtls and not (tls.connect_certificate or tls.listen_certificate):
+            raise ConfigError(source, "zenoh.tls.enable_mtls",
+                              "needs connect_certificate/listen_certificate and keys")
+    z.finish()
+    zenoh = ZenohSettings(mode=mode, connect=connect, listen=listen, config_file=zfile,
+                          tls=tls, multicast_scouting=multicast)
+
+    d = _Table(top.get("detector", (dict,), {}), source, "detector")
+    detector = DetectorSettings(
+        window=d.integer("window", 200, lo=2),
+        fa=d.number("fa", 1e-4, lo=0.0, lo_open=True, hi_open=1.0),
+        r=d.integer("r", 3, lo=1),
+        publish_period=d.number("publish_period", 0.1, lo=0.0, lo_open=True),
+    )
+    d.finish()
+
+    j = _Table(top.get("join", (dict,), {}), source, "join")
+    join = JoinParams(
+        tolerance=j.number("tolerance", 0.5e-3, lo=0.0),
+        max_wait=j.number("max_wait", 0.1, lo=0.0, lo_open=True),
+        max_pending=j.integer("max_pending", 4096, lo=1),
+        max_gap=j.number("max_gap", 0.1, lo=0.0, lo_open=True),
+        use_seq=j.get("use_seq", (bool,), True),
+    )
+    j.finish()
+
+    lim = _Table(top.get("limits", (dict,), {}), source, "limits")
+    limits = Limits(max_payload_bytes=lim.integer("max_payload_bytes", 1 << 20, lo=64),
+                    max_batch=lim.integer("max_batch", 10_000, lo=1),
+                    max_axes=lim.integer("max_axes", 64, lo=1))
+    lim.finish()
+
+    raw_robots = top.get("robots", (list,), None, required=True)
+    if not raw_robots:
+        raise ConfigError(source, "robots", "needs at least one [[robots]] entry")
+    robots, seen = [], set()
+    for i, item in enumerate(raw_robots):
+        r = _Table(item, source, f"robots[{i}]")
+        name = r.get("name", (str,), None, required=True)
+        if not _CHUNK.match(name):
+            raise ConfigError(source, f"robots[{i}].name",
+                              f"{name!r} must be one key chunk: no '/', wildcards or "
+                              "spaces")
+        rprefix = _check_prefix(source, f"robots[{i}].prefix",
+                                r.get("prefix", (str,), prefix))
+        model = r.path("model", base, must_exist=check_files, required=True)
+        r.finish()
+        if (rprefix, name) in seen:
+            raise ConfigError(source, f"robots[{i}].name",
+                              f"robot {name!r} appears twice under prefix {rprefix!r}")
+        seen.add((rprefix, name))
+        robots.append(RobotConfig(name=name, model=model, prefix=rprefix))
+    top.finish()
+    return AgentConfig(robots=tuple(robots), zenoh=zenoh, detector=detector, join=join,
+                       limits=limits, format=fmt, queue_size=queue_size, prefix=prefix)
+
+
+def load_config(path: str | Path, *, check_files: bool = True) -> AgentConfig:
+    """Read and validate a TOML agent configuration file."""
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(path, "file", "not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(path, "file", f"not valid TOML: {exc}") from None
+    return parse_config(data, path, path.resolve().parent, check_files=check_files)
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options that override the file, grouped next to what they configure."""
+    g = parser.add_argument_group("agent configuration")
+    g.add_argument("--config", "-c", type=Path, required=True, help="agent TOML file")
+    g.add_argument("--json", action="store_true",
+                   help="publish JSON instead of msgpack (SCADA clients)")
+    g.add_argument("--prefix", help="key prefix for every robot without its own")
+    z = parser.add_argument_group("zenoh")
+    z.add_argument("--mode", "-m", choices=MODES, help="zenoh session mode")
+    z.add_argument("--connect", "-e", action="append", metavar="ENDPOINT",
+                   help="endpoint to connect to (repeatable; replaces the file's)")
+    z.add_argument("--listen", "-l", action="append", metavar="ENDPOINT",
+                   help="endpoint to listen on (repeatable; replaces the file's)")
+    d = parser.add_argument_group("detector")
+    d.add_argument("--window", type=_positive_int, help="window length in samples")
+    d.add_argument("--publish-period", type=_positive_float,
+                   help="seconds between residual telemetry messages")
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def apply_overrides(cfg: AgentConfig, *, mode: str | None = None,
+                    connect: list[str] | None = None, listen: list[str] | None = None,
+                    json: bool = False, prefix: str | None = None,
+                    window: int | None = None,
+                    publish_period: float | None = None) -> AgentConfig:
+    """Return ``cfg`` with the given command-line values replacing the file's."""
+    src = "<command line>"
+    z = cfg.zenoh
+    if mode is not None:
+        if mode not in MODES:
+            raise ConfigError(src, "zenoh.mode", f"{mode!r} is not one of {list(MODES)}")
+        z = dataclasses.replace(z, mode=mode)
+    if connect is not None:
+        z = dataclasses.replace(z, connect=_check_endpoints(src, "zenoh.connect",
+                                                            tuple(connect)))
+    if listen is not None:
+        z = dataclasses.replace(z, listen=_check_endpoints(src, "zenoh.listen",
+                                                           tuple(listen)))
+    d = cfg.detector
+    if window is not None:
+        d = dataclasses.replace(d, window=window)
+    if publish_period is not None:
+        d = dataclasses.replace(d, publish_period=publish_period)
+    robots = cfg.robots
+    new_prefix = cfg.prefix
+    if prefix is not None:
+        new_prefix = _check_prefix(src, "agent.prefix", prefix)
+        robots = tuple(dataclasses.replace(r, prefix=new_prefix)
+                       if r.prefix == cfg.prefix else r for r in robots)
+    return dataclasses.replace(cfg, zenoh=z, detector=d, robots=robots,
+                               prefix=new_prefix,
+                               format="json" if json else cfg.format)
+
+
+def config_from_args(args: argparse.Namespace) -> AgentConfig:
+    """Load ``args.config`` and apply the overrides declared by :func:`add_arguments`."""
+    return apply_overrides(load_config(args.config), mode=args.mode,
+                           connect=args.connect, listen=args.listen, json=args.json,
+                           prefix=args.prefix, window=args.window,
+                           publish_period=args.publish_period)

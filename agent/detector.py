@@ -1,0 +1,705 @@
+"""Per-robot detector: windowed metric M of eq. (1) per axis, alarm state machine, localisation.
+
+Pure: no I/O and no clock — time comes from the samples — so the offline ``pwmp detect``
+and the streaming agent run this very code and agree row for row.
+
+Per axis a, the detector feeds the candidate errors ``|τ_a − P_κ(x)|`` of the polynomial
+set (eq. 5) to a streaming metric (:mod:`models.metrics`) and compares ``M_a`` with the
+threshold η_a of eq. (2) through the ratio ``ρ_a = M_a / η_a``; eq. (1) fires when
+``ρ_a ≥ 1``. Around that comparison sits an alarm state machine in the manner of
+ISA-18.2 / OPC UA Alarms & Conditions (on-delay, deadband, off-delay, severity,
+acknowledgement, optional latching), written as the pure function :func:`next_state`, and
+a localisation rule (:class:`Localisation`). See ``docs/detection.md`` for the table.
+
+Only numpy is imported.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from enum import Enum, IntEnum
+from typing import Any
+
+import numpy as np
+
+from models.errors import PwmpError
+
+__all__ = [
+    "AlarmEvent",
+    "AlarmParams",
+    "AxisAlarmState",
+    "Condition",
+    "Detector",
+    "DetectorError",
+    "DetectorOutput",
+    "Localisation",
+    "Severity",
+    "ack_state",
+    "alarm_intervals",
+    "localise",
+    "next_state",
+    "reset_state",
+    "severity_of",
+    "transition_kinds",
+]
+
+
+class DetectorError(PwmpError, ValueError):
+    """Bad parameters or input for the detector."""
+
+
+class Condition(Enum):
+    """Condition state of one axis' alarm (the process side, with its timers)."""
+
+    NORMAL = "normal"      #: ρ below 1, or returned to normal
+    PENDING = "pending"    #: ρ ≥ 1, on-delay running
+    ACTIVE = "active"      #: in alarm
+    CLEARING = "clearing"  #: in alarm, ρ < clear_ratio, off-delay running
+
+
+class Severity(IntEnum):
+    """Severity from bands of ρ = M/η (the highest band reached during the episode)."""
+
+    NONE = 0
+    LOW = 1
+    MEDIUM = 2
+    HIGH = 3
+
+
+_IN_ALARM = (Condition.ACTIVE, Condition.CLEARING)
+
+#: delays are compared with a 1 ns tolerance: times are float seconds converted from
+#: integer nanoseconds, and 0.60 − 0.50 < 0.10 in binary floating point.
+TIME_TOLERANCE = 1e-9
+
+
+def _num(name: str, value: Any) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise DetectorError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise DetectorError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class AlarmParams:
+    """Alarm parameters shared by the axes of a robot.
+
+    Parameters
+    ----------
+    on_delay : float
+        Seconds ρ must stay ≥ 1 (on every in-domain sample) before the alarm goes active;
+        0 activates on the first such sample.
+    off_delay : float
+        Seconds ρ must stay < ``clear_ratio`` before an active alarm clears.
+    clear_ratio : float
+        Deadband: an active alarm clears only below ``clear_ratio·η`` (0 < · ≤ 1).
+    severity_bands : (float, float)
+        ρ from which severity is MEDIUM and HIGH; LOW from ρ = 1.
+    latching : bool
+        A latched alarm stays annunciated after return to normal until acknowledged and
+        reset.
+    """
+
+    on_delay: float = 0.0
+    off_delay: float = 0.0
+    clear_ratio: float = 0.8
+    severity_bands: tuple[float, float] = (1.5, 3.0)
+    latching: bool = False
+
+    def __post_init__(self) -> None:
+        on, off = _num("on_delay", self.on_delay), _num("off_delay", self.off_delay)
+        cr = _num("clear_ratio", self.clear_ratio)
+        if on < 0 or off < 0:
+            raise DetectorError(f"delays must be >= 0 s, got on={on}, off={off}")
+        if not 0.0 < cr <= 1.0:
+            raise DetectorError(f"clear_ratio must be in (0, 1], got {cr}")
+        try:
+            b = tuple(_num("severity_bands", x) for x in self.severity_bands)
+        except TypeError:
+            raise DetectorError("severity_bands must be two numbers") from None
+        if len(b) != 2 or not 1.0 <= b[0] <= b[1]:
+            raise DetectorError(
+                f"severity_bands must be (medium, high) with 1 <= medium <= high, got {b}"
+            )
+        object.__setattr__(self, "on_delay", on)
+        object.__setattr__(self, "off_delay", off)
+        object.__setattr__(self, "clear_ratio", cr)
+        object.__setattr__(self, "severity_bands", b)
+        object.__setattr__(self, "latching", bool(self.latching))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"on_delay": self.on_delay, "off_delay": self.off_delay,
+                "clear_ratio": self.clear_ratio,
+                "severity_bands": list(self.severity_bands), "latching": self.latching}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> AlarmParams:
+        unknown = set(d) - {"on_delay", "off_delay", "clear_ratio", "severity_bands",
+                            "latching"}
+        if unknown:
+            raise DetectorError(f"unknown alarm parameters {sorted(unknown)}")
+        d = dict(d)
+        if "severity_bands" in d:
+            d["severity_bands"] = tuple(d["severity_bands"])
+        return cls(**d)
+
+
+@dataclass(frozen=True)
+class AxisAlarmState:
+    """Alarm state of one axis (immutable; :func:`next_state` returns a new one).
+
+    Attributes
+    ----------
+    condition : Condition
+    acked : bool
+        ``False`` from activation until :func:`ack_state` (survives return to normal:
+        "RTN unacknowledged").
+    latched : bool
+        Set on return to normal when ``params.latching``; cleared by :func:`reset_state`.
+    severity : Severity
+        Highest band of ρ reached in the current episode (kept while latched).
+    since : float or None
+        Start time of the running on-delay (PENDING) or off-delay (CLEARING).
+    active_since : float or None
+        Time of the last activation.
+    peak_ratio : float or None
+        Highest ρ of the last episode.
+    """
+
+    condition: Condition = Condition.NORMAL
+    acked: bool = True
+    latched: bool = False
+    severity: Severity = Severity.NONE
+    since: float | None = None
+    active_since: float | None = None
+    peak_ratio: float | None = None
+
+    @property
+    def in_alarm(self) -> bool:
+        """Condition active (ACTIVE or CLEARING)."""
+        return self.condition in _IN_ALARM
+
+    @property
+    def annunciated(self) -> bool:
+        """Shown to the operator: in alarm, latched, or returned but unacknowledged."""
+        return self.in_alarm or self.latched or not self.acked
+
+
+def severity_of(ratio: float, params: AlarmParams) -> Severity:
+    """Severity band of ρ = M/η: LOW from 1, MEDIUM and HIGH from ``params.severity_bands``."""
+    med, high = params.severity_bands
+    if ratio >= high:
+        return Severity.HIGH
+    if ratio >= med:
+        return Severity.MEDIUM
+    if ratio >= 1.0:
+        return Severity.LOW
+    return Severity.NONE
+
+
+def _activate(state: AxisAlarmState, ratio: float, t: float,
+              params: AlarmParams) -> AxisAlarmState:
+    return replace(state, condition=Condition.ACTIVE, acked=False, since=None,
+                   active_since=t, severity=severity_of(ratio, params),
+                   peak_ratio=ratio)
+
+
+def _track(state: AxisAlarmState, ratio: float, params: AlarmParams) -> AxisAlarmState:
+    sev = max(state.severity, severity_of(ratio, params))
+    peak = ratio if state.peak_ratio is None else max(state.peak_ratio, ratio)
+    if sev == state.severity and peak == state.peak_ratio:
+        return state
+    return replace(state, severity=Severity(sev), peak_ratio=peak)
+
+
+def _clear(state: AxisAlarmState, params: AlarmParams) -> AxisAlarmState:
+    if params.latching:
+        return replace(state, condition=Condition.NORMAL, since=None, latched=True)
+    return replace(state, condition=Condition.NORMAL, since=None,
+                   severity=Severity.NONE)
+
+
+def next_state(state: AxisAlarmState, ratio: float, t: float,
+               params: AlarmParams) -> AxisAlarmState:
+    """Alarm transition table of one axis for one sample (pure).
+
+    Input classes of ρ = M/η: NaN (no information: warm-up or out of domain), high
+    (ρ ≥ 1, eq. 1 fires), deadband (``clear_ratio ≤ ρ < 1``), low (ρ < clear_ratio).
+
+    =========  ==========================  ============================  ====================
+    state      high                        deadband                      low
+    =========  ==========================  ============================  ====================
+    NORMAL     ACTIVE if on_delay = 0,     NORMAL                        NORMAL
+               else PENDING(since=t)
+    PENDING    ACTIVE if t−since ≥ on_d.   NORMAL                        NORMAL
+    ACTIVE     ACTIVE (severity ↑)         ACTIVE                        cleared if off_d. = 0
+                                                                         else CLEARING(t)
+    CLEARING   ACTIVE                      ACTIVE                        cleared if t−since ≥
+                                                                         off_delay
+    =========  ==========================  ============================  ====================
+
+    Delays are compared as ``t − since ≥ delay − TIME_TOLERANCE`` (1 ns).
+    NaN leaves the state unchanged. "ACTIVE" on entry sets ``acked=False``,
+    ``active_since=t`` and the severity of ρ; while in alarm severity and peak only rise.
+    "cleared" is NORMAL with ``latched=params.latching`` (severity kept when latched,
+    NONE otherwise); ``acked`` is untouched. ``latched`` does not block re-activation.
+    Returns ``state`` itself when nothing changes.
+    """
+    if math.isnan(ratio):
+        return state
+    c = state.condition
+    high = ratio >= 1.0
+    if c is Condition.NORMAL:
+        if not high:
+            return state
+        if params.on_delay <= 0.0:
+            return _activate(state, ratio, t, params)
+        return replace(state, condition=Condition.PENDING, since=t)
+    if c is Condition.PENDING:
+        if not high:
+            return replace(state, condition=Condition.NORMAL, since=None)
+        if t - state.since >= params.on_delay - TIME_TOLERANCE:
+            return _activate(state, ratio, t, params)
+        return state
+    low = ratio < params.clear_ratio
+    tracked = _track(state, ratio, params)
+    if c is Condition.ACTIVE:
+        if not low:
+            return tracked
+        if params.off_delay <= 0.0:
+            return _clear(tracked, params)
+        return replace(tracked, condition=Condition.CLEARING, since=t)
+    # CLEARING
+    if not low:
+        return replace(tracked, condition=Condition.ACTIVE, since=None)
+    if t - state.since >= params.off_delay - TIME_TOLERANCE:
+        return _clear(tracked, params)
+    return tracked
+
+
+def ack_state(state: AxisAlarmState) -> AxisAlarmState:
+    """Operator acknowledgement: ``acked=True`` (no-op when already acknowledged)."""
+    return state if state.acked else replace(state, acked=True)
+
+
+def reset_state(state: AxisAlarmState) -> AxisAlarmState:
+    """Operator reset of a latched alarm.
+
+    Only a latched, acknowledged alarm whose condition has returned (NORMAL or PENDING)
+    is reset (``latched=False``, severity NONE); otherwise the state is returned unchanged
+    — acknowledge first, and an alarm in alarm cannot be reset.
+    """
+    if state.latched and state.acked and not state.in_alarm:
+        return replace(state, latched=False, severity=Severity.NONE)
+    return state
+
+
+def transition_kinds(old: AxisAlarmState, new: AxisAlarmState) -> list[str]:
+    """Event kinds a :func:`next_state` transition produces: "active", "cleared", "severity"."""
+    if not old.in_alarm and new.condition is Condition.ACTIVE:
+        return ["active"]
+    if old.in_alarm and not new.in_alarm:
+        return ["cleared"]
+    if old.in_alarm and new.in_alarm and new.severity > old.severity:
+        return ["severity"]
+    return []
+
+
+def _plain(x: float | None) -> float | None:
+    return None if x is None or math.isnan(x) else float(x)
+
+
+@dataclass(frozen=True)
+class AlarmEvent:
+    """One alarm event of one axis.
+
+    ``kind`` is "active", "cleared", "acked", "reset" or "severity"; ``state`` the
+    condition after the event; ``sample`` the 0-based index of the sample in the
+    detector's stream (the last sample seen, for "acked"/"reset").
+    """
+
+    axis: int
+    t: float
+    kind: str
+    state: str
+    M: float
+    eta: float
+    ratio: float
+    severity: int
+    model_id: str
+    acked: bool = False
+    latched: bool = False
+    peak_ratio: float | None = None
+    sample: int = -1
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain types; NaN becomes ``None`` (JSON-safe)."""
+        return {"type": "alarm", "axis": self.axis, "t": float(self.t),
+                "kind": self.kind, "state": self.state, "M": _plain(self.M),
+                "eta": float(self.eta), "ratio": _plain(self.ratio),
+                "severity": int(self.severity),
+                "severity_name": Severity(self.severity).name.lower(),
+                "model_id": self.model_id, "acked": self.acked,
+                "latched": self.latched, "peak_ratio": _plain(self.peak_ratio),
+                "sample": self.sample}
+
+
+@dataclass(frozen=True)
+class Localisation:
+    """Which axis is faulty, emitted whenever the set of axes in alarm changes.
+
+    ``ranking`` holds every axis as (axis, ρ) by decreasing ρ (NaN last); ``faulty_axis``
+    is the axis in alarm with the largest ρ (None when none is); ``several`` flags two or
+    more axes in alarm at once — a collision/contact or a common cause rather than one
+    axis' drive.
+    """
+
+    t: float
+    faulty_axis: int | None
+    active: list[int]
+    ranking: list[tuple[int, float]]
+    several: bool
+    model_id: str = ""
+    sample: int = -1
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"type": "localisation", "t": float(self.t),
+                "faulty_axis": self.faulty_axis, "active": list(self.active),
+                "ranking": [[a, _plain(r)] for a, r in self.ranking],
+                "several": self.several, "model_id": self.model_id,
+                "sample": self.sample}
+
+
+def localise(t: float, ratio: Sequence[float], states: Sequence[AxisAlarmState],
+             model_id: str = "", sample: int = -1) -> Localisation:
+    """Localisation rule (pure): one axis in alarm → it; several → the largest ρ, flagged.
+
+    ``ratio[a]`` is the current ρ of axis a+1; an axis in alarm with NaN ρ (warm-up after
+    a buffer reset) is ranked by its episode peak.
+    """
+    def key(a: int) -> float:
+        r = ratio[a]
+        if not math.isnan(r):
+            return float(r)
+        p = states[a].peak_ratio
+        return float(p) if p is not None else -math.inf
+
+    n = len(states)
+    ranking = sorted(range(n), key=lambda a: (math.isnan(ratio[a]), -_nan0(ratio[a]), a))
+    active = [a + 1 for a in range(n) if states[a].in_alarm]
+    faulty = None
+    if active:
+        faulty = max(active, key=lambda ax: (key(ax - 1), -ax))
+    return Localisation(float(t), faulty, active,
+                        [(a + 1, float(ratio[a])) for a in ranking],
+                        len(active) >= 2, model_id, sample)
+
+
+def _nan0(x: float) -> float:
+    return 0.0 if math.isnan(x) else float(x)
+
+
+@dataclass(frozen=True)
+class DetectorOutput:
+    """Result of :meth:`Detector.update` for k samples.
+
+    Attributes
+    ----------
+    t : ndarray, shape (k,)
+    M : ndarray, shape (k, n_axes)
+        Metric of eq. (1) per axis (NaN in warm-up, repeated on out-of-domain samples).
+    ratio : ndarray, shape (k, n_axes)
+        ``M / η``.
+    in_domain : ndarray of bool, shape (k, n_axes)
+    events : list of AlarmEvent and Localisation, in time order
+    """
+
+    t: np.ndarray
+    M: np.ndarray
+    ratio: np.ndarray
+    in_domain: np.ndarray
+    events: list = field(default_factory=list)
+
+
+class Detector:
+    """Per-robot detector: metric M per axis, η of eq. (2), alarms and localisation.
+
+    Parameters
+    ----------
+    n_axes : int
+    metrics : list of metric objects, one per axis
+        Streaming metrics of :mod:`models.metrics` (owned by the detector from now on).
+    eta : ndarray, shape (n_axes,)
+        Thresholds η of eq. (2), > 0.
+    params : AlarmParams
+    model_id : str
+        Copied into every event.
+
+    Memory is O(window) per axis (the metrics' rings); the event list of one call is the
+    only thing that grows, and the caller drains it.
+    """
+
+    def __init__(self, n_axes: int, metrics: Sequence[Any], eta: Any,
+                 params: AlarmParams | None = None, model_id: str = ""):
+        if isinstance(n_axes, bool) or not isinstance(n_axes, int | np.integer) \
+                or n_axes < 1:
+            raise DetectorError(f"n_axes must be a positive integer, got {n_axes!r}")
+        self.n_axes = int(n_axes)
+        if len(metrics) != self.n_axes:
+            raise DetectorError(f"{len(metrics)} metrics for {self.n_axes} axes")
+        if len({id(m) for m in metrics}) != self.n_axes:
+            raise DetectorError("each axis needs its own metric object")
+        eta_arr = np.asarray(eta, dtype=float).reshape(-1)
+        if eta_arr.shape != (self.n_axes,):
+            raise DetectorError(f"eta must have shape ({self.n_axes},), got "
+                                f"{np.shape(eta)}")
+        if not np.all(np.isfinite(eta_arr) & (eta_arr > 0)):
+            raise DetectorError(f"eta must be finite and > 0, got {eta_arr.tolist()}")
+        self.params = params if params is not None else AlarmParams()
+        if not isinstance(self.params, AlarmParams):
+            raise DetectorError("params must be an AlarmParams")
+        self.model_id = str(model_id)
+        self._metrics = list(metrics)
+        self._eta = eta_arr
+        self._eta.setflags(write=False)
+        self._states: list[AxisAlarmState] = [AxisAlarmState()] * self.n_axes
+        self._last_t = -math.inf
+        self._n_samples = 0
+        self._ood = np.zeros(self.n_axes, dtype=np.int64)
+        self._last_M = np.full(self.n_axes, np.nan)
+        self._last_ratio = np.full(self.n_axes, np.nan)
+
+    # -- read-only views ------------------------------------------------------------
+    @property
+    def eta(self) -> np.ndarray:
+        return self._eta
+
+    @property
+    def states(self) -> tuple[AxisAlarmState, ...]:
+        return tuple(self._states)
+
+    @property
+    def active_axes(self) -> list[int]:
+        """1-based axes in alarm."""
+        return [a + 1 for a, s in enumerate(self._states) if s.in_alarm]
+
+    @property
+    def n_samples(self) -> int:
+        return self._n_samples
+
+    @property
+    def n_out_of_domain(self) -> np.ndarray:
+        """Out-of-domain samples per axis since construction."""
+        return self._ood.copy()
+
+    @property
+    def last_t(self) -> float:
+        return self._last_t
+
+    # -- streaming -------------------------------------------------------------------
+    def update(self, t: Any, cand: Sequence[np.ndarray]) -> DetectorOutput:
+        """Consume k samples (time order) of every axis.
+
+        Parameters
+        ----------
+        t : ndarray, shape (k,)
+            Sample times in seconds, finite, non-decreasing, not before the last call's.
+        cand : list of n_axes arrays, each (k, n_m_a)
+            Candidate absolute errors of eq. (5) per axis (NaN outside validity domains).
+        """
+        t = np.asarray(t, dtype=float).reshape(-1)
+        k = t.shape[0]
+        if len(cand) != self.n_axes:
+            raise DetectorError(f"{len(cand)} candidate arrays for {self.n_axes} axes")
+        cand = [np.asarray(c, dtype=float) for c in cand]
+        for a, c in enumerate(cand):
+            if c.ndim != 2 or c.shape[0] != k:
+                raise DetectorError(
+                    f"axis {a + 1}: candidates must have shape ({k}, n_m), got {c.shape}"
+                )
+        if k == 0:
+            z = np.zeros((0, self.n_axes))
+            return DetectorOutput(t, z, z.copy(), z.astype(bool), [])
+        if not np.all(np.isfinite(t)):
+            raise DetectorError("sample times must be finite")
+        if t[0] < self._last_t or np.any(np.diff(t) < 0):
+            raise DetectorError(
+                f"sample times must be non-decreasing (last {self._last_t}, got "
+                f"{t[0]}..{t[-1]})"
+            )
+        M = np.empty((k, self.n_axes))
+        ind = np.empty((k, self.n_axes), dtype=bool)
+        for a, metric in enumerate(self._metrics):
+            M[:, a] = metric.update(cand[a])
+            ind[:, a] = metric.last_in_domain
+        ratio = M / self._eta
+        r_sm = np.where(ind, ratio, np.nan)  # the state machine ignores OOD samples
+        with np.errstate(invalid="ignore"):
+            high = r_sm >= 1.0
+        high_rows = np.flatnonzero(high.any(axis=1))
+
+        events: list = []
+        states = self._states
+        params = self.params
+        base = self._n_samples
+        i = 0
+        while i < k:
+            if all(s.condition is Condition.NORMAL for s in states):
+                j = int(np.searchsorted(high_rows, i))
+                if j == high_rows.size:
+                    break
+                i = int(high_rows[j])  # nothing can happen before the next high sample
+            ti = float(t[i])
+            changed = False
+            for a in range(self.n_axes):
+                s = states[a]
+                if s.condition is Condition.NORMAL and not high[i, a]:
+                    continue
+                ns = next_state(s, float(r_sm[i, a]), ti, params)
+                if ns is s:
+                    continue
+                for kind in transition_kinds(s, ns):
+                    events.append(self._event(a, ti, kind, ns, M[i, a], ratio[i, a],
+                                              base + i))
+                changed |= ns.in_alarm != s.in_alarm
+                states[a] = ns
+            if changed:
+                events.append(localise(ti, ratio[i].tolist(), states, self.model_id,
+                                       base + i))
+            i += 1
+
+        self._last_t = float(t[-1])
+        self._n_samples += k
+        self._ood += k - ind.sum(axis=0)
+        self._last_M = M[-1].copy()
+        self._last_ratio = ratio[-1].copy()
+        return DetectorOutput(t, M, ratio, ind, events)
+
+    def _event(self, a: int, t: float, kind: str, s: AxisAlarmState, M: float,
+               ratio: float, sample: int) -> AlarmEvent:
+        return AlarmEvent(a + 1, t, kind, s.condition.value, float(M),
+                          float(self._eta[a]), float(ratio), int(s.severity),
+                          self.model_id, s.acked, s.latched, s.peak_ratio, sample)
+
+    def _axis(self, axis: Any) -> int:
+        if isinstance(axis, bool) or not isinstance(axis, int | np.integer) \
+                or not 1 <= axis <= self.n_axes:
+            raise DetectorError(f"axis must be an integer in 1..{self.n_axes}, got "
+                                f"{axis!r}")
+        return int(axis) - 1
+
+    def _operator(self, axis: Any, t: float, kind: str,
+                  fn: Callable[[AxisAlarmState], AxisAlarmState]) -> list[AlarmEvent]:
+        a = self._axis(axis)
+        t = _num("t", t)
+        s = self._states[a]
+        ns = fn(s)
+        if ns is s:
+            return []
+        self._states[a] = ns
+        return [self._event(a, t, kind, ns, self._last_M[a], self._last_ratio[a],
+                            self._n_samples - 1)]
+
+    def ack(self, axis: int, t: float) -> list[AlarmEvent]:
+        """Acknowledge axis (1-based) at time t; returns the "acked" event, if any."""
+        return self._operator(axis, t, "acked", ack_state)
+
+    def reset(self, axis: int, t: float) -> list[AlarmEvent]:
+        """Reset a latched, acknowledged, returned alarm; returns the "reset" event, if any."""
+        return self._operator(axis, t, "reset", reset_state)
+
+    def reset_buffers(self) -> None:
+        """Reset every metric (back to warm-up), e.g. after a data gap; alarms are kept.
+
+        During the new warm-up ρ is NaN, which leaves alarm states unchanged: a gap
+        neither raises nor clears an alarm.
+        """
+        for m in self._metrics:
+            m.reset()
+
+
+def alarm_intervals(events: Sequence[Any], n_rows: int,
+                    row_of_t: Callable[[float], int] | np.ndarray | None = None,
+                    ratio: np.ndarray | None = None) -> list[dict[str, Any]]:
+    """Alarm intervals for the offline JSON of ``pwmp detect``.
+
+    Parameters
+    ----------
+    events : sequence of AlarmEvent / Localisation, in time order
+    n_rows : int
+        Rows of the recording; an alarm still active at the end ends at ``n_rows − 1``.
+    row_of_t : callable, ndarray of row times, or None
+        Maps an event time to its 0-based row (an array is searched with
+        ``searchsorted``); ``None`` uses the events' ``sample`` index (rows fed to a fresh
+        detector).
+    ratio : ndarray (n_rows, n_axes), optional
+        ρ per row; when given, ``peak_ratio`` is its maximum over the interval, otherwise
+        the episode peak carried by the events.
+
+    Returns
+    -------
+    list of dict
+        ``{"axis", "start", "end", "peak_ratio", "localised_axis", "several"}`` with
+        inclusive 0-based rows: ``start`` is the row that went active, ``end`` the last
+        row before the "cleared" row. ``localised_axis`` is the faulty axis of the
+        localisation emitted when this alarm went active. Sorted by start, then axis.
+    """
+    if isinstance(row_of_t, np.ndarray):
+        times = row_of_t
+
+        def row(ev: Any) -> int:
+            return int(np.searchsorted(times, ev.t, side="left"))
+    elif row_of_t is None:
+        def row(ev: Any) -> int:
+            return int(ev.sample)
+    else:
+        def row(ev: Any) -> int:
+            return int(row_of_t(ev.t))
+
+    last = n_rows - 1
+    open_: dict[int, dict[str, Any]] = {}
+    awaiting: list[dict[str, Any]] = []  # opened at this instant, localisation pending
+    out: list[dict[str, Any]] = []
+
+    def close(iv: dict[str, Any], end: int, peak: float | None) -> None:
+        iv["end"] = max(iv["start"], min(end, last))
+        if ratio is not None:
+            seg = np.asarray(ratio, dtype=float)[iv["start"]:iv["end"] + 1,
+                                                 iv["axis"] - 1]
+            seg = seg[np.isfinite(seg)]
+            iv["peak_ratio"] = float(seg.max()) if seg.size else None
+        else:
+            iv["peak_ratio"] = _plain(peak)
+        out.append(iv)
+
+    for ev in events:
+        if isinstance(ev, Localisation):
+            for iv in awaiting:
+                iv["localised_axis"] = ev.faulty_axis
+                iv["several"] = ev.several
+            awaiting = []
+            continue
+        if ev.kind == "active":
+            iv = {"axis": ev.axis, "start": min(row(ev), last), "end": None,
+                  "peak_ratio": None, "localised_axis": None, "several": False,
+                  "_peak": ev.peak_ratio}
+            open_[ev.axis] = iv
+            awaiting.append(iv)
+        elif ev.axis in open_:
+            iv = open_[ev.axis]
+            if ev.peak_ratio is not None:
+                iv["_peak"] = max(iv["_peak"] or -math.inf, ev.peak_ratio)
+            if ev.kind == "cleared":
+                del open_[ev.axis]
+                close(iv, row(ev) - 1, iv["_peak"])
+    for iv in open_.values():
+        close(iv, last, iv["_peak"])
+    for iv in out:
+        del iv["_peak"]
+    out.sort(key=lambda iv: (iv["start"], iv["axis"]))
+    return out

@@ -1,0 +1,256 @@
+"""Join ``joint_states`` and ``joint_torques`` into time-ordered samples.
+
+Pure logic: no I/O and no clock. Time is the samples' own ``t``; a "bounded wait" is
+measured on that time axis (a sample is given up once anything newer than
+``t + max_wait`` has been seen), so the join is deterministic and testable sample by
+sample, and replaying a recording joins exactly as the live bus did.
+
+Matching rule (wire schema 1, ``docs/wire.md``): two samples pair when both carry
+``seq`` and the ``seq`` are equal, or otherwise when ``|t_state - t_torque| <=
+tolerance``. Both streams are time ordered, so a merge suffices: when the heads do
+not pair, the earlier head can never pair any more (everything behind the other head
+is later still) and is dropped as ``unmatched``. Pairing is greedy first-fit, which is
+exact when ``tolerance`` is below half the sample period.
+
+Every sample that is not emitted is counted under one reason of :data:`DROP_REASONS`.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from agent.wire import SampleBatch, StateBatch, TorqueBatch
+
+STREAMS = ("state", "torque", "sample")
+DROP_REASONS = ("unmatched", "timeout", "overflow", "late", "duplicate", "out_of_order")
+
+
+@dataclass(frozen=True)
+class JoinParams:
+    """Parameters of :class:`Joiner`; times in seconds of the samples' clock.
+
+    Parameters
+    ----------
+    tolerance : float
+        Largest ``|t_state - t_torque|`` that pairs two samples without ``seq``.
+    max_wait : float
+        A pending sample is given up (``timeout``) once a sample newer than
+        ``t + max_wait`` has arrived on either stream.
+    max_pending : int
+        Bound of each stream's pending buffer; the oldest is dropped (``overflow``).
+    max_gap : float
+        A time step larger than this between consecutive emitted samples starts a new
+        segment with ``reset=True`` (the caller resets derivative buffers).
+    use_seq : bool
+        Pair on ``seq`` when both samples carry it.
+    """
+
+    tolerance: float = 0.5e-3
+    max_wait: float = 0.1
+    max_pending: int = 4096
+    max_gap: float = 0.1
+    use_seq: bool = True
+
+    def __post_init__(self):
+        if not self.tolerance >= 0:
+            raise ValueError(f"tolerance must be >= 0, got {self.tolerance!r}")
+        if not self.max_wait > 0:
+            raise ValueError(f"max_wait must be > 0, got {self.max_wait!r}")
+        if not (isinstance(self.max_pending, int) and self.max_pending >= 1):
+            raise ValueError(f"max_pending must be an int >= 1, got {self.max_pending!r}")
+        if not self.max_gap > 0:
+            raise ValueError(f"max_gap must be > 0, got {self.max_gap!r}")
+
+
+@dataclass(frozen=True)
+class Segment:
+    """Joined samples without a gap: ``t`` (k,), ``q``, ``tau`` (k, N), ``qd`` (k, N)
+    or None. ``reset`` is True when a gap larger than ``max_gap`` precedes it."""
+
+    t: np.ndarray
+    q: np.ndarray
+    tau: np.ndarray
+    qd: np.ndarray | None
+    reset: bool
+
+
+class _Entry(NamedTuple):
+    t: float
+    seq: int | None
+    vec: np.ndarray
+    qd: np.ndarray | None
+
+
+class Joiner:
+    """Streaming join of states and torques with bounded buffers.
+
+    Each ``add_*`` call returns the segments that became complete; concatenated over
+    calls they are strictly increasing in ``t``.
+    """
+
+    def __init__(self, params: JoinParams = JoinParams()):
+        self.params = params
+        self._pending = {"state": deque(), "torque": deque()}
+        self._last: dict[str, tuple[float, int | None] | None] = dict.fromkeys(STREAMS)
+        self._latest_t = -np.inf
+        self._last_emit: float | None = None
+        self._rows: list[tuple] = []
+        self._rows_reset = False
+        self._done: list[Segment] = []
+        self._dropped = {s: dict.fromkeys(DROP_REASONS, 0) for s in STREAMS}
+        self._joined = 0
+        self._direct = 0
+        self._gaps = 0
+
+    # ------------------------------------------------------------------ public
+
+    def add_states(self, batch: StateBatch) -> list[Segment]:
+        """Feed one decoded ``joint_states`` message."""
+        for i in range(batch.t.shape[0]):
+            qd = None if batch.qd is None else batch.qd[i]
+            self._add("state", _Entry(float(batch.t[i]), _seq(batch.seq, i),
+                                      batch.q[i], qd))
+        return self._collect()
+
+    def add_torques(self, batch: TorqueBatch) -> list[Segment]:
+        """Feed one decoded ``joint_torques`` message."""
+        for i in range(batch.t.shape[0]):
+            self._add("torque", _Entry(float(batch.t[i]), _seq(batch.seq, i),
+                                       batch.tau[i], None))
+        return self._collect()
+
+    def add_samples(self, batch: SampleBatch) -> list[Segment]:
+        """Feed one ``joint_samples`` message (already joined by the producer)."""
+        for i in range(batch.t.shape[0]):
+            t = float(batch.t[i])
+            if not self._accept("sample", t, _seq(batch.seq, i)):
+                continue
+            qd = None if batch.qd is None else batch.qd[i]
+            if self._emit(t, batch.q[i], batch.tau[i], qd, ("sample",)):
+                self._direct += 1
+            self._expire()
+        return self._collect()
+
+    def flush(self) -> list[Segment]:
+        """Give up on every pending sample (counted as ``timeout``), e.g. at shutdown."""
+        for stream, dq in self._pending.items():
+            self._dropped[stream]["timeout"] += len(dq)
+            dq.clear()
+        return self._collect()
+
+    @property
+    def counts(self) -> dict:
+        """Snapshot: ``joined`` pairs, ``direct`` joint_samples, ``gaps``, ``pending``
+        per stream and ``dropped[stream][reason]``."""
+        return {
+            "joined": self._joined,
+            "direct": self._direct,
+            "gaps": self._gaps,
+            "pending": {s: len(dq) for s, dq in self._pending.items()},
+            "dropped": {s: dict(r) for s, r in self._dropped.items()},
+        }
+
+    @property
+    def dropped_total(self) -> int:
+        return sum(sum(r.values()) for r in self._dropped.values())
+
+    # ------------------------------------------------------------------ internals
+
+    def _accept(self, stream: str, t: float, seq: int | None) -> bool:
+        """Per-stream order check and the 'late' check; counts what it refuses."""
+        last = self._last[stream]
+        if last is not None:
+            last_t, last_seq = last
+            both_seq = seq is not None and last_seq is not None
+            if t == last_t or (both_seq and seq == last_seq):
+                self._dropped[stream]["duplicate"] += 1
+                return False
+            if t < last_t or (both_seq and seq < last_seq):
+                self._dropped[stream]["out_of_order"] += 1
+                return False
+        if self._last_emit is not None and t <= self._last_emit:
+            # its time has already been joined past: the partner cannot come any more
+            self._last[stream] = (t, seq)
+            self._dropped[stream]["late"] += 1
+            return False
+        self._last[stream] = (t, seq)
+        self._latest_t = max(self._latest_t, t)
+        return True
+
+    def _add(self, stream: str, entry: _Entry) -> None:
+        if not self._accept(stream, entry.t, entry.seq):
+            return
+        dq = self._pending[stream]
+        dq.append(entry)
+        if len(dq) > self.params.max_pending:
+            dq.popleft()
+            self._dropped[stream]["overflow"] += 1
+        self._match()
+        self._expire()
+
+    def _match(self) -> None:
+        states, torques = self._pending["state"], self._pending["torque"]
+        tol, use_seq = self.params.tolerance, self.params.use_seq
+        while states and torques:
+            a, b = states[0], torques[0]
+            if use_seq and a.seq is not None and b.seq is not None:
+                order = (a.seq > b.seq) - (a.seq < b.seq)
+            else:
+                d = a.t - b.t
+                order = 0 if abs(d) <= tol else (1 if d > 0 else -1)
+            if order == 0:
+                states.popleft()
+                torques.popleft()
+                if self._emit(a.t, a.vec, b.vec, a.qd, ("state", "torque")):
+                    self._joined += 1
+            elif order < 0:
+                states.popleft()
+                self._dropped["state"]["unmatched"] += 1
+            else:
+                torques.popleft()
+                self._dropped["torque"]["unmatched"] += 1
+
+    def _expire(self) -> None:
+        horizon = self._latest_t - self.params.max_wait
+        for stream, dq in self._pending.items():
+            while dq and dq[0].t < horizon:
+                dq.popleft()
+                self._dropped[stream]["timeout"] += 1
+
+    def _emit(self, t: float, q, tau, qd, streams: tuple[str, ...]) -> bool:
+        if self._last_emit is not None:
+            if t <= self._last_emit:  # only when joint_samples and pairs interleave
+                for stream in streams:
+                    self._dropped[stream]["late"] += 1
+                return False
+            if t - self._last_emit > self.params.max_gap:
+                self._close_rows()
+                self._rows_reset = True
+                self._gaps += 1
+        if self._rows and (self._rows[-1][3] is None) != (qd is None):
+            self._close_rows()  # one segment has qd for every row or for none
+        self._rows.append((t, q, tau, qd))
+        self._last_emit = t
+        return True
+
+    def _close_rows(self) -> None:
+        if not self._rows:
+            return
+        t, q, tau, qd = zip(*self._rows)
+        self._done.append(Segment(
+            t=np.array(t), q=np.stack(q), tau=np.stack(tau),
+            qd=None if qd[0] is None else np.stack(qd), reset=self._rows_reset))
+        self._rows, self._rows_reset = [], False
+
+    def _collect(self) -> list[Segment]:
+        self._close_rows()
+        done, self._done = self._done, []
+        return done
+
+
+def _seq(seq: np.ndarray | None, i: int) -> int | None:
+    return None if seq is None else int(seq[i])

@@ -1,0 +1,375 @@
+"""Wire schema 1: decode, validate and encode the agent's bus payloads.
+
+Pure functions of bytes and plain data: no zenoh, no clock. ``docs/wire.md`` is the
+human-readable contract; this module is its one executable definition.
+
+Input messages (``<prefix>/<robot>/joint_states``, ``joint_torques``, ``joint_samples``)
+are msgpack maps (or JSON objects, when the sample's encoding says so), either one
+sample (``"t"`` a number) or a batch (``"t"`` a list). Anything that does not fit raises
+:class:`WireError` carrying one :class:`Reason`; the caller counts the reason and drops
+the message. Unknown fields are ignored, so producers may add their own.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from models.errors import PwmpError
+
+WIRE_SCHEMA = 1
+"""Version written as ``"v"`` into every payload the agent publishes."""
+
+MSGPACK = "application/msgpack"
+JSON = "application/json"
+FORMATS = {"msgpack": MSGPACK, "json": JSON}
+
+
+class Reason(str, Enum):
+    """Why an input message was rejected; the value is the counter name on the wire."""
+
+    MALFORMED = "malformed"
+    NOT_A_MAP = "not_a_map"
+    MISSING_FIELD = "missing_field"
+    WRONG_TYPE = "wrong_type"
+    WRONG_AXIS_COUNT = "wrong_axis_count"
+    NON_FINITE = "non_finite"
+    BATCH_LENGTH_MISMATCH = "batch_length_mismatch"
+    TIME_BACKWARDS = "time_backwards"
+    DUPLICATE = "duplicate"
+    TOO_LARGE = "too_large"
+
+
+class WireError(PwmpError):
+    """A payload that does not follow wire schema 1.
+
+    Attributes
+    ----------
+    reason : Reason
+        The rejection class, used as the counter key.
+    detail : str
+        What exactly was wrong (field name, index, value).
+    """
+
+    def __init__(self, reason: Reason, detail: str):
+        self.reason, self.detail = Reason(reason), detail
+        super().__init__(f"rejected payload ({self.reason.value}): {detail}")
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Size limits applied before and during decoding.
+
+    ``max_payload_bytes`` is checked on the raw bytes, ``max_batch`` on the number of
+    samples in one message, ``max_axes`` on the vector length.
+    """
+
+    max_payload_bytes: int = 1 << 20
+    max_batch: int = 10_000
+    max_axes: int = 64
+
+
+DEFAULT_LIMITS = Limits()
+
+
+@dataclass(frozen=True)
+class StateBatch:
+    """Decoded ``joint_states``: ``t`` (k,), ``q`` (k, N), ``qd`` (k, N) or None,
+    ``seq`` (k,) int64 or None."""
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray | None = None
+    seq: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class TorqueBatch:
+    """Decoded ``joint_torques``: ``t`` (k,), ``tau`` (k, N), ``seq`` (k,) or None."""
+
+    t: np.ndarray
+    tau: np.ndarray
+    seq: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class SampleBatch:
+    """Decoded ``joint_samples`` (states and torques in one map)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    tau: np.ndarray
+    qd: np.ndarray | None = None
+    seq: np.ndarray | None = None
+
+
+# --------------------------------------------------------------------------- decode
+
+
+def _unpack(payload: bytes, encoding: str, limits: Limits) -> dict:
+    if len(payload) > limits.max_payload_bytes:
+        raise WireError(Reason.TOO_LARGE,
+                        f"{len(payload)} bytes > {limits.max_payload_bytes}")
+    try:
+        if encoding == JSON:
+            obj = json.loads(payload)
+        else:
+            # the byte limit above already bounds memory; lengths are checked below
+            obj = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    except (ValueError, msgpack.ExtraData, msgpack.FormatError,
+            msgpack.StackError, UnicodeDecodeError, TypeError) as exc:
+        # json.JSONDecodeError and msgpack's length-limit errors are ValueErrors
+        raise WireError(Reason.MALFORMED,
+                        f"cannot decode {encoding}: {type(exc).__name__}: {exc}") from None
+    if not isinstance(obj, dict):
+        raise WireError(Reason.NOT_A_MAP, f"top level is {type(obj).__name__}")
+    return obj
+
+
+def _is_number(x: Any) -> bool:
+    return type(x) is float or type(x) is int
+
+
+def _times(value: Any, limits: Limits) -> tuple[np.ndarray, bool]:
+    """Return (t (k,), is_batch)."""
+    if _is_number(value):
+        t = np.array([float(value)])
+        batch = False
+    elif isinstance(value, list):
+        if not value:
+            raise WireError(Reason.BATCH_LENGTH_MISMATCH, "empty batch")
+        if len(value) > limits.max_batch:
+            raise WireError(Reason.TOO_LARGE,
+                            f"batch of {len(value)} > {limits.max_batch}")
+        if not all(_is_number(x) for x in value):
+            raise WireError(Reason.WRONG_TYPE, "'t' must hold numbers")
+        t = np.array(value, dtype=np.float64)
+        batch = True
+    else:
+        raise WireError(Reason.WRONG_TYPE,
+                        f"'t' is {type(value).__name__}, expected number or list")
+    if not np.all(np.isfinite(t)):
+        raise WireError(Reason.NON_FINITE, "'t' holds NaN or inf")
+    _check_increasing(t, "t")
+    return t, batch
+
+
+def _check_increasing(x: np.ndarray, name: str) -> None:
+    if x.shape[0] < 2:
+        return
+    d = np.diff(x)
+    if np.any(d < 0):
+        i = int(np.argmax(d < 0)) + 1
+        raise WireError(Reason.TIME_BACKWARDS,
+                        f"{name!r}[{i}] = {x[i]} < {name!r}[{i - 1}] = {x[i - 1]}")
+    if np.any(d == 0):
+        i = int(np.argmax(d == 0)) + 1
+        raise WireError(Reason.DUPLICATE, f"{name!r}[{i}] repeats {x[i]}")
+
+
+def _vector(value: Any, name: str, n_axes: int | None, limits: Limits) -> np.ndarray:
+    if not isinstance(value, list):
+        raise WireError(Reason.WRONG_TYPE,
+                        f"{name!r} is {type(value).__name__}, expected list")
+    if len(value) > limits.max_axes:
+        raise WireError(Reason.TOO_LARGE,
+                        f"{name!r} has {len(value)} axes > {limits.max_axes}")
+    if not all(_is_number(x) for x in value):
+        raise WireError(Reason.WRONG_TYPE, f"{name!r} must hold numbers")
+    if n_axes is not None and len(value) != n_axes:
+        raise WireError(Reason.WRONG_AXIS_COUNT,
+                        f"{name!r} has {len(value)} axes, expected {n_axes}")
+    if not value:
+        raise WireError(Reason.WRONG_AXIS_COUNT, f"{name!r} is empty")
+    return np.array(value, dtype=np.float64)
+
+
+def _matrix(obj: dict, name: str, k: int, batch: bool, n_axes: int | None,
+            limits: Limits) -> np.ndarray:
+    value = obj[name]
+    if not batch:
+        out = _vector(value, name, n_axes, limits)[None, :]
+    else:
+        if not isinstance(value, list):
+            raise WireError(Reason.WRONG_TYPE,
+                            f"{name!r} is {type(value).__name__}, expected list of lists")
+        if len(value) != k:
+            raise WireError(Reason.BATCH_LENGTH_MISMATCH,
+                            f"{name!r} has {len(value)} rows, 't' has {k}")
+        rows = [_vector(row, f"{name}[{i}]", n_axes, limits)
+                for i, row in enumerate(value)]
+        width = rows[0].shape[0]
+        for i, row in enumerate(rows):
+            if row.shape[0] != width:
+                raise WireError(Reason.WRONG_AXIS_COUNT,
+                                f"{name}[{i}] has {row.shape[0]} axes, row 0 has {width}")
+        out = np.stack(rows)
+    if not np.all(np.isfinite(out)):
+        raise WireError(Reason.NON_FINITE, f"{name!r} holds NaN or inf")
+    return out
+
+
+def _seq(obj: dict, k: int, batch: bool) -> np.ndarray | None:
+    if "seq" not in obj or obj["seq"] is None:
+        return None
+    value = obj["seq"]
+    if not batch:
+        value = [value]
+    elif not isinstance(value, list):
+        raise WireError(Reason.WRONG_TYPE, "'seq' of a batch must be a list")
+    if not all(type(x) is int for x in value):
+        raise WireError(Reason.WRONG_TYPE, "'seq' must hold integers")
+    if len(value) != k:
+        raise WireError(Reason.BATCH_LENGTH_MISMATCH,
+                        f"'seq' has {len(value)} entries, 't' has {k}")
+    try:
+        seq = np.array(value, dtype=np.int64)
+    except OverflowError:
+        raise WireError(Reason.WRONG_TYPE, "'seq' does not fit in int64") from None
+    _check_increasing(seq, "seq")
+    return seq
+
+
+def _require(obj: dict, *names: str) -> None:
+    for name in names:
+        if name not in obj:
+            raise WireError(Reason.MISSING_FIELD, f"no {name!r} field")
+
+
+def _decode(payload: bytes, fields: tuple[str, ...], n_axes: int | None,
+            encoding: str, limits: Limits) -> tuple[np.ndarray, dict, np.ndarray | None]:
+    obj = _unpack(payload, encoding, limits)
+    _require(obj, "t", *fields)
+    t, batch = _times(obj["t"], limits)
+    arrays = {}
+    for name in fields:
+        arrays[name] = _matrix(obj, name, t.shape[0], batch, n_axes, limits)
+        n_axes = arrays[name].shape[1]
+    if "q" in fields and obj.get("qd") is not None:
+        arrays["qd"] = _matrix(obj, "qd", t.shape[0], batch, n_axes, limits)
+    return t, arrays, _seq(obj, t.shape[0], batch)
+
+
+def decode_joint_states(payload: bytes, n_axes: int | None = None, *,
+                        encoding: str = MSGPACK,
+                        limits: Limits = DEFAULT_LIMITS) -> StateBatch:
+    """Decode a ``joint_states`` message: ``{"t", "q", ["qd"], ["seq"]}``.
+
+    Parameters
+    ----------
+    payload : bytes
+        The raw sample payload.
+    n_axes : int, optional
+        Expected vector length N (the model's); ``None`` accepts any consistent N.
+    encoding : str
+        ``application/msgpack`` (default) or ``application/json``.
+
+    Raises
+    ------
+    WireError
+        With the :class:`Reason` of the first violation found.
+    """
+    t, arrays, seq = _decode(payload, ("q",), n_axes, encoding, limits)
+    return StateBatch(t=t, q=arrays["q"], qd=arrays.get("qd"), seq=seq)
+
+
+def decode_joint_torques(payload: bytes, n_axes: int | None = None, *,
+                         encoding: str = MSGPACK,
+                         limits: Limits = DEFAULT_LIMITS) -> TorqueBatch:
+    """Decode a ``joint_torques`` message: ``{"t", "tau", ["seq"]}``."""
+    t, arrays, seq = _decode(payload, ("tau",), n_axes, encoding, limits)
+    return TorqueBatch(t=t, tau=arrays["tau"], seq=seq)
+
+
+def decode_joint_samples(payload: bytes, n_axes: int | None = None, *,
+                         encoding: str = MSGPACK,
+                         limits: Limits = DEFAULT_LIMITS) -> SampleBatch:
+    """Decode a ``joint_samples`` message: ``{"t", "q", "tau", ["qd"], ["seq"]}``."""
+    t, arrays, seq = _decode(payload, ("q", "tau"), n_axes, encoding, limits)
+    return SampleBatch(t=t, q=arrays["q"], tau=arrays["tau"], qd=arrays.get("qd"),
+                       seq=seq)
+
+
+# --------------------------------------------------------------------------- encode
+
+
+def plain(obj: Any) -> Any:
+    """Turn numpy scalars/arrays, tuples, enums and non-finite floats into plain data.
+
+    Non-finite floats become ``None`` so that JSON stays valid and both formats carry
+    the same values.
+    """
+    if isinstance(obj, dict):
+        return {str(k): plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return plain(obj.tolist())
+    if isinstance(obj, Enum):
+        return plain(obj.value)
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        f = float(obj)
+        return f if math.isfinite(f) else None
+    return obj
+
+
+def encode(obj: dict, fmt: str = "msgpack") -> bytes:
+    """Serialise ``obj`` (made :func:`plain`) as msgpack or JSON (``fmt``)."""
+    data = plain(obj)
+    if fmt == "json":
+        return json.dumps(data, separators=(",", ":"), allow_nan=False).encode()
+    if fmt == "msgpack":
+        return msgpack.packb(data, use_bin_type=True)
+    raise ValueError(f"unknown wire format {fmt!r}; expected one of {sorted(FORMATS)}")
+
+
+def decode_output(payload: bytes, encoding: str = MSGPACK) -> dict:
+    """Decode a payload the agent published (for clients and tests)."""
+    if encoding == JSON:
+        return json.loads(payload)
+    return msgpack.unpackb(payload, raw=False, strict_map_key=False)
+
+
+def alarm_message(axis: int, body: dict) -> dict:
+    """``<prefix>/<robot>/alarms/axis<S>`` payload: the event or state dict plus
+    ``"v"`` and ``"axis"``."""
+    return {**body, "v": WIRE_SCHEMA, "axis": int(axis)}
+
+
+def localisation_message(body: dict) -> dict:
+    """``<prefix>/<robot>/localisation`` payload: ``t``, ``faulty_axis``, ``active``,
+    ``ranking`` as given by the pipeline, plus ``"v"``."""
+    msg = {"t": None, "faulty_axis": None, "active": [], "ranking": []}
+    msg.update(body)
+    msg["ranking"] = [_rank(r) for r in msg["ranking"]]
+    msg["v"] = WIRE_SCHEMA
+    return msg
+
+
+def _rank(entry: Any) -> dict:
+    """Ranking entries go out as ``{"axis", "ratio"}`` whatever shape they came in."""
+    if isinstance(entry, dict):
+        return {"axis": entry["axis"], "ratio": entry["ratio"]}
+    axis, ratio = entry
+    return {"axis": axis, "ratio": ratio}
+
+
+def residual_message(t: float, M: np.ndarray, eta: np.ndarray,
+                     ratio: np.ndarray) -> dict:
+    """``<prefix>/<robot>/residuals`` payload: latest per-axis M, η and M/η."""
+    return {"v": WIRE_SCHEMA, "t": float(t), "M": M, "eta": eta, "ratio": ratio}
+
+
+def axis_key(prefix: str, robot: str, axis: int) -> str:
+    """The alarm key of one axis, e.g. ``robots/r1/alarms/axis0``."""
+    return f"{prefix}/{robot}/alarms/axis{int(axis)}"

@@ -1,0 +1,94 @@
+"""Precision of a fitted model on a recording: Tables 1, 2 and 5 of the paper.
+
+- percentiles of the normalised residual M_q of eq. (22) (normalised by median |y| of
+  the evaluated data), for q ∈ {50, 80, 90, 95, 99};
+- the trivial percentiles of eq. (6) (n_m constant polynomials), q ∈ {50, 90, 99};
+- MAE and MSE of e in units of the normalised torque τ / p99|τ_train|;
+- sensitivity: mean e with a relative torque error of 10 % (eq. 30) over the data,
+  divided by mean e without it (the paper's "+250 %" is ≈ 3.5).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from models.errors import PwmpError
+from models.model import PwmpModel
+from models.polyset import min_candidate
+from models.recording import Recording
+
+PERCENTILES = (50, 80, 90, 95, 99)
+TRIVIAL_PERCENTILES = (50, 90, 99)
+
+
+def trivial_percentile(q: float, y: np.ndarray, n_m: int) -> float:
+    """Eq. (6): q·Δy / (2(n_m − 1)), the error of n_m constant polynomials."""
+    if n_m < 2:
+        return float("inf")
+    return (q / 100.0) * float(np.ptp(y)) / (2.0 * (n_m - 1))
+
+
+def model_inputs(model: PwmpModel, rec: Recording):
+    """Features and torques of the rows with complete features (the shared pipeline)."""
+    if rec.n_axes != model.n_axes:
+        raise PwmpError(f"recording has {rec.n_axes} axes, model expects "
+                        f"{model.n_axes}")
+    X, valid = model.features.transform(rec)
+    return X[valid], rec.tau[valid], valid
+
+
+def axis_scores(e: np.ndarray, y: np.ndarray, n_m: int) -> dict:
+    """Scores of one axis from its residual e and normalised torque y (same rows)."""
+    ok = np.isfinite(e)
+    e_ok, y_ok = e[ok], y[ok]
+    if e_ok.size == 0:
+        raise PwmpError("no evaluated sample lies in the model's domain")
+    y_med = float(np.median(np.abs(y_ok)))
+    return {
+        "percentiles": {str(q): float(np.percentile(e_ok, q)) / y_med
+                        for q in PERCENTILES},
+        "trivial": {str(q): trivial_percentile(q, y_ok, n_m) / y_med
+                    for q in TRIVIAL_PERCENTILES},
+        "mae": float(np.mean(e_ok)),
+        "mse": float(np.mean(e_ok ** 2)),
+        "coverage": float(ok.mean()),
+        "n_samples": int(e.size),
+    }
+
+
+def evaluate(model: PwmpModel, rec: Recording, *, fault_size: float = 0.10) -> dict:
+    """Per-axis scores of ``model`` on ``rec``: ``{"axes": {"1": {...}, ...}}``."""
+    X, tau, _ = model_inputs(model, rec)
+    cand = model.candidate_errors(X, tau)
+    faulty = model.candidate_errors(X, tau * (1.0 + fault_size))
+    out = {}
+    for a, c, cf in zip(model.axes, cand, faulty):
+        e = min_candidate(c)
+        y = tau[:, a.axis - 1] / a.y_scale
+        scores = axis_scores(e, y, a.n_models)
+        ef = min_candidate(cf)
+        both = np.isfinite(e) & np.isfinite(ef)
+        base = float(np.mean(e[both])) if both.any() else float("nan")
+        scores["sensitivity"] = (float(np.mean(ef[both])) / base
+                                 if base > 0 else float("nan"))
+        scores.update(n_models=a.n_models, n_coeffs=a.n_coeffs,
+                      fit_seconds=float(a.fit.get("fit_seconds", float("nan"))))
+        out[str(a.axis)] = scores
+    return {"axes": out}
+
+
+def format_table(report: dict) -> str:
+    """The evaluation report as a plain-text table (Tables 1, 2, 5 side by side)."""
+    head = (f"{'axis':>4} {'n_m':>4} {'coefs':>6} {'fit s':>6} "
+            + " ".join(f"{'M' + str(q):>6}" for q in PERCENTILES)
+            + " " + " ".join(f"{'triv' + str(q):>7}" for q in TRIVIAL_PERCENTILES)
+            + f" {'MAE':>8} {'MSE':>9} {'sens':>5} {'cover':>6}")
+    lines = [head, "-" * len(head)]
+    for axis, s in report["axes"].items():
+        lines.append(
+            f"{axis:>4} {s['n_models']:>4} {s['n_coeffs']:>6} {s['fit_seconds']:>6.2f} "
+            + " ".join(f"{s['percentiles'][str(q)]:>6.3f}" for q in PERCENTILES) + " "
+            + " ".join(f"{s['trivial'][str(q)]:>7.2f}" for q in TRIVIAL_PERCENTILES)
+            + f" {s['mae']:>8.4f} {s['mse']:>9.2e} {s['sensitivity']:>5.2f}"
+            f" {s['coverage']:>6.3f}")
+    return "\n".join(lines)

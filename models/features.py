@@ -1,0 +1,239 @@
+"""Features x = (q, q̇, q̈) of eq. (7): derivative stencils shared by batch and stream.
+
+The derivatives are fixed-lag FIR stencils over the last ``2h + 1`` samples: the
+features of sample ``k`` are known once sample ``k + h`` has arrived. The batch path
+(:meth:`FeatureSpec.transform`) and the streaming path (:class:`StreamingFeatures`)
+both call :func:`apply_stencil`, so they perform the same floating-point operations in
+the same order and give bit-identical features. Derivatives never cross a trajectory
+boundary: the first and last ``h`` samples of each trajectory have no features.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from models.errors import PwmpError
+
+DERIVATIVE_METHODS = ("central", "savgol")
+
+
+def savgol_stencils(half_width: int, polyorder: int) -> tuple[np.ndarray, np.ndarray]:
+    """Centred Savitzky–Golay first- and second-derivative taps for unit spacing.
+
+    Returns ``(c1, c2)`` of length ``2h + 1``, oldest sample first, such that
+    ``q̇_k ≈ Σ c1[j] q[k − h + j] / dt`` and ``q̈_k ≈ Σ c2[j] q[k − h + j] / dt²``.
+    ``half_width=1, polyorder=2`` is the plain central difference.
+    """
+    if half_width < 1:
+        raise PwmpError("derivative half_width must be >= 1")
+    if not 2 <= polyorder <= 2 * half_width:
+        raise PwmpError(
+            f"polyorder must be in [2, {2 * half_width}] for half_width {half_width}"
+        )
+    s = np.arange(-half_width, half_width + 1, dtype=float)
+    vander = s[:, None] ** np.arange(polyorder + 1)[None, :]
+    pinv = np.linalg.pinv(vander)  # rows: coefficient of s^p as a filter on samples
+    return pinv[1].copy(), 2.0 * pinv[2].copy()
+
+
+def apply_stencil(buf: np.ndarray, taps: np.ndarray) -> np.ndarray:
+    """Valid-mode FIR of ``taps`` along axis 0 of ``buf`` (rows oldest first).
+
+    Output row ``i`` is ``Σ_j taps[j] · buf[i + j]``, accumulated tap by tap in a fixed
+    order so that a ring of ``len(taps)`` rows and a whole trajectory agree bit for bit.
+    """
+    width = taps.shape[0]
+    n = buf.shape[0] - width + 1
+    if n <= 0:
+        return np.empty((0,) + buf.shape[1:])
+    acc = taps[0] * buf[0:n]
+    for j in range(1, width):
+        acc = acc + taps[j] * buf[j:j + n]
+    return acc
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """How x = (q, q̇, q̈) is built from a recording (eq. 7).
+
+    Parameters
+    ----------
+    n_axes : number of joints N; x has 3N columns ``[q1..qN, q̇1..q̇N, q̈1..q̈N]``.
+    dt : sample period (s).
+    method : ``"central"`` (h = 1) or ``"savgol"`` (Savitzky–Golay, ``half_width``,
+        ``polyorder``).
+    use_measured_qd : take q̇ from measured ``qd`` when the recording has it, and q̈ as
+        the first-derivative stencil of ``qd``; else both from ``q``.
+    """
+
+    n_axes: int
+    dt: float
+    method: str = "savgol"
+    half_width: int = 3
+    polyorder: int = 2
+    use_measured_qd: bool = True
+
+    def __post_init__(self):
+        if self.method not in DERIVATIVE_METHODS:
+            raise PwmpError(f"unknown derivative method {self.method!r}")
+        if self.method == "central" and self.half_width != 1:
+            object.__setattr__(self, "half_width", 1)
+            object.__setattr__(self, "polyorder", 2)
+        if not (self.dt > 0 and np.isfinite(self.dt)):
+            raise PwmpError(f"sample period must be positive, got {self.dt}")
+        savgol_stencils(self.half_width, self.polyorder)  # validates
+
+    @property
+    def lag(self) -> int:
+        """Samples between a sample's arrival and the availability of its features."""
+        return self.half_width
+
+    @property
+    def width(self) -> int:
+        return 2 * self.half_width + 1
+
+    @property
+    def n_features(self) -> int:
+        return 3 * self.n_axes
+
+    def taps(self) -> tuple[np.ndarray, np.ndarray]:
+        """First- and second-derivative taps already divided by dt and dt²."""
+        c1, c2 = savgol_stencils(self.half_width, self.polyorder)
+        return c1 / self.dt, c2 / (self.dt * self.dt)
+
+    def names(self) -> list[str]:
+        n = self.n_axes
+        return ([f"q{i}" for i in range(1, n + 1)] + [f"qd{i}" for i in range(1, n + 1)]
+                + [f"qdd{i}" for i in range(1, n + 1)])
+
+    def features_of_block(self, q: np.ndarray, qd: np.ndarray | None) -> np.ndarray:
+        """Features of the centre rows of one contiguous block (no boundary inside).
+
+        ``q`` (m, N), ``qd`` (m, N) or None; returns (m − 2h, 3N) for rows h .. m−h−1.
+        """
+        h = self.half_width
+        d1, d2 = self.taps()
+        centre = q[h:q.shape[0] - h]
+        if qd is not None and self.use_measured_qd:
+            vel = qd[h:qd.shape[0] - h]
+            acc = apply_stencil(qd, d1)
+        else:
+            vel = apply_stencil(q, d1)
+            acc = apply_stencil(q, d2)
+        return np.concatenate([centre, vel, acc], axis=1)
+
+    def transform(self, rec) -> tuple[np.ndarray, np.ndarray]:
+        """Batch features of a :class:`~models.recording.Recording`.
+
+        Returns ``X`` (n, 3N) with NaN rows where the stencil is incomplete, and
+        ``valid`` (n,) bool. Trajectory boundaries are never crossed.
+        """
+        if rec.n_axes != self.n_axes:
+            raise PwmpError(
+                f"recording has {rec.n_axes} axes, features expect {self.n_axes}")
+        X = np.full((rec.n_samples, self.n_features), np.nan)
+        valid = np.zeros(rec.n_samples, dtype=bool)
+        h = self.half_width
+        qd_all = rec.qd if (self.use_measured_qd and rec.qd is not None) else None
+        for seg in rec.segments():
+            m = seg.stop - seg.start
+            if m < self.width:
+                continue
+            qd = None if qd_all is None else qd_all[seg]
+            X[seg.start + h:seg.stop - h] = self.features_of_block(rec.q[seg], qd)
+            valid[seg.start + h:seg.stop - h] = True
+        return X, valid
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "FeatureSpec":
+        return cls(**d)
+
+
+class StreamingFeatures:
+    """Sample-by-sample (or batch) features with a ring of the last ``2h + 1`` samples.
+
+    ``update`` takes new rows of (t, q, τ[, qd]) and returns the rows whose features are
+    now complete: their time stamps, features and torques, delayed by ``spec.lag``
+    samples. Memory is O(2h + 1) rows. ``reset`` forgets the ring (after a gap).
+    """
+
+    def __init__(self, spec: FeatureSpec, *, has_qd: bool = False):
+        self.spec = spec
+        self.has_qd = bool(has_qd and spec.use_measured_qd)
+        n, w = spec.n_axes, spec.width - 1
+        self._keep = w
+        self._t = np.empty(0)
+        self._q = np.empty((0, n))
+        self._tau = np.empty((0, n))
+        self._qd = np.empty((0, n)) if self.has_qd else None
+        self._w = w
+
+    def reset(self) -> None:
+        n = self.spec.n_axes
+        self._t = np.empty(0)
+        self._q = np.empty((0, n))
+        self._tau = np.empty((0, n))
+        if self._qd is not None:
+            self._qd = np.empty((0, n))
+
+    @property
+    def buffered(self) -> int:
+        return int(self._t.shape[0])
+
+    def update(self, t, q, tau, qd=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Append rows; return ``(t_c, x_c, tau_c)`` for the rows now complete."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        tau = np.atleast_2d(np.asarray(tau, dtype=float))
+        bt = np.concatenate([self._t, t])
+        bq = np.concatenate([self._q, q])
+        btau = np.concatenate([self._tau, tau])
+        bqd = None
+        if self.has_qd:
+            if qd is None:
+                raise PwmpError("this stream was opened with measured qd; qd missing")
+            bqd = np.concatenate([self._qd, np.atleast_2d(np.asarray(qd, dtype=float))])
+        h = self.spec.half_width
+        if bt.shape[0] >= self.spec.width:
+            x = self.spec.features_of_block(bq, bqd)
+            sl = slice(h, bt.shape[0] - h)
+            out = (bt[sl], x, btau[sl])
+        else:
+            n = self.spec.n_axes
+            out = (np.empty(0), np.empty((0, 3 * n)), np.empty((0, n)))
+        k = self._keep
+        self._t, self._q, self._tau = bt[-k:].copy(), bq[-k:].copy(), btau[-k:].copy()
+        if bqd is not None:
+            self._qd = bqd[-k:].copy()
+        return out
+
+
+class Normalizer:
+    """Scale each feature by the 99th percentile of its absolute value (section 4)."""
+
+    def __init__(self, percentile: float = 99.0):
+        self.percentile = percentile
+
+    def fit(self, X: np.ndarray) -> "Normalizer":
+        X = np.asarray(X, dtype=float)
+        scale = np.nanpercentile(np.abs(X), self.percentile, axis=0)
+        scale[~(scale > 0) | ~np.isfinite(scale)] = 1.0
+        self.scale_ = scale
+        return self
+
+    def transform(self, X: np.ndarray) -> np.ndarray:
+        return np.asarray(X, dtype=float) / self.scale_
+
+    def to_dict(self) -> dict:
+        return {"percentile": self.percentile, "scale": self.scale_.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Normalizer":
+        obj = cls(d["percentile"])
+        obj.scale_ = np.asarray(d["scale"], dtype=float)
+        return obj

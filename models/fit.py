@@ -1,0 +1,223 @@
+"""Fit a :class:`~models.model.PwmpModel` from a healthy recording.
+
+Recording → features (eq. 7) → normalisation (section 4) → Algorithm 1 per axis, the
+axes in parallel over the available cores with live progress → η of eq. (2).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import multiprocessing as mp
+import os
+import platform
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from models import __version__
+from models.algorithm import PiecewisePolynomialFitter
+from models.errors import PwmpError
+from models.features import FeatureSpec, Normalizer
+from models.library import make_library
+from models.model import AxisModel, PwmpModel
+from models.recording import Recording, median_dt
+from models.solvers import make_solver
+
+
+@dataclass
+class FitConfig:
+    """Every choice of a fit; stored in the model's metadata.
+
+    ``library`` "manipulator" or "monomial"; ``axis_kinds`` a string such as "RRPR"
+    (manipulator library; all rotary when empty); ``axes`` 1-based axes to fit (all
+    when empty). The remaining fields are those of
+    :class:`~models.algorithm.PiecewisePolynomialFitter` and
+    :class:`~models.features.FeatureSpec`.
+    """
+
+    th: float = 0.3
+    degree: int = 3
+    library: str = "monomial"
+    axis_kinds: str = ""
+    friction_eps: float = 0.02
+    solver: str = "omp"
+    max_terms: int = 40
+    mode: str = "grown"
+    n_min: int = 100
+    rho0: float = 0.02
+    growth: float = 1.2
+    q: float = 95.0
+    max_iter: int = 2000
+    max_failures: int = 150
+    holdout: float = 0.3
+    n_grow: int = 8
+    max_fit_rows: int = 3000
+    domains: bool = True
+    derivative: str = "savgol"
+    half_width: int = 3
+    polyorder: int = 2
+    axes: list[int] = field(default_factory=list)
+    seed: int = 0
+    jobs: int = 0
+    calibration: dict = field(default_factory=dict)
+
+    def solver_params(self) -> dict:
+        return {"max_terms": self.max_terms} if self.solver in ("omp", "lassolarsic") else {}
+
+
+def recording_digest(rec: Recording) -> str:
+    """SHA-256 over the arrays of a recording: a reference to the training data."""
+    h = hashlib.sha256()
+    for a in (rec.t, rec.q, rec.tau, rec.trajectory):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:16]
+
+
+def training_matrix(rec: Recording, spec: FeatureSpec):
+    """Features, torques and trajectory ids of the rows with complete features."""
+    X, valid = spec.transform(rec)
+    return X[valid], rec.tau[valid], rec.trajectory[valid]
+
+
+def _fit_axis(payload):
+    """Worker: Algorithm 1 for one axis (module-level so it pickles)."""
+    (axis, Xn, y, library, cfg, queue) = payload
+
+    def progress(rec):
+        if queue is not None and (rec["accepted"] or rec["iteration"] % 25 == 0):
+            queue.put((axis, rec))
+
+    solver = make_solver(cfg.solver, **cfg.solver_params())
+    fitter = PiecewisePolynomialFitter(
+        library, solver, th=cfg.th, n_min=cfg.n_min, rho0=cfg.rho0, growth=cfg.growth,
+        q=cfg.q, max_iter=cfg.max_iter, max_failures=cfg.max_failures, mode=cfg.mode,
+        holdout=cfg.holdout, n_grow=cfg.n_grow, max_fit_rows=cfg.max_fit_rows,
+        domain_margin=0.02 if cfg.domains else None,
+        random_state=cfg.seed * 1009 + axis, progress=progress)
+    fitter.fit(Xn, y)
+    if queue is not None:
+        queue.put((axis, None))
+    return axis, fitter.polyset_, fitter.y_ref_, {
+        "n_iter": fitter.n_iter_, "fit_seconds": fitter.fit_seconds_,
+        "remaining": fitter.remaining_, "n_train": int(y.size),
+        "tree_rebuilds": fitter.tree_rebuilds_,
+        "history": [[h["n_models"], round(h["remaining_pct"], 4), h["n_coeffs"]]
+                    for h in fitter.history_ if h["accepted"]],
+    }
+
+
+class ProgressPrinter:
+    """Live Fig.-5 progress on stderr: per axis, models, remaining %, coefficients."""
+
+    def __init__(self, axes, stream=None):
+        self.state = {a: "starting" for a in axes}
+        self.stream = stream if stream is not None else sys.stderr
+        self._last = 0.0
+
+    def __call__(self, axis, rec):
+        self.state[axis] = ("done" if rec is None else
+                            f"{rec['n_models']} models {rec['remaining_pct']:5.1f}% left "
+                            f"{rec['n_coeffs']} coefs")
+        now = time.perf_counter()
+        if rec is None or now - self._last > 0.5:
+            self._last = now
+            line = " | ".join(f"axis {a}: {s}" for a, s in self.state.items())
+            print(f"\rfit {line}", end="" if rec is not None else "\n",
+                  file=self.stream, flush=True)
+
+
+def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
+              calibrate=None) -> PwmpModel:
+    """Fit every requested axis of ``rec`` (Algorithm 1) and calibrate η.
+
+    ``progress(axis, record_or_None)`` is called in the parent process as fits advance.
+    ``calibrate(model, X, tau, traj)`` (optional) fills each axis' calibration.
+    """
+    cfg = cfg or FitConfig()
+    spec = FeatureSpec(n_axes=rec.n_axes, dt=median_dt(rec), method=cfg.derivative,
+                       half_width=cfg.half_width, polyorder=cfg.polyorder,
+                       use_measured_qd=True)
+    X, tau, traj = training_matrix(rec, spec)
+    if X.shape[0] <= cfg.n_min:
+        raise PwmpError(f"only {X.shape[0]} samples with complete features")
+    norm = Normalizer().fit(X)
+    Xn = norm.transform(X)
+    lo, hi = Xn.min(axis=0), Xn.max(axis=0)
+    pad = 0.05 * (hi - lo)
+    kinds = cfg.axis_kinds or "R" * rec.n_axes
+    if len(kinds) != rec.n_axes:
+        raise PwmpError(f"axis kinds {kinds!r} do not give one letter per each of "
+                        f"the {rec.n_axes} axes")
+    library = make_library(cfg.library, degree=cfg.degree, n_features=X.shape[1],
+                           q_scale=norm.scale_[:rec.n_axes], axis_kinds=kinds,
+                           friction_eps=cfg.friction_eps)
+    axes = cfg.axes or list(range(1, rec.n_axes + 1))
+    bad = [a for a in axes if not 1 <= a <= rec.n_axes]
+    if bad:
+        raise PwmpError(f"unknown axis {bad[0]}: the recording has {rec.n_axes} axes")
+    y_scale = {}
+    for a in axes:
+        s = float(np.percentile(np.abs(tau[:, a - 1]), 99))
+        y_scale[a] = s if s > 0 else 1.0
+    jobs = cfg.jobs or min(len(axes), os.cpu_count() or 1)
+    t0 = time.perf_counter()
+    ctx = mp.get_context("fork") if jobs > 1 and hasattr(os, "fork") else None
+    results = {}
+    if ctx is None:
+        q = None
+        for a in axes:
+            payload = (a, Xn, tau[:, a - 1] / y_scale[a], library, cfg, None)
+            cb = None if progress is None else (lambda r, a=a: progress(a, r))
+            if cb is not None:
+                class _Q:  # adapt the worker's queue protocol to the callback
+                    def put(self, item, cb=cb):
+                        cb(item[1])
+                q = _Q()
+            ax, ps, y_ref, info = _fit_axis(payload[:-1] + (q,))
+            results[ax] = (ps, y_ref, info)
+    else:
+        manager = ctx.Manager()
+        queue = manager.Queue() if progress is not None else None
+        stop = threading.Event()
+
+        def drain():
+            while not stop.is_set() or (queue is not None and not queue.empty()):
+                try:
+                    axis, rec_ = queue.get(timeout=0.1)
+                except Exception:
+                    continue
+                progress(axis, rec_)
+
+        th = threading.Thread(target=drain, daemon=True) if queue is not None else None
+        if th is not None:
+            th.start()
+        try:
+            with ctx.Pool(jobs) as pool:
+                payloads = [(a, Xn, tau[:, a - 1] / y_scale[a], library, cfg, queue)
+                            for a in axes]
+                for ax, ps, y_ref, info in pool.imap_unordered(_fit_axis, payloads):
+                    results[ax] = (ps, y_ref, info)
+        finally:
+            stop.set()
+            if th is not None:
+                th.join(timeout=5)
+            manager.shutdown()
+    wall = time.perf_counter() - t0
+    axis_models = [AxisModel(axis=a, polyset=results[a][0], y_scale=y_scale[a],
+                             y_ref=results[a][1], fit=results[a][2]) for a in axes]
+    cfg_dict = {k: v for k, v in vars(cfg).items()}
+    model = PwmpModel(
+        features=spec, normalizer=norm, library=library, axes=axis_models,
+        x_lo=lo - pad, x_hi=hi + pad,
+        metadata={"pwmp_version": __version__, "created_unix": time.time(),
+                  "python": platform.python_version(), "fit_config": cfg_dict,
+                  "fit_wall_seconds": wall, "jobs": jobs,
+                  "training": {"source": rec.source, "digest": recording_digest(rec),
+                               "n_samples": int(X.shape[0]),
+                               "n_trajectories": int(np.unique(traj).size)}})
+    if calibrate is not None:
+        calibrate(model, X, tau, traj)
+    return model

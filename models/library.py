@@ -1,0 +1,237 @@
+"""Feature libraries: base features g(x) and the monomials over them (eqs. 8–9).
+
+A library maps normalised features x (n, n_x) to base features g(x) (n, n_g) and
+offers every monomial Π g_l^{p_l} of total degree ≤ d as a candidate term. Polynomials
+store the exponents of their active terms only, and evaluation computes only those
+columns (:meth:`FeatureLibrary.evaluate`), so no dense (n × n_c) matrix of the whole
+data is ever built.
+
+- :class:`MonomialLibrary`: g(x) = x, the paper's monomials of eq. (8).
+- :class:`ManipulatorLibrary`: g = (sin q, cos q of rotary joints, prismatic q, q̇, q̈,
+  tanh(q̇/ε)) — the functions rigid-body dynamics and friction are made of.
+"""
+
+from __future__ import annotations
+
+from itertools import combinations_with_replacement
+from math import comb
+
+import numpy as np
+
+from models.errors import PwmpError
+
+
+def exponent_table(n_vars: int, degree: int) -> np.ndarray:
+    """All exponent vectors of total degree ≤ ``degree`` in ``n_vars`` variables.
+
+    Returns an int8 array (n_c, n_vars), graded order, constant term first; its length
+    is C(n_vars + d, d) of eq. (9).
+    """
+    rows = [np.zeros(n_vars, dtype=np.int8)]
+    for deg in range(1, degree + 1):
+        for combo in combinations_with_replacement(range(n_vars), deg):
+            e = np.zeros(n_vars, dtype=np.int8)
+            for v in combo:
+                e[v] += 1
+            rows.append(e)
+    table = np.array(rows, dtype=np.int8)
+    if table.shape[0] != comb(n_vars + degree, degree):  # pragma: no cover - invariant
+        raise AssertionError("exponent table size differs from eq. (9)")
+    return table
+
+
+def evaluate_monomials(G: np.ndarray, exponents: np.ndarray) -> np.ndarray:
+    """Columns Π_l G[:, l]^{p_lj} for the exponent rows ``exponents`` (n_t, n_g).
+
+    Only the variables a term uses are multiplied; powers are built once per variable.
+    """
+    G = np.asarray(G, dtype=float)
+    n = G.shape[0]
+    exponents = np.asarray(exponents)
+    out = np.ones((n, exponents.shape[0]))
+    if exponents.size == 0:
+        return out
+    max_p = int(exponents.max(initial=0))
+    powers: dict[tuple[int, int], np.ndarray] = {}
+    for j, e in enumerate(exponents):
+        for var in np.flatnonzero(e):
+            p = int(e[var])
+            key = (int(var), p)
+            col = powers.get(key)
+            if col is None:
+                col = G[:, var] ** p if p > 1 else G[:, var]
+                if max_p > 1:
+                    powers[key] = col
+            out[:, j] *= col
+    return out
+
+
+class FeatureLibrary:
+    """Base class: ``fit`` learns the base-feature layout, ``evaluate`` the terms.
+
+    Subclasses implement :meth:`base` (x → g(x)) and :meth:`_base_names`.
+    """
+
+    kind = "abstract"
+
+    def __init__(self, degree: int = 3):
+        self.degree = degree
+
+    # -- learned layout ----------------------------------------------------------
+    def fit(self, n_features: int) -> "FeatureLibrary":
+        """Set up the term table for x with ``n_features`` columns; returns self."""
+        if self.degree < 1:
+            raise PwmpError("library degree must be >= 1")
+        self.n_features_in_ = int(n_features)
+        self.base_names_ = self._base_names(self.n_features_in_)
+        table = exponent_table(len(self.base_names_), self.degree)
+        self.exponents_ = table[self._keep_terms(table)]
+        return self
+
+    def _keep_terms(self, table: np.ndarray) -> np.ndarray:
+        return np.ones(table.shape[0], dtype=bool)
+
+    @property
+    def n_terms(self) -> int:
+        return int(self.exponents_.shape[0])
+
+    def base(self, X: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _base_names(self, n_features: int) -> list[str]:  # pragma: no cover
+        raise NotImplementedError
+
+    def evaluate(self, X: np.ndarray, terms: np.ndarray | None = None) -> np.ndarray:
+        """Φ restricted to ``terms`` (indices into ``exponents_``; all when None)."""
+        G = self.base(X)
+        ex = self.exponents_ if terms is None else self.exponents_[np.asarray(terms)]
+        return evaluate_monomials(G, ex)
+
+    def term_names(self, terms=None) -> list[str]:
+        ex = self.exponents_ if terms is None else self.exponents_[np.asarray(terms)]
+        names = []
+        for e in ex:
+            parts = [self.base_names_[v] + (f"^{int(e[v])}" if e[v] > 1 else "")
+                     for v in np.flatnonzero(e)]
+            names.append("*".join(parts) if parts else "1")
+        return names
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "degree": self.degree,
+                "n_features_in": self.n_features_in_}
+
+    @staticmethod
+    def from_dict(d: dict) -> "FeatureLibrary":
+        kind = d.get("kind")
+        if kind == MonomialLibrary.kind:
+            lib = MonomialLibrary(degree=d["degree"])
+        elif kind == ManipulatorLibrary.kind:
+            lib = ManipulatorLibrary(axis_kinds=tuple(d["axis_kinds"]),
+                                     degree=d["degree"], friction_eps=d["friction_eps"],
+                                     q_scale=tuple(d["q_scale"]))
+        else:
+            raise PwmpError(f"unknown feature library {kind!r}")
+        return lib.fit(d["n_features_in"])
+
+
+class MonomialLibrary(FeatureLibrary):
+    """Monomials of the normalised features themselves (eq. 8): g(x) = x."""
+
+    kind = "monomial"
+
+    def base(self, X):
+        return np.asarray(X, dtype=float)
+
+    def _base_names(self, n_features):
+        n = n_features // 3
+        return ([f"q{i}" for i in range(1, n + 1)] + [f"qd{i}" for i in range(1, n + 1)]
+                + [f"qdd{i}" for i in range(1, n + 1)])
+
+
+class ManipulatorLibrary(FeatureLibrary):
+    """Base functions of manipulator dynamics, then monomials of degree ≤ d over them.
+
+    For rotary joint i: sin q_i, cos q_i (q in rad, recovered from the normalised x with
+    ``q_scale``); for prismatic joint i: q_i (normalised). For every joint: q̇_i, q̈_i
+    (normalised) and tanh(q̇_i / ε) with ε in normalised velocity units (friction sign).
+    Terms with cos² are dropped (cos² = 1 − sin² is collinear with the constant).
+
+    Parameters
+    ----------
+    axis_kinds : one of "R" (rotary) / "P" (prismatic) per axis.
+    degree : maximum total degree of the products (2: each base feature times one
+        other; 3 also reaches Coriolis terms such as sin q2 · q̇1 · q̇2).
+    friction_eps : ε of tanh(q̇/ε), in units of the normalised velocity.
+    q_scale : normalisation scale of each q column (to recover radians).
+    """
+
+    kind = "manipulator"
+
+    def __init__(self, axis_kinds=("R", "R", "P", "R"), degree: int = 2,
+                 friction_eps: float = 0.02, q_scale=None):
+        super().__init__(degree=degree)
+        self.axis_kinds = tuple(axis_kinds)
+        self.friction_eps = friction_eps
+        self.q_scale = None if q_scale is None else tuple(float(s) for s in q_scale)
+
+    def fit(self, n_features):
+        n = n_features // 3
+        if len(self.axis_kinds) != n or any(k not in ("R", "P") for k in self.axis_kinds):
+            raise PwmpError(
+                f"axis_kinds must give R or P for each of the {n} axes, "
+                f"got {self.axis_kinds!r}")
+        if self.q_scale is None or len(self.q_scale) != n:
+            raise PwmpError("ManipulatorLibrary needs q_scale for every axis")
+        return super().fit(n_features)
+
+    def _base_names(self, n_features):
+        n = n_features // 3
+        names = []
+        for i, k in enumerate(self.axis_kinds, start=1):
+            names += [f"sin(q{i})", f"cos(q{i})"] if k == "R" else [f"q{i}"]
+        names += [f"qd{i}" for i in range(1, n + 1)]
+        names += [f"qdd{i}" for i in range(1, n + 1)]
+        names += [f"tanh(qd{i}/eps)" for i in range(1, n + 1)]
+        return names
+
+    def _keep_terms(self, table):
+        cos_cols = [j for j, nm in enumerate(self.base_names_) if nm.startswith("cos")]
+        if not cos_cols:
+            return np.ones(table.shape[0], dtype=bool)
+        return ~(table[:, cos_cols] >= 2).any(axis=1)
+
+    def base(self, X):
+        X = np.asarray(X, dtype=float)
+        n = X.shape[1] // 3
+        cols = []
+        for i, k in enumerate(self.axis_kinds):
+            if k == "R":
+                ang = X[:, i] * self.q_scale[i]
+                cols += [np.sin(ang), np.cos(ang)]
+            else:
+                cols.append(X[:, i])
+        vel = X[:, n:2 * n]
+        cols += [vel[:, i] for i in range(n)]
+        cols += [X[:, 2 * n + i] for i in range(n)]
+        cols += [np.tanh(vel[:, i] / self.friction_eps) for i in range(n)]
+        return np.stack(cols, axis=1)
+
+    def to_dict(self):
+        d = super().to_dict()
+        d.update(axis_kinds=list(self.axis_kinds), friction_eps=self.friction_eps,
+                 q_scale=list(self.q_scale))
+        return d
+
+
+def make_library(name: str, *, degree: int, n_features: int, q_scale=None,
+                 axis_kinds=None, friction_eps: float = 0.02) -> FeatureLibrary:
+    """Library by name (``"monomial"`` or ``"manipulator"``), fitted to n_features."""
+    if name == "monomial":
+        return MonomialLibrary(degree=degree).fit(n_features)
+    if name == "manipulator":
+        n = n_features // 3
+        kinds = tuple(axis_kinds) if axis_kinds else ("R",) * n
+        return ManipulatorLibrary(axis_kinds=kinds, degree=degree,
+                                  friction_eps=friction_eps,
+                                  q_scale=q_scale).fit(n_features)
+    raise PwmpError(f"unknown feature library {name!r} (monomial, manipulator)")

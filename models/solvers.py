@@ -1,0 +1,177 @@
+"""Sparse solvers S of eq. (16): c ← S(Φ, Y), pluggable through a registry.
+
+Every solver standardises the columns of Φ locally (centring by the column mean and
+scaling by the column standard deviation; the constant term absorbs the means), solves
+on that well-conditioned problem, then maps the coefficients back to the raw monomial
+basis so that P(x) = Φ(x) c. ``tol`` is a hint from the caller: the RMS error at which
+the fit is good enough (Algorithm 1 sets it from th); solvers that select the sparsity
+by another rule may ignore it.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from models.errors import PwmpError
+
+
+def _standardise(Phi: np.ndarray, y: np.ndarray):
+    mean = Phi.mean(axis=0)
+    std = Phi.std(axis=0)
+    live = std > 1e-12 * np.maximum(1.0, np.abs(mean))
+    Z = (Phi[:, live] - mean[live]) / std[live]
+    y_mean = float(y.mean())
+    return Z, y - y_mean, mean, std, live, y_mean
+
+
+def _unstandardise(beta, mean, std, live, y_mean, n_terms, const_col):
+    coef = np.zeros(n_terms)
+    coef[np.flatnonzero(live)] = beta / std[live]
+    intercept = y_mean - float(coef[live] @ mean[live])
+    if const_col is None:
+        if abs(intercept) > 0:
+            raise PwmpError("the library has no constant term to hold the intercept")
+    else:
+        coef[const_col] += intercept / mean[const_col]
+    return coef
+
+
+def _constant_column(Phi: np.ndarray) -> int | None:
+    """Index of a constant non-zero column (the monomial of degree 0), if any."""
+    ptp = np.ptp(Phi, axis=0)
+    cand = np.flatnonzero((ptp == 0) & (Phi[0] != 0))
+    return int(cand[0]) if cand.size else None
+
+
+def _least_squares_on(Z, yc, support):
+    beta = np.zeros(Z.shape[1])
+    if support.size:
+        sol, *_ = np.linalg.lstsq(Z[:, support], yc, rcond=None)
+        beta[support] = sol
+    return beta
+
+
+class SparseSolver:
+    """Base: subclasses implement ``_solve_standardised(Z, yc, tol) -> beta``."""
+
+    name = "abstract"
+
+    def solve(self, Phi: np.ndarray, y: np.ndarray, tol: float | None = None) -> np.ndarray:
+        """Sparse coefficients c (n_terms,) with Φ c ≈ y (eq. 16)."""
+        Phi = np.asarray(Phi, dtype=float)
+        y = np.asarray(y, dtype=float).ravel()
+        if Phi.ndim != 2 or Phi.shape[0] != y.shape[0]:
+            raise PwmpError(f"solver got Φ {Phi.shape} and y {y.shape}")
+        Z, yc, mean, std, live, y_mean = _standardise(Phi, y)
+        const = _constant_column(Phi)
+        if Z.shape[1] == 0 or not np.any(yc):
+            beta = np.zeros(Z.shape[1])
+        else:
+            beta = self._solve_standardised(Z, yc, tol)
+        return _unstandardise(beta, mean, std, live, y_mean, Phi.shape[1], const)
+
+    def _solve_standardised(self, Z, yc, tol):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def get_params(self) -> dict:
+        return {k: v for k, v in vars(self).items() if not k.endswith("_")}
+
+    def __repr__(self):
+        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
+        return f"{type(self).__name__}({args})"
+
+
+class OMPSolver(SparseSolver):
+    """Orthogonal matching pursuit with a tolerance stop and a cap on terms.
+
+    Terms are added greedily (each step a least-squares refit on the support) until the
+    RMS error reaches ``tol_factor · tol`` or ``max_terms`` terms are in.
+    """
+
+    name = "omp"
+
+    def __init__(self, max_terms: int = 40, tol_factor: float = 0.5):
+        self.max_terms = max_terms
+        self.tol_factor = tol_factor
+
+    def _solve_standardised(self, Z, yc, tol):
+        from sklearn.linear_model import orthogonal_mp
+
+        n, p = Z.shape
+        k_max = int(min(self.max_terms, p, max(1, n - 1)))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            path = orthogonal_mp(Z, yc, n_nonzero_coefs=k_max, return_path=True,
+                                 precompute=n > p)
+        path = np.atleast_2d(path.T if path.ndim == 2 else path[:, None].T)
+        # path: (steps, p); pick the first step whose RMS error meets the tolerance.
+        if tol is None:
+            return path[-1]
+        target = (self.tol_factor * tol) ** 2 * n
+        for beta in path:
+            r = yc - Z @ beta
+            if r @ r <= target:
+                return beta
+        return path[-1]
+
+
+class LassoLarsCVSolver(SparseSolver):
+    """scikit-learn's LassoLarsCV, the paper's reference solver (section 2)."""
+
+    name = "lassolarscv"
+
+    def __init__(self, cv: int = 5, max_iter: int = 500, debias: bool = False):
+        self.cv = cv
+        self.max_iter = max_iter
+        self.debias = debias
+
+    def _solve_standardised(self, Z, yc, tol):
+        from sklearn.linear_model import LassoLarsCV
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            m = LassoLarsCV(fit_intercept=False, cv=self.cv, max_iter=self.max_iter)
+            beta = m.fit(Z, yc).coef_
+        if self.debias:
+            beta = _least_squares_on(Z, yc, np.flatnonzero(beta))
+        return beta
+
+
+class LassoLarsICSolver(SparseSolver):
+    """LassoLarsIC (BIC) with the noise variance set from ``tol`` (needed when p ≥ n)."""
+
+    name = "lassolarsic"
+
+    def __init__(self, criterion: str = "bic", max_terms: int = 40, debias: bool = True):
+        self.criterion = criterion
+        self.max_terms = max_terms
+        self.debias = debias
+
+    def _solve_standardised(self, Z, yc, tol):
+        from sklearn.linear_model import LassoLarsIC
+
+        noise = None if tol is None else max((0.5 * tol) ** 2, 1e-18)
+        if noise is None and Z.shape[0] <= Z.shape[1] + 1:
+            noise = max(float(np.var(yc)) * 1e-4, 1e-18)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            m = LassoLarsIC(criterion=self.criterion, fit_intercept=False,
+                            noise_variance=noise, max_iter=self.max_terms)
+            beta = m.fit(Z, yc).coef_
+        if self.debias:
+            beta = _least_squares_on(Z, yc, np.flatnonzero(beta))
+        return beta
+
+
+SOLVERS = {cls.name: cls for cls in (OMPSolver, LassoLarsCVSolver, LassoLarsICSolver)}
+
+
+def make_solver(name: str, **params) -> SparseSolver:
+    """Solver by registry name: ``omp`` (default), ``lassolarscv``, ``lassolarsic``."""
+    try:
+        cls = SOLVERS[name]
+    except KeyError:
+        raise PwmpError(f"unknown solver {name!r} (choose from {sorted(SOLVERS)})")
+    return cls(**params)
