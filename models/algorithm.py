@@ -26,7 +26,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from models.errors import PwmpError
-from models.library import FeatureLibrary, evaluate_monomials
+from models.library import FeatureLibrary
 from models.polyset import PolynomialSet
 from models.solvers import SparseSolver
 
@@ -107,6 +107,9 @@ class PiecewisePolynomialFitter:
     holdout : fraction of the cube held out for the acceptance test (grown mode).
     n_grow : maximum refits on the growing inlier set (grown mode).
     min_gain : stop growing when the inlier set grows by less than this fraction.
+    grow_th : the refits use the samples within ``grow_th · th`` (a tighter band than
+        removal's th, so that a polynomial converges on one consistent regime instead
+        of bending to absorb neighbouring ones).
     max_fit_rows : rows subsampled for each refit (bounds memory and time).
     domain_margin : relative margin added to each validity box (grown mode);
         ``None`` disables validity domains.
@@ -126,7 +129,8 @@ class PiecewisePolynomialFitter:
                  n_min: int = 100, rho0: float = 0.02, growth: float = 1.2,
                  q: float = 95.0, max_iter: int = 2000, max_failures: int = 150,
                  mode: str = "grown", holdout: float = 0.3, n_grow: int = 8,
-                 min_gain: float = 0.01, max_fit_rows: int = 3000,
+                 min_gain: float = 0.01, grow_th: float = 0.5,
+                 max_fit_rows: int = 3000,
                  domain_margin: float | None = 0.02, random_state: int = 0,
                  progress=None):
         self.library = library
@@ -142,6 +146,7 @@ class PiecewisePolynomialFitter:
         self.holdout = holdout
         self.n_grow = n_grow
         self.min_gain = min_gain
+        self.grow_th = grow_th
         self.max_fit_rows = max_fit_rows
         self.domain_margin = domain_margin
         self.random_state = random_state
@@ -176,8 +181,7 @@ class PiecewisePolynomialFitter:
     def _errors(self, Xn, y, rows, terms, coefs):
         if terms.size == 0:
             return y[rows].copy()
-        G = self.library.base(Xn[rows])
-        return y[rows] - evaluate_monomials(G, self.library.exponents_[terms]) @ coefs
+        return y[rows] - self.library.evaluate(Xn[rows], terms) @ coefs
 
     def _domain(self, Xn, rows):
         if self.domain_margin is None or rows.size == 0:
@@ -187,18 +191,25 @@ class PiecewisePolynomialFitter:
         return np.stack([lo - pad, hi + pad], axis=1)
 
     def _grow(self, Xn, y, remaining_rows, terms, coefs, hold, y_ref, tol, rng):
-        """Refit on the remaining samples it explains while that set keeps growing."""
+        """Refit on the remaining samples it explains while that set keeps growing.
+
+        Each refit is fitted on a subsample of the current inliers and must pass the
+        acceptance test (22) on inliers it was not fitted on and on the seed cube's
+        held-out samples; otherwise growth stops at the previous polynomial.
+        """
         n_in = -1
         for _ in range(self.n_grow):
             err = self._errors(Xn, y, remaining_rows, terms, coefs)
-            inl = remaining_rows[np.abs(err) / y_ref <= self.th]
+            inl = remaining_rows[np.abs(err) / y_ref <= self.grow_th * self.th]
             if inl.size <= n_in * (1.0 + self.min_gain):
                 break
             n_in = inl.size
-            fit_rows = inl if inl.size <= self.max_fit_rows else np.sort(
-                rng.choice(inl, self.max_fit_rows, replace=False))
+            perm = rng.permutation(inl)
+            n_fit = min(self.max_fit_rows, int(round((1 - self.holdout) * perm.size)))
+            fit_rows = np.sort(perm[:n_fit])
+            check = np.concatenate([perm[n_fit:n_fit + self.max_fit_rows], hold])
             new_terms, new_coefs = self._fit_rows(Xn, y, fit_rows, tol)
-            if not accept(self._errors(Xn, y, hold, new_terms, new_coefs), y_ref,
+            if not accept(self._errors(Xn, y, check, new_terms, new_coefs), y_ref,
                           self.th, self.q):
                 break
             terms, coefs = new_terms, new_coefs

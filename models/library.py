@@ -40,29 +40,38 @@ def exponent_table(n_vars: int, degree: int) -> np.ndarray:
     return table
 
 
-def evaluate_monomials(G: np.ndarray, exponents: np.ndarray) -> np.ndarray:
+def monomial_slots(exponents: np.ndarray, n_vars: int) -> np.ndarray:
+    """Each term as the list of its variables repeated by exponent (n_t, degree).
+
+    Slots past a term's degree point at column ``n_vars``, a column of ones, so that
+    every term is the product of the same number of gathered columns.
+    """
+    exponents = np.asarray(exponents)
+    deg = int(exponents.sum(axis=1).max(initial=0)) if exponents.size else 0
+    slots = np.full((exponents.shape[0], max(deg, 1)), n_vars, dtype=np.int64)
+    for j, e in enumerate(exponents):
+        vars_ = np.repeat(np.arange(n_vars), e.astype(np.int64))
+        slots[j, :vars_.size] = vars_
+    return slots
+
+
+def evaluate_monomials(G: np.ndarray, exponents: np.ndarray,
+                       slots: np.ndarray | None = None) -> np.ndarray:
     """Columns Π_l G[:, l]^{p_lj} for the exponent rows ``exponents`` (n_t, n_g).
 
-    Only the variables a term uses are multiplied; powers are built once per variable.
+    Vectorised over terms: with a ones column appended to G, term j is the product of
+    the columns named by its slots (see :func:`monomial_slots`).
     """
     G = np.asarray(G, dtype=float)
-    n = G.shape[0]
-    exponents = np.asarray(exponents)
-    out = np.ones((n, exponents.shape[0]))
-    if exponents.size == 0:
-        return out
-    max_p = int(exponents.max(initial=0))
-    powers: dict[tuple[int, int], np.ndarray] = {}
-    for j, e in enumerate(exponents):
-        for var in np.flatnonzero(e):
-            p = int(e[var])
-            key = (int(var), p)
-            col = powers.get(key)
-            if col is None:
-                col = G[:, var] ** p if p > 1 else G[:, var]
-                if max_p > 1:
-                    powers[key] = col
-            out[:, j] *= col
+    n, n_g = G.shape
+    if slots is None:
+        slots = monomial_slots(exponents, n_g)
+    if slots.shape[0] == 0:
+        return np.ones((n, 0))
+    G1 = np.concatenate([G, np.ones((n, 1))], axis=1)
+    out = G1[:, slots[:, 0]]
+    for s in range(1, slots.shape[1]):
+        out *= G1[:, slots[:, s]]
     return out
 
 
@@ -86,6 +95,7 @@ class FeatureLibrary:
         self.base_names_ = self._base_names(self.n_features_in_)
         table = exponent_table(len(self.base_names_), self.degree)
         self.exponents_ = table[self._keep_terms(table)]
+        self.slots_ = monomial_slots(self.exponents_, len(self.base_names_))
         return self
 
     def _keep_terms(self, table: np.ndarray) -> np.ndarray:
@@ -104,8 +114,10 @@ class FeatureLibrary:
     def evaluate(self, X: np.ndarray, terms: np.ndarray | None = None) -> np.ndarray:
         """Φ restricted to ``terms`` (indices into ``exponents_``; all when None)."""
         G = self.base(X)
-        ex = self.exponents_ if terms is None else self.exponents_[np.asarray(terms)]
-        return evaluate_monomials(G, ex)
+        if terms is None:
+            return evaluate_monomials(G, self.exponents_, self.slots_)
+        terms = np.asarray(terms)
+        return evaluate_monomials(G, self.exponents_[terms], self.slots_[terms])
 
     def term_names(self, terms=None) -> list[str]:
         ex = self.exponents_ if terms is None else self.exponents_[np.asarray(terms)]

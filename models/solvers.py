@@ -13,6 +13,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
+from scipy.linalg import solve_triangular
 
 from models.errors import PwmpError
 
@@ -92,29 +93,56 @@ class OMPSolver(SparseSolver):
 
     name = "omp"
 
-    def __init__(self, max_terms: int = 40, tol_factor: float = 0.5):
+    def __init__(self, max_terms: int = 40, tol_factor: float = 0.25):
         self.max_terms = max_terms
         self.tol_factor = tol_factor
 
     def _solve_standardised(self, Z, yc, tol):
-        from sklearn.linear_model import orthogonal_mp
+        target = None if tol is None else (self.tol_factor * tol) ** 2 * Z.shape[0]
+        return omp(Z, yc, self.max_terms, target)
 
-        n, p = Z.shape
-        k_max = int(min(self.max_terms, p, max(1, n - 1)))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            path = orthogonal_mp(Z, yc, n_nonzero_coefs=k_max, return_path=True,
-                                 precompute=n > p)
-        path = np.atleast_2d(path.T if path.ndim == 2 else path[:, None].T)
-        # path: (steps, p); pick the first step whose RMS error meets the tolerance.
-        if tol is None:
-            return path[-1]
-        target = (self.tol_factor * tol) ** 2 * n
-        for beta in path:
-            r = yc - Z @ beta
-            if r @ r <= target:
-                return beta
-        return path[-1]
+
+def omp(Z: np.ndarray, y: np.ndarray, max_terms: int, rss_target: float | None):
+    """Orthogonal matching pursuit (Cholesky-updated), stopping at ``max_terms`` terms
+    or when the residual sum of squares reaches ``rss_target``."""
+    n, p = Z.shape
+    k_max = int(min(max_terms, p, max(1, n - 1)))
+    norms = np.einsum("ij,ij->j", Z, Z)
+    usable = norms > 0
+    r = y.copy()
+    support: list[int] = []
+    L = np.zeros((k_max, k_max))
+    Zty = Z.T @ y
+    beta_s = np.zeros(0)
+    for k in range(k_max):
+        if rss_target is not None and r @ r <= rss_target:
+            break
+        corr = np.abs(Z.T @ r)
+        corr[~usable] = -1.0
+        if support:
+            corr[support] = -1.0
+        j = int(np.argmax(corr))
+        if corr[j] <= 1e-12 * np.sqrt(norms[j] * max(float(y @ y), 1e-300)):
+            break
+        if k:
+            w = solve_triangular(L[:k, :k], Z[:, support].T @ Z[:, j], lower=True,
+                                 check_finite=False)
+            d2 = norms[j] - w @ w
+            if d2 <= 1e-10 * norms[j]:  # collinear with the support: stop here
+                break
+            L[k, :k] = w
+            L[k, k] = np.sqrt(d2)
+        else:
+            L[0, 0] = np.sqrt(norms[j])
+        support.append(j)
+        Lk = L[:k + 1, :k + 1]
+        z = solve_triangular(Lk, Zty[support], lower=True, check_finite=False)
+        beta_s = solve_triangular(Lk, z, lower=True, trans="T", check_finite=False)
+        r = y - Z[:, support] @ beta_s
+    beta = np.zeros(p)
+    if support:
+        beta[support] = beta_s
+    return beta
 
 
 class LassoLarsCVSolver(SparseSolver):

@@ -1,0 +1,190 @@
+"""Loopback zenoh fixtures: an in-process router on a free 127.0.0.1 port.
+
+Also holds :class:`ThresholdPipeline`, a *test fixture* pipeline with the interface of
+``agent.pipeline.RobotPipeline`` (alarm when ``|tau| > bound``), so the runtime can be
+tested before and independently of the real pipeline. It is importable by a subprocess
+agent as ``conftest:make_threshold_pipeline`` with this folder on ``PYTHONPATH``.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import socket
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+import zenoh
+
+WAIT = 10.0
+"""Upper bound of every wait in these tests (seconds); the happy path takes ms."""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def router_config(endpoint: str) -> zenoh.Config:
+    return zenoh.Config.from_json5(json.dumps({
+        "mode": "router",
+        "listen": {"endpoints": [endpoint]},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+    }))
+
+
+def client_config(endpoint: str) -> zenoh.Config:
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"client"')
+    cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def router_endpoint():
+    """Open a router in this process on tcp/127.0.0.1:<free port>; yield its endpoint."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(router_config(endpoint)):
+        yield endpoint
+
+
+@pytest.fixture
+def client(router_endpoint):
+    """A client session connected to the router, closed after the test."""
+    with zenoh.open(client_config(router_endpoint)) as session:
+        yield session
+
+
+class Collector:
+    """Subscriber callback target: a queue plus helpers with bounded waits."""
+
+    def __init__(self):
+        self.q: queue.Queue = queue.Queue()
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        self.q.put((str(sample.key_expr), bytes(sample.payload), str(sample.encoding),
+                    sample.kind))
+
+    def get(self, timeout: float = WAIT):
+        return self.q.get(timeout=timeout)
+
+    def wait_for(self, pred, timeout: float = WAIT):
+        """First item satisfying ``pred``; raises ``queue.Empty`` after ``timeout``."""
+        import time
+
+        end = time.monotonic() + timeout
+        while True:
+            item = self.q.get(timeout=max(end - time.monotonic(), 1e-3))
+            if pred(item):
+                return item
+
+
+def wait_matching(publisher: zenoh.Publisher, timeout: float = WAIT) -> bool:
+    """Block until ``publisher`` has a matching subscriber (Event set by a listener)."""
+    ev = threading.Event()
+    listener = publisher.declare_matching_listener(
+        lambda status: ev.set() if status.matching else None)
+    try:
+        return ev.is_set() or publisher.matching_status.matching or ev.wait(timeout)
+    finally:
+        listener.undeclare()
+
+
+# --------------------------------------------------------------------------- fixture pipeline
+
+
+@dataclass(frozen=True)
+class _State:
+    condition: str = "normal"
+    since: float | None = None
+
+    def to_dict(self):
+        return {"state": self.condition, "since": self.since}
+
+
+@dataclass(frozen=True)
+class _Alarm:
+    axis: int
+    t: float
+    kind: str
+    ratio: float
+
+    def to_dict(self):
+        return {"type": "alarm", "axis": self.axis, "t": self.t, "kind": self.kind,
+                "state": "alarm" if self.kind == "active" else "normal",
+                "ratio": self.ratio}
+
+
+@dataclass(frozen=True)
+class _Localisation:
+    t: float
+    faulty_axis: int | None
+    active: list
+    ranking: list
+
+    def to_dict(self):
+        return {"type": "localisation", "t": self.t, "faulty_axis": self.faulty_axis,
+                "active": self.active, "ranking": self.ranking}
+
+
+@dataclass
+class _Out:
+    t: np.ndarray
+    M: np.ndarray
+    ratio: np.ndarray
+    eta: np.ndarray
+    in_domain: np.ndarray
+    events: list = field(default_factory=list)
+
+
+class ThresholdPipeline:
+    """Test fixture: axis S (1-based) is in alarm while ``|tau_S| > bound``.
+
+    ``M = |tau|``, ``eta = bound``, ``ratio = M / eta``; samples with ``|q| > q_max``
+    are out of domain. Records every ``update`` and ``reset`` call for assertions.
+    """
+
+    def __init__(self, n_axes: int = 3, bound: float = 10.0, q_max: float = 100.0):
+        self.n_axes, self.model_id = n_axes, f"threshold-{bound:g}"
+        self.eta = np.full(n_axes, float(bound))
+        self.q_max = q_max
+        self.states = [_State() for _ in range(n_axes)]
+        self.updates: list[tuple] = []
+        self.resets = 0
+
+    def reset(self) -> None:
+        self.resets += 1
+
+    def update(self, t, q, tau, qd=None) -> _Out:
+        self.updates.append((np.array(t), None if qd is None else np.array(qd)))
+        M = np.abs(tau)
+        ratio = M / self.eta
+        events = []
+        for k in range(t.shape[0]):
+            changed = False
+            for a in range(self.n_axes):
+                alarm = ratio[k, a] > 1.0
+                if alarm != (self.states[a].condition == "alarm"):
+                    self.states[a] = _State("alarm" if alarm else "normal", float(t[k]))
+                    events.append(_Alarm(a + 1, float(t[k]),
+                                         "active" if alarm else "cleared",
+                                         float(ratio[k, a])))
+                    changed = True
+            if changed:
+                active = [a + 1 for a in range(self.n_axes)
+                          if self.states[a].condition == "alarm"]
+                order = np.argsort(-ratio[k])
+                ranking = [[int(a) + 1, float(ratio[k, a])] for a in order]
+                faulty = max(active, key=lambda s: ratio[k, s - 1]) if active else None
+                events.append(_Localisation(float(t[k]), faulty, active, ranking))
+        return _Out(t=t, M=M, ratio=ratio, eta=self.eta,
+                    in_domain=np.abs(q) <= self.q_max, events=events)
+
+
+def make_threshold_pipeline(robot, cfg) -> ThresholdPipeline:
+    """Pipeline factory for ``AgentRuntime`` / ``--pipeline-factory``."""
+    return ThresholdPipeline()
