@@ -127,7 +127,7 @@ class PiecewisePolynomialFitter:
 
     def __init__(self, library: FeatureLibrary, solver: SparseSolver, *, th: float = 0.3,
                  n_min: int = 100, rho0: float = 0.02, growth: float = 1.2,
-                 q: float = 95.0, max_iter: int = 2000, max_failures: int = 150,
+                 q: float = 95.0, max_iter: int = 2000, max_failures: int = 60,
                  mode: str = "grown", holdout: float = 0.3, n_grow: int = 8,
                  min_gain: float = 0.01, grow_th: float = 0.5,
                  max_fit_rows: int = 3000,

@@ -56,9 +56,30 @@ def axis_scores(e: np.ndarray, y: np.ndarray, n_m: int) -> dict:
     }
 
 
+def held_out_alarm_rate(axis_model, cand: np.ndarray, traj: np.ndarray) -> dict:
+    """Measured fraction of instants with M ≥ η on these data, beside the requested FA.
+
+    Empty when the axis has no calibration. Meaningful on healthy held-out data only.
+    """
+    cal = axis_model.calibration
+    if "metric" not in cal:
+        return {}
+    from functools import partial
+
+    from models.metrics import metric_from_dict
+    from models.threshold import false_alarm_rate, windowed_metric_over_segments
+
+    cut = np.flatnonzero(np.diff(traj) != 0) + 1
+    M = windowed_metric_over_segments(partial(metric_from_dict, cal["metric"]),
+                                      np.split(cand, cut))
+    return {"eta": cal["eta"]["eta"], "requested_fa": cal["eta"].get("fa"),
+            "false_alarm_rate": false_alarm_rate(M, cal["eta"]["eta"])}
+
+
 def evaluate(model: PwmpModel, rec: Recording, *, fault_size: float = 0.10) -> dict:
     """Per-axis scores of ``model`` on ``rec``: ``{"axes": {"1": {...}, ...}}``."""
-    X, tau, _ = model_inputs(model, rec)
+    X, tau, valid = model_inputs(model, rec)
+    traj = rec.trajectory[valid]
     cand = model.candidate_errors(X, tau)
     faulty = model.candidate_errors(X, tau * (1.0 + fault_size))
     out = {}
@@ -71,6 +92,7 @@ def evaluate(model: PwmpModel, rec: Recording, *, fault_size: float = 0.10) -> d
         base = float(np.mean(e[both])) if both.any() else float("nan")
         scores["sensitivity"] = (float(np.mean(ef[both])) / base
                                  if base > 0 else float("nan"))
+        scores.update(held_out_alarm_rate(a, c, traj))
         scores.update(n_models=a.n_models, n_coeffs=a.n_coeffs,
                       fit_seconds=float(a.fit.get("fit_seconds", float("nan"))))
         out[str(a.axis)] = scores

@@ -51,7 +51,7 @@ class FitConfig:
     growth: float = 1.2
     q: float = 95.0
     max_iter: int = 2000
-    max_failures: int = 150
+    max_failures: int = 60
     holdout: float = 0.3
     n_grow: int = 8
     max_fit_rows: int = 3000
@@ -63,6 +63,7 @@ class FitConfig:
     seed: int = 0
     jobs: int = 0
     calibration: dict = field(default_factory=dict)
+    calibration_holdout: float = 0.25
 
     def solver_params(self) -> dict:
         return {"max_terms": self.max_terms} if self.solver in ("omp", "lassolarsic") else {}
@@ -90,6 +91,8 @@ def _fit_axis(payload):
         if queue is not None and (rec["accepted"] or rec["iteration"] % 25 == 0):
             queue.put((axis, rec))
 
+    from threadpoolctl import threadpool_limits
+
     solver = make_solver(cfg.solver, **cfg.solver_params())
     fitter = PiecewisePolynomialFitter(
         library, solver, th=cfg.th, n_min=cfg.n_min, rho0=cfg.rho0, growth=cfg.growth,
@@ -97,7 +100,9 @@ def _fit_axis(payload):
         holdout=cfg.holdout, n_grow=cfg.n_grow, max_fit_rows=cfg.max_fit_rows,
         domain_margin=0.02 if cfg.domains else None,
         random_state=cfg.seed * 1009 + axis, progress=progress)
-    fitter.fit(Xn, y)
+    # One BLAS thread per worker: the axes already use every core.
+    with threadpool_limits(limits=1 if cfg.jobs != 1 else None):
+        fitter.fit(Xn, y)
     if queue is not None:
         queue.put((axis, None))
     return axis, fitter.polyset_, fitter.y_ref_, {
@@ -115,17 +120,20 @@ class ProgressPrinter:
     def __init__(self, axes, stream=None):
         self.state = {a: "starting" for a in axes}
         self.stream = stream if stream is not None else sys.stderr
-        self._last = 0.0
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self._last = time.perf_counter()
 
     def __call__(self, axis, rec):
         self.state[axis] = ("done" if rec is None else
                             f"{rec['n_models']} models {rec['remaining_pct']:5.1f}% left "
                             f"{rec['n_coeffs']} coefs")
         now = time.perf_counter()
-        if rec is None or now - self._last > 0.5:
+        # A terminal gets a live line; a log gets a line every 5 s and one per axis done.
+        if rec is None or now - self._last > (0.3 if self.tty else 5.0):
             self._last = now
             line = " | ".join(f"axis {a}: {s}" for a, s in self.state.items())
-            print(f"\rfit {line}", end="" if rec is not None else "\n",
+            print(f"\rfit {line}" if self.tty else f"fit {line}",
+                  end="" if (self.tty and rec is not None) else "\n",
                   file=self.stream, flush=True)
 
 
@@ -134,9 +142,18 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     """Fit every requested axis of ``rec`` (Algorithm 1) and calibrate η.
 
     ``progress(axis, record_or_None)`` is called in the parent process as fits advance.
-    ``calibrate(model, X, tau, traj)`` (optional) fills each axis' calibration.
+    ``calibrate(model, X, tau, traj)`` (optional) fills each axis' calibration, on the
+    last ``cfg.calibration_holdout`` of the trajectories, held out of the fit (when
+    there are at least 4), else on the training rows.
     """
     cfg = cfg or FitConfig()
+    cal_rec = None
+    ids = rec.trajectory_ids()
+    if calibrate is not None and cfg.calibration_holdout > 0 and ids.size >= 4:
+        # η is calibrated on healthy trajectories the polynomials were not fitted on.
+        n_cal = max(1, int(round(cfg.calibration_holdout * ids.size)))
+        cal_rec = rec.select_trajectories(ids[-n_cal:])
+        rec = rec.select_trajectories(ids[:-n_cal])
     spec = FeatureSpec(n_axes=rec.n_axes, dt=median_dt(rec), method=cfg.derivative,
                        half_width=cfg.half_width, polyorder=cfg.polyorder,
                        use_measured_qd=True)
@@ -216,8 +233,13 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
                   "python": platform.python_version(), "fit_config": cfg_dict,
                   "fit_wall_seconds": wall, "jobs": jobs,
                   "training": {"source": rec.source, "digest": recording_digest(rec),
-                               "n_samples": int(X.shape[0]),
+                               "n_samples": int(X.shape[0]), "uses_qd": rec.qd is not None,
                                "n_trajectories": int(np.unique(traj).size)}})
     if calibrate is not None:
+        if cal_rec is not None:
+            X, tau, traj = training_matrix(cal_rec, spec)
+            model.metadata["calibration_data"] = {
+                "n_trajectories": int(np.unique(traj).size), "n_samples": int(X.shape[0]),
+                "note": "trajectories held out of the polynomial fit"}
         calibrate(model, X, tau, traj)
     return model

@@ -139,7 +139,8 @@ class FeatureLibrary:
             lib = MonomialLibrary(degree=d["degree"])
         elif kind == ManipulatorLibrary.kind:
             lib = ManipulatorLibrary(axis_kinds=tuple(d["axis_kinds"]),
-                                     degree=d["degree"], friction_eps=d["friction_eps"],
+                                     degree=d["degree"],
+                                     friction_eps=tuple(d["friction_eps"]),
                                      q_scale=tuple(d["q_scale"]))
         else:
             raise PwmpError(f"unknown feature library {kind!r}")
@@ -173,7 +174,8 @@ class ManipulatorLibrary(FeatureLibrary):
     axis_kinds : one of "R" (rotary) / "P" (prismatic) per axis.
     degree : maximum total degree of the products (2: each base feature times one
         other; 3 also reaches Coriolis terms such as sin q2 · q̇1 · q̇2).
-    friction_eps : ε of tanh(q̇/ε), in units of the normalised velocity.
+    friction_eps : ε of tanh(q̇/ε) in units of the normalised velocity; a tuple gives
+        one sign feature per scale (two scales reach a Stribeck-like hump).
     q_scale : normalisation scale of each q column (to recover radians).
     """
 
@@ -203,8 +205,13 @@ class ManipulatorLibrary(FeatureLibrary):
             names += [f"sin(q{i})", f"cos(q{i})"] if k == "R" else [f"q{i}"]
         names += [f"qd{i}" for i in range(1, n + 1)]
         names += [f"qdd{i}" for i in range(1, n + 1)]
-        names += [f"tanh(qd{i}/eps)" for i in range(1, n + 1)]
+        for k in range(len(self._eps())):
+            names += [f"tanh(qd{i}/eps{k + 1})" for i in range(1, n + 1)]
         return names
+
+    def _eps(self) -> tuple[float, ...]:
+        e = self.friction_eps
+        return tuple(float(v) for v in e) if isinstance(e, (tuple, list)) else (float(e),)
 
     def _keep_terms(self, table):
         cos_cols = [j for j, nm in enumerate(self.base_names_) if nm.startswith("cos")]
@@ -225,12 +232,13 @@ class ManipulatorLibrary(FeatureLibrary):
         vel = X[:, n:2 * n]
         cols += [vel[:, i] for i in range(n)]
         cols += [X[:, 2 * n + i] for i in range(n)]
-        cols += [np.tanh(vel[:, i] / self.friction_eps) for i in range(n)]
+        for eps in self._eps():
+            cols += [np.tanh(vel[:, i] / eps) for i in range(n)]
         return np.stack(cols, axis=1)
 
     def to_dict(self):
         d = super().to_dict()
-        d.update(axis_kinds=list(self.axis_kinds), friction_eps=self.friction_eps,
+        d.update(axis_kinds=list(self.axis_kinds), friction_eps=list(self._eps()),
                  q_scale=list(self.q_scale))
         return d
 

@@ -119,12 +119,12 @@ def test_measured_qd_is_used_and_differentiated():
     assert not np.array_equal(X2[valid, 2:4], rec.qd[valid])
 
 
-@pytest.mark.parametrize("kwargs", [dict(method="spline"), dict(dt=0.0),
-                                    dict(dt=float("nan")),
-                                    dict(half_width=0), dict(polyorder=1),
-                                    dict(half_width=2, polyorder=5)])
+@pytest.mark.parametrize("kwargs", [{"method": "spline"}, {"dt": 0.0},
+                                    {"dt": float("nan")},
+                                    {"half_width": 0}, {"polyorder": 1},
+                                    {"half_width": 2, "polyorder": 5}])
 def test_bad_spec_raises(kwargs):
-    args = dict(n_axes=2, dt=DT) | kwargs
+    args = {"n_axes": 2, "dt": DT} | kwargs
     with pytest.raises(PwmpError):
         FeatureSpec(**args)
 
@@ -238,7 +238,7 @@ def test_rows_near_a_boundary_are_invalid(half_width):
 
 def test_short_trajectory_has_no_features():
     rec = _recording(lengths=(30, 6, 30), seed=2)  # 6 < 2h + 1 = 7
-    X, valid = FeatureSpec(n_axes=3, dt=DT, half_width=3).transform(rec)
+    _X, valid = FeatureSpec(n_axes=3, dt=DT, half_width=3).transform(rec)
     assert not valid[30:36].any()
     assert valid[:30].sum() == 24 and valid[36:].sum() == 24
 
@@ -287,3 +287,14 @@ def test_normalizer_other_percentile_and_round_trip():
     back = Normalizer.from_dict(norm.to_dict())
     assert back.percentile == 50
     assert_array_equal(back.transform(X), norm.transform(X))
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "models/features.py Normalizer.transform/to_dict have no check_is_fitted guard "
+    "(STYLE.md point 3): before fit they raise AttributeError 'scale_', not "
+    "NotFittedError"))
+def test_normalizer_transform_before_fit_raises_not_fitted():
+    from models.errors import NotFittedError
+
+    with pytest.raises(NotFittedError):
+        Normalizer().transform(np.ones((2, 2)))

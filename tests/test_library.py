@@ -87,10 +87,13 @@ def test_monomial_library_columns_are_the_monomials():
 
 def test_manipulator_base_features():
     lib = _manipulator("RRPR", 2)
-    assert lib.base_names_ == [
+    names = lib.base_names_
+    assert names[:15] == [
         "sin(q1)", "cos(q1)", "sin(q2)", "cos(q2)", "q3", "sin(q4)", "cos(q4)",
-        "qd1", "qd2", "qd3", "qd4", "qdd1", "qdd2", "qdd3", "qdd4",
-        "tanh(qd1/eps)", "tanh(qd2/eps)", "tanh(qd3/eps)", "tanh(qd4/eps)"]
+        "qd1", "qd2", "qd3", "qd4", "qdd1", "qdd2", "qdd3", "qdd4"]
+    # then one friction-sign feature tanh(q̇_i/ε) per axis (ε = 0.05 here)
+    assert len(names) == 19 and all(nm.startswith(f"tanh(qd{i}/eps")
+                                    for i, nm in enumerate(names[15:], start=1))
     rng = np.random.default_rng(2)
     X = rng.uniform(-1, 1, (30, 12))
     G = lib.base(X)
@@ -103,7 +106,7 @@ def test_manipulator_base_features():
     for i in range(1, 5):
         assert_array_equal(col[f"qd{i}"], X[:, 3 + i])
         assert_array_equal(col[f"qdd{i}"], X[:, 7 + i])
-        assert_allclose(col[f"tanh(qd{i}/eps)"], np.tanh(X[:, 3 + i] / 0.05))
+        assert_allclose(G[:, 14 + i], np.tanh(X[:, 3 + i] / 0.05))
 
 
 @pytest.mark.parametrize("kinds, degree", [("RRPR", 2), ("RRPR", 3), ("RP", 3),
@@ -155,10 +158,10 @@ def test_make_library():
         make_library("chebyshev", degree=2, n_features=6)
 
 
-@pytest.mark.parametrize("kw", [dict(axis_kinds=("R",)), dict(axis_kinds=("R", "X")),
-                                dict(q_scale=None), dict(q_scale=(1.0,))])
+@pytest.mark.parametrize("kw", [{"axis_kinds": ("R",)}, {"axis_kinds": ("R", "X")},
+                                {"q_scale": None}, {"q_scale": (1.0,)}])
 def test_manipulator_bad_configuration(kw):
-    args = dict(axis_kinds=("R", "P"), degree=2, q_scale=(1.0, 1.0)) | kw
+    args = {"axis_kinds": ("R", "P"), "degree": 2, "q_scale": (1.0, 1.0)} | kw
     with pytest.raises(PwmpError):
         ManipulatorLibrary(**args).fit(6)
 
@@ -166,3 +169,27 @@ def test_manipulator_bad_configuration(kw):
 def test_degree_must_be_positive():
     with pytest.raises(PwmpError, match="degree"):
         MonomialLibrary(degree=0).fit(3)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "models/library.py MonomialLibrary._base_names uses n = n_features // 3, so "
+    "fit(n) with n not a multiple of 3 silently builds a table over 3·(n//3) "
+    "variables; evaluate then reads column 3·(n//3) of X as the 'ones' column "
+    "(fit(4): 10 terms instead of C(6, 2) = 15, the constant term equals x4²)"))
+@pytest.mark.parametrize("n_x", [1, 2, 4, 5])
+def test_monomial_library_any_number_of_features(n_x):
+    lib = MonomialLibrary(degree=2).fit(n_x)
+    assert lib.n_terms == comb(n_x + 2, 2)
+    X = np.random.default_rng(0).uniform(-1, 1, (5, n_x))
+    assert_array_equal(lib.evaluate(X)[:, 0], np.ones(5))
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "models/library.py FeatureLibrary.evaluate/n_terms/term_names/to_dict have no "
+    "check_is_fitted guard (STYLE.md point 3): before fit they raise AttributeError "
+    "'exponents_', not NotFittedError"))
+def test_library_evaluate_before_fit_raises_not_fitted():
+    from models.errors import NotFittedError
+
+    with pytest.raises(NotFittedError):
+        MonomialLibrary(degree=2).evaluate(np.ones((2, 3)))

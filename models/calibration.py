@@ -1,0 +1,72 @@
+"""Calibrate the windowed metric M (eq. 1) and its threshold η (eq. 2) per axis.
+
+η = μ_M + (μ_r / FA)^{1/r} over every valid instant of M on healthy data, windows never
+crossing a trajectory. The result is stored in each axis' ``calibration`` dict, which
+is all the detector needs: ``{"metric": {name, window, params}, "eta": {...}}``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from functools import partial
+
+import numpy as np
+
+from models.metrics import calibrate_metric_params, make_metric, metric_from_dict
+from models.model import PwmpModel
+from models.polyset import min_candidate
+from models.threshold import (EtaCalibration, eta_eq2, eta_quantile,
+                              false_alarm_rate, windowed_metric_over_segments)
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    """Metric of eq. (1) and the rule for η: eq. (2) with (fa, r), or a quantile."""
+
+    metric: str = "mean"
+    window: int = 500
+    fa: float = 0.01
+    r: int = 2
+    method: str = "eq2"
+    quantile: float = 0.999
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _segments(cand: np.ndarray, traj: np.ndarray) -> list[np.ndarray]:
+    cut = np.flatnonzero(np.diff(traj) != 0) + 1
+    return np.split(cand, cut)
+
+
+def calibrate_axis(cand: np.ndarray, traj: np.ndarray, cfg: CalibrationConfig) -> dict:
+    """Calibration dict of one axis from its healthy candidate errors (n, n_m)."""
+    params = calibrate_metric_params(cfg.metric, min_candidate(cand))
+    factory = partial(make_metric, cfg.metric, cfg.window, **params)
+    M = windowed_metric_over_segments(factory, _segments(cand, traj))
+    if cfg.method == "quantile":
+        eta = eta_quantile(M, cfg.quantile)
+    else:
+        eta = eta_eq2(M, cfg.fa, cfg.r)
+    return {"metric": factory().to_dict(), "eta": eta.to_dict(),
+            "config": cfg.to_dict(),
+            "train_false_alarm_rate": false_alarm_rate(M, eta.eta)}
+
+
+def calibrate_model(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.ndarray,
+                    cfg: CalibrationConfig | None = None) -> PwmpModel:
+    """Fill every axis' calibration from healthy features/torques (rows of ``traj``)."""
+    cfg = cfg or CalibrationConfig(**model.metadata.get("fit_config", {}).get(
+        "calibration", {}))
+    for a, cand in zip(model.axes, model.candidate_errors(X, tau)):
+        a.calibration = calibrate_axis(cand, traj, cfg)
+    return model
+
+
+def axis_metric(axis_model):
+    """A fresh streaming metric of this axis' calibration (for the detector)."""
+    return metric_from_dict(axis_model.calibration["metric"])
+
+
+def axis_eta(axis_model) -> float:
+    return EtaCalibration.from_dict(axis_model.calibration["eta"]).eta

@@ -1,0 +1,43 @@
+"""``pwmp detect MODEL DATA [--json]``: alarm intervals and localisation of a recording."""
+
+from __future__ import annotations
+
+import json
+
+
+def add_arguments(parser):
+    parser.add_argument("model", help="model file written by `pwmp fit`")
+    parser.add_argument("data", help="recording (CSV or CSV.gz)")
+    parser.add_argument("--json", action="store_true", help="print the JSON report")
+    parser.add_argument("--on-delay", type=float, default=0.0,
+                        help="seconds M/η must stay ≥ 1 before an alarm (default 0)")
+    parser.add_argument("--off-delay", type=float, default=0.0,
+                        help="seconds below the clear ratio before clearing (default 0)")
+    parser.add_argument("--clear-ratio", type=float, default=0.8,
+                        help="M/η below which an active alarm clears (deadband)")
+
+
+def run(args) -> int:
+    from agent.detector import AlarmParams
+    from agent.pipeline import detect_recording
+    from models.modelfile import load_model
+    from models.recording import load_recording
+
+    model = load_model(args.model)
+    rec = load_recording(args.data, n_axes=model.n_axes)
+    params = AlarmParams(on_delay=args.on_delay, off_delay=args.off_delay,
+                         clear_ratio=args.clear_ratio)
+    report, *_ = detect_recording(model, rec, params)
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    print(f"{report['rows']} rows, model {report['model_id']}, "
+          f"{len(report['alarms'])} alarm interval(s)")
+    print(f"{'axis':>4} {'start':>8} {'end':>8} {'peak M/η':>9} {'localised':>9}")
+    for a in report["alarms"]:
+        loc = "-" if a["localised_axis"] is None else a["localised_axis"]
+        print(f"{a['axis']:>4} {a['start']:>8} {a['end']:>8} {a['peak_ratio']:>9.2f} "
+              f"{loc:>9}")
+    ood = ", ".join(f"axis {k}: {v}" for k, v in report["out_of_domain"].items())
+    print(f"out of domain: {ood}")
+    return 0

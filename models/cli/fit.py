@@ -1,0 +1,149 @@
+"""``pwmp fit DATA -o MODEL``: Algorithm 1 on every axis of a healthy recording.
+
+Only the options given on the command line are passed to
+:class:`~models.fit.FitConfig`; every default lives there. Progress goes to stderr,
+the per-axis summary and the model id to stdout. When :mod:`models.calibration`
+provides ``calibrate_model``, η of eq. (2) is calibrated as part of the fit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+import time
+from pathlib import Path
+
+from models.cli._args import axes_list, positive_float, positive_int
+
+LIBRARIES = ("monomial", "manipulator")
+SOLVERS = ("omp", "lassolarscv", "lassolarsic")
+MODES = ("grown", "literal")
+
+#: command-line destination -> FitConfig field (only those the user gave are passed)
+_CONFIG_FIELDS = ("th", "degree", "library", "axis_kinds", "solver", "mode", "axes",
+                  "seed", "jobs", "max_iter", "n_min")
+
+
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a non-negative integer")
+    return value
+
+
+def _axis_kinds(text: str) -> str:
+    kinds = text.strip().upper()
+    if not kinds or any(k not in "RP" for k in kinds):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: give one letter R (rotary) or P (prismatic) per axis")
+    return kinds
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("data", metavar="DATA", help="healthy recording (CSV[.gz])")
+    parser.add_argument("-o", "--output", required=True, metavar="MODEL",
+                        help="model file to write (msgpack, see `pwmp info`)")
+    g = parser.add_argument_group(
+        "model", "Algorithm 1 and its parts; an option left out takes the "
+        "models.fit.FitConfig default")
+    g.add_argument("--th", type=positive_float, metavar="TH",
+                   help="precision threshold th of eq. (22)")
+    g.add_argument("--degree", type=positive_int, metavar="D",
+                   help="maximum total degree d of the monomials (eq. 9)")
+    g.add_argument("--library", choices=LIBRARIES,
+                   help="candidate terms: monomials of x (eq. 8) or manipulator "
+                   "base functions (sin/cos q, q̇, q̈, tanh q̇)")
+    g.add_argument("--axis-kinds", type=_axis_kinds, metavar="KINDS",
+                   help="R or P per axis, e.g. RRPR (manipulator library; all R "
+                   "when left out)")
+    g.add_argument("--solver", choices=SOLVERS, help="sparse solver S of eq. (16)")
+    g.add_argument("--mode", choices=MODES,
+                   help="grown (refit on the samples explained, validity domains) "
+                   "or literal (the paper's Algorithm 1)")
+    g.add_argument("--n-min", type=positive_int, metavar="N",
+                   help="samples per hypercube N_min (Step 2)")
+    g.add_argument("--max-iter", type=positive_int, metavar="N",
+                   help="iterations of Algorithm 1 per axis")
+    g.add_argument("--seed", type=int, metavar="S",
+                   help="random seed; same data, options and seed give the same "
+                   "model id")
+    d = parser.add_argument_group("data and execution")
+    d.add_argument("--axes", type=axes_list, metavar="A,B",
+                   help="1-based axes to fit, e.g. 1,2 (all when left out)")
+    d.add_argument("--train-trajectories", type=positive_int, metavar="K",
+                   help="use only the first K trajectories of DATA")
+    d.add_argument("--jobs", type=_non_negative_int, metavar="N",
+                   help="parallel axis fits (0: one per core)")
+
+
+def _config(args):
+    from models.fit import FitConfig
+
+    given = {k: getattr(args, k) for k in _CONFIG_FIELDS
+             if getattr(args, k, None) is not None}
+    return FitConfig(**given)
+
+
+def _calibrator():
+    """``models.calibration.calibrate_model`` when that module exists, else None."""
+    try:
+        if importlib.util.find_spec("models.calibration") is None:
+            return None
+    except ModuleNotFoundError:
+        return None
+    return getattr(importlib.import_module("models.calibration"), "calibrate_model",
+                   None)
+
+
+def _first_trajectories(rec, k: int):
+    from models.errors import PwmpError
+
+    ids = rec.trajectory_ids()
+    if k > ids.size:
+        raise PwmpError(f"--train-trajectories {k}: {rec.source} has only "
+                        f"{ids.size} trajectories")
+    return rec.select_trajectories(ids[:k])
+
+
+def format_summary(model) -> str:
+    """Per-axis table: axis, n_m, #coeffs, fit seconds."""
+    head = f"{'axis':>4} {'n_m':>5} {'#coeffs':>8} {'fit s':>8}"
+    lines = [head, "-" * len(head)]
+    for a in model.axes:
+        secs = float(a.fit.get("fit_seconds", float("nan")))
+        lines.append(f"{a.axis:>4} {a.n_models:>5} {a.n_coeffs:>8} {secs:>8.2f}")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    from models.errors import PwmpError
+    from models.fit import ProgressPrinter, fit_model
+    from models.modelfile import save_model
+    from models.recording import load_recording
+
+    out = Path(args.output)
+    if not out.parent.is_dir():  # fail before a long fit, not after
+        raise PwmpError(f"cannot write {out}: directory {out.parent} does not exist")
+    cfg = _config(args)
+    print(f"pwmp fit: reading {args.data} ...", file=sys.stderr)
+    rec = load_recording(args.data)
+    if args.train_trajectories is not None:
+        rec = _first_trajectories(rec, args.train_trajectories)
+    axes = cfg.axes or list(range(1, rec.n_axes + 1))
+    calibrate = _calibrator()
+    print(f"pwmp fit: {rec.n_samples} rows, {rec.trajectory_ids().size} trajectories, "
+          f"{rec.n_axes} axes; fitting axes {','.join(map(str, axes))} (th "
+          f"{cfg.th:g}, degree {cfg.degree}, {cfg.library}, {cfg.solver}, {cfg.mode})"
+          + ("" if calibrate is None else " and calibrating η"), file=sys.stderr)
+    t0 = time.perf_counter()
+    kwargs = {} if calibrate is None else {"calibrate": calibrate}
+    model = fit_model(rec, cfg, progress=ProgressPrinter(axes), **kwargs)
+    try:
+        model_id = save_model(model, out)
+    except OSError as exc:
+        raise PwmpError(f"cannot write {out}: {exc.strerror or exc}") from None
+    print(format_summary(model))
+    print(f"model {model_id} written to {out} ({time.perf_counter() - t0:.1f} s)")
+    return 0
