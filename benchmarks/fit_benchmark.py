@@ -186,6 +186,35 @@ def oracle_scores(model, test):
     return out
 
 
+def safe_evaluate(model, test):
+    """evaluate(); an axis with no polynomial (n_m = 0) makes evaluate() raise, so
+    such axes are dropped from the evaluated copy and reported with NaN scores."""
+    import copy
+
+    from models.errors import PwmpError
+
+    try:
+        return evaluate(model, test)
+    except PwmpError as exc:
+        empty = [a for a in model.axes if a.n_models == 0]
+        if not empty:
+            raise
+        log(f"  evaluate raised {exc!r}; axes with n_m=0: {[a.axis for a in empty]}")
+        m2 = copy.copy(model)
+        m2.axes = [a for a in model.axes if a.n_models > 0]
+        rep = evaluate(m2, test) if m2.axes else {"axes": {}}
+        nan = float("nan")
+        for a in empty:
+            rep["axes"][str(a.axis)] = {
+                "percentiles": {str(q): nan for q in PERCENTILES},
+                "trivial": {"50": nan, "90": nan, "99": nan}, "mae": nan, "mse": nan,
+                "coverage": 0.0, "sensitivity": nan, "n_models": 0, "n_coeffs": 0,
+                "fit_seconds": float(a.fit.get("fit_seconds", nan)),
+                "n_samples": 0, "error": str(exc)}
+        rep["axes"] = dict(sorted(rep["axes"].items(), key=lambda kv: int(kv[0])))
+        return rep
+
+
 def run_dataset(name, train, test, ths, modes, oracle):
     results = []
     for th in ths:
@@ -197,7 +226,7 @@ def run_dataset(name, train, test, ths, modes, oracle):
                               progress=ProgressPrinter(axes))
             fit_total = time.perf_counter() - t
             t = time.perf_counter()
-            rep = evaluate(model, test)
+            rep = safe_evaluate(model, test)
             log(f"  evaluate {time.perf_counter() - t:.1f} s")
             res = {"dataset": name, "th": th, "mode": mode,
                    "fit_wall_seconds": model.metadata["fit_wall_seconds"],

@@ -90,8 +90,11 @@ def evaluate(model: PwmpModel, rec: Recording, *, fault_size: float = 0.10) -> d
         ef = min_candidate(cf)
         both = np.isfinite(e) & np.isfinite(ef)
         base = float(np.mean(e[both])) if both.any() else float("nan")
-        scores["sensitivity"] = (float(np.mean(ef[both])) / base
-                                 if base > 0 else float("nan"))
+        faulty_mean = float(np.mean(ef[both])) if both.any() else float("nan")
+        if base > 0:
+            scores["sensitivity"] = faulty_mean / base
+        else:  # an exact model: any fault is infinitely larger than its residual
+            scores["sensitivity"] = float("inf") if faulty_mean > 0 else float("nan")
         scores.update(held_out_alarm_rate(a, c, traj))
         scores.update(n_models=a.n_models, n_coeffs=a.n_coeffs,
                       fit_seconds=float(a.fit.get("fit_seconds", float("nan"))))

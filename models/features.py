@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from models.errors import PwmpError
+from models.errors import PwmpError, check_is_fitted
 
 DERIVATIVE_METHODS = ("central", "savgol")
 
@@ -227,9 +227,11 @@ class Normalizer:
         return self
 
     def transform(self, X: np.ndarray) -> np.ndarray:
+        check_is_fitted(self, "scale_")
         return np.asarray(X, dtype=float) / self.scale_
 
     def to_dict(self) -> dict:
+        check_is_fitted(self, "scale_")
         return {"percentile": self.percentile, "scale": self.scale_.tolist()}
 
     @classmethod

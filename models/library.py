@@ -18,7 +18,7 @@ from math import comb
 
 import numpy as np
 
-from models.errors import PwmpError
+from models.errors import PwmpError, check_is_fitted
 
 
 def exponent_table(n_vars: int, degree: int) -> np.ndarray:
@@ -103,6 +103,7 @@ class FeatureLibrary:
 
     @property
     def n_terms(self) -> int:
+        check_is_fitted(self, "exponents_")
         return int(self.exponents_.shape[0])
 
     def base(self, X: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
@@ -113,6 +114,7 @@ class FeatureLibrary:
 
     def evaluate(self, X: np.ndarray, terms: np.ndarray | None = None) -> np.ndarray:
         """Φ restricted to ``terms`` (indices into ``exponents_``; all when None)."""
+        check_is_fitted(self, "exponents_")
         G = self.base(X)
         if terms is None:
             return evaluate_monomials(G, self.exponents_, self.slots_)
@@ -120,6 +122,7 @@ class FeatureLibrary:
         return evaluate_monomials(G, self.exponents_[terms], self.slots_[terms])
 
     def term_names(self, terms=None) -> list[str]:
+        check_is_fitted(self, "exponents_")
         ex = self.exponents_ if terms is None else self.exponents_[np.asarray(terms)]
         names = []
         for e in ex:
@@ -129,6 +132,7 @@ class FeatureLibrary:
         return names
 
     def to_dict(self) -> dict:
+        check_is_fitted(self, "exponents_")
         return {"kind": self.kind, "degree": self.degree,
                 "n_features_in": self.n_features_in_}
 
@@ -156,6 +160,8 @@ class MonomialLibrary(FeatureLibrary):
         return np.asarray(X, dtype=float)
 
     def _base_names(self, n_features):
+        if n_features % 3:
+            return [f"x{i}" for i in range(1, n_features + 1)]
         n = n_features // 3
         return ([f"q{i}" for i in range(1, n + 1)] + [f"qd{i}" for i in range(1, n + 1)]
                 + [f"qdd{i}" for i in range(1, n + 1)])

@@ -202,4 +202,7 @@ def make_solver(name: str, **params) -> SparseSolver:
         cls = SOLVERS[name]
     except KeyError:
         raise PwmpError(f"unknown solver {name!r} (choose from {sorted(SOLVERS)})")
-    return cls(**params)
+    try:
+        return cls(**params)
+    except TypeError as exc:
+        raise PwmpError(f"solver {name!r}: {exc}")

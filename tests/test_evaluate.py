@@ -180,10 +180,6 @@ def test_sensitivity_exceeds_one_for_a_model_of_exact_data():
     assert 1.0 < s1["sensitivity"] < 1e3
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "models/evaluate.py evaluate(): sensitivity = mean(e_f)/mean(e) is set to NaN "
-    "when mean(e) == 0, so a model that reproduces its data exactly (zero "
-    "residual) reports NaN instead of a sensitivity > 1 (inf)"))
 def test_sensitivity_of_a_zero_residual_model_is_not_nan():
     # unit scales: P(x) and τ are computed by the very same float operations
     model, rec = _exact_model_and_recording(scale=[1, 1, 1, 1, 1, 1])

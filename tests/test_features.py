@@ -289,10 +289,6 @@ def test_normalizer_other_percentile_and_round_trip():
     assert_array_equal(back.transform(X), norm.transform(X))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "models/features.py Normalizer.transform/to_dict have no check_is_fitted guard "
-    "(STYLE.md point 3): before fit they raise AttributeError 'scale_', not "
-    "NotFittedError"))
 def test_normalizer_transform_before_fit_raises_not_fitted():
     from models.errors import NotFittedError
 

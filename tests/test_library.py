@@ -171,11 +171,6 @@ def test_degree_must_be_positive():
         MonomialLibrary(degree=0).fit(3)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "models/library.py MonomialLibrary._base_names uses n = n_features // 3, so "
-    "fit(n) with n not a multiple of 3 silently builds a table over 3·(n//3) "
-    "variables; evaluate then reads column 3·(n//3) of X as the 'ones' column "
-    "(fit(4): 10 terms instead of C(6, 2) = 15, the constant term equals x4²)"))
 @pytest.mark.parametrize("n_x", [1, 2, 4, 5])
 def test_monomial_library_any_number_of_features(n_x):
     lib = MonomialLibrary(degree=2).fit(n_x)
@@ -184,10 +179,6 @@ def test_monomial_library_any_number_of_features(n_x):
     assert_array_equal(lib.evaluate(X)[:, 0], np.ones(5))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "models/library.py FeatureLibrary.evaluate/n_terms/term_names/to_dict have no "
-    "check_is_fitted guard (STYLE.md point 3): before fit they raise AttributeError "
-    "'exponents_', not NotFittedError"))
 def test_library_evaluate_before_fit_raises_not_fitted():
     from models.errors import NotFittedError
 

@@ -67,6 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     except PwmpError as exc:
         print(f"pwmp {args.verb}: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `pwmp ... | head`: the reader left, nothing to report
+        return 0
     except KeyboardInterrupt:
         print(f"pwmp {args.verb}: interrupted", file=sys.stderr)
         return 130
