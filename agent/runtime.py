@@ -450,16 +450,20 @@ def _factory_from_spec(spec: str) -> Callable:
     return getattr(importlib.import_module(module), name)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``python -m agent.runtime -c agent.toml [--mode ...]``; SIGINT/SIGTERM stop it."""
-    from agent.config import ConfigError, add_arguments, config_from_args
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``pwmp agent`` / ``python -m agent.runtime``."""
+    from agent.config import add_arguments as add_config_arguments
 
-    parser = argparse.ArgumentParser(prog="pwmp-agent", description=main.__doc__)
-    add_arguments(parser)
+    add_config_arguments(parser)
     parser.add_argument("--pipeline-factory", metavar="MODULE:CALLABLE",
                         help="alternative pipeline factory (tests, experiments)")
     parser.add_argument("--log-level", default="INFO")
-    args = parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run until SIGINT/SIGTERM; every zenoh resource is closed on the way out."""
+    from agent.config import ConfigError, config_from_args
+
     logging.basicConfig(level=args.log_level.upper(),
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
@@ -473,6 +477,13 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(sig, lambda *_: stop.set())
     return run_agent(cfg, stop, factory,
                      on_ready=lambda: print("pwmp-agent: ready", flush=True))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m agent.runtime -c agent.toml [--mode ...]``; SIGINT/SIGTERM stop it."""
+    parser = argparse.ArgumentParser(prog="pwmp-agent", description=main.__doc__)
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
 
 
 if __name__ == "__main__":

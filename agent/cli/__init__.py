@@ -1,0 +1,1 @@
+"""Agent verbs of the ``pwmp`` command."""
