@@ -48,6 +48,7 @@ from typing import Any
 
 from agent.join import JoinParams
 from agent.wire import FORMATS, Limits
+from models.cli._args import positive_float, positive_int
 from models.errors import PwmpError
 
 MODES = ("client", "peer", "router")
@@ -352,23 +353,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     z.add_argument("--listen", "-l", action="append", metavar="ENDPOINT",
                    help="endpoint to listen on (repeatable; replaces the file's)")
     d = parser.add_argument_group("detector")
-    d.add_argument("--window", type=_positive_int, help="window length in samples")
-    d.add_argument("--publish-period", type=_positive_float,
+    d.add_argument("--window", type=positive_int, help="window length in samples")
+    d.add_argument("--publish-period", type=positive_float,
                    help="seconds between residual telemetry messages")
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
 
 
 def apply_overrides(cfg: AgentConfig, *, mode: str | None = None,
