@@ -216,7 +216,7 @@ class PiecewisePolynomialFitter:
         return terms, coefs
 
     # -- Algorithm 1 -------------------------------------------------------------
-    def fit(self, Xn: np.ndarray, y: np.ndarray) -> "PiecewisePolynomialFitter":
+    def fit(self, Xn: np.ndarray, y: np.ndarray) -> PiecewisePolynomialFitter:
         """Run Algorithm 1 on normalised features ``Xn`` (n, n_x) and target ``y``."""
         Xn, y = self._validate(Xn, y)
         t0 = time.perf_counter()

@@ -15,8 +15,13 @@ import numpy as np
 from models.metrics import calibrate_metric_params, make_metric, metric_from_dict
 from models.model import PwmpModel
 from models.polyset import min_candidate
-from models.threshold import (EtaCalibration, eta_eq2, eta_quantile,
-                              false_alarm_rate, windowed_metric_over_segments)
+from models.threshold import (
+    EtaCalibration,
+    eta_eq2,
+    eta_quantile,
+    false_alarm_rate,
+    windowed_metric_over_segments,
+)
 
 
 @dataclass(frozen=True)

@@ -150,7 +150,7 @@ class FeatureSpec:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "FeatureSpec":
+    def from_dict(cls, d: dict) -> FeatureSpec:
         return cls(**d)
 
 
@@ -219,7 +219,7 @@ class Normalizer:
     def __init__(self, percentile: float = 99.0):
         self.percentile = percentile
 
-    def fit(self, X: np.ndarray) -> "Normalizer":
+    def fit(self, X: np.ndarray) -> Normalizer:
         X = np.asarray(X, dtype=float)
         scale = np.nanpercentile(np.abs(X), self.percentile, axis=0)
         scale[~(scale > 0) | ~np.isfinite(scale)] = 1.0
@@ -235,7 +235,7 @@ class Normalizer:
         return {"percentile": self.percentile, "scale": self.scale_.tolist()}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Normalizer":
+    def from_dict(cls, d: dict) -> Normalizer:
         obj = cls(d["percentile"])
         obj.scale_ = np.asarray(d["scale"], dtype=float)
         return obj

@@ -10,6 +10,7 @@ import hashlib
 import multiprocessing as mp
 import os
 import platform
+import queue as queue_mod
 import sys
 import threading
 import time
@@ -204,7 +205,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
             while not stop.is_set() or (queue is not None and not queue.empty()):
                 try:
                     axis, rec_ = queue.get(timeout=0.1)
-                except Exception:
+                except queue_mod.Empty:
                     continue
                 progress(axis, rec_)
 

@@ -87,7 +87,7 @@ class FeatureLibrary:
         self.degree = degree
 
     # -- learned layout ----------------------------------------------------------
-    def fit(self, n_features: int) -> "FeatureLibrary":
+    def fit(self, n_features: int) -> FeatureLibrary:
         """Set up the term table for x with ``n_features`` columns; returns self."""
         if self.degree < 1:
             raise PwmpError("library degree must be >= 1")
@@ -137,7 +137,7 @@ class FeatureLibrary:
                 "n_features_in": self.n_features_in_}
 
     @staticmethod
-    def from_dict(d: dict) -> "FeatureLibrary":
+    def from_dict(d: dict) -> FeatureLibrary:
         kind = d.get("kind")
         if kind == MonomialLibrary.kind:
             lib = MonomialLibrary(degree=d["degree"])

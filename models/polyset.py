@@ -101,7 +101,7 @@ class PolynomialSet:
         }
 
     @classmethod
-    def from_dict(cls, d: dict, library: FeatureLibrary) -> "PolynomialSet":
+    def from_dict(cls, d: dict, library: FeatureLibrary) -> PolynomialSet:
         index = {tuple(int(v) for v in e): i for i, e in enumerate(library.exponents_)}
         terms, coefs = [], []
         for poly in d["polynomials"]:

@@ -64,7 +64,7 @@ class Recording:
         """Trajectory ids in file order (one per segment)."""
         return np.array([self.trajectory[s.start] for s in self.segments()], dtype=np.int64)
 
-    def select(self, rows) -> "Recording":
+    def select(self, rows) -> Recording:
         """A new recording holding ``rows`` (a boolean mask, slice or index array)."""
         def pick(a):
             return None if a is None else a[rows]
@@ -72,7 +72,7 @@ class Recording:
                          trajectory=self.trajectory[rows], qd=pick(self.qd),
                          qdd=pick(self.qdd), fault=pick(self.fault), source=self.source)
 
-    def select_trajectories(self, ids) -> "Recording":
+    def select_trajectories(self, ids) -> Recording:
         """A new recording holding the trajectories whose id is in ``ids``."""
         return self.select(np.isin(self.trajectory, np.asarray(list(ids))))
 
