@@ -6,6 +6,7 @@ Example (``deploy/agent.toml`` carries a commented one)::
     prefix = "robots"          # key prefix; a robot may override it
     format = "msgpack"         # or "json" for SCADA clients
     queue_size = 8192          # input FIFO; overflow is counted, never blocks zenoh
+    coalesce = 1024            # most queued messages worked off in one pipeline call
 
     [zenoh]
     mode = "client"            # client | peer | router
@@ -124,6 +125,8 @@ class DetectorSettings:
     fa: float = 1e-4
     r: int = 3
     publish_period: float = 0.1
+    full_rate_residuals: bool = False
+    """Publish every row's M on ``residuals`` (batch form, BLOCK): tests, diagnosis."""
 
 
 @dataclass(frozen=True)
@@ -136,6 +139,8 @@ class AgentConfig:
     format: str = "msgpack"
     queue_size: int = 8192
     prefix: str = "robots"
+    coalesce: int = 1024
+    """Most queued messages the worker takes at once (one pipeline call per robot)."""
 
 
 # --------------------------------------------------------------------------- parsing
@@ -250,6 +255,7 @@ def parse_config(data: dict, source: str | Path = "<config>",
         raise ConfigError(source, "agent.format",
                           f"{fmt!r} is not one of {sorted(FORMATS)}")
     queue_size = agent.integer("queue_size", 8192, lo=1)
+    coalesce = agent.integer("coalesce", 1024, lo=1)
     agent.finish()
 
     z = _Table(top.get("zenoh", (dict,), {}), source, "zenoh")
@@ -279,6 +285,7 @@ def parse_config(data: dict, source: str | Path = "<config>",
         fa=d.number("fa", 1e-4, lo=0.0, lo_open=True, hi_open=1.0),
         r=d.integer("r", 3, lo=1),
         publish_period=d.number("publish_period", 0.1, lo=0.0, lo_open=True),
+        full_rate_residuals=d.get("full_rate_residuals", (bool,), False),
     )
     d.finish()
 
@@ -320,7 +327,8 @@ def parse_config(data: dict, source: str | Path = "<config>",
         robots.append(RobotConfig(name=name, model=model, prefix=rprefix))
     top.finish()
     return AgentConfig(robots=tuple(robots), zenoh=zenoh, detector=detector, join=join,
-                       limits=limits, format=fmt, queue_size=queue_size, prefix=prefix)
+                       limits=limits, format=fmt, queue_size=queue_size, prefix=prefix,
+                       coalesce=coalesce)
 
 
 def load_config(path: str | Path, *, check_files: bool = True) -> AgentConfig:
@@ -341,8 +349,13 @@ def load_config(path: str | Path, *, check_files: bool = True) -> AgentConfig:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options that override the file, grouped next to what they configure."""
-    g = parser.add_argument_group("agent configuration")
-    g.add_argument("--config", "-c", type=Path, required=True, help="agent TOML file")
+    g = parser.add_argument_group(
+        "agent configuration", "either --config FILE, or --model and --robot for one "
+        "robot with the built-in defaults")
+    g.add_argument("--config", "-c", type=Path, help="agent TOML file")
+    g.add_argument("--model", type=Path, help="model file of the single robot "
+                   "(instead of --config)")
+    g.add_argument("--robot", help="name of the single robot (key chunk), with --model")
     g.add_argument("--json", action="store_true",
                    help="publish JSON instead of msgpack (SCADA clients)")
     g.add_argument("--prefix", help="key prefix for every robot without its own")
@@ -392,9 +405,31 @@ def apply_overrides(cfg: AgentConfig, *, mode: str | None = None,
                                format="json" if json else cfg.format)
 
 
+def single_robot_config(model: str | Path, robot: str, *,
+                        prefix: str = "robots") -> AgentConfig:
+    """The configuration of ``pwmp agent --model M --robot R``: one robot, defaults
+    everywhere else (zenoh client mode, no endpoint until overridden)."""
+    return parse_config({"agent": {"prefix": prefix},
+                         "robots": [{"name": robot, "model": str(model)}]},
+                        "<command line>")
+
+
 def config_from_args(args: argparse.Namespace) -> AgentConfig:
-    """Load ``args.config`` and apply the overrides declared by :func:`add_arguments`."""
-    return apply_overrides(load_config(args.config), mode=args.mode,
+    """``args.config`` (or ``--model``/``--robot``) with the overrides declared by
+    :func:`add_arguments` applied."""
+    model, robot = getattr(args, "model", None), getattr(args, "robot", None)
+    if args.config is not None:
+        if model is not None or robot is not None:
+            raise ConfigError("<command line>", "model",
+                              "--model/--robot and --config are exclusive: put the "
+                              "robot in the file")
+        cfg = load_config(args.config)
+    elif model is not None and robot is not None:
+        cfg = single_robot_config(model, robot)
+    else:
+        raise ConfigError("<command line>", "config",
+                          "give --config FILE, or --model MODEL and --robot NAME")
+    return apply_overrides(cfg, mode=args.mode,
                            connect=args.connect, listen=args.listen, json=args.json,
                            prefix=args.prefix, window=args.window,
                            publish_period=args.publish_period)

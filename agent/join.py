@@ -83,6 +83,7 @@ class _Entry(NamedTuple):
     seq: int | None
     vec: np.ndarray
     qd: np.ndarray | None
+    segment: int | None = None
 
 
 class Joiner:
@@ -96,8 +97,9 @@ class Joiner:
         self.params = params
         self._pending = {"state": deque(), "torque": deque()}
         self._last: dict[str, tuple[float, int | None] | None] = dict.fromkeys(STREAMS)
-        self._latest_t = -np.inf
+        self._latest_t = -np.inf       # newest message's first sample time
         self._last_emit: float | None = None
+        self._last_segment: int | None = None
         self._rows: list[tuple] = []
         self._rows_reset = False
         self._done: list[Segment] = []
@@ -105,32 +107,43 @@ class Joiner:
         self._joined = 0
         self._direct = 0
         self._gaps = 0
+        self._segments = 0
 
     # ------------------------------------------------------------------ public
 
     def add_states(self, batch: StateBatch) -> list[Segment]:
         """Feed one decoded ``joint_states`` message."""
+        self._arrived(batch.t)
+        if self._pair_whole("state", batch, batch.q) \
+                or self._append_whole("state", batch, batch.q):
+            return self._collect()
         for i in range(batch.t.shape[0]):
             qd = None if batch.qd is None else batch.qd[i]
             self._add("state", _Entry(float(batch.t[i]), _seq(batch.seq, i),
-                                      batch.q[i], qd))
+                                      batch.q[i], qd, _seq(batch.segment, i)))
         return self._collect()
 
     def add_torques(self, batch: TorqueBatch) -> list[Segment]:
         """Feed one decoded ``joint_torques`` message."""
+        self._arrived(batch.t)
+        if self._pair_whole("torque", batch, batch.tau) \
+                or self._append_whole("torque", batch, None):
+            return self._collect()
         for i in range(batch.t.shape[0]):
             self._add("torque", _Entry(float(batch.t[i]), _seq(batch.seq, i),
-                                       batch.tau[i], None))
+                                       batch.tau[i], None, _seq(batch.segment, i)))
         return self._collect()
 
     def add_samples(self, batch: SampleBatch) -> list[Segment]:
         """Feed one ``joint_samples`` message (already joined by the producer)."""
+        self._arrived(batch.t)
         for i in range(batch.t.shape[0]):
             t = float(batch.t[i])
             if not self._accept("sample", t, _seq(batch.seq, i)):
                 continue
             qd = None if batch.qd is None else batch.qd[i]
-            if self._emit(t, batch.q[i], batch.tau[i], qd, ("sample",)):
+            if self._emit(t, batch.q[i], batch.tau[i], qd, ("sample",),
+                          _seq(batch.segment, i)):
                 self._direct += 1
             self._expire()
         return self._collect()
@@ -150,6 +163,7 @@ class Joiner:
             "joined": self._joined,
             "direct": self._direct,
             "gaps": self._gaps,
+            "segments": self._segments,
             "pending": {s: len(dq) for s, dq in self._pending.items()},
             "dropped": {s: dict(r) for s, r in self._dropped.items()},
         }
@@ -159,6 +173,87 @@ class Joiner:
         return sum(sum(r.values()) for r in self._dropped.values())
 
     # ------------------------------------------------------------------ internals
+
+    def _accepts_whole(self, stream: str, batch) -> bool:
+        """Would :meth:`_accept` take every sample of this (validated, strictly
+        increasing) message? Then only its first sample needs checking."""
+        t0 = float(batch.t[0])
+        last = self._last[stream]
+        if last is not None:
+            if t0 <= last[0]:
+                return False
+            if batch.seq is not None and last[1] is not None \
+                    and int(batch.seq[0]) <= last[1]:
+                return False
+        return self._last_emit is None or t0 > self._last_emit
+
+    def _append_whole(self, stream: str, batch, qd_source) -> bool:
+        """Fast path: queue a whole message when the other stream has nothing pending
+        (no pairing can happen now): the same entries and counters as one by one."""
+        other = "torque" if stream == "state" else "state"
+        if self._pending[other] or not self._accepts_whole(stream, batch):
+            return False
+        k = batch.t.shape[0]
+        ts = batch.t.tolist()
+        seqs = batch.seq.tolist() if batch.seq is not None else [None] * k
+        segs = batch.segment.tolist() if batch.segment is not None else [None] * k
+        vecs = list(batch.q if stream == "state" else batch.tau)
+        qds = list(batch.qd) if stream == "state" and batch.qd is not None else [None] * k
+        dq = self._pending[stream]
+        dq.extend(map(_Entry, ts, seqs, vecs, qds, segs))
+        while len(dq) > self.params.max_pending:
+            dq.popleft()
+            self._dropped[stream]["overflow"] += 1
+        self._last[stream] = (ts[-1], seqs[-1])
+        return True
+
+    def _pair_whole(self, stream: str, batch, vecs: np.ndarray) -> bool:
+        """Fast path: pair a whole message with the other stream's pending head.
+
+        Taken only when the sample-by-sample path would pair every sample of the
+        message with the next pending one of the other stream, in order, with nothing
+        refused — the common case of a producer sending states and torques of the same
+        rows — so both paths give the same segments and counters. False (nothing
+        changed) otherwise.
+        """
+        other = "torque" if stream == "state" else "state"
+        mine, theirs = self._pending[stream], self._pending[other]
+        k = batch.t.shape[0]
+        if mine or len(theirs) < k:
+            return False
+        if not self._accepts_whole(stream, batch):
+            return False
+        head = [theirs[i] for i in range(k)] if k < 64 else list(theirs)[:k]
+        if self.params.use_seq and batch.seq is not None \
+                and all(e.seq is not None for e in head):
+            if not np.array_equal(np.fromiter((e.seq for e in head), np.int64, k),
+                                  batch.seq):
+                return False
+        elif any(e.seq is not None for e in head) and batch.seq is not None \
+                and self.params.use_seq:
+            return False
+        else:
+            # time pairing: every pair within tolerance, and each sample strictly
+            # closer than the next pending partner (what the merge would decide)
+            th = np.fromiter((e.t for e in head), float, k)
+            if not np.all(np.abs(th - batch.t) <= self.params.tolerance):
+                return False
+        for i, e in enumerate(head):
+            theirs.popleft()
+            seg = _seq(batch.segment, i)
+            if stream == "torque":
+                segment = e.segment if e.segment is not None else seg
+                ok = self._emit(e.t, e.vec, vecs[i], e.qd, ("state", "torque"), segment)
+            else:
+                qd = None if batch.qd is None else batch.qd[i]
+                segment = seg if seg is not None else e.segment
+                ok = self._emit(float(batch.t[i]), vecs[i], e.vec, qd,
+                                ("state", "torque"), segment)
+            if ok:
+                self._joined += 1
+        self._last[stream] = (float(batch.t[-1]),
+                              None if batch.seq is None else int(batch.seq[-1]))
+        return True
 
     def _accept(self, stream: str, t: float, seq: int | None) -> bool:
         """Per-stream order check and the 'late' check; counts what it refuses."""
@@ -178,7 +273,6 @@ class Joiner:
             self._dropped[stream]["late"] += 1
             return False
         self._last[stream] = (t, seq)
-        self._latest_t = max(self._latest_t, t)
         return True
 
     def _add(self, stream: str, entry: _Entry) -> None:
@@ -190,7 +284,6 @@ class Joiner:
             dq.popleft()
             self._dropped[stream]["overflow"] += 1
         self._match()
-        self._expire()
 
     def _match(self) -> None:
         states, torques = self._pending["state"], self._pending["torque"]
@@ -205,7 +298,8 @@ class Joiner:
             if order == 0:
                 states.popleft()
                 torques.popleft()
-                if self._emit(a.t, a.vec, b.vec, a.qd, ("state", "torque")):
+                segment = a.segment if a.segment is not None else b.segment
+                if self._emit(a.t, a.vec, b.vec, a.qd, ("state", "torque"), segment):
                     self._joined += 1
             elif order < 0:
                 states.popleft()
@@ -214,6 +308,14 @@ class Joiner:
                 torques.popleft()
                 self._dropped["torque"]["unmatched"] += 1
 
+    def _arrived(self, t: np.ndarray) -> None:
+        """A message arrived: its *first* sample moves the timeout horizon, so that a
+        batch longer than ``max_wait`` does not time its own samples out before the
+        other stream's batch for the same span arrives."""
+        if t.shape[0]:
+            self._latest_t = max(self._latest_t, float(t[0]))
+        self._expire()
+
     def _expire(self) -> None:
         horizon = self._latest_t - self.params.max_wait
         for stream, dq in self._pending.items():
@@ -221,7 +323,8 @@ class Joiner:
                 dq.popleft()
                 self._dropped[stream]["timeout"] += 1
 
-    def _emit(self, t: float, q, tau, qd, streams: tuple[str, ...]) -> bool:
+    def _emit(self, t: float, q, tau, qd, streams: tuple[str, ...],
+              segment: int | None = None) -> bool:
         if self._last_emit is not None:
             if t <= self._last_emit:  # only when joint_samples and pairs interleave
                 for stream in streams:
@@ -231,6 +334,15 @@ class Joiner:
                 self._close_rows()
                 self._rows_reset = True
                 self._gaps += 1
+            elif segment is not None and self._last_segment is not None \
+                    and segment != self._last_segment:
+                # the producer says the data are discontinuous (a new trajectory of
+                # a replayed recording): a reset, as for a gap, without a time jump
+                self._close_rows()
+                self._rows_reset = True
+                self._segments += 1
+        if segment is not None:
+            self._last_segment = segment
         if self._rows and (self._rows[-1][3] is None) != (qd is None):
             self._close_rows()  # one segment has qd for every row or for none
         self._rows.append((t, q, tau, qd))

@@ -190,9 +190,12 @@ class AgentRuntime:
 
     def _declare(self, idx: int, robot: _Robot) -> None:
         s, key = self._session, robot.cfg.key
-        for suffix, kind in INPUTS.items():
-            robot.entities.append(s.declare_subscriber(
-                key(suffix), self._on_sample(idx, kind)))
+        # one subscriber for the three input keys: each callback subscriber gets its
+        # own Python thread, so two subscribers would hand samples to the queue in a
+        # racy order (a fast replay then looks like badly skewed streams to the join);
+        # one subscriber keeps the order in which the link delivered them
+        robot.entities.append(s.declare_subscriber(
+            key("joint_$*"), self._on_sample(idx)))
         robot.entities.append(s.declare_queryable(
             key("alarms/**"), self._on_query(idx, "alarms")))
         robot.entities.append(s.declare_queryable(
@@ -203,9 +206,11 @@ class AgentRuntime:
             key("localisation"), encoding=self._encoding,
             congestion_control=zenoh.CongestionControl.BLOCK,
             reliability=zenoh.Reliability.RELIABLE, priority=zenoh.Priority.DATA_HIGH)
+        full = self.cfg.detector.full_rate_residuals   # every row, nothing dropped
         robot.res_pub = s.declare_publisher(
             key("residuals"), encoding=self._encoding,
-            congestion_control=zenoh.CongestionControl.DROP,
+            congestion_control=(zenoh.CongestionControl.BLOCK if full
+                                else zenoh.CongestionControl.DROP),
             priority=zenoh.Priority.DATA_LOW)
         robot.token = s.liveliness().declare_token(key("agent/alive"))
 
@@ -229,10 +234,15 @@ class AgentRuntime:
 
     # ------------------------------------------------------------------ callbacks
 
-    def _on_sample(self, idx: int, kind: str):
+    def _on_sample(self, idx: int):
         counters, clock, inq = self._robots[idx].counters, self._clock, self._inq
 
         def callback(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            kind = INPUTS.get(key[key.rfind("/") + 1:])
+            if kind is None:                  # joint_<something else>: not ours
+                counters.incr("in_unknown_key")
+                return
             counters.incr(f"in_{kind}")
             item = (idx, kind, bytes(sample.payload), str(sample.encoding), clock())
             try:
@@ -261,14 +271,29 @@ class AgentRuntime:
 
     def _run(self) -> None:
         poll = min(0.05, self.cfg.detector.publish_period / 2)
+        coalesce = self.cfg.coalesce
         while not self._stop.is_set():
             try:
-                item = self._inq.get(timeout=poll)
+                items = [self._inq.get(timeout=poll)]
             except queue.Empty:
-                item = None
+                items = []
+            # a backlog is worked off in one pipeline call per robot: batch and
+            # sample-by-sample updates give identical outputs, and one call on k
+            # samples costs far less than k calls (the per-call overhead dominates)
+            while items and len(items) < coalesce:
+                try:
+                    items.append(self._inq.get_nowait())
+                except queue.Empty:
+                    break
             try:
-                if item is not None and item is not _WAKE:
-                    self._process(*item)
+                segments: dict[int, list] = {}
+                for item in items:
+                    if item is not _WAKE:
+                        idx, segs = self._process(*item)
+                        segments.setdefault(idx, []).extend(segs)
+                for idx, segs in segments.items():
+                    for seg in merge_segments(segs):
+                        self._update(self._robots[idx], seg)
                 self._serve_queries()
                 self._publish_residuals()
             except Exception:                 # keep the agent alive; count and log
@@ -276,7 +301,8 @@ class AgentRuntime:
                 log.exception("agent worker error")
 
     def _process(self, idx: int, kind: str, payload: bytes, encoding: str,
-                 arrived: float) -> None:
+                 arrived: float) -> tuple[int, list]:
+        """Decode and join one message; returns the robot and its completed segments."""
         robot = self._robots[idx]
         lag = self._clock() - arrived
         robot.lag_last, robot.lag_max = lag, max(robot.lag_max, lag)
@@ -299,9 +325,8 @@ class AgentRuntime:
             reason = err.reason.value
             robot.rejected[reason] = robot.rejected.get(reason, 0) + 1
             log.debug("%s/%s: %s", robot.cfg.name, kind, err)
-            return
-        for seg in segments:
-            self._update(robot, seg)
+            return idx, []
+        return idx, segments
 
     def _update(self, robot: _Robot, seg) -> None:
         if seg.reset:
@@ -320,6 +345,11 @@ class AgentRuntime:
         for event in out.events:
             self._publish_event(robot, event)
         if np.size(out.t):
+            if self.cfg.detector.full_rate_residuals:
+                msg = wire.residual_message(np.asarray(out.t), np.asarray(out.M),
+                                            np.asarray(out.eta), np.asarray(out.ratio))
+                robot.res_pub.put(wire.encode(msg, self.cfg.format))
+                return
             robot.last_residual = (float(out.t[-1]), np.asarray(out.M)[-1],
                                    np.asarray(out.eta), np.asarray(out.ratio)[-1])
             robot.residual_dirty = True
@@ -407,6 +437,7 @@ class AgentRuntime:
                 "dropped": j["dropped"],
                 "pending": j["pending"],
                 "gaps": j["gaps"],
+                "segments": j["segments"],
                 "queue_overflow": c.get("queue_overflow", 0),
                 "out_of_domain": robot.out_of_domain,
                 "pipeline_errors": robot.pipeline_errors,
@@ -415,6 +446,32 @@ class AgentRuntime:
             "queue": {"depth": self._inq.qsize(), "capacity": self.cfg.queue_size},
             "axes": [msg for _, msg in self._current_states(robot)],
         }
+
+
+def merge_segments(segments: list) -> list:
+    """Concatenate consecutive joined segments that need no reset in between (and agree
+    on carrying ``qd``), so that a backlog becomes one pipeline call."""
+    out: list = []
+    group: list = []
+
+    def close():
+        if len(group) == 1:
+            out.append(group[0])
+        elif group:
+            first = group[0]
+            out.append(dataclasses.replace(
+                first, t=np.concatenate([g.t for g in group]),
+                q=np.concatenate([g.q for g in group]),
+                tau=np.concatenate([g.tau for g in group]),
+                qd=None if first.qd is None else np.concatenate([g.qd for g in group])))
+        group.clear()
+
+    for seg in segments:
+        if group and (seg.reset or (seg.qd is None) != (group[0].qd is None)):
+            close()
+        group.append(seg)
+    close()
+    return out
 
 
 def _undeclare(entity: Any) -> None:

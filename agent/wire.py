@@ -87,15 +87,18 @@ class StateBatch:
     q: np.ndarray
     qd: np.ndarray | None = None
     seq: np.ndarray | None = None
+    segment: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
 class TorqueBatch:
-    """Decoded ``joint_torques``: ``t`` (k,), ``tau`` (k, N), ``seq`` (k,) or None."""
+    """Decoded ``joint_torques``: ``t`` (k,), ``tau`` (k, N), ``seq`` (k,) or None,
+    ``segment`` (k,) int64 or None."""
 
     t: np.ndarray
     tau: np.ndarray
     seq: np.ndarray | None = None
+    segment: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -107,6 +110,7 @@ class SampleBatch:
     tau: np.ndarray
     qd: np.ndarray | None = None
     seq: np.ndarray | None = None
+    segment: np.ndarray | None = None
 
 
 # --------------------------------------------------------------------------- decode
@@ -132,6 +136,9 @@ def _unpack(payload: bytes, encoding: str, limits: Limits) -> dict:
     return obj
 
 
+_NUMBER_TYPES = frozenset((float, int))   # bool is a distinct type: refused
+
+
 def _is_number(x: Any) -> bool:
     return type(x) is float or type(x) is int
 
@@ -147,7 +154,7 @@ def _times(value: Any, limits: Limits) -> tuple[np.ndarray, bool]:
         if len(value) > limits.max_batch:
             raise WireError(Reason.TOO_LARGE,
                             f"batch of {len(value)} > {limits.max_batch}")
-        if not all(_is_number(x) for x in value):
+        if not set(map(type, value)) <= _NUMBER_TYPES:
             raise WireError(Reason.WRONG_TYPE, "'t' must hold numbers")
         t = np.array(value, dtype=np.float64)
         batch = True
@@ -164,6 +171,8 @@ def _check_increasing(x: np.ndarray, name: str) -> None:
     if x.shape[0] < 2:
         return
     d = np.diff(x)
+    if (d > 0).all():           # the common case: one test
+        return
     if np.any(d < 0):
         i = int(np.argmax(d < 0)) + 1
         raise WireError(Reason.TIME_BACKWARDS,
@@ -180,7 +189,7 @@ def _vector(value: Any, name: str, n_axes: int | None, limits: Limits) -> np.nda
     if len(value) > limits.max_axes:
         raise WireError(Reason.TOO_LARGE,
                         f"{name!r} has {len(value)} axes > {limits.max_axes}")
-    if not all(_is_number(x) for x in value):
+    if not set(map(type, value)) <= _NUMBER_TYPES:
         raise WireError(Reason.WRONG_TYPE, f"{name!r} must hold numbers")
     if n_axes is not None and len(value) != n_axes:
         raise WireError(Reason.WRONG_AXIS_COUNT,
@@ -190,9 +199,37 @@ def _vector(value: Any, name: str, n_axes: int | None, limits: Limits) -> np.nda
     return np.array(value, dtype=np.float64)
 
 
+def _fast_matrix(value: Any, k: int, n_axes: int | None,
+                 limits: Limits) -> np.ndarray | None:
+    """The common case of a batch in one pass over the element types (in C): k lists
+    of plain numbers, all of the expected length, finite. None when anything is off;
+    the element-by-element path then names the violation."""
+    if not isinstance(value, list) or len(value) != k \
+            or set(map(type, value)) != {list}:
+        return None
+    types: set = set()
+    for row in value:
+        types.update(map(type, row))
+    if not types <= _NUMBER_TYPES:
+        return None
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (ValueError, OverflowError):      # ragged rows, ints beyond float
+        return None
+    if arr.ndim != 2 or not 0 < arr.shape[1] <= limits.max_axes \
+            or (n_axes is not None and arr.shape[1] != n_axes) \
+            or not np.isfinite(arr).all():
+        return None
+    return arr
+
+
 def _matrix(obj: dict, name: str, k: int, batch: bool, n_axes: int | None,
             limits: Limits) -> np.ndarray:
     value = obj[name]
+    if batch:
+        fast = _fast_matrix(value, k, n_axes, limits)
+        if fast is not None:
+            return fast
     if not batch:
         out = _vector(value, name, n_axes, limits)[None, :]
     else:
@@ -215,25 +252,39 @@ def _matrix(obj: dict, name: str, k: int, batch: bool, n_axes: int | None,
     return out
 
 
-def _seq(obj: dict, k: int, batch: bool) -> np.ndarray | None:
-    if "seq" not in obj or obj["seq"] is None:
+def _ints(obj: dict, name: str, k: int, batch: bool) -> np.ndarray | None:
+    """Optional integer field (``seq``, ``segment``): one int, or k ints in a batch."""
+    if name not in obj or obj[name] is None:
         return None
-    value = obj["seq"]
+    value = obj[name]
     if not batch:
         value = [value]
     elif not isinstance(value, list):
-        raise WireError(Reason.WRONG_TYPE, "'seq' of a batch must be a list")
-    if not all(type(x) is int for x in value):
-        raise WireError(Reason.WRONG_TYPE, "'seq' must hold integers")
+        raise WireError(Reason.WRONG_TYPE, f"{name!r} of a batch must be a list")
+    if not set(map(type, value)) <= {int}:
+        raise WireError(Reason.WRONG_TYPE, f"{name!r} must hold integers")
     if len(value) != k:
         raise WireError(Reason.BATCH_LENGTH_MISMATCH,
-                        f"'seq' has {len(value)} entries, 't' has {k}")
+                        f"{name!r} has {len(value)} entries, 't' has {k}")
     try:
-        seq = np.array(value, dtype=np.int64)
+        return np.array(value, dtype=np.int64)
     except OverflowError:
-        raise WireError(Reason.WRONG_TYPE, "'seq' does not fit in int64") from None
-    _check_increasing(seq, "seq")
+        raise WireError(Reason.WRONG_TYPE, f"{name!r} does not fit in int64") from None
+
+
+def _seq(obj: dict, k: int, batch: bool) -> np.ndarray | None:
+    seq = _ints(obj, "seq", k, batch)
+    if seq is not None:
+        _check_increasing(seq, "seq")
     return seq
+
+
+def _segment(obj: dict, k: int, batch: bool) -> np.ndarray | None:
+    """``segment``: the producer's discontinuity counter; it may only stay or grow."""
+    seg = _ints(obj, "segment", k, batch)
+    if seg is not None and seg.shape[0] > 1 and np.any(np.diff(seg) < 0):
+        raise WireError(Reason.TIME_BACKWARDS, "'segment' decreases inside the batch")
+    return seg
 
 
 def _require(obj: dict, *names: str) -> None:
@@ -243,7 +294,7 @@ def _require(obj: dict, *names: str) -> None:
 
 
 def _decode(payload: bytes, fields: tuple[str, ...], n_axes: int | None,
-            encoding: str, limits: Limits) -> tuple[np.ndarray, dict, np.ndarray | None]:
+            encoding: str, limits: Limits) -> tuple[np.ndarray, dict, dict]:
     obj = _unpack(payload, encoding, limits)
     _require(obj, "t", *fields)
     t, batch = _times(obj["t"], limits)
@@ -253,7 +304,8 @@ def _decode(payload: bytes, fields: tuple[str, ...], n_axes: int | None,
         n_axes = arrays[name].shape[1]
     if "q" in fields and obj.get("qd") is not None:
         arrays["qd"] = _matrix(obj, "qd", t.shape[0], batch, n_axes, limits)
-    return t, arrays, _seq(obj, t.shape[0], batch)
+    k = t.shape[0]
+    return t, arrays, {"seq": _seq(obj, k, batch), "segment": _segment(obj, k, batch)}
 
 
 def decode_joint_states(payload: bytes, n_axes: int | None = None, *,
@@ -275,25 +327,25 @@ def decode_joint_states(payload: bytes, n_axes: int | None = None, *,
     WireError
         With the :class:`Reason` of the first violation found.
     """
-    t, arrays, seq = _decode(payload, ("q",), n_axes, encoding, limits)
-    return StateBatch(t=t, q=arrays["q"], qd=arrays.get("qd"), seq=seq)
+    t, arrays, ints = _decode(payload, ("q",), n_axes, encoding, limits)
+    return StateBatch(t=t, q=arrays["q"], qd=arrays.get("qd"), **ints)
 
 
 def decode_joint_torques(payload: bytes, n_axes: int | None = None, *,
                          encoding: str = MSGPACK,
                          limits: Limits = DEFAULT_LIMITS) -> TorqueBatch:
     """Decode a ``joint_torques`` message: ``{"t", "tau", ["seq"]}``."""
-    t, arrays, seq = _decode(payload, ("tau",), n_axes, encoding, limits)
-    return TorqueBatch(t=t, tau=arrays["tau"], seq=seq)
+    t, arrays, ints = _decode(payload, ("tau",), n_axes, encoding, limits)
+    return TorqueBatch(t=t, tau=arrays["tau"], **ints)
 
 
 def decode_joint_samples(payload: bytes, n_axes: int | None = None, *,
                          encoding: str = MSGPACK,
                          limits: Limits = DEFAULT_LIMITS) -> SampleBatch:
     """Decode a ``joint_samples`` message: ``{"t", "q", "tau", ["qd"], ["seq"]}``."""
-    t, arrays, seq = _decode(payload, ("q", "tau"), n_axes, encoding, limits)
+    t, arrays, ints = _decode(payload, ("q", "tau"), n_axes, encoding, limits)
     return SampleBatch(t=t, q=arrays["q"], tau=arrays["tau"], qd=arrays.get("qd"),
-                       seq=seq)
+                       **ints)
 
 
 # --------------------------------------------------------------------------- encode
@@ -364,12 +416,18 @@ def _rank(entry: Any) -> dict:
     return {"axis": axis, "ratio": ratio}
 
 
-def residual_message(t: float, M: np.ndarray, eta: np.ndarray,
+def residual_message(t: Any, M: np.ndarray, eta: np.ndarray,
                      ratio: np.ndarray) -> dict:
-    """``<prefix>/<robot>/residuals`` payload: latest per-axis M, η and M/η."""
-    return {"v": WIRE_SCHEMA, "t": float(t), "M": M, "eta": eta, "ratio": ratio}
+    """``<prefix>/<robot>/residuals`` payload: per-axis M, η and M/η.
+
+    ``t`` a float and ``M``, ``ratio`` (N,) for the rate-limited telemetry (latest
+    values); ``t`` (k,) and ``M``, ``ratio`` (k, N) for the full-rate batch form
+    (``detector.full_rate_residuals``).
+    """
+    t = float(t) if np.ndim(t) == 0 else np.asarray(t, dtype=float)
+    return {"v": WIRE_SCHEMA, "t": t, "M": M, "eta": eta, "ratio": ratio}
 
 
 def axis_key(prefix: str, robot: str, axis: int) -> str:
-    """The alarm key of one axis, e.g. ``robots/r1/alarms/axis0``."""
+    """The alarm key of one axis, e.g. ``robots/r1/alarms/axis1``."""
     return f"{prefix}/{robot}/alarms/axis{int(axis)}"

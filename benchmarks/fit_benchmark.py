@@ -187,32 +187,44 @@ def oracle_scores(model, test):
 
 
 def safe_evaluate(model, test):
-    """evaluate(); an axis with no polynomial (n_m = 0) makes evaluate() raise, so
-    such axes are dropped from the evaluated copy and reported with NaN scores."""
-    import copy
-
-    from models.errors import PwmpError
+    """evaluate(); if it raises (an axis with n_m = 0 -> PwmpError; median |y| = 0 on
+    the covered test rows -> ZeroDivisionError, both seen on the Schunk data), redo
+    its computation axis by axis and report the failing axes with NaN scores."""
+    from models.evaluate import axis_scores, model_inputs
+    from models.polyset import min_candidate
 
     try:
         return evaluate(model, test)
-    except PwmpError as exc:
-        empty = [a for a in model.axes if a.n_models == 0]
-        if not empty:
-            raise
-        log(f"  evaluate raised {exc!r}; axes with n_m=0: {[a.axis for a in empty]}")
-        m2 = copy.copy(model)
-        m2.axes = [a for a in model.axes if a.n_models > 0]
-        rep = evaluate(m2, test) if m2.axes else {"axes": {}}
-        nan = float("nan")
-        for a in empty:
-            rep["axes"][str(a.axis)] = {
-                "percentiles": {str(q): nan for q in PERCENTILES},
-                "trivial": {"50": nan, "90": nan, "99": nan}, "mae": nan, "mse": nan,
-                "coverage": 0.0, "sensitivity": nan, "n_models": 0, "n_coeffs": 0,
-                "fit_seconds": float(a.fit.get("fit_seconds", nan)),
-                "n_samples": 0, "error": str(exc)}
-        rep["axes"] = dict(sorted(rep["axes"].items(), key=lambda kv: int(kv[0])))
-        return rep
+    except Exception as exc:  # noqa: BLE001 - reported, then handled per axis
+        log(f"  evaluate raised {exc!r}; scoring axis by axis")
+    X, tau, _ = model_inputs(model, test)
+    cand = model.candidate_errors(X, tau)
+    faulty = model.candidate_errors(X, tau * 1.10)
+    nan = float("nan")
+    out = {}
+    for a, c, cf in zip(model.axes, cand, faulty):
+        e = min_candidate(c)
+        y = tau[:, a.axis - 1] / a.y_scale
+        try:
+            with np.errstate(all="ignore"):
+                scores = axis_scores(e, y, a.n_models)
+            ef = min_candidate(cf)
+            both = np.isfinite(e) & np.isfinite(ef)
+            base = float(np.mean(e[both])) if both.any() else nan
+            scores["sensitivity"] = float(np.mean(ef[both])) / base if base > 0 else nan
+        except Exception as exc:  # noqa: BLE001
+            ok = np.isfinite(e)
+            scores = {"percentiles": {str(q): nan for q in PERCENTILES},
+                      "trivial": {"50": nan, "90": nan, "99": nan}, "mae": nan,
+                      "mse": nan, "coverage": float(ok.mean()), "sensitivity": nan,
+                      "n_samples": int(e.size), "error": repr(exc),
+                      "median_abs_y_covered": (float(np.median(np.abs(y[ok])))
+                                               if ok.any() else nan)}
+            log(f"  axis {a.axis}: {exc!r}")
+        scores.update(n_models=a.n_models, n_coeffs=a.n_coeffs,
+                      fit_seconds=float(a.fit.get("fit_seconds", nan)))
+        out[str(a.axis)] = scores
+    return {"axes": out}
 
 
 def run_dataset(name, train, test, ths, modes, oracle):
@@ -304,6 +316,7 @@ def plot_m95(results, name, path):
                       label="oracle" if i == 0 else None)
     ax.set_xticks(np.arange(len(axes)), [f"axis {a}" for a in axes])
     ax.set_ylabel("held-out M95 (eq. 22)")
+    ax.set_yscale("log")
     ax.set_title(f"{name}: held-out M95 per axis (dotted: 1.3·th)")
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
@@ -366,6 +379,7 @@ def main():
 
     sch = load_schunk(*((8, 12) if quick else (20, None)))
     if sch is not None:
+        save_json("fit_benchmark_quick.json" if quick else "fit_benchmark.json", data)
         data["results"] += run_dataset("schunk", sch[0], sch[1], ths, modes,
                                        oracle=False)
 

@@ -40,6 +40,22 @@ def accept(residual: np.ndarray, y_ref: float, th: float, q: float = 95.0) -> bo
     return float(np.percentile(np.abs(residual), q)) / y_ref <= th
 
 
+def reference_scale(y: np.ndarray) -> float:
+    """median |y|, the scale of eq. (22); mean |y| when more than half of y is 0.
+
+    (Real controllers log exact zeros at rest: Schunk axes hold 21–32 % of them.)
+    """
+    a = np.abs(np.asarray(y, dtype=float))
+    a = a[np.isfinite(a)]
+    med = float(np.median(a)) if a.size else 0.0
+    if med > 0:
+        return med
+    mean = float(a.mean()) if a.size else 0.0
+    if not mean > 0:
+        raise PwmpError("the target is zero everywhere: nothing to model")
+    return mean
+
+
 def cube_radius(dist: float, rho0: float, growth: float) -> float:
     """Smallest ρ = ρ0·growth^k (k ≥ 0) with ρ ≥ dist: the paper's ρ schedule."""
     if dist <= rho0:
@@ -113,6 +129,14 @@ class PiecewisePolynomialFitter:
     max_fit_rows : rows subsampled for each refit (bounds memory and time).
     domain_margin : relative margin added to each validity box (grown mode);
         ``None`` disables validity domains.
+    neighbourhood : ``"cube"`` — the hypercube H_ρ of ≥ N_min samples around the
+        centre (eq. 20, the paper); ``"window"`` — the ``n_seed`` remaining samples of
+        the centre's trajectory nearest to it in time. The hidden context that makes
+        the model implicit (payload, tool, set-point) is constant over a stretch of
+        time, so a time window holds one context while spanning a wide region of x;
+        an x-space cube mixes contexts and is too small to seed a polynomial that
+        extrapolates (measured: see docs/benchmarks.md).
+    n_seed : size of a ``"window"`` neighbourhood.
     random_state : seed of the centre choices and subsamples.
     progress : optional callable receiving one dict per iteration.
 
@@ -131,7 +155,8 @@ class PiecewisePolynomialFitter:
                  mode: str = "grown", holdout: float = 0.3, n_grow: int = 8,
                  min_gain: float = 0.01, grow_th: float = 0.5,
                  max_fit_rows: int = 3000,
-                 domain_margin: float | None = 0.02, random_state: int = 0,
+                 domain_margin: float | None = 0.02, neighbourhood: str = "cube",
+                 n_seed: int = 1000, random_state: int = 0,
                  progress=None):
         self.library = library
         self.solver = solver
@@ -149,6 +174,8 @@ class PiecewisePolynomialFitter:
         self.grow_th = grow_th
         self.max_fit_rows = max_fit_rows
         self.domain_margin = domain_margin
+        self.neighbourhood = neighbourhood
+        self.n_seed = n_seed
         self.random_state = random_state
         self.progress = progress
 
@@ -174,7 +201,9 @@ class PiecewisePolynomialFitter:
     # -- the pieces --------------------------------------------------------------
     def _fit_rows(self, Xn, y, rows, tol):
         Phi = self.library.evaluate(Xn[rows])
-        coef = self.solver.solve(Phi, y[rows], tol=tol)
+        # Never more terms than the rows can support (a tenth of them).
+        coef = self.solver.solve(Phi, y[rows], tol=tol,
+                                 max_terms=max(2, rows.size // 10))
         terms = np.flatnonzero(coef)
         return terms, coef[terms]
 
@@ -190,41 +219,73 @@ class PiecewisePolynomialFitter:
         pad = self.domain_margin * np.maximum(hi - lo, 1e-6)
         return np.stack([lo - pad, hi + pad], axis=1)
 
-    def _grow(self, Xn, y, remaining_rows, terms, coefs, hold, y_ref, tol, rng):
-        """Refit on the remaining samples it explains while that set keeps growing.
+    def _refit_on(self, Xn, y, pool, terms, coefs, hold, y_ref, tol, rng):
+        """One growth step: refit on the samples of ``pool`` within the growth band.
 
-        Each refit is fitted on a subsample of the current inliers and must pass the
-        acceptance test (22) on inliers it was not fitted on and on the seed cube's
-        held-out samples; otherwise growth stops at the previous polynomial.
+        Returns the new (terms, coefs), or None when the refit fails the acceptance test
+        (22) on band samples it was not fitted on plus the seed cube's held-out ones.
         """
+        err = self._errors(Xn, y, pool, terms, coefs)
+        inl = pool[np.abs(err) / y_ref <= self.grow_th * self.th]
+        if inl.size < self.n_min:
+            return None, inl.size
+        perm = rng.permutation(inl)
+        n_fit = min(self.max_fit_rows, int(round((1 - self.holdout) * perm.size)))
+        check = np.concatenate([perm[n_fit:n_fit + self.max_fit_rows], hold])
+        new_terms, new_coefs = self._fit_rows(Xn, y, np.sort(perm[:n_fit]), tol)
+        if not accept(self._errors(Xn, y, check, new_terms, new_coefs), y_ref,
+                      self.th, self.q):
+            return None, inl.size
+        return (new_terms, new_coefs), inl.size
+
+    def _grow(self, Xn, y, remaining_rows, terms, coefs, hold, y_ref, tol, rng):
+        """Refit on the remaining samples it explains while that set keeps growing."""
         n_in = -1
         for _ in range(self.n_grow):
-            err = self._errors(Xn, y, remaining_rows, terms, coefs)
-            inl = remaining_rows[np.abs(err) / y_ref <= self.grow_th * self.th]
-            if inl.size <= n_in * (1.0 + self.min_gain):
+            pool = remaining_rows
+            if pool.size > 8 * self.max_fit_rows:
+                pool = np.sort(rng.choice(pool, 8 * self.max_fit_rows, replace=False))
+            new, size = self._refit_on(Xn, y, pool, terms, coefs, hold, y_ref, tol, rng)
+            if new is None or size <= n_in * (1.0 + self.min_gain):
                 break
-            n_in = inl.size
-            perm = rng.permutation(inl)
-            n_fit = min(self.max_fit_rows, int(round((1 - self.holdout) * perm.size)))
-            fit_rows = np.sort(perm[:n_fit])
-            check = np.concatenate([perm[n_fit:n_fit + self.max_fit_rows], hold])
-            new_terms, new_coefs = self._fit_rows(Xn, y, fit_rows, tol)
-            if not accept(self._errors(Xn, y, check, new_terms, new_coefs), y_ref,
-                          self.th, self.q):
-                break
-            terms, coefs = new_terms, new_coefs
+            n_in = size
+            terms, coefs = new
         return terms, coefs
 
+    def _window(self, centre, remaining, groups, order):
+        """The ``n_seed`` remaining samples of the centre's trajectory nearest in time."""
+        g = groups[centre]
+        rows = order[g]
+        rows = rows[remaining[rows]]
+        if rows.size <= self.n_seed:
+            return rows
+        pos = np.searchsorted(rows, centre)
+        lo = int(np.clip(pos - self.n_seed // 2, 0, rows.size - self.n_seed))
+        return rows[lo:lo + self.n_seed]
+
     # -- Algorithm 1 -------------------------------------------------------------
-    def fit(self, Xn: np.ndarray, y: np.ndarray) -> PiecewisePolynomialFitter:
-        """Run Algorithm 1 on normalised features ``Xn`` (n, n_x) and target ``y``."""
+    def fit(self, Xn: np.ndarray, y: np.ndarray,
+            groups: np.ndarray | None = None) -> PiecewisePolynomialFitter:
+        """Run Algorithm 1 on normalised features ``Xn`` (n, n_x) and target ``y``.
+
+        ``groups`` (n,) are the trajectory ids, needed by ``neighbourhood="window"``.
+        """
         Xn, y = self._validate(Xn, y)
+        use_window = self.neighbourhood == "window"
+        groups_, order = None, None
+        if use_window:
+            if groups is None or np.shape(groups) != (Xn.shape[0],):
+                raise PwmpError("neighbourhood='window' needs the trajectory id of "
+                                "every sample (groups)")
+            _, groups_ = np.unique(np.asarray(groups), return_inverse=True)
+            order = [np.flatnonzero(groups_ == g) for g in range(groups_.max() + 1)]
+        elif self.neighbourhood != "cube":
+            raise PwmpError(f"unknown neighbourhood {self.neighbourhood!r} "
+                            "(cube, window)")
         t0 = time.perf_counter()
         rng = np.random.default_rng(self.random_state)
         n = Xn.shape[0]
-        y_ref = float(np.median(np.abs(y)))
-        if not y_ref > 0:
-            raise PwmpError("median |y| of the training target is zero")
+        y_ref = reference_scale(y)
         tol = self.th * y_ref
         remaining = np.ones(n, dtype=bool)
         nbh = _Neighbourhoods(Xn, remaining)
@@ -236,16 +297,22 @@ class PiecewisePolynomialFitter:
         while n_rem > self.n_min and i < self.max_iter and failures < self.max_failures:
             rem_rows = np.flatnonzero(remaining)
             centre = int(rem_rows[rng.integers(rem_rows.size)])          # Step 1
-            cube = nbh.cube(centre, remaining, self.n_min, self.rho0, self.growth)  # 2
+            if use_window:                                                    # Step 2
+                cube = self._window(centre, remaining, groups_, order)
+            else:
+                cube = nbh.cube(centre, remaining, self.n_min, self.rho0, self.growth)
             if self.mode == "literal":
                 fit_rows = hold = cube
             else:
                 perm = rng.permutation(cube)
                 n_hold = max(1, int(round(self.holdout * cube.size)))
                 hold, fit_rows = np.sort(perm[:n_hold]), np.sort(perm[n_hold:])
-            terms, coefs = self._fit_rows(Xn, y, fit_rows, tol)               # Step 3
-            ok = accept(self._errors(Xn, y, hold, terms, coefs), y_ref, self.th,
-                        self.q)                                               # Step 4
+            if cube.size < self.n_min:  # a trajectory's leftovers: too few to fit
+                ok = False
+            else:
+                terms, coefs = self._fit_rows(Xn, y, fit_rows, tol)           # Step 3
+                ok = accept(self._errors(Xn, y, hold, terms, coefs), y_ref,
+                            self.th, self.q)                                  # Step 4
             if ok:
                 if self.mode == "grown":
                     terms, coefs = self._grow(Xn, y, rem_rows, terms, coefs, hold,

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from models.algorithm import reference_scale
 from models.errors import PwmpError
 from models.model import PwmpModel
 from models.polyset import min_candidate
@@ -41,9 +42,12 @@ def axis_scores(e: np.ndarray, y: np.ndarray, n_m: int) -> dict:
     """Scores of one axis from its residual e and normalised torque y (same rows)."""
     ok = np.isfinite(e)
     e_ok, y_ok = e[ok], y[ok]
-    if e_ok.size == 0:
-        raise PwmpError("no evaluated sample lies in the model's domain")
-    y_med = float(np.median(np.abs(y_ok)))
+    if e_ok.size == 0:  # no polynomial (n_m = 0) or nothing in the domain
+        nan = float("nan")
+        return {"percentiles": {str(q): nan for q in PERCENTILES},
+                "trivial": {str(q): nan for q in TRIVIAL_PERCENTILES},
+                "mae": nan, "mse": nan, "coverage": 0.0, "n_samples": int(e.size)}
+    y_med = reference_scale(y_ok)
     return {
         "percentiles": {str(q): float(np.percentile(e_ok, q)) / y_med
                         for q in PERCENTILES},

@@ -72,13 +72,13 @@ class FeatureSpec:
     dt: float
     method: str = "savgol"
     half_width: int = 3
-    polyorder: int = 2
+    polyorder: int = 3
     use_measured_qd: bool = True
 
     def __post_init__(self):
         if self.method not in DERIVATIVE_METHODS:
             raise PwmpError(f"unknown derivative method {self.method!r}")
-        if self.method == "central" and self.half_width != 1:
+        if self.method == "central":  # the plain central difference: h = 1, order 2
             object.__setattr__(self, "half_width", 1)
             object.__setattr__(self, "polyorder", 2)
         if not (self.dt > 0 and np.isfinite(self.dt)):

@@ -41,9 +41,11 @@ class FitConfig:
 
     th: float = 0.3
     degree: int = 3
-    library: str = "monomial"
+    library: str = "manipulator"
     axis_kinds: str = ""
-    friction_eps: float = 0.02
+    friction_eps: tuple = (0.003, 0.01, 0.03, 0.1)
+    stribeck: bool = True
+    friction_degree: int = 1
     solver: str = "omp"
     max_terms: int = 40
     mode: str = "grown"
@@ -54,12 +56,14 @@ class FitConfig:
     max_iter: int = 2000
     max_failures: int = 60
     holdout: float = 0.3
-    n_grow: int = 8
-    max_fit_rows: int = 3000
-    domains: bool = True
+    n_grow: int = 5
+    max_fit_rows: int = 2000
+    domains: bool = False
+    neighbourhood: str = "window"
+    n_seed: int = 500
     derivative: str = "savgol"
     half_width: int = 3
-    polyorder: int = 2
+    polyorder: int = 3
     axes: list[int] = field(default_factory=list)
     seed: int = 0
     jobs: int = 0
@@ -86,7 +90,7 @@ def training_matrix(rec: Recording, spec: FeatureSpec):
 
 def _fit_axis(payload):
     """Worker: Algorithm 1 for one axis (module-level so it pickles)."""
-    (axis, Xn, y, library, cfg, queue) = payload
+    (axis, Xn, y, groups, library, cfg, queue) = payload
 
     def progress(rec):
         if queue is not None and (rec["accepted"] or rec["iteration"] % 25 == 0):
@@ -99,11 +103,12 @@ def _fit_axis(payload):
         library, solver, th=cfg.th, n_min=cfg.n_min, rho0=cfg.rho0, growth=cfg.growth,
         q=cfg.q, max_iter=cfg.max_iter, max_failures=cfg.max_failures, mode=cfg.mode,
         holdout=cfg.holdout, n_grow=cfg.n_grow, max_fit_rows=cfg.max_fit_rows,
-        domain_margin=0.02 if cfg.domains else None,
+        domain_margin=0.02 if cfg.domains else None, neighbourhood=cfg.neighbourhood,
+        n_seed=cfg.n_seed,
         random_state=cfg.seed * 1009 + axis, progress=progress)
     # One BLAS thread per worker: the axes already use every core.
     with threadpool_limits(limits=1 if cfg.jobs != 1 else None):
-        fitter.fit(Xn, y)
+        fitter.fit(Xn, y, groups=groups)
     if queue is not None:
         queue.put((axis, None))
     return axis, fitter.polyset_, fitter.y_ref_, {
@@ -171,7 +176,10 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
                         f"the {rec.n_axes} axes")
     library = make_library(cfg.library, degree=cfg.degree, n_features=X.shape[1],
                            q_scale=norm.scale_[:rec.n_axes], axis_kinds=kinds,
-                           friction_eps=cfg.friction_eps)
+                           **({"friction_eps": tuple(cfg.friction_eps),
+                               "stribeck": cfg.stribeck,
+                               "friction_degree": cfg.friction_degree}
+                              if cfg.library == "manipulator" else {}))
     axes = cfg.axes or list(range(1, rec.n_axes + 1))
     bad = [a for a in axes if not 1 <= a <= rec.n_axes]
     if bad:
@@ -187,7 +195,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     if ctx is None:
         q = None
         for a in axes:
-            payload = (a, Xn, tau[:, a - 1] / y_scale[a], library, cfg, None)
+            payload = (a, Xn, tau[:, a - 1] / y_scale[a], traj, library, cfg, None)
             cb = None if progress is None else (lambda r, a=a: progress(a, r))
             if cb is not None:
                 class _Q:  # adapt the worker's queue protocol to the callback
@@ -214,7 +222,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
             th.start()
         try:
             with ctx.Pool(jobs) as pool:
-                payloads = [(a, Xn, tau[:, a - 1] / y_scale[a], library, cfg, queue)
+                payloads = [(a, Xn, tau[:, a - 1] / y_scale[a], traj, library, cfg, queue)
                             for a in axes]
                 for ax, ps, y_ref, info in pool.imap_unordered(_fit_axis, payloads):
                     results[ax] = (ps, y_ref, info)

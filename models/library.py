@@ -145,6 +145,8 @@ class FeatureLibrary:
             lib = ManipulatorLibrary(axis_kinds=tuple(d["axis_kinds"]),
                                      degree=d["degree"],
                                      friction_eps=tuple(d["friction_eps"]),
+                                     stribeck=bool(d.get("stribeck", False)),
+                                     friction_degree=int(d.get("friction_degree", 1)),
                                      q_scale=tuple(d["q_scale"]))
         else:
             raise PwmpError(f"unknown feature library {kind!r}")
@@ -170,39 +172,57 @@ class MonomialLibrary(FeatureLibrary):
 class ManipulatorLibrary(FeatureLibrary):
     """Base functions of manipulator dynamics, then monomials of degree ≤ d over them.
 
-    For rotary joint i: sin q_i, cos q_i (q in rad, recovered from the normalised x with
-    ``q_scale``); for prismatic joint i: q_i (normalised). For every joint: q̇_i, q̈_i
-    (normalised) and tanh(q̇_i / ε) with ε in normalised velocity units (friction sign).
+    Kinematic base features: for rotary joint i, sin q_i and cos q_i (q in rad,
+    recovered from the normalised x with ``q_scale``); for prismatic joint i, q_i
+    (normalised); for every joint q̇_i and q̈_i (normalised). Rigid-body dynamics are
+    polynomials of degree ≤ 3 in these (e.g. cos q2 · q̈1, sin q2 · q̇1 · q̇2).
+    Friction dictionary, per joint and scale ε_k (normalised velocity units): the smooth
+    sign tanh(q̇_i/ε_k) and, with ``stribeck``, the Stribeck hump
+    tanh(q̇_i/ε_1) · exp(−(q̇_i/ε_k)²). Friction terms enter in products of total
+    degree ≤ ``friction_degree`` only (1: additively, as joint friction does).
     Terms with cos² are dropped (cos² = 1 − sin² is collinear with the constant).
 
     Parameters
     ----------
     axis_kinds : one of "R" (rotary) / "P" (prismatic) per axis.
-    degree : maximum total degree of the products (2: each base feature times one
-        other; 3 also reaches Coriolis terms such as sin q2 · q̇1 · q̇2).
-    friction_eps : ε of tanh(q̇/ε) in units of the normalised velocity; a tuple gives
-        one sign feature per scale (two scales reach a Stribeck-like hump).
+    degree : maximum total degree of the kinematic products.
+    friction_eps : scales ε_k of the friction dictionary (a number or a tuple).
+    stribeck : add the Stribeck hump features.
+    friction_degree : maximum total degree of a term holding a friction feature.
     q_scale : normalisation scale of each q column (to recover radians).
     """
 
     kind = "manipulator"
 
-    def __init__(self, axis_kinds=("R", "R", "P", "R"), degree: int = 2,
-                 friction_eps: float = 0.02, q_scale=None):
+    def __init__(self, axis_kinds=("R", "R", "P", "R"), degree: int = 3,
+                 friction_eps=(0.003, 0.01, 0.03, 0.1), stribeck: bool = True,
+                 friction_degree: int = 1, q_scale=None):
         super().__init__(degree=degree)
         self.axis_kinds = tuple(axis_kinds)
         self.friction_eps = friction_eps
+        self.stribeck = stribeck
+        self.friction_degree = friction_degree
         self.q_scale = None if q_scale is None else tuple(float(s) for s in q_scale)
 
     def fit(self, n_features):
         n = n_features // 3
-        if len(self.axis_kinds) != n or any(k not in ("R", "P") for k in self.axis_kinds):
+        if n_features % 3 or len(self.axis_kinds) != n or any(
+                k not in ("R", "P") for k in self.axis_kinds):
             raise PwmpError(
                 f"axis_kinds must give R or P for each of the {n} axes, "
                 f"got {self.axis_kinds!r}")
         if self.q_scale is None or len(self.q_scale) != n:
             raise PwmpError("ManipulatorLibrary needs q_scale for every axis")
+        if not self._eps() or min(self._eps()) <= 0:
+            raise PwmpError("friction_eps must hold positive scales")
         return super().fit(n_features)
+
+    def _eps(self) -> tuple[float, ...]:
+        e = self.friction_eps
+        return tuple(float(v) for v in e) if isinstance(e, (tuple, list)) else (float(e),)
+
+    def _n_kinematic(self, n: int) -> int:
+        return sum(2 if k == "R" else 1 for k in self.axis_kinds) + 2 * n
 
     def _base_names(self, n_features):
         n = n_features // 3
@@ -211,19 +231,24 @@ class ManipulatorLibrary(FeatureLibrary):
             names += [f"sin(q{i})", f"cos(q{i})"] if k == "R" else [f"q{i}"]
         names += [f"qd{i}" for i in range(1, n + 1)]
         names += [f"qdd{i}" for i in range(1, n + 1)]
-        for k in range(len(self._eps())):
-            names += [f"tanh(qd{i}/eps{k + 1})" for i in range(1, n + 1)]
+        for k, eps in enumerate(self._eps(), start=1):
+            names += [f"tanh(qd{i}/{eps:g})" for i in range(1, n + 1)]
+        if self.stribeck:
+            e0 = self._eps()[0]
+            for eps in self._eps():
+                names += [f"tanh(qd{i}/{e0:g})*exp(-(qd{i}/{eps:g})^2)"
+                          for i in range(1, n + 1)]
         return names
 
-    def _eps(self) -> tuple[float, ...]:
-        e = self.friction_eps
-        return tuple(float(v) for v in e) if isinstance(e, (tuple, list)) else (float(e),)
-
     def _keep_terms(self, table):
+        keep = np.ones(table.shape[0], dtype=bool)
         cos_cols = [j for j, nm in enumerate(self.base_names_) if nm.startswith("cos")]
-        if not cos_cols:
-            return np.ones(table.shape[0], dtype=bool)
-        return ~(table[:, cos_cols] >= 2).any(axis=1)
+        if cos_cols:
+            keep &= ~(table[:, cos_cols] >= 2).any(axis=1)
+        n_kin = self._n_kinematic(self.n_features_in_ // 3)
+        has_friction = table[:, n_kin:].sum(axis=1) > 0
+        keep &= ~has_friction | (table.sum(axis=1) <= self.friction_degree)
+        return keep
 
     def base(self, X):
         X = np.asarray(X, dtype=float)
@@ -240,24 +265,32 @@ class ManipulatorLibrary(FeatureLibrary):
         cols += [X[:, 2 * n + i] for i in range(n)]
         for eps in self._eps():
             cols += [np.tanh(vel[:, i] / eps) for i in range(n)]
+        if self.stribeck:
+            sign = np.tanh(vel / self._eps()[0])
+            for eps in self._eps():
+                hump = sign * np.exp(-((vel / eps) ** 2))
+                cols += [hump[:, i] for i in range(n)]
         return np.stack(cols, axis=1)
 
     def to_dict(self):
         d = super().to_dict()
         d.update(axis_kinds=list(self.axis_kinds), friction_eps=list(self._eps()),
+                 stribeck=self.stribeck, friction_degree=self.friction_degree,
                  q_scale=list(self.q_scale))
         return d
 
 
 def make_library(name: str, *, degree: int, n_features: int, q_scale=None,
-                 axis_kinds=None, friction_eps: float = 0.02) -> FeatureLibrary:
-    """Library by name (``"monomial"`` or ``"manipulator"``), fitted to n_features."""
+                 axis_kinds=None, **params) -> FeatureLibrary:
+    """Library by name (``"monomial"`` or ``"manipulator"``), fitted to n_features.
+
+    ``params`` go to the manipulator library (friction_eps, stribeck, friction_degree).
+    """
     if name == "monomial":
         return MonomialLibrary(degree=degree).fit(n_features)
     if name == "manipulator":
         n = n_features // 3
         kinds = tuple(axis_kinds) if axis_kinds else ("R",) * n
-        return ManipulatorLibrary(axis_kinds=kinds, degree=degree,
-                                  friction_eps=friction_eps,
-                                  q_scale=q_scale).fit(n_features)
+        return ManipulatorLibrary(axis_kinds=kinds, degree=degree, q_scale=q_scale,
+                                  **params).fit(n_features)
     raise PwmpError(f"unknown feature library {name!r} (monomial, manipulator)")

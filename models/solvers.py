@@ -59,8 +59,12 @@ class SparseSolver:
 
     name = "abstract"
 
-    def solve(self, Phi: np.ndarray, y: np.ndarray, tol: float | None = None) -> np.ndarray:
-        """Sparse coefficients c (n_terms,) with Φ c ≈ y (eq. 16)."""
+    def solve(self, Phi: np.ndarray, y: np.ndarray, tol: float | None = None,
+              max_terms: int | None = None) -> np.ndarray:
+        """Sparse coefficients c (n_terms,) with Φ c ≈ y (eq. 16).
+
+        ``max_terms`` lowers the solver's own cap for this call (greedy solvers).
+        """
         Phi = np.asarray(Phi, dtype=float)
         y = np.asarray(y, dtype=float).ravel()
         if Phi.ndim != 2 or Phi.shape[0] != y.shape[0]:
@@ -70,10 +74,10 @@ class SparseSolver:
         if Z.shape[1] == 0 or not np.any(yc):
             beta = np.zeros(Z.shape[1])
         else:
-            beta = self._solve_standardised(Z, yc, tol)
+            beta = self._solve_standardised(Z, yc, tol, max_terms)
         return _unstandardise(beta, mean, std, live, y_mean, Phi.shape[1], const)
 
-    def _solve_standardised(self, Z, yc, tol):  # pragma: no cover - abstract
+    def _solve_standardised(self, Z, yc, tol, max_terms=None):  # pragma: no cover
         raise NotImplementedError
 
     def get_params(self) -> dict:
@@ -97,9 +101,11 @@ class OMPSolver(SparseSolver):
         self.max_terms = max_terms
         self.tol_factor = tol_factor
 
-    def _solve_standardised(self, Z, yc, tol):
+    def _solve_standardised(self, Z, yc, tol, max_terms=None):
         target = None if tol is None else (self.tol_factor * tol) ** 2 * Z.shape[0]
-        return omp(Z, yc, self.max_terms, target)
+        cap = self.max_terms if max_terms is None else min(self.max_terms, max_terms)
+        cap = max(1, cap - 1)  # the constant term is added back after the solve
+        return omp(Z, yc, cap, target)
 
 
 def omp(Z: np.ndarray, y: np.ndarray, max_terms: int, rss_target: float | None):
@@ -155,7 +161,7 @@ class LassoLarsCVSolver(SparseSolver):
         self.max_iter = max_iter
         self.debias = debias
 
-    def _solve_standardised(self, Z, yc, tol):
+    def _solve_standardised(self, Z, yc, tol, max_terms=None):
         from sklearn.linear_model import LassoLarsCV
 
         with warnings.catch_warnings():
@@ -177,7 +183,7 @@ class LassoLarsICSolver(SparseSolver):
         self.max_terms = max_terms
         self.debias = debias
 
-    def _solve_standardised(self, Z, yc, tol):
+    def _solve_standardised(self, Z, yc, tol, max_terms=None):
         from sklearn.linear_model import LassoLarsIC
 
         noise = None if tol is None else max((0.5 * tol) ** 2, 1e-18)

@@ -182,7 +182,7 @@ def test_bad_inputs_raise(library, train):
     assert "th > 0" in _bad(library, X, y, th=0.0)
     assert _bad(library, X, y, growth=1.0)
     assert _bad(library, X, y, n_min=1)
-    assert "median" in _bad(library, X, np.zeros_like(y))
+    assert "zero" in _bad(library, X, np.zeros_like(y))
 
 
 # ------------------------------------------------------------------- eq. (22)

@@ -267,7 +267,7 @@ def test_info_text(capsys, fitted):
     assert f"model      {model.model_id}" in out
     assert "schema     1" in out and f"pwmp {model.metadata['pwmp_version']}" in out
     assert "derivative savgol" in out and "lag 3 samples" in out and "dt 0.004" in out
-    assert f"monomial, degree 2, {model.library.n_terms} terms" in out
+    assert f"manipulator, degree 2, {model.library.n_terms} terms" in out
     tr = model.metadata["training"]
     assert tr["digest"] in out and str(tr["source"]) in out
     rows = {ln.split()[0]: ln.split() for ln in out.splitlines()
@@ -290,9 +290,10 @@ def test_info_json(capsys, fitted):
     assert info["model_id"] == model.model_id and info["schema"] == 1
     assert info["features"]["derivative"] == model.features.method
     assert info["features"]["dt"] == model.features.dt
-    assert info["library"] == {"kind": "monomial", "degree": 2,
-                               "n_terms": model.library.n_terms,
-                               "n_base_features": 12}
+    lib = info["library"]
+    assert (lib["kind"], lib["degree"], lib["n_terms"]) == (
+        "manipulator", 2, model.library.n_terms)
+    assert lib["n_base_features"] == len(model.library.base_names_)
     assert [a["axis"] for a in info["axes"]] == [1, 2, 3, 4]
     for a, m in zip(info["axes"], model.axes):
         assert (a["n_models"], a["n_coeffs"], a["y_scale"]) == (

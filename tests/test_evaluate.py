@@ -58,8 +58,10 @@ def test_axis_scores_by_hand():
     assert s["mae"] == pytest.approx(0.15)
     assert s["mse"] == pytest.approx(np.mean(e[:4] ** 2))
     assert s["coverage"] == pytest.approx(0.8) and s["n_samples"] == 5
-    with pytest.raises(PwmpError, match="domain"):
-        axis_scores(np.full(3, np.nan), np.ones(3), 2)
+    # nothing in the domain (or n_m = 0): NaN scores and zero coverage, no crash
+    empty = axis_scores(np.full(3, np.nan), np.ones(3), 2)
+    assert empty["coverage"] == 0.0 and np.isnan(empty["mae"])
+    assert all(np.isnan(v) for v in empty["percentiles"].values())
 
 
 # ------------------------------------------------------------- evaluate()

@@ -120,7 +120,8 @@ def test_missing_torque_is_counted_when_torque_stream_moves_past():
 
 def test_stalled_partner_stream_times_out_after_max_wait():
     j = Joiner(JoinParams(max_wait=5.5 * DT))
-    j.add_states(states(np.arange(10) * DT))       # torques never come
+    for i in range(10):                            # torques never come
+        j.add_states(states(i * DT))
     c = j.counts
     # entries older than latest_t - max_wait = 9 ms - 5.5 ms have been given up
     assert c["dropped"]["state"]["timeout"] == 4
@@ -128,6 +129,21 @@ def test_stalled_partner_stream_times_out_after_max_wait():
     j.flush()
     assert j.counts["dropped"]["state"]["timeout"] == 10
     assert j.counts["pending"]["state"] == 0
+
+
+def test_a_batch_longer_than_max_wait_waits_for_the_partner_batch():
+    """The horizon moves with each message's first sample: a 10-sample batch does not
+    time its own samples out before the torques of the same span arrive."""
+    j = Joiner(JoinParams(max_wait=5.5 * DT))
+    t = np.arange(10) * DT
+    assert cat(j.add_states(states(t)))[0].size == 0
+    tt, _, _ = cat(j.add_torques(torques(t)))
+    np.testing.assert_allclose(tt, t)
+    assert j.dropped_total == 0
+    j.add_states(states(10 * DT + t))              # torques stall from here on
+    assert j.counts["dropped"]["state"]["timeout"] == 0
+    j.add_states(states(np.array([25 * DT])))      # a later message: horizon 19.5 DT
+    assert j.counts["dropped"]["state"]["timeout"] == 10
 
 
 def test_pending_buffer_is_bounded():

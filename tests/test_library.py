@@ -86,14 +86,15 @@ def test_monomial_library_columns_are_the_monomials():
 
 
 def test_manipulator_base_features():
-    lib = _manipulator("RRPR", 2)
+    lib = ManipulatorLibrary(axis_kinds=tuple("RRPR"), degree=2,
+                             friction_eps=(0.05, 0.2), stribeck=True,
+                             q_scale=(2.0, 2.0, 1.0, 2.0)).fit(12)
     names = lib.base_names_
     assert names[:15] == [
         "sin(q1)", "cos(q1)", "sin(q2)", "cos(q2)", "q3", "sin(q4)", "cos(q4)",
         "qd1", "qd2", "qd3", "qd4", "qdd1", "qdd2", "qdd3", "qdd4"]
-    # then one friction-sign feature tanh(q̇_i/ε) per axis (ε = 0.05 here)
-    assert len(names) == 19 and all(nm.startswith(f"tanh(qd{i}/eps")
-                                    for i, nm in enumerate(names[15:], start=1))
+    # friction dictionary: tanh(q̇_i/ε_k) per scale, then the Stribeck humps
+    assert len(names) == 15 + 4 * 2 + 4 * 2
     rng = np.random.default_rng(2)
     X = rng.uniform(-1, 1, (30, 12))
     G = lib.base(X)
@@ -104,29 +105,35 @@ def test_manipulator_base_features():
         assert_allclose(col[f"cos(q{i})"], np.cos(2.0 * X[:, i - 1]))
     assert_array_equal(col["q3"], X[:, 2])  # prismatic: raw normalised q
     for i in range(1, 5):
-        assert_array_equal(col[f"qd{i}"], X[:, 3 + i])
+        qd = X[:, 3 + i]
+        assert_array_equal(col[f"qd{i}"], qd)
         assert_array_equal(col[f"qdd{i}"], X[:, 7 + i])
-        assert_allclose(G[:, 14 + i], np.tanh(X[:, 3 + i] / 0.05))
+        assert_allclose(G[:, 14 + i], np.tanh(qd / 0.05))
+        assert_allclose(G[:, 18 + i], np.tanh(qd / 0.2))
+        assert_allclose(G[:, 22 + i], np.tanh(qd / 0.05) * np.exp(-(qd / 0.05) ** 2))
+        assert_allclose(G[:, 26 + i], np.tanh(qd / 0.05) * np.exp(-(qd / 0.2) ** 2))
 
 
-@pytest.mark.parametrize("kinds, degree", [("RRPR", 2), ("RRPR", 3), ("RP", 3),
-                                           ("PP", 2)])
-def test_manipulator_has_no_cos_squared_terms(kinds, degree):
-    lib = _manipulator(kinds, degree)
-    cos_cols = [j for j, nm in enumerate(lib.base_names_) if nm.startswith("cos")]
-    n_g = len(lib.base_names_)
-    full = exponent_table(n_g, degree)
+@pytest.mark.parametrize("kinds, degree, friction_degree",
+                         [("RRPR", 2, 1), ("RRPR", 3, 1), ("RP", 3, 2), ("PP", 2, 2)])
+def test_manipulator_term_rules(kinds, degree, friction_degree):
+    """Exactly the cos² terms and the friction terms above friction_degree are gone."""
+    n = len(kinds)
+    lib = ManipulatorLibrary(axis_kinds=tuple(kinds), degree=degree,
+                             friction_eps=(0.05, 0.2), friction_degree=friction_degree,
+                             q_scale=(2.0,) * n).fit(3 * n)
+    names = lib.base_names_
+    cos_cols = [j for j, nm in enumerate(names) if nm.startswith("cos")]
+    fric_cols = [j for j, nm in enumerate(names) if nm.startswith("tanh")]
+    full = exponent_table(len(names), degree)
     kept = {tuple(int(v) for v in e) for e in lib.exponents_}
     want = {tuple(int(v) for v in e) for e in full
-            if all(e[j] < 2 for j in cos_cols)}
-    assert kept == want  # exactly the cos² terms are gone, nothing else
-    if cos_cols:
-        assert lib.n_terms < full.shape[0]
-        parts = [p for nm in lib.term_names() for p in nm.split("*")]
-        assert not any(p.startswith("cos(") and "^" in p for p in parts)
-        assert any(p.startswith("sin(") and "^" in p for p in parts)
-    else:
-        assert lib.n_terms == comb(n_g + degree, degree)
+            if all(e[j] < 2 for j in cos_cols)
+            and (sum(e[j] for j in fric_cols) == 0 or sum(e) <= friction_degree)}
+    assert kept == want
+    assert lib.n_terms < full.shape[0] or (not cos_cols and friction_degree >= degree)
+    parts = [p for nm in lib.term_names() for p in nm.split("*")]
+    assert not any(p.startswith("cos(") and "^" in p for p in parts)
 
 
 @pytest.mark.parametrize("lib", [

@@ -41,6 +41,26 @@ def _axis_kinds(text: str) -> str:
     return kinds
 
 
+def _float_list(text: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(positive_float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a list of numbers") from None
+    if not vals:
+        raise argparse.ArgumentTypeError("give at least one value")
+    return vals
+
+
+def _int_list(text: str) -> tuple[int, ...]:
+    try:
+        vals = tuple(positive_int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a list of integers") from None
+    if not vals:
+        raise argparse.ArgumentTypeError("give at least one value")
+    return vals
+
+
 def add_arguments(parser) -> None:
     parser.add_argument("data", metavar="DATA", help="healthy recording (CSV[.gz])")
     parser.add_argument("-o", "--output", required=True, metavar="MODEL",
@@ -76,6 +96,17 @@ def add_arguments(parser) -> None:
                    help="use only the first K trajectories of DATA")
     d.add_argument("--jobs", type=_non_negative_int, metavar="N",
                    help="parallel axis fits (0: one per core)")
+    a = parser.add_argument_group(
+        "automatic th and degree (models.autotune)",
+        "fit every (th, degree) pair on the first trajectories, calibrate η on held-out "
+        "ones, inject the faults of eqs. (30)-(32) into others and keep the pair that "
+        "detects most (ties: fewer coefficients); --th/--degree are then ignored")
+    a.add_argument("--auto", action="store_true",
+                   help="choose th and degree by measured detectability")
+    a.add_argument("--auto-th", type=_float_list, metavar="T,T",
+                   help="candidate th values (default 0.1,0.2,0.3)")
+    a.add_argument("--auto-degree", type=_int_list, metavar="D,D",
+                   help="candidate degrees (default 2,3)")
 
 
 def _config(args):
@@ -117,6 +148,21 @@ def format_summary(model) -> str:
     return "\n".join(lines)
 
 
+def _auto_fit(args, rec, cfg):
+    """``--auto``: :func:`models.autotune.autotune` over the requested grid."""
+    from models.autotune import AutoConfig, autotune
+
+    grid = {}
+    if args.auto_th is not None:
+        grid["th"] = args.auto_th
+    if args.auto_degree is not None:
+        grid["degree"] = args.auto_degree
+    if args.th is not None or args.degree is not None:
+        print("pwmp fit: --auto chooses th and degree; --th/--degree ignored",
+              file=sys.stderr)
+    return autotune(rec, cfg, AutoConfig(**grid))
+
+
 def run(args) -> int:
     from models.errors import PwmpError
     from models.fit import ProgressPrinter, fit_model
@@ -138,8 +184,11 @@ def run(args) -> int:
           f"{cfg.th:g}, degree {cfg.degree}, {cfg.library}, {cfg.solver}, {cfg.mode})"
           + ("" if calibrate is None else " and calibrating η"), file=sys.stderr)
     t0 = time.perf_counter()
-    kwargs = {} if calibrate is None else {"calibrate": calibrate}
-    model = fit_model(rec, cfg, progress=ProgressPrinter(axes), **kwargs)
+    if getattr(args, "auto", False):
+        model = _auto_fit(args, rec, cfg)
+    else:
+        kwargs = {} if calibrate is None else {"calibrate": calibrate}
+        model = fit_model(rec, cfg, progress=ProgressPrinter(axes), **kwargs)
     try:
         model_id = save_model(model, out)
     except OSError as exc:

@@ -1,6 +1,9 @@
 """Loopback zenoh fixtures: an in-process router on a free 127.0.0.1 port.
 
-Also holds :class:`ThresholdPipeline`, a *test fixture* pipeline with the interface of
+Also a real model fitted once per session (``model_file``, the fit of issue 4: 6 × 20 s
+simulated trajectories, th 0.3, degree 2) and a faulty recording (``faulty``).
+
+And :class:`ThresholdPipeline`, a *test fixture* pipeline with the interface of
 ``agent.pipeline.RobotPipeline`` (alarm when ``|tau| > bound``), so the runtime can be
 tested before and independently of the real pipeline. It is importable by a subprocess
 agent as ``conftest:make_threshold_pipeline`` with this folder on ``PYTHONPATH``.
@@ -92,6 +95,33 @@ def wait_matching(publisher: zenoh.Publisher, timeout: float = WAIT) -> bool:
         return ev.is_set() or publisher.matching_status.matching or ev.wait(timeout)
     finally:
         listener.undeclare()
+
+
+# --------------------------------------------------------------------------- real model
+
+
+@pytest.fixture(scope="session")
+def model_file(tmp_path_factory):
+    from models.calibration import calibrate_model
+    from models.fit import FitConfig, fit_model
+    from models.modelfile import save_model
+    from models.simulate import simulate
+
+    model = fit_model(simulate(6, 20.0, seed=1),
+                      FitConfig(th=0.3, degree=2, jobs=1, max_iter=300),
+                      calibrate=calibrate_model)
+    path = tmp_path_factory.mktemp("model") / "r1.pwmp"
+    save_model(model, path)
+    return path
+
+
+@pytest.fixture(scope="session")
+def faulty():
+    from models.faults import inject_fault
+    from models.simulate import simulate
+
+    # axis 1 biased from 10 s to 22 s: the alarm spans the trajectory change at 20 s
+    return inject_fault(simulate(2, 20.0, seed=5), "bias", 1, 2.0, 10.0, 22.0)
 
 
 # --------------------------------------------------------------------------- fixture pipeline
