@@ -9,6 +9,7 @@ ends.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import socket
 import sys
@@ -20,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from agent.config import single_robot_config
+from agent.config import ZenohSettings, single_robot_config
 from agent.observe import BusWatcher, Received, intervals_from_messages
 from agent.replay import Replayer, recording_dt, recording_messages
 from agent.runtime import AgentRuntime, build_zenoh_config
@@ -45,11 +46,8 @@ def loopback_router_config(port: int) -> zenoh.Config:
 
 
 def client_config(endpoint: str) -> zenoh.Config:
-    import dataclasses
-
-    from agent.config import ZenohSettings
-
-    return build_zenoh_config(dataclasses.replace(ZenohSettings(), connect=(endpoint,)))
+    """A client session connecting to ``endpoint`` only (scouting off)."""
+    return build_zenoh_config(ZenohSettings(connect=(endpoint,)))
 
 
 @dataclass(frozen=True)
@@ -108,7 +106,6 @@ def live_demo(model_path: str | Path, rec, faults: list[Fault], *, speed: float 
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     cfg = single_robot_config(model_path, "demo")
-    import dataclasses
     cfg = dataclasses.replace(
         cfg, queue_size=max(cfg.queue_size, 4 * rec.n_samples // batch + 16),
         zenoh=dataclasses.replace(cfg.zenoh, connect=(endpoint,)))
@@ -131,8 +128,8 @@ def live_demo(model_path: str | Path, rec, faults: list[Fault], *, speed: float 
                     f"of motion) at x{speed:g}, {batch} samples a message")
                 replayer = Replayer(client, "demo", speed=speed, wait_subscribers=WAIT)
                 t0 = time.monotonic()
-                # the replayer checks the stop event between messages; the watcher
-                # prints as it goes because we drain it from this thread in between
+                # the watcher prints as the replay goes: it is drained from this
+                # thread between messages
                 stats = _replay_printing(replayer, recording_messages(rec, batch=batch),
                                          watch)
                 status = _wait_processed(client, rec.n_samples)

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import enum
+import gc
 import importlib
 import logging
 import queue
@@ -491,6 +492,11 @@ def run_agent(cfg: AgentConfig, stop: threading.Event,
     with zenoh.open(build_zenoh_config(cfg.zenoh)) as session:
         runtime = AgentRuntime(cfg, pipeline_factory)
         runtime.start(session)
+        # models and pipelines live as long as the process: move them out of the
+        # collector's reach so that full collections (tens of ms on a loaded machine)
+        # do not rescan them on the latency path
+        gc.collect()
+        gc.freeze()
         try:
             if on_ready is not None:
                 on_ready()

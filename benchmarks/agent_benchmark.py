@@ -234,7 +234,7 @@ def run_config(endpoint, session, model_path, h, rec, n_robots, batch, seconds,
         rss, hwm = agent.rss_mb()
         lost = sent - processed          # samples that never reached a pipeline
         drops = sum(lost_counted(s) for s in st)  # the agent's own counters (messages)
-        lat = []
+        lat, kinds = [], []
         while True:
             try:
                 recv, key, payload = alarms.get_nowait()
@@ -249,6 +249,7 @@ def run_config(endpoint, session, model_path, h, rec, n_robots, batch, seconds,
             tick = trigger_row // batch
             if tick < ticks and np.isfinite(sent_at[robot, tick]):
                 lat.append(recv - sent_at[robot, tick])
+                kinds.append(msg["kind"])
         lat = np.array(lat) * 1e3
         return {
             "robots": n_robots, "batch": batch, "seconds": seconds,
@@ -262,7 +263,9 @@ def run_config(endpoint, session, model_path, h, rec, n_robots, batch, seconds,
             "latency_ms": {"n": int(lat.size),
                            "p50": float(np.percentile(lat, 50)) if lat.size else None,
                            "p99": float(np.percentile(lat, 99)) if lat.size else None,
-                           "max": float(lat.max()) if lat.size else None},
+                           "max": float(lat.max()) if lat.size else None,
+                           "values": lat.round(3).tolist()[:2000],
+                           "kinds": kinds[:2000]},
         }
     finally:
         for ps, pt in pubs:

@@ -58,7 +58,6 @@ from functools import partial
 import numpy as np
 from _common import OUT, load_schunk, log, machine, save_json, table
 
-from models.errors import PwmpError
 from models.evaluate import PERCENTILES, axis_scores, evaluate
 from models.faults import fault_rows, inject_fault
 from models.features import FeatureSpec, Normalizer
@@ -428,7 +427,8 @@ def poly_rows(name, train, test, ths):
         total = time.perf_counter() - t
         try:
             rep = evaluate(model, test)
-        except PwmpError as exc:  # e.g. an axis with n_m = 0, or no test row in domain
+        except Exception as exc:  # noqa: BLE001 - n_m = 0, no row in domain, a bug
+
             log(f"  evaluate failed: {exc!r}")
             rep = {"axes": {}, "error": repr(exc)}
         axes = rep["axes"]
@@ -501,7 +501,7 @@ def poly_detections(name, train, te, plan, faulty, ths, ds, save):
         log(f"[{name}] detection with polynomial th={th} (fit with calibration)")
         try:
             ds["detection"].append(poly_detection(train, te, plan, faulty, th))
-        except PwmpError as exc:
+        except Exception as exc:  # noqa: BLE001 - report and go on
             log(f"  polynomial detection failed: {exc!r}")
         save()
 
@@ -596,6 +596,9 @@ def main():
     ap.add_argument("--budget", type=float, default=None,
                     help="wall-clock training budget per configuration, s (600)")
     ap.add_argument("--quick", action="store_true", help="tiny smoke run")
+    ap.add_argument("--resume", action="store_true",
+                    help="keep the datasets already in the JSON (after a crash); only "
+                         "their polynomial detections are redone")
     args = ap.parse_args()
     quick = args.quick
     budget = args.budget if args.budget is not None else (2.0 if quick else 600.0)
@@ -615,6 +618,17 @@ def main():
                          "max_epochs": MAX_EPOCHS, "patience": PATIENCE,
                          "val_targets": VAL_TARGETS},
             "datasets": {}}
+    path = OUT / f"gru_baseline{sfx}.json"
+    if args.resume and path.exists():
+        import json
+
+        old = json.loads(path.read_text())
+        data["datasets"] = old["datasets"]
+        data["resumed"] = {"previous_machine": old.get("machine"),
+                           "previous_wall_seconds": old.get("wall_seconds")}
+        for ds in data["datasets"].values():  # drop half-done detections
+            ds["detection"] = [d for d in ds.get("detection", [])
+                               if d["model"].startswith("GRU")]
 
     def save():
         data["wall_seconds"] = time.perf_counter() - t_start
@@ -624,12 +638,20 @@ def main():
     n_tr, n_te, dur = (4, 3, 10.0) if quick else (20, 60, 30.0)
     log(f"simulating train {n_tr} x {dur:g} s (seed 1), test {n_te} x {dur:g} s (seed 2)")
     train, test = simulate(n_tr, dur, seed=1), simulate(n_te, dur, seed=2)
-    later = [run_dataset("sim", train, test, budget, ths, CONFIGS, data, save)]
+    later = []
     sch = load_schunk(*((6, 6) if quick else (20, None)))
-    if sch is not None:
-        later.append(run_dataset("schunk", sch[0], sch[1], budget, ths, CONFIGS, data,
-                                 save))
-    else:
+    for name, pair in (("sim", (train, test)), ("schunk", sch)):
+        if pair is None:
+            continue
+        ds = data["datasets"].get(name)
+        if ds is not None and ds.get("detection"):  # resumed: done but the polys
+            _, _, _, _, te = prepare(*pair)
+            plan = fault_plan(pair[1])
+            later.append(partial(poly_detections, name, pair[0], te, plan,
+                                 faulty_tests(pair[1], plan), ths, ds, save))
+            continue
+        later.append(run_dataset(name, *pair, budget, ths, CONFIGS, data, save))
+    if sch is None:
         print("note: Schunk data absent; only the simulated part was run")
     for job in later:  # the polynomial detections last: the GRU parts come first
         job()

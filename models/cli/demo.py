@@ -37,8 +37,8 @@ def add_arguments(parser):
     bus = parser.add_argument_group("live part (zenoh on 127.0.0.1)")
     bus.add_argument("--offline", action="store_true",
                      help="skip the bus: simulate, fit, evaluate and detect only")
-    bus.add_argument("--speed", type=positive_float, default=30.0,
-                     help="replay at real time x SPEED (default 30)")
+    bus.add_argument("--speed", type=positive_float, default=50.0,
+                     help="replay at real time x SPEED (default 50)")
     bus.add_argument("--batch", type=positive_int, default=25,
                      help="samples per bus message (default 25)")
 
@@ -111,7 +111,7 @@ def _live(args, out, model, faulty, windows, steps) -> None:
     from agent.demo_live import Fault, concatenate, live_demo, print_summary
     from models.simulate import simulate
 
-    n_healthy = max(1, args.test // 3)
+    n_healthy = 1
     healthy = simulate(n_healthy, args.duration, seed=args.seed + 2)
     rec = concatenate(healthy, faulty)
     off = healthy.n_samples
