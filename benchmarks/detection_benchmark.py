@@ -79,10 +79,10 @@ def fit_cfg(args, th=None, kinds=""):
                      library=args.library, mode=args.mode, axis_kinds=kinds, seed=0)
 
 
-def fit(rec, cfg, label):
+def fit(rec, cfg, label, calibrate=calibrate_model):
     t0 = time.perf_counter()
     model = fit_model(rec, cfg, progress=ProgressPrinter(list(range(1, rec.n_axes + 1))),
-                      calibrate=calibrate_model)
+                      calibrate=calibrate)
     log(f"fitted {label}: th {cfg.th:g} degree {cfg.degree} {cfg.library} {cfg.mode}: "
         f"n_m {[a.n_models for a in model.axes]}, {time.perf_counter() - t0:.1f} s")
     return model
@@ -410,7 +410,13 @@ def schunk_block(args, rec, split, tr_ids, cal_ids, te_ids, metrics, cal_cfg, pa
         say("   (interleaved: fit id%5 in {0,1}, calibrate id%5 == 2, test id%5 in {3,4})")
     cfg = replace(fit_cfg(args), axis_kinds="", calibration_holdout=0.0,
                   calibration={"window": args.schunk_window})
-    s_model = fit(s_train, cfg, f"schunk {split}")
+    # calibrated below by calibrate_metrics; the fit's own η is not needed here
+    s_model = fit(s_train, cfg, f"schunk {split}", calibrate=None)
+    empty = [a.axis for a in s_model.axes if a.n_models == 0]
+    if empty:
+        say(f"fitted n_m {[a.n_models for a in s_model.axes]}: skipped, axes {empty} "
+            "have no polynomial (no residual, no η; the detector needs every axis)")
+        return {"skipped": True, "n_models": [a.n_models for a in s_model.axes]}
     cover = {}
     for name, r in (("calibration", s_cal), ("test", s_test)):
         X, valid = s_model.features.transform(r)
