@@ -11,6 +11,7 @@ boundary: the first and last ``h`` samples of each trajectory have no features.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -100,8 +101,15 @@ class FeatureSpec:
 
     def taps(self) -> tuple[np.ndarray, np.ndarray]:
         """First- and second-derivative taps already divided by dt and dt²."""
+        return self._taps
+
+    @cached_property
+    def _taps(self) -> tuple[np.ndarray, np.ndarray]:
         c1, c2 = savgol_stencils(self.half_width, self.polyorder)
-        return c1 / self.dt, c2 / (self.dt * self.dt)
+        c1, c2 = c1 / self.dt, c2 / (self.dt * self.dt)
+        c1.setflags(write=False)
+        c2.setflags(write=False)
+        return c1, c2
 
     def names(self) -> list[str]:
         n = self.n_axes
