@@ -94,9 +94,10 @@ class PwmpModel:
         Xn = self.normalise(X)
         ok = np.isfinite(Xn).all(axis=1) & self.in_training_domain(Xn)
         Xs = np.where(ok[:, None], Xn, 0.0)
+        G = self.library.base(Xs)  # shared by every axis
         out = []
         for a in self.axes:
-            err = a.polyset.candidate_errors(Xs, tau[:, a.axis - 1] / a.y_scale)
+            err = a.polyset.candidate_errors(Xs, tau[:, a.axis - 1] / a.y_scale, G)
             err[~ok] = np.nan
             out.append(err)
         return out

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from models.errors import PwmpError
-from models.library import FeatureLibrary
+from models.library import FeatureLibrary, evaluate_monomials
 
 
 class PolynomialSet:
@@ -54,6 +54,7 @@ class PolynomialSet:
             for ti, ci in zip(t, c):
                 C[pos[int(ti)], k] += ci
         self._union, self._C = union, C
+        self._slots = self.library.slots_[union]  # the union's terms, ready to gather
 
     @property
     def n_models(self) -> int:
@@ -64,27 +65,34 @@ class PolynomialSet:
         """Total number of non-zero coefficients (Table 1's #coeffs)."""
         return int(sum(int(np.count_nonzero(c)) for c in self.coefs))
 
-    def predict_all(self, Xn: np.ndarray) -> np.ndarray:
-        """Candidate values P_k(x) for every row: (n, n_m)."""
+    def predict_all(self, Xn: np.ndarray, G: np.ndarray | None = None) -> np.ndarray:
+        """Candidate values P_k(x) for every row: (n, n_m).
+
+        ``G`` = ``library.base(Xn)`` when the caller already has it (several axes share
+        one library, so their base features are computed once).
+        """
         Xn = np.asarray(Xn, dtype=float)
         if self.n_models == 0:
             return np.empty((Xn.shape[0], 0))
-        Phi = self.library.evaluate(Xn, self._union)
-        return Phi @ self._C
+        if G is None:
+            G = self.library.base(Xn)
+        return evaluate_monomials(G, None, self._slots) @ self._C
 
     def covers(self, Xn: np.ndarray) -> np.ndarray:
         """(n, n_m) bool: polynomial k's validity domain contains row x."""
         Xn = np.asarray(Xn, dtype=float)
         if self.domains is None:
-            return np.ones((Xn.shape[0], self.n_models), dtype=bool)
+            return np.ones((np.shape(Xn)[0], self.n_models), dtype=bool)
         lo, hi = self.domains[:, :, 0], self.domains[:, :, 1]
         return ((Xn[:, None, :] >= lo[None]) & (Xn[:, None, :] <= hi[None])).all(axis=2)
 
-    def candidate_errors(self, Xn: np.ndarray, y: np.ndarray) -> np.ndarray:
+    def candidate_errors(self, Xn: np.ndarray, y: np.ndarray,
+                         G: np.ndarray | None = None) -> np.ndarray:
         """|y − P_k(x)| (n, n_m), NaN where k's domain does not cover x or x is NaN."""
         y = np.asarray(y, dtype=float)
-        err = np.abs(y[:, None] - self.predict_all(Xn))
-        err[~self.covers(Xn)] = np.nan
+        err = np.abs(y[:, None] - self.predict_all(Xn, G))
+        if self.domains is not None:
+            err[~self.covers(Xn)] = np.nan
         return err
 
     def residual(self, Xn: np.ndarray, y: np.ndarray) -> np.ndarray:
