@@ -7,6 +7,8 @@ Example (``deploy/agent.toml`` carries a commented one)::
     format = "msgpack"         # or "json" for SCADA clients
     queue_size = 8192          # input FIFO; overflow is counted, never blocks zenoh
     coalesce = 1024            # most queued messages worked off in one pipeline call
+    state_file = "/var/lib/pwmp/agent-state.json"   # persisted alarm states (optional)
+    output_queue_size = 4096   # outputs waiting for the publisher thread
 
     [zenoh]
     mode = "client"            # client | peer | router
@@ -15,12 +17,16 @@ Example (``deploy/agent.toml`` carries a commented one)::
     # config_file = "zenoh.json5"   # base zenoh config; the keys above override it
     [zenoh.tls]                # optional; paths relative to this file
     root_ca_certificate = "ca.pem"
+    [zenoh.auth]               # optional zenoh user/password authentication
+    user = "pwmp-agent"
+    password_file = "/etc/pwmp/zenoh-password"   # or the env var named by password_env
 
     [detector]
     window = 200               # samples in the windowed metric M
     fa = 1e-4                  # false-alarm rate behind eta
     r = 3                      # consecutive windows to confirm (see agent/detector.py)
     publish_period = 0.1       # seconds between residual telemetry messages
+    latching = false           # a cleared alarm stays latched until reset
 
     [join]
     tolerance = 0.0005
@@ -41,6 +47,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -89,6 +96,30 @@ class TlsSettings:
 
 
 @dataclass(frozen=True)
+class AuthSettings:
+    """zenoh user/password authentication. The password is never in the TOML file:
+    it is read, when the session is configured, from ``password_file`` or else from
+    the environment variable ``password_env``."""
+
+    user: str
+    password_file: Path | None = None
+    password_env: str = "PWMP_ZENOH_PASSWORD"
+
+    def password(self) -> str:
+        if self.password_file is not None:
+            try:
+                return self.password_file.read_text().strip()
+            except OSError as exc:
+                raise ConfigError(self.password_file, "zenoh.auth.password_file",
+                                  f"cannot read: {exc.strerror or exc}") from None
+        value = os.environ.get(self.password_env)
+        if not value:
+            raise ConfigError("<environment>", "zenoh.auth.password_env",
+                              f"${self.password_env} is not set (and no password_file)")
+        return value
+
+
+@dataclass(frozen=True)
 class ZenohSettings:
     mode: str = "client"
     connect: tuple[str, ...] = ()
@@ -96,6 +127,7 @@ class ZenohSettings:
     config_file: Path | None = None
     tls: TlsSettings | None = None
     multicast_scouting: bool = False
+    auth: AuthSettings | None = None
 
     def json5_items(self) -> list[tuple[str, str]]:
         """``(key, json5 value)`` pairs for ``zenoh.Config.insert_json5``, in order."""
@@ -114,6 +146,10 @@ class ZenohSettings:
                     items.append((f"transport/link/tls/{name}", json.dumps(str(value))))
             if self.tls.enable_mtls:
                 items.append(("transport/link/tls/enable_mtls", "true"))
+        if self.auth is not None:
+            items.append(("transport/auth/usrpwd/user", json.dumps(self.auth.user)))
+            items.append(("transport/auth/usrpwd/password",
+                          json.dumps(self.auth.password())))
         return items
 
 
@@ -127,6 +163,8 @@ class DetectorSettings:
     publish_period: float = 0.1
     full_rate_residuals: bool = False
     """Publish every row's M on ``residuals`` (batch form, BLOCK): tests, diagnosis."""
+    latching: bool = False
+    """Alarms latch on return to normal (``AlarmParams.latching``)."""
 
 
 @dataclass(frozen=True)
@@ -141,6 +179,11 @@ class AgentConfig:
     prefix: str = "robots"
     coalesce: int = 1024
     """Most queued messages the worker takes at once (one pipeline call per robot)."""
+    state_file: Path | None = None
+    """Persisted alarm states (``agent/state.py``); None: states start fresh."""
+    output_queue_size: int = 4096
+    """Outputs waiting for the publisher thread; residual telemetry is dropped (counted)
+    beyond half of it, alarms only when it is full (counted, logged)."""
 
 
 # --------------------------------------------------------------------------- parsing
@@ -256,6 +299,8 @@ def parse_config(data: dict, source: str | Path = "<config>",
                           f"{fmt!r} is not one of {sorted(FORMATS)}")
     queue_size = agent.integer("queue_size", 8192, lo=1)
     coalesce = agent.integer("coalesce", 1024, lo=1)
+    state_file = agent.path("state_file", base, must_exist=False)
+    output_queue_size = agent.integer("output_queue_size", 4096, lo=2)
     agent.finish()
 
     z = _Table(top.get("zenoh", (dict,), {}), source, "zenoh")
@@ -275,9 +320,21 @@ def parse_config(data: dict, source: str | Path = "<config>",
         if tls.enable_mtls and not (tls.connect_certificate or tls.listen_certificate):
             raise ConfigError(source, "zenoh.tls.enable_mtls",
                               "needs connect_certificate/listen_certificate and keys")
+    auth = None
+    if "auth" in z.data:
+        a = _Table(z.get("auth", (dict,), {}), source, "zenoh.auth")
+        if "password" in a.data:
+            raise ConfigError(source, "zenoh.auth.password", "no secret in the "
+                              "configuration file: use password_file or password_env")
+        auth = AuthSettings(user=a.get("user", (str,), None, required=True),
+                            password_file=a.path("password_file", base,
+                                                 must_exist=check_files),
+                            password_env=a.get("password_env", (str,),
+                                               "PWMP_ZENOH_PASSWORD"))
+        a.finish()
     z.finish()
     zenoh = ZenohSettings(mode=mode, connect=connect, listen=listen, config_file=zfile,
-                          tls=tls, multicast_scouting=multicast)
+                          tls=tls, multicast_scouting=multicast, auth=auth)
 
     d = _Table(top.get("detector", (dict,), {}), source, "detector")
     detector = DetectorSettings(
@@ -286,6 +343,7 @@ def parse_config(data: dict, source: str | Path = "<config>",
         r=d.integer("r", 3, lo=1),
         publish_period=d.number("publish_period", 0.1, lo=0.0, lo_open=True),
         full_rate_residuals=d.get("full_rate_residuals", (bool,), False),
+        latching=d.get("latching", (bool,), False),
     )
     d.finish()
 
@@ -328,7 +386,8 @@ def parse_config(data: dict, source: str | Path = "<config>",
     top.finish()
     return AgentConfig(robots=tuple(robots), zenoh=zenoh, detector=detector, join=join,
                        limits=limits, format=fmt, queue_size=queue_size, prefix=prefix,
-                       coalesce=coalesce)
+                       coalesce=coalesce, state_file=state_file,
+                       output_queue_size=output_queue_size)
 
 
 def load_config(path: str | Path, *, check_files: bool = True) -> AgentConfig:

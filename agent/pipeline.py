@@ -33,10 +33,12 @@ class PipelineOutput:
 
 def build_detector(model: PwmpModel, params: AlarmParams | None = None) -> Detector:
     """Detector with the model's calibrated metric and η on every axis."""
-    missing = [a.axis for a in model.axes if "metric" not in a.calibration]
+    missing = [a for a in model.axes if "metric" not in a.calibration]
     if missing:
-        raise PwmpError(f"model {model.model_id} has no η calibration for axes "
-                        f"{missing}: refit with `pwmp fit`")
+        why = "; ".join(f"axis {a.axis}: {a.calibration.get('error', 'not calibrated')}"
+                        for a in missing)
+        raise PwmpError(f"model {model.model_id} has no η calibration ({why}); "
+                        "refit with `pwmp fit`")
     if [a.axis for a in model.axes] != list(range(1, model.n_axes + 1)):
         raise PwmpError("the detector needs a model of every axis of the robot")
     metrics = [metric_from_dict(a.calibration["metric"]) for a in model.axes]

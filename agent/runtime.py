@@ -6,8 +6,21 @@ Threads and ownership (see ``docs/zenoh-notes.md`` for the zenoh facts behind th
   ``queue.Queue`` with ``put_nowait``; a full queue is counted (``queue_overflow``),
   never waited on, and callbacks never call zenoh;
 - one worker thread drains the queue: decode (:mod:`agent.wire`), join
-  (:mod:`agent.join`), ``pipeline.update``, publish, answer queries. Pipelines, joiners
-  and publishers are touched by that thread alone;
+  (:mod:`agent.join`), ``pipeline.update``, answer queries. Pipelines and joiners are
+  touched by that thread alone;
+- one publisher thread owns every ``put``: the worker hands it ``(publisher, bytes)``
+  through a bounded queue, so an alarm ``put`` with congestion control ``BLOCK`` held
+  up by a slow subscriber never stalls input processing; residual telemetry (``DROP``)
+  is shed by the worker, counted, once that queue is half full;
+- a loader thread builds a new pipeline on reload (SIGHUP or the ``agent/reload``
+  query); the worker swaps it in between two batches, or keeps the old one and counts
+  the reason when the new file is unusable;
+- a persister thread writes the alarm states (:mod:`agent.state`) after transitions;
+- zenoh's transport events (a callback that only sets flags) tell the worker that the
+  link to the router dropped (derivative buffers are reset on the next data, the gap is
+  counted) and came back (every axis' current state is published again, so SCADA
+  converges); a matching listener on each alarm key does the same for a subscriber that
+  appears later;
 - :meth:`AgentRuntime.stop` undeclares callback entities first (zenoh-python can hang at
   exit when a callback subscriber stays declared), then stops the worker, drops the
   queries still queued, undeclares publishers and the liveliness token.
@@ -38,6 +51,7 @@ from typing import Any, Self
 import numpy as np
 import zenoh
 
+from agent import state as state_file
 from agent import wire
 from agent.config import AgentConfig, RobotConfig, ZenohSettings
 from agent.counters import Counters
@@ -63,11 +77,30 @@ def build_zenoh_config(settings: ZenohSettings) -> zenoh.Config:
 
 
 def default_pipeline_factory(robot: RobotConfig, cfg: AgentConfig):
-    """``RobotPipeline(load_model(robot.model), cfg.detector)``."""
+    """``RobotPipeline(load_model(robot.model), cfg.detector)``, latching alarms when
+    ``detector.latching``."""
+    from agent.detector import AlarmParams
     from agent.pipeline import RobotPipeline
     from models.modelfile import load_model
 
-    return RobotPipeline(load_model(robot.model), cfg.detector)
+    return RobotPipeline(load_model(robot.model), cfg.detector,
+                         alarm_params=AlarmParams(latching=cfg.detector.latching))
+
+
+RELOAD_REASONS = ("unreadable", "incompatible", "invalid", "error")
+"""Why a reloaded model was refused: ``unreadable`` (ModelFileError: corrupted,
+truncated, other schema), ``incompatible`` (other axis count), ``invalid`` (another
+PwmpError, e.g. no η calibration), ``error`` (anything else the factory raised)."""
+
+
+def _reload_reason(exc: BaseException) -> str:
+    from models.errors import ModelFileError, PwmpError
+
+    if isinstance(exc, ModelFileError):
+        return "unreadable"
+    if isinstance(exc, PwmpError):
+        return "invalid"
+    return "error"
 
 
 def _state_dict(state: Any) -> dict:
@@ -101,9 +134,15 @@ class _Robot:
         self.residual_sent_at = -np.inf
         self.residual_dirty = False
         self.alarm_pubs: dict[int, zenoh.Publisher] = {}
-        self.loc_pub = self.res_pub = None
+        self.loc_pub = self.res_pub = self.token = None
         self.entities: list = []        # callback entities, undeclared first
-        self.token = None
+        self.force_reset = False        # link dropped: reset buffers on the next data
+        self.link_resets = 0
+        self.state_dirty = False
+        self.reloads = 0
+        self.reload_rejected = dict.fromkeys(RELOAD_REASONS, 0)
+        self.last_reload_error: str | None = None
+        self.restored_axes = 0
 
 
 class AgentRuntime:
@@ -133,6 +172,30 @@ class AgentRuntime:
         self._started_at = 0.0
         self._encoding = zenoh.Encoding(wire.FORMATS[cfg.format])
         self.counters = Counters()
+        self.max_depth = 0
+        # output path: one publisher thread
+        self._outq: queue.Queue = queue.Queue(maxsize=cfg.output_queue_size)
+        self._out_high = max(1, cfg.output_queue_size // 2)
+        self._threads: list[threading.Thread] = []
+        # reload: loader thread -> worker
+        self._reload_q: queue.Queue = queue.Queue(maxsize=64)
+        self._swaps: queue.Queue = queue.Queue()
+        # link state, written by the transport-events callback
+        self._link_lock = threading.Lock()
+        self._link_cond = threading.Condition(self._link_lock)
+        self._transports: set[str] = set()
+        self._down_since: float | None = None
+        self.link = {"drops": 0, "reconnects": 0, "down_s": 0.0}
+        self._link_lost = threading.Event()
+        self._republish = threading.Event()
+        self._rearm = threading.Event()
+        self._session_entities: list = []
+        # persistence: worker -> persister thread (latest document wins)
+        self._persist_lock = threading.Lock()
+        self._persist_doc: dict | None = None
+        self._persist_ev = threading.Event()
+        self.state_saves = 0
+        self.state_errors: list[str] = []
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -142,21 +205,40 @@ class AgentRuntime:
             raise RuntimeError("AgentRuntime already started")
         self._session = session
         self._started_at = self._clock()
+        saved = self._load_state()
         try:
             for robot_cfg in self.cfg.robots:
                 robot = _Robot(robot_cfg, self._factory(robot_cfg, self.cfg), self.cfg)
+                self._restore(robot, saved)
                 self._robots.append(robot)
                 self._declare(len(self._robots) - 1, robot)
+            if self.cfg.zenoh.mode != "router":
+                self._session_entities.append(
+                    session.info.declare_transport_events_listener(
+                        self._on_transport, history=True))
         except BaseException:
             self._undeclare_all()
             raise
-        self._worker = threading.Thread(target=self._run, name="pwmp-agent-worker",
-                                        daemon=True)
-        self._worker.start()
+        if any(r.restored_axes for r in self._robots):
+            self._republish.set()     # announce the restored states, now and to
+            self._rearm.set()         # subscribers that match later
+        for name, target in (("pwmp-agent-worker", self._run),
+                             ("pwmp-agent-publisher", self._out_run),
+                             ("pwmp-agent-loader", self._loader_run),
+                             ("pwmp-agent-persister", self._persist_run)):
+            thread = threading.Thread(target=target, name=name, daemon=True)
+            thread.start()
+            if target == self._run:
+                self._worker = thread
+            else:
+                self._threads.append(thread)
         return self
 
     def stop(self, timeout: float = 5.0) -> None:
-        """Undeclare everything and stop the worker (bounded by ``timeout``)."""
+        """Undeclare everything and stop the threads (each bounded by ``timeout``)."""
+        for entity in self._session_entities:
+            _undeclare(entity)
+        self._session_entities.clear()
         for robot in self._robots:           # no more callbacks from here on
             for entity in robot.entities:
                 _undeclare(entity)
@@ -167,8 +249,34 @@ class AgentRuntime:
             self._worker.join(timeout)
             if self._worker.is_alive():
                 log.error("worker did not stop within %.1f s", timeout)
+        try:
+            self._outq.put(None, timeout=timeout)    # after every queued output
+        except queue.Full:
+            log.error("publisher thread stuck: %d outputs not sent", self._outq.qsize())
+        self._persist_ev.set()
+        for thread in self._threads:
+            thread.join(timeout)
+            if thread.is_alive():
+                log.error("%s did not stop within %.1f s", thread.name, timeout)
+        self._flush_state()
         self._drop_queries()
+        while True:                                  # reload queries never answered
+            try:
+                item = self._swaps.get_nowait()
+            except queue.Empty:
+                break
+            _drop_query(item[-1])
         self._undeclare_all()
+
+    def request_reload(self, robot: str | None = None) -> None:
+        """Reload the model of ``robot`` (every robot when None), e.g. on SIGHUP.
+        Safe from a signal handler: it only queues the request."""
+        for idx, r in enumerate(self._robots):
+            if robot is None or r.cfg.name == robot:
+                try:
+                    self._reload_q.put_nowait((idx, None))
+                except queue.Full:
+                    self.counters.incr("reload_overflow")
 
     def publishers(self, robot: str) -> dict[str, zenoh.Publisher]:
         """The output publishers of ``robot`` by key (for matching checks)."""
@@ -201,8 +309,14 @@ class AgentRuntime:
             key("alarms/**"), self._on_query(idx, "alarms")))
         robot.entities.append(s.declare_queryable(
             key("agent/status"), self._on_query(idx, "status")))
+        robot.entities.append(s.declare_queryable(
+            key("agent/reload"), self._on_query(idx, "reload")))
         for a in range(AXIS_BASE, AXIS_BASE + robot.n_axes):
             robot.alarm_pubs[a] = self._alarm_publisher(robot, a)
+            # a subscriber appearing (SCADA starting, or back after a router restart)
+            # gets every axis' current state
+            robot.entities.append(robot.alarm_pubs[a].declare_matching_listener(
+                self._on_matching))
         robot.loc_pub = s.declare_publisher(
             key("localisation"), encoding=self._encoding,
             congestion_control=zenoh.CongestionControl.BLOCK,
@@ -262,6 +376,55 @@ class AgentRuntime:
             self._wake()
         return callback
 
+    def _on_matching(self, status) -> None:
+        # armed by a link drop or restored states: the subscriber that (re)appears is
+        # owed the current states; a fresh agent's all-normal states are not pushed
+        # (late joiners query ``alarms/**``)
+        if status.matching and self._rearm.is_set():
+            self._republish.set()
+            self._wake()
+
+    def _on_transport(self, event) -> None:
+        """Transport opened/closed (zenoh thread): flags and counters only."""
+        zid, now = str(event.transport.zid), self._clock()
+        with self._link_lock:
+            if event.kind == zenoh.SampleKind.PUT:
+                was_up = bool(self._transports)
+                self._transports.add(zid)
+                if not was_up and self._down_since is not None:
+                    self.link["reconnects"] += 1
+                    self.link["down_s"] += now - self._down_since
+                    self._down_since = None
+                    log.warning("link to the router is back")
+                    self._republish.set()
+            else:
+                self._transports.discard(zid)
+                if not self._transports and self._down_since is None:
+                    self._down_since = now
+                    self.link["drops"] += 1
+                    self._rearm.set()
+                    log.warning("link to the router lost; zenoh reconnects")
+                    self._link_lost.set()
+            self._link_cond.notify_all()
+        self._wake()
+
+    def wait_link(self, up: bool, timeout: float) -> bool:
+        """Block until the link is up (or down); False after ``timeout``."""
+        with self._link_cond:
+            return self._link_cond.wait_for(
+                lambda: (self._down_since is None and bool(self._transports)) == up,
+                timeout)
+
+    def link_status(self) -> dict:
+        """``{"up", "drops", "reconnects", "down_s"}`` (down_s includes a running
+        outage)."""
+        with self._link_lock:
+            out = dict(self.link)
+            out["up"] = self._down_since is None
+            if self._down_since is not None:
+                out["down_s"] += self._clock() - self._down_since
+        return out
+
     def _wake(self) -> None:
         try:
             self._inq.put_nowait(_WAKE)
@@ -287,6 +450,11 @@ class AgentRuntime:
                 except queue.Empty:
                     break
             try:
+                if self._link_lost.is_set():
+                    self._link_lost.clear()
+                    for robot in self._robots:
+                        robot.force_reset = True
+                self._apply_swaps()           # between two batches: atomic
                 segments: dict[int, list] = {}
                 for item in items:
                     if item is not _WAKE:
@@ -297,6 +465,10 @@ class AgentRuntime:
                         self._update(self._robots[idx], seg)
                 self._serve_queries()
                 self._publish_residuals()
+                if self._republish.is_set():
+                    self._republish.clear()
+                    self._publish_states()
+                self._persist()
             except Exception:                 # keep the agent alive; count and log
                 self.counters.incr("worker_errors")
                 log.exception("agent worker error")
@@ -305,6 +477,8 @@ class AgentRuntime:
                  arrived: float) -> tuple[int, list]:
         """Decode and join one message; returns the robot and its completed segments."""
         robot = self._robots[idx]
+        depth = self._inq.qsize()      # at most queue_size (+ the batch in hand)
+        self.max_depth = max(self.max_depth, depth)
         lag = self._clock() - arrived
         robot.lag_last, robot.lag_max = lag, max(robot.lag_max, lag)
         enc = wire.JSON if "json" in encoding else wire.MSGPACK
@@ -330,8 +504,11 @@ class AgentRuntime:
         return idx, segments
 
     def _update(self, robot: _Robot, seg) -> None:
-        if seg.reset:
+        if seg.reset or robot.force_reset:
             robot.pipeline.reset()
+            if robot.force_reset:
+                robot.link_resets += 1
+                robot.force_reset = False
         try:
             out = robot.pipeline.update(seg.t, seg.q, seg.tau, seg.qd)
         except Exception:
@@ -345,11 +522,13 @@ class AgentRuntime:
             robot.out_of_domain += np.sum(~np.asarray(in_domain, bool), axis=0)
         for event in out.events:
             self._publish_event(robot, event)
+        if out.events:
+            robot.state_dirty = True
         if np.size(out.t):
             if self.cfg.detector.full_rate_residuals:
                 msg = wire.residual_message(np.asarray(out.t), np.asarray(out.M),
                                             np.asarray(out.eta), np.asarray(out.ratio))
-                robot.res_pub.put(wire.encode(msg, self.cfg.format))
+                self._put(robot.res_pub, wire.encode(msg, self.cfg.format))
                 return
             robot.last_residual = (float(out.t[-1]), np.asarray(out.M)[-1],
                                    np.asarray(out.eta), np.asarray(out.ratio)[-1])
@@ -358,13 +537,172 @@ class AgentRuntime:
     def _publish_event(self, robot: _Robot, event: Any) -> None:
         if hasattr(event, "faulty_axis"):
             msg = wire.localisation_message(event.to_dict())
-            robot.loc_pub.put(wire.encode(msg, self.cfg.format))
+            self._put(robot.loc_pub, wire.encode(msg, self.cfg.format))
             return
         axis = int(event.axis)
         pub = robot.alarm_pubs.get(axis)
         if pub is None:
             pub = robot.alarm_pubs[axis] = self._alarm_publisher(robot, axis)
-        pub.put(wire.encode(wire.alarm_message(axis, event.to_dict()), self.cfg.format))
+        self._put(pub, wire.encode(wire.alarm_message(axis, event.to_dict()),
+                                   self.cfg.format))
+
+    def _publish_states(self) -> None:
+        """Every axis' current state on its alarm key (``"type": "state"``): after a
+        reconnect, at start with restored states, and to a subscriber appearing after
+        either."""
+        for robot in self._robots:
+            for axis, (_, msg) in enumerate(self._current_states(robot), AXIS_BASE):
+                pub = robot.alarm_pubs.get(axis)
+                if pub is not None:
+                    self._put(pub, wire.encode(msg, self.cfg.format))
+            self.counters.incr("state_republished")
+
+    # ------------------------------------------------------------------ output thread
+
+    def _put(self, pub, payload: bytes, droppable: bool = False) -> None:
+        """Hand one output to the publisher thread; never blocks the worker."""
+        if droppable and self._outq.qsize() >= self._out_high:
+            self.counters.incr("residuals_shed")
+            return
+        try:
+            self._outq.put_nowait((pub, payload))
+        except queue.Full:
+            self.counters.incr("output_overflow")
+            log.error("output queue full (%d): an output was dropped",
+                      self.cfg.output_queue_size)
+
+    def _out_run(self) -> None:
+        while True:
+            item = self._outq.get()
+            if item is None:
+                return
+            pub, payload = item
+            try:
+                pub.put(payload)
+                self.counters.incr("outputs_sent")
+            except Exception:
+                self.counters.incr("output_errors")
+                log.exception("publish failed")
+
+    # ------------------------------------------------------------------ reload
+
+    def _loader_run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                idx, query = self._reload_q.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            robot = self._robots[idx]
+            try:
+                pipeline = self._factory(robot.cfg, self.cfg)
+                if int(pipeline.n_axes) != robot.n_axes:
+                    raise _Incompatible(f"the new model has {pipeline.n_axes} axes, "
+                                        f"the robot {robot.n_axes}")
+                result = (idx, pipeline, None, None, query)
+            except _Incompatible as exc:
+                result = (idx, None, "incompatible", str(exc), query)
+            except Exception as exc:
+                log.debug("reload of %s failed", robot.cfg.name, exc_info=True)
+                result = (idx, None, _reload_reason(exc), str(exc), query)
+            self._swaps.put(result)
+            self._wake()
+
+    def _apply_swaps(self) -> None:
+        while True:
+            try:
+                idx, pipeline, reason, detail, query = self._swaps.get_nowait()
+            except queue.Empty:
+                return
+            robot = self._robots[idx]
+            old_id = str(getattr(robot.pipeline, "model_id", ""))
+            if pipeline is not None:
+                try:        # alarms the operator has not seen go away carry over
+                    state_file.restore_states(pipeline,
+                                              state_file.capture_states(robot.pipeline))
+                except Exception:
+                    log.warning("%s: alarm states not carried over", robot.cfg.name,
+                                exc_info=True)
+                robot.pipeline = pipeline
+                robot.reloads += 1
+                robot.force_reset = False     # the new pipeline starts empty anyway
+                log.info("%s: model reloaded %s -> %s", robot.cfg.name, old_id,
+                         getattr(pipeline, "model_id", ""))
+                reply = {"v": wire.WIRE_SCHEMA, "ok": True, "previous": old_id,
+                         "model_id": str(getattr(pipeline, "model_id", ""))}
+            else:
+                robot.reload_rejected[reason] += 1
+                robot.last_reload_error = f"{reason}: {detail}"
+                log.error("%s: reload rejected (%s), keeping model %s: %s",
+                          robot.cfg.name, reason, old_id, detail)
+                reply = {"v": wire.WIRE_SCHEMA, "ok": False, "reason": reason,
+                         "detail": detail, "model_id": old_id}
+            if query is not None:
+                with query:
+                    query.reply(robot.cfg.key("agent/reload"),
+                                wire.encode(reply, self.cfg.format),
+                                encoding=self._encoding)
+
+    # ------------------------------------------------------------------ persistence
+
+    def _load_state(self) -> dict:
+        if self.cfg.state_file is None:
+            return {}
+        try:
+            return state_file.load_state(self.cfg.state_file)
+        except state_file.StateFileError as exc:
+            self.state_errors.append(exc.reason)
+            log.error("%s; starting with fresh alarm states", exc)
+            return {}
+
+    def _restore(self, robot: _Robot, saved: dict) -> None:
+        entry = saved.get(f"{robot.cfg.prefix}/{robot.cfg.name}")
+        if entry is None:
+            return
+        try:
+            state_file.restore_states(robot.pipeline, entry["axes"],
+                                      str(self.cfg.state_file))
+        except state_file.StateFileError as exc:
+            self.state_errors.append(exc.reason)
+            log.error("%s: %s", robot.cfg.name, exc)
+            return
+        robot.restored_axes = robot.n_axes
+        log.info("%s: alarm states restored from %s", robot.cfg.name,
+                 self.cfg.state_file)
+
+    def _state_doc(self) -> dict:
+        return {f"{r.cfg.prefix}/{r.cfg.name}": {
+                    "model_id": str(getattr(r.pipeline, "model_id", "")),
+                    "axes": state_file.capture_states(r.pipeline)}
+                for r in self._robots}
+
+    def _persist(self) -> None:
+        if self.cfg.state_file is None or not any(r.state_dirty for r in self._robots):
+            return
+        doc = self._state_doc()
+        for r in self._robots:
+            r.state_dirty = False
+        with self._persist_lock:
+            self._persist_doc = doc
+        self._persist_ev.set()
+
+    def _persist_run(self) -> None:
+        while not self._stop.is_set():
+            if self._persist_ev.wait(0.1):
+                self._persist_ev.clear()
+                self._flush_state()
+
+    def _flush_state(self) -> None:
+        with self._persist_lock:
+            doc, self._persist_doc = self._persist_doc, None
+            if doc is None:
+                return
+            try:
+                state_file.save_state(self.cfg.state_file, doc)
+                self.state_saves += 1
+            except (OSError, ValueError) as exc:
+                self.state_errors.append(f"save: {exc}")
+                log.error("cannot save alarm states to %s: %s", self.cfg.state_file,
+                          exc)
 
     def _publish_residuals(self) -> None:
         now = self._clock()
@@ -372,7 +710,8 @@ class AgentRuntime:
         for robot in self._robots:
             if robot.residual_dirty and now - robot.residual_sent_at >= period:
                 msg = wire.residual_message(*robot.last_residual)
-                robot.res_pub.put(wire.encode(msg, self.cfg.format))
+                self._put(robot.res_pub, wire.encode(msg, self.cfg.format),
+                          droppable=True)
                 robot.residual_sent_at, robot.residual_dirty = now, False
 
     # ------------------------------------------------------------------ queries
@@ -383,6 +722,13 @@ class AgentRuntime:
                 idx, kind, query = self._queries.get_nowait()
             except queue.Empty:
                 return
+            if kind == "reload":              # answered once the loader is done
+                try:
+                    self._reload_q.put_nowait((idx, query))
+                except queue.Full:
+                    self.counters.incr("reload_overflow")
+                    _drop_query(query)
+                continue
             with query:                       # finalised even if a reply fails
                 fmt = self.cfg.format
                 if query.parameters.get("format") in wire.FORMATS:
@@ -404,10 +750,7 @@ class AgentRuntime:
                 _, _, query = self._queries.get_nowait()
             except queue.Empty:
                 return
-            try:
-                query.drop()
-            except Exception:  # already finalised: nothing to do
-                log.debug("query.drop failed", exc_info=True)
+            _drop_query(query)
 
     def _current_states(self, robot: _Robot) -> list[tuple[str, dict]]:
         out = []
@@ -423,6 +766,7 @@ class AgentRuntime:
 
     def _status(self, robot: _Robot) -> dict:
         c = robot.counters.snapshot()
+        c_all = self.counters.snapshot()
         j = robot.joiner.counts
         return {
             "v": wire.WIRE_SCHEMA,
@@ -442,9 +786,26 @@ class AgentRuntime:
                 "queue_overflow": c.get("queue_overflow", 0),
                 "out_of_domain": robot.out_of_domain,
                 "pipeline_errors": robot.pipeline_errors,
+                "link_resets": robot.link_resets,
             },
             "lag_s": {"last": robot.lag_last, "max": robot.lag_max},
-            "queue": {"depth": self._inq.qsize(), "capacity": self.cfg.queue_size},
+            "queue": {"depth": self._inq.qsize(), "capacity": self.cfg.queue_size,
+                      "max_depth": self.max_depth},
+            "output": {"depth": self._outq.qsize(),
+                       "capacity": self.cfg.output_queue_size,
+                       "sent": c_all.get("outputs_sent", 0),
+                       "residuals_shed": c_all.get("residuals_shed", 0),
+                       "overflow": c_all.get("output_overflow", 0),
+                       "errors": c_all.get("output_errors", 0)},
+            "link": self.link_status(),
+            "model": {"reloads": robot.reloads,
+                      "reload_rejected": dict(robot.reload_rejected),
+                      "last_reload_error": robot.last_reload_error},
+            "state_file": {"path": None if self.cfg.state_file is None
+                           else str(self.cfg.state_file),
+                           "restored_axes": robot.restored_axes,
+                           "saves": self.state_saves,
+                           "errors": list(self.state_errors[-5:])},
             "axes": [msg for _, msg in self._current_states(robot)],
         }
 
@@ -475,6 +836,17 @@ def merge_segments(segments: list) -> list:
     return out
 
 
+class _Incompatible(Exception):
+    """A reloaded pipeline that does not fit the robot (other axis count)."""
+
+
+def _drop_query(query: Any) -> None:
+    try:
+        query.drop()
+    except Exception:  # already finalised: nothing to do
+        log.debug("query.drop failed", exc_info=True)
+
+
 def _undeclare(entity: Any) -> None:
     try:
         entity.undeclare()
@@ -487,8 +859,10 @@ def _undeclare(entity: Any) -> None:
 
 def run_agent(cfg: AgentConfig, stop: threading.Event,
               pipeline_factory: Callable | None = None,
-              on_ready: Callable[[], None] | None = None) -> int:
-    """Open the session, run until ``stop`` is set, shut down cleanly."""
+              on_ready: Callable[[], None] | None = None,
+              reload: threading.Event | None = None) -> int:
+    """Open the session, run until ``stop`` is set, shut down cleanly; each time
+    ``reload`` is set (SIGHUP), every robot's model file is reloaded."""
     with zenoh.open(build_zenoh_config(cfg.zenoh)) as session:
         runtime = AgentRuntime(cfg, pipeline_factory)
         runtime.start(session)
@@ -501,8 +875,12 @@ def run_agent(cfg: AgentConfig, stop: threading.Event,
             if on_ready is not None:
                 on_ready()
             log.info("agent running for %s", ", ".join(r.name for r in cfg.robots))
-            while not stop.wait(1.0):
-                pass
+            reload = reload or threading.Event()
+            while not stop.is_set():
+                if reload.wait(0.2):
+                    reload.clear()
+                    log.info("reloading the model files")
+                    runtime.request_reload()
         finally:
             runtime.stop()
     return 0
@@ -535,11 +913,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"pwmp-agent: {err}", file=sys.stderr)
         return 2
     factory = _factory_from_spec(args.pipeline_factory) if args.pipeline_factory else None
-    stop = threading.Event()
+    stop, reload = threading.Event(), threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    signal.signal(signal.SIGHUP, lambda *_: reload.set())
     return run_agent(cfg, stop, factory,
-                     on_ready=lambda: print("pwmp-agent: ready", flush=True))
+                     on_ready=lambda: print("pwmp-agent: ready", flush=True),
+                     reload=reload)
 
 
 def main(argv: list[str] | None = None) -> int:

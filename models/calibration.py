@@ -12,6 +12,7 @@ from functools import partial
 
 import numpy as np
 
+from models.errors import PwmpError
 from models.metrics import calibrate_metric_params, make_metric, metric_from_dict
 from models.model import PwmpModel
 from models.polyset import min_candidate
@@ -29,7 +30,7 @@ class CalibrationConfig:
     """Metric of eq. (1) and the rule for η: eq. (2) with (fa, r), or a quantile."""
 
     metric: str = "mean"
-    window: int = 500
+    window: int = 250
     fa: float = 0.01
     r: int = 2
     method: str = "eq2"
@@ -64,7 +65,10 @@ def calibrate_model(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.n
     cfg = cfg or CalibrationConfig(**model.metadata.get("fit_config", {}).get(
         "calibration", {}))
     for a, cand in zip(model.axes, model.candidate_errors(X, tau)):
-        a.calibration = calibrate_axis(cand, traj, cfg)
+        try:
+            a.calibration = calibrate_axis(cand, traj, cfg)
+        except PwmpError as exc:  # e.g. no polynomial, or nothing in the domain
+            a.calibration = {"error": str(exc), "config": cfg.to_dict()}
     return model
 
 

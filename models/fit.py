@@ -61,6 +61,7 @@ class FitConfig:
     domains: bool = False
     neighbourhood: str = "window"
     n_seed: int = 500
+    n_refine: int = 1
     derivative: str = "savgol"
     half_width: int = 3
     polyorder: int = 3
@@ -69,6 +70,14 @@ class FitConfig:
     jobs: int = 0
     calibration: dict = field(default_factory=dict)
     calibration_holdout: float = 0.25
+
+    def th_of(self, axis: int) -> float:
+        """th of a 1-based axis: ``th`` may be one number or one per axis."""
+        if isinstance(self.th, (list, tuple)):
+            if not 1 <= axis <= len(self.th):
+                raise PwmpError(f"th gives {len(self.th)} values, axis {axis} has none")
+            return float(self.th[axis - 1])
+        return float(self.th)
 
     def solver_params(self) -> dict:
         return {"max_terms": self.max_terms} if self.solver in ("omp", "lassolarsic") else {}
@@ -99,12 +108,13 @@ def _fit_axis(payload):
     from threadpoolctl import threadpool_limits
 
     solver = make_solver(cfg.solver, **cfg.solver_params())
+    th = cfg.th_of(axis)
     fitter = PiecewisePolynomialFitter(
-        library, solver, th=cfg.th, n_min=cfg.n_min, rho0=cfg.rho0, growth=cfg.growth,
+        library, solver, th=th, n_min=cfg.n_min, rho0=cfg.rho0, growth=cfg.growth,
         q=cfg.q, max_iter=cfg.max_iter, max_failures=cfg.max_failures, mode=cfg.mode,
         holdout=cfg.holdout, n_grow=cfg.n_grow, max_fit_rows=cfg.max_fit_rows,
         domain_margin=0.02 if cfg.domains else None, neighbourhood=cfg.neighbourhood,
-        n_seed=cfg.n_seed,
+        n_seed=cfg.n_seed, n_refine=cfg.n_refine,
         random_state=cfg.seed * 1009 + axis, progress=progress)
     # One BLAS thread per worker: the axes already use every core.
     with threadpool_limits(limits=1 if cfg.jobs != 1 else None):
@@ -114,7 +124,8 @@ def _fit_axis(payload):
     return axis, fitter.polyset_, fitter.y_ref_, {
         "n_iter": fitter.n_iter_, "fit_seconds": fitter.fit_seconds_,
         "remaining": fitter.remaining_, "n_train": int(y.size),
-        "tree_rebuilds": fitter.tree_rebuilds_,
+        "tree_rebuilds": fitter.tree_rebuilds_, "th": fitter.th,
+        "best_rejected_m95": fitter.best_rejected_m95_,
         "history": [[h["n_models"], round(h["remaining_pct"], 4), h["n_coeffs"]]
                     for h in fitter.history_ if h["accepted"]],
     }
@@ -157,9 +168,12 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     ids = rec.trajectory_ids()
     if calibrate is not None and cfg.calibration_holdout > 0 and ids.size >= 4:
         # η is calibrated on healthy trajectories the polynomials were not fitted on.
-        n_cal = max(1, int(round(cfg.calibration_holdout * ids.size)))
-        cal_rec = rec.select_trajectories(ids[-n_cal:])
-        rec = rec.select_trajectories(ids[:-n_cal])
+        # Interleaved (every k-th trajectory), so that a recording whose conditions
+        # drift over its trajectories calibrates on the same conditions it fits.
+        step = max(2, int(round(1.0 / cfg.calibration_holdout)))
+        cal_ids = ids[step - 1::step]
+        cal_rec = rec.select_trajectories(cal_ids)
+        rec = rec.select_trajectories(np.setdiff1d(ids, cal_ids))
     spec = FeatureSpec(n_axes=rec.n_axes, dt=median_dt(rec), method=cfg.derivative,
                        half_width=cfg.half_width, polyorder=cfg.polyorder,
                        use_measured_qd=True)

@@ -79,11 +79,14 @@ def test_fit_summary_and_model_id(fitted):
     path, out, err = fitted
     model = load_model(path)
     lines = out.strip().splitlines()
-    assert lines[0].split() == ["axis", "n_m", "#coeffs", "fit", "s"]
+    assert lines[0].split() == ["axis", "th", "n_m", "#coeffs", "fit", "s"]
     rows = [ln.split() for ln in lines[2:6]]
     assert [int(r[0]) for r in rows] == [1, 2, 3, 4]
     for r, a in zip(rows, model.axes):
-        assert (int(r[1]), int(r[2])) == (a.n_models, a.n_coeffs)
+        assert float(r[1]) == a.fit["th"]
+        assert (int(r[2]), int(r[3])) == (a.n_models, a.n_coeffs)
+    for a in model.axes:  # an axis without polynomial is named, with the th it needs
+        assert (f"warning: axis {a.axis} has no polynomial" in out) == (a.n_models == 0)
     assert lines[-1].startswith(f"model {model.model_id} written to {path}")
     assert "pwmp fit: reading" in err and "axis 4: done" in err  # progress on stderr
     assert model.model_id not in err
@@ -96,6 +99,8 @@ def test_fit_passes_only_the_options_given():
 
     assert config() == FitConfig()
     assert config("--degree", "2") == FitConfig(degree=2)
+    assert config("--th", "0.2,0.4") == FitConfig(th=(0.2, 0.4))
+    assert FitConfig(th=(0.2, 0.4)).th_of(2) == 0.4
     got = config("--th", "0.25", "--degree", "4", "--library", "manipulator",
                  "--axis-kinds", "rrpr", "--solver", "lassolarsic", "--mode", "literal",
                  "--axes", "1,3", "--seed", "7", "--jobs", "2", "--max-iter", "9",

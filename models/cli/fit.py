@@ -41,6 +41,12 @@ def _axis_kinds(text: str) -> str:
     return kinds
 
 
+def _th(text: str):
+    """One positive th, or a comma-separated list of one per axis."""
+    vals = _float_list(text)
+    return vals[0] if len(vals) == 1 else vals
+
+
 def _float_list(text: str) -> tuple[float, ...]:
     try:
         vals = tuple(positive_float(v) for v in text.split(",") if v.strip())
@@ -68,8 +74,10 @@ def add_arguments(parser) -> None:
     g = parser.add_argument_group(
         "model", "Algorithm 1 and its parts; an option left out takes the "
         "models.fit.FitConfig default")
-    g.add_argument("--th", type=positive_float, metavar="TH",
-                   help="precision threshold th of eq. (22)")
+    g.add_argument("--th", type=_th, metavar="TH",
+                   help="precision threshold th of eq. (22); one number, or one per "
+                   "axis (e.g. 0.3,0.3,0.3,0.3,1,1) for axes whose noise floor is "
+                   "higher (see 'best rejected M95' in the summary)")
     g.add_argument("--degree", type=positive_int, metavar="D",
                    help="maximum total degree d of the monomials (eq. 9)")
     g.add_argument("--library", choices=LIBRARIES,
@@ -139,13 +147,22 @@ def _first_trajectories(rec, k: int):
 
 
 def format_summary(model) -> str:
-    """Per-axis table: axis, n_m, #coeffs, fit seconds."""
-    head = f"{'axis':>4} {'n_m':>5} {'#coeffs':>8} {'fit s':>8}"
+    """Per-axis table: axis, th, n_m, #coeffs, fit seconds, and a warning per axis that
+    got no polynomial (with the best M95 its rejected fits reached)."""
+    head = f"{'axis':>4} {'th':>5} {'n_m':>5} {'#coeffs':>8} {'fit s':>8}"
     lines = [head, "-" * len(head)]
+    warnings = []
     for a in model.axes:
         secs = float(a.fit.get("fit_seconds", float("nan")))
-        lines.append(f"{a.axis:>4} {a.n_models:>5} {a.n_coeffs:>8} {secs:>8.2f}")
-    return "\n".join(lines)
+        th = a.fit.get("th", float("nan"))
+        lines.append(f"{a.axis:>4} {th:>5.3g} {a.n_models:>5} {a.n_coeffs:>8} "
+                     f"{secs:>8.2f}")
+        if a.n_models == 0:
+            best = a.fit.get("best_rejected_m95", float("inf"))
+            warnings.append(f"warning: axis {a.axis} has no polynomial: no fit reached "
+                            f"M95 <= th {th:g} (best rejected M95 {best:.3g}); "
+                            "give this axis a larger th")
+    return "\n".join(lines + warnings)
 
 
 def _auto_fit(args, rec, cfg):
@@ -181,7 +198,7 @@ def run(args) -> int:
     calibrate = _calibrator()
     print(f"pwmp fit: {rec.n_samples} rows, {rec.trajectory_ids().size} trajectories, "
           f"{rec.n_axes} axes; fitting axes {','.join(map(str, axes))} (th "
-          f"{cfg.th:g}, degree {cfg.degree}, {cfg.library}, {cfg.solver}, {cfg.mode})"
+          f"{cfg.th}, degree {cfg.degree}, {cfg.library}, {cfg.solver}, {cfg.mode})"
           + ("" if calibrate is None else " and calibrating η"), file=sys.stderr)
     t0 = time.perf_counter()
     if getattr(args, "auto", False):
