@@ -79,7 +79,7 @@ class RobotPipeline:
         if self.uses_qd and qd is None:
             raise PwmpError("this model was trained with measured qd: send qd")
         t_c, x_c, tau_c = self.features.update(t, q, tau, qd if self.uses_qd else None)
-        cand = self.model.candidate_errors(x_c, tau_c)
+        cand = self.model.detection_errors(x_c, tau_c)
         out = self.detector.update(t_c, cand)
         return PipelineOutput(t=out.t, M=out.M, ratio=out.ratio, in_domain=out.in_domain,
                               eta=self.detector.eta, events=list(out.events))
@@ -99,7 +99,7 @@ def detect_recording(model: PwmpModel, rec, alarm_params: AlarmParams | None = N
     rows = np.flatnonzero(valid)
     dt = model.features.dt
     events, Ms, Rs = [], [], []
-    cand_all = model.candidate_errors(X[valid], rec.tau[valid])
+    cand_all = model.detection_errors(X[valid], rec.tau[valid])
     traj = rec.trajectory[valid]
     cut = np.concatenate([[0], np.flatnonzero(np.diff(traj) != 0) + 1, [rows.size]])
     for a, b in zip(cut[:-1], cut[1:]):

@@ -135,6 +135,17 @@ def mcap_messages(path: str | Path, *, loop_index: int = 0,
     """
     from mcap.reader import make_reader
 
+    try:
+        yield from _mcap_messages(path, make_reader, loop_index, span)
+    except ReplayError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - mcap raises many types on damaged files
+        # (InvalidMagic, EndOfFile, struct.error, OSError from a seek, ...)
+        raise ReplayError(f"{path}: not a readable MCAP file "
+                          f"({type(exc).__name__}: {exc})") from None
+
+
+def _mcap_messages(path, make_reader, loop_index, span) -> Iterator[Message]:
     with open(path, "rb") as f:
         reader = make_reader(f)
         t0 = None

@@ -108,6 +108,8 @@ def restore_states(pipeline, axes: list[dict], where: str = "<state>") -> None:
     A pipeline with ``restore_states(list_of_dicts)`` does it itself; an
     ``agent.pipeline.RobotPipeline`` gets ``AxisAlarmState`` objects into its detector.
     """
+    if not isinstance(axes, list) or not all(isinstance(a, dict) for a in axes):
+        raise StateFileError(where, "axis states must be a list of maps")
     if len(axes) != int(pipeline.n_axes):
         raise StateFileError(where, f"{len(axes)} axes saved, the model has "
                              f"{pipeline.n_axes}")

@@ -127,8 +127,10 @@ def _unpack(payload: bytes, encoding: str, limits: Limits) -> dict:
             # the byte limit above already bounds memory; lengths are checked below
             obj = msgpack.unpackb(payload, raw=False, strict_map_key=False)
     except (ValueError, msgpack.ExtraData, msgpack.FormatError,
-            msgpack.StackError, UnicodeDecodeError, TypeError) as exc:
-        # json.JSONDecodeError and msgpack's length-limit errors are ValueErrors
+            msgpack.StackError, UnicodeDecodeError, TypeError, RecursionError) as exc:
+        # json.JSONDecodeError and msgpack's length-limit errors are ValueErrors;
+        # JSON nested deeper than the interpreter's stack raises RecursionError
+        # (msgpack's C unpacker has its own depth limit: StackError)
         raise WireError(Reason.MALFORMED,
                         f"cannot decode {encoding}: {type(exc).__name__}: {exc}") from None
     if not isinstance(obj, dict):

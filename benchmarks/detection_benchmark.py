@@ -320,7 +320,7 @@ def table6(args, models_by_th, oracle, cal, n6, window, params, tag):
     entries.append(("oracle", None, oracle))
     for label, th, model in entries:
         X, valid = model.features.transform(cal)
-        cands = model.candidate_errors(X[valid], cal.tau[valid])
+        cands = model.detection_errors(X[valid], cal.tau[valid])
         traj = cal.trajectory[valid]
         by_r = {}
         for r in (2, 3):

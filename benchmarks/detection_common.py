@@ -86,6 +86,10 @@ class RegressorPeer:
             out.append(err)
         return out
 
+    def detection_errors(self, X, tau):
+        """The peer has no noise scale: the detector sees its plain errors."""
+        return self.candidate_errors(X, tau)
+
 
 def median(values) -> float:
     v = [x for x in values if x is not None and np.isfinite(x)]

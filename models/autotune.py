@@ -81,14 +81,14 @@ def trajectories(model, rec: Recording, *, with_pred: bool = True) -> Iterator[T
         if ok.size == 0:
             continue
         X, tau = X_all[ok], rec.tau[ok]
-        cand = model.candidate_errors(X, tau)
+        cand = model.detection_errors(X, tau)
         pred = None
         if with_pred:
             y = tau / scale
             # a shift beyond every |y − P| keeps y + D − P positive: P = y + D − cand
             big = [np.nanmax(c, initial=0.0) if c.size else 0.0 for c in cand]
             D = 2.0 * (np.array(big) + np.abs(y).max(axis=0, initial=0.0)) + _SHIFT
-            shifted = model.candidate_errors(X, tau + D * scale)
+            shifted = model.detection_errors(X, tau + D * scale)
             pred = [(y[:, k:k + 1] + D[k]) - s for k, s in enumerate(shifted)]
             for k, (c, p) in enumerate(zip(cand, pred)):
                 back = np.abs(y[:, k:k + 1] - p)
@@ -104,7 +104,7 @@ def calibrate_metrics(model, rec: Recording, metrics: Sequence[str],
                       cfg: CalibrationConfig) -> dict[str, list[dict]]:
     """Per metric, each axis' calibration dict (``calibrate_axis``) on healthy ``rec``."""
     X, valid = model.features.transform(rec)
-    cands = model.candidate_errors(X[valid], rec.tau[valid])
+    cands = model.detection_errors(X[valid], rec.tau[valid])
     traj = rec.trajectory[valid]
     return {name: [calibrate_axis(c, traj, replace(cfg, metric=name)) for c in cands]
             for name in metrics}
@@ -271,7 +271,7 @@ def run_episode(model, cals: list[dict], M_h: np.ndarray, ind_h: np.ndarray,
     else:
         tau = tr.tau.copy()
         tau[:, k] = tau_fault_axis
-        cand_f = model.candidate_errors(tr.X, tau)[k]
+        cand_f = model.detection_errors(tr.X, tau)[k]
     M, ind = M_h.copy(), ind_h.copy()
     m = metric_from_dict(cals[k]["metric"])
     M[:, k] = m.update(cand_f)

@@ -15,6 +15,7 @@ import numpy as np
 from models.errors import PwmpError
 from models.metrics import calibrate_metric_params, make_metric, metric_from_dict
 from models.model import PwmpModel
+from models.noise import NoiseScale
 from models.polyset import min_candidate
 from models.threshold import (
     EtaCalibration,
@@ -35,6 +36,7 @@ class CalibrationConfig:
     r: int = 2
     method: str = "eq2"
     quantile: float = 0.999
+    noise_scale: bool = True
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -59,12 +61,38 @@ def calibrate_axis(cand: np.ndarray, traj: np.ndarray, cfg: CalibrationConfig) -
             "train_false_alarm_rate": false_alarm_rate(M, eta.eta)}
 
 
+def fit_noise_scales(model: PwmpModel, X: np.ndarray, tau: np.ndarray) -> None:
+    """Learn each axis' noise scale σ_a(x) (:mod:`models.noise`) from healthy rows."""
+    Xn = model.normalise(X)
+    for a, cand in zip(model.axes, model.candidate_errors(X, tau)):
+        try:
+            ns = NoiseScale().fit(NoiseScale.state(Xn, a.axis, model.n_axes),
+                                  min_candidate(cand))
+            a.noise = ns.to_dict()
+        except PwmpError:
+            a.noise = {}
+
+
 def calibrate_model(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.ndarray,
                     cfg: CalibrationConfig | None = None) -> PwmpModel:
-    """Fill every axis' calibration from healthy features/torques (rows of ``traj``)."""
+    """Fill every axis' calibration from healthy features/torques (rows of ``traj``).
+
+    With ``cfg.noise_scale`` the first half of the trajectories learns the noise scale
+    σ_a(x) and the other half calibrates η on e/σ (one trajectory: both on it).
+    """
     cfg = cfg or CalibrationConfig(**model.metadata.get("fit_config", {}).get(
         "calibration", {}))
-    for a, cand in zip(model.axes, model.candidate_errors(X, tau)):
+    learns_noise = isinstance(model, PwmpModel)  # an oracle or a peer has no σ(x)
+    if cfg.noise_scale and learns_noise:
+        ids = np.unique(traj)
+        first = np.isin(traj, ids[:max(1, ids.size // 2)])
+        rest = ~first if ids.size > 1 else first
+        fit_noise_scales(model, X[first], tau[first])
+        X, tau, traj = X[rest], tau[rest], traj[rest]
+    elif learns_noise:
+        for a in model.axes:
+            a.noise = {}
+    for a, cand in zip(model.axes, model.detection_errors(X, tau)):
         try:
             a.calibration = calibrate_axis(cand, traj, cfg)
         except PwmpError as exc:  # e.g. no polynomial, or nothing in the domain

@@ -86,8 +86,9 @@ def evaluate(model: PwmpModel, rec: Recording, *, fault_size: float = 0.10) -> d
     traj = rec.trajectory[valid]
     cand = model.candidate_errors(X, tau)
     faulty = model.candidate_errors(X, tau * (1.0 + fault_size))
+    det = model.detection_errors(X, tau)
     out = {}
-    for a, c, cf in zip(model.axes, cand, faulty):
+    for a, c, cf, d in zip(model.axes, cand, faulty, det):
         e = min_candidate(c)
         y = tau[:, a.axis - 1] / a.y_scale
         scores = axis_scores(e, y, a.n_models)
@@ -99,7 +100,7 @@ def evaluate(model: PwmpModel, rec: Recording, *, fault_size: float = 0.10) -> d
             scores["sensitivity"] = faulty_mean / base
         else:  # an exact model: any fault is infinitely larger than its residual
             scores["sensitivity"] = float("inf") if faulty_mean > 0 else float("nan")
-        scores.update(held_out_alarm_rate(a, c, traj))
+        scores.update(held_out_alarm_rate(a, d, traj))
         scores.update(n_models=a.n_models, n_coeffs=a.n_coeffs,
                       fit_seconds=float(a.fit.get("fit_seconds", float("nan"))))
         out[str(a.axis)] = scores

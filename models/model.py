@@ -13,6 +13,7 @@ import numpy as np
 from models.errors import PwmpError
 from models.features import FeatureSpec, Normalizer
 from models.library import FeatureLibrary
+from models.noise import NoiseScale
 from models.polyset import PolynomialSet, min_candidate
 
 
@@ -31,6 +32,16 @@ class AxisModel:
     y_ref: float
     fit: dict = field(default_factory=dict)
     calibration: dict = field(default_factory=dict)
+    noise: dict = field(default_factory=dict)
+
+    @property
+    def noise_scale(self) -> NoiseScale:
+        """The state-dependent noise scale of the detection residual (cached)."""
+        cached = self.__dict__.get("_noise_obj")
+        if cached is None or cached[0] is not self.noise:
+            cached = (self.noise, NoiseScale.from_dict(self.noise))
+            self.__dict__["_noise_obj"] = cached
+        return cached[1]
 
     @property
     def n_models(self) -> int:
@@ -100,6 +111,21 @@ class PwmpModel:
             err = a.polyset.candidate_errors(Xs, tau[:, a.axis - 1] / a.y_scale, G)
             err[~ok] = np.nan
             out.append(err)
+        return out
+
+    def detection_errors(self, X: np.ndarray, tau: np.ndarray) -> list[np.ndarray]:
+        """What the detector sees: candidate errors divided by each axis' healthy noise
+        scale σ_a(x) (:mod:`models.noise`) when the model has one, else unchanged."""
+        cands = self.candidate_errors(X, tau)
+        if not any(a.noise for a in self.axes):
+            return cands
+        Xn = self.normalise(np.asarray(X, dtype=float))
+        out = []
+        for a, c in zip(self.axes, cands):
+            if a.noise:
+                sigma = a.noise_scale.scale(NoiseScale.state(Xn, a.axis, self.n_axes))
+                c = c / sigma[:, None]
+            out.append(c)
         return out
 
     def residuals(self, X: np.ndarray, tau: np.ndarray) -> np.ndarray:

@@ -47,7 +47,8 @@ def model_to_dict(model: PwmpModel) -> dict:
         "x_lo": model.x_lo, "x_hi": model.x_hi,
         "axes": [{"axis": a.axis, "y_scale": a.y_scale, "y_ref": a.y_ref,
                   "polyset": a.polyset.to_dict(), "fit": a.fit,
-                  "calibration": a.calibration} for a in model.axes],
+                  "calibration": a.calibration, "noise": a.noise}
+                 for a in model.axes],
         "metadata": model.metadata,
     })
 
@@ -57,7 +58,8 @@ def model_from_dict(d: dict, model_id: str = "") -> PwmpModel:
     axes = [AxisModel(axis=int(a["axis"]),
                       polyset=PolynomialSet.from_dict(a["polyset"], library),
                       y_scale=float(a["y_scale"]), y_ref=float(a["y_ref"]),
-                      fit=a.get("fit", {}), calibration=a.get("calibration", {}))
+                      fit=a.get("fit", {}), calibration=a.get("calibration", {}),
+                      noise=a.get("noise") or {})
             for a in d["axes"]]
     return PwmpModel(features=FeatureSpec.from_dict(d["features"]),
                      normalizer=Normalizer.from_dict(d["normalizer"]), library=library,

@@ -156,6 +156,10 @@ class OracleModel:
             out.append(err)
         return out
 
+    def detection_errors(self, X: np.ndarray, tau: np.ndarray) -> list[np.ndarray]:
+        """What the detector sees: the oracle has no noise scale, so its candidates."""
+        return self.candidate_errors(X, tau)
+
     def residuals(self, X: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """e of eq. (5) per axis: (n, n_axes)."""
         return np.stack([min_candidate(c) for c in self.candidate_errors(X, tau)],

@@ -30,7 +30,7 @@ import pytest
 import zenoh
 
 sys.path.insert(0, str(Path(__file__).parent))
-from conftest import WAIT, Collector, client_config, wait_matching
+from conftest import WAIT, Collector, wait_matching
 
 from agent import wire
 from models.errors import ModelFileError
@@ -157,7 +157,7 @@ def states_seen(collector: Collector, axes=(1, 2, 3), timeout=WAIT) -> dict[int,
     seen: dict[int, dict] = {}
     deadline = time.monotonic() + timeout
     while set(axes) - set(seen):
-        key, payload, enc, _ = collector.get(max(deadline - time.monotonic(), 1e-3))
+        _key, payload, enc, _ = collector.get(max(deadline - time.monotonic(), 1e-3))
         msg = wire.decode_output(payload, enc)
         if msg.get("type") == "state":
             seen[msg["axis"]] = msg
