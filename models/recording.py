@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import gzip
+import zlib
 import io
 import os
 import re
@@ -180,7 +181,7 @@ def _read_table(path: Path):
     try:
         with _open_text(path, "r") as fh:
             text = fh.read()
-    except (OSError, EOFError, UnicodeDecodeError) as exc:
+    except (OSError, EOFError, UnicodeDecodeError, zlib.error) as exc:
         reason = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
         raise RecordingError(path, f"cannot read: {reason}") from None
     header, _, body = text.partition("\n")

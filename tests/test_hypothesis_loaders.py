@@ -80,10 +80,6 @@ def test_damaged_csv(data):
     _load_csv(data, ".csv")
 
 
-@pytest.mark.xfail(strict=True, raises=Exception, reason=(
-    "finding: models.recording.load_recording lets zlib.error escape on a corrupted "
-    ".csv.gz (only OSError/EOFError/UnicodeDecodeError are turned into "
-    "RecordingError); models/ is owned elsewhere - remove this marker once fixed"))
 @SETTINGS
 @given(damaged(gzip.compress(CSV.encode(), mtime=0)))
 def test_damaged_csv_gz(data):
