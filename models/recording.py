@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import csv
 import gzip
-import zlib
 import io
 import os
 import re
 import warnings
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 

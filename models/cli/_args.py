@@ -35,3 +35,13 @@ def axes_list(text: str) -> list[int]:
     if not axes or any(a <= 0 for a in axes):
         raise argparse.ArgumentTypeError(f"{text!r}: axes are numbered from 1")
     return axes
+
+
+def add_alarm_arguments(parser) -> None:
+    """Alarm timing options shared by ``pwmp detect`` and ``pwmp plot``."""
+    parser.add_argument("--on-delay", type=float, default=0.0,
+                        help="seconds M/η must stay ≥ 1 before an alarm (default 0)")
+    parser.add_argument("--off-delay", type=float, default=0.0,
+                        help="seconds below the clear ratio before clearing (default 0)")
+    parser.add_argument("--clear-ratio", type=float, default=0.8,
+                        help="M/η below which an active alarm clears (deadband)")

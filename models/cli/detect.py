@@ -4,17 +4,14 @@ from __future__ import annotations
 
 import json
 
+from models.cli._args import add_alarm_arguments
+
 
 def add_arguments(parser):
     parser.add_argument("model", help="model file written by `pwmp fit`")
     parser.add_argument("data", help="recording (CSV or CSV.gz)")
     parser.add_argument("--json", action="store_true", help="print the JSON report")
-    parser.add_argument("--on-delay", type=float, default=0.0,
-                        help="seconds M/η must stay ≥ 1 before an alarm (default 0)")
-    parser.add_argument("--off-delay", type=float, default=0.0,
-                        help="seconds below the clear ratio before clearing (default 0)")
-    parser.add_argument("--clear-ratio", type=float, default=0.8,
-                        help="M/η below which an active alarm clears (deadband)")
+    add_alarm_arguments(parser)
 
 
 def run(args) -> int:

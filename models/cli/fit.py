@@ -47,24 +47,22 @@ def _th(text: str):
     return vals[0] if len(vals) == 1 else vals
 
 
-def _float_list(text: str) -> tuple[float, ...]:
-    try:
-        vals = tuple(positive_float(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a list of numbers") from None
-    if not vals:
-        raise argparse.ArgumentTypeError("give at least one value")
-    return vals
+def _list_of(convert, what: str):
+    """argparse type: a comma-separated list of values accepted by ``convert``."""
+    def parse(text: str) -> tuple:
+        try:
+            vals = tuple(convert(v) for v in text.split(",") if v.strip())
+        except (ValueError, argparse.ArgumentTypeError):
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is not a list of {what}") from None
+        if not vals:
+            raise argparse.ArgumentTypeError("give at least one value")
+        return vals
+    return parse
 
 
-def _int_list(text: str) -> tuple[int, ...]:
-    try:
-        vals = tuple(positive_int(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a list of integers") from None
-    if not vals:
-        raise argparse.ArgumentTypeError("give at least one value")
-    return vals
+_float_list = _list_of(positive_float, "numbers")
+_int_list = _list_of(positive_int, "integers")
 
 
 def add_arguments(parser) -> None:

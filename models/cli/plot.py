@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from models.cli._args import positive_int
+from models.cli._args import add_alarm_arguments, positive_int
 
 
 def add_arguments(parser) -> None:
@@ -23,12 +23,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("data", metavar="DATA", help="recording (CSV[.gz]), same axes")
     parser.add_argument("-o", "--output", required=True, metavar="FILE.png",
                         help="image to write (PNG)")
-    parser.add_argument("--on-delay", type=float, default=0.0,
-                        help="seconds M/η must stay ≥ 1 before an alarm (default 0)")
-    parser.add_argument("--off-delay", type=float, default=0.0,
-                        help="seconds below the clear ratio before clearing (default 0)")
-    parser.add_argument("--clear-ratio", type=float, default=0.8,
-                        help="M/η below which an active alarm clears (deadband)")
+    add_alarm_arguments(parser)
     parser.add_argument("--max-points", type=positive_int, default=20000, metavar="N",
                         help="decimate each curve to about N points (default 20000)")
     parser.add_argument("--title", help="figure title (default: the data and model)")

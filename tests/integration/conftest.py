@@ -14,12 +14,13 @@ from __future__ import annotations
 import json
 import queue
 import socket
-import threading
 from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
 import zenoh
+
+from agent.replay import wait_matching as _wait_matching
 
 WAIT = 10.0
 """Upper bound of every wait in these tests (seconds); the happy path takes ms."""
@@ -88,13 +89,7 @@ class Collector:
 
 def wait_matching(publisher: zenoh.Publisher, timeout: float = WAIT) -> bool:
     """Block until ``publisher`` has a matching subscriber (Event set by a listener)."""
-    ev = threading.Event()
-    listener = publisher.declare_matching_listener(
-        lambda status: ev.set() if status.matching else None)
-    try:
-        return ev.is_set() or publisher.matching_status.matching or ev.wait(timeout)
-    finally:
-        listener.undeclare()
+    return _wait_matching(publisher, timeout)
 
 
 # --------------------------------------------------------------------------- real model
