@@ -32,10 +32,10 @@ from detection_common import RegressorPeer, median, pct, sec
 from agent.detector import AlarmParams
 from agent.pipeline import detect_recording
 from models import autotune as at
-from models.calibration import CalibrationConfig, calibrate_axis, calibrate_model
+from models.calibration import CalibrationConfig, calibrate_axis_or_error, calibrate_model
 from models.cli.plot import render
 from models.faults import inject_fault, velocity
-from models.fit import FitConfig, ProgressPrinter, fit_model
+from models.fit import MODES, FitConfig, ProgressPrinter, fit_model
 from models.oracle import OracleModel
 from models.simulate import simulate
 
@@ -54,11 +54,18 @@ SPAN = (1 / 3, 2 / 3)   # fault over the middle 10 s of a 30 s trajectory
 def parse():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true")
+    p.add_argument("--schunk-th", type=str, default="",
+                   help="th for the Schunk fits: one value or one per axis, e.g. "
+                   "1.5,0.6,0.3,0.6,1.5,3 (default: --th)")
+    p.add_argument("--only-schunk", action="store_true",
+                   help="skip the simulator part (Table 6, episodes, false alarms)")
+    p.add_argument("--no-noise-scale", action="store_true",
+                   help="calibrate on e itself, not on e/σ(x) (models.noise)")
     p.add_argument("--th", type=float, default=FitConfig.th)
     p.add_argument("--degree", type=int, default=FitConfig.degree)
     p.add_argument("--library", default=FitConfig.library,
                    choices=("monomial", "manipulator"))
-    p.add_argument("--mode", default=FitConfig.mode, choices=("grown", "literal"))
+    p.add_argument("--mode", default=FitConfig.mode, choices=MODES)
     p.add_argument("--fa", type=float, default=CalibrationConfig.fa)
     p.add_argument("--r", type=int, default=CalibrationConfig.r)
     p.add_argument("--window", type=int, default=CalibrationConfig.window)
@@ -76,14 +83,16 @@ def parse():
 def fit_cfg(args, th=None, kinds=""):
     kinds = kinds if args.library == "manipulator" else ""
     return FitConfig(th=args.th if th is None else th, degree=args.degree,
-                     library=args.library, mode=args.mode, axis_kinds=kinds, seed=0)
+                     library=args.library, mode=args.mode, axis_kinds=kinds, seed=0,
+                     calibration={"noise_scale": False} if args.no_noise_scale else {})
 
 
 def fit(rec, cfg, label, calibrate=calibrate_model):
     t0 = time.perf_counter()
     model = fit_model(rec, cfg, progress=ProgressPrinter(list(range(1, rec.n_axes + 1))),
                       calibrate=calibrate)
-    log(f"fitted {label}: th {cfg.th:g} degree {cfg.degree} {cfg.library} {cfg.mode}: "
+    th = cfg.th if isinstance(cfg.th, (list, tuple)) else f"{cfg.th:g}"
+    log(f"fitted {label}: th {th} degree {cfg.degree} {cfg.library} {cfg.mode}: "
         f"n_m {[a.n_models for a in model.axes]}, {time.perf_counter() - t0:.1f} s")
     return model
 
@@ -325,10 +334,10 @@ def table6(args, models_by_th, oracle, cal, n6, window, params, tag):
         by_r = {}
         for r in (2, 3):
             cc = CalibrationConfig(metric="mean", window=window, fa=args.fa, r=r)
-            by_r[r] = [calibrate_axis(c, traj, cc) for c in cands]
+            by_r[r] = [calibrate_axis_or_error(c, traj, cc) for c in cands]
             for axis in (1, 2):
                 etas.append({"model": label, "th": th, "r": r, "axis": axis,
-                             "eta": by_r[r][axis - 1]["eta"]["eta"],
+                             "eta": by_r[r][axis - 1].get("eta", {}).get("eta"),
                              "paper": PAPER_ETA.get((r, th, axis))})
         for a, c in zip(model.axes, by_r[2]):
             a.calibration = c
@@ -408,8 +417,9 @@ def schunk_block(args, rec, split, tr_ids, cal_ids, te_ids, metrics, cal_cfg, pa
         "same test trajectories without faults; no oracle")
     if split == "interleaved":
         say("   (interleaved: fit id%5 in {0,1}, calibrate id%5 == 2, test id%5 in {3,4})")
-    cfg = replace(fit_cfg(args), axis_kinds="", calibration_holdout=0.0,
-                  calibration={"window": args.schunk_window})
+    th = [float(v) for v in args.schunk_th.split(",")] if args.schunk_th else [args.th]
+    cfg = replace(fit_cfg(args), th=th[0] if len(th) == 1 else th, axis_kinds="",
+                  calibration_holdout=0.0, calibration={"window": args.schunk_window})
     # calibrated below by calibrate_metrics; the fit's own η is not needed here
     s_model = fit(s_train, cfg, f"schunk {split}", calibrate=None)
     empty = [a.axis for a in s_model.axes if a.n_models == 0]
@@ -479,7 +489,7 @@ def main():
     metrics = tuple(m for m in args.metrics.split(",") if m)
     quick = args.quick
     tag = ("_quick" if quick else "") + args.tag
-    n_train = 6 if quick else 20
+    n_train = 12 if quick else 20
     n_cal = 3 if quick else 20
     n_fa = args.n_fa_traj or (4 if quick else 80)
     n_ep = args.n_episode_traj or (2 if quick else 20)
@@ -493,74 +503,81 @@ def main():
         print(s, flush=True)
         out_text.append(s)
 
-    log(f"simulating: train {n_train}, calibration {n_cal}, false-alarm {n_fa}, "
-        f"episode {n_ep} trajectories x 30 s")
-    train = simulate(n_train, 30.0, seed=1)
-    cal = simulate(n_cal, 30.0, seed=3)
-    fa_rec = simulate(n_fa, 30.0, seed=4)
-    ep_rec = simulate(n_ep, 30.0, seed=5)
-    cfg = fit_cfg(args, kinds="RRPR")
-    fitted = fit(train, cfg, "main")
-    oracle = OracleModel.from_model(fitted)
-    peer = peer_for(fitted, train, quick)
-    exc = at.Excitation(cal)
-    allowance_s = args.window * fitted.features.dt
-    say(f"detection benchmark{' (quick)' if quick else ''}: fitted th {cfg.th:g} "
-        f"degree {cfg.degree} {cfg.library} {cfg.mode}, n_m "
-        f"{[a.n_models for a in fitted.axes]}, #coeffs "
-        f"{[a.n_coeffs for a in fitted.axes]}")
-    say(f"calibration: calibrate_axis per metric on simulate({n_cal}, 30 s, seed=3); "
-        f"window T={args.window} samples ({allowance_s:g} s), eq. (2) FA={args.fa:g}, "
-        f"r={args.r}; AlarmParams(on_delay={args.on_delay:g}, clear_ratio=0.8)")
-    say(f"false alarms: simulate({n_fa}, 30 s, seed=4); episodes: simulate({n_ep}, "
-        f"30 s, seed=5), fault on rows [{SPAN[0]:.3f}, {SPAN[1]:.3f}) of each "
-        f"trajectory (the middle 10 s), detection = faulty axis goes active in "
-        f"[fault start, fault end + {allowance_s:g} s)")
-    say(f"excited: {exc.rule.describe()}")
+    results = {"machine": machine(), "args": vars(args)}
+    if not args.only_schunk:
+        log(f"simulating: train {n_train}, calibration {n_cal}, false-alarm {n_fa}, "
+            f"episode {n_ep} trajectories x 30 s")
+        train = simulate(n_train, 30.0, seed=1)
+        cal = simulate(n_cal, 30.0, seed=3)
+        fa_rec = simulate(n_fa, 30.0, seed=4)
+        ep_rec = simulate(n_ep, 30.0, seed=5)
+        cfg = fit_cfg(args, kinds="RRPR")
+        fitted = fit(train, cfg, "main")
+        empty = [a.axis for a in fitted.axes if a.n_models == 0]
+        if empty:
+            raise SystemExit(f"detection benchmark: no polynomial on axes {empty} "
+                             f"(best rejected M95 {[a.fit.get('best_rejected_m95') for a in fitted.axes if a.n_models == 0]}); "
+                             "raise --th or give more training trajectories")
+        oracle = OracleModel.from_model(fitted)
+        peer = peer_for(fitted, train, quick)
+        exc = at.Excitation(cal)
+        allowance_s = args.window * fitted.features.dt
+        say(f"detection benchmark{' (quick)' if quick else ''}: fitted th {cfg.th:g} "
+            f"degree {cfg.degree} {cfg.library} {cfg.mode}, n_m "
+            f"{[a.n_models for a in fitted.axes]}, #coeffs "
+            f"{[a.n_coeffs for a in fitted.axes]}")
+        say(f"calibration: calibrate_axis per metric on simulate({n_cal}, 30 s, seed=3); "
+            f"window T={args.window} samples ({allowance_s:g} s), eq. (2) FA={args.fa:g}, "
+            f"r={args.r}; AlarmParams(on_delay={args.on_delay:g}, clear_ratio=0.8)")
+        say(f"false alarms: simulate({n_fa}, 30 s, seed=4); episodes: simulate({n_ep}, "
+            f"30 s, seed=5), fault on rows [{SPAN[0]:.3f}, {SPAN[1]:.3f}) of each "
+            f"trajectory (the middle 10 s), detection = faulty axis goes active in "
+            f"[fault start, fault end + {allowance_s:g} s)")
+        say(f"excited: {exc.rule.describe()}")
 
-    results = {"machine": machine(), "args": vars(args), "fit_config": vars(cfg),
-               "n_models": {"fitted": [a.n_models for a in fitted.axes]},
-               "excitation": exc.rule.describe(), "grid": GRID}
+        results = {"machine": machine(), "args": vars(args), "fit_config": vars(cfg),
+                   "n_models": {"fitted": [a.n_models for a in fitted.axes]},
+                   "excitation": exc.rule.describe(), "grid": GRID}
 
-    # ---- Table 6 / Figs. 10-11
-    if not args.no_table6:
-        ths = [args.th] if quick else sorted({0.1, 0.3})
-        by_th = {}
-        for th in ths:
-            by_th[th] = fitted if th == args.th else fit(train, fit_cfg(args, th, "RRPR"),
-                                                         f"th={th:g}")
-        etas, cross, figs, info = table6(args, by_th, OracleModel.from_model(fitted), cal,
-                                         n6, args.window, params, tag)
-        t1, t2 = table6_text(etas, cross)
-        say(f"\n== Table 6: eta of eq. (2), mean metric T={args.window}, FA={args.fa:g}, "
-            f"on simulate({n_cal}, 30 s, seed=3) (paper: its own data, T=10000)")
-        say(t1)
-        say(f"\n== Figs. 10-11: simulate({n6}, 30 s, seed=2), relative {PAPER['relative']}"
-            f", friction {PAPER['friction']}, bias {PAPER['bias']} at "
-            f"{', '.join(f'{c:.0f}' for c in info['centres_s'])} s +- "
-            f"{info['half_width_s']:.0f} s, one fault axis at a time (r=2); max M/eta "
-            "over the fault interval + T")
-        say(t2)
-        results["table6"] = {"eta": etas, "cross_talk": cross, "figures": figs, **info}
-        log(f"table 6 done at {time.perf_counter() - t_start:.0f} s")
+        # ---- Table 6 / Figs. 10-11
+        if not args.no_table6:
+            ths = [args.th] if quick else sorted({0.1, 0.3})
+            by_th = {}
+            for th in ths:
+                by_th[th] = fitted if th == args.th else fit(train, fit_cfg(args, th, "RRPR"),
+                                                             f"th={th:g}")
+            etas, cross, figs, info = table6(args, by_th, OracleModel.from_model(fitted), cal,
+                                             n6, args.window, params, tag)
+            t1, t2 = table6_text(etas, cross)
+            say(f"\n== Table 6: eta of eq. (2), mean metric T={args.window}, FA={args.fa:g}, "
+                f"on simulate({n_cal}, 30 s, seed=3) (paper: its own data, T=10000)")
+            say(t1)
+            say(f"\n== Figs. 10-11: simulate({n6}, 30 s, seed=2), relative {PAPER['relative']}"
+                f", friction {PAPER['friction']}, bias {PAPER['bias']} at "
+                f"{', '.join(f'{c:.0f}' for c in info['centres_s'])} s +- "
+                f"{info['half_width_s']:.0f} s, one fault axis at a time (r=2); max M/eta "
+                "over the fault interval + T")
+            say(t2)
+            results["table6"] = {"eta": etas, "cross_talk": cross, "figures": figs, **info}
+            log(f"table 6 done at {time.perf_counter() - t_start:.0f} s")
 
-    # ---- episodes and false alarms (simulator)
-    models = {"fitted": fitted, "oracle": oracle, "hgb": peer}
-    sim, text = run_block("simulator", models, cal, fa_rec, ep_rec, metrics, cal_cfg,
-                          params, SPAN, allowance_s, exc)
-    say(text)
-    rate_plot(sim["summary"], sim["names"], metrics, sim["n_axes"],
-              OUT / f"detection_rates{tag}.png",
-              "detection rate vs size (simulator; fitted -, oracle --, hgb :)")
-    results["simulator"] = {
-        "summary": [{"model": k[0], "metric": k[1], "kind": k[2], "size": k[3],
-                     "axis": k[4], **v} for k, v in sim["summary"].items()],
-        "false_alarms": sim["false_alarms"], "eta": sim["eta"],
-        "targets": [{"model": k[0], "metric": k[1], "target": t, "pass": ok,
-                     "value": val} for k, tt in sim["targets"].items()
-                    for t, (ok, val) in tt.items()],
-        "n_trajectories": {"calibration": n_cal, "false_alarm": n_fa, "episodes": n_ep}}
-    log(f"simulator done at {time.perf_counter() - t_start:.0f} s")
+        # ---- episodes and false alarms (simulator)
+        models = {"fitted": fitted, "oracle": oracle, "hgb": peer}
+        sim, text = run_block("simulator", models, cal, fa_rec, ep_rec, metrics, cal_cfg,
+                              params, SPAN, allowance_s, exc)
+        say(text)
+        rate_plot(sim["summary"], sim["names"], metrics, sim["n_axes"],
+                  OUT / f"detection_rates{tag}.png",
+                  "detection rate vs size (simulator; fitted -, oracle --, hgb :)")
+        results["simulator"] = {
+            "summary": [{"model": k[0], "metric": k[1], "kind": k[2], "size": k[3],
+                         "axis": k[4], **v} for k, v in sim["summary"].items()],
+            "false_alarms": sim["false_alarms"], "eta": sim["eta"],
+            "targets": [{"model": k[0], "metric": k[1], "target": t, "pass": ok,
+                         "value": val} for k, tt in sim["targets"].items()
+                        for t, (ok, val) in tt.items()],
+            "n_trajectories": {"calibration": n_cal, "false_alarm": n_fa, "episodes": n_ep}}
+        log(f"simulator done at {time.perf_counter() - t_start:.0f} s")
 
     # ---- Schunk
     if args.no_schunk:

@@ -1,4 +1,4 @@
-"""Fitting modes side by side: the paper's literal Algorithm 1 against the grown modes.
+"""Fitting modes side by side: the paper's literal Algorithm 1, the grown and merged modes.
 
 Same training/test data and seed in one run; per configuration and th, the held-out
 table of `pwmp evaluate` (percentiles of eq. 22, trivial eq. 6, MAE, MSE, sensitivity),
@@ -23,11 +23,12 @@ from models.simulate import PAYLOADS_KG, ScaraRobot, oracle_residual, simulate
 CONFIGS = {
     "paper literal (monomial, cube)": dict(
         library="monomial", mode="literal", neighbourhood="cube", domains=False,
-        n_grow=8, max_fit_rows=3000),
+        n_grow=8, max_fit_rows=3000, max_terms=40),
     "grown, monomial, cube, box domains": dict(
         library="monomial", mode="grown", neighbourhood="cube", domains=True,
-        n_grow=8, max_fit_rows=3000),
-    "grown, manipulator, time window (default)": dict(),
+        n_grow=8, max_fit_rows=3000, max_terms=40),
+    "grown, manipulator, time window": dict(mode="grown", max_terms=40),
+    "merged trajectories, manipulator (default)": dict(),
 }
 
 

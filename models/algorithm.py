@@ -64,6 +64,33 @@ def cube_radius(dist: float, rho0: float, growth: float) -> float:
     return rho0 * growth ** k
 
 
+def validate_training(library: FeatureLibrary, Xn, y, n_min: int):
+    """Check a training set at the boundary: shapes, feature count, finiteness."""
+    Xn = np.asarray(Xn, dtype=float)
+    y = np.asarray(y, dtype=float).ravel()
+    if Xn.ndim != 2 or Xn.shape[0] != y.shape[0]:
+        raise PwmpError(f"features {Xn.shape} and target {y.shape} do not match")
+    if Xn.shape[1] != library.n_features_in_:
+        raise PwmpError(f"library expects {library.n_features_in_} features, "
+                        f"got {Xn.shape[1]}")
+    if not (np.isfinite(Xn).all() and np.isfinite(y).all()):
+        raise PwmpError("training features and target must be finite")
+    if Xn.shape[0] <= n_min:
+        raise PwmpError(f"{Xn.shape[0]} training samples, need more than "
+                        f"N_min = {n_min}")
+    return Xn, y
+
+
+def solve_rows(solver: SparseSolver, Phi: np.ndarray, y: np.ndarray, tol):
+    """Sparse fit S of eq. (16) on the rows of Φ: (active terms, their coefficients).
+
+    Never more terms than the rows can support (a tenth of them).
+    """
+    coef = solver.solve(Phi, y, tol=tol, max_terms=max(2, Phi.shape[0] // 10))
+    terms = np.flatnonzero(coef)
+    return terms, coef[terms]
+
+
 class _Neighbourhoods:
     """Hypercube queries over the remaining samples, with lazy tree rebuilds."""
 
@@ -185,32 +212,15 @@ class PiecewisePolynomialFitter:
         self.progress = progress
 
     def _validate(self, Xn, y):
-        Xn = np.asarray(Xn, dtype=float)
-        y = np.asarray(y, dtype=float).ravel()
-        if Xn.ndim != 2 or Xn.shape[0] != y.shape[0]:
-            raise PwmpError(f"features {Xn.shape} and target {y.shape} do not match")
-        if Xn.shape[1] != self.library.n_features_in_:
-            raise PwmpError(f"library expects {self.library.n_features_in_} features, "
-                            f"got {Xn.shape[1]}")
-        if not (np.isfinite(Xn).all() and np.isfinite(y).all()):
-            raise PwmpError("training features and target must be finite")
         if self.mode not in MODES:
             raise PwmpError(f"unknown mode {self.mode!r} (choose from {MODES})")
         if not self.th > 0 or self.n_min < 2 or not self.growth > 1 or self.rho0 <= 0:
             raise PwmpError("need th > 0, n_min >= 2, growth > 1, rho0 > 0")
-        if Xn.shape[0] <= self.n_min:
-            raise PwmpError(f"{Xn.shape[0]} training samples, need more than "
-                            f"N_min = {self.n_min}")
-        return Xn, y
+        return validate_training(self.library, Xn, y, self.n_min)
 
     # -- the pieces --------------------------------------------------------------
     def _fit_rows(self, Xn, y, rows, tol):
-        Phi = self.library.evaluate(Xn[rows])
-        # Never more terms than the rows can support (a tenth of them).
-        coef = self.solver.solve(Phi, y[rows], tol=tol,
-                                 max_terms=max(2, rows.size // 10))
-        terms = np.flatnonzero(coef)
-        return terms, coef[terms]
+        return solve_rows(self.solver, self.library.evaluate(Xn[rows]), y[rows], tol)
 
     def _errors(self, Xn, y, rows, terms, coefs):
         if terms.size == 0:

@@ -61,6 +61,16 @@ def calibrate_axis(cand: np.ndarray, traj: np.ndarray, cfg: CalibrationConfig) -
             "train_false_alarm_rate": false_alarm_rate(M, eta.eta)}
 
 
+def calibrate_axis_or_error(cand: np.ndarray, traj: np.ndarray,
+                            cfg: CalibrationConfig) -> dict:
+    """:func:`calibrate_axis`, or ``{"error": reason, "config": ...}`` when the axis
+    cannot be calibrated (no polynomial, nothing in the domain, too short)."""
+    try:
+        return calibrate_axis(cand, traj, cfg)
+    except PwmpError as exc:
+        return {"error": str(exc), "config": cfg.to_dict()}
+
+
 def fit_noise_scales(model: PwmpModel, X: np.ndarray, tau: np.ndarray) -> None:
     """Learn each axis' noise scale σ_a(x) (:mod:`models.noise`) from healthy rows."""
     Xn = model.normalise(X)
@@ -93,10 +103,7 @@ def calibrate_model(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.n
         for a in model.axes:
             a.noise = {}
     for a, cand in zip(model.axes, model.detection_errors(X, tau)):
-        try:
-            a.calibration = calibrate_axis(cand, traj, cfg)
-        except PwmpError as exc:  # e.g. no polynomial, or nothing in the domain
-            a.calibration = {"error": str(exc), "config": cfg.to_dict()}
+        a.calibration = calibrate_axis_or_error(cand, traj, cfg)
     return model
 
 

@@ -20,9 +20,11 @@ import numpy as np
 
 from models import __version__
 from models.algorithm import PiecewisePolynomialFitter
+from models.algorithm import MODES as _CUBE_MODES
 from models.errors import PwmpError
 from models.features import FeatureSpec, Normalizer
 from models.library import make_library
+from models.merging import SegmentMergingFitter
 from models.model import AxisModel, PwmpModel
 from models.recording import Recording, median_dt
 from models.solvers import make_solver
@@ -47,8 +49,10 @@ class FitConfig:
     stribeck: bool = True
     friction_degree: int = 1
     solver: str = "omp"
-    max_terms: int = 40
-    mode: str = "grown"
+    max_terms: int = 60
+    mode: str = "merged"
+    merge_ratio: float = 1.5
+    n_candidates: int = 6
     n_min: int = 100
     rho0: float = 0.02
     growth: float = 1.2
@@ -83,6 +87,29 @@ class FitConfig:
         return {"max_terms": self.max_terms} if self.solver in ("omp", "lassolarsic") else {}
 
 
+#: ``"merged"``: :class:`~models.merging.SegmentMergingFitter`; ``"grown"`` and
+#: ``"literal"``: :class:`~models.algorithm.PiecewisePolynomialFitter`.
+MODES = ("merged",) + _CUBE_MODES
+
+
+def make_fitter(cfg: FitConfig, library, axis: int, progress=None):
+    """The fitter of one axis for ``cfg.mode`` (seeded by ``cfg.seed`` and the axis)."""
+    if cfg.mode not in MODES:
+        raise PwmpError(f"unknown mode {cfg.mode!r} (choose from {MODES})")
+    solver = make_solver(cfg.solver, **cfg.solver_params())
+    common = dict(th=cfg.th_of(axis), q=cfg.q, n_min=cfg.n_min,
+                  random_state=cfg.seed * 1009 + axis, progress=progress)
+    if cfg.mode == "merged":
+        return SegmentMergingFitter(library, solver, merge_ratio=cfg.merge_ratio,
+                                    n_candidates=cfg.n_candidates, **common)
+    return PiecewisePolynomialFitter(
+        library, solver, rho0=cfg.rho0, growth=cfg.growth,
+        max_iter=cfg.max_iter, max_failures=cfg.max_failures, mode=cfg.mode,
+        holdout=cfg.holdout, n_grow=cfg.n_grow, max_fit_rows=cfg.max_fit_rows,
+        domain_margin=0.02 if cfg.domains else None, neighbourhood=cfg.neighbourhood,
+        n_seed=cfg.n_seed, n_refine=cfg.n_refine, **common)
+
+
 def recording_digest(rec: Recording) -> str:
     """SHA-256 over the arrays of a recording: a reference to the training data."""
     h = hashlib.sha256()
@@ -107,24 +134,18 @@ def _fit_axis(payload):
 
     from threadpoolctl import threadpool_limits
 
-    solver = make_solver(cfg.solver, **cfg.solver_params())
-    th = cfg.th_of(axis)
-    fitter = PiecewisePolynomialFitter(
-        library, solver, th=th, n_min=cfg.n_min, rho0=cfg.rho0, growth=cfg.growth,
-        q=cfg.q, max_iter=cfg.max_iter, max_failures=cfg.max_failures, mode=cfg.mode,
-        holdout=cfg.holdout, n_grow=cfg.n_grow, max_fit_rows=cfg.max_fit_rows,
-        domain_margin=0.02 if cfg.domains else None, neighbourhood=cfg.neighbourhood,
-        n_seed=cfg.n_seed, n_refine=cfg.n_refine,
-        random_state=cfg.seed * 1009 + axis, progress=progress)
-    # One BLAS thread per worker: the axes already use every core.
-    with threadpool_limits(limits=1 if cfg.jobs != 1 else None):
+    fitter = make_fitter(cfg, library, axis, progress)
+    # One BLAS thread per worker: the axes already use every core, and a multi-threaded
+    # BLAS sums in another order, so --jobs would change the model's last bits.
+    with threadpool_limits(limits=1):
         fitter.fit(Xn, y, groups=groups)
     if queue is not None:
         queue.put((axis, None))
     return axis, fitter.polyset_, fitter.y_ref_, {
         "n_iter": fitter.n_iter_, "fit_seconds": fitter.fit_seconds_,
         "remaining": fitter.remaining_, "n_train": int(y.size),
-        "tree_rebuilds": fitter.tree_rebuilds_, "th": fitter.th,
+        "tree_rebuilds": getattr(fitter, "tree_rebuilds_", 0), "th": fitter.th,
+        "n_segments": getattr(fitter, "n_segments_", None),
         "best_rejected_m95": fitter.best_rejected_m95_,
         "history": [[h["n_models"], round(h["remaining_pct"], 4), h["n_coeffs"]]
                     for h in fitter.history_ if h["accepted"]],

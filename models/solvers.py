@@ -80,6 +80,14 @@ class SparseSolver:
     def _solve_standardised(self, Z, yc, tol, max_terms=None):  # pragma: no cover
         raise NotImplementedError
 
+    #: whether :meth:`solve_gram` works (the fit then needs no rows, only GramStats)
+    supports_gram = False
+
+    def solve_gram(self, stats: GramStats, tol: float | None = None,
+                   max_terms: int | None = None) -> np.ndarray:
+        """As :meth:`solve`, from the statistics of the rows instead of the rows."""
+        raise PwmpError(f"solver {self.name!r} needs the rows, not a Gram matrix")
+
     def get_params(self) -> dict:
         return {k: v for k, v in vars(self).items() if not k.endswith("_")}
 
@@ -107,32 +115,60 @@ class OMPSolver(SparseSolver):
         cap = max(1, cap - 1)  # the constant term is added back after the solve
         return omp(Z, yc, cap, target)
 
+    supports_gram = True
+
+    def solve_gram(self, stats, tol=None, max_terms=None):
+        std = np.sqrt(np.maximum(np.diag(stats.G), 0.0) / stats.n)
+        live = std > 1e-12 * np.maximum(1.0, np.abs(stats.mean))
+        idx = np.flatnonzero(live)
+        scale = std[idx]
+        Gz = stats.G[np.ix_(idx, idx)] / np.outer(scale, scale)
+        bz = stats.b[idx] / scale
+        target = None if tol is None else (self.tol_factor * tol) ** 2 * stats.n
+        cap = self.max_terms if max_terms is None else min(self.max_terms, max_terms)
+        cap = max(1, min(cap - 1, stats.n - 1))
+        beta = (np.zeros(idx.size) if idx.size == 0 or stats.yy <= 0 else
+                omp_core(lambda j: Gz[:, j], bz, np.diag(Gz).copy(), stats.yy, cap,
+                         target))
+        return _unstandardise(beta, stats.mean, std, live, stats.y_mean,
+                              stats.mean.size, stats.const_col)
+
 
 def omp(Z: np.ndarray, y: np.ndarray, max_terms: int, rss_target: float | None):
-    """Orthogonal matching pursuit (Cholesky-updated), stopping at ``max_terms`` terms
-    or when the residual sum of squares reaches ``rss_target``."""
-    n, p = Z.shape
-    k_max = int(min(max_terms, p, max(1, n - 1)))
-    norms = np.einsum("ij,ij->j", Z, Z)
+    """Orthogonal matching pursuit (Cholesky-updated) on the rows (Z, y), stopping at
+    ``max_terms`` terms or when the residual sum of squares reaches ``rss_target``."""
+    return omp_core(lambda j: Z.T @ Z[:, j], Z.T @ y, np.einsum("ij,ij->j", Z, Z),
+                    float(y @ y), min(max_terms, max(1, Z.shape[0] - 1)), rss_target)
+
+
+def omp_core(column, Zty: np.ndarray, norms: np.ndarray, yy: float, max_terms: int,
+             rss_target: float | None) -> np.ndarray:
+    """OMP from inner products only: ``column(j)`` = Zᵀz_j, Zᵀy, ‖z_j‖², yᵀy.
+
+    The same greedy choice as on the rows (corr = Zᵀy − Zᵀz_S β, rss = yᵀy − (Zᵀy)_S·β
+    at the least-squares β of the support), so it runs on rows or on a Gram matrix.
+    """
+    p = Zty.size
+    k_max = int(min(max_terms, p))
     usable = norms > 0
-    r = y.copy()
     support: list[int] = []
     L = np.zeros((k_max, k_max))
-    Zty = Z.T @ y
+    C = np.zeros((p, k_max))  # Zᵀz_j of the support's columns
     beta_s = np.zeros(0)
+    rss = yy
     for k in range(k_max):
-        if rss_target is not None and r @ r <= rss_target:
+        if rss_target is not None and rss <= rss_target:
             break
-        corr = np.abs(Z.T @ r)
+        corr = np.abs(Zty - C[:, :k] @ beta_s)
         corr[~usable] = -1.0
         if support:
             corr[support] = -1.0
         j = int(np.argmax(corr))
-        if corr[j] <= 1e-12 * np.sqrt(norms[j] * max(float(y @ y), 1e-300)):
+        if corr[j] <= 1e-12 * np.sqrt(norms[j] * max(yy, 1e-300)):
             break
+        cj = column(j)
         if k:
-            w = solve_triangular(L[:k, :k], Z[:, support].T @ Z[:, j], lower=True,
-                                 check_finite=False)
+            w = solve_triangular(L[:k, :k], cj[support], lower=True, check_finite=False)
             d2 = norms[j] - w @ w
             if d2 <= 1e-10 * norms[j]:  # collinear with the support: stop here
                 break
@@ -141,14 +177,60 @@ def omp(Z: np.ndarray, y: np.ndarray, max_terms: int, rss_target: float | None):
         else:
             L[0, 0] = np.sqrt(norms[j])
         support.append(j)
+        C[:, k] = cj
         Lk = L[:k + 1, :k + 1]
         z = solve_triangular(Lk, Zty[support], lower=True, check_finite=False)
         beta_s = solve_triangular(Lk, z, lower=True, trans="T", check_finite=False)
-        r = y - Z[:, support] @ beta_s
+        rss = yy - float(Zty[support] @ beta_s)
     beta = np.zeros(p)
     if support:
         beta[support] = beta_s
     return beta
+
+
+class GramStats:
+    """Centred sufficient statistics of Φc ≈ y over a block of rows.
+
+    n, column means m, centred Gram (Φ−m)ᵀ(Φ−m), centred Φᵀy, ȳ, centred yᵀy and the
+    constant column. Blocks combine exactly (the pairwise update of Chan et al.), so
+    the least-squares problem of a union of blocks is solved without its rows: a fit on
+    k segments costs k·p² additions instead of a pass over their rows.
+    """
+
+    __slots__ = ("n", "mean", "G", "y_mean", "b", "yy", "const_col")
+
+    def __init__(self, n, mean, G, y_mean, b, yy, const_col):
+        self.n, self.mean, self.G = n, mean, G
+        self.y_mean, self.b, self.yy, self.const_col = y_mean, b, yy, const_col
+
+    @classmethod
+    def of(cls, Phi: np.ndarray, y: np.ndarray) -> GramStats:
+        Phi = np.asarray(Phi, dtype=float)
+        y = np.asarray(y, dtype=float).ravel()
+        mean, y_mean = Phi.mean(axis=0), float(y.mean())
+        Pc, yc = Phi - mean, y - y_mean
+        return cls(y.size, mean, Pc.T @ Pc, y_mean, Pc.T @ yc, float(yc @ yc),
+                   _constant_column(Phi))
+
+    @classmethod
+    def combine(cls, blocks) -> GramStats:
+        blocks = list(blocks)
+        if len(blocks) == 1:
+            return blocks[0]
+        n = sum(b.n for b in blocks)
+        mean = sum(b.n * b.mean for b in blocks) / n
+        y_mean = sum(b.n * b.y_mean for b in blocks) / n
+        G = blocks[0].G.copy()
+        for b in blocks[1:]:
+            G += b.G
+        w = np.sqrt([float(b.n) for b in blocks])
+        D = np.stack([b.mean - mean for b in blocks]) * w[:, None]   # (k, p)
+        dy = np.array([b.y_mean - y_mean for b in blocks]) * w       # (k,)
+        G += D.T @ D
+        xb = sum(b.b for b in blocks) + D.T @ dy
+        yy = sum(b.yy for b in blocks) + float(dy @ dy)
+        const = {b.const_col for b in blocks}
+        return cls(n, mean, G, y_mean, xb, yy, const.pop() if len(const) == 1 else None)
 
 
 class LassoLarsCVSolver(SparseSolver):

@@ -339,3 +339,9 @@ def test_info_newer_schema_and_bad_files(capsys, fitted, tmp_path):
     _fails(capsys, ["info", str(_corrupt(path, tmp_path / "c.pwmp"))], "corrupted")
     _fails(capsys, ["info", str(tmp_path / "nope.pwmp")], "nope.pwmp")
     assert np.isfinite(load_model(path).axes[0].y_scale)  # the original is untouched
+
+
+def test_cli_mode_choices_are_the_fit_modes():
+    from models import fit
+
+    assert cli_fit.MODES == fit.MODES

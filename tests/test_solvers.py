@@ -152,3 +152,47 @@ def test_zero_columns_are_ignored_and_an_intercept_needs_a_constant():
     # without a constant column a non-zero mean cannot be represented
     with pytest.raises(PwmpError, match="constant term"):
         OMPSolver().solve(np.column_stack([np.zeros(40), x]), 2.0 + 3.0 * x)
+
+
+def test_gram_stats_of_blocks_combine_to_the_stats_of_their_rows():
+    from models.solvers import GramStats
+
+    rng = np.random.default_rng(3)
+    Phi = np.column_stack([np.ones(900), rng.normal(5.0, 0.01, 900),
+                           rng.normal(size=(900, 6))])
+    y = Phi @ rng.normal(size=8) + 0.1 * rng.normal(size=900)
+    whole = GramStats.of(Phi, y)
+    parts = GramStats.combine(GramStats.of(Phi[b], y[b])
+                              for b in np.array_split(np.arange(900), [100, 130, 600]))
+    assert parts.n == whole.n and parts.const_col == whole.const_col == 0
+    for name in ("mean", "G", "b"):
+        np.testing.assert_allclose(getattr(parts, name), getattr(whole, name),
+                                   rtol=1e-10, atol=1e-9)
+    assert parts.yy == pytest.approx(whole.yy, rel=1e-12)
+
+
+def test_omp_on_the_gram_matrix_equals_omp_on_the_rows():
+    from models.solvers import GramStats
+
+    rng = np.random.default_rng(4)
+    Phi = np.column_stack([np.ones(600), rng.normal(size=(600, 30))])
+    beta = np.zeros(31)
+    beta[[0, 3, 7, 19]] = [1.0, 2.0, -1.5, 0.7]
+    y = Phi @ beta + 0.01 * rng.normal(size=600)
+    solver = OMPSolver(max_terms=8)
+    rows = solver.solve(Phi, y, tol=0.01)
+    gram = solver.solve_gram(GramStats.of(Phi, y), tol=0.01)
+    np.testing.assert_array_equal(np.flatnonzero(rows), np.flatnonzero(gram))
+    np.testing.assert_allclose(gram, rows, rtol=1e-8, atol=1e-10)
+    # exact data (Definition 1) from the statistics alone
+    exact = solver.solve_gram(GramStats.of(Phi, Phi @ beta), tol=1e-9)
+    np.testing.assert_allclose(exact, beta, atol=1e-9)
+
+
+def test_solvers_without_a_gram_path_say_so():
+    from models.solvers import GramStats, LassoLarsICSolver
+
+    stats = GramStats.of(np.ones((3, 1)), np.ones(3))
+    assert not LassoLarsICSolver().supports_gram
+    with pytest.raises(PwmpError, match="needs the rows"):
+        LassoLarsICSolver().solve_gram(stats)

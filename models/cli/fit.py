@@ -19,11 +19,11 @@ from models.cli._args import axes_list, positive_float, positive_int
 
 LIBRARIES = ("monomial", "manipulator")
 SOLVERS = ("omp", "lassolarscv", "lassolarsic")
-MODES = ("grown", "literal")
+MODES = ("merged", "grown", "literal")  # models.fit.MODES (tested equal)
 
 #: command-line destination -> FitConfig field (only those the user gave are passed)
 _CONFIG_FIELDS = ("th", "degree", "library", "axis_kinds", "solver", "mode", "axes",
-                  "seed", "jobs", "max_iter", "n_min")
+                  "seed", "jobs", "max_iter", "n_min", "merge_ratio")
 
 
 def _non_negative_int(text: str) -> int:
@@ -86,8 +86,13 @@ def add_arguments(parser) -> None:
                    "when left out)")
     g.add_argument("--solver", choices=SOLVERS, help="sparse solver S of eq. (16)")
     g.add_argument("--mode", choices=MODES,
-                   help="grown (refit on the samples explained, validity domains) "
-                   "or literal (the paper's Algorithm 1)")
+                   help="merged (polynomials grown by merging whole trajectories "
+                   "of one hidden context, models.merging), grown (refit on the "
+                   "samples explained from time windows) or literal (the paper's "
+                   "Algorithm 1)")
+    g.add_argument("--merge-ratio", type=positive_float, metavar="R",
+                   help="merged mode: a merge may raise M_q of eq. (22) to at most R "
+                   "times that of its parts")
     g.add_argument("--n-min", type=positive_int, metavar="N",
                    help="samples per hypercube N_min (Step 2)")
     g.add_argument("--max-iter", type=positive_int, metavar="N",
