@@ -19,7 +19,15 @@ replaces the random centre and the growing cube by an agglomeration of segments:
    measured 0.013 → 0.30 on the simulator's prismatic axis, while merges within one
    payload stay within ±15 %);
 3. repeat until no admissible merge is left; each cluster that passes eq. (22) becomes
-   one polynomial, refitted on the rows of all its segments.
+   one polynomial;
+4. *shared base*: the largest cluster's polynomial P_0 is the best covered; every other
+   cluster k is offered P_0 + Δ_k, with Δ_k a sparse fit of ≤ ``offset_terms`` terms on
+   its residual y − P_0(x) (a payload changes a few inertia, gravity and Coriolis
+   terms, not the whole dynamics), and keeps whichever of its own polynomial and the
+   offset one predicts its trajectories better when each trajectory is held out in turn
+   (a single trajectory keeps the offset unless its own check M_q is worse by more
+   than ``merge_ratio``). Measured on the simulator: the 2 kg payload, 2 of 15 training
+   trajectories, held-out M95 0.29 with its own polynomial, 0.043 with the offset one.
 
 Only the ``n_candidates`` partners with the smallest cross-prediction error are fitted
 jointly for each cluster (the others are never the minimum in practice), so the cost is
@@ -37,7 +45,7 @@ import time
 
 import numpy as np
 
-from models.algorithm import reference_scale, solve_rows, validate_training
+from models.algorithm import reference_scale, validate_training
 from models.errors import PwmpError
 from models.library import FeatureLibrary
 from models.polyset import PolynomialSet
@@ -86,6 +94,7 @@ class SegmentMergingFitter:
         fit in this many bytes, every fit uses the sufficient statistics of *all* the
         fit rows of its segments (:class:`~models.solvers.GramStats`), at a cost
         independent of the rows; else fits run on subsampled rows.
+    offset_terms : terms of each offset Δ_k of step 4 (0: no shared base).
     fit_tol : OMP tolerance as a fraction of th · median|y| (most fits stop at the
         solver's term cap; the tolerance stops exact data early, Definition 1).
     random_state : seed of every subsample.
@@ -105,7 +114,8 @@ class SegmentMergingFitter:
                  n_candidates: int = 6, segment_rows: int = 7500, holdout: float = 0.3,
                  fit_rows: int = 5000, check_rows: int = 1000,
                  max_fit_rows: int = 8000, final_rows: int = 16000,
-                 gram_bytes: int = 2 ** 30, fit_tol: float = 0.05,
+                 gram_bytes: int = 2 ** 30, offset_terms: int = 10,
+                 fit_tol: float = 0.05,
                  random_state: int = 0, progress=None):
         self.library = library
         self.solver = solver
@@ -121,6 +131,7 @@ class SegmentMergingFitter:
         self.max_fit_rows = max_fit_rows
         self.final_rows = final_rows
         self.gram_bytes = gram_bytes
+        self.offset_terms = offset_terms
         self.fit_tol = fit_tol
         self.random_state = random_state
         self.progress = progress
@@ -133,22 +144,68 @@ class SegmentMergingFitter:
                             for s in segs])
         return float(np.percentile(e, self.q)) / self._y_ref
 
-    def _fit(self, segs, rng, n_rows=None, stats=None):
+    def _fit(self, segs, rng, n_rows=None, stats=None, base=None, max_terms=None):
         """Joint sparse fit on the fit rows of ``segs`` (evenly subsampled on rows), or
-        from their combined ``stats`` (Gram path)."""
+        from their combined ``stats`` (Gram path). With ``base`` (a full coefficient
+        vector) the fit is an offset on y − Φ·base and the result is base + offset."""
         if stats is not None:
-            coef = self.solver.solve_gram(stats, self._tol, max(2, stats.n // 10))
-            terms = np.flatnonzero(coef)
-            return terms, coef[terms]
-        n_rows = self.max_fit_rows if n_rows is None else n_rows
-        per = max(1, n_rows // len(segs))
-        Phi, y = [], []
+            if base is not None:
+                stats = stats.residual(base)
+            cap = max(2, stats.n // 10) if max_terms is None else max_terms
+            coef = self.solver.solve_gram(stats, self._tol, cap)
+        else:
+            n_rows = self.max_fit_rows if n_rows is None else n_rows
+            per = max(1, n_rows // len(segs))
+            Phi, y = [], []
+            for s in segs:
+                k = self._yf[s].size
+                pick = (slice(None) if k <= per else
+                        np.sort(rng.choice(k, per, replace=False)))
+                Phi.append(self._Pf[s][pick])
+                y.append(self._yf[s][pick])
+            Phi, y = np.vstack(Phi), np.concatenate(y)
+            if base is not None:
+                y = y - Phi @ base
+            cap = max(2, Phi.shape[0] // 10) if max_terms is None else max_terms
+            coef = self.solver.solve(Phi, y, tol=self._tol, max_terms=cap)
+        if base is not None:
+            coef = coef + base
+        terms = np.flatnonzero(coef)
+        return terms, coef[terms]
+
+    def _held_out_mq(self, segs, rng, stats_of, base=None):
+        """M_q of eq. (22) over the check rows of each segment of ``segs`` when the
+        polynomial is fitted on the others (leave one trajectory out)."""
+        errs = []
         for s in segs:
-            k = self._yf[s].size
-            pick = slice(None) if k <= per else np.sort(rng.choice(k, per, replace=False))
-            Phi.append(self._Pf[s][pick])
-            y.append(self._yf[s][pick])
-        return solve_rows(self.solver, np.vstack(Phi), np.concatenate(y), self._tol)
+            rest = [r for r in segs if r != s]
+            st = stats_of(rest)
+            p = self._fit(rest, rng, stats=st, base=base,
+                          max_terms=None if base is None else self.offset_terms)
+            terms, coefs = p
+            errs.append(np.abs(self._yc[s] - self._Pc[s][:, terms] @ coefs))
+        return float(np.percentile(np.concatenate(errs), self.q)) / self._y_ref
+
+    def _shared_base(self, accepted, rng, stats_of):
+        """Step 4: offer every cluster but the largest the offset P_0 + Δ_k."""
+        if self.offset_terms <= 0 or len(accepted) < 2:
+            return [c + ("own",) for c in accepted]
+        segs0, p0, _ = accepted[0]
+        base = np.zeros(self.library.n_terms)
+        base[p0[0]] = p0[1]
+        out = [accepted[0] + ("own",)]
+        for segs, p, m in accepted[1:]:
+            off = self._fit(list(segs), rng, stats=stats_of(segs), base=base,
+                            max_terms=self.offset_terms)
+            m_off = self._mq(off, segs)
+            if len(segs) >= 2:
+                use = (self._held_out_mq(segs, rng, stats_of, base)
+                       < self._held_out_mq(segs, rng, stats_of))
+            else:
+                use = m_off <= self.merge_ratio * m
+            use = use and m_off <= self.th
+            out.append((segs, off, m_off, "offset") if use else (segs, p, m, "own"))
+        return out
 
     # -- fit ----------------------------------------------------------------------
     def fit(self, Xn: np.ndarray, y: np.ndarray,
@@ -252,22 +309,29 @@ class SegmentMergingFitter:
             next_id += 1
             n_iter += 1
             record(True)
-        terms, coefs, info, rejected = [], [], [], []
+        accepted, rejected = [], []
         for segs, p, m in sorted(clusters.values(), key=lambda c: -len(c[0])):
             if m > self.th:
                 rejected.append(m)
                 continue
-            final, m_final = p, m
             if not use_gram:  # on rows: refit on more of them
                 refit = self._fit(list(segs), rng, self.final_rows)
                 m_refit = self._mq(refit, segs)
                 if m_refit <= m:  # the bigger refit must not be worse on check rows
-                    final, m_final = refit, m_refit
-            terms.append(final[0])
-            coefs.append(final[1])
+                    p, m = refit, m_refit
+            accepted.append((segs, p, m))
+
+        def stats_of(segs):
+            return (GramStats.combine(self._stats[s] for s in segs) if use_gram
+                    else None)
+
+        terms, coefs, info = [], [], []
+        for segs, (t, c), m, kind in self._shared_base(accepted, rng, stats_of):
+            terms.append(t)
+            coefs.append(c)
             info.append({"segments": len(segs),
                          "rows": int(sum(segs_rows[s].size for s in segs)),
-                         "m_q": m_final})
+                         "m_q": m, "fit": kind})
         self.polyset_ = PolynomialSet(lib, terms, coefs)
         self.polys_info_ = info
         self.history_ = history

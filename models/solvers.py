@@ -212,6 +212,13 @@ class GramStats:
         return cls(y.size, mean, Pc.T @ Pc, y_mean, Pc.T @ yc, float(yc @ yc),
                    _constant_column(Phi))
 
+    def residual(self, coef: np.ndarray) -> GramStats:
+        """The statistics of the target y − Φ·coef (same rows): fits an offset."""
+        Gc = self.G @ coef
+        return GramStats(self.n, self.mean, self.G, self.y_mean - float(self.mean @ coef),
+                         self.b - Gc, float(self.yy - 2 * coef @ self.b + coef @ Gc),
+                         self.const_col)
+
     @classmethod
     def combine(cls, blocks) -> GramStats:
         blocks = list(blocks)

@@ -123,3 +123,34 @@ def test_bad_input_is_refused(library):
         _fitter(library, merge_ratio=0.5).fit(X, y, groups)
     with pytest.raises(PwmpError, match="N_min"):
         _fitter(library, n_min=400).fit(X, y, groups)
+
+
+def test_shared_base_lets_a_rare_context_borrow_the_common_one():
+    """A context seen on one short trajectory in half of x: its offset polynomial
+    (P_0 + Δ) extrapolates to the other half, its own polynomial does not."""
+    library = MonomialLibrary(degree=4).fit(3)
+    rng = np.random.default_rng(11)
+
+    def traj(ctx, half, n, noise=0.03):
+        X = rng.uniform(-1, 1, (n, 3))
+        if half:
+            X[:, 0] = rng.uniform(-1, 0, n)
+        return X, _context_poly(X, ctx) + noise * rng.standard_normal(n)
+
+    parts = [traj(0, False, 900) for _ in range(4)] + [traj(1, True, 300)]
+    X = np.vstack([p[0] for p in parts])
+    y = np.concatenate([p[1] for p in parts])
+    groups = np.concatenate([np.full(p[1].size, i) for i, p in enumerate(parts)])
+    Xt = rng.uniform(-1, 1, (2000, 3))
+    Xt[:, 0] = rng.uniform(0, 1, 2000)          # the half the rare context never saw
+    yt = _context_poly(Xt, 1)
+    rare = {}
+    for offset_terms in (0, 4):
+        f = SegmentMergingFitter(library, OMPSolver(max_terms=20), th=0.3, fit_rows=600,
+                                 check_rows=300, offset_terms=offset_terms).fit(X, y, groups)
+        assert f.polyset_.n_models == 2
+        assert [i["fit"] for i in f.polys_info_] == (
+            ["own", "own"] if offset_terms == 0 else ["own", "offset"])
+        assert f.polys_info_[0]["segments"] == 4
+        rare[offset_terms] = np.percentile(f.polyset_.candidate_errors(Xt, yt)[:, 1], 95)
+    assert rare[4] < 0.04 < 0.1 < rare[0]

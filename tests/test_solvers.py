@@ -196,3 +196,15 @@ def test_solvers_without_a_gram_path_say_so():
     assert not LassoLarsICSolver().supports_gram
     with pytest.raises(PwmpError, match="needs the rows"):
         LassoLarsICSolver().solve_gram(stats)
+
+
+def test_gram_stats_of_a_residual_target():
+    from models.solvers import GramStats
+
+    rng = np.random.default_rng(5)
+    Phi = np.column_stack([np.ones(300), rng.normal(size=(300, 4))])
+    y, c = rng.normal(size=300), rng.normal(size=5)
+    got, want = GramStats.of(Phi, y).residual(c), GramStats.of(Phi, y - Phi @ c)
+    np.testing.assert_allclose(got.b, want.b, atol=1e-9)
+    assert got.y_mean == pytest.approx(want.y_mean, abs=1e-12)
+    assert got.yy == pytest.approx(want.yy, rel=1e-10)
