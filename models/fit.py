@@ -24,7 +24,7 @@ from models.algorithm import MODES as _CUBE_MODES
 from models.errors import PwmpError
 from models.features import FeatureSpec, Normalizer
 from models.library import make_library
-from models.merging import SegmentMergingFitter
+from models.merging import SegmentDesign, SegmentMergingFitter
 from models.model import AxisModel, PwmpModel
 from models.recording import Recording, median_dt
 from models.solvers import make_solver
@@ -141,15 +141,52 @@ def _fit_axis(payload):
         fitter.fit(Xn, y, groups=groups)
     if queue is not None:
         queue.put((axis, None))
-    return axis, fitter.polyset_, fitter.y_ref_, {
+    return axis, fitter.polyset_, fitter.y_ref_, _fit_info(fitter, y.size)
+
+
+def _fit_info(fitter, n_train: int) -> dict:
+    """What a fit leaves in the model's metadata (Fig. 5 history included)."""
+    return {
         "n_iter": fitter.n_iter_, "fit_seconds": fitter.fit_seconds_,
-        "remaining": fitter.remaining_, "n_train": int(y.size),
+        "remaining": fitter.remaining_, "n_train": int(n_train),
         "tree_rebuilds": getattr(fitter, "tree_rebuilds_", 0), "th": fitter.th,
         "n_segments": getattr(fitter, "n_segments_", None),
         "best_rejected_m95": fitter.best_rejected_m95_,
         "history": [[h["n_models"], round(h["remaining_pct"], 4), h["n_coeffs"]]
                     for h in fitter.history_ if h["accepted"]],
     }
+
+
+def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress):
+    """Merged mode: one :class:`~models.merging.SegmentDesign` for every axis (the
+    library and the Gram matrices computed once), then the axes in ``jobs`` threads
+    (numpy releases the GIL in the heavy parts; nothing is copied between them)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from threadpoolctl import threadpool_limits
+
+    lock = threading.Lock()
+
+    def report(axis, rec):
+        if progress is not None and (rec is None or rec["accepted"]):
+            with lock:
+                progress(axis, rec)
+
+    solver = make_solver(cfg.solver, **cfg.solver_params())
+    with threadpool_limits(limits=1):  # jobs-independent results (see _fit_axis)
+        design = SegmentDesign.build(library, Xn, Y, traj, n_min=cfg.n_min,
+                                     gram=solver.supports_gram, random_state=cfg.seed,
+                                     jobs=jobs)
+
+        def one(k):
+            a = axes[k]
+            fitter = make_fitter(cfg, library, a, lambda r: report(a, r))
+            fitter.fit_design(design, k)
+            report(a, None)
+            return a, (fitter.polyset_, fitter.y_ref_, _fit_info(fitter, Y.shape[0]))
+
+        with ThreadPoolExecutor(max(1, jobs)) as ex:
+            return dict(ex.map(one, range(len(axes))))
 
 
 class ProgressPrinter:
@@ -227,7 +264,10 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     t0 = time.perf_counter()
     ctx = mp.get_context("fork") if jobs > 1 and hasattr(os, "fork") else None
     results = {}
-    if ctx is None:
+    if cfg.mode == "merged":
+        Y = np.column_stack([tau[:, a - 1] / y_scale[a] for a in axes])
+        results = _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress)
+    elif ctx is None:
         q = None
         for a in axes:
             payload = (a, Xn, tau[:, a - 1] / y_scale[a], traj, library, cfg, None)

@@ -70,6 +70,74 @@ def segments_of(groups: np.ndarray | None, n: int, segment_rows: int) -> list[np
     return out
 
 
+class SegmentDesign:
+    """What the fits of every axis share: segments, their fit and check rows, the
+    library on the check rows and, on the fit rows, Gram statistics (one Gram matrix
+    per segment for all targets) or the library itself.
+
+    Built once for all axes (:meth:`build`), so that the library is evaluated and the
+    Gram matrices computed once, not once per axis. Rows are split by ``random_state``
+    alone: every axis sees the same split.
+    """
+
+    def __init__(self, library, Xn, Y, segments, fit_idx, chk_idx, Pc, stats, Pf):
+        self.library, self.Xn, self.Y = library, Xn, Y
+        self.segments, self.fit_idx, self.chk_idx = segments, fit_idx, chk_idx
+        self.Pc, self.stats, self.Pf = Pc, stats, Pf
+
+    @property
+    def uses_gram(self) -> bool:
+        return self.stats is not None
+
+    @classmethod
+    def build(cls, library: FeatureLibrary, Xn: np.ndarray, Y: np.ndarray,
+              groups=None, *, n_min: int = 100, segment_rows: int = 7500,
+              holdout: float = 0.3, fit_rows: int = 5000, check_rows: int = 1000,
+              gram: bool = True, gram_bytes: int = 2 ** 30, random_state: int = 0,
+              jobs: int = 1) -> SegmentDesign:
+        """Cut (Xn, Y) into segments and evaluate what the fits need.
+
+        ``Y`` (n, T): the targets (one per axis). ``gram``: whether the solver can fit
+        from Gram statistics; they are used when the segments' matrices fit in
+        ``gram_bytes``. ``jobs`` threads evaluate the segments (each with its own rows,
+        so the result does not depend on ``jobs``).
+        """
+        Y = np.asarray(Y, dtype=float)
+        Y = Y.reshape(-1, 1) if Y.ndim == 1 else Y
+        Xn, _ = validate_training(library, Xn, Y[:, 0], n_min)
+        if not np.isfinite(Y).all() or Y.shape[0] != Xn.shape[0]:
+            raise PwmpError("targets must be finite, one row per feature row")
+        rng = np.random.default_rng(random_state)
+        segs = [r for r in segments_of(groups, Xn.shape[0], segment_rows)
+                if r.size >= n_min]
+        if not segs:
+            raise PwmpError(f"no segment has N_min = {n_min} rows")
+        fit_idx, chk_idx = [], []
+        for rows in segs:
+            perm = rng.permutation(rows)
+            n_chk = max(1, int(round(holdout * rows.size)))
+            chk_idx.append(np.sort(perm[:min(n_chk, check_rows)]))
+            fit_idx.append(np.sort(perm[n_chk:][:fit_rows]))
+        use_gram = gram and len(segs) * library.n_terms ** 2 * 8 <= gram_bytes
+
+        def one(k):
+            Pf = library.evaluate(Xn[fit_idx[k]])
+            Pc = library.evaluate(Xn[chk_idx[k]])
+            return Pc, (GramStats.of_targets(Pf, Y[fit_idx[k]]) if use_gram else Pf)
+
+        if jobs > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(jobs) as ex:
+                done = list(ex.map(one, range(len(segs))))
+        else:
+            done = [one(k) for k in range(len(segs))]
+        Pc = [d[0] for d in done]
+        return cls(library, Xn, Y, segs, fit_idx, chk_idx, Pc,
+                   [d[1] for d in done] if use_gram else None,
+                   None if use_gram else [d[1] for d in done])
+
+
 class SegmentMergingFitter:
     """Polynomials of one axis by agglomerating segments of one hidden context.
 
@@ -102,8 +170,10 @@ class SegmentMergingFitter:
 
     Attributes
     ----------
-    polyset_, history_, y_ref_, n_iter_, fit_seconds_, remaining_,
-    best_rejected_m95_ : as :class:`~models.algorithm.PiecewisePolynomialFitter`.
+    polyset_, history_, y_ref_, n_iter_, fit_seconds_, best_rejected_m95_ : as
+        :class:`~models.algorithm.PiecewisePolynomialFitter`.
+    remaining_ : rows no polynomial explains (min_k |e| / median|y| > th), estimated on
+        the check rows.
     polys_info_ : per polynomial: its segments, their rows and the M_q it was accepted
         with.
     n_segments_ : segments the data were cut into.
@@ -211,39 +281,35 @@ class SegmentMergingFitter:
     def fit(self, Xn: np.ndarray, y: np.ndarray,
             groups: np.ndarray | None = None) -> SegmentMergingFitter:
         """Fit on normalised features ``Xn`` (n, n_x), target ``y``, trajectory ids."""
-        Xn, y = validate_training(self.library, Xn, y, self.n_min)
+        design = SegmentDesign.build(
+            self.library, Xn, np.asarray(y, dtype=float).ravel(), groups,
+            n_min=self.n_min, segment_rows=self.segment_rows, holdout=self.holdout,
+            fit_rows=self.fit_rows, check_rows=self.check_rows,
+            gram=self.solver.supports_gram, gram_bytes=self.gram_bytes,
+            random_state=self.random_state)
+        return self.fit_design(design, 0)
+
+    def fit_design(self, design: SegmentDesign, target: int = 0) -> SegmentMergingFitter:
+        """Fit target column ``target`` of a :class:`SegmentDesign` (shared by axes)."""
+        if design.library is not self.library:
+            raise PwmpError("the design was built with another library")
         if not self.th > 0 or not self.merge_ratio >= 1 or self.n_candidates < 1:
             raise PwmpError("need th > 0, merge_ratio >= 1, n_candidates >= 1")
         t0 = time.perf_counter()
         rng = np.random.default_rng(self.random_state)
+        Xn, y = design.Xn, design.Y[:, target]
         n = y.size
         self._y_ref = y_ref = reference_scale(y)
         self._tol = self.fit_tol * self.th * y_ref
-        segs_rows = [s for s in segments_of(groups, n, self.segment_rows)
-                     if s.size >= self.n_min]
-        if not segs_rows:
-            raise PwmpError(f"no segment has N_min = {self.n_min} rows")
-        fit_idx, chk_idx = [], []
-        for rows in segs_rows:
-            perm = rng.permutation(rows)
-            n_chk = max(1, int(round(self.holdout * rows.size)))
-            chk_idx.append(np.sort(perm[:min(n_chk, self.check_rows)]))
-            fit_idx.append(np.sort(perm[n_chk:][:self.fit_rows]))
+        segs_rows = design.segments
         lib = self.library
         S = len(segs_rows)
-        use_gram = (self.solver.supports_gram
-                    and S * lib.n_terms ** 2 * 8 <= self.gram_bytes)
-        self._stats = self._Pf = self._yf = None
-        if use_gram:  # statistics of all fit rows, evaluated in blocks of 2000
-            self._stats = [GramStats.combine(
-                GramStats.of(lib.evaluate(Xn[b]), y[b])
-                for b in np.array_split(r, max(1, int(np.ceil(r.size / 2000)))))
-                for r in fit_idx]
-        else:
-            self._Pf = [lib.evaluate(Xn[r]) for r in fit_idx]
-            self._yf = [y[r] for r in fit_idx]
-        self._Pc = [lib.evaluate(Xn[r]) for r in chk_idx]
-        self._yc = [y[r] for r in chk_idx]
+        use_gram = design.uses_gram
+        self._stats = [st[target] for st in design.stats] if use_gram else None
+        self._Pf = design.Pf
+        self._yf = None if use_gram else [y[r] for r in design.fit_idx]
+        self._Pc = design.Pc
+        self._yc = [y[r] for r in design.chk_idx]
         # clusters: id -> (segments, (terms, coefs), M_q)
         clusters = {}
         cstats = {}  # Gram path: the combined statistics of each cluster
@@ -339,9 +405,11 @@ class SegmentMergingFitter:
         self.n_iter_ = n_iter
         self.n_segments_ = S
         self.best_rejected_m95_ = min(rejected) if rejected else float("inf")
-        if terms:
-            e = self.polyset_.residual(Xn, y)
-            self.remaining_ = int(np.count_nonzero(e / y_ref > self.th))
+        if terms:  # estimated on the check rows (already evaluated), scaled to n
+            e = np.concatenate([np.min([np.abs(yc - Pc[:, t] @ c)
+                                        for t, c in zip(terms, coefs)], axis=0)
+                                for yc, Pc in zip(self._yc, self._Pc)])
+            self.remaining_ = int(round(n * np.mean(e / y_ref > self.th)))
         else:
             self.remaining_ = n
         del self._Pf, self._Pc, self._yf, self._yc, self._stats

@@ -13,7 +13,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-from scipy.linalg import solve_triangular
+from scipy.linalg.lapack import dtrtrs
 
 from models.errors import PwmpError
 
@@ -122,14 +122,17 @@ class OMPSolver(SparseSolver):
         live = std > 1e-12 * np.maximum(1.0, np.abs(stats.mean))
         idx = np.flatnonzero(live)
         scale = std[idx]
-        Gz = stats.G[np.ix_(idx, idx)] / np.outer(scale, scale)
         bz = stats.b[idx] / scale
+        norms = np.diag(stats.G)[idx] / scale ** 2
         target = None if tol is None else (self.tol_factor * tol) ** 2 * stats.n
         cap = self.max_terms if max_terms is None else min(self.max_terms, max_terms)
         cap = max(1, min(cap - 1, stats.n - 1))
+
+        def column(j):  # a column of the standardised Gram matrix, formed on demand
+            return stats.G[idx, idx[j]] / (scale * scale[j])
+
         beta = (np.zeros(idx.size) if idx.size == 0 or stats.yy <= 0 else
-                omp_core(lambda j: Gz[:, j], bz, np.diag(Gz).copy(), stats.yy, cap,
-                         target))
+                omp_core(column, bz, norms, stats.yy, cap, target))
         return _unstandardise(beta, stats.mean, std, live, stats.y_mean,
                               stats.mean.size, stats.const_col)
 
@@ -139,6 +142,15 @@ def omp(Z: np.ndarray, y: np.ndarray, max_terms: int, rss_target: float | None):
     ``max_terms`` terms or when the residual sum of squares reaches ``rss_target``."""
     return omp_core(lambda j: Z.T @ Z[:, j], Z.T @ y, np.einsum("ij,ij->j", Z, Z),
                     float(y @ y), min(max_terms, max(1, Z.shape[0] - 1)), rss_target)
+
+
+def _trsv(L: np.ndarray, b: np.ndarray, trans: int = 0) -> np.ndarray:
+    """Solve L x = b (trans=0) or Lᵀ x = b (trans=1), L lower triangular (LAPACK
+    dtrtrs directly: the OMP loop calls it ~10⁵ times per fit, so wrapper costs show)."""
+    x, info = dtrtrs(L, b, lower=1, trans=trans)
+    if info != 0:
+        raise PwmpError(f"triangular solve failed (LAPACK info {info})")
+    return x
 
 
 def omp_core(column, Zty: np.ndarray, norms: np.ndarray, yy: float, max_terms: int,
@@ -168,7 +180,7 @@ def omp_core(column, Zty: np.ndarray, norms: np.ndarray, yy: float, max_terms: i
             break
         cj = column(j)
         if k:
-            w = solve_triangular(L[:k, :k], cj[support], lower=True, check_finite=False)
+            w = _trsv(L[:k, :k], cj[support])
             d2 = norms[j] - w @ w
             if d2 <= 1e-10 * norms[j]:  # collinear with the support: stop here
                 break
@@ -179,8 +191,7 @@ def omp_core(column, Zty: np.ndarray, norms: np.ndarray, yy: float, max_terms: i
         support.append(j)
         C[:, k] = cj
         Lk = L[:k + 1, :k + 1]
-        z = solve_triangular(Lk, Zty[support], lower=True, check_finite=False)
-        beta_s = solve_triangular(Lk, z, lower=True, trans="T", check_finite=False)
+        beta_s = _trsv(Lk, _trsv(Lk, Zty[support]), trans=1)
         rss = yy - float(Zty[support] @ beta_s)
     beta = np.zeros(p)
     if support:
@@ -205,12 +216,18 @@ class GramStats:
 
     @classmethod
     def of(cls, Phi: np.ndarray, y: np.ndarray) -> GramStats:
+        return cls.of_targets(Phi, np.asarray(y, dtype=float).reshape(-1, 1))[0]
+
+    @classmethod
+    def of_targets(cls, Phi: np.ndarray, Y: np.ndarray) -> list[GramStats]:
+        """One GramStats per column of Y (n, T); they share one Gram matrix."""
         Phi = np.asarray(Phi, dtype=float)
-        y = np.asarray(y, dtype=float).ravel()
-        mean, y_mean = Phi.mean(axis=0), float(y.mean())
-        Pc, yc = Phi - mean, y - y_mean
-        return cls(y.size, mean, Pc.T @ Pc, y_mean, Pc.T @ yc, float(yc @ yc),
-                   _constant_column(Phi))
+        Y = np.asarray(Y, dtype=float)
+        mean, y_mean = Phi.mean(axis=0), Y.mean(axis=0)
+        Pc, Yc = Phi - mean, Y - y_mean
+        G, B, const = Pc.T @ Pc, Pc.T @ Yc, _constant_column(Phi)
+        return [cls(Y.shape[0], mean, G, float(y_mean[k]), B[:, k],
+                    float(Yc[:, k] @ Yc[:, k]), const) for k in range(Y.shape[1])]
 
     def residual(self, coef: np.ndarray) -> GramStats:
         """The statistics of the target y − Φ·coef (same rows): fits an offset."""
