@@ -26,7 +26,8 @@ replaces the random centre and the growing cube by an agglomeration of segments:
    terms, not the whole dynamics), and keeps whichever of its own polynomial and the
    offset one predicts its trajectories better when each trajectory is held out in turn
    (a single trajectory keeps the offset unless its own check M_q is worse by more
-   than ``merge_ratio``). Measured on the simulator: the 2 kg payload, 2 of 15 training
+   than ``merge_ratio``); a cluster whose own polynomial failed eq. (22) is kept when
+   its offset one passes. Measured on the simulator: the 2 kg payload, 2 of 15 training
    trajectories, held-out M95 0.29 with its own polynomial, 0.043 with the offset one.
 
 Only the ``n_candidates`` partners with the smallest cross-prediction error are fitted
@@ -256,26 +257,38 @@ class SegmentMergingFitter:
             errs.append(np.abs(self._yc[s] - self._Pc[s][:, terms] @ coefs))
         return float(np.percentile(np.concatenate(errs), self.q)) / self._y_ref
 
-    def _shared_base(self, accepted, rng, stats_of):
-        """Step 4: offer every cluster but the largest the offset P_0 + Δ_k."""
-        if self.offset_terms <= 0 or len(accepted) < 2:
-            return [c + ("own",) for c in accepted]
+    def _shared_base(self, accepted, rejected, rng, stats_of):
+        """Step 4: offer every cluster but the largest the offset P_0 + Δ_k; a cluster
+        whose own polynomial failed eq. (22) is kept if its offset one passes.
+
+        Returns the polynomials (segments, (terms, coefs), M_q, "own" | "offset") and
+        the M_q of the clusters still rejected.
+        """
+        if self.offset_terms <= 0 or not accepted:
+            return [c + ("own",) for c in accepted], [m for _, _, m in rejected]
         segs0, p0, _ = accepted[0]
         base = np.zeros(self.library.n_terms)
         base[p0[0]] = p0[1]
-        out = [accepted[0] + ("own",)]
-        for segs, p, m in accepted[1:]:
+        out, still = [accepted[0] + ("own",)], []
+        for segs, p, m in accepted[1:] + rejected:
             off = self._fit(list(segs), rng, stats=stats_of(segs), base=base,
                             max_terms=self.offset_terms)
             m_off = self._mq(off, segs)
-            if len(segs) >= 2:
+            if m > self.th:
+                use = m_off <= self.th
+            elif len(segs) >= 2:
                 use = (self._held_out_mq(segs, rng, stats_of, base)
                        < self._held_out_mq(segs, rng, stats_of))
             else:
                 use = m_off <= self.merge_ratio * m
             use = use and m_off <= self.th
-            out.append((segs, off, m_off, "offset") if use else (segs, p, m, "own"))
-        return out
+            if use:
+                out.append((segs, off, m_off, "offset"))
+            elif m <= self.th:
+                out.append((segs, p, m, "own"))
+            else:
+                still.append(min(m, m_off))
+        return out, still
 
     # -- fit ----------------------------------------------------------------------
     def fit(self, Xn: np.ndarray, y: np.ndarray,
@@ -375,10 +388,10 @@ class SegmentMergingFitter:
             next_id += 1
             n_iter += 1
             record(True)
-        accepted, rejected = [], []
+        accepted, failed = [], []
         for segs, p, m in sorted(clusters.values(), key=lambda c: -len(c[0])):
             if m > self.th:
-                rejected.append(m)
+                failed.append((segs, p, m))
                 continue
             if not use_gram:  # on rows: refit on more of them
                 refit = self._fit(list(segs), rng, self.final_rows)
@@ -392,7 +405,8 @@ class SegmentMergingFitter:
                     else None)
 
         terms, coefs, info = [], [], []
-        for segs, (t, c), m, kind in self._shared_base(accepted, rng, stats_of):
+        polys, rejected = self._shared_base(accepted, failed, rng, stats_of)
+        for segs, (t, c), m, kind in polys:
             terms.append(t)
             coefs.append(c)
             info.append({"segments": len(segs),
