@@ -1,11 +1,11 @@
 """Tables 1, 2 and 5 of the paper on our data, plus a speed ratio against a naive
 literal Algorithm 1.
 
-    python benchmarks/fit_benchmark.py [--quick]
+    python benchmarks/fit_benchmark.py [--quick] [--modes merged,grown,literal]
 
 Simulated SCARA: train simulate(20, 30 s, seed=1), test simulate(60, 30 s, seed=2);
 Schunk LWA 4P (if ../shared/data/schunk_lwa4p.csv.gz exists): first 20 trajectories
-train, the rest test. For th in {0.1, 0.2, 0.3, 0.4} and mode in {grown, literal}:
+train, the rest test. For th in {0.1, 0.2, 0.3, 0.4} and mode in {merged, grown, literal}:
 fit_model(FitConfig(th, degree=3, mode, seed=0)) on all cores, evaluate on the test
 set. On the simulator the oracle residual (exact dynamics, min over the hidden
 payloads) on the same test features gives the physical limit.
@@ -348,10 +348,13 @@ def summary_table(results) -> str:
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--modes", default="merged,grown,literal",
+                    help="fitting modes to run, comma-separated (the first of them at "
+                    "th 0.3 is scored against the targets when it is the default)")
     args = ap.parse_args()
     quick = args.quick
     ths = [0.3] if quick else [0.1, 0.2, 0.3, 0.4]
-    modes = ["grown", "literal"]
+    modes = [m for m in args.modes.split(",") if m]
     cap = 10 if quick else 60
     t_start = time.perf_counter()
     data = {"machine": machine(), "quick": quick, "results": []}
@@ -364,7 +367,8 @@ def main():
     data["results"] += sim_res
 
     # speed: naive vs ours, axis 1, th=0.3, same cap; preprocessing from a fitted model
-    ref = next(r for r in sim_res if r["th"] == 0.3 and r["mode"] == "grown")
+    ref = next(r for r in sim_res if r["th"] == 0.3 and r["mode"] in
+               (FitConfig.mode, modes[0]))
     model_ref = fit_model(train, FitConfig(th=0.3, degree=3, mode="literal", seed=0,
                                            axes=[1], max_iter=1, jobs=1))
     sp = speed_comparison(train, model_ref, 0.3, cap)
@@ -401,7 +405,7 @@ def main():
 
     # targets
     print(f"\n== targets (simulator, {ref['n_train']} training samples, degree 3, "
-          f"th=0.3, grown){' [QUICK: smaller data, not the target size]' if quick else ''}")
+          f"th=0.3, {FitConfig.mode}){' [QUICK: smaller data, not the target size]' if quick else ''}")
     checks = []
     w = ref["fit_wall_seconds"]
     checks.append(("all axes fit wall <= 10 s", f"{w:.1f} s", w <= TARGET_WALL))
