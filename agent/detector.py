@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
+from dataclasses import replace as _dc_replace
 from enum import Enum, IntEnum
 from typing import Any
 
@@ -190,6 +191,18 @@ class AxisAlarmState:
         return self.in_alarm or self.latched or not self.acked
 
 
+def _replace(state: Any, **changes: Any) -> Any:
+    """``dataclasses.replace`` for :class:`AxisAlarmState` without its per-call field
+    introspection (the state machine makes one per sample while an alarm's peak rises)."""
+    if type(state) is not AxisAlarmState:
+        return _dc_replace(state, **changes)
+    new = object.__new__(AxisAlarmState)
+    d = new.__dict__
+    d.update(state.__dict__)
+    d.update(changes)
+    return new
+
+
 def severity_of(ratio: float, params: AlarmParams) -> Severity:
     """Severity band of ρ = M/η: LOW from 1, MEDIUM and HIGH from ``params.severity_bands``."""
     med, high = params.severity_bands
@@ -204,7 +217,7 @@ def severity_of(ratio: float, params: AlarmParams) -> Severity:
 
 def _activate(state: AxisAlarmState, ratio: float, t: float,
               params: AlarmParams) -> AxisAlarmState:
-    return replace(state, condition=Condition.ACTIVE, acked=False, since=None,
+    return _replace(state, condition=Condition.ACTIVE, acked=False, since=None,
                    active_since=t, severity=severity_of(ratio, params),
                    peak_ratio=ratio)
 
@@ -214,13 +227,13 @@ def _track(state: AxisAlarmState, ratio: float, params: AlarmParams) -> AxisAlar
     peak = ratio if state.peak_ratio is None else max(state.peak_ratio, ratio)
     if sev == state.severity and peak == state.peak_ratio:
         return state
-    return replace(state, severity=Severity(sev), peak_ratio=peak)
+    return _replace(state, severity=Severity(sev), peak_ratio=peak)
 
 
 def _clear(state: AxisAlarmState, params: AlarmParams) -> AxisAlarmState:
     if params.latching:
-        return replace(state, condition=Condition.NORMAL, since=None, latched=True)
-    return replace(state, condition=Condition.NORMAL, since=None,
+        return _replace(state, condition=Condition.NORMAL, since=None, latched=True)
+    return _replace(state, condition=Condition.NORMAL, since=None,
                    severity=Severity.NONE)
 
 
@@ -259,10 +272,10 @@ def next_state(state: AxisAlarmState, ratio: float, t: float,
             return state
         if params.on_delay <= 0.0:
             return _activate(state, ratio, t, params)
-        return replace(state, condition=Condition.PENDING, since=t)
+        return _replace(state, condition=Condition.PENDING, since=t)
     if c is Condition.PENDING:
         if not high:
-            return replace(state, condition=Condition.NORMAL, since=None)
+            return _replace(state, condition=Condition.NORMAL, since=None)
         if t - state.since >= params.on_delay - TIME_TOLERANCE:
             return _activate(state, ratio, t, params)
         return state
@@ -273,10 +286,10 @@ def next_state(state: AxisAlarmState, ratio: float, t: float,
             return tracked
         if params.off_delay <= 0.0:
             return _clear(tracked, params)
-        return replace(tracked, condition=Condition.CLEARING, since=t)
+        return _replace(tracked, condition=Condition.CLEARING, since=t)
     # CLEARING
     if not low:
-        return replace(tracked, condition=Condition.ACTIVE, since=None)
+        return _replace(tracked, condition=Condition.ACTIVE, since=None)
     if t - state.since >= params.off_delay - TIME_TOLERANCE:
         return _clear(tracked, params)
     return tracked
@@ -284,7 +297,7 @@ def next_state(state: AxisAlarmState, ratio: float, t: float,
 
 def ack_state(state: AxisAlarmState) -> AxisAlarmState:
     """Operator acknowledgement: ``acked=True`` (no-op when already acknowledged)."""
-    return state if state.acked else replace(state, acked=True)
+    return state if state.acked else _replace(state, acked=True)
 
 
 def reset_state(state: AxisAlarmState) -> AxisAlarmState:
@@ -295,7 +308,7 @@ def reset_state(state: AxisAlarmState) -> AxisAlarmState:
     — acknowledge first, and an alarm in alarm cannot be reset.
     """
     if state.latched and state.acked and not state.in_alarm:
-        return replace(state, latched=False, severity=Severity.NONE)
+        return _replace(state, latched=False, severity=Severity.NONE)
     return state
 
 
@@ -473,6 +486,10 @@ class Detector:
         self._ood = np.zeros(self.n_axes, dtype=np.int64)
         self._last_M = np.full(self.n_axes, np.nan)
         self._last_ratio = np.full(self.n_axes, np.nan)
+        self._eta_list = eta_arr.tolist()
+        # per axis, the metric's one-sample update returning Python scalars, when it
+        # has one (models.metrics) and ``update`` is not overridden around it
+        self._update1 = [_scalar_update(m) for m in self._metrics]
 
     # -- read-only views ------------------------------------------------------------
     @property
@@ -525,6 +542,8 @@ class Detector:
         if k == 0:
             z = np.zeros((0, self.n_axes))
             return DetectorOutput(t, z, z.copy(), z.astype(bool), [])
+        if k == 1:
+            return self._update_one(t, cand)
         if not np.all(np.isfinite(t)):
             raise DetectorError("sample times must be finite")
         if t[0] < self._last_t or np.any(np.diff(t) < 0):
@@ -547,31 +566,39 @@ class Detector:
         states = self._states
         params = self.params
         base = self._n_samples
-        i = 0
-        while i < k:
-            if all(s.condition is Condition.NORMAL for s in states):
-                j = int(np.searchsorted(high_rows, i))
-                if j == high_rows.size:
-                    break
-                i = int(high_rows[j])  # nothing can happen before the next high sample
-            ti = float(t[i])
-            changed = False
-            for a in range(self.n_axes):
-                s = states[a]
-                if s.condition is Condition.NORMAL and not high[i, a]:
-                    continue
-                ns = next_state(s, float(r_sm[i, a]), ti, params)
-                if ns is s:
-                    continue
-                for kind in transition_kinds(s, ns):
-                    events.append(self._event(a, ti, kind, ns, M[i, a], ratio[i, a],
-                                              base + i))
-                changed |= ns.in_alarm != s.in_alarm
-                states[a] = ns
-            if changed:
-                events.append(localise(ti, ratio[i].tolist(), states, self.model_id,
-                                       base + i))
-            i += 1
+        NORMAL = Condition.NORMAL
+        n_busy = sum(s.condition is not NORMAL for s in states)
+        if n_busy or high_rows.size:
+            # row by row in Python scalars (the same values as the arrays')
+            tl, r_l, ratio_l, M_l, high_l = (t.tolist(), r_sm.tolist(), ratio.tolist(),
+                                             M.tolist(), high.tolist())
+            i = 0
+            while i < k:
+                if not n_busy:
+                    j = int(np.searchsorted(high_rows, i))
+                    if j == high_rows.size:
+                        break
+                    i = int(high_rows[j])  # nothing can happen before the next high row
+                ti = tl[i]
+                hi_row, r_row = high_l[i], r_l[i]
+                changed = False
+                for a in range(self.n_axes):
+                    s = states[a]
+                    if s.condition is NORMAL and not hi_row[a]:
+                        continue
+                    ns = next_state(s, r_row[a], ti, params)
+                    if ns is s:
+                        continue
+                    for kind in transition_kinds(s, ns):
+                        events.append(self._event(a, ti, kind, ns, M_l[i][a],
+                                                  ratio_l[i][a], base + i))
+                    changed |= ns.in_alarm != s.in_alarm
+                    n_busy += (ns.condition is not NORMAL) - (s.condition is not NORMAL)
+                    states[a] = ns
+                if changed:
+                    events.append(localise(ti, ratio_l[i], states, self.model_id,
+                                           base + i))
+                i += 1
 
         self._last_t = float(t[-1])
         self._n_samples += k
@@ -579,6 +606,57 @@ class Detector:
         self._last_M = M[-1].copy()
         self._last_ratio = ratio[-1].copy()
         return DetectorOutput(t, M, ratio, ind, events)
+
+    def _update_one(self, t: np.ndarray, cand: list[np.ndarray]) -> DetectorOutput:
+        """:meth:`update` of one sample (validated shapes) in Python scalars: the same
+        values, states and events as the array path, without its per-call array work
+        (the streaming agent's single-sample messages)."""
+        ti = float(t[0])
+        if not math.isfinite(ti):
+            raise DetectorError("sample times must be finite")
+        if ti < self._last_t:
+            raise DetectorError(
+                f"sample times must be non-decreasing (last {self._last_t}, got "
+                f"{t[0]}..{t[-1]})"
+            )
+        Ms, inds = [], []
+        for metric, fast, c in zip(self._metrics, self._update1, cand):
+            if fast is not None:
+                m, ok = fast(c)
+            else:
+                m = float(metric.update(c)[0])
+                ok = bool(metric.last_in_domain[0])
+            Ms.append(m)
+            inds.append(ok)
+        ratios = [m / e for m, e in zip(Ms, self._eta_list)]   # M / η, elementwise
+        events: list = []
+        states = self._states
+        params = self.params
+        base = self._n_samples
+        changed = False
+        for a in range(self.n_axes):
+            s = states[a]
+            r = ratios[a] if inds[a] else math.nan    # OOD samples are ignored
+            if s.condition is Condition.NORMAL and not r >= 1.0:
+                continue
+            ns = next_state(s, r, ti, params)
+            if ns is s:
+                continue
+            for kind in transition_kinds(s, ns):
+                events.append(self._event(a, ti, kind, ns, Ms[a], ratios[a], base))
+            changed |= ns.in_alarm != s.in_alarm
+            states[a] = ns
+        if changed:
+            events.append(localise(ti, ratios, states, self.model_id, base))
+        self._last_t = ti
+        self._n_samples += 1
+        for a, ok in enumerate(inds):
+            if not ok:
+                self._ood[a] += 1
+        self._last_M = np.array(Ms)
+        self._last_ratio = np.array(ratios)
+        return DetectorOutput(t, self._last_M[None, :].copy(),
+                              self._last_ratio[None, :].copy(), np.array([inds]), events)
 
     def _event(self, a: int, t: float, kind: str, s: AxisAlarmState, M: float,
                ratio: float, sample: int) -> AlarmEvent:
@@ -621,6 +699,16 @@ class Detector:
         """
         for m in self._metrics:
             m.reset()
+
+
+def _scalar_update(metric: Any) -> Callable | None:
+    """``metric.update1`` (one sample → ``(M, in_domain)``) when its class has one and
+    the ``update`` it uses is the one defined beside it; else None (generic path)."""
+    cls = type(metric)
+    if getattr(cls, "update1", None) is None:
+        return None
+    owner = next(c for c in cls.__mro__ if "update1" in c.__dict__)
+    return metric.update1 if cls.update is owner.__dict__.get("update") else None
 
 
 def alarm_intervals(events: Sequence[Any], n_rows: int,

@@ -100,8 +100,9 @@ class Joiner:
         self._latest_t = -np.inf       # newest message's first sample time
         self._last_emit: float | None = None
         self._last_segment: int | None = None
-        self._rows: list[tuple] = []
+        self._rows: list[tuple] = []    # (t, q, tau, qd) rows, or blocks (+ True)
         self._rows_reset = False
+        self._rows_blocks = False
         self._done: list[Segment] = []
         self._dropped = {s: dict.fromkeys(DROP_REASONS, 0) for s in STREAMS}
         self._joined = 0
@@ -137,6 +138,8 @@ class Joiner:
     def add_samples(self, batch: SampleBatch) -> list[Segment]:
         """Feed one ``joint_samples`` message (already joined by the producer)."""
         self._arrived(batch.t)
+        if self._samples_whole(batch):
+            return self._collect()
         for i in range(batch.t.shape[0]):
             t = float(batch.t[i])
             if not self._accept("sample", t, _seq(batch.seq, i)):
@@ -187,6 +190,64 @@ class Joiner:
                 return False
         return self._last_emit is None or t0 > self._last_emit
 
+    def _samples_whole(self, batch: SampleBatch) -> bool:
+        """Fast path of :meth:`add_samples`: the message taken as blocks of rows.
+
+        Taken when every sample would be accepted (the first is new on the stream and
+        later than anything emitted, and the message is strictly increasing in ``t``
+        and ``seq``): then the sample-by-sample path only splits the rows where a gap
+        or a ``segment`` change starts a new segment, which is done here on the row
+        times, with the same segments and counters. False (nothing changed) otherwise.
+        """
+        if not self._accepts_whole("sample", batch):
+            return False
+        ts = batch.t.tolist()
+        k = len(ts)
+        if k > 1:
+            if not all(a < b for a, b in zip(ts, ts[1:])):
+                return False
+            if batch.seq is not None:
+                seqs = batch.seq.tolist()
+                if not all(a < b for a, b in zip(seqs, seqs[1:])):
+                    return False
+        segs = batch.segment.tolist() if batch.segment is not None else None
+        max_gap = self.params.max_gap
+        last, start = self._last_emit, 0
+        for i, t in enumerate(ts):          # what _emit decides for each row
+            seg = None if segs is None else segs[i]
+            if last is not None:
+                if t - last > max_gap:
+                    self._append_block(batch, start, i)
+                    self._close_rows()
+                    self._rows_reset = True
+                    self._gaps += 1
+                    start = i
+                elif seg is not None and self._last_segment is not None \
+                        and seg != self._last_segment:
+                    self._append_block(batch, start, i)
+                    self._close_rows()
+                    self._rows_reset = True
+                    self._segments += 1
+                    start = i
+            if seg is not None:
+                self._last_segment = seg
+            last = t
+        self._append_block(batch, start, k)
+        self._last_emit = ts[-1]
+        self._direct += k
+        self._last["sample"] = (ts[-1], None if batch.seq is None else int(batch.seq[-1]))
+        return True
+
+    def _append_block(self, batch: SampleBatch, a: int, b: int) -> None:
+        """Rows ``a:b`` of a message as one block of the open segment."""
+        if a >= b:
+            return
+        qd = None if batch.qd is None else batch.qd[a:b]
+        if self._rows and (self._rows[-1][3] is None) != (qd is None):
+            self._close_rows()  # one segment has qd for every row or for none
+        self._rows.append((batch.t[a:b], batch.q[a:b], batch.tau[a:b], qd, True))
+        self._rows_blocks = True
+
     def _append_whole(self, stream: str, batch, qd_source) -> bool:
         """Fast path: queue a whole message when the other stream has nothing pending
         (no pairing can happen now): the same entries and counters as one by one."""
@@ -224,10 +285,10 @@ class Joiner:
         if not self._accepts_whole(stream, batch):
             return False
         head = [theirs[i] for i in range(k)] if k < 64 else list(theirs)[:k]
+        ts = batch.t.tolist()
         if self.params.use_seq and batch.seq is not None \
                 and all(e.seq is not None for e in head):
-            if not np.array_equal(np.fromiter((e.seq for e in head), np.int64, k),
-                                  batch.seq):
+            if [e.seq for e in head] != batch.seq.tolist():
                 return False
         elif any(e.seq is not None for e in head) and batch.seq is not None \
                 and self.params.use_seq:
@@ -235,20 +296,20 @@ class Joiner:
         else:
             # time pairing: every pair within tolerance, and each sample strictly
             # closer than the next pending partner (what the merge would decide)
-            th = np.fromiter((e.t for e in head), float, k)
-            if not np.all(np.abs(th - batch.t) <= self.params.tolerance):
+            tol = self.params.tolerance
+            if not all(abs(e.t - t) <= tol for e, t in zip(head, ts)):
                 return False
+        segs = batch.segment.tolist() if batch.segment is not None else [None] * k
         for i, e in enumerate(head):
             theirs.popleft()
-            seg = _seq(batch.segment, i)
+            seg = segs[i]
             if stream == "torque":
                 segment = e.segment if e.segment is not None else seg
                 ok = self._emit(e.t, e.vec, vecs[i], e.qd, ("state", "torque"), segment)
             else:
                 qd = None if batch.qd is None else batch.qd[i]
                 segment = seg if seg is not None else e.segment
-                ok = self._emit(float(batch.t[i]), vecs[i], e.vec, qd,
-                                ("state", "torque"), segment)
+                ok = self._emit(ts[i], vecs[i], e.vec, qd, ("state", "torque"), segment)
             if ok:
                 self._joined += 1
         self._last[stream] = (float(batch.t[-1]),
@@ -350,13 +411,28 @@ class Joiner:
         return True
 
     def _close_rows(self) -> None:
-        if not self._rows:
+        rows = self._rows
+        if not rows:
             return
-        t, q, tau, qd = zip(*self._rows)
-        self._done.append(Segment(
-            t=np.array(t), q=np.stack(q), tau=np.stack(tau),
-            qd=None if qd[0] is None else np.stack(qd), reset=self._rows_reset))
-        self._rows, self._rows_reset = [], False
+        if not self._rows_blocks:           # rows only (the pairing paths)
+            t, q, tau, qd = zip(*rows)
+            seg = Segment(t=np.array(t), q=np.array(q), tau=np.array(tau),
+                          qd=None if qd[0] is None else np.array(qd),
+                          reset=self._rows_reset)
+        elif len(rows) == 1:                # one block of one message
+            t, q, tau, qd, _ = rows[0]
+            seg = Segment(t=t, q=q, tau=tau, qd=qd, reset=self._rows_reset)
+        else:
+            blocks = [r[:4] if len(r) == 5 else
+                      (np.array([r[0]]), r[1][None, :], r[2][None, :],
+                       None if r[3] is None else r[3][None, :]) for r in rows]
+            t, q, tau, qd = zip(*blocks)
+            seg = Segment(t=np.concatenate(t), q=np.concatenate(q),
+                          tau=np.concatenate(tau),
+                          qd=None if qd[0] is None else np.concatenate(qd),
+                          reset=self._rows_reset)
+        self._done.append(seg)
+        self._rows, self._rows_reset, self._rows_blocks = [], False, False
 
     def _collect(self) -> list[Segment]:
         self._close_rows()

@@ -64,6 +64,7 @@ AXIS_BASE = 1
 """Axes are numbered from 1 on the bus, as in :mod:`agent.detector`."""
 
 INPUTS = {"joint_states": "state", "joint_torques": "torque", "joint_samples": "sample"}
+_IN_COUNTER = {suffix: f"in_{kind}" for suffix, kind in INPUTS.items()}
 _WAKE = object()
 
 
@@ -145,6 +146,10 @@ class _Robot:
         self.restored_axes = 0
 
 
+#: rows per full-rate residual message (``detector.full_rate_residuals``)
+FULL_RATE_ROWS = 250
+
+
 class AgentRuntime:
     """Zenoh I/O around one pipeline per robot.
 
@@ -173,6 +178,7 @@ class AgentRuntime:
         self._encoding = zenoh.Encoding(wire.FORMATS[cfg.format])
         self.counters = Counters()
         self.max_depth = 0
+        self._residual_due: dict[_Robot, None] = {}   # robots with unsent residuals
         # output path: one publisher thread
         self._outq: queue.Queue = queue.Queue(maxsize=cfg.output_queue_size)
         self._out_high = max(1, cfg.output_queue_size // 2)
@@ -354,11 +360,12 @@ class AgentRuntime:
 
         def callback(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
-            kind = INPUTS.get(key[key.rfind("/") + 1:])
+            suffix = key[key.rfind("/") + 1:]
+            kind = INPUTS.get(suffix)
             if kind is None:                  # joint_<something else>: not ours
                 counters.incr("in_unknown_key")
                 return
-            counters.incr(f"in_{kind}")
+            counters.incr(_IN_COUNTER[suffix])
             item = (idx, kind, bytes(sample.payload), str(sample.encoding), clock())
             try:
                 inq.put_nowait(item)
@@ -450,37 +457,46 @@ class AgentRuntime:
                 except queue.Empty:
                     break
             try:
-                if self._link_lost.is_set():
-                    self._link_lost.clear()
-                    for robot in self._robots:
-                        robot.force_reset = True
-                self._apply_swaps()           # between two batches: atomic
-                segments: dict[int, list] = {}
-                for item in items:
-                    if item is not _WAKE:
-                        idx, segs = self._process(*item)
-                        segments.setdefault(idx, []).extend(segs)
-                for idx, segs in segments.items():
-                    for seg in merge_segments(segs):
-                        self._update(self._robots[idx], seg)
-                self._serve_queries()
-                self._publish_residuals()
-                if self._republish.is_set():
-                    self._republish.clear()
-                    self._publish_states()
-                self._persist()
+                self._work(items)
             except Exception:                 # keep the agent alive; count and log
                 self.counters.incr("worker_errors")
                 log.exception("agent worker error")
+
+    def _work(self, items: list) -> None:
+        """One worker step on the messages taken from the input queue (and the
+        queries, swaps, residuals and persistence due)."""
+        if self._link_lost.is_set():
+            self._link_lost.clear()
+            for robot in self._robots:
+                robot.force_reset = True
+        self._apply_swaps()           # between two batches: atomic
+        segments: dict[int, list] = {}
+        for item in items:
+            if item is not _WAKE:
+                idx, segs = self._process(*item)
+                segments.setdefault(idx, []).extend(segs)
+        for idx, segs in segments.items():
+            for seg in merge_segments(segs):
+                self._update(self._robots[idx], seg)
+        # input queue depth behind this step's batch (once a step, not a message)
+        depth = self._inq.qsize()
+        if depth > self.max_depth:
+            self.max_depth = depth
+        self._serve_queries()
+        self._publish_residuals()
+        if self._republish.is_set():
+            self._republish.clear()
+            self._publish_states()
+        self._persist()
 
     def _process(self, idx: int, kind: str, payload: bytes, encoding: str,
                  arrived: float) -> tuple[int, list]:
         """Decode and join one message; returns the robot and its completed segments."""
         robot = self._robots[idx]
-        depth = self._inq.qsize()      # at most queue_size (+ the batch in hand)
-        self.max_depth = max(self.max_depth, depth)
         lag = self._clock() - arrived
-        robot.lag_last, robot.lag_max = lag, max(robot.lag_max, lag)
+        robot.lag_last = lag
+        if lag > robot.lag_max:
+            robot.lag_max = lag
         enc = wire.JSON if "json" in encoding else wire.MSGPACK
         limits = self.cfg.limits
         try:
@@ -519,20 +535,28 @@ class AgentRuntime:
         robot.processed += seg.t.shape[0]
         in_domain = getattr(out, "in_domain", None)
         if in_domain is not None and np.size(in_domain):
-            robot.out_of_domain += np.sum(~np.asarray(in_domain, bool), axis=0)
-        for event in out.events:
-            self._publish_event(robot, event)
+            in_domain = np.asarray(in_domain, bool)
+            if not in_domain.all():
+                robot.out_of_domain += np.sum(~in_domain, axis=0)
         if out.events:
+            for event in out.events:
+                self._publish_event(robot, event)
             robot.state_dirty = True
         if np.size(out.t):
             if self.cfg.detector.full_rate_residuals:
-                msg = wire.residual_message(np.asarray(out.t), np.asarray(out.M),
-                                            np.asarray(out.eta), np.asarray(out.ratio))
-                self._put(robot.res_pub, wire.encode(msg, self.cfg.format))
+                # in messages of at most FULL_RATE_ROWS rows: a coalesced batch can hold
+                # thousands, and one large BLOCK message fragments over many batches
+                t, M = np.asarray(out.t), np.asarray(out.M)
+                eta, ratio = np.asarray(out.eta), np.asarray(out.ratio)
+                for i in range(0, t.shape[0], FULL_RATE_ROWS):
+                    j = slice(i, i + FULL_RATE_ROWS)
+                    msg = wire.residual_message(t[j], M[j], eta, ratio[j])
+                    self._put(robot.res_pub, wire.encode(msg, self.cfg.format))
                 return
             robot.last_residual = (float(out.t[-1]), np.asarray(out.M)[-1],
                                    np.asarray(out.eta), np.asarray(out.ratio)[-1])
             robot.residual_dirty = True
+            self._residual_due[robot] = None
 
     def _publish_event(self, robot: _Robot, event: Any) -> None:
         if hasattr(event, "faulty_axis"):
@@ -608,6 +632,8 @@ class AgentRuntime:
             self._wake()
 
     def _apply_swaps(self) -> None:
+        if not self._swaps.queue:     # unlocked peek; the loader wakes us after a put
+            return
         while True:
             try:
                 idx, pipeline, reason, detail, query = self._swaps.get_nowait()
@@ -705,18 +731,23 @@ class AgentRuntime:
                           exc)
 
     def _publish_residuals(self) -> None:
+        if not self._residual_due:
+            return
         now = self._clock()
         period = self.cfg.detector.publish_period
-        for robot in self._robots:
+        for robot in list(self._residual_due):   # the robots with new rows only
             if robot.residual_dirty and now - robot.residual_sent_at >= period:
                 msg = wire.residual_message(*robot.last_residual)
                 self._put(robot.res_pub, wire.encode(msg, self.cfg.format),
                           droppable=True)
                 robot.residual_sent_at, robot.residual_dirty = now, False
+                del self._residual_due[robot]
 
     # ------------------------------------------------------------------ queries
 
     def _serve_queries(self) -> None:
+        if not self._queries.queue:   # unlocked peek; callbacks wake us after a put
+            return
         while True:
             try:
                 idx, kind, query = self._queries.get_nowait()

@@ -295,9 +295,53 @@ def _require(obj: dict, *names: str) -> None:
             raise WireError(Reason.MISSING_FIELD, f"no {name!r} field")
 
 
+_INT64 = (-(1 << 63), 1 << 63)
+
+
+def _single(obj: dict, fields: tuple[str, ...], n_axes: int | None,
+            limits: Limits) -> tuple[np.ndarray, dict, dict] | None:
+    """The common single-sample message, when it is valid: what the general path
+    returns for it (None on anything unusual: the general path then names the
+    violation)."""
+    t = obj.get("t")
+    if type(t) is not float and type(t) is not int:
+        return None
+    try:
+        if not math.isfinite(t):
+            return None
+        names = fields + ("qd",) if "q" in fields and obj.get("qd") is not None \
+            else fields
+        arrays = {}
+        for name in names:
+            value = obj.get(name)
+            if type(value) is not list or not value or len(value) > limits.max_axes \
+                    or (n_axes is not None and len(value) != n_axes) \
+                    or not set(map(type, value)) <= _NUMBER_TYPES \
+                    or not all(map(math.isfinite, value)):
+                return None
+            n_axes = len(value)
+            arrays[name] = np.array([value], dtype=np.float64)
+        ints = {}
+        for name in ("seq", "segment"):
+            v = obj.get(name)
+            if v is None:
+                ints[name] = None
+            elif type(v) is int and _INT64[0] <= v < _INT64[1]:
+                ints[name] = np.array([v], dtype=np.int64)
+            else:
+                return None
+    except (OverflowError, ValueError, TypeError):
+        return None
+    return np.array([float(t)]), arrays, ints
+
+
 def _decode(payload: bytes, fields: tuple[str, ...], n_axes: int | None,
             encoding: str, limits: Limits) -> tuple[np.ndarray, dict, dict]:
     obj = _unpack(payload, encoding, limits)
+    if "t" in obj and not isinstance(obj["t"], list):
+        fast = _single(obj, fields, n_axes, limits)
+        if fast is not None:
+            return fast
     _require(obj, "t", *fields)
     t, batch = _times(obj["t"], limits)
     arrays = {}

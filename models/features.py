@@ -122,15 +122,31 @@ class FeatureSpec:
         ``q`` (m, N), ``qd`` (m, N) or None; returns (m − 2h, 3N) for rows h .. m−h−1.
         """
         h = self.half_width
-        d1, d2 = self.taps()
         centre = q[h:q.shape[0] - h]
         if qd is not None and self.use_measured_qd:
             vel = qd[h:qd.shape[0] - h]
-            acc = apply_stencil(qd, d1)
-        else:
-            vel = apply_stencil(q, d1)
-            acc = apply_stencil(q, d2)
-        return np.concatenate([centre, vel, acc], axis=1)
+            acc = apply_stencil(qd, self.taps()[0])
+            return np.concatenate([centre, vel, acc], axis=1)
+        # q̇ and q̈ from q in one pass: the taps of both side by side, over [q, q];
+        # elementwise, each column gets the operations of its own stencil
+        taps2 = self._taps_pair
+        n = q.shape[1]
+        if taps2.shape[1] != 2 * n:
+            taps2 = np.concatenate([np.repeat(self.taps()[0][:, None], n, axis=1),
+                                    np.repeat(self.taps()[1][:, None], n, axis=1)],
+                                   axis=1)
+        derivs = apply_stencil(np.concatenate([q, q], axis=1), taps2)
+        return np.concatenate([centre, derivs], axis=1)
+
+    @cached_property
+    def _taps_pair(self) -> np.ndarray:
+        """(2h + 1, 2N): the first-derivative taps in N columns, then the second's."""
+        d1, d2 = self.taps()
+        n = self.n_axes
+        out = np.concatenate([np.repeat(d1[:, None], n, axis=1),
+                              np.repeat(d2[:, None], n, axis=1)], axis=1)
+        out.setflags(write=False)
+        return out
 
     def transform(self, rec) -> tuple[np.ndarray, np.ndarray]:
         """Batch features of a :class:`~models.recording.Recording`.
@@ -173,51 +189,56 @@ class StreamingFeatures:
     def __init__(self, spec: FeatureSpec, *, has_qd: bool = False):
         self.spec = spec
         self.has_qd = bool(has_qd and spec.use_measured_qd)
-        n, w = spec.n_axes, spec.width - 1
-        self._keep = w
-        self._t = np.empty(0)
-        self._q = np.empty((0, n))
-        self._tau = np.empty((0, n))
-        self._qd = np.empty((0, n)) if self.has_qd else None
-        self._w = w
+        n = spec.n_axes
+        self._keep = spec.width - 1
+        # one ring of rows [t | q | q | τ (| qd)]: q twice so that q̇ and q̈ come out of
+        # one stencil pass over a slice of it (see FeatureSpec.features_of_block)
+        self._cols = 1 + 3 * n + (n if self.has_qd else 0)
+        self._buf = np.empty((0, self._cols))
 
     def reset(self) -> None:
-        n = self.spec.n_axes
-        self._t = np.empty(0)
-        self._q = np.empty((0, n))
-        self._tau = np.empty((0, n))
-        if self._qd is not None:
-            self._qd = np.empty((0, n))
+        self._buf = np.empty((0, self._cols))
 
     @property
     def buffered(self) -> int:
-        return int(self._t.shape[0])
+        return int(self._buf.shape[0])
 
     def update(self, t, q, tau, qd=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Append rows; return ``(t_c, x_c, tau_c)`` for the rows now complete."""
-        t = np.atleast_1d(np.asarray(t, dtype=float))
-        q = np.atleast_2d(np.asarray(q, dtype=float))
-        tau = np.atleast_2d(np.asarray(tau, dtype=float))
-        bt = np.concatenate([self._t, t])
-        bq = np.concatenate([self._q, q])
-        btau = np.concatenate([self._tau, tau])
-        bqd = None
+        t = np.asarray(t, dtype=float).reshape(-1)
+        q = np.asarray(q, dtype=float)
+        tau = np.asarray(tau, dtype=float)
+        if self.has_qd and qd is None:
+            raise PwmpError("this stream was opened with measured qd; qd missing")
+        n, k, old = self.spec.n_axes, t.shape[0], self._buf
+        for name, a in (("q", q), ("tau", tau)):
+            if a.shape[-1:] != (n,) or (a.shape[:-1] or (1,)) != (k,) or a.ndim > 2:
+                raise PwmpError(f"{name} of shape {a.shape} for {k} time stamps and "
+                                f"{n} axes")
+        m = old.shape[0] + k
+        buf = np.empty((m, self._cols))
+        buf[:old.shape[0]] = old
+        new = buf[old.shape[0]:]
+        new[:, 0] = t
+        new[:, 1:1 + n] = q            # (k, N), or one (N,) row
+        new[:, 1 + n:1 + 2 * n] = q
+        new[:, 1 + 2 * n:1 + 3 * n] = tau
         if self.has_qd:
-            if qd is None:
-                raise PwmpError("this stream was opened with measured qd; qd missing")
-            bqd = np.concatenate([self._qd, np.atleast_2d(np.asarray(qd, dtype=float))])
-        h = self.spec.half_width
-        if bt.shape[0] >= self.spec.width:
-            x = self.spec.features_of_block(bq, bqd)
-            sl = slice(h, bt.shape[0] - h)
-            out = (bt[sl], x, btau[sl])
+            new[:, 1 + 3 * n:] = np.asarray(qd, dtype=float)
+        spec = self.spec
+        if m >= spec.width:
+            h = spec.half_width
+            sl = slice(h, m - h)
+            if self.has_qd:
+                x = spec.features_of_block(buf[:, 1:1 + n], buf[:, 1 + 3 * n:])
+            else:               # features_of_block on q, its [q, q] already in place
+                x = np.concatenate(
+                    [buf[sl, 1:1 + n],
+                     apply_stencil(buf[:, 1:1 + 2 * n], spec._taps_pair)], axis=1)
+            out = (buf[sl, 0], x, buf[sl, 1 + 2 * n:1 + 3 * n])
         else:
-            n = self.spec.n_axes
             out = (np.empty(0), np.empty((0, 3 * n)), np.empty((0, n)))
-        k = self._keep
-        self._t, self._q, self._tau = bt[-k:].copy(), bq[-k:].copy(), btau[-k:].copy()
-        if bqd is not None:
-            self._qd = bqd[-k:].copy()
+        self._buf = buf[-self._keep:].copy()
         return out
 
 

@@ -109,6 +109,12 @@ class FeatureLibrary:
     def base(self, X: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def base_ones(self, X: np.ndarray) -> np.ndarray:
+        """``base(X)`` with a column of ones appended: the ``G1`` that
+        :func:`evaluate_monomials` gathers term factors from."""
+        G = self.base(X)
+        return np.concatenate([G, np.ones((G.shape[0], 1))], axis=1)
+
     def _base_names(self, n_features: int) -> list[str]:  # pragma: no cover
         raise NotImplementedError
 
@@ -252,25 +258,72 @@ class ManipulatorLibrary(FeatureLibrary):
 
     def base(self, X):
         X = np.asarray(X, dtype=float)
-        n = X.shape[1] // 3
-        cols = []
-        for i, k in enumerate(self.axis_kinds):
+        out = np.empty((X.shape[0], len(self.base_names_)))
+        self._base_into(X, out)
+        return out
+
+    def base_ones(self, X):
+        X = np.asarray(X, dtype=float)
+        out = np.empty((X.shape[0], len(self.base_names_) + 1))
+        self._base_into(X, out)
+        out[:, -1] = 1.0
+        return out
+
+    def _layout(self) -> dict:
+        """Where each block of base features goes (built once per configuration)."""
+        key = (self.axis_kinds, self.q_scale, self.friction_eps, self.stribeck,
+               self.n_features_in_)
+        cached = self.__dict__.get("_layout_cache")
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        n = self.n_features_in_ // 3
+        rot = [i for i, k in enumerate(self.axis_kinds) if k == "R"]
+        pri = [i for i, k in enumerate(self.axis_kinds) if k != "R"]
+        col, sin_c, cos_c, pri_c = 0, [], [], []
+        for k in self.axis_kinds:
             if k == "R":
-                ang = X[:, i] * self.q_scale[i]
-                cols += [np.sin(ang), np.cos(ang)]
+                sin_c.append(col)
+                cos_c.append(col + 1)
+                col += 2
             else:
-                cols.append(X[:, i])
+                pri_c.append(col)
+                col += 1
+        eps = self._eps()
+        layout = {"n": n, "rot": _index(rot), "pri": _index(pri),
+                  "q_scale": np.array([self.q_scale[i] for i in rot], dtype=float),
+                  "sin": _index(sin_c), "cos": _index(cos_c), "pri_cols": _index(pri_c),
+                  "kin": col, "eps": np.array(eps, dtype=float)[:, None],
+                  "n_eps": len(eps)}
+        self.__dict__["_layout_cache"] = (key, layout)
+        return layout
+
+    def _base_into(self, X: np.ndarray, out: np.ndarray) -> None:
+        """Write g(X) into the first columns of ``out`` (rows of X).
+
+        Block-wise, but each value is the very operation of the column-by-column
+        definition (sin/cos of q·q_scale, tanh(q̇/ε), tanh(q̇/ε₁)·exp(−(q̇/ε)²)), so the
+        result does not depend on how many rows are evaluated at once.
+        """
+        L = self._layout()
+        n, rows = L["n"], X.shape[0]
+        if L["q_scale"].size:
+            ang = X[:, L["rot"]] * L["q_scale"]
+            out[:, L["sin"]] = np.sin(ang)
+            out[:, L["cos"]] = np.cos(ang)
+        if L["pri"] is not None:
+            out[:, L["pri_cols"]] = X[:, L["pri"]]
+        c = L["kin"]
+        out[:, c:c + 2 * n] = X[:, n:3 * n]             # q̇ then q̈
+        c += 2 * n
         vel = X[:, n:2 * n]
-        cols += [vel[:, i] for i in range(n)]
-        cols += [X[:, 2 * n + i] for i in range(n)]
-        for eps in self._eps():
-            cols += [np.tanh(vel[:, i] / eps) for i in range(n)]
+        m = L["n_eps"] * n
+        ratio = vel[:, None, :] / L["eps"]              # (rows, n_eps, n): q̇_i / ε_k
+        sign = np.tanh(ratio)
+        out[:, c:c + m] = sign.reshape(rows, m)
+        c += m
         if self.stribeck:
-            sign = np.tanh(vel / self._eps()[0])
-            for eps in self._eps():
-                hump = sign * np.exp(-((vel / eps) ** 2))
-                cols += [hump[:, i] for i in range(n)]
-        return np.stack(cols, axis=1)
+            hump = sign[:, :1, :] * np.exp(-(ratio ** 2))  # tanh(q̇/ε₁)·exp(−(q̇/ε_k)²)
+            out[:, c:c + m] = hump.reshape(rows, m)
 
     def to_dict(self):
         d = super().to_dict()
@@ -278,6 +331,17 @@ class ManipulatorLibrary(FeatureLibrary):
                  stribeck=self.stribeck, friction_degree=self.friction_degree,
                  q_scale=list(self.q_scale))
         return d
+
+
+def _index(cols: list[int]):
+    """Column selector: a slice when the columns are evenly spaced (cheaper to index
+    with than an integer array), else an index array; None when there are none."""
+    if not cols:
+        return None
+    step = cols[1] - cols[0] if len(cols) > 1 else 1
+    if step > 0 and all(b - a == step for a, b in zip(cols, cols[1:])):
+        return slice(cols[0], cols[-1] + 1, step)
+    return np.array(cols, dtype=np.intp)
 
 
 def make_library(name: str, *, degree: int, n_features: int, q_scale=None,

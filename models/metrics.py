@@ -54,6 +54,12 @@ class MetricError(PwmpError, ValueError):
     """Bad parameters or input for a windowed metric."""
 
 
+_IN1 = np.ones(1, dtype=bool)     # last_in_domain of one sample (read-only, shared)
+_OUT1 = np.zeros(1, dtype=bool)
+_IN1.setflags(write=False)
+_OUT1.setflags(write=False)
+
+
 def min_residual(cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Implicit residual of eq. (5) from candidate errors, with the in-domain mask.
 
@@ -142,25 +148,32 @@ class _BlockedWindowSum:
         self.pre = 0.0
         self.n = 0
 
+    def push1(self, x: float) -> float:
+        """Append one value; the window sum after it (NaN in warm-up). The same two IEEE
+        additions as :meth:`push` on a batch."""
+        T = self.T
+        pos = self.pos
+        pre = self.pre + x
+        out = pre + float(self.suf[pos + 1])
+        self.ring[pos] = x
+        pos += 1
+        self.pre = pre
+        if pos == T:
+            self.suf[:T] = np.cumsum(self.ring[::-1])[::-1]
+            pos = 0
+            self.pre = 0.0
+        self.pos = pos
+        if self.n < T - 1:
+            out = np.nan
+        self.n += 1
+        return out
+
     def push(self, v: np.ndarray) -> np.ndarray:
         """Append values ``v`` (m,) and return the window sums after each (NaN in warm-up)."""
         m = v.shape[0]
         T = self.T
-        if m == 1:  # streaming fast path: the same two IEEE additions as below
-            x = float(v[0])
-            pre = self.pre + x
-            out = np.array([pre + float(self.suf[self.pos + 1])])
-            self.ring[self.pos] = x
-            self.pos += 1
-            self.pre = pre
-            if self.pos == T:
-                self.suf[:T] = np.cumsum(self.ring[::-1])[::-1]
-                self.pos = 0
-                self.pre = 0.0
-            if self.n < T - 1:
-                out[0] = np.nan
-            self.n += 1
-            return out
+        if m == 1:  # streaming fast path
+            return np.array([self.push1(float(v[0]))])
         out = np.empty(m)
         i = 0
         while i < m:
@@ -247,6 +260,11 @@ class WindowMetric:
         """M after each of these in-domain rows; ``e`` is their residual of eq. (5)."""
         raise NotImplementedError
 
+    def _push1(self, cand: np.ndarray, e: float) -> float:
+        """M after one in-domain row ``cand`` (1, n_m) of residual ``e`` (subclasses
+        with a scalar recursion override it; the result is :meth:`_push`'s)."""
+        return float(self._push(cand, np.array([e]))[0])
+
     def update(self, cand: np.ndarray) -> np.ndarray:
         """Consume ``k`` samples of candidate errors and return M after each.
 
@@ -263,6 +281,9 @@ class WindowMetric:
         """
         cand = _check_cand(cand)
         k = cand.shape[0]
+        if k == 1:
+            M, _ = self.update1(cand)
+            return np.array([M])
         e = _fmin_rows(cand)  # eq. (5)
         in_domain = ~np.isnan(e)
         n_in = int(np.count_nonzero(in_domain))
@@ -282,6 +303,21 @@ class WindowMetric:
         self._n_ood += k - n_in
         self._last_in_domain = in_domain
         return out
+
+    def update1(self, cand: np.ndarray) -> tuple[float, bool]:
+        """:meth:`update` of one sample, ``cand`` of shape (1, n_m) (not checked):
+        ``(M, in_domain)`` as Python scalars. The streaming agent's per-sample path."""
+        row = cand[0]
+        e = float(np.fmin.reduce(row)) if row.shape[0] else np.nan  # eq. (5)
+        self._n += 1
+        if e != e:                        # out of domain: skipped, M repeated
+            self._n_ood += 1
+            self._last_in_domain = _OUT1
+            return self._last, False
+        M = self._push1(cand, e)
+        self._last = M
+        self._last_in_domain = _IN1
+        return M, True
 
     @property
     def last_in_domain(self) -> np.ndarray:
@@ -321,6 +357,9 @@ class MeanMetric(WindowMetric):
     def _push(self, cand: np.ndarray, e: np.ndarray) -> np.ndarray:
         return self._sum.push(e) / self.window
 
+    def _push1(self, cand: np.ndarray, e: float) -> float:
+        return self._sum.push1(e) / self.window
+
 
 class CountMetric(WindowMetric):
     """Fraction of the last T samples whose residual exceeds a level: section 1 of the paper.
@@ -353,6 +392,9 @@ class CountMetric(WindowMetric):
 
     def _push(self, cand: np.ndarray, e: np.ndarray) -> np.ndarray:
         return self._sum.push((e > self.e_thr).astype(float)) / self.window
+
+    def _push1(self, cand: np.ndarray, e: float) -> float:
+        return self._sum.push1(1.0 if e > self.e_thr else 0.0) / self.window
 
 
 class CusumMetric(WindowMetric):

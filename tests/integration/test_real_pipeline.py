@@ -42,8 +42,13 @@ def status(session):
     return wire.decode_output(bytes(reply.ok.payload), str(reply.ok.encoding))
 
 
-def run_replay(endpoint, model_file, rec, *, batch, combined=False, **detector):
-    """Replay ``rec`` into an agent; return (watcher messages, final status)."""
+def run_replay(endpoint, model_file, rec, *, batch, combined=False, until=None,
+               **detector):
+    """Replay ``rec`` into an agent; return (watcher messages, final status).
+
+    ``until(watcher)``: what must have arrived before the agent and the watcher close
+    (outputs still in flight when the last sample is processed would be lost).
+    """
     with zenoh.open(client_config(endpoint)) as agent_s, \
             zenoh.open(client_config(endpoint)) as client:
         runtime = AgentRuntime(agent_cfg(endpoint, model_file, **detector))
@@ -61,6 +66,8 @@ def run_replay(endpoint, model_file, rec, *, batch, combined=False, **detector):
                         and time.monotonic() < deadline:
                     s = status(client)
                 assert s["samples"]["processed"] >= rec.n_samples, s["samples"]
+                if until is not None:
+                    assert watch.wait_for(until, WAIT), "outputs did not all arrive"
                 return watch, s
         finally:
             runtime.stop()
@@ -75,20 +82,21 @@ def test_replay_through_agent_equals_detect_recording(router_endpoint, model_fil
     assert report["alarms"], "the injected fault must raise an alarm offline"
     dt = recording_dt(faulty)
 
+    def key(ivs):
+        return [(a["axis"], a["start"], a["end"], a["localised_axis"]) for a in ivs]
+
+    def arrived(w):  # every residual row and every alarm interval
+        return (residual_rows(w.messages, dt)[0].size >= rows.size
+                and key(intervals_from_messages(w.messages, faulty.n_samples, dt))
+                == key(report["alarms"]))
+
     watch, s = run_replay(router_endpoint, model_file, faulty, batch=25,
-                          full_rate_residuals=True)
+                          full_rate_residuals=True, until=arrived)
     # full-rate residuals: one row per pipeline output row
-    assert watch.wait_for(lambda w: residual_rows(w.messages, dt)[0].size >= rows.size,
-                          WAIT)
     got_rows, got_M = residual_rows(watch.messages, dt)
     np.testing.assert_array_equal(got_rows, rows)
     np.testing.assert_allclose(got_M, M, rtol=1e-12, atol=0, equal_nan=True)
 
-    def key(ivs):
-        return [(a["axis"], a["start"], a["end"], a["localised_axis"]) for a in ivs]
-    watch.wait_for(lambda w: key(intervals_from_messages(w.messages, faulty.n_samples,
-                                                         dt)) == key(report["alarms"]),
-                   WAIT)
     live = intervals_from_messages(watch.messages, faulty.n_samples, dt)
     assert [(a["axis"], a["start"], a["end"], a["localised_axis"]) for a in live] == \
         [(a["axis"], a["start"], a["end"], a["localised_axis"]) for a in report["alarms"]]
@@ -112,12 +120,12 @@ def test_single_sample_joint_samples_rate_limited_residuals(router_endpoint, mod
     model = load_model(model_file)
     report, M, _ratio, rows = detect_recording(model, rec)
     dt = recording_dt(rec)
-    watch, s = run_replay(router_endpoint, model_file, rec, batch=1, combined=True)
     def key(ivs):
         return [(a["axis"], a["start"], a["end"]) for a in ivs]
-    watch.wait_for(lambda w: key(intervals_from_messages(w.messages, rec.n_samples,
-                                                         dt)) == key(report["alarms"]),
-                   WAIT)
+
+    watch, s = run_replay(router_endpoint, model_file, rec, batch=1, combined=True,
+                          until=lambda w: key(intervals_from_messages(
+                              w.messages, rec.n_samples, dt)) == key(report["alarms"]))
     assert s["samples"]["direct"] == rec.n_samples
     live = intervals_from_messages(watch.messages, rec.n_samples, dt)
     assert [(a["axis"], a["start"], a["end"]) for a in live] == \
