@@ -13,6 +13,7 @@ import numpy as np
 
 from models.errors import PwmpError
 from models.library import FeatureLibrary, evaluate_monomials
+from models.metrics import min_residual
 
 
 class PolynomialSet:
@@ -123,10 +124,8 @@ class PolynomialSet:
 
 
 def min_candidate(err: np.ndarray) -> np.ndarray:
-    """Row-wise min ignoring NaN; NaN where a row has no candidate (eq. 5)."""
-    if err.shape[1] == 0:
-        return np.full(err.shape[0], np.nan)
-    filled = np.where(np.isnan(err), np.inf, err)
-    e = filled.min(axis=1)
-    e[~np.isfinite(e)] = np.nan
-    return e
+    """Row-wise min ignoring NaN; NaN where a row has no candidate (eq. 5).
+
+    The residual of :func:`models.metrics.min_residual` (one definition for the fit,
+    the evaluation and the detector)."""
+    return min_residual(err)[0]
