@@ -36,8 +36,11 @@ class FitConfig:
 
     ``library`` "manipulator" or "monomial"; ``axis_kinds`` a string such as "RRPR"
     (manipulator library; all rotary when empty); ``axes`` 1-based axes to fit (all
-    when empty). The remaining fields are those of
-    :class:`~models.algorithm.PiecewisePolynomialFitter` and
+    when empty). ``gram_gib``: memory the merged mode may give to the per-trajectory
+    Gram matrices (one p × p matrix per trajectory, shared by all axes, plus those of the
+    clusters being merged); beyond it the fits run on subsampled rows (slower). The
+    remaining fields are those of :class:`~models.algorithm.PiecewisePolynomialFitter`,
+    :class:`~models.merging.SegmentMergingFitter` and
     :class:`~models.features.FeatureSpec`.
     """
 
@@ -53,6 +56,7 @@ class FitConfig:
     mode: str = "merged"
     merge_ratio: float = 1.5
     n_candidates: int = 6
+    gram_gib: float = 4.0
     n_min: int = 100
     rho0: float = 0.02
     growth: float = 1.2
@@ -175,8 +179,9 @@ def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress):
     solver = make_solver(cfg.solver, **cfg.solver_params())
     with threadpool_limits(limits=1):  # jobs-independent results (see _fit_axis)
         design = SegmentDesign.build(library, Xn, Y, traj, n_min=cfg.n_min,
-                                     gram=solver.supports_gram, random_state=cfg.seed,
-                                     jobs=jobs)
+                                     gram=solver.supports_gram,
+                                     gram_bytes=int(cfg.gram_gib * 2 ** 30),
+                                     random_state=cfg.seed, jobs=jobs)
 
         def one(k):
             a = axes[k]
