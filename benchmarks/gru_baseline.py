@@ -402,15 +402,18 @@ def poly_detection(train, test_prep, plan, faulty, th):
     """Same rule with a polynomial model fitted with a held-out calibration."""
     from models.calibration import calibrate_model
 
-    model = fit_model(train, FitConfig(th=th, degree=3, seed=0),
-                      calibrate=calibrate_model)
+    # the same metric as the GRU's (mean over WINDOW, eq. 2 at FA, R); η is calibrated
+    # on the detection errors (e / σ(x) when the model has a noise scale), so M must be
+    # computed on them too
+    model = fit_model(train, FitConfig(th=th, degree=3, seed=0, calibration={
+        "metric": "mean", "window": WINDOW, "fa": FA, "r": R}), calibrate=calibrate_model)
     etas = [a.calibration["eta"]["eta"] for a in model.axes]
     facts = [partial(metric_from_dict, a.calibration["metric"]) for a in model.axes]
-    clean = model.candidate_errors(test_prep.X, test_prep.tau)
+    clean = model.detection_errors(test_prep.X, test_prep.tau)
     out = {"model": f"poly th={th} (fit on {model.metadata['training']['n_trajectories']}"
            " traj.)", "eta": etas, "faults": {}}
     for axis, rec in faulty.items():
-        fc = model.candidate_errors(test_prep.X, rec.tau[test_prep.valid])
+        fc = model.detection_errors(test_prep.X, rec.tau[test_prep.valid])
         res, fa = detect(clean, fc, etas, facts, test_prep, rec, axis, plan)
         out["faults"][str(axis)] = res
         out["clean_test_alarm_rate"] = fa
