@@ -61,6 +61,7 @@ from _common import OUT, load_schunk, log, machine, save_json, table
 from models.evaluate import PERCENTILES, axis_scores, evaluate
 from models.faults import fault_rows, inject_fault
 from models.features import FeatureSpec, Normalizer
+from models.errors import PwmpError
 from models.fit import FitConfig, fit_model
 from models.metrics import make_metric, metric_from_dict
 from models.recording import Recording, median_dt
@@ -407,6 +408,10 @@ def poly_detection(train, test_prep, plan, faulty, th):
     # computed on them too
     model = fit_model(train, FitConfig(th=th, degree=3, seed=0, calibration={
         "metric": "mean", "window": WINDOW, "fa": FA, "r": R}), calibrate=calibrate_model)
+    empty = [a.axis for a in model.axes if "eta" not in a.calibration]
+    if empty:
+        raise PwmpError(f"axes {empty} have no polynomial at th {th} (no η): the "
+                        "detection rule needs every axis")
     etas = [a.calibration["eta"]["eta"] for a in model.axes]
     facts = [partial(metric_from_dict, a.calibration["metric"]) for a in model.axes]
     clean = model.detection_errors(test_prep.X, test_prep.tau)
@@ -510,6 +515,11 @@ def poly_detections(name, train, te, plan, faulty, ths, ds, save):
 
 
 # ---------------------------------------------------------------------- report
+def _num(v, fmt: str) -> str:
+    """A number of the report; NaN read back from JSON (null) prints as nan."""
+    return "nan" if v is None else format(v, fmt)
+
+
 def results_table(ds) -> str:
     rows = []
     for r in ds["rows"]:
@@ -517,9 +527,9 @@ def results_table(ds) -> str:
         for a, s in r["axes"].items():
             p = s["percentiles"]
             rows.append([r["name"], a, r["n_coeffs"], f"{r['train_seconds']:.1f}", ep]
-                        + [f"{p[str(q)]:.3f}" for q in PERCENTILES]
-                        + [f"{s['mae']:.4f}", f"{s['mse']:.2e}",
-                           f"{s['coverage']:.3f}"])
+                        + [_num(p[str(q)], ".3f") for q in PERCENTILES]
+                        + [_num(s["mae"], ".4f"), _num(s["mse"], ".2e"),
+                           _num(s["coverage"], ".3f")])
     return table(["model", "axis", "#coeffs", "train s", "epochs"]
                  + [f"M{q}" for q in PERCENTILES] + ["MAE", "MSE", "cover"], rows)
 
@@ -551,8 +561,8 @@ def plot_m95(ds, name, path):
     fig, ax = plt.subplots(figsize=(2 + 1.4 * len(axes), 3.8))
     width = 0.8 / max(len(rows), 1)
     for j, r in enumerate(rows):
-        vals = [r["axes"].get(a, {}).get("percentiles", {}).get("95", np.nan)
-                for a in axes]
+        vals = [r["axes"].get(a, {}).get("percentiles", {}).get("95") for a in axes]
+        vals = [np.nan if v is None else v for v in vals]  # no polynomial (JSON null)
         xs = np.arange(len(axes)) + (j - len(rows) / 2 + 0.5) * width
         ax.bar(xs, vals, width, label=r["name"],
                hatch="//" if r["kind"] == "gru" else None, alpha=0.85)
