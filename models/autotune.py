@@ -350,6 +350,7 @@ class Candidate:
     false_alarms_per_hour: float = math.nan
     false_alarm_instants: float = math.nan
     fit_seconds: float = math.nan
+    excluded: str | None = None   # why the candidate could not be scored
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -415,7 +416,8 @@ def format_candidates(cands: Sequence[Candidate], chosen: Candidate | None = Non
             f"{'delay s':>7} {'FA/h':>6} {'FA inst':>8} {'fit s':>6}")
     lines = [head, "-" * len(head)]
     for c in cands:
-        mark = "  <- chosen" if c is chosen else ""
+        mark = ("  <- chosen" if c is chosen else
+                f"  excluded: {c.excluded}" if c.excluded else "")
         lines.append(f"{c.th:>5g} {c.degree:>3} {c.n_coeffs:>7} "
                      f"{','.join(map(str, c.n_models)):>14} "
                      f"{100 * c.detection_rate:>6.1f} {c.n_episodes:>4} "
@@ -471,8 +473,23 @@ def autotune(rec: Recording, base: object | None = None, auto: AutoConfig | None
             t0 = time.perf_counter()
             model = fit_model(train, cfg, progress=progress)
             fit_s = time.perf_counter() - t0
-            sc = score_model(model, cal_rec, test_rec, cal_cfg, auto.faults, auto.span,
-                             params)
+            empty = [a.axis for a in model.axes if a.n_models == 0]
+            why = (f"no polynomial on axes {empty}" if empty else None)
+            if why is None:
+                try:
+                    sc = score_model(model, cal_rec, test_rec, cal_cfg, auto.faults,
+                                     auto.span, params)
+                except PwmpError as exc:  # e.g. nothing in the calibration domain
+                    why = str(exc)
+            if why is not None:  # not a candidate: it cannot watch every axis
+                c = Candidate(th=float(th), degree=int(degree),
+                              n_coeffs=sum(a.n_coeffs for a in model.axes),
+                              n_models=[a.n_models for a in model.axes],
+                              fit_seconds=fit_s, excluded=why)
+                print(f"  th {th:g} degree {degree}: excluded ({why})", file=stream,
+                      flush=True)
+                results.append((c, None))
+                continue
             fa = sc["false_alarms"]
             c = Candidate(th=float(th), degree=int(degree),
                           n_coeffs=sum(a.n_coeffs for a in model.axes),
@@ -491,8 +508,14 @@ def autotune(rec: Recording, base: object | None = None, auto: AutoConfig | None
         det = c.detection_rate if np.isfinite(c.detection_rate) else -1.0
         return (-round(det, 9), c.n_coeffs)
 
-    chosen, model = min(results, key=rank)
     cands = [c for c, _ in results]
+    scored = [r for r in results if r[1] is not None]
+    if not scored:
+        raise PwmpError("pwmp fit --auto: no (th, degree) of the grid gives a polynomial "
+                        "on every axis (" + "; ".join(
+                            f"th {c.th:g} degree {c.degree}: {c.excluded}"
+                            for c in cands) + "); raise --auto-th or give more data")
+    chosen, model = min(scored, key=rank)
     print(format_candidates(cands, chosen), file=stream, flush=True)
     print(f"pwmp fit --auto: chose th {chosen.th:g}, degree {chosen.degree} "
           f"(detection {100 * chosen.detection_rate:.1f} %, {chosen.n_coeffs} "

@@ -128,3 +128,20 @@ def test_cli_fit_auto(tiny, tmp_path):
     model = load_model(out)
     assert model.metadata["auto"]["chosen"]["degree"] in (1, 2)
     assert "det %" in se.getvalue()
+
+
+def test_a_pair_that_leaves_an_axis_without_polynomial_is_excluded(tiny):
+    """th far below every axis' noise floor: no polynomial anywhere; it is reported as
+    excluded (not scored, not chosen), and a grid of only such pairs is an error."""
+    err = io.StringIO()
+    auto = at.AutoConfig(th=(1e-6, 0.6), degree=(1,), faults=(("bias", 0.3),))
+    model = at.autotune(tiny, FAST, auto, stream=err)
+    cands = {c["th"]: c for c in model.metadata["auto"]["candidates"]}
+    assert cands[1e-6]["excluded"].startswith("no polynomial on axes")
+    assert cands[0.6]["excluded"] is None
+    assert model.metadata["auto"]["chosen"]["th"] == 0.6
+    assert "excluded" in err.getvalue()
+    with pytest.raises(PwmpError, match="no \\(th, degree\\) of the grid"):
+        at.autotune(tiny, FAST, at.AutoConfig(th=(1e-6,), degree=(1,),
+                                              faults=(("bias", 0.3),)),
+                    stream=io.StringIO())
