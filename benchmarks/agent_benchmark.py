@@ -96,20 +96,23 @@ def fault_data(seconds: float):
     return rec
 
 
+def tick_fields(rec, k: int, batch: int, offset: int = 0):
+    """(t, seq, q, tau) of tick k: rows [k·batch, (k+1)·batch) at t = row·dt, data from
+    row + offset of ``rec`` (cyclically); scalars and flat lists for one sample."""
+    rows = np.arange(k * batch, (k + 1) * batch)
+    data = (rows + offset) % rec.n_samples
+    if batch == 1:
+        return (float(rows[0] * DT), int(rows[0]), rec.q[data[0]].tolist(),
+                rec.tau[data[0]].tolist())
+    return (rows * DT).tolist(), rows.tolist(), rec.q[data].tolist(), rec.tau[data].tolist()
+
+
 def payloads(rec, n_ticks: int, batch: int, offset: int):
-    """msgpack (states, torques) per tick: tick k carries rows [k·batch, (k+1)·batch)
-    at t = row·dt, data taken from row + offset of ``rec``."""
+    """msgpack (states, torques) per tick (:func:`tick_fields`)."""
     pack = msgpack.Packer(use_bin_type=True).pack
     out = []
     for k in range(n_ticks):
-        rows = np.arange(k * batch, (k + 1) * batch)
-        data = (rows + offset) % rec.n_samples
-        if batch == 1:
-            t, seq = float(rows[0] * DT), int(rows[0])
-            q, tau = rec.q[data[0]].tolist(), rec.tau[data[0]].tolist()
-        else:
-            t, seq = (rows * DT).tolist(), rows.tolist()
-            q, tau = rec.q[data].tolist(), rec.tau[data].tolist()
+        t, seq, q, tau = tick_fields(rec, k, batch, offset)
         out.append((pack({"t": t, "q": q, "seq": seq}),
                     pack({"t": t, "tau": tau, "seq": seq})))
     return out

@@ -66,8 +66,6 @@ from agent.runtime import merge_segments  # noqa: E402
 from models.features import StreamingFeatures  # noqa: E402
 from models.modelfile import load_model  # noqa: E402
 
-RATE = 250.0
-DT = 1.0 / RATE
 MODES = (("pair", 1), ("pair", 25), ("samples", 1), ("samples", 25))
 DECODE = {"joint_states": "decode_joint_states", "joint_torques": "decode_joint_torques",
           "joint_samples": "decode_joint_samples"}
@@ -84,17 +82,12 @@ STAGES = ("bare", "callback+queue", "decode", "join", "features", "model errors"
 def messages(rec, n_ticks: int, batch: int, kind: str) -> list[list[tuple[str, bytes]]]:
     """Per tick, the messages ``(key suffix, msgpack payload)`` of rows
     ``[k·batch, (k+1)·batch)`` at t = row·dt (data from ``rec``, cyclically)."""
+    from agent_benchmark import tick_fields
+
     pack = msgpack.Packer(use_bin_type=True).pack
     ticks = []
     for k in range(n_ticks):
-        rows = np.arange(k * batch, (k + 1) * batch)
-        data = rows % rec.n_samples
-        if batch == 1:
-            t, seq = float(rows[0] * DT), int(rows[0])
-            q, tau = rec.q[data[0]].tolist(), rec.tau[data[0]].tolist()
-        else:
-            t, seq = (rows * DT).tolist(), rows.tolist()
-            q, tau = rec.q[data].tolist(), rec.tau[data].tolist()
+        t, seq, q, tau = tick_fields(rec, k, batch)
         if kind == "pair":
             ticks.append([("joint_states", pack({"t": t, "q": q, "seq": seq})),
                           ("joint_torques", pack({"t": t, "tau": tau, "seq": seq}))])
