@@ -24,7 +24,7 @@ from models.algorithm import MODES as _CUBE_MODES
 from models.errors import PwmpError
 from models.features import FeatureSpec, Normalizer
 from models.library import make_library
-from models.merging import SegmentDesign, SegmentMergingFitter
+from models.merging import SegmentMergingFitter
 from models.model import AxisModel, PwmpModel
 from models.recording import Recording, median_dt
 from models.solvers import make_solver
@@ -105,7 +105,8 @@ def make_fitter(cfg: FitConfig, library, axis: int, progress=None):
                   random_state=cfg.seed * 1009 + axis, progress=progress)
     if cfg.mode == "merged":
         return SegmentMergingFitter(library, solver, merge_ratio=cfg.merge_ratio,
-                                    n_candidates=cfg.n_candidates, **common)
+                                    n_candidates=cfg.n_candidates,
+                                    gram_bytes=int(cfg.gram_gib * 2 ** 30), **common)
     return PiecewisePolynomialFitter(
         library, solver, rho0=cfg.rho0, growth=cfg.growth,
         max_iter=cfg.max_iter, max_failures=cfg.max_failures, mode=cfg.mode,
@@ -176,12 +177,10 @@ def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress):
             with lock:
                 progress(axis, rec)
 
-    solver = make_solver(cfg.solver, **cfg.solver_params())
     with threadpool_limits(limits=1):  # jobs-independent results (see _fit_axis)
-        design = SegmentDesign.build(library, Xn, Y, traj, n_min=cfg.n_min,
-                                     gram=solver.supports_gram,
-                                     gram_bytes=int(cfg.gram_gib * 2 ** 30),
-                                     random_state=cfg.seed, jobs=jobs)
+        # the rows are split by cfg.seed alone: every axis sees the same split
+        design = make_fitter(cfg, library, axes[0]).build_design(
+            Xn, Y, traj, random_state=cfg.seed, jobs=jobs)
 
         def one(k):
             a = axes[k]

@@ -81,8 +81,8 @@ class SegmentDesign:
     alone: every axis sees the same split.
     """
 
-    def __init__(self, library, Xn, Y, segments, fit_idx, chk_idx, Pc, stats, Pf):
-        self.library, self.Xn, self.Y = library, Xn, Y
+    def __init__(self, library, Y, segments, fit_idx, chk_idx, Pc, stats, Pf):
+        self.library, self.Y = library, Y
         self.segments, self.fit_idx, self.chk_idx = segments, fit_idx, chk_idx
         self.Pc, self.stats, self.Pf = Pc, stats, Pf
 
@@ -92,16 +92,17 @@ class SegmentDesign:
 
     @classmethod
     def build(cls, library: FeatureLibrary, Xn: np.ndarray, Y: np.ndarray,
-              groups=None, *, n_min: int = 100, segment_rows: int = 7500,
-              holdout: float = 0.3, fit_rows: int = 5000, check_rows: int = 1000,
-              gram: bool = True, gram_bytes: int = 2 ** 30, random_state: int = 0,
+              groups, *, n_min: int, segment_rows: int, holdout: float, fit_rows: int,
+              check_rows: int, gram: bool, gram_bytes: int, random_state: int,
               jobs: int = 1) -> SegmentDesign:
         """Cut (Xn, Y) into segments and evaluate what the fits need.
 
         ``Y`` (n, T): the targets (one per axis). ``gram``: whether the solver can fit
         from Gram statistics; they are used when the segments' matrices fit in
         ``gram_bytes``. ``jobs`` threads evaluate the segments (each with its own rows,
-        so the result does not depend on ``jobs``).
+        so the result does not depend on ``jobs``). The other parameters are those of
+        :class:`SegmentMergingFitter`, whose :meth:`~SegmentMergingFitter.build_design`
+        passes them.
         """
         Y = np.asarray(Y, dtype=float)
         Y = Y.reshape(-1, 1) if Y.ndim == 1 else Y
@@ -134,7 +135,7 @@ class SegmentDesign:
         else:
             done = [one(k) for k in range(len(segs))]
         Pc = [d[0] for d in done]
-        return cls(library, Xn, Y, segs, fit_idx, chk_idx, Pc,
+        return cls(library, Y, segs, fit_idx, chk_idx, Pc,
                    [d[1] for d in done] if use_gram else None,
                    None if use_gram else [d[1] for d in done])
 
@@ -294,13 +295,21 @@ class SegmentMergingFitter:
     def fit(self, Xn: np.ndarray, y: np.ndarray,
             groups: np.ndarray | None = None) -> SegmentMergingFitter:
         """Fit on normalised features ``Xn`` (n, n_x), target ``y``, trajectory ids."""
-        design = SegmentDesign.build(
-            self.library, Xn, np.asarray(y, dtype=float).ravel(), groups,
-            n_min=self.n_min, segment_rows=self.segment_rows, holdout=self.holdout,
+        design = self.build_design(Xn, np.asarray(y, dtype=float).ravel(), groups)
+        return self.fit_design(design, 0)
+
+    def build_design(self, Xn: np.ndarray, Y: np.ndarray, groups=None, *,
+                     random_state: int | None = None, jobs: int = 1) -> SegmentDesign:
+        """The :class:`SegmentDesign` of this fitter's parameters for targets ``Y``
+        (n, T); one design serves the :meth:`fit_design` of every target.
+        ``random_state`` (default: the fitter's) splits the rows."""
+        return SegmentDesign.build(
+            self.library, Xn, Y, groups, n_min=self.n_min,
+            segment_rows=self.segment_rows, holdout=self.holdout,
             fit_rows=self.fit_rows, check_rows=self.check_rows,
             gram=self.solver.supports_gram, gram_bytes=self.gram_bytes,
-            random_state=self.random_state)
-        return self.fit_design(design, 0)
+            random_state=self.random_state if random_state is None else random_state,
+            jobs=jobs)
 
     def fit_design(self, design: SegmentDesign, target: int = 0) -> SegmentMergingFitter:
         """Fit target column ``target`` of a :class:`SegmentDesign` (shared by axes)."""
@@ -310,7 +319,7 @@ class SegmentMergingFitter:
             raise PwmpError("need th > 0, merge_ratio >= 1, n_candidates >= 1")
         t0 = time.perf_counter()
         rng = np.random.default_rng(self.random_state)
-        Xn, y = design.Xn, design.Y[:, target]
+        y = design.Y[:, target]
         n = y.size
         self._y_ref = y_ref = reference_scale(y)
         self._tol = self.fit_tol * self.th * y_ref
