@@ -21,10 +21,15 @@ from models.errors import PwmpError
 def _standardise(Phi: np.ndarray, y: np.ndarray):
     mean = Phi.mean(axis=0)
     std = Phi.std(axis=0)
-    live = std > 1e-12 * np.maximum(1.0, np.abs(mean))
+    live = _live(mean, std)
     Z = (Phi[:, live] - mean[live]) / std[live]
     y_mean = float(y.mean())
     return Z, y - y_mean, mean, std, live, y_mean
+
+
+def _live(mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+    """Columns that vary (the others are constant and go to the intercept)."""
+    return std > 1e-12 * np.maximum(1.0, np.abs(mean))
 
 
 def _unstandardise(beta, mean, std, live, y_mean, n_terms, const_col):
@@ -109,24 +114,27 @@ class OMPSolver(SparseSolver):
         self.max_terms = max_terms
         self.tol_factor = tol_factor
 
-    def _solve_standardised(self, Z, yc, tol, max_terms=None):
-        target = None if tol is None else (self.tol_factor * tol) ** 2 * Z.shape[0]
+    def _limits(self, tol, max_terms, n: int) -> tuple[float | None, int]:
+        """(RSS target, term cap) of a solve on n rows."""
+        target = None if tol is None else (self.tol_factor * tol) ** 2 * n
         cap = self.max_terms if max_terms is None else min(self.max_terms, max_terms)
-        cap = max(1, cap - 1)  # the constant term is added back after the solve
+        return target, max(1, cap - 1)  # the constant term is added back after the solve
+
+    def _solve_standardised(self, Z, yc, tol, max_terms=None):
+        target, cap = self._limits(tol, max_terms, Z.shape[0])
         return omp(Z, yc, cap, target)
 
     supports_gram = True
 
     def solve_gram(self, stats, tol=None, max_terms=None):
         std = np.sqrt(np.maximum(np.diag(stats.G), 0.0) / stats.n)
-        live = std > 1e-12 * np.maximum(1.0, np.abs(stats.mean))
+        live = _live(stats.mean, std)
         idx = np.flatnonzero(live)
         scale = std[idx]
         bz = stats.b[idx] / scale
         norms = np.diag(stats.G)[idx] / scale ** 2
-        target = None if tol is None else (self.tol_factor * tol) ** 2 * stats.n
-        cap = self.max_terms if max_terms is None else min(self.max_terms, max_terms)
-        cap = max(1, min(cap - 1, stats.n - 1))
+        target, cap = self._limits(tol, max_terms, stats.n)
+        cap = min(cap, max(1, stats.n - 1))  # as omp() on the rows
 
         def column(j):  # a column of the standardised Gram matrix, formed on demand
             return stats.G[idx, idx[j]] / (scale * scale[j])
