@@ -11,6 +11,10 @@ ISA-18.2 / OPC UA Alarms & Conditions (on-delay, deadband, off-delay, severity,
 acknowledgement, optional latching), written as the pure function :func:`next_state`, and
 a localisation rule (:class:`Localisation`). See ``docs/detection.md`` for the table.
 
+An axis without polynomial (n_m = 0) has no residual, no M and no η: it is given no
+metric (None) and η NaN, and stays in the condition UNMONITORED — never in alarm, never
+localised, left out of the localisation ranking.
+
 Only numpy is imported.
 """
 
@@ -37,6 +41,7 @@ __all__ = [
     "DetectorOutput",
     "Localisation",
     "Severity",
+    "UNMONITORED_STATE",
     "ack_state",
     "alarm_intervals",
     "localise",
@@ -58,6 +63,7 @@ class Condition(Enum):
     PENDING = "pending"    #: ρ ≥ 1, on-delay running
     ACTIVE = "active"      #: in alarm
     CLEARING = "clearing"  #: in alarm, ρ < clear_ratio, off-delay running
+    UNMONITORED = "unmonitored"  #: no polynomial, no η: never alarms (fixed)
 
 
 class Severity(IntEnum):
@@ -70,6 +76,7 @@ class Severity(IntEnum):
 
 
 _IN_ALARM = (Condition.ACTIVE, Condition.CLEARING)
+_BUSY = (Condition.PENDING, Condition.ACTIVE, Condition.CLEARING)  # what ρ can change
 
 #: delays are compared with a 1 ns tolerance: times are float seconds converted from
 #: integer nanoseconds, and 0.60 − 0.50 < 0.10 in binary floating point.
@@ -157,6 +164,8 @@ class AxisAlarmState:
     Attributes
     ----------
     condition : Condition
+        UNMONITORED for an axis the detector does not watch (no polynomial); such a
+        state never changes.
     acked : bool
         ``False`` from activation until :func:`ack_state` (survives return to normal:
         "RTN unacknowledged").
@@ -189,6 +198,10 @@ class AxisAlarmState:
     def annunciated(self) -> bool:
         """Shown to the operator: in alarm, latched, or returned but unacknowledged."""
         return self.in_alarm or self.latched or not self.acked
+
+
+#: the state of every axis without polynomial
+UNMONITORED_STATE = AxisAlarmState(condition=Condition.UNMONITORED)
 
 
 def _replace(state: Any, **changes: Any) -> Any:
@@ -257,15 +270,16 @@ def next_state(state: AxisAlarmState, ratio: float, t: float,
     =========  ==========================  ============================  ====================
 
     Delays are compared as ``t − since ≥ delay − TIME_TOLERANCE`` (1 ns).
-    NaN leaves the state unchanged. "ACTIVE" on entry sets ``acked=False``,
-    ``active_since=t`` and the severity of ρ; while in alarm severity and peak only rise.
+    NaN leaves the state unchanged, and so does any ρ in UNMONITORED. "ACTIVE" on entry
+    sets ``acked=False``, ``active_since=t`` and the severity of ρ; while in alarm
+    severity and peak only rise.
     "cleared" is NORMAL with ``latched=params.latching`` (severity kept when latched,
     NONE otherwise); ``acked`` is untouched. ``latched`` does not block re-activation.
     Returns ``state`` itself when nothing changes.
     """
-    if math.isnan(ratio):
-        return state
     c = state.condition
+    if math.isnan(ratio) or c is Condition.UNMONITORED:
+        return state
     high = ratio >= 1.0
     if c is Condition.NORMAL:
         if not high:
@@ -366,10 +380,10 @@ class AlarmEvent:
 class Localisation:
     """Which axis is faulty, emitted whenever the set of axes in alarm changes.
 
-    ``ranking`` holds every axis as (axis, ρ) by decreasing ρ (NaN last); ``faulty_axis``
-    is the axis in alarm with the largest ρ (None when none is); ``several`` flags two or
-    more axes in alarm at once — a collision/contact or a common cause rather than one
-    axis' drive.
+    ``ranking`` holds every monitored axis as (axis, ρ) by decreasing ρ (NaN last;
+    unmonitored axes are left out); ``faulty_axis`` is the axis in alarm with the
+    largest ρ (None when none is); ``several`` flags two or more axes in alarm at once —
+    a collision/contact or a common cause rather than one axis' drive.
     """
 
     t: float
@@ -393,7 +407,7 @@ def localise(t: float, ratio: Sequence[float], states: Sequence[AxisAlarmState],
     """Localisation rule (pure): one axis in alarm → it; several → the largest ρ, flagged.
 
     ``ratio[a]`` is the current ρ of axis a+1; an axis in alarm with NaN ρ (warm-up after
-    a buffer reset) is ranked by its episode peak.
+    a buffer reset) is ranked by its episode peak. Axes in UNMONITORED are not ranked.
     """
     def key(a: int) -> float:
         r = ratio[a]
@@ -403,7 +417,8 @@ def localise(t: float, ratio: Sequence[float], states: Sequence[AxisAlarmState],
         return float(p) if p is not None else -math.inf
 
     n = len(states)
-    ranking = sorted(range(n), key=lambda a: (math.isnan(ratio[a]), -_nan0(ratio[a]), a))
+    watched = [a for a in range(n) if states[a].condition is not Condition.UNMONITORED]
+    ranking = sorted(watched, key=lambda a: (math.isnan(ratio[a]), -_nan0(ratio[a]), a))
     active = [a + 1 for a in range(n) if states[a].in_alarm]
     faulty = None
     if active:
@@ -445,10 +460,12 @@ class Detector:
     Parameters
     ----------
     n_axes : int
-    metrics : list of metric objects, one per axis
-        Streaming metrics of :mod:`models.metrics` (owned by the detector from now on).
-    eta : ndarray, shape (n_axes,)
-        Thresholds η of eq. (2), > 0.
+    metrics : list of metric objects or None, one per axis
+        Streaming metrics of :mod:`models.metrics` (owned by the detector from now on);
+        None for an axis without polynomial, which is then UNMONITORED (M and ρ NaN,
+        ``in_domain`` False, never an event). At least one axis must be monitored.
+    eta : array_like, shape (n_axes,)
+        Thresholds η of eq. (2): > 0 on a monitored axis, NaN (or None) on the others.
     params : AlarmParams
     model_id : str
         Copied into every event.
@@ -465,14 +482,25 @@ class Detector:
         self.n_axes = int(n_axes)
         if len(metrics) != self.n_axes:
             raise DetectorError(f"{len(metrics)} metrics for {self.n_axes} axes")
-        if len({id(m) for m in metrics}) != self.n_axes:
+        self._monitored = [m is not None for m in metrics]
+        if not any(self._monitored):
+            raise DetectorError("no axis has a metric (every axis unmonitored): nothing "
+                                "to watch")
+        live = [id(m) for m in metrics if m is not None]
+        if len(set(live)) != len(live):
             raise DetectorError("each axis needs its own metric object")
         eta_arr = np.asarray(eta, dtype=float).reshape(-1)
         if eta_arr.shape != (self.n_axes,):
             raise DetectorError(f"eta must have shape ({self.n_axes},), got "
                                 f"{np.shape(eta)}")
-        if not np.all(np.isfinite(eta_arr) & (eta_arr > 0)):
-            raise DetectorError(f"eta must be finite and > 0, got {eta_arr.tolist()}")
+        mon = np.array(self._monitored)
+        if not np.all(np.isfinite(eta_arr[mon]) & (eta_arr[mon] > 0)):
+            raise DetectorError(f"eta must be finite and > 0 on the monitored axes, got "
+                                f"{eta_arr.tolist()}")
+        stray = [a + 1 for a in np.flatnonzero(~mon & ~np.isnan(eta_arr))]
+        if stray:
+            raise DetectorError(f"axis {', '.join(map(str, stray))}: no metric "
+                                "(unmonitored) but an η; give η NaN or None")
         self.params = params if params is not None else AlarmParams()
         if not isinstance(self.params, AlarmParams):
             raise DetectorError("params must be an AlarmParams")
@@ -480,7 +508,8 @@ class Detector:
         self._metrics = list(metrics)
         self._eta = eta_arr
         self._eta.setflags(write=False)
-        self._states: list[AxisAlarmState] = [AxisAlarmState()] * self.n_axes
+        self._states: list[AxisAlarmState] = [
+            AxisAlarmState() if m else UNMONITORED_STATE for m in self._monitored]
         self._last_t = -math.inf
         self._n_samples = 0
         self._ood = np.zeros(self.n_axes, dtype=np.int64)
@@ -504,6 +533,11 @@ class Detector:
     def active_axes(self) -> list[int]:
         """1-based axes in alarm."""
         return [a + 1 for a, s in enumerate(self._states) if s.in_alarm]
+
+    @property
+    def unmonitored_axes(self) -> list[int]:
+        """1-based axes without metric and η (no polynomial): never in alarm."""
+        return [a + 1 for a, m in enumerate(self._monitored) if not m]
 
     @property
     def n_samples(self) -> int:
@@ -554,6 +588,10 @@ class Detector:
         M = np.empty((k, self.n_axes))
         ind = np.empty((k, self.n_axes), dtype=bool)
         for a, metric in enumerate(self._metrics):
+            if metric is None:              # unmonitored: no M, no domain
+                M[:, a] = np.nan
+                ind[:, a] = False
+                continue
             M[:, a] = metric.update(cand[a])
             ind[:, a] = metric.last_in_domain
         ratio = M / self._eta
@@ -567,7 +605,7 @@ class Detector:
         params = self.params
         base = self._n_samples
         NORMAL = Condition.NORMAL
-        n_busy = sum(s.condition is not NORMAL for s in states)
+        n_busy = sum(s.condition in _BUSY for s in states)
         if n_busy or high_rows.size:
             # row by row in Python scalars (the same values as the arrays')
             tl, r_l, ratio_l, M_l, high_l = (t.tolist(), r_sm.tolist(), ratio.tolist(),
@@ -621,7 +659,9 @@ class Detector:
             )
         Ms, inds = [], []
         for metric, fast, c in zip(self._metrics, self._update1, cand):
-            if fast is not None:
+            if metric is None:              # unmonitored: no M, no domain
+                m, ok = math.nan, False
+            elif fast is not None:
                 m, ok = fast(c)
             else:
                 m = float(metric.update(c)[0])
@@ -698,7 +738,28 @@ class Detector:
         neither raises nor clears an alarm.
         """
         for m in self._metrics:
-            m.reset()
+            if m is not None:
+                m.reset()
+
+    def set_states(self, states: Sequence[AxisAlarmState]) -> None:
+        """Put saved alarm states back (agent restart, model reload).
+
+        The model decides what is watched: an unmonitored axis stays UNMONITORED
+        whatever was saved, and a saved UNMONITORED state on an axis this detector
+        monitors starts NORMAL.
+        """
+        if len(states) != self.n_axes:
+            raise DetectorError(f"{len(states)} states for {self.n_axes} axes")
+        new = []
+        for mon, s in zip(self._monitored, states):
+            if not isinstance(s, AxisAlarmState):
+                raise DetectorError(f"not an AxisAlarmState: {s!r}")
+            if not mon:
+                s = UNMONITORED_STATE
+            elif s.condition is Condition.UNMONITORED:
+                s = AxisAlarmState()
+            new.append(s)
+        self._states = new
 
 
 def _scalar_update(metric: Any) -> Callable | None:

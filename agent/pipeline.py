@@ -12,11 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.detector import AlarmParams, Detector, alarm_intervals
+from models.calibration import axis_eta, axis_metric, monitored
 from models.errors import PwmpError
 from models.features import StreamingFeatures
-from models.metrics import metric_from_dict
 from models.model import PwmpModel
-from models.threshold import EtaCalibration
 
 
 @dataclass
@@ -32,18 +31,21 @@ class PipelineOutput:
 
 
 def build_detector(model: PwmpModel, params: AlarmParams | None = None) -> Detector:
-    """Detector with the model's calibrated metric and η on every axis."""
-    missing = [a for a in model.axes if "metric" not in a.calibration]
+    """Detector with the model's calibrated metric and η on every axis that has a
+    polynomial; an axis without (n_m = 0) is left unmonitored (no metric, η NaN)."""
+    if [a.axis for a in model.axes] != list(range(1, model.n_axes + 1)):
+        raise PwmpError("the detector needs a model of every axis of the robot")
+    if not any(monitored(a) for a in model.axes):
+        raise PwmpError(f"model {model.model_id}: no axis has a polynomial (n_m = 0 on "
+                        "every axis): nothing to watch; refit with a larger th")
+    missing = [a for a in model.axes if monitored(a) and "metric" not in a.calibration]
     if missing:
         why = "; ".join(f"axis {a.axis}: {a.calibration.get('error', 'not calibrated')}"
                         for a in missing)
         raise PwmpError(f"model {model.model_id} has no η calibration ({why}); "
                         "refit with `pwmp fit`")
-    if [a.axis for a in model.axes] != list(range(1, model.n_axes + 1)):
-        raise PwmpError("the detector needs a model of every axis of the robot")
-    metrics = [metric_from_dict(a.calibration["metric"]) for a in model.axes]
-    eta = [EtaCalibration.from_dict(a.calibration["eta"]).eta for a in model.axes]
-    return Detector(model.n_axes, metrics, eta, params or AlarmParams(),
+    return Detector(model.n_axes, [axis_metric(a) for a in model.axes],
+                    [axis_eta(a) for a in model.axes], params or AlarmParams(),
                     model_id=model.model_id)
 
 
@@ -90,7 +92,9 @@ def detect_recording(model: PwmpModel, rec, alarm_params: AlarmParams | None = N
 
     The timeline is the concatenated one, t = row · dt, so that a replay of the file
     through the agent gives the same times. Buffers reset at each trajectory start.
-    Returns ``(report, M, ratio, rows)`` where ``report`` is the JSON of ``pwmp detect``.
+    Returns ``(report, M, ratio, rows)`` where ``report`` is the JSON of ``pwmp detect``;
+    its ``unmonitored`` lists the axes without polynomial (M and ρ NaN, no alarm,
+    ``out_of_domain`` null).
     """
     if rec.n_axes != model.n_axes:
         raise PwmpError(f"recording has {rec.n_axes} axes, model expects {model.n_axes}")
@@ -111,9 +115,11 @@ def detect_recording(model: PwmpModel, rec, alarm_params: AlarmParams | None = N
     M = np.concatenate(Ms) if Ms else np.empty((0, model.n_axes))
     ratio = np.concatenate(Rs) if Rs else np.empty((0, model.n_axes))
     intervals = alarm_intervals(events, rec.n_samples, row_of_t=lambda t: int(round(t / dt)))
-    ood = {str(a.axis): int(det.n_out_of_domain[i]) for i, a in enumerate(model.axes)}
+    unmonitored = det.unmonitored_axes
+    ood = {str(a.axis): None if a.axis in unmonitored else int(det.n_out_of_domain[i])
+           for i, a in enumerate(model.axes)}
     report = {"rows": rec.n_samples, "model_id": model.model_id,
               "alarms": [{k: iv[k] for k in ("axis", "start", "end", "peak_ratio",
                                              "localised_axis")} for iv in intervals],
-              "out_of_domain": ood}
+              "out_of_domain": ood, "unmonitored": unmonitored}
     return report, M, ratio, rows

@@ -106,7 +106,8 @@ def restore_states(pipeline, axes: list[dict], where: str = "<state>") -> None:
     """Put persisted states back into ``pipeline`` (all axes or none).
 
     A pipeline with ``restore_states(list_of_dicts)`` does it itself; an
-    ``agent.pipeline.RobotPipeline`` gets ``AxisAlarmState`` objects into its detector.
+    ``agent.pipeline.RobotPipeline`` gets ``AxisAlarmState`` objects into its detector
+    (whose model decides which axes are unmonitored: :meth:`Detector.set_states`).
     """
     if not isinstance(axes, list) or not all(isinstance(a, dict) for a in axes):
         raise StateFileError(where, "axis states must be a list of maps")
@@ -124,8 +125,11 @@ def restore_states(pipeline, axes: list[dict], where: str = "<state>") -> None:
     except (KeyError, TypeError, ValueError) as exc:
         raise StateFileError(where, f"bad axis state ({type(exc).__name__}: {exc})") \
             from None
-    # the detector's own list (agent/detector.py keeps states in ``_states``)
-    detector._states = states
+    setter = getattr(detector, "set_states", None)
+    if setter is not None:      # agent.detector.Detector: keeps its unmonitored axes
+        setter(states)
+    else:
+        detector._states = states
 
 
 # --------------------------------------------------------------------------- file

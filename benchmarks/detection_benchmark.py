@@ -48,6 +48,7 @@ PAPER_ETA = {(2, 0.1, 1): 0.016, (3, 0.1, 1): 0.015, (2, 0.3, 1): 0.071,
              (3, 0.3, 1): 0.066, (2, 0.1, 2): 0.010, (3, 0.1, 2): 0.009,
              (2, 0.3, 2): 0.035, (3, 0.3, 2): 0.033}
 DELAY_FLOOR = 0.1  # s, floor of the oracle's delay in the 2x target
+NOT_MONITORED = "not monitored"  # an axis without polynomial: no η, no alarm
 SPAN = (1 / 3, 2 / 3)   # fault over the middle 10 s of a 30 s trajectory
 
 
@@ -121,6 +122,7 @@ def episodes(models, cals, ep_rec, metrics, excitation, params, span, allowance_
     for name, model in models.items():
         t0 = time.perf_counter()
         allowance = round(allowance_s / model.features.dt)
+        unmonitored = unmonitored_axes(model)
         for tr in at.trajectories(model, ep_rec):
             L = tr.rows.size
             s, e = int(span[0] * L), int(span[1] * L)
@@ -131,11 +133,14 @@ def episodes(models, cals, ep_rec, metrics, excitation, params, span, allowance_
                     if key not in excited_log:
                         excited_log[key] = excitation(
                             kind, axis, tr.tau[s:e, axis - 1], qd[tr.rows[s:e], axis - 1])
-                    if not excited_log[key]:
+                    if not excited_log[key] or axis in unmonitored:
+                        # detected None: the axis is not monitored (no polynomial)
+                        det = None if axis in unmonitored else False
                         for size in sizes:
                             for m in metrics:
-                                out.append((name, m, kind, size, axis, tr.traj_id, False,
-                                            False, math.nan, None, None, False))
+                                out.append((name, m, kind, size, axis, tr.traj_id,
+                                            excited_log[key], det, math.nan, None, None,
+                                            False))
                         continue
                     d = dirs[(kind, axis)][tr.rows]
                     for size in sizes:
@@ -151,8 +156,14 @@ def episodes(models, cals, ep_rec, metrics, excitation, params, span, allowance_
     return out
 
 
+def unmonitored_axes(model) -> list[int]:
+    """Axes without polynomial (n_m = 0): no η, the detector does not watch them."""
+    return [a.axis for a in model.axes if a.n_models == 0]
+
+
 def summarise(rows):
-    """(model, metric, kind, size, axis) -> counts, rate, median delay, localisation."""
+    """(model, metric, kind, size, axis) -> counts, rate, median delay, localisation;
+    ``monitored`` False (rate NaN: not a miss) for an axis without polynomial."""
     g = defaultdict(list)
     for r in rows:
         g[r[:5]].append(r)
@@ -161,8 +172,10 @@ def summarise(rows):
         exc = [r for r in rs if r[6]]
         det = [r for r in exc if r[7]]
         loc = [r for r in exc if r[9] is not None]
+        mon = all(r[7] is not None for r in rs)
         out[key] = {"n": len(rs), "excited": len(exc), "detected": len(det),
-                    "rate": len(det) / len(exc) if exc else math.nan,
+                    "monitored": mon,
+                    "rate": len(det) / len(exc) if exc and mon else math.nan,
                     "median_delay": median([r[8] for r in det]),
                     "loc_n": len(loc),
                     "loc_ok": sum(1 for r in loc if r[10] == key[4]),
@@ -194,11 +207,15 @@ def episode_tables(summ, names, metrics, n_axes):
                     row = [kind, f"{size:g}", axis, first["excited"]]
                     for n in names:
                         s = summ[(n, m, kind, size, axis)]
+                        if not s["monitored"]:
+                            row += [NOT_MONITORED, "-", "-"]
+                            continue
                         row += [pct(s["rate"]), sec(s["median_delay"]),
                                 pct(s["loc_ok"] / s["loc_n"]) if s["loc_n"] else "-"]
                     rows.append(row)
         lines.append(f"\n-- episodes, metric {m}: detection rate % of excited episodes, "
-                     "median delay s, correct localisation % (first alarm in window)")
+                     "median delay s, correct localisation % (first alarm in window); "
+                     f"'{NOT_MONITORED}': the model has no polynomial on that axis")
         lines.append(table(head, rows))
     return "\n".join(lines)
 
@@ -211,6 +228,10 @@ def smallest_table(summ, names, metrics, n_axes):
             row = [kind, axis]
             for n in names:
                 for m in metrics:
+                    s = summ.get((n, m, kind, GRID[kind][0], axis))
+                    if s and not s["monitored"]:
+                        row.append(NOT_MONITORED)
+                        continue
                     v = smallest_detected(summ, n, m, kind, axis)
                     row.append("none" if v is None else f"{v:g}")
             rows.append(row)
@@ -239,7 +260,7 @@ def targets(summ, fa, names, metrics, n_axes, oracle="oracle"):
             for kind, size in PAPER.items():
                 for axis in range(1, n_axes + 1):
                     s = summ.get((n, m, kind, size, axis))
-                    if not s or not s["excited"]:
+                    if not s or not s["excited"] or not s["monitored"]:
                         continue
                     worst_rate = min(worst_rate, s["rate"])
                     worst_delay = max(worst_delay, s["median_delay"]
@@ -250,7 +271,7 @@ def targets(summ, fa, names, metrics, n_axes, oracle="oracle"):
             wr, wd = 1.0, 0.0
             for axis in range(1, n_axes + 1):
                 s = summ.get((n, m, "relative", 0.05, axis))
-                if s and s["excited"]:
+                if s and s["excited"] and s["monitored"]:
                     wr = min(wr, s["rate"])
                     wd = max(wd, s["median_delay"] if np.isfinite(s["median_delay"])
                              else math.inf)
@@ -270,7 +291,8 @@ def targets(summ, fa, names, metrics, n_axes, oracle="oracle"):
                     for axis in range(1, n_axes + 1):
                         s = summ.get((n, m, kind, size, axis))
                         o = summ.get((oracle, m, kind, size, axis))
-                        if not s or not s["excited"] or not np.isfinite(o["median_delay"]):
+                        if not s or not s["excited"] or not s["monitored"] \
+                                or not np.isfinite(o["median_delay"]):
                             continue
                         dm = s["median_delay"]
                         # floor the oracle's delay at DELAY_FLOOR: 2 x 0 s is no target
@@ -341,6 +363,7 @@ def table6(args, models_by_th, oracle, cal, n6, window, params, tag):
                              "paper": PAPER_ETA.get((r, th, axis))})
         for a, c in zip(model.axes, by_r[2]):
             a.calibration = c
+        unmon = unmonitored_axes(model)
         for faxis in (1, 2):
             rec = test
             for (kind, size), c in faults:
@@ -359,15 +382,15 @@ def table6(args, models_by_th, oracle, cal, n6, window, params, tag):
                                       and iv["end"] >= r0})
                 cross.append({
                     "model": label, "faulty_axis": faxis, "kind": kind, "size": size,
-                    "detected": bool(on),
+                    "detected": None if faxis in unmon else bool(on),  # None: not watched
                     "delay": (on[0]["start"] - r0) * dt if on else math.nan,
-                    "max_ratio_faulty": float(np.nanmax(ratio[sel, faxis - 1])),
-                    "max_ratio_others": float(np.nanmax(ratio[sel][:, others])),
+                    "max_ratio_faulty": nan_max(ratio[sel, faxis - 1]),
+                    "max_ratio_others": nan_max(ratio[sel][:, others]),
                     "other_axes_alarmed": other_alarm,
                     "localised": on[0]["localised_axis"] if on else None})
             png = OUT / f"detection_fig{9 + faxis}_{label.replace('=', '')}{tag}.png"
-            eta_txt = ", ".join(f"η{k}={by_r[2][k - 1]['eta']['eta']:.3g}"
-                                for k in range(1, model.n_axes + 1))
+            eta_txt = ", ".join(f"η{k}={e:.3g}" if np.isfinite(e) else f"η{k} -"
+                                for k, e in enumerate(at.etas(by_r[2]), 1))
             render(model, rec, report, M, rows, png,
                    title=f"Fig. {9 + faxis} analogue: faults (30)-(32) on axis {faxis}, "
                          f"{label}, mean T={window}, r=2 FA={args.fa:g}: {eta_txt}")
@@ -375,6 +398,14 @@ def table6(args, models_by_th, oracle, cal, n6, window, params, tag):
             log(f"wrote {png}")
     return etas, cross, figs, {"n_trajectories": n6, "half_width_s": half,
                                "centres_s": centres}
+
+
+def nan_max(x) -> float:
+    """``np.nanmax`` without its warning: NaN when every value is NaN (an unmonitored
+    axis' ρ)."""
+    x = np.asarray(x, dtype=float)
+    x = x[~np.isnan(x)]
+    return float(x.max()) if x.size else math.nan
 
 
 def table6_text(etas, cross):
@@ -386,11 +417,13 @@ def table6_text(etas, cross):
                 e = keyed[(f"th={th:g}", r, axis)]
                 o = keyed[("oracle", r, axis)]
                 paper = e["paper"]
-                rows.append([r, f"{th:g}", axis, f"{e['eta']:.4f}", f"{o['eta']:.4f}",
+                fitted = NOT_MONITORED if e["eta"] is None else f"{e['eta']:.4f}"
+                rows.append([r, f"{th:g}", axis, fitted, f"{o['eta']:.4f}",
                              "-" if paper is None else f"{paper:.3f}"])
     t1 = table(["r", "th", "axis", "eta fitted", "eta oracle", "eta paper"], rows)
     rows = [[c["model"], c["faulty_axis"], c["kind"], f"{c['size']:g}",
-             "yes" if c["detected"] else "no", sec(c["delay"]),
+             NOT_MONITORED if c["detected"] is None else "yes" if c["detected"] else "no",
+             sec(c["delay"]),
              f"{c['max_ratio_faulty']:.2f}", f"{c['max_ratio_others']:.2f}",
              ",".join(map(str, c["other_axes_alarmed"])) or "-",
              c["localised"] if c["localised"] is not None else "-"] for c in cross]
@@ -422,11 +455,14 @@ def schunk_block(args, rec, split, tr_ids, cal_ids, te_ids, metrics, cal_cfg, pa
                   calibration_holdout=0.0, calibration={"window": args.schunk_window})
     # calibrated below by calibrate_metrics; the fit's own η is not needed here
     s_model = fit(s_train, cfg, f"schunk {split}", calibrate=None)
-    empty = [a.axis for a in s_model.axes if a.n_models == 0]
-    if empty:
-        say(f"fitted n_m {[a.n_models for a in s_model.axes]}: skipped, axes {empty} "
-            "have no polynomial (no residual, no η; the detector needs every axis)")
+    empty = unmonitored_axes(s_model)
+    if len(empty) == s_model.n_axes:
+        say(f"fitted n_m {[a.n_models for a in s_model.axes]}: skipped, no axis has a "
+            "polynomial (nothing to watch)")
         return {"skipped": True, "n_models": [a.n_models for a in s_model.axes]}
+    if empty:
+        say(f"   axes {','.join(map(str, empty))} have no polynomial: {NOT_MONITORED} "
+            "(no residual, no η); the other axes are evaluated")
     cover = {}
     for name, r in (("calibration", s_cal), ("test", s_test)):
         X, valid = s_model.features.transform(r)
@@ -472,16 +508,21 @@ def run_block(label, models, cal, fa_rec, ep_rec, metrics, cfg, params, span,
     names = list(models)
     n_axes = next(iter(models.values())).n_axes
     res = targets(summ, fa, names, metrics, n_axes)
-    etas = {n: {m: [c["eta"]["eta"] for c in cals[n][m]] for m in metrics}
-            for n in names}
-    text = [f"\n== {label}: false alarms on healthy held-out data (alarm onsets)",
-            fa_table(fa, names, metrics),
-            episode_tables(summ, names, metrics, n_axes),
-            f"\n-- {label}: smallest size detected in >= 90 % of excited episodes",
-            smallest_table(summ, names, metrics, n_axes),
-            f"\n-- {label}: targets", targets_table(res)]
+    etas = {n: {m: at.etas(cals[n][m]).tolist() for m in metrics} for n in names}
+    unmon = {n: unmonitored_axes(m) for n, m in models.items() if unmonitored_axes(m)}
+    text = [f"\n== {label}: false alarms on healthy held-out data (alarm onsets)"]
+    if unmon:
+        text.append(f"   {NOT_MONITORED} (no polynomial, no η; their faults are not "
+                    "counted as misses): " + "; ".join(
+                        f"{n} axes {','.join(map(str, ax))}" for n, ax in unmon.items()))
+    text += [fa_table(fa, names, metrics),
+             episode_tables(summ, names, metrics, n_axes),
+             f"\n-- {label}: smallest size detected in >= 90 % of excited episodes",
+             smallest_table(summ, names, metrics, n_axes),
+             f"\n-- {label}: targets", targets_table(res)]
     return {"summary": summ, "false_alarms": fa, "targets": res, "eta": etas,
-            "episodes": rows, "names": names, "n_axes": n_axes}, "\n".join(text)
+            "episodes": rows, "names": names, "n_axes": n_axes,
+            "unmonitored": unmon}, "\n".join(text)
 
 
 def main():
@@ -513,11 +554,10 @@ def main():
         ep_rec = simulate(n_ep, 30.0, seed=5)
         cfg = fit_cfg(args, kinds="RRPR")
         fitted = fit(train, cfg, "main")
-        empty = [a.axis for a in fitted.axes if a.n_models == 0]
-        if empty:
-            raise SystemExit(f"detection benchmark: no polynomial on axes {empty} "
-                             f"(best rejected M95 {[a.fit.get('best_rejected_m95') for a in fitted.axes if a.n_models == 0]}); "
-                             "raise --th or give more training trajectories")
+        empty = unmonitored_axes(fitted)
+        if len(empty) == fitted.n_axes:
+            raise SystemExit("detection benchmark: no polynomial on any axis (nothing "
+                             "to watch); raise --th or give more training trajectories")
         oracle = OracleModel.from_model(fitted)
         peer = peer_for(fitted, train, quick)
         exc = at.Excitation(cal)
@@ -526,6 +566,9 @@ def main():
             f"degree {cfg.degree} {cfg.library} {cfg.mode}, n_m "
             f"{[a.n_models for a in fitted.axes]}, #coeffs "
             f"{[a.n_coeffs for a in fitted.axes]}")
+        if empty:
+            say(f"   axes {','.join(map(str, empty))} have no polynomial: {NOT_MONITORED} "
+                "(no residual, no η); raise --th to watch them")
         say(f"calibration: calibrate_axis per metric on simulate({n_cal}, 30 s, seed=3); "
             f"window T={args.window} samples ({allowance_s:g} s), eq. (2) FA={args.fa:g}, "
             f"r={args.r}; AlarmParams(on_delay={args.on_delay:g}, clear_ratio=0.8)")

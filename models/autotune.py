@@ -28,12 +28,17 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from models.calibration import CalibrationConfig, calibrate_axis
+from models.calibration import (
+    UNMONITORED,
+    CalibrationConfig,
+    calibrate_axis,
+    eta_of,
+    metric_of,
+)
 from models.errors import PwmpError
 from models.faults import fault_scales, inject_fault, velocity
 from models.metrics import metric_from_dict
 from models.recording import Recording, median_dt
-from models.threshold import EtaCalibration
 
 #: least shift (normalised torque units) used to read the predictions P off candidate
 #: errors: for D > |y| + |y − P|, |y + D − P| = y + D − P, so P = y + D − cand(y + D).
@@ -111,16 +116,20 @@ def calibrate_metrics(model, rec: Recording, metrics: Sequence[str],
 
 
 def etas(cals: list[dict]) -> np.ndarray:
-    return np.array([EtaCalibration.from_dict(c["eta"]).eta for c in cals])
+    """η per axis; NaN on an unmonitored axis (no polynomial)."""
+    return np.array([eta_of(c) for c in cals])
 
 
 def healthy_metric(cals: list[dict], tr: Trajectory) -> tuple[np.ndarray, np.ndarray]:
-    """M and its in-domain mask per axis on a healthy trajectory: (n, n_axes) each."""
+    """M and its in-domain mask per axis on a healthy trajectory: (n, n_axes) each
+    (NaN and False on an unmonitored axis, as in the detector)."""
     n = tr.rows.size
-    M = np.empty((n, len(cals)))
-    ind = np.empty((n, len(cals)), dtype=bool)
+    M = np.full((n, len(cals)), np.nan)
+    ind = np.zeros((n, len(cals)), dtype=bool)
     for k, (cal, c) in enumerate(zip(cals, tr.cand)):
-        m = metric_from_dict(cal["metric"])
+        m = metric_of(cal)
+        if m is None:
+            continue
         M[:, k] = m.update(c)
         ind[:, k] = m.last_in_domain
     return M, ind
@@ -158,7 +167,7 @@ def false_alarms(model, rec: Recording, cals_by_metric: dict[str, list[dict]],
     instants_rate}}``, buffers reset at each trajectory (as ``detect_recording``)."""
     from agent.detector import Detector
 
-    dets = {name: Detector(model.n_axes, [metric_from_dict(c["metric"]) for c in cals],
+    dets = {name: Detector(model.n_axes, [metric_of(c) for c in cals],
                            etas(cals), params) for name, cals in cals_by_metric.items()}
     onsets = dict.fromkeys(cals_by_metric, 0)
     per_axis = {name: np.zeros(model.n_axes, dtype=int) for name in cals_by_metric}
@@ -261,10 +270,13 @@ def run_episode(model, cals: list[dict], M_h: np.ndarray, ind_h: np.ndarray,
     positions ``[start, stop)``; the other axes keep their healthy M (their input is
     unchanged). The detector runs on every row before the fault, then in chunks over
     ``[start, stop + allowance)``, stopping at the faulty axis' first alarm onset.
+    Unmonitored axes (no polynomial) stay unmonitored; a fault on one is refused.
     """
     from agent.detector import Detector, Localisation
 
     k = axis - 1
+    if UNMONITORED in cals[k]:
+        raise PwmpError(f"axis {axis} is not monitored (no polynomial): no episode")
     if tr.pred is not None:
         y = tau_fault_axis / model.axis(axis).y_scale
         cand_f = np.abs(y[:, None] - tr.pred[k])
@@ -277,8 +289,9 @@ def run_episode(model, cals: list[dict], M_h: np.ndarray, ind_h: np.ndarray,
     M[:, k] = m.update(cand_f)
     ind[:, k] = m.last_in_domain
     n_axes = M.shape[1]
-    det = Detector(n_axes, [ReplayMetric(M[:, j], ind[:, j]) for j in range(n_axes)],
-                   etas(cals), params)
+    replay = [None if UNMONITORED in c else ReplayMetric(M[:, j], ind[:, j])
+              for j, c in enumerate(cals)]
+    det = Detector(n_axes, replay, etas(cals), params)
     empty = np.empty((tr.rows.size, 0))
     det.update(tr.t[:start], [empty[:start]] * n_axes)
     t0 = tr.t[start]
@@ -383,7 +396,7 @@ def score_model(model, cal_rec: Recording, test_rec: Recording, cal_cfg: Calibra
     dirs = fault_directions(test_rec, kinds)
     exc = Excitation(cal_rec, excitation)
     qd_all = velocity(test_rec)
-    window = int(cals[0]["metric"]["window"])
+    window = int(cal_cfg.window)
     hits, delays, n = 0, [], 0
     for tr in trajectories(model, test_rec):
         M_h, ind_h = healthy_metric(cals, tr)

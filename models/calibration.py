@@ -3,10 +3,14 @@
 η = μ_M + (μ_r / FA)^{1/r} over every valid instant of M on healthy data, windows never
 crossing a trajectory. The result is stored in each axis' ``calibration`` dict, which
 is all the detector needs: ``{"metric": {name, window, params}, "eta": {...}}``.
+An axis without polynomial (n_m = 0) has no residual e of eq. (5), so no M and no η: its
+record is ``{"unmonitored": reason, "config": {...}}`` and the detector leaves it
+unmonitored (:func:`axis_metric` is None, :func:`axis_eta` NaN).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from functools import partial
 
@@ -47,8 +51,16 @@ def _segments(cand: np.ndarray, traj: np.ndarray) -> list[np.ndarray]:
     return np.split(cand, cut)
 
 
+#: key of the calibration record of an axis without polynomial, and its reason
+UNMONITORED = "unmonitored"
+NO_POLYNOMIAL = "no polynomial (n_m = 0): no residual e (eq. 5), so no M and no η"
+
+
 def calibrate_axis(cand: np.ndarray, traj: np.ndarray, cfg: CalibrationConfig) -> dict:
-    """Calibration dict of one axis from its healthy candidate errors (n, n_m)."""
+    """Calibration dict of one axis from its healthy candidate errors (n, n_m);
+    ``{"unmonitored": reason, "config"}`` when n_m = 0."""
+    if np.shape(cand)[1] == 0:
+        return {UNMONITORED: NO_POLYNOMIAL, "config": cfg.to_dict()}
     params = calibrate_metric_params(cfg.metric, min_candidate(cand))
     factory = partial(make_metric, cfg.metric, cfg.window, **params)
     M = windowed_metric_over_segments(factory, _segments(cand, traj))
@@ -64,7 +76,7 @@ def calibrate_axis(cand: np.ndarray, traj: np.ndarray, cfg: CalibrationConfig) -
 def calibrate_axis_or_error(cand: np.ndarray, traj: np.ndarray,
                             cfg: CalibrationConfig) -> dict:
     """:func:`calibrate_axis`, or ``{"error": reason, "config": ...}`` when the axis
-    cannot be calibrated (no polynomial, nothing in the domain, too short)."""
+    cannot be calibrated (nothing in the domain, too short)."""
     try:
         return calibrate_axis(cand, traj, cfg)
     except PwmpError as exc:
@@ -107,10 +119,29 @@ def calibrate_model(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.n
     return model
 
 
+def metric_of(cal: dict):
+    """A fresh streaming metric of a calibration record; None when unmonitored."""
+    return None if UNMONITORED in cal else metric_from_dict(cal["metric"])
+
+
+def eta_of(cal: dict) -> float:
+    """η of a calibration record; NaN when unmonitored."""
+    return math.nan if UNMONITORED in cal else EtaCalibration.from_dict(cal["eta"]).eta
+
+
+def monitored(axis_model) -> bool:
+    """Does the detector watch this axis? Only with a polynomial (n_m > 0) — whatever
+    its calibration says (files written before the ``unmonitored`` record hold an
+    error there, and a set emptied by hand keeps its stale η)."""
+    return axis_model.n_models > 0
+
+
 def axis_metric(axis_model):
-    """A fresh streaming metric of this axis' calibration (for the detector)."""
-    return metric_from_dict(axis_model.calibration["metric"])
+    """A fresh streaming metric of this axis' calibration (for the detector); None for
+    an unmonitored axis."""
+    return metric_of(axis_model.calibration) if monitored(axis_model) else None
 
 
 def axis_eta(axis_model) -> float:
-    return EtaCalibration.from_dict(axis_model.calibration["eta"]).eta
+    """η of this axis (eq. 2); NaN for an unmonitored axis."""
+    return eta_of(axis_model.calibration) if monitored(axis_model) else math.nan

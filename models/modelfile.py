@@ -4,6 +4,10 @@ Layout: an outer msgpack map ``{"format": "pwmp-model", "schema": 1, "sha256": h
 "body": bytes}``; ``body`` is the msgpack of the model. The model id is the first 12
 hex digits of a hash of what the model computes (metadata and timings left out), so
 two fits of the same data with the same configuration and seed share an id.
+
+An axis without polynomial is stored as an empty ``polynomials`` list (``domains``
+null) with the calibration record ``{"unmonitored": ...}`` (files before it hold an
+``error`` record there; both load and are watched alike, so schema 1 is unchanged).
 """
 
 from __future__ import annotations

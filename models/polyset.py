@@ -25,7 +25,8 @@ class PolynomialSet:
     terms : list of int arrays, active term indices of each polynomial.
     coefs : list of float arrays, the matching coefficients.
     domains : (n_m, n_x, 2) array of [lo, hi] boxes in normalised x, or None (every
-        polynomial valid everywhere, as in the paper).
+        polynomial valid everywhere, as in the paper). An empty set (no polynomial: the
+        axis is not monitored) has no domains.
     """
 
     def __init__(self, library: FeatureLibrary, terms=(), coefs=(), domains=None):
@@ -40,6 +41,8 @@ class PolynomialSet:
             if t.size and (t.min() < 0 or t.max() >= library.n_terms):
                 raise PwmpError("a polynomial refers to a term outside its library")
         self.domains = None if domains is None else np.asarray(domains, dtype=float)
+        if not self.terms and self.domains is not None and self.domains.size == 0:
+            self.domains = None  # no polynomial, no domain (stored as [] once: (0,))
         if self.domains is not None and self.domains.shape != (
                 len(self.terms), library.n_features_in_, 2):
             raise PwmpError(f"domains of shape {self.domains.shape} do not match "

@@ -1,4 +1,7 @@
-"""``pwmp detect MODEL DATA [--json]``: alarm intervals and localisation of a recording."""
+"""``pwmp detect MODEL DATA [--json]``: alarm intervals and localisation of a recording.
+
+Axes without polynomial (n_m = 0) are not monitored: named in the text, listed in the
+JSON's ``unmonitored``, ``out_of_domain`` null."""
 
 from __future__ import annotations
 
@@ -30,11 +33,15 @@ def run(args) -> int:
         return 0
     print(f"{report['rows']} rows, model {report['model_id']}, "
           f"{len(report['alarms'])} alarm interval(s)")
+    if report["unmonitored"]:
+        print("not monitored (no polynomial): "
+              + ", ".join(f"axis {a}" for a in report["unmonitored"]))
     print(f"{'axis':>4} {'start':>8} {'end':>8} {'peak M/η':>9} {'localised':>9}")
     for a in report["alarms"]:
         loc = "-" if a["localised_axis"] is None else a["localised_axis"]
         print(f"{a['axis']:>4} {a['start']:>8} {a['end']:>8} {a['peak_ratio']:>9.2f} "
               f"{loc:>9}")
-    ood = ", ".join(f"axis {k}: {v}" for k, v in report["out_of_domain"].items())
+    ood = ", ".join(f"axis {k}: {'-' if v is None else v}"
+                    for k, v in report["out_of_domain"].items())
     print(f"out of domain: {ood}")
     return 0

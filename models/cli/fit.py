@@ -164,7 +164,8 @@ def format_summary(model) -> str:
             best = a.fit.get("best_rejected_m95", float("inf"))
             warnings.append(f"warning: axis {a.axis} has no polynomial: no fit reached "
                             f"M95 <= th {th:g} (best rejected M95 {best:.3g}); "
-                            "give this axis a larger th")
+                            "it will not be monitored (no residual, no η): give this "
+                            "axis a larger th")
     return "\n".join(lines + warnings)
 
 

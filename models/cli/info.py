@@ -2,7 +2,8 @@
 
 Model id, schema and pwmp versions, the feature spec (eq. 7), the library (eqs. 8–9),
 per axis the number of polynomials n_m, non-zero coefficients, th, the torque scale
-and the fit time, η of eq. (2) when calibrated, and the training-data reference.
+and the fit time, η of eq. (2) when calibrated (an axis without polynomial is "not
+monitored"), and the training-data reference.
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ def _schema_of(path) -> int | None:
 
 def describe(model, schema=None) -> dict:
     """Plain-data summary of a :class:`~models.model.PwmpModel`."""
+    from models.calibration import monitored
+
     meta = model.metadata or {}
     cfg = meta.get("fit_config", {}) or {}
     spec = model.features
@@ -43,7 +46,8 @@ def describe(model, schema=None) -> dict:
     for a in model.axes:
         axes.append({
             "axis": a.axis, "n_models": a.n_models, "n_coeffs": a.n_coeffs,
-            "th": cfg.get("th"), "y_scale": a.y_scale, "y_ref": a.y_ref,
+            "monitored": monitored(a),
+            "th": a.fit.get("th", cfg.get("th")), "y_scale": a.y_scale, "y_ref": a.y_ref,
             "fit_seconds": a.fit.get("fit_seconds"), "n_iter": a.fit.get("n_iter"),
             "n_train": a.fit.get("n_train"), "remaining": a.fit.get("remaining"),
             "domains": a.polyset.domains is not None,
@@ -78,10 +82,14 @@ def _fmt(value, spec="") -> str:
     return str(value)
 
 
-def _calibration_text(cal) -> str:
+def _calibration_text(cal, monitored: bool = True) -> str:
     """One line for an axis' calibration: η, its rule and the windowed metric."""
+    if not monitored:
+        return "not monitored: no polynomial (no residual, no η)"
     if not cal:
         return "not calibrated"
+    if "error" in cal and "eta" not in cal:
+        return f"not calibrated: {cal['error']}"
     eta, metric = cal.get("eta"), cal.get("metric")
     parts = []
     if isinstance(eta, dict) and "eta" in eta:
@@ -134,7 +142,7 @@ def format_info(info: dict) -> str:
         lines.append(
             f"{a['axis']:>4} {a['n_models']:>5} {a['n_coeffs']:>8} "
             f"{_fmt(a['th'], 'g'):>5} {a['y_scale']:>10.4g} {a['y_ref']:>7.4f} "
-            f"{_fmt(a['fit_seconds'], '.2f'):>7}  {_calibration_text(a['calibration'])}")
+            f"{_fmt(a['fit_seconds'], '.2f'):>7}  {_calibration_text(a['calibration'], a.get('monitored', True))}")
     return "\n".join(lines)
 
 

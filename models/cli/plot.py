@@ -63,7 +63,11 @@ def render(model, rec, report, M, rows, path, *, max_points=20000, title=None):
         right.plot(rows[::mstep] * dt, M[::mstep, k], lw=0.7, color="tab:green",
                    label="M")
         eta = axis_eta(a)
-        right.axhline(eta, color="k", ls="--", lw=0.8, label=f"η = {eta:.3g}")
+        if np.isfinite(eta):
+            right.axhline(eta, color="k", ls="--", lw=0.8, label=f"η = {eta:.3g}")
+        else:
+            right.text(0.5, 0.5, "not monitored (no polynomial, no η)",
+                       transform=right.transAxes, ha="center", va="center", fontsize=8)
         for iv in report["alarms"]:
             if iv["axis"] == a.axis:
                 right.axvspan(iv["start"] * dt, (iv["end"] + 1) * dt, color="tab:orange",
