@@ -6,7 +6,8 @@ Example (``deploy/agent.toml`` carries a commented one)::
     prefix = "robots"          # key prefix; a robot may override it
     format = "msgpack"         # or "json" for SCADA clients
     queue_size = 8192          # input FIFO; overflow is counted, never blocks zenoh
-    coalesce = 1024            # most queued messages worked off in one pipeline call
+    coalesce = 8192            # most queued messages worked off in one step
+    subscribe = "auto"         # input subscribers: robot | prefix | auto (prefix from 8 robots)
     state_file = "/var/lib/pwmp/agent-state.json"   # persisted alarm states (optional)
     output_queue_size = 4096   # outputs waiting for the publisher thread
 
@@ -167,6 +168,11 @@ class DetectorSettings:
     """Alarms latch on return to normal (``AlarmParams.latching``)."""
 
 
+SUBSCRIBE = ("auto", "robot", "prefix")
+SHARED_FROM = 8
+"""``agent.subscribe = "auto"`` shares one subscriber among this many robots or more."""
+
+
 @dataclass(frozen=True)
 class AgentConfig:
     robots: tuple[RobotConfig, ...]
@@ -177,8 +183,15 @@ class AgentConfig:
     format: str = "msgpack"
     queue_size: int = 8192
     prefix: str = "robots"
-    coalesce: int = 1024
+    coalesce: int = 8192
     """Most queued messages the worker takes at once (one pipeline call per robot)."""
+    subscribe: str = "auto"
+    """Input subscribers: ``"robot"`` one per robot (``<prefix>/<robot>/joint_$*``),
+    ``"prefix"`` one per prefix for all its robots (``<prefix>/*/joint_$*``; it also
+    receives robots this agent does not watch, counted as ``in_unknown_robot``), or
+    ``"auto"``: ``"prefix"`` where at least :data:`SHARED_FROM` robots share a prefix.
+    Each zenoh callback subscriber runs its own Python thread, and a hundred of them
+    contending for the GIL cost far more than the messages they carry."""
     state_file: Path | None = None
     """Persisted alarm states (``agent/state.py``); None: states start fresh."""
     output_queue_size: int = 4096
@@ -298,7 +311,11 @@ def parse_config(data: dict, source: str | Path = "<config>",
         raise ConfigError(source, "agent.format",
                           f"{fmt!r} is not one of {sorted(FORMATS)}")
     queue_size = agent.integer("queue_size", 8192, lo=1)
-    coalesce = agent.integer("coalesce", 1024, lo=1)
+    coalesce = agent.integer("coalesce", 8192, lo=1)
+    subscribe = agent.get("subscribe", (str,), "auto")
+    if subscribe not in SUBSCRIBE:
+        raise ConfigError(source, "agent.subscribe",
+                          f"{subscribe!r} is not one of {list(SUBSCRIBE)}")
     state_file = agent.path("state_file", base, must_exist=False)
     output_queue_size = agent.integer("output_queue_size", 4096, lo=2)
     agent.finish()
@@ -386,7 +403,8 @@ def parse_config(data: dict, source: str | Path = "<config>",
     top.finish()
     return AgentConfig(robots=tuple(robots), zenoh=zenoh, detector=detector, join=join,
                        limits=limits, format=fmt, queue_size=queue_size, prefix=prefix,
-                       coalesce=coalesce, state_file=state_file,
+                       coalesce=coalesce, subscribe=subscribe,
+                       state_file=state_file,
                        output_queue_size=output_queue_size)
 
 

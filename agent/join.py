@@ -151,6 +151,66 @@ class Joiner:
             self._expire()
         return self._collect()
 
+    def add_sample_run(self, batch: SampleBatch) -> list[Segment] | None:
+        """Feed k single-sample ``joint_samples`` messages at once (row i is message i).
+
+        Returns what k :meth:`add_samples` calls would have returned, concatenated,
+        when nothing is pending and every message would be accepted (new on the
+        stream, strictly increasing in ``t`` and ``seq``); None, with nothing changed,
+        otherwise (the caller then adds them one by one)."""
+        if self._pending["state"] or self._pending["torque"] \
+                or not self._samples_whole(batch):
+            return None
+        self._latest_t = max(self._latest_t, float(batch.t[-1]))
+        return self._collect()
+
+    def add_pair_run(self, states: StateBatch, torques: TorqueBatch,
+                     torque_first: bool = False) -> list[Segment] | None:
+        """Feed k single-sample messages of each stream that arrived alternating,
+        ``s0, τ0, s1, τ1, …`` (or ``τ0, s0, τ1, s1, …`` with ``torque_first``).
+
+        Returns what the 2k :meth:`add_states` / :meth:`add_torques` calls would have
+        returned, concatenated, when it can tell that each message pairs with the one
+        just before it and nothing is refused, late or timed out: nothing pending, both
+        streams new and strictly increasing, each pair equal in ``seq`` (or within
+        ``tolerance`` without ``seq``), each message later than the pair emitted
+        before it, and no first message of a pair older than the timeout horizon when
+        its partner arrives. None, with nothing changed, otherwise (the caller then
+        adds them one by one)."""
+        if self._pending["state"] or self._pending["torque"]:
+            return None
+        ts, tt = states.t, torques.t
+        k = ts.shape[0]
+        if k == 0 or tt.shape[0] != k or not self._accepts_whole("state", states) \
+                or not self._accepts_whole("torque", torques):
+            return None
+        ss, st = states.seq, torques.seq
+        if k > 1:
+            for x in (ts, tt, ss, st):
+                if x is not None and not (x[1:] > x[:-1]).all():
+                    return None
+            if not (tt[1:] > ts[:-1]).all():         # late against the previous pair
+                return None
+        if self.params.use_seq and ss is not None and st is not None:
+            if not np.array_equal(ss, st):
+                return None
+        elif not (np.abs(ts - tt) <= self.params.tolerance).all():
+            return None
+        first, second = (tt, ts) if torque_first else (ts, tt)
+        arrivals = np.empty(2 * k)
+        arrivals[0::2], arrivals[1::2] = first, second
+        newest = np.maximum.accumulate(np.maximum(arrivals, self._latest_t))
+        if (first < newest[1::2] - self.params.max_wait).any():   # would time out
+            return None
+        segment = states.segment if states.segment is not None else torques.segment
+        self._emit_run(SampleBatch(t=ts, q=states.q, tau=torques.tau, qd=states.qd,
+                                   segment=segment))
+        self._joined += k
+        self._last["state"] = (float(ts[-1]), None if ss is None else int(ss[-1]))
+        self._last["torque"] = (float(tt[-1]), None if st is None else int(st[-1]))
+        self._latest_t = float(newest[-1])
+        return self._collect()
+
     def flush(self) -> list[Segment]:
         """Give up on every pending sample (counted as ``timeout``), e.g. at shutdown."""
         for stream, dq in self._pending.items():
@@ -210,6 +270,16 @@ class Joiner:
                 seqs = batch.seq.tolist()
                 if not all(a < b for a, b in zip(seqs, seqs[1:])):
                     return False
+        self._emit_run(batch)
+        self._direct += k
+        self._last["sample"] = (ts[-1], None if batch.seq is None else int(batch.seq[-1]))
+        return True
+
+    def _emit_run(self, batch: SampleBatch) -> None:
+        """Emit every row of ``batch`` (rows known to be accepted: strictly increasing
+        and later than anything emitted) as blocks, split where :meth:`_emit` would
+        split row by row: at a gap longer than ``max_gap`` or a ``segment`` change."""
+        ts = batch.t.tolist()
         segs = batch.segment.tolist() if batch.segment is not None else None
         max_gap = self.params.max_gap
         last, start = self._last_emit, 0
@@ -232,11 +302,8 @@ class Joiner:
             if seg is not None:
                 self._last_segment = seg
             last = t
-        self._append_block(batch, start, k)
+        self._append_block(batch, start, len(ts))
         self._last_emit = ts[-1]
-        self._direct += k
-        self._last["sample"] = (ts[-1], None if batch.seq is None else int(batch.seq[-1]))
-        return True
 
     def _append_block(self, batch: SampleBatch, a: int, b: int) -> None:
         """Rows ``a:b`` of a message as one block of the open segment."""

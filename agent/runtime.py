@@ -2,12 +2,13 @@
 
 Threads and ownership (see ``docs/zenoh-notes.md`` for the zenoh facts behind them):
 
-- zenoh callbacks (subscribers, queryables) only copy the payload bytes into a bounded
-  ``queue.Queue`` with ``put_nowait``; a full queue is counted (``queue_overflow``),
-  never waited on, and callbacks never call zenoh;
-- one worker thread drains the queue: decode (:mod:`agent.wire`), join
-  (:mod:`agent.join`), ``pipeline.update``, answer queries. Pipelines and joiners are
-  touched by that thread alone;
+- zenoh callbacks (subscribers, queryables) only copy the payload bytes into the
+  bounded :class:`agent.inbox.Inbox` (queries into a ``queue.Queue``); a full box is
+  counted (``queue_overflow``), never waited on, and callbacks never call zenoh;
+- one worker thread takes what is queued (up to ``coalesce`` messages a step): decode
+  (:mod:`agent.wire`), join (:mod:`agent.join`) — a robot's backlog of single-sample
+  messages as one run — then one ``pipeline.update`` per robot, and answers queries.
+  Pipelines and joiners are touched by that thread alone;
 - one publisher thread owns every ``put``: the worker hands it ``(publisher, bytes)``
   through a bounded queue, so an alarm ``put`` with congestion control ``BLOCK`` held
   up by a slow subscriber never stalls input processing; residual telemetry (``DROP``)
@@ -45,6 +46,7 @@ import signal
 import sys
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable
 from typing import Any, Self
 
@@ -53,8 +55,9 @@ import zenoh
 
 from agent import state as state_file
 from agent import wire
-from agent.config import AgentConfig, RobotConfig, ZenohSettings
+from agent.config import SHARED_FROM, AgentConfig, RobotConfig, ZenohSettings
 from agent.counters import Counters
+from agent.inbox import Inbox
 from agent.join import Joiner
 from agent.wire import WireError
 
@@ -65,7 +68,6 @@ AXIS_BASE = 1
 
 INPUTS = {"joint_states": "state", "joint_torques": "torque", "joint_samples": "sample"}
 _IN_COUNTER = {suffix: f"in_{kind}" for suffix, kind in INPUTS.items()}
-_WAKE = object()
 
 
 def build_zenoh_config(settings: ZenohSettings) -> zenoh.Config:
@@ -168,7 +170,7 @@ class AgentRuntime:
         self.cfg = cfg
         self._factory = pipeline_factory or default_pipeline_factory
         self._clock = clock
-        self._inq: queue.Queue = queue.Queue(maxsize=cfg.queue_size)
+        self._inq = Inbox(cfg.queue_size)
         self._queries: queue.Queue = queue.Queue(maxsize=256)
         self._stop = threading.Event()
         self._worker: threading.Thread | None = None
@@ -212,17 +214,25 @@ class AgentRuntime:
         self._session = session
         self._started_at = self._clock()
         saved = self._load_state()
+        shared = shared_prefixes(self.cfg)
         try:
             for robot_cfg in self.cfg.robots:
                 robot = _Robot(robot_cfg, self._factory(robot_cfg, self.cfg), self.cfg)
                 self._restore(robot, saved)
                 self._robots.append(robot)
-                self._declare(len(self._robots) - 1, robot)
+                self._declare(len(self._robots) - 1, robot,
+                              own_input=robot_cfg.prefix not in shared)
+            for prefix in sorted(shared):
+                self._session_entities.append(session.declare_subscriber(
+                    f"{prefix}/*/joint_$*", self._on_shared_sample(prefix)))
             if self.cfg.zenoh.mode != "router":
                 self._session_entities.append(
                     session.info.declare_transport_events_listener(
                         self._on_transport, history=True))
         except BaseException:
+            for entity in self._session_entities:
+                _undeclare(entity)
+            self._session_entities.clear()
             self._undeclare_all()
             raise
         if any(r.restored_axes for r in self._robots):
@@ -303,14 +313,16 @@ class AgentRuntime:
 
     # ------------------------------------------------------------------ declare
 
-    def _declare(self, idx: int, robot: _Robot) -> None:
+    def _declare(self, idx: int, robot: _Robot, own_input: bool = True) -> None:
         s, key = self._session, robot.cfg.key
         # one subscriber for the three input keys: each callback subscriber gets its
         # own Python thread, so two subscribers would hand samples to the queue in a
         # racy order (a fast replay then looks like badly skewed streams to the join);
-        # one subscriber keeps the order in which the link delivered them
-        robot.entities.append(s.declare_subscriber(
-            key("joint_$*"), self._on_sample(idx)))
+        # one subscriber keeps the order in which the link delivered them. Robots
+        # under a shared prefix get theirs from the prefix's subscriber (start()).
+        if own_input:
+            robot.entities.append(s.declare_subscriber(
+                key("joint_$*"), self._on_sample(idx)))
         robot.entities.append(s.declare_queryable(
             key("alarms/**"), self._on_query(idx, "alarms")))
         robot.entities.append(s.declare_queryable(
@@ -356,21 +368,40 @@ class AgentRuntime:
     # ------------------------------------------------------------------ callbacks
 
     def _on_sample(self, idx: int):
-        counters, clock, inq = self._robots[idx].counters, self._clock, self._inq
+        """The callback of robot ``idx``'s own input subscriber."""
+        handle = self._input_handler(idx)
+        return lambda sample: handle(str(sample.key_expr), sample)
 
-        def callback(sample: zenoh.Sample) -> None:
-            key = str(sample.key_expr)
+    def _input_handler(self, idx: int):
+        counters, clock, put = self._robots[idx].counters, self._clock, self._inq.put
+
+        def handle(key: str, sample: zenoh.Sample) -> None:
             suffix = key[key.rfind("/") + 1:]
             kind = INPUTS.get(suffix)
             if kind is None:                  # joint_<something else>: not ours
                 counters.incr("in_unknown_key")
                 return
             counters.incr(_IN_COUNTER[suffix])
-            item = (idx, kind, bytes(sample.payload), str(sample.encoding), clock())
-            try:
-                inq.put_nowait(item)
-            except queue.Full:
+            if not put((idx, kind, bytes(sample.payload), str(sample.encoding),
+                        clock())):
                 counters.incr("queue_overflow")
+        return handle
+
+    def _on_shared_sample(self, prefix: str):
+        """The callback of a prefix's shared subscriber (``<prefix>/*/joint_$*``):
+        dispatches on the robot's name; a robot this agent does not watch is counted
+        (``in_unknown_robot``) and dropped."""
+        handlers = {r.cfg.name: self._input_handler(i)
+                    for i, r in enumerate(self._robots) if r.cfg.prefix == prefix}
+        counters, start = self.counters, len(prefix) + 1
+
+        def callback(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            handle = handlers.get(key[start:key.rfind("/")])
+            if handle is None:
+                counters.incr("in_unknown_robot")
+                return
+            handle(key, sample)
         return callback
 
     def _on_query(self, idx: int, kind: str):
@@ -433,10 +464,7 @@ class AgentRuntime:
         return out
 
     def _wake(self) -> None:
-        try:
-            self._inq.put_nowait(_WAKE)
-        except queue.Full:
-            pass            # the worker is busy and will look at the queries anyway
+        self._inq.wake()
 
     # ------------------------------------------------------------------ worker
 
@@ -444,18 +472,10 @@ class AgentRuntime:
         poll = min(0.05, self.cfg.detector.publish_period / 2)
         coalesce = self.cfg.coalesce
         while not self._stop.is_set():
-            try:
-                items = [self._inq.get(timeout=poll)]
-            except queue.Empty:
-                items = []
             # a backlog is worked off in one pipeline call per robot: batch and
             # sample-by-sample updates give identical outputs, and one call on k
             # samples costs far less than k calls (the per-call overhead dominates)
-            while items and len(items) < coalesce:
-                try:
-                    items.append(self._inq.get_nowait())
-                except queue.Empty:
-                    break
+            items = self._inq.take(coalesce, poll)
             try:
                 self._work(items)
             except Exception:                 # keep the agent alive; count and log
@@ -470,14 +490,13 @@ class AgentRuntime:
             for robot in self._robots:
                 robot.force_reset = True
         self._apply_swaps()           # between two batches: atomic
-        segments: dict[int, list] = {}
+        by_robot: dict[int, list] = {}
         for item in items:
-            if item is not _WAKE:
-                idx, segs = self._process(*item)
-                segments.setdefault(idx, []).extend(segs)
-        for idx, segs in segments.items():
-            for seg in merge_segments(segs):
-                self._update(self._robots[idx], seg)
+            by_robot.setdefault(item[0], []).append(item)
+        for idx, robot_items in by_robot.items():
+            robot = self._robots[idx]
+            for seg in merge_segments(self._ingest(robot, robot_items)):
+                self._update(robot, seg)
         # input queue depth behind this step's batch (once a step, not a message)
         depth = self._inq.qsize()
         if depth > self.max_depth:
@@ -489,14 +508,64 @@ class AgentRuntime:
             self._publish_states()
         self._persist()
 
-    def _process(self, idx: int, kind: str, payload: bytes, encoding: str,
-                 arrived: float) -> tuple[int, list]:
-        """Decode and join one message; returns the robot and its completed segments."""
-        robot = self._robots[idx]
-        lag = self._clock() - arrived
-        robot.lag_last = lag
+    def _ingest(self, robot: _Robot, items: list) -> list:
+        """Decode and join one robot's messages of this step, in arrival order; returns
+        the completed segments.
+
+        A backlog of single-sample msgpack messages — alternating states and torques,
+        or all ``joint_samples`` — is decoded and joined as one run
+        (:func:`agent.wire.decode_single_run`, :meth:`Joiner.add_pair_run`,
+        :meth:`Joiner.add_sample_run`): the same segments and counters as message by
+        message, for a fraction of the per-message cost. Anything else, or a run the
+        join cannot vouch for, goes message by message."""
+        now = self._clock()
+        robot.lag_last = now - items[-1][4]
+        lag = now - items[0][4]           # the oldest message of the step
         if lag > robot.lag_max:
             robot.lag_max = lag
+        segments = self._ingest_run(robot, items) if len(items) > 1 else None
+        if segments is not None:
+            return segments
+        segments = []
+        for _, kind, payload, encoding, _ in items:
+            segments.extend(self._process(robot, kind, payload, encoding))
+        return segments
+
+    def _ingest_run(self, robot: _Robot, items: list) -> list | None:
+        """:meth:`_ingest`'s run path; None (nothing changed) when it does not apply."""
+        kinds = [item[1] for item in items]
+        if any("json" in item[3] for item in items):
+            return None
+        n_axes, limits, joiner = robot.n_axes, self.cfg.limits, robot.joiner
+        if kinds[0] == "sample":
+            if kinds.count("sample") != len(kinds):
+                return None
+            batch = wire.decode_single_run("sample", [it[2] for it in items], n_axes,
+                                           limits=limits)
+            return None if batch is None else joiner.add_sample_run(batch)
+        first = kinds[0]
+        second = "torque" if first == "state" else "state"
+        m = len(items) - len(items) % 2              # pairs; an odd last message waits
+        if kinds[0:m:2].count(first) != m // 2 or kinds[1:m:2].count(second) != m // 2:
+            return None
+        heads = wire.decode_single_run(first, [it[2] for it in items[0:m:2]], n_axes,
+                                       limits=limits)
+        tails = heads and wire.decode_single_run(
+            second, [it[2] for it in items[1:m:2]], n_axes, limits=limits)
+        if tails is None:
+            return None
+        states, torques = (heads, tails) if first == "state" else (tails, heads)
+        segments = joiner.add_pair_run(states, torques, torque_first=first == "torque")
+        if segments is None:
+            return None
+        if m < len(items):
+            _, kind, payload, encoding, _ = items[-1]
+            segments.extend(self._process(robot, kind, payload, encoding))
+        return segments
+
+    def _process(self, robot: _Robot, kind: str, payload: bytes,
+                 encoding: str) -> list:
+        """Decode and join one message; returns the completed segments."""
         enc = wire.JSON if "json" in encoding else wire.MSGPACK
         limits = self.cfg.limits
         try:
@@ -516,8 +585,8 @@ class AgentRuntime:
             reason = err.reason.value
             robot.rejected[reason] = robot.rejected.get(reason, 0) + 1
             log.debug("%s/%s: %s", robot.cfg.name, kind, err)
-            return idx, []
-        return idx, segments
+            return []
+        return segments
 
     def _update(self, robot: _Robot, seg) -> None:
         if seg.reset or robot.force_reset:
@@ -806,6 +875,8 @@ class AgentRuntime:
             "uptime_s": self._clock() - self._started_at,
             "samples": {
                 "in": {k: c.get(f"in_{k}", 0) for k in INPUTS.values()},
+                "unknown_key": c.get("in_unknown_key", 0),
+                "unknown_robot": c_all.get("in_unknown_robot", 0),
                 "joined": j["joined"],
                 "direct": j["direct"],
                 "processed": robot.processed,
@@ -839,6 +910,14 @@ class AgentRuntime:
                            "errors": list(self.state_errors[-5:])},
             "axes": [msg for _, msg in self._current_states(robot)],
         }
+
+
+def shared_prefixes(cfg: AgentConfig) -> set[str]:
+    """The prefixes whose robots share one input subscriber (``agent.subscribe``)."""
+    if cfg.subscribe == "robot":
+        return set()
+    counts = Counter(r.prefix for r in cfg.robots)
+    return {p for p, n in counts.items() if cfg.subscribe == "prefix" or n >= SHARED_FROM}
 
 
 def merge_segments(segments: list) -> list:

@@ -16,6 +16,7 @@ import json
 import math
 from dataclasses import dataclass
 from enum import Enum
+from itertools import chain
 from typing import Any
 
 import msgpack
@@ -298,11 +299,11 @@ def _require(obj: dict, *names: str) -> None:
 _INT64 = (-(1 << 63), 1 << 63)
 
 
-def _single(obj: dict, fields: tuple[str, ...], n_axes: int | None,
-            limits: Limits) -> tuple[np.ndarray, dict, dict] | None:
-    """The common single-sample message, when it is valid: what the general path
-    returns for it (None on anything unusual: the general path then names the
-    violation)."""
+def _single_values(obj: dict, fields: tuple[str, ...], n_axes: int | None,
+                   limits: Limits) -> tuple[float, dict, dict] | None:
+    """The common single-sample message, when it is valid, as plain values: ``(t,
+    {field: list}, {"seq": int | None, "segment": int | None})``; None on anything
+    unusual (the general path then names the violation)."""
     t = obj.get("t")
     if type(t) is not float and type(t) is not int:
         return None
@@ -311,7 +312,7 @@ def _single(obj: dict, fields: tuple[str, ...], n_axes: int | None,
             return None
         names = fields + ("qd",) if "q" in fields and obj.get("qd") is not None \
             else fields
-        arrays = {}
+        values = {}
         for name in names:
             value = obj.get(name)
             if type(value) is not list or not value or len(value) > limits.max_axes \
@@ -320,19 +321,32 @@ def _single(obj: dict, fields: tuple[str, ...], n_axes: int | None,
                     or not all(map(math.isfinite, value)):
                 return None
             n_axes = len(value)
-            arrays[name] = np.array([value], dtype=np.float64)
+            values[name] = value
         ints = {}
         for name in ("seq", "segment"):
             v = obj.get(name)
-            if v is None:
-                ints[name] = None
-            elif type(v) is int and _INT64[0] <= v < _INT64[1]:
-                ints[name] = np.array([v], dtype=np.int64)
-            else:
+            if v is not None and not (type(v) is int and _INT64[0] <= v < _INT64[1]):
                 return None
+            ints[name] = v
     except (OverflowError, ValueError, TypeError):
         return None
-    return np.array([float(t)]), arrays, ints
+    return float(t), values, ints
+
+
+def _single(obj: dict, fields: tuple[str, ...], n_axes: int | None,
+            limits: Limits) -> tuple[np.ndarray, dict, dict] | None:
+    """:func:`_single_values` as the arrays the general path returns."""
+    plain_values = _single_values(obj, fields, n_axes, limits)
+    if plain_values is None:
+        return None
+    t, values, ints = plain_values
+    try:
+        arrays = {name: np.array([v], dtype=np.float64) for name, v in values.items()}
+    except (OverflowError, ValueError):      # ints beyond float
+        return None
+    return np.array([t]), arrays, {name: None if v is None else
+                                   np.array([v], dtype=np.int64)
+                                   for name, v in ints.items()}
 
 
 def _decode(payload: bytes, fields: tuple[str, ...], n_axes: int | None,
@@ -392,6 +406,86 @@ def decode_joint_samples(payload: bytes, n_axes: int | None = None, *,
     t, arrays, ints = _decode(payload, ("q", "tau"), n_axes, encoding, limits)
     return SampleBatch(t=t, q=arrays["q"], tau=arrays["tau"], qd=arrays.get("qd"),
                        **ints)
+
+
+_RUN_FIELDS = {"state": ("q",), "torque": ("tau",), "sample": ("q", "tau")}
+
+
+def decode_single_run(kind: str, payloads: list[bytes], n_axes: int | None, *,
+                      limits: Limits = DEFAULT_LIMITS
+                      ) -> StateBatch | TorqueBatch | SampleBatch | None:
+    """Many msgpack single-sample messages of one ``kind`` (``"state"``,
+    ``"torque"``, ``"sample"``) as one batch, row i from ``payloads[i]``.
+
+    For a busy agent that works a backlog off: the rows are what
+    :func:`decode_joint_states` (…) returns for each message, stacked. None when
+    any message is not the plain valid single-sample case or the messages disagree
+    on carrying ``qd``, ``seq`` or ``segment``: the caller then decodes them one by
+    one, which names and counts every violation. The rows are *not* checked to
+    increase (that is the join's business, message by message).
+    """
+    fields = _RUN_FIELDS[kind]
+    names = None                           # fields carried: the first message's
+    max_bytes, max_axes = limits.max_payload_bytes, limits.max_axes
+    unpack, number = msgpack.unpackb, _NUMBER_TYPES
+    ts: list = []
+    cols: dict[str, list] = {}
+    ints: dict[str, list | None] = {}
+    for payload in payloads:
+        if len(payload) > max_bytes:
+            return None
+        try:
+            obj = unpack(payload, raw=False, strict_map_key=False)
+        except Exception:                  # malformed: named by the general path
+            return None
+        if type(obj) is not dict:
+            return None
+        t = obj.get("t")
+        if type(t) is not float and type(t) is not int:
+            return None
+        if names is None:
+            names = fields + ("qd",) if "q" in fields and obj.get("qd") is not None \
+                else fields
+            cols = {name: [] for name in names}
+            ints = {name: None if obj.get(name) is None else []
+                    for name in ("seq", "segment")}
+        elif ("qd" in names) != ("q" in fields and obj.get("qd") is not None):
+            return None                    # qd on some messages only
+        ts.append(t)
+        for name in names:
+            value = obj.get(name)
+            if type(value) is not list or not value or len(value) > max_axes \
+                    or (n_axes is not None and len(value) != n_axes):
+                return None
+            n_axes = len(value)
+            cols[name].append(value)
+        for name, col in ints.items():
+            v = obj.get(name)
+            if (v is None) != (col is None) or (v is not None and type(v) is not int):
+                return None
+            if col is not None:
+                col.append(v)
+    if not ts:
+        return None
+    # the element checks of the single decode, over the whole run at once
+    if not set(map(type, ts)) <= number or not all(
+            set(map(type, chain.from_iterable(col))) <= number for col in cols.values()):
+        return None
+    try:
+        t = np.array(ts, dtype=np.float64)
+        arrays = {name: np.array(col, dtype=np.float64) for name, col in cols.items()}
+        extra = {name: None if col is None else np.array(col, dtype=np.int64)
+                 for name, col in ints.items()}
+    except (OverflowError, ValueError):    # ints beyond float or int64
+        return None
+    if not np.isfinite(t).all() or not all(np.isfinite(a).all() for a in arrays.values()):
+        return None
+    if kind == "state":
+        return StateBatch(t=t, q=arrays["q"], qd=arrays.get("qd"), **extra)
+    if kind == "torque":
+        return TorqueBatch(t=t, tau=arrays["tau"], **extra)
+    return SampleBatch(t=t, q=arrays["q"], tau=arrays["tau"], qd=arrays.get("qd"),
+                       **extra)
 
 
 # --------------------------------------------------------------------------- encode

@@ -360,6 +360,8 @@ def run_config(endpoint, session, model_path, h, rec, n_robots, batch, seconds,
             processed = sum(s.get("processed", 0) for s in st)
             if processed >= sent or time.monotonic() > deadline:
                 break
+            time.sleep(0.05)     # a poll, bounded by the deadline: n_robots status
+                                 # queries back to back would slow the drain they watch
         t_done = time.monotonic() - t0
         cpu = agent.cpu_s() - cpu0
         own = time.process_time() - own0

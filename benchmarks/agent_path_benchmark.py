@@ -195,10 +195,10 @@ def stage_passes(model_path: Path, model, ticks, paced_ticks: int) -> dict:
     order = [FakeSample(f"robots/b0/{key}", p) for key, p in flat]
 
     def callbacks(rt):
-        cb, get = rt._on_sample(0), rt._inq.get_nowait
+        cb, take = rt._on_sample(0), rt._inq.take
         for s in order:
             cb(s)
-            get()
+            take(1, 0.0)
     passes["callback+queue"] = timed(lambda: make_runtime(model_path), callbacks)
 
     decoders = {k: getattr(wire, v) for k, v in DECODE.items()}
@@ -263,8 +263,9 @@ def stage_passes(model_path: Path, model, ticks, paced_ticks: int) -> dict:
         """Callbacks then one worker step per ``every`` ticks; returns the thread CPU
         time of the ticks from ``timed_from`` on, which sleep ``pause`` s after each
         message when ``pause`` (caches go cold in between)."""
-        cb, get, step, outq = rt._on_sample(0), rt._inq.get_nowait, worker_step(rt), \
-            rt._outq
+        cb, step, outq = rt._on_sample(0), worker_step(rt), rt._outq
+        take = (rt._inq.take if hasattr(rt._inq, "take") else     # before agent.inbox
+                lambda n, _: [rt._inq.get_nowait() for _ in range(rt._inq.qsize())])
         pending, cpu = 0, 0.0
         for k, tick in enumerate(by_tick):
             on = k >= timed_from
@@ -277,13 +278,7 @@ def stage_passes(model_path: Path, model, ticks, paced_ticks: int) -> dict:
                     c0 = time.thread_time()
             pending += 1
             if pending == every or k == len(by_tick) - 1:
-                items = []
-                while True:
-                    try:
-                        items.append(get())
-                    except queue.Empty:
-                        break
-                step(items)
+                step(take(1 << 30, 0.0))
                 pending = 0
                 while not outq.empty():
                     outq.get_nowait()

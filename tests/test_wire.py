@@ -185,5 +185,5 @@ def test_wire_module_needs_only_numpy_and_msgpack():
                 if isinstance(n, ast.Import)}
     imported |= {n.module.split(".")[0] for n in ast.walk(tree)
                  if isinstance(n, ast.ImportFrom) and n.module}
-    assert imported <= {"__future__", "json", "math", "dataclasses", "enum", "typing",
-                        "msgpack", "numpy", "models"}
+    assert imported <= {"__future__", "json", "math", "dataclasses", "enum",
+                        "itertools", "typing", "msgpack", "numpy", "models"}

@@ -295,3 +295,53 @@ def test_agent_process_stops_cleanly_on_sigint(router_endpoint, client, tmp_path
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=WAIT)
+
+
+@pytest.mark.parametrize("subscribe", ["prefix", "auto"])
+def test_robots_under_one_prefix_share_one_subscriber(router_endpoint, client,
+                                                      subscribe):
+    """``agent.subscribe = "prefix"`` (or "auto" with 8 robots): one input subscriber
+    for the prefix; each robot's samples reach its own pipeline, a robot nobody
+    configured is counted as ``unknown_robot``, and stopping leaves nothing declared."""
+    names = [f"r{i}" for i in range(1, 9)]
+    cfg = parse_config({
+        "agent": {"subscribe": subscribe},
+        "zenoh": {"mode": "client", "connect": [router_endpoint]},
+        "detector": {"publish_period": 0.05},
+        "robots": [{"name": n, "model": "unused.pwmp"} for n in names],
+    }, check_files=False)
+    pipelines = {}
+
+    def factory(robot, _):
+        pipelines[robot.name] = ThresholdPipeline()
+        return pipelines[robot.name]
+    session = zenoh.open(client_config(router_endpoint))
+    runtime = AgentRuntime(cfg, factory).start(session)
+    try:
+        assert len(runtime._session_entities) >= 1
+        assert all(not r.entities or all(
+            "joint" not in str(getattr(e, "key_expr", "")) for e in r.entities)
+            for r in runtime._robots)
+        wait_alive(client, names[-1])
+        pubs = {n: publisher(client, f"robots/{n}/joint_samples") for n in names}
+        stranger = publisher(client, "robots/stranger/joint_samples")
+        for k in range(5):
+            for i, n in enumerate(names):
+                pubs[n].put(msgpack.packb({"t": 0.004 * k, "q": [0.0] * 3,
+                                           "tau": [float(i)] * 3, "seq": k}))
+        stranger.put(msgpack.packb({"t": 0.0, "q": [0.0] * 3, "tau": [0.0] * 3}))
+        s = status_until(client, lambda s: s["samples"]["processed"] == 5
+                         and s["samples"]["unknown_robot"] == 1, robot=names[-1])
+        assert s["samples"]["processed"] == 5 and s["samples"]["unknown_robot"] == 1
+        for n in names:
+            st = status_until(client, lambda s: s["samples"]["processed"] == 5, robot=n)
+            assert st["samples"]["in"]["sample"] == 5 and st["samples"]["processed"] == 5
+        for i, n in enumerate(names):     # each robot's rows in its own pipeline
+            t = np.concatenate([u[0] for u in pipelines[n].updates])
+            assert np.allclose(t, 0.004 * np.arange(5))
+        for p in (*pubs.values(), stranger):
+            p.undeclare()
+    finally:
+        runtime.stop()
+        session.close()
+    assert not runtime._session_entities
