@@ -4,7 +4,9 @@ Threads and ownership (see ``docs/zenoh-notes.md`` for the zenoh facts behind th
 
 - zenoh callbacks (subscribers, queryables) only copy the payload bytes into the
   bounded :class:`agent.inbox.Inbox` (queries into a ``queue.Queue``); a full box is
-  counted (``queue_overflow``), never waited on, and callbacks never call zenoh;
+  counted (``queue_overflow``), never waited on, and callbacks never call zenoh. Robots
+  under a shared prefix (``agent.subscribe``) have one subscriber on a FIFO channel
+  instead, emptied into the same inbox in bursts by one drain thread per prefix;
 - one worker thread takes what is queued (up to ``coalesce`` messages a step): decode
   (:mod:`agent.wire`), join (:mod:`agent.join`) — a robot's backlog of single-sample
   messages as one run — then one ``pipeline.update`` per robot, and answers queries.
@@ -68,6 +70,9 @@ AXIS_BASE = 1
 
 INPUTS = {"joint_states": "state", "joint_torques": "torque", "joint_samples": "sample"}
 _IN_COUNTER = {suffix: f"in_{kind}" for suffix, kind in INPUTS.items()}
+BURST_WAIT = 1e-3
+"""A shared subscriber's drain thread, woken by a message, waits this long (seconds)
+for the next ones before taking the GIL to move them all into the inbox."""
 
 
 def build_zenoh_config(settings: ZenohSettings) -> zenoh.Config:
@@ -198,6 +203,7 @@ class AgentRuntime:
         self._republish = threading.Event()
         self._rearm = threading.Event()
         self._session_entities: list = []
+        self._drainers: list[threading.Thread] = []   # shared subscribers' threads
         # persistence: worker -> persister thread (latest document wins)
         self._persist_lock = threading.Lock()
         self._persist_doc: dict | None = None
@@ -223,8 +229,7 @@ class AgentRuntime:
                 self._declare(len(self._robots) - 1, robot,
                               own_input=robot_cfg.prefix not in shared)
             for prefix in sorted(shared):
-                self._session_entities.append(session.declare_subscriber(
-                    f"{prefix}/*/joint_$*", self._on_shared_sample(prefix)))
+                self._declare_shared(prefix)
             if self.cfg.zenoh.mode != "router":
                 self._session_entities.append(
                     session.info.declare_transport_events_listener(
@@ -255,6 +260,11 @@ class AgentRuntime:
         for entity in self._session_entities:
             _undeclare(entity)
         self._session_entities.clear()
+        for thread in self._drainers:        # their channel is gone: recv raises
+            thread.join(timeout)
+            if thread.is_alive():
+                log.error("%s did not stop within %.1f s", thread.name, timeout)
+        self._drainers.clear()
         for robot in self._robots:           # no more callbacks from here on
             for entity in robot.entities:
                 _undeclare(entity)
@@ -346,6 +356,35 @@ class AgentRuntime:
                                 else zenoh.CongestionControl.DROP),
             priority=zenoh.Priority.DATA_LOW)
         robot.token = s.liveliness().declare_token(key("agent/alive"))
+
+    def _declare_shared(self, prefix: str) -> None:
+        """One input subscriber for every robot under ``prefix``, on a FIFO channel that
+        a drain thread empties in bursts: one GIL acquisition per burst instead of one
+        per message (a callback subscriber's Python thread takes the GIL for every
+        sample, and at tens of thousands of messages a second that hand-over, not the
+        work, is what limits the agent)."""
+        sub = self._session.declare_subscriber(
+            f"{prefix}/*/joint_$*", zenoh.handlers.FifoChannel(self.cfg.queue_size))
+        self._session_entities.append(sub)
+        deliver = self._on_shared_sample(prefix)
+
+        def drain() -> None:
+            recv, try_recv = sub.handler.recv, sub.handler.try_recv
+            while True:
+                try:
+                    deliver(recv())                 # waits without the GIL
+                    time.sleep(BURST_WAIT)          # lets a burst gather, GIL free
+                    while (sample := try_recv()) is not None:
+                        deliver(sample)
+                except zenoh.ZError:                # undeclared: stop() is under way
+                    return
+                except Exception:                   # a bug: counted, logged, go on
+                    self.counters.incr("drain_errors")
+                    log.exception("input drain thread for %s", prefix)
+        thread = threading.Thread(target=drain, name=f"pwmp-agent-input-{prefix}",
+                                  daemon=True)
+        thread.start()
+        self._drainers.append(thread)
 
     def _alarm_publisher(self, robot: _Robot, axis: int) -> zenoh.Publisher:
         return self._session.declare_publisher(
@@ -900,6 +939,10 @@ class AgentRuntime:
                        "overflow": c_all.get("output_overflow", 0),
                        "errors": c_all.get("output_errors", 0)},
             "link": self.link_status(),
+            "errors": {"worker": c_all.get("worker_errors", 0),
+                       "input_drain": c_all.get("drain_errors", 0),
+                       "query_overflow": c_all.get("query_overflow", 0),
+                       "reload_overflow": c_all.get("reload_overflow", 0)},
             "model": {"reloads": robot.reloads,
                       "reload_rejected": dict(robot.reload_rejected),
                       "last_reload_error": robot.last_reload_error},

@@ -333,6 +333,8 @@ def test_robots_under_one_prefix_share_one_subscriber(router_endpoint, client,
         s = status_until(client, lambda s: s["samples"]["processed"] == 5
                          and s["samples"]["unknown_robot"] == 1, robot=names[-1])
         assert s["samples"]["processed"] == 5 and s["samples"]["unknown_robot"] == 1
+        assert s["errors"] == {"worker": 0, "input_drain": 0, "query_overflow": 0,
+                               "reload_overflow": 0}
         for n in names:
             st = status_until(client, lambda s: s["samples"]["processed"] == 5, robot=n)
             assert st["samples"]["in"]["sample"] == 5 and st["samples"]["processed"] == 5
@@ -345,3 +347,45 @@ def test_robots_under_one_prefix_share_one_subscriber(router_endpoint, client,
         runtime.stop()
         session.close()
     assert not runtime._session_entities
+
+
+def test_a_failing_delivery_is_counted_and_the_shared_drain_goes_on(
+        router_endpoint, client, monkeypatch):
+    """A bug in one robot's input handler costs that message (counted in
+    ``errors.input_drain``, logged), not the drain thread: the other robot's samples
+    still arrive."""
+    original = AgentRuntime._input_handler
+
+    def handler(self, idx):
+        handle = original(self, idx)
+        if self._robots[idx].cfg.name != "bad":
+            return handle
+
+        def broken(key, sample):
+            raise RuntimeError("injected")
+        return broken
+    monkeypatch.setattr(AgentRuntime, "_input_handler", handler)
+    cfg = parse_config({
+        "agent": {"subscribe": "prefix"},
+        "zenoh": {"mode": "client", "connect": [router_endpoint]},
+        "robots": [{"name": "bad", "model": "unused.pwmp"},
+                   {"name": "good", "model": "unused.pwmp"}],
+    }, check_files=False)
+    session = zenoh.open(client_config(router_endpoint))
+    runtime = AgentRuntime(cfg, lambda r, c: ThresholdPipeline()).start(session)
+    try:
+        wait_alive(client, "good")
+        bad = publisher(client, "robots/bad/joint_samples")
+        good = publisher(client, "robots/good/joint_samples")
+        for k in range(3):
+            msg = msgpack.packb({"t": 0.004 * k, "q": [0.0] * 3, "tau": [0.0] * 3})
+            bad.put(msg)
+            good.put(msg)
+        s = status_until(client, lambda s: s["samples"]["processed"] == 3
+                         and s["errors"]["input_drain"] == 3, robot="good")
+        assert s["samples"]["processed"] == 3 and s["errors"]["input_drain"] == 3
+        bad.undeclare()
+        good.undeclare()
+    finally:
+        runtime.stop()
+        session.close()
