@@ -10,6 +10,7 @@ its array update.
 
 from __future__ import annotations
 
+import math
 import random
 
 import msgpack
@@ -18,7 +19,7 @@ import pytest
 
 from agent import join as join_mod
 from agent import wire
-from agent.detector import AlarmParams, Detector
+from agent.detector import AlarmParams, Condition, Detector
 from agent.join import Joiner, JoinParams
 from agent.wire import SampleBatch
 from models.features import FeatureSpec, Normalizer
@@ -233,20 +234,27 @@ def test_joint_samples_block_join_is_the_sample_by_sample_join(monkeypatch):
     assert fast == [_join_run(s) for s in range(150)]
 
 
+@pytest.mark.parametrize("unmonitored", [False, True])
 @pytest.mark.parametrize("metric", ["mean", "count", "cusum", "switching"])
-def test_detector_one_sample_update_is_the_array_update(metric):
+def test_detector_one_sample_update_is_the_array_update(metric, unmonitored):
+    """Also with axis 2 unmonitored (no polynomial: no metric, η None)."""
     rng = np.random.default_rng(3)
     params = {"count": {"e_thr": 1.0}, "cusum": {"mu0": 0.8, "drift": 0.1},
               "switching": {"penalty": 0.5}}.get(metric, {})
 
     def detector():
         eta = [0.4, 0.5, 0.4] if metric == "count" else [1.0, 1.2, 0.9]
-        return Detector(3, [make_metric(metric, 20, **params) for _ in range(3)],
-                        eta, AlarmParams(on_delay=0.01, off_delay=0.02))
+        metrics = [make_metric(metric, 20, **params) for _ in range(3)]
+        if unmonitored:
+            eta[1] = metrics[1] = None
+        return Detector(3, metrics, eta, AlarmParams(on_delay=0.01, off_delay=0.02))
     n = 600
     cand = [np.abs(rng.normal(size=(n, m))) * (1 + (np.arange(n) // 150 % 2))[:, None]
             for m in (3, 1, 4)]
     cand[1][::7] = np.nan                            # out of domain
+    if unmonitored:
+        cand[1] = np.empty((n, 0))
+        cand[2] = cand[2] * 3.0          # events on the monitored axis 3 instead
     t = np.arange(n) * 0.004
     whole = detector().update(t, cand)
     one, d = [], detector()
@@ -258,3 +266,9 @@ def test_detector_one_sample_update_is_the_array_update(metric):
     assert np.array_equal(np.concatenate([o.in_domain for o in one]), whole.in_domain)
     assert [e for o in one for e in o.events] == whole.events
     assert whole.events
+    if unmonitored:
+        assert not any(getattr(e, "axis", 0) == 2 for e in whole.events)
+        assert np.isnan(whole.M[:, 1]).all() and not whole.in_domain[:, 1].any()
+        assert d.states[1].condition is Condition.UNMONITORED
+        assert d.unmonitored_axes == [2] and math.isnan(d.eta[1])
+        assert d.ack(2, 9.0) == [] and d.reset(2, 9.0) == []

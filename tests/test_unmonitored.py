@@ -216,37 +216,6 @@ def test_batch_and_stream_agree_with_an_unmonitored_axis(empty2, test_rec):
     assert np.array_equal(M, batch.M, equal_nan=True)
 
 
-@pytest.mark.parametrize("metric", ["mean", "count", "cusum", "switching"])
-def test_detector_one_sample_update_is_the_array_update_with_an_unmonitored_axis(metric):
-    rng = np.random.default_rng(4)
-    params = {"count": {"e_thr": 1.0}, "cusum": {"mu0": 0.8, "drift": 0.1},
-              "switching": {"penalty": 0.5}}.get(metric, {})
-
-    def detector():
-        eta = [0.4, None, 0.4] if metric == "count" else [1.0, None, 0.9]
-        return Detector(3, [make_metric(metric, 20, **params), None,
-                            make_metric(metric, 20, **params)], eta)
-    n = 600
-    cand = [np.abs(rng.normal(size=(n, 3))) * (1 + (np.arange(n) // 150 % 2))[:, None],
-            np.empty((n, 0)), np.abs(rng.normal(size=(n, 2))) * 3.0]
-    t = np.arange(n) * 0.004
-    whole = detector().update(t, cand)
-    one, d = [], detector()
-    for i in range(n):
-        one.append(d.update(t[i:i + 1], [c[i:i + 1] for c in cand]))
-    assert np.array_equal(np.concatenate([o.M for o in one]), whole.M, equal_nan=True)
-    assert np.array_equal(np.concatenate([o.ratio for o in one]), whole.ratio,
-                          equal_nan=True)
-    assert np.array_equal(np.concatenate([o.in_domain for o in one]), whole.in_domain)
-    assert [e for o in one for e in o.events] == whole.events
-    assert whole.events and not any(getattr(e, "axis", 0) == 2 for e in whole.events)
-    assert np.isnan(whole.M[:, 1]).all() and not whole.in_domain[:, 1].any()
-    assert d.states[1].condition is Condition.UNMONITORED
-    assert d.unmonitored_axes == [2] and math.isnan(d.eta[1])
-    assert d.ack(2, 9.0) == [] and d.reset(2, 9.0) == []
-    d.reset_buffers()
-
-
 def test_detector_refuses_inconsistent_unmonitored_axes():
     m = make_metric("mean", 5)
     with pytest.raises(DetectorError, match="nothing to watch"):
