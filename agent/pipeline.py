@@ -77,6 +77,15 @@ class RobotPipeline:
         self.features.reset()
         self.detector.reset_buffers()
 
+    def ack(self, axis: int, t: float) -> list:
+        """Operator acknowledgement of axis (1-based): :meth:`Detector.ack`."""
+        return self.detector.ack(axis, t)
+
+    def reset_alarm(self, axis: int, t: float) -> list:
+        """Operator reset of a latched, acknowledged, returned alarm:
+        :meth:`Detector.reset`."""
+        return self.detector.reset(axis, t)
+
     def update(self, t, q, tau, qd=None) -> PipelineOutput:
         if self.uses_qd and qd is None:
             raise PwmpError("this model was trained with measured qd: send qd")

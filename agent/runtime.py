@@ -70,6 +70,8 @@ AXIS_BASE = 1
 
 INPUTS = {"joint_states": "state", "joint_torques": "torque", "joint_samples": "sample"}
 _IN_COUNTER = {suffix: f"in_{kind}" for suffix, kind in INPUTS.items()}
+COMMANDS = {"ack": "ack", "reset": "reset_alarm"}
+"""Operator queryables ``agent/<command>`` -> the pipeline method they call."""
 BURST_WAIT = 1e-3
 """A shared subscriber's drain thread, woken by a message, waits this long (seconds)
 for the next ones before taking the GIL to move them all into the inbox."""
@@ -147,6 +149,9 @@ class _Robot:
         self.force_reset = False        # link dropped: reset buffers on the next data
         self.link_resets = 0
         self.state_dirty = False
+        self.last_t = 0.0               # latest sample time: operator commands' time
+        self.commands: dict[str, int] = {}
+        self.commands_rejected = 0
         self.reloads = 0
         self.reload_rejected = dict.fromkeys(RELOAD_REASONS, 0)
         self.last_reload_error: str | None = None
@@ -339,6 +344,9 @@ class AgentRuntime:
             key("agent/status"), self._on_query(idx, "status")))
         robot.entities.append(s.declare_queryable(
             key("agent/reload"), self._on_query(idx, "reload")))
+        for command in COMMANDS:
+            robot.entities.append(s.declare_queryable(
+                key(f"agent/{command}"), self._on_query(idx, command)))
         for a in range(AXIS_BASE, AXIS_BASE + robot.n_axes):
             robot.alarm_pubs[a] = self._alarm_publisher(robot, a)
             # a subscriber appearing (SCADA starting, or back after a router restart)
@@ -641,6 +649,7 @@ class AgentRuntime:
             robot.pipeline.reset()
             return
         robot.processed += seg.t.shape[0]
+        robot.last_t = float(seg.t[-1])
         in_domain = getattr(out, "in_domain", None)
         if in_domain is not None and np.size(in_domain):
             in_domain = np.asarray(in_domain, bool)
@@ -878,6 +887,9 @@ class AgentRuntime:
                     query.reply(robot.cfg.key("agent/status"),
                                 wire.encode(self._status(robot), fmt), encoding=enc)
                     continue
+                if kind in COMMANDS:
+                    self._command(robot, kind, query, fmt, enc)
+                    continue
                 asked = zenoh.KeyExpr(str(query.key_expr))
                 for key, msg in self._current_states(robot):
                     if asked.intersects(key):
@@ -890,6 +902,38 @@ class AgentRuntime:
             except queue.Empty:
                 return
             _drop_query(query)
+
+    def _command(self, robot: _Robot, kind: str, query: zenoh.Query, fmt: str,
+                 enc: zenoh.Encoding) -> None:
+        """An operator's ``agent/ack`` or ``agent/reset`` query (``?axis=S;by=NAME``;
+        every axis without ``axis``): applies :meth:`Detector.ack` / ``reset`` at the
+        robot's latest sample time, publishes the resulting "acked"/"reset" events on
+        the alarm keys, and replies with the changed axes and every axis' state. A bad
+        parameter or a pipeline without alarm commands gets an error reply and is
+        counted (``commands_rejected``)."""
+        by = query.parameters.get("by") or "unknown"
+        try:
+            apply = getattr(robot.pipeline, COMMANDS[kind], None)
+            if apply is None:
+                raise ValueError(f"this robot's pipeline has no alarm {kind}")
+            axes = wire.command_axes(query.parameters.get("axis"), robot.n_axes)
+        except ValueError as exc:
+            robot.commands_rejected += 1
+            log.warning("%s: %s by %s refused: %s", robot.cfg.name, kind, by, exc)
+            query.reply_err(wire.encode(wire.command_error(kind, str(exc)), fmt),
+                            encoding=enc)
+            return
+        events = [e for axis in axes for e in apply(axis, robot.last_t)]
+        for event in events:
+            self._publish_event(robot, event)
+        if events:
+            robot.state_dirty = True
+        robot.commands[kind] = robot.commands.get(kind, 0) + 1
+        log.info("%s: %s axes %s by %s: %d changed", robot.cfg.name, kind, axes, by,
+                 len(events))
+        msg = wire.command_reply(kind, by, sorted({int(e.axis) for e in events}),
+                                 [body for _, body in self._current_states(robot)])
+        query.reply(robot.cfg.key(f"agent/{kind}"), wire.encode(msg, fmt), encoding=enc)
 
     def _current_states(self, robot: _Robot) -> list[tuple[str, dict]]:
         out = []
@@ -943,6 +987,7 @@ class AgentRuntime:
                        "input_drain": c_all.get("drain_errors", 0),
                        "query_overflow": c_all.get("query_overflow", 0),
                        "reload_overflow": c_all.get("reload_overflow", 0)},
+            "commands": {**robot.commands, "rejected": robot.commands_rejected},
             "model": {"reloads": robot.reloads,
                       "reload_rejected": dict(robot.reload_rejected),
                       "last_reload_error": robot.last_reload_error},

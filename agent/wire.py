@@ -491,6 +491,33 @@ def decode_single_run(kind: str, payloads: list[bytes], n_axes: int | None, *,
 # --------------------------------------------------------------------------- encode
 
 
+def command_axes(value: str | None, n_axes: int) -> list[int]:
+    """The ``axis`` parameter of an operator command: ``S`` (1..N), ``S,T,…``, or
+    absent / ``all`` for every axis. Raises ValueError naming what is wrong."""
+    if value is None or value.strip() in ("", "all"):
+        return list(range(1, n_axes + 1))
+    axes = []
+    for part in value.split(","):
+        part = part.strip()
+        if not part.isdigit() or not 1 <= int(part) <= n_axes:
+            raise ValueError(f"axis {part!r} is not one of 1..{n_axes} (or 'all')")
+        axes.append(int(part))
+    return sorted(set(axes))
+
+
+def command_reply(command: str, by: str, changed: list[int], axes: list[dict]) -> dict:
+    """The reply to ``agent/ack`` / ``agent/reset``: the axes whose state changed and
+    every axis' current state (as on the alarm keys)."""
+    return {"v": WIRE_SCHEMA, "type": "command", "command": command, "by": by,
+            "changed": changed, "axes": axes}
+
+
+def command_error(command: str, error: str) -> dict:
+    """The error reply of a refused operator command."""
+    return {"v": WIRE_SCHEMA, "type": "command_error", "command": command,
+            "error": error}
+
+
 def plain(obj: Any) -> Any:
     """Turn numpy scalars/arrays, tuples, enums and non-finite floats into plain data.
 

@@ -26,6 +26,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "agent": ("agent.cli.agent", "run the streaming edge agent on Eclipse Zenoh"),
     "replay": ("agent.cli.replay", "publish a recording on the input keys"),
     "record": ("agent.cli.record", "record a robot's keys to MCAP"),
+    "alarm": ("agent.cli.alarm", "acknowledge or reset a robot's alarms on the bus"),
 }
 
 

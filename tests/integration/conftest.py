@@ -213,3 +213,37 @@ class ThresholdPipeline:
 def make_threshold_pipeline(robot, cfg) -> ThresholdPipeline:
     """Pipeline factory for ``AgentRuntime`` / ``--pipeline-factory``."""
     return ThresholdPipeline()
+
+
+class DetectorPipeline:
+    """Test fixture on the real :class:`agent.detector.Detector` (state machine,
+    latching, ack/reset, localisation): the residual of axis S is ``|tau_S|``, a window
+    of one sample, η = ``bound``. For the agent's operator commands."""
+
+    def __init__(self, n_axes: int = 3, bound: float = 10.0, latching: bool = True):
+        from agent.detector import AlarmParams, Detector
+        from models.metrics import make_metric
+
+        self.n_axes, self.model_id = n_axes, f"detector-{bound:g}"
+        self.detector = Detector(n_axes, [make_metric("mean", 1) for _ in range(n_axes)],
+                                 np.full(n_axes, float(bound)),
+                                 AlarmParams(latching=latching))
+
+    @property
+    def states(self):
+        return self.detector.states
+
+    def reset(self) -> None:
+        self.detector.reset_buffers()
+
+    def update(self, t, q, tau, qd=None):
+        out = self.detector.update(t, [np.abs(tau[:, a:a + 1])
+                                       for a in range(self.n_axes)])
+        return _Out(out.t, out.M, out.ratio, self.detector.eta, out.in_domain,
+                    list(out.events))
+
+    def ack(self, axis, t):
+        return self.detector.ack(axis, t)
+
+    def reset_alarm(self, axis, t):
+        return self.detector.reset(axis, t)

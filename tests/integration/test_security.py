@@ -9,7 +9,8 @@ pointed at material generated here, in ``tmp_path``):
 - ``usrpwd``: ``zenoh-router-tls.json5`` — server-only TLS, zenoh user/password
   authentication (``transport/auth/usrpwd``), ACL subjects by username.
 
-Identities: ``pwmp-agent``, ``robot-controller``, ``scada`` (the deploy subjects),
+Identities: ``pwmp-agent``, ``robot-controller``, ``scada``, ``operator`` (the deploy
+subjects),
 ``intruder`` (authenticated — valid certificate / known user — but in no policy) and
 ``pwmp-test-monitor``, a *test-only* observer. The test adds to the router's ACL only
 ids starting ``test:``: the monitor may do anything, and anyone may put and subscribe on
@@ -59,9 +60,9 @@ ROUTER_FILES = {"mtls": DEPLOY / "zenoh-router.json5",
 VARIANTS = tuple(ROUTER_FILES)
 LISTEN = "tls/0.0.0.0:7447"
 
-AGENT, ROBOT, SCADA = "pwmp-agent", "robot-controller", "scada"
+AGENT, ROBOT, SCADA, OPERATOR = "pwmp-agent", "robot-controller", "scada", "operator"
 INTRUDER, MONITOR = "intruder", "pwmp-test-monitor"
-IDENTITIES = (AGENT, ROBOT, SCADA, INTRUDER, MONITOR)
+IDENTITIES = (AGENT, ROBOT, SCADA, OPERATOR, INTRUDER, MONITOR)
 ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply",
                 "declare_queryable", "liveliness_token",
                 "declare_liveliness_subscriber", "liveliness_query"]
@@ -282,7 +283,8 @@ def test_both_routers_have_the_same_rules_and_policies():
     assert am["rules"] == at["rules"] and am["policies"] == at["policies"]
     by_cn = {s["id"]: s["cert_common_names"] for s in am["subjects"]}
     by_user = {s["id"]: s["usernames"] for s in at["subjects"]}
-    assert by_cn == by_user == {"agent": [AGENT], "robot": [ROBOT], "scada": [SCADA]}
+    assert by_cn == by_user == {"agent": [AGENT], "robot": [ROBOT], "scada": [SCADA],
+                                "operator": [OPERATOR]}
     for s in am["subjects"]:
         assert s["usernames"] is None and s["interfaces"] is None
     for s in at["subjects"]:
@@ -426,6 +428,9 @@ SENDS = [
     (SCADA, "put", "robots/{n}/agent/status", False),
     (SCADA, "delete", "robots/{n}/alarms/axis1", False),
     (SCADA, "token", "robots/{n}/agent/alive", False),
+    (OPERATOR, "put", "robots/{n}/alarms/axis1", False),
+    (OPERATOR, "put", "robots/{n}/joint_states", False),
+    (OPERATOR, "token", "robots/{n}/agent/alive", False),
     (INTRUDER, "put", "robots/{n}/alarms/axis1", False),
     (INTRUDER, "put", "robots/{n}/joint_states", False),
     (INTRUDER, "token", "robots/{n}/agent/alive", False),
@@ -465,6 +470,10 @@ QUERYABLES = [
     (AGENT, "robots/{n}/agent/status", True),
     (AGENT, "robots/{n}/alarms/**", True),
     (AGENT, "robots/{n}/agent/reload", False),
+    (AGENT, "robots/{n}/agent/ack", True),
+    (AGENT, "robots/{n}/agent/reset", True),
+    (OPERATOR, "robots/{n}/agent/ack", False),
+    (SCADA, "robots/{n}/agent/reset", False),
     (ROBOT, "robots/{n}/agent/status", False),
     (SCADA, "robots/{n}/agent/status", False),
     (SCADA, "robots/{n}/alarms/**", False),
@@ -503,6 +512,9 @@ RECEIVES = [
     (SCADA, "robots/{n}/**", "robots/{n}/alarms/axis1", False),
     (SCADA, "robots/{n}/agent/status", "robots/{n}/agent/status", False),
     (SCADA, "elsewhere/{n}/data", "elsewhere/{n}/data", False),
+    (OPERATOR, "robots/{n}/alarms/**", "robots/{n}/alarms/axis3", True),
+    (OPERATOR, "robots/{n}/localisation", "robots/{n}/localisation", True),
+    (OPERATOR, "robots/{n}/joint_$*", "robots/{n}/joint_states", False),
     (ROBOT, "robots/{n}/alarms/**", "robots/{n}/alarms/axis1", False),
     (ROBOT, "robots/{n}/joint_$*", "robots/{n}/joint_states", False),
     (AGENT, "robots/{n}/alarms/**", "robots/{n}/alarms/axis1", False),
@@ -539,6 +551,7 @@ LEARNS = [
     (ROBOT, "robots/{n}/alarms/axis1", False),
     (SCADA, "robots/{n}/alarms/axis1", False),
     (SCADA, "robots/{n}/joint_states", False),
+    (OPERATOR, "robots/{n}/alarms/axis1", False),
     (INTRUDER, "robots/{n}/alarms/axis1", False),
 ]
 
@@ -563,8 +576,16 @@ def test_who_learns_subscribers(cell, who, key, allowed):
 # ----------------------------------------------------------------- queries, liveliness
 
 QUERIES = [
-    # (querier, key): the agent serves status and alarm states
+    # (querier, key): the agent serves status, alarm states and operator commands
     (SCADA, "robots/{n}/agent/status", True),
+    (OPERATOR, "robots/{n}/agent/status", True),
+    (OPERATOR, "robots/{n}/agent/ack", True),
+    (OPERATOR, "robots/{n}/agent/reset", True),
+    (SCADA, "robots/{n}/agent/ack", False),
+    (SCADA, "robots/{n}/agent/reset", False),
+    (ROBOT, "robots/{n}/agent/ack", False),
+    (INTRUDER, "robots/{n}/agent/reset", False),
+    (OPERATOR, "robots/{n}/alarms/**", False),
     (MONITOR, "robots/{n}/alarms/**", True),        # the alarm queryable is there
     (SCADA, "robots/{n}/alarms/**", False),
     (SCADA, "robots/{n}/alarms/axis1", False),
@@ -583,6 +604,8 @@ def test_who_may_query(cell, querier, key, allowed):
     barrier = cell.barrier(AGENT, n)
     cell.serve(AGENT, f"robots/{n}/agent/status", f"robots/{n}/agent/status")
     cell.serve(AGENT, f"robots/{n}/alarms/**", f"robots/{n}/alarms/axis1")
+    for command in ("ack", "reset"):
+        cell.serve(AGENT, f"robots/{n}/agent/{command}", f"robots/{n}/agent/{command}")
     barrier.put(b"")
     assert probe.until(str(barrier.key_expr)) == []   # the router has the queryables
     t0 = time.monotonic()
@@ -596,7 +619,7 @@ def test_who_may_query(cell, querier, key, allowed):
         assert elapsed < WAIT / 2, "denied at once, not after the query's timeout"
 
 
-WATCHERS = [(SCADA, True), (ROBOT, False), (INTRUDER, False)]
+WATCHERS = [(SCADA, True), (OPERATOR, True), (ROBOT, False), (INTRUDER, False)]
 
 
 def liveliness_seen(session: zenoh.Session, key: str, tries: int = 5) -> bool:
@@ -682,6 +705,13 @@ EXERCISED = {
     "agent serves status and alarm states": "who_may_serve_queries[agent-*-allowed], "
                                             "who_may_query",
     "agent receives queries": "who_may_serve_queries[agent-*-allowed], who_may_query",
+    "agent serves operator commands": "who_may_serve_queries[agent-agent/ack-allowed], "
+                                      "who_may_query[operator-agent/ack]",
+    "agent receives operator commands": "who_may_query[operator-agent/ack], "
+                                        "who_may_query[operator-agent/reset]",
+    "operators send alarm commands": "who_may_query[operator-agent/ack], "
+                                     "who_may_query[operator-agent/reset]",
+    "operators receive command replies": "who_may_query[operator-agent/ack]",
     "agent liveliness": "who_may_send_what[agent-token-agent/alive], "
                         "who_may_watch_agent_liveliness",
     "agent subscribes joint data": "who_may_receive_what[agent-joint_$*], "
