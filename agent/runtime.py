@@ -8,9 +8,10 @@ Threads and ownership (see ``docs/zenoh-notes.md`` for the zenoh facts behind th
   under a shared prefix (``agent.subscribe``) have one subscriber on a FIFO channel
   instead, emptied into the same inbox in bursts by one drain thread per prefix;
 - one worker thread takes what is queued (up to ``coalesce`` messages a step): decode
-  (:mod:`agent.wire`), join (:mod:`agent.join`) — a robot's backlog of single-sample
-  messages as one run — then one ``pipeline.update`` per robot, and answers queries.
-  Pipelines and joiners are touched by that thread alone;
+  and join each robot's share (:class:`agent.ingest.RobotInput`; a backlog of
+  single-sample messages as one run), one ``pipeline.update`` per robot, operator
+  commands (``agent/ack``, ``agent/reset``) and the other queries. Pipelines and joiners
+  are touched by that thread alone;
 - one publisher thread owns every ``put``: the worker hands it ``(publisher, bytes)``
   through a bounded queue, so an alarm ``put`` with congestion control ``BLOCK`` held
   up by a slow subscriber never stalls input processing; residual telemetry (``DROP``)
@@ -37,15 +38,10 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import enum
-import gc
-import importlib
 import logging
 import queue
-import signal
-import sys
 import threading
 import time
 from collections import Counter
@@ -60,8 +56,7 @@ from agent import wire
 from agent.config import SHARED_FROM, AgentConfig, RobotConfig, ZenohSettings
 from agent.counters import Counters
 from agent.inbox import Inbox
-from agent.join import Joiner
-from agent.wire import WireError
+from agent.ingest import RobotInput, merge_segments
 
 log = logging.getLogger("pwmp.agent")
 
@@ -132,9 +127,8 @@ class _Robot:
         self.cfg = robot
         self.pipeline = pipeline
         self.n_axes = int(pipeline.n_axes)
-        self.joiner = Joiner(cfg.join)
+        self.input = RobotInput(robot.name, self.n_axes, cfg.join, cfg.limits)
         self.counters = Counters()      # written by callbacks (in) and worker
-        self.rejected: dict[str, int] = {}
         self.out_of_domain = np.zeros(self.n_axes, dtype=np.int64)
         self.processed = 0
         self.pipeline_errors = 0
@@ -556,84 +550,14 @@ class AgentRuntime:
         self._persist()
 
     def _ingest(self, robot: _Robot, items: list) -> list:
-        """Decode and join one robot's messages of this step, in arrival order; returns
-        the completed segments.
-
-        A backlog of single-sample msgpack messages — alternating states and torques,
-        or all ``joint_samples`` — is decoded and joined as one run
-        (:func:`agent.wire.decode_single_run`, :meth:`Joiner.add_pair_run`,
-        :meth:`Joiner.add_sample_run`): the same segments and counters as message by
-        message, for a fraction of the per-message cost. Anything else, or a run the
-        join cannot vouch for, goes message by message."""
+        """One robot's messages of this step, in arrival order: lag bookkeeping, then
+        :meth:`agent.ingest.RobotInput.take`; returns the completed segments."""
         now = self._clock()
         robot.lag_last = now - items[-1][4]
         lag = now - items[0][4]           # the oldest message of the step
         if lag > robot.lag_max:
             robot.lag_max = lag
-        segments = self._ingest_run(robot, items) if len(items) > 1 else None
-        if segments is not None:
-            return segments
-        segments = []
-        for _, kind, payload, encoding, _ in items:
-            segments.extend(self._process(robot, kind, payload, encoding))
-        return segments
-
-    def _ingest_run(self, robot: _Robot, items: list) -> list | None:
-        """:meth:`_ingest`'s run path; None (nothing changed) when it does not apply."""
-        kinds = [item[1] for item in items]
-        if any("json" in item[3] for item in items):
-            return None
-        n_axes, limits, joiner = robot.n_axes, self.cfg.limits, robot.joiner
-        if kinds[0] == "sample":
-            if kinds.count("sample") != len(kinds):
-                return None
-            batch = wire.decode_single_run("sample", [it[2] for it in items], n_axes,
-                                           limits=limits)
-            return None if batch is None else joiner.add_sample_run(batch)
-        first = kinds[0]
-        second = "torque" if first == "state" else "state"
-        m = len(items) - len(items) % 2              # pairs; an odd last message waits
-        if kinds[0:m:2].count(first) != m // 2 or kinds[1:m:2].count(second) != m // 2:
-            return None
-        heads = wire.decode_single_run(first, [it[2] for it in items[0:m:2]], n_axes,
-                                       limits=limits)
-        tails = heads and wire.decode_single_run(
-            second, [it[2] for it in items[1:m:2]], n_axes, limits=limits)
-        if tails is None:
-            return None
-        states, torques = (heads, tails) if first == "state" else (tails, heads)
-        segments = joiner.add_pair_run(states, torques, torque_first=first == "torque")
-        if segments is None:
-            return None
-        if m < len(items):
-            _, kind, payload, encoding, _ = items[-1]
-            segments.extend(self._process(robot, kind, payload, encoding))
-        return segments
-
-    def _process(self, robot: _Robot, kind: str, payload: bytes,
-                 encoding: str) -> list:
-        """Decode and join one message; returns the completed segments."""
-        enc = wire.JSON if "json" in encoding else wire.MSGPACK
-        limits = self.cfg.limits
-        try:
-            if kind == "state":
-                segments = robot.joiner.add_states(
-                    wire.decode_joint_states(payload, robot.n_axes, encoding=enc,
-                                             limits=limits))
-            elif kind == "torque":
-                segments = robot.joiner.add_torques(
-                    wire.decode_joint_torques(payload, robot.n_axes, encoding=enc,
-                                              limits=limits))
-            else:
-                segments = robot.joiner.add_samples(
-                    wire.decode_joint_samples(payload, robot.n_axes, encoding=enc,
-                                              limits=limits))
-        except WireError as err:
-            reason = err.reason.value
-            robot.rejected[reason] = robot.rejected.get(reason, 0) + 1
-            log.debug("%s/%s: %s", robot.cfg.name, kind, err)
-            return []
-        return segments
+        return robot.input.take([item[1:4] for item in items])
 
     def _update(self, robot: _Robot, seg) -> None:
         if seg.reset or robot.force_reset:
@@ -950,7 +874,7 @@ class AgentRuntime:
     def _status(self, robot: _Robot) -> dict:
         c = robot.counters.snapshot()
         c_all = self.counters.snapshot()
-        j = robot.joiner.counts
+        j = robot.input.joiner.counts
         return {
             "v": wire.WIRE_SCHEMA,
             "robot": robot.cfg.name,
@@ -963,7 +887,7 @@ class AgentRuntime:
                 "joined": j["joined"],
                 "direct": j["direct"],
                 "processed": robot.processed,
-                "rejected": dict(robot.rejected),
+                "rejected": dict(robot.input.rejected),
                 "dropped": j["dropped"],
                 "pending": j["pending"],
                 "gaps": j["gaps"],
@@ -1008,32 +932,6 @@ def shared_prefixes(cfg: AgentConfig) -> set[str]:
     return {p for p, n in counts.items() if cfg.subscribe == "prefix" or n >= SHARED_FROM}
 
 
-def merge_segments(segments: list) -> list:
-    """Concatenate consecutive joined segments that need no reset in between (and agree
-    on carrying ``qd``), so that a backlog becomes one pipeline call."""
-    out: list = []
-    group: list = []
-
-    def close():
-        if len(group) == 1:
-            out.append(group[0])
-        elif group:
-            first = group[0]
-            out.append(dataclasses.replace(
-                first, t=np.concatenate([g.t for g in group]),
-                q=np.concatenate([g.q for g in group]),
-                tau=np.concatenate([g.tau for g in group]),
-                qd=None if first.qd is None else np.concatenate([g.qd for g in group])))
-        group.clear()
-
-    for seg in segments:
-        if group and (seg.reset or (seg.qd is None) != (group[0].qd is None)):
-            close()
-        group.append(seg)
-    close()
-    return out
-
-
 class _Incompatible(Exception):
     """A reloaded pipeline that does not fit the robot (other axis count)."""
 
@@ -1050,82 +948,3 @@ def _undeclare(entity: Any) -> None:
         entity.undeclare()
     except Exception:  # undeclaring after session close is a no-op
         log.debug("undeclare failed", exc_info=True)
-
-
-# --------------------------------------------------------------------------- main
-
-
-def run_agent(cfg: AgentConfig, stop: threading.Event,
-              pipeline_factory: Callable | None = None,
-              on_ready: Callable[[], None] | None = None,
-              reload: threading.Event | None = None) -> int:
-    """Open the session, run until ``stop`` is set, shut down cleanly; each time
-    ``reload`` is set (SIGHUP), every robot's model file is reloaded."""
-    with zenoh.open(build_zenoh_config(cfg.zenoh)) as session:
-        runtime = AgentRuntime(cfg, pipeline_factory)
-        runtime.start(session)
-        # models and pipelines live as long as the process: move them out of the
-        # collector's reach so that full collections (tens of ms on a loaded machine)
-        # do not rescan them on the latency path
-        gc.collect()
-        gc.freeze()
-        try:
-            if on_ready is not None:
-                on_ready()
-            log.info("agent running for %s", ", ".join(r.name for r in cfg.robots))
-            reload = reload or threading.Event()
-            while not stop.is_set():
-                if reload.wait(0.2):
-                    reload.clear()
-                    log.info("reloading the model files")
-                    runtime.request_reload()
-        finally:
-            runtime.stop()
-    return 0
-
-
-def _factory_from_spec(spec: str) -> Callable:
-    module, _, name = spec.partition(":")
-    return getattr(importlib.import_module(module), name)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of ``pwmp agent`` / ``python -m agent.runtime``."""
-    from agent.config import add_arguments as add_config_arguments
-
-    add_config_arguments(parser)
-    parser.add_argument("--pipeline-factory", metavar="MODULE:CALLABLE",
-                        help="alternative pipeline factory (tests, experiments)")
-    parser.add_argument("--log-level", default="INFO")
-
-
-def run(args: argparse.Namespace) -> int:
-    """Run until SIGINT/SIGTERM; every zenoh resource is closed on the way out."""
-    from agent.config import ConfigError, config_from_args
-
-    logging.basicConfig(level=args.log_level.upper(),
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    try:
-        cfg = config_from_args(args)
-    except ConfigError as err:
-        print(f"pwmp-agent: {err}", file=sys.stderr)
-        return 2
-    factory = _factory_from_spec(args.pipeline_factory) if args.pipeline_factory else None
-    stop, reload = threading.Event(), threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    signal.signal(signal.SIGHUP, lambda *_: reload.set())
-    return run_agent(cfg, stop, factory,
-                     on_ready=lambda: print("pwmp-agent: ready", flush=True),
-                     reload=reload)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m agent.runtime -c agent.toml [--mode ...]``; SIGINT/SIGTERM stop it."""
-    parser = argparse.ArgumentParser(prog="pwmp-agent", description=main.__doc__)
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -62,7 +62,7 @@ import agent  # noqa: E402
 from agent import wire  # noqa: E402
 from agent.join import Joiner  # noqa: E402
 from agent.pipeline import RobotPipeline, build_detector  # noqa: E402
-from agent.runtime import merge_segments  # noqa: E402
+from agent.ingest import merge_segments  # noqa: E402
 from models.features import StreamingFeatures  # noqa: E402
 from models.modelfile import load_model  # noqa: E402
 

@@ -1,7 +1,7 @@
 """A backlog worked off as runs gives what message-by-message ingestion gives.
 
-The agent's worker decodes and joins a backlog of single-sample messages of one robot
-as one run (:func:`agent.wire.decode_single_run`, :meth:`Joiner.add_pair_run`,
+The agent's worker (:class:`agent.ingest.RobotInput`) decodes and joins a backlog of
+single-sample messages of one robot as one run (:func:`agent.wire.decode_single_run`, :meth:`Joiner.add_pair_run`,
 :meth:`Joiner.add_sample_run`). Random streams — alternating or not, states or torques
 first, with and without ``seq``/``segment``/``qd``, gaps, duplicates, time going
 backwards, partners outside the tolerance or the timeout, malformed and NaN payloads,
@@ -77,7 +77,7 @@ def runtime(params: JoinParams) -> AgentRuntime:
     cfg = AgentConfig(robots=(rc,))
     rt = AgentRuntime(cfg)
     robot = _Robot(rc, RecordingPipeline(), cfg)
-    robot.joiner = Joiner(params)
+    robot.input.joiner = Joiner(params)
     rt._robots.append(robot)
     return rt
 
@@ -144,7 +144,7 @@ def stream(seed: int) -> tuple[JoinParams, list]:
 def feed(items: list, params: JoinParams, seed: int, runs: bool, monkeypatch) -> tuple:
     rt = runtime(params)
     if not runs:
-        monkeypatch.setattr(rt, "_ingest_run", lambda robot, its: None)
+        monkeypatch.setattr(rt._robots[0].input, "_run", lambda messages: None)
     rng = random.Random(seed + 1000)
     i = 0
     while i < len(items):
@@ -152,7 +152,8 @@ def feed(items: list, params: JoinParams, seed: int, runs: bool, monkeypatch) ->
         rt._work([(0, kind, payload, enc, 0.0) for kind, payload, enc in items[i:i + k]])
         i += k
     robot = rt._robots[0]
-    return robot.pipeline.rows(), repr(robot.joiner.counts), dict(robot.rejected)
+    return (robot.pipeline.rows(), repr(robot.input.joiner.counts),
+            dict(robot.input.rejected))
 
 
 @pytest.mark.parametrize("seed", range(300))
@@ -187,10 +188,10 @@ def test_runs_are_taken_on_a_clean_backlog(monkeypatch):
     robot = rt._robots[0]
     assert calls == [True]
     assert [c[0] for c in robot.pipeline.calls] == ["update"]
-    assert robot.joiner.counts["joined"] == 49
-    assert robot.joiner.counts["pending"]["state"] == 1
+    assert robot.input.joiner.counts["joined"] == 49
+    assert robot.input.joiner.counts["pending"]["state"] == 1
     rt._work(items[-1:])
-    assert robot.joiner.counts["joined"] == 50
+    assert robot.input.joiner.counts["joined"] == 50
 
 
 def test_decode_single_run_stacks_the_single_decodes():

@@ -1,6 +1,6 @@
 """Fault (b) and (d) on a real agent process: SIGKILL and restart, SIGHUP reload.
 
-The agent runs as ``python -m agent.runtime -c agent.toml`` connected (client mode) to
+The agent runs as ``python -m agent.cli.agent -c agent.toml`` connected (client mode) to
 an in-process router on 127.0.0.1; its pipeline is :class:`DerivativePipeline`, a
 fixture with the real :class:`agent.detector.Detector` (so the alarm states are the
 real ``AxisAlarmState``, latching included) fed by a one-sample derivative buffer.
@@ -175,13 +175,13 @@ def alarm_events(collector: Collector, kind: str, axis: int, timeout=WAIT) -> di
 
 
 class AgentProcess:
-    """``python -m agent.runtime -c cfg`` with stdout read by a thread."""
+    """``python -m agent.cli.agent -c cfg`` with stdout read by a thread."""
 
     def __init__(self, config: Path):
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
             [str(HERE), str(ROOT), os.environ.get("PYTHONPATH", "")]))
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "agent.runtime", "-c", str(config),
+            [sys.executable, "-m", "agent.cli.agent", "-c", str(config),
              "--pipeline-factory", "test_faults_restart:make_detector_pipeline",
              "--log-level", "INFO"],
             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,

@@ -275,7 +275,7 @@ def test_agent_process_stops_cleanly_on_sigint(router_endpoint, client, tmp_path
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(here), str(here.parents[1]), os.environ.get("PYTHONPATH", "")]))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "agent.runtime", "-c", str(tmp_path / "agent.toml"),
+        [sys.executable, "-m", "agent.cli.agent", "-c", str(tmp_path / "agent.toml"),
          "--pipeline-factory", "conftest:make_threshold_pipeline"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     lines, alive = queue.Queue(), queue.Queue()
