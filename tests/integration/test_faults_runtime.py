@@ -115,8 +115,13 @@ def test_stuck_scada_subscriber_does_not_stall_input(stuck, router_endpoint, cli
         # nothing lost on the input side, the input path kept its pace
         assert s["samples"]["queue_overflow"] == 0 and not s["samples"]["rejected"]
         assert s["samples"]["pipeline_errors"] == 0
-        assert rate > 2000, "the input path slowed to the stuck subscriber's pace"
-        assert s["lag_s"]["max"] < 2.0
+        # the subscriber is released only in ``finally``: every sample processed while
+        # it is still stuck is the proof that input never waited on it (a stalled path
+        # would time out above); the rate and lag are loose sanity bounds, far from
+        # what a stall gives, so that a loaded machine does not fail them
+        assert s["samples"]["processed"] == n_batches * k, \
+            "the input path waited on the stuck subscriber"
+        assert rate > 300 and s["lag_s"]["max"] < WAIT
         pub.undeclare()
     finally:
         release.set()
