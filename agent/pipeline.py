@@ -72,6 +72,11 @@ class RobotPipeline:
     def states(self):
         return self.detector.states
 
+    @property
+    def unmonitored_axes(self) -> list[int]:
+        """Axes (from 1) without polynomial: never alarmed, out of the ranking."""
+        return self.detector.unmonitored_axes
+
     def reset(self) -> None:
         """Forget derivative and metric buffers (after a gap in the data)."""
         self.features.reset()

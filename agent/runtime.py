@@ -130,6 +130,7 @@ class _Robot:
         self.input = RobotInput(robot.name, self.n_axes, cfg.join, cfg.limits)
         self.counters = Counters()      # written by callbacks (in) and worker
         self.out_of_domain = np.zeros(self.n_axes, dtype=np.int64)
+        self.watch(pipeline)
         self.processed = 0
         self.pipeline_errors = 0
         self.lag_last = 0.0
@@ -150,6 +151,14 @@ class _Robot:
         self.reload_rejected = dict.fromkeys(RELOAD_REASONS, 0)
         self.last_reload_error: str | None = None
         self.restored_axes = 0
+
+
+    def watch(self, pipeline) -> None:
+        """The axes ``pipeline`` watches (an axis without polynomial is unmonitored:
+        its out-of-domain count is reported null, as by ``pwmp detect``)."""
+        self.unmonitored = set(getattr(pipeline, "unmonitored_axes", ()))
+        self.watched = np.array([a not in self.unmonitored
+                                 for a in range(AXIS_BASE, AXIS_BASE + self.n_axes)])
 
 
 #: rows per full-rate residual message (``detector.full_rate_residuals``)
@@ -578,7 +587,7 @@ class AgentRuntime:
         if in_domain is not None and np.size(in_domain):
             in_domain = np.asarray(in_domain, bool)
             if not in_domain.all():
-                robot.out_of_domain += np.sum(~in_domain, axis=0)
+                robot.out_of_domain += np.sum(~in_domain & robot.watched, axis=0)
         if out.events:
             for event in out.events:
                 self._publish_event(robot, event)
@@ -690,6 +699,7 @@ class AgentRuntime:
                     log.warning("%s: alarm states not carried over", robot.cfg.name,
                                 exc_info=True)
                 robot.pipeline = pipeline
+                robot.watch(pipeline)
                 robot.reloads += 1
                 robot.force_reset = False     # the new pipeline starts empty anyway
                 log.info("%s: model reloaded %s -> %s", robot.cfg.name, old_id,
@@ -893,7 +903,8 @@ class AgentRuntime:
                 "gaps": j["gaps"],
                 "segments": j["segments"],
                 "queue_overflow": c.get("queue_overflow", 0),
-                "out_of_domain": robot.out_of_domain,
+                "out_of_domain": [None if a in robot.unmonitored else int(n) for a, n
+                                  in enumerate(robot.out_of_domain, AXIS_BASE)],
                 "pipeline_errors": robot.pipeline_errors,
                 "link_resets": robot.link_resets,
             },

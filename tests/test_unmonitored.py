@@ -294,9 +294,10 @@ def test_detect_and_info_name_the_unmonitored_axes(empty2, test_rec, tmp_path, c
     assert [a["monitored"] for a in info["axes"]] == [True, False, True, True]
 
 
-def test_the_agent_status_shows_the_unmonitored_axis(empty2, tmp_path):
-    """The runtime's status and alarm-state replies, unchanged, read the detector's
-    states: the empty axis says "unmonitored"."""
+def test_the_agent_status_shows_the_unmonitored_axis(empty2, test_rec, tmp_path):
+    """The runtime's status and alarm-state replies read the detector's states: the
+    empty axis says "unmonitored", and its out-of-domain count is null (as in
+    ``pwmp detect``) while the watched axes count theirs."""
     from agent.config import parse_config
     from agent.runtime import AgentRuntime, _Robot, default_pipeline_factory
 
@@ -312,6 +313,14 @@ def test_the_agent_status_shows_the_unmonitored_axis(empty2, tmp_path):
     assert [m["axis"] for m in states] == [1, 2, 3, 4]
     assert [a["state"] for a in runtime._status(robot)["axes"]] == \
         ["normal", "unmonitored", "normal", "normal"]
+    from agent.join import Segment
+
+    n = 12                                   # shorter than the window: no event
+    runtime._update(robot, Segment(t=np.arange(n) * 0.004, q=test_rec.q[:n] * 50.0,
+                                   tau=test_rec.tau[:n], qd=None, reset=True))
+    ood = runtime._status(robot)["samples"]["out_of_domain"]
+    assert ood[1] is None and all(isinstance(v, int) for v in ood[:1] + ood[2:])
+    assert max(ood[:1] + ood[2:]) > 0        # q far outside the training domain
 
 
 # ----------------------------------------------------------------- detection benchmark
