@@ -6,7 +6,7 @@ Pure functions of (state, ρ, t): :func:`next_state` for the process side, and
 transition publishes. :class:`agent.detector.Detector` drives one state per axis with
 ρ = M/η of eq. (1). See ``docs/detection.md`` for the transition table.
 
-Only the standard library is imported.
+Only the standard library (and ``models.errors``) is imported.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ Example (``deploy/agent.toml`` carries a commented one)::
     [agent]
     prefix = "robots"          # key prefix; a robot may override it
     format = "msgpack"         # or "json" for SCADA clients
-    queue_size = 8192          # input FIFO; overflow is counted, never blocks zenoh
+    queue_size = 8192          # input FIFO; overflow is counted (see subscribe)
     coalesce = 8192            # most queued messages worked off in one step
     subscribe = "auto"         # input subscribers: robot | prefix | auto (prefix from 8 robots)
     state_file = "/var/lib/pwmp/agent-state.json"   # persisted alarm states (optional)
@@ -63,7 +63,13 @@ from models.errors import PwmpError
 MODES = ("client", "peer", "router")
 TLS_FILES = ("root_ca_certificate", "listen_certificate", "listen_private_key",
              "connect_certificate", "connect_private_key")
-_CHUNK = re.compile(r"^[^/*$?#\s]+$")
+_CHUNK = re.compile(r"^[^/*$?#;\s]+$")
+
+
+def is_key_chunk(name: str) -> bool:
+    """One zenoh key chunk: no ``/``, wildcard (``*``, ``$``), ``?``, ``#``, ``;`` or
+    space — what a robot name must be."""
+    return bool(_CHUNK.match(name))
 _ENDPOINT = re.compile(r"^[a-z0-9+\-]+/\S+$")
 
 

@@ -15,7 +15,7 @@ An axis without polynomial (n_m = 0) has no residual, no M and no η: it is give
 metric (None) and η NaN, and stays in the condition UNMONITORED — never in alarm, never
 localised, left out of the localisation ranking.
 
-Only numpy is imported.
+Only numpy (and ``models.errors``) is imported.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ import numpy as np
 
 from agent.alarms import (
     BUSY,
+    TIME_TOLERANCE,
     UNMONITORED_STATE,
     AlarmEvent,
     AlarmParams,
@@ -53,6 +54,7 @@ __all__ = [
     "Condition",
     "DetectorError",
     "Severity",
+    "TIME_TOLERANCE",
     "UNMONITORED_STATE",
     "ack_state",
     "next_state",

@@ -61,47 +61,48 @@ class RobotInput:
 
     def take(self, messages: list[tuple[str, bytes, str]]) -> list[Segment]:
         """``(kind, payload, encoding)`` messages in arrival order (kind ``"state"``,
-        ``"torque"`` or ``"sample"``) → the segments they complete."""
-        segments = self._run(messages) if len(messages) > 1 else None
-        if segments is not None:
-            return segments
-        segments = []
-        for kind, payload, encoding in messages:
-            segments.extend(self._one(kind, payload, encoding))
-        return segments
+        ``"torque"`` or ``"sample"``) → the segments they complete.
+
+        Cut into maximal runs (all ``joint_samples``, or states and torques strictly
+        alternating), each taken as one run when the join has nothing pending; the
+        messages in between — the partner of a sample left pending by the previous
+        step, the neighbours of a lost or malformed message — go one by one. A run the
+        decoder or the join refuses goes one by one as a whole (never retried)."""
+        out: list[Segment] = []
+        i, n = 0, len(messages)
+        while i < n:
+            j = _run_end(messages, i) if not self.joiner.has_pending else i
+            if j - i >= 2:
+                segments = self._run(messages[i:j])
+                if segments is None:
+                    for message in messages[i:j]:
+                        out.extend(self._one(*message))
+                else:
+                    out.extend(segments)
+                i = j
+                continue
+            out.extend(self._one(*messages[i]))
+            i += 1
+        return out
 
     def _run(self, messages: list) -> list[Segment] | None:
-        """The run path of :meth:`take`; None (nothing changed) when it does not
-        apply."""
-        if any("json" in enc for _, _, enc in messages):
-            return None
-        kinds = [m[0] for m in messages]
+        """One run of :meth:`take` (as cut by :func:`_run_end`); None (nothing
+        changed) when the decoder or the join cannot vouch for it."""
+        kind = messages[0][0]
         decode = wire.decode_single_run
-        if kinds[0] == "sample":
-            if kinds.count("sample") != len(kinds):
-                return None
+        if kind == "sample":
             batch = decode("sample", [m[1] for m in messages], self.n_axes,
                            limits=self.limits)
             return None if batch is None else self.joiner.add_sample_run(batch)
-        first = kinds[0]
-        second = "torque" if first == "state" else "state"
-        m = len(messages) - len(messages) % 2        # pairs; an odd last one on its own
-        if kinds[0:m:2].count(first) != m // 2 or kinds[1:m:2].count(second) != m // 2:
-            return None
-        heads = decode(first, [x[1] for x in messages[0:m:2]], self.n_axes,
+        other = "torque" if kind == "state" else "state"
+        heads = decode(kind, [m[1] for m in messages[0::2]], self.n_axes,
                        limits=self.limits)
-        tails = heads and decode(second, [x[1] for x in messages[1:m:2]], self.n_axes,
+        tails = heads and decode(other, [m[1] for m in messages[1::2]], self.n_axes,
                                  limits=self.limits)
         if tails is None:
             return None
-        states, torques = (heads, tails) if first == "state" else (tails, heads)
-        segments = self.joiner.add_pair_run(states, torques,
-                                            torque_first=first == "torque")
-        if segments is None:
-            return None
-        if m < len(messages):
-            segments.extend(self._one(*messages[-1]))
-        return segments
+        states, torques = (heads, tails) if kind == "state" else (tails, heads)
+        return self.joiner.add_pair_run(states, torques, torque_first=kind == "torque")
 
     def _one(self, kind: str, payload: bytes, encoding: str) -> list[Segment]:
         """Decode and join one message; a refused one is counted by reason."""
@@ -114,7 +115,31 @@ class RobotInput:
             self.rejected[reason] = self.rejected.get(reason, 0) + 1
             log.debug("%s/%s: %s", self.name, kind, err)
             return []
+        except Exception:                # a decoder bug: this message, not the step
+            self.rejected["decoder_error"] = self.rejected.get("decoder_error", 0) + 1
+            log.exception("%s/%s: decoder error", self.name, kind)
+            return []
         return getattr(self.joiner, add)(batch)
+
+
+def _run_end(messages: list, i: int) -> int:
+    """End (exclusive) of the maximal run starting at ``i``: msgpack messages that are
+    all ``"sample"``, or ``state``/``torque`` strictly alternating (an even count)."""
+    n = len(messages)
+    kind, _, enc = messages[i]
+    if "json" in enc:
+        return i
+    j = i + 1
+    if kind == "sample":
+        while j < n and messages[j][0] == "sample" and "json" not in messages[j][2]:
+            j += 1
+        return j
+    other = "torque" if kind == "state" else "state"
+    j = i
+    while j + 1 < n and messages[j][0] == kind and messages[j + 1][0] == other \
+            and "json" not in messages[j][2] and "json" not in messages[j + 1][2]:
+        j += 2
+    return j
 
 
 def merge_segments(segments: list[Segment]) -> list[Segment]:

@@ -232,6 +232,11 @@ class Joiner:
         }
 
     @property
+    def has_pending(self) -> bool:
+        """A state or torque waits for its partner."""
+        return bool(self._pending["state"] or self._pending["torque"])
+
+    @property
     def dropped_total(self) -> int:
         return sum(sum(r.values()) for r in self._dropped.values())
 

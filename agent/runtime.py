@@ -67,6 +67,8 @@ INPUTS = {"joint_states": "state", "joint_torques": "torque", "joint_samples": "
 _IN_COUNTER = {suffix: f"in_{kind}" for suffix, kind in INPUTS.items()}
 COMMANDS = {"ack": "ack", "reset": "reset_alarm"}
 """Operator queryables ``agent/<command>`` -> the pipeline method they call."""
+WRITES = (*COMMANDS, "reload")
+"""Queryables whose queries change state: only answered on their exact key."""
 BURST_WAIT = 1e-3
 """A shared subscriber's drain thread, woken by a message, waits this long (seconds)
 for the next ones before taking the GIL to move them all into the inbox."""
@@ -145,7 +147,7 @@ class _Robot:
         self.link_resets = 0
         self.state_dirty = False
         self.last_t = 0.0               # latest sample time: operator commands' time
-        self.commands: dict[str, int] = {}
+        self.commands = dict.fromkeys(COMMANDS, 0)
         self.commands_rejected = 0
         self.reloads = 0
         self.reload_rejected = dict.fromkeys(RELOAD_REASONS, 0)
@@ -212,6 +214,7 @@ class AgentRuntime:
         self._rearm = threading.Event()
         self._session_entities: list = []
         self._drainers: list[threading.Thread] = []   # shared subscribers' threads
+        self._closing = threading.Event()               # stop() or a failed start()
         # persistence: worker -> persister thread (latest document wins)
         self._persist_lock = threading.Lock()
         self._persist_doc: dict | None = None
@@ -243,10 +246,16 @@ class AgentRuntime:
                     session.info.declare_transport_events_listener(
                         self._on_transport, history=True))
         except BaseException:
+            self._closing.set()
             for entity in self._session_entities:
                 _undeclare(entity)
             self._session_entities.clear()
+            for thread in self._drainers:
+                thread.join(5.0)
+            self._drainers.clear()
             self._undeclare_all()
+            self._robots.clear()
+            self._session = None
             raise
         if any(r.restored_axes for r in self._robots):
             self._republish.set()     # announce the restored states, now and to
@@ -265,6 +274,7 @@ class AgentRuntime:
 
     def stop(self, timeout: float = 5.0) -> None:
         """Undeclare everything and stop the threads (each bounded by ``timeout``)."""
+        self._closing.set()
         for entity in self._session_entities:
             _undeclare(entity)
         self._session_entities.clear()
@@ -388,6 +398,9 @@ class AgentRuntime:
                     while (sample := try_recv()) is not None:
                         deliver(sample)
                 except zenoh.ZError:                # undeclared: stop() is under way
+                    if not self._closing.is_set():  # or not: say so, never silently
+                        self.counters.incr("drain_errors")
+                        log.exception("input drain thread for %s ended", prefix)
                     return
                 except Exception:                   # a bug: counted, logged, go on
                     self.counters.incr("drain_errors")
@@ -804,6 +817,8 @@ class AgentRuntime:
                 idx, kind, query = self._queries.get_nowait()
             except queue.Empty:
                 return
+            if kind in WRITES and not self._exact(idx, kind, query):
+                continue
             if kind == "reload":              # answered once the loader is done
                 try:
                     self._reload_q.put_nowait((idx, query))
@@ -837,6 +852,24 @@ class AgentRuntime:
                 return
             _drop_query(query)
 
+    def _exact(self, idx: int, kind: str, query: zenoh.Query) -> bool:
+        """A query that changes state (operator command, reload) must name this
+        robot's key exactly: a wildcard query (``robots/**``, ``robots/*/agent/ack``)
+        reaches every queryable it intersects, and must not acknowledge, reset or
+        reload anything as a side effect. Otherwise: an error reply, counted."""
+        robot = self._robots[idx]
+        key = robot.cfg.key(f"agent/{kind}")
+        if str(query.key_expr) == key:
+            return True
+        robot.commands_rejected += 1
+        log.warning("%s: %s query on %s refused (not the exact key %s)",
+                    robot.cfg.name, kind, query.key_expr, key)
+        with query:
+            query.reply_err(wire.encode(wire.command_error(
+                kind, f"a {kind} must be sent to {key} exactly, not to "
+                      f"{query.key_expr}"), self.cfg.format), encoding=self._encoding)
+        return False
+
     def _command(self, robot: _Robot, kind: str, query: zenoh.Query, fmt: str,
                  enc: zenoh.Encoding) -> None:
         """An operator's ``agent/ack`` or ``agent/reset`` query (``?axis=S;by=NAME``;
@@ -857,17 +890,30 @@ class AgentRuntime:
             query.reply_err(wire.encode(wire.command_error(kind, str(exc)), fmt),
                             encoding=enc)
             return
-        events = [e for axis in axes for e in apply(axis, robot.last_t)]
+        events = [e for axis in axes for e in apply(axis, self._command_time(robot))]
         for event in events:
             self._publish_event(robot, event)
         if events:
             robot.state_dirty = True
-        robot.commands[kind] = robot.commands.get(kind, 0) + 1
+        robot.commands[kind] += 1
         log.info("%s: %s axes %s by %s: %d changed", robot.cfg.name, kind, axes, by,
                  len(events))
         msg = wire.command_reply(kind, by, sorted({int(e.axis) for e in events}),
                                  [body for _, body in self._current_states(robot)])
         query.reply(robot.cfg.key(f"agent/{kind}"), wire.encode(msg, fmt), encoding=enc)
+
+    @staticmethod
+    def _command_time(robot: _Robot) -> float:
+        """The time an operator command is stamped with: the latest sample's, or —
+        before any sample, e.g. acknowledging a restored alarm right after a restart —
+        the latest time in the alarm states, so that it never precedes the alarm."""
+        times = [robot.last_t]
+        for state in robot.pipeline.states:
+            for name in ("since", "active_since"):
+                v = getattr(state, name, None)
+                if v is not None:
+                    times.append(float(v))
+        return max(times)
 
     def _current_states(self, robot: _Robot) -> list[tuple[str, dict]]:
         out = []

@@ -357,13 +357,16 @@ def _decode(payload: bytes, fields: tuple[str, ...], n_axes: int | None,
         if fast is not None:
             return fast
     _require(obj, "t", *fields)
-    t, batch = _times(obj["t"], limits)
-    arrays = {}
-    for name in fields:
-        arrays[name] = _matrix(obj, name, t.shape[0], batch, n_axes, limits)
-        n_axes = arrays[name].shape[1]
-    if "q" in fields and obj.get("qd") is not None:
-        arrays["qd"] = _matrix(obj, "qd", t.shape[0], batch, n_axes, limits)
+    try:
+        t, batch = _times(obj["t"], limits)
+        arrays = {}
+        for name in fields:
+            arrays[name] = _matrix(obj, name, t.shape[0], batch, n_axes, limits)
+            n_axes = arrays[name].shape[1]
+        if "q" in fields and obj.get("qd") is not None:
+            arrays["qd"] = _matrix(obj, "qd", t.shape[0], batch, n_axes, limits)
+    except OverflowError as exc:         # an integer no float holds (JSON has no bound)
+        raise WireError(Reason.WRONG_TYPE, f"number out of range: {exc}") from None
     k = t.shape[0]
     return t, arrays, {"seq": _seq(obj, k, batch), "segment": _segment(obj, k, batch)}
 
@@ -492,9 +495,11 @@ def decode_single_run(kind: str, payloads: list[bytes], n_axes: int | None, *,
 
 
 def command_axes(value: str | None, n_axes: int) -> list[int]:
-    """The ``axis`` parameter of an operator command: ``S`` (1..N), ``S,T,…``, or
-    absent / ``all`` for every axis. Raises ValueError naming what is wrong."""
-    if value is None or value.strip() in ("", "all"):
+    """The ``axis`` parameter of an operator command, required: ``S`` (1..N),
+    ``S,T,…``, or ``all``. Raises ValueError naming what is wrong."""
+    if value is None or not value.strip():
+        raise ValueError("an axis is required: axis=S, axis=S,T,… or axis=all")
+    if value.strip() == "all":
         return list(range(1, n_axes + 1))
     axes = []
     for part in value.split(","):

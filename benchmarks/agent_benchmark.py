@@ -46,6 +46,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -311,9 +312,17 @@ def statuses(session, n_robots: int) -> list[dict]:
     return out
 
 
+def drop_breakdown(s: dict) -> dict[str, int]:
+    """The agent's drop counters of one status (messages), by name."""
+    out = {"queue_overflow": s.get("queue_overflow", 0)}
+    out.update({f"rejected.{k}": v for k, v in s.get("rejected", {}).items()})
+    out.update({f"dropped.{stream}.{k}": v
+                for stream, d in s.get("dropped", {}).items() for k, v in d.items()})
+    return out
+
+
 def lost_counted(s: dict) -> int:
-    return (s.get("queue_overflow", 0) + sum(s.get("rejected", {}).values())
-            + sum(v for d in s.get("dropped", {}).values() for v in d.values()))
+    return sum(drop_breakdown(s).values())
 
 
 # --------------------------------------------------------------------------- one run
@@ -395,6 +404,8 @@ def run_config(endpoint, session, model_path, h, rec, n_robots, batch, seconds,
             "processed_sps": processed / t_done, "sent": sent, "processed": processed,
             "complete_ticks": ticks, "n_ticks": n_ticks,
             "lost": int(lost), "agent_drop_counters": int(drops),
+            "agent_drops_by_counter": {k: v for k, v in sum(
+                (Counter(drop_breakdown(x)) for x in st), Counter()).items() if v},
             "drain_s": t_done - t_last,          # after the last publish
             "cpu_share": cpu / t_done, "cpu_us_per_sample": 1e6 * cpu / max(processed, 1),
             "samples_per_cpu_s": processed / cpu if cpu > 0 else None,

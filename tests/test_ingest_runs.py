@@ -235,3 +235,69 @@ def test_pair_run_refuses_what_it_cannot_vouch_for():
     assert repr(j.counts) == before                                      # unchanged
     segs = j.add_pair_run(*batches([1.0, 1.004], [1.0002, 1.0041]))
     assert [s.t.tolist() for s in segs] == [[1.0, 1.004]] and j.counts["joined"] == 2
+    j.add_states(batches([1.008], [1.008])[0])          # a state waits for its torque
+    assert j.has_pending
+    assert j.add_pair_run(*batches([1.012], [1.012])) is None
+
+
+def _pair_items(n, skip=()):
+    rng = np.random.default_rng(2)
+    items = []
+    for i in range(n):
+        t = 1.0 + 0.004 * i
+        for kind, name in (("state", "q"), ("torque", "tau")):
+            if (kind, i) not in skip:
+                items.append((0, kind, msgpack.packb({"t": t, name: rng.random(4).tolist(),
+                                                      "seq": i}), wire.MSGPACK, 0.0))
+    return items
+
+
+@pytest.mark.parametrize("case", ["pending partner", "lost torque", "malformed"])
+def test_a_step_is_cut_into_runs_around_what_breaks_them(case, monkeypatch):
+    """A step that starts with the partner of a sample left pending by the previous
+    step, or with a lost or malformed message in the middle, still takes the clean
+    stretches as runs (and gives what one by one gives: the random streams above)."""
+    calls = []
+    original = Joiner.add_pair_run
+
+    def spy(self, states, torques, **kw):
+        out = original(self, states, torques, **kw)
+        calls.append((states.t.shape[0], out is not None))
+        return out
+    monkeypatch.setattr(Joiner, "add_pair_run", spy)
+    rt = runtime(JoinParams())
+    robot = rt._robots[0]
+    if case == "pending partner":
+        items = _pair_items(50)
+        rt._work(items[:1])                  # s0 waits for its torque
+        rt._work(items[1:])                  # τ0 one by one, then 49 pairs as a run
+        assert calls == [(49, True)] and robot.input.joiner.counts["joined"] == 50
+    elif case == "lost torque":
+        # 20 pairs; s20 and s21 wait, τ21 drops s20 (unmatched) and pairs s21; 28 pairs
+        rt._work(_pair_items(50, skip={("torque", 20)}))
+        assert calls == [(20, True), (28, True)]
+        assert robot.input.joiner.counts["joined"] == 49
+        assert robot.input.joiner.counts["dropped"]["state"]["unmatched"] == 1
+    else:
+        items = _pair_items(50)
+        items[41] = (0, "torque", b"\xc1", wire.MSGPACK, 0.0)     # τ20 malformed
+        rt._work(items)
+        assert calls == []           # the decoder refuses the run: one by one, once
+        assert robot.input.rejected == {"malformed": 1}
+        assert robot.input.joiner.counts["joined"] == 49
+
+
+def test_an_integer_no_float_holds_is_one_rejection_not_a_lost_step():
+    """JSON integers have no bound: 10**400 as a time or a joint value is a
+    ``wrong_type`` rejection of that message; the rest of the step is processed."""
+    huge = b'{"t": 1' + b"0" * 400 + b', "q": [1, 2, 3, 4], "tau": [1, 2, 3, 4]}'
+    vec = b'{"t": 1.0, "q": [1' + b"0" * 400 + b', 2, 3, 4], "tau": [1, 2, 3, 4]}'
+    good = [(0, "sample", msgpack.packb({"t": 2.0 + 0.004 * i, "q": [0.0] * 4,
+                                         "tau": [0.0] * 4}), wire.MSGPACK, 0.0)
+            for i in range(5)]
+    rt = runtime(JoinParams())
+    rt._work([(0, "sample", huge, wire.JSON, 0.0), (0, "sample", vec, wire.JSON, 0.0),
+              *good])
+    robot = rt._robots[0]
+    assert robot.input.rejected == {"wrong_type": 2}
+    assert robot.pipeline.rows()[-1] == 5

@@ -52,21 +52,29 @@ def run(args) -> int:
     import zenoh
 
     from agent import wire
+    from agent.config import is_key_chunk
     from agent.runtime import build_zenoh_config
 
+    if not is_key_chunk(args.robot):
+        raise PwmpError(f"--robot {args.robot!r} must name one robot (no '/', "
+                        "wildcards, '?', ';' or spaces): commands go to one robot")
     sel = selector(args)
     with zenoh.open(build_zenoh_config(zenoh_settings(args))) as session:
         replies = list(session.get(sel, timeout=args.timeout))
-    for reply in replies:
+    if not replies:
+        raise PwmpError(f"no agent answered {sel} within {args.timeout:g} s (is it "
+                        "running, and may this identity send alarm commands?)")
+    errors = []
+    for reply in replies:            # one agent per robot: one reply, normally
         if reply.ok is not None:
             body = wire.decode_output(bytes(reply.ok.payload), str(reply.ok.encoding))
             print(json.dumps(body) if args.json else describe(body))
-            return 0
+            continue
         payload, enc = bytes(reply.err.payload), str(reply.err.encoding)
         try:
-            err = wire.decode_output(payload, enc).get("error")
+            errors.append(wire.decode_output(payload, enc).get("error"))
         except Exception:                      # not the agent's error: say what came
-            err = payload.decode("utf-8", "replace")
-        raise PwmpError(f"{sel}: {err}")
-    raise PwmpError(f"no agent answered {sel} within {args.timeout:g} s (is it running, "
-                    "and may this identity send alarm commands?)")
+            errors.append(payload.decode("utf-8", "replace"))
+    if errors:
+        raise PwmpError(f"{sel}: {'; '.join(map(str, errors))}")
+    return 0

@@ -89,7 +89,7 @@ def test_ack_then_reset_a_latched_alarm(agent, client):
         assert err is None and body["changed"] == [2] and body["by"] == "alice"
         assert body["axes"][1]["acked"] and body["axes"][1]["latched"]
         assert alarm_kinds(alarms, ["acked"]) == [("robots/r1/alarms/axis2", "acked")]
-        body, err = command(client, "robots/r1/agent/reset?by=alice")   # every axis
+        body, err = command(client, "robots/r1/agent/reset?axis=all;by=alice")
         assert err is None and body["changed"] == [2]
         assert not body["axes"][1]["latched"]
         assert alarm_kinds(alarms, ["reset"]) == [("robots/r1/alarms/axis2", "reset")]
@@ -105,7 +105,49 @@ def test_a_bad_axis_gets_an_error_reply_and_is_counted(agent, client, axis):
     body, err = command(client, f"robots/r1/agent/ack?axis={axis}")
     assert body is None and err["type"] == "command_error" and "1..3" in err["error"]
     s = status_until(client, lambda s: s["commands"]["rejected"] == 1)
-    assert s["commands"]["rejected"] == 1
+    assert s["commands"] == {"ack": 0, "reset": 0, "rejected": 1}
+
+
+def test_the_axis_is_required(agent, client):
+    body, err = command(client, "robots/r1/agent/reset?by=alice")
+    assert body is None and "an axis is required" in err["error"]
+
+
+def _latched_alarm_on_axis2(client, alarms):
+    pub = client.declare_publisher("robots/r1/joint_samples",
+                                   congestion_control=zenoh.CongestionControl.BLOCK)
+    assert wait_matching(pub)
+    for k, tau2 in enumerate([0.0, 20.0, 0.0]):
+        pub.put(msgpack.packb({"t": 0.004 * k, "q": [0.0] * 3,
+                               "tau": [0.0, tau2, 0.0], "seq": k}))
+    assert alarm_kinds(alarms, ["active", "cleared"])[-1][1] == "cleared"
+    pub.undeclare()
+
+
+@pytest.mark.parametrize("selector", ["robots/r1/**", "robots/*/agent/ack?axis=all",
+                                      "robots/r1/agent/*?axis=all",
+                                      "robots/**/reset?axis=all"])
+def test_a_wildcard_query_changes_nothing(agent, client, selector):
+    """A query reaches every queryable its key intersects: "what does r1 serve?" must
+    not acknowledge, reset or reload as a side effect. Each command queryable it meets
+    answers with an error (counted) and no state changes."""
+    alarms = Collector()
+    sub = client.declare_subscriber("robots/r1/alarms/**", alarms)
+    try:
+        _latched_alarm_on_axis2(client, alarms)
+        before = status(client)
+        replies = list(client.get(selector, timeout=WAIT))
+        errs = [wire.decode_output(bytes(r.err.payload), str(r.err.encoding))
+                for r in replies if r.err is not None]
+        assert errs and all("exactly" in e["error"] for e in errs)
+        after = status(client)
+        assert after["axes"] == before["axes"]               # still latched, unacked
+        assert after["axes"][1]["latched"] and not after["axes"][1]["acked"]
+        assert after["model"]["reloads"] == before["model"]["reloads"]
+        assert after["commands"]["rejected"] == before["commands"]["rejected"] + len(errs)
+        assert alarms.q.empty()                               # no acked/reset event
+    finally:
+        sub.undeclare()
 
 
 def test_a_pipeline_without_alarm_commands_says_so(router_endpoint, client):
@@ -138,3 +180,5 @@ def test_pwmp_alarm_cli(agent, router_endpoint, capsys):
     assert main(["alarm", "ack", "--robot", "nobody", "--connect", router_endpoint,
                  "--timeout", "0.5"]) == 2
     assert "no agent answered robots/nobody/agent/ack" in capsys.readouterr().err
+    assert main(["alarm", "ack", "--robot", "*", "--connect", router_endpoint]) == 2
+    assert "must name one robot" in capsys.readouterr().err
