@@ -6,7 +6,7 @@ Threads and ownership (see ``docs/zenoh-notes.md`` for the zenoh facts behind th
   bounded :class:`agent.inbox.Inbox` (queries into a ``queue.Queue``); a full box is
   counted (``queue_overflow``), never waited on, and callbacks never call zenoh. Robots
   under a shared prefix (``agent.subscribe``) have one subscriber on a FIFO channel
-  instead, emptied into the same inbox in bursts by one drain thread per prefix;
+  instead, which the worker reads itself;
 - one worker thread takes what is queued (up to ``coalesce`` messages a step): decode
   and join each robot's share (:class:`agent.ingest.RobotInput`; a backlog of
   single-sample messages as one run), one ``pipeline.update`` per robot, operator
@@ -69,9 +69,9 @@ COMMANDS = {"ack": "ack", "reset": "reset_alarm"}
 """Operator queryables ``agent/<command>`` -> the pipeline method they call."""
 WRITES = (*COMMANDS, "reload")
 """Queryables whose queries change state: only answered on their exact key."""
-BURST_WAIT = 1e-3
-"""A shared subscriber's drain thread, woken by a message, waits this long (seconds)
-for the next ones before taking the GIL to move them all into the inbox."""
+SHARED_POLL = 1e-3
+"""With shared subscribers, an idle worker looks at their FIFO channels this often
+(seconds): the latency they add at low load, ≈ 1 % of a core spent looking."""
 
 
 def build_zenoh_config(settings: ZenohSettings) -> zenoh.Config:
@@ -213,7 +213,8 @@ class AgentRuntime:
         self._republish = threading.Event()
         self._rearm = threading.Event()
         self._session_entities: list = []
-        self._drainers: list[threading.Thread] = []   # shared subscribers' threads
+        self._shared: list[tuple] = []     # (prefix, try_recv, deliver): worker-read
+        self._pulled: list[tuple] = []     # their messages of the current pull
         self._closing = threading.Event()               # stop() or a failed start()
         # persistence: worker -> persister thread (latest document wins)
         self._persist_lock = threading.Lock()
@@ -250,9 +251,7 @@ class AgentRuntime:
             for entity in self._session_entities:
                 _undeclare(entity)
             self._session_entities.clear()
-            for thread in self._drainers:
-                thread.join(5.0)
-            self._drainers.clear()
+            self._shared.clear()
             self._undeclare_all()
             self._robots.clear()
             self._session = None
@@ -278,11 +277,6 @@ class AgentRuntime:
         for entity in self._session_entities:
             _undeclare(entity)
         self._session_entities.clear()
-        for thread in self._drainers:        # their channel is gone: recv raises
-            thread.join(timeout)
-            if thread.is_alive():
-                log.error("%s did not stop within %.1f s", thread.name, timeout)
-        self._drainers.clear()
         for robot in self._robots:           # no more callbacks from here on
             for entity in robot.entities:
                 _undeclare(entity)
@@ -379,36 +373,36 @@ class AgentRuntime:
         robot.token = s.liveliness().declare_token(key("agent/alive"))
 
     def _declare_shared(self, prefix: str) -> None:
-        """One input subscriber for every robot under ``prefix``, on a FIFO channel that
-        a drain thread empties in bursts: one GIL acquisition per burst instead of one
-        per message (a callback subscriber's Python thread takes the GIL for every
-        sample, and at tens of thousands of messages a second that hand-over, not the
-        work, is what limits the agent)."""
+        """One input subscriber for every robot under ``prefix``, on a FIFO channel the
+        worker reads itself (:meth:`_pull_shared`): no Python thread takes the GIL per
+        message. (A callback subscriber's thread does, and with a hundred robots that
+        hand-over, not the work, is what limits the agent.)"""
         sub = self._session.declare_subscriber(
             f"{prefix}/*/joint_$*", zenoh.handlers.FifoChannel(self.cfg.queue_size))
         self._session_entities.append(sub)
-        deliver = self._on_shared_sample(prefix)
+        self._shared.append((prefix, sub.handler.try_recv,
+                             self._on_shared_sample(prefix, self._pulled.append)))
 
-        def drain() -> None:
-            recv, try_recv = sub.handler.recv, sub.handler.try_recv
-            while True:
-                try:
-                    deliver(recv())                 # waits without the GIL
-                    time.sleep(BURST_WAIT)          # lets a burst gather, GIL free
-                    while (sample := try_recv()) is not None:
-                        deliver(sample)
-                except zenoh.ZError:                # undeclared: stop() is under way
-                    if not self._closing.is_set():  # or not: say so, never silently
-                        self.counters.incr("drain_errors")
-                        log.exception("input drain thread for %s ended", prefix)
-                    return
-                except Exception:                   # a bug: counted, logged, go on
+    def _pull_shared(self, limit: int) -> list:
+        """Up to ``limit`` messages from the shared subscribers' FIFO channels, as
+        inbox items (worker thread)."""
+        pulled = self._pulled
+        for entry in list(self._shared):
+            prefix, try_recv, deliver = entry
+            try:
+                while len(pulled) < limit and (sample := try_recv()) is not None:
+                    deliver(sample)
+            except zenoh.ZError:                    # undeclared: stop() is under way
+                self._shared.remove(entry)
+                if not self._closing.is_set():      # or not: say so, never silently
                     self.counters.incr("drain_errors")
-                    log.exception("input drain thread for %s", prefix)
-        thread = threading.Thread(target=drain, name=f"pwmp-agent-input-{prefix}",
-                                  daemon=True)
-        thread.start()
-        self._drainers.append(thread)
+                    log.exception("shared input subscriber for %s ended", prefix)
+            except Exception:                       # a bug: counted, logged, go on
+                self.counters.incr("drain_errors")
+                log.exception("shared input subscriber for %s", prefix)
+        items = pulled[:]
+        pulled.clear()
+        return items
 
     def _alarm_publisher(self, robot: _Robot, axis: int) -> zenoh.Publisher:
         return self._session.declare_publisher(
@@ -435,8 +429,11 @@ class AgentRuntime:
         handle = self._input_handler(idx)
         return lambda sample: handle(str(sample.key_expr), sample)
 
-    def _input_handler(self, idx: int):
-        counters, clock, put = self._robots[idx].counters, self._clock, self._inq.put
+    def _input_handler(self, idx: int, put: Callable[[tuple], Any] | None = None):
+        """``handle(key, sample)``: counts the message and hands ``put`` its inbox item
+        (``put`` returning False — the inbox full — is counted as ``queue_overflow``)."""
+        counters, clock = self._robots[idx].counters, self._clock
+        put = put or self._inq.put
 
         def handle(key: str, sample: zenoh.Sample) -> None:
             suffix = key[key.rfind("/") + 1:]
@@ -445,16 +442,16 @@ class AgentRuntime:
                 counters.incr("in_unknown_key")
                 return
             counters.incr(_IN_COUNTER[suffix])
-            if not put((idx, kind, bytes(sample.payload), str(sample.encoding),
-                        clock())):
+            if put((idx, kind, bytes(sample.payload), str(sample.encoding),
+                    clock())) is False:
                 counters.incr("queue_overflow")
         return handle
 
-    def _on_shared_sample(self, prefix: str):
-        """The callback of a prefix's shared subscriber (``<prefix>/*/joint_$*``):
-        dispatches on the robot's name; a robot this agent does not watch is counted
-        (``in_unknown_robot``) and dropped."""
-        handlers = {r.cfg.name: self._input_handler(i)
+    def _on_shared_sample(self, prefix: str, put: Callable[[tuple], Any]):
+        """What the worker does with a sample of a prefix's shared subscriber
+        (``<prefix>/*/joint_$*``): dispatch on the robot's name to ``put``; a robot
+        this agent does not watch is counted (``in_unknown_robot``) and dropped."""
+        handlers = {r.cfg.name: self._input_handler(i, put)
                     for i, r in enumerate(self._robots) if r.cfg.prefix == prefix}
         counters, start = self.counters, len(prefix) + 1
 
@@ -537,8 +534,12 @@ class AgentRuntime:
         while not self._stop.is_set():
             # a backlog is worked off in one pipeline call per robot: batch and
             # sample-by-sample updates give identical outputs, and one call on k
-            # samples costs far less than k calls (the per-call overhead dominates)
-            items = self._inq.take(coalesce, poll)
+            # samples costs far less than k calls (the per-call overhead dominates).
+            # Shared subscribers cannot wake the worker: it polls them every
+            # SHARED_POLL seconds when idle
+            items = self._pull_shared(coalesce) if self._shared else []
+            wait = 0.0 if items else (SHARED_POLL if self._shared else poll)
+            items += self._inq.take(coalesce, wait)
             try:
                 self._work(items)
             except Exception:                 # keep the agent alive; count and log

@@ -260,8 +260,8 @@ class AgentProcess:
         robots = "".join(f'[[robots]]\nname = "b{i}"\nmodel = "{model}"\n'
                          for i in range(n_robots))
         cfg = folder / f"agent_{n_robots}.toml"
-        cfg.write_text(f'[agent]\nqueue_size = 65536\n[zenoh]\nmode = "client"\n'
-                       f'connect = ["{endpoint}"]\n{robots}')
+        # the agent's defaults (queue_size 8192, coalesce 8192, subscribe auto)
+        cfg.write_text(f'[zenoh]\nmode = "client"\nconnect = ["{endpoint}"]\n{robots}')
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
             [str(self.code), os.environ.get("PYTHONPATH", "")]))
         # cwd too: ``python -m`` puts the working directory before PYTHONPATH

@@ -349,15 +349,15 @@ def test_robots_under_one_prefix_share_one_subscriber(router_endpoint, client,
     assert not runtime._session_entities
 
 
-def test_a_failing_delivery_is_counted_and_the_shared_drain_goes_on(
+def test_a_failing_delivery_is_counted_and_the_shared_input_goes_on(
         router_endpoint, client, monkeypatch):
     """A bug in one robot's input handler costs that message (counted in
-    ``errors.input_drain``, logged), not the drain thread: the other robot's samples
-    still arrive."""
+    ``errors.input_drain``, logged), not the shared subscriber: the other robot's
+    samples still arrive."""
     original = AgentRuntime._input_handler
 
-    def handler(self, idx):
-        handle = original(self, idx)
+    def handler(self, idx, put=None):
+        handle = original(self, idx, put)
         if self._robots[idx].cfg.name != "bad":
             return handle
 
