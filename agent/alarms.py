@@ -37,6 +37,8 @@ __all__ = [
     "severity_of",
     "transition_kinds",
 ]
+INTERNAL = ("BUSY", "finite_number", "plain_float")
+"""Helpers the detector shares but does not re-export."""
 
 
 class DetectorError(PwmpError, ValueError):

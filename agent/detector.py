@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from agent.alarms import (
+from agent.alarms import (  # noqa: F401 (the state machine is re-exported)
     BUSY,
     TIME_TOLERANCE,
     UNMONITORED_STATE,
@@ -46,28 +46,11 @@ from agent.alarms import (
     transition_kinds,
 )
 
-__all__ = [
-    # the alarm state machine (agent.alarms), part of the detector's interface
-    "AlarmEvent",
-    "AlarmParams",
-    "AxisAlarmState",
-    "Condition",
-    "DetectorError",
-    "Severity",
-    "TIME_TOLERANCE",
-    "UNMONITORED_STATE",
-    "ack_state",
-    "next_state",
-    "reset_state",
-    "severity_of",
-    "transition_kinds",
-    # the detector
-    "Detector",
-    "DetectorOutput",
-    "Localisation",
-    "alarm_intervals",
-    "localise",
-]
+from agent import alarms as _alarms
+
+#: the alarm state machine's names (agent.alarms) are part of the detector's interface
+__all__ = [*(n for n in _alarms.__all__ if n not in _alarms.INTERNAL),
+           "Detector", "DetectorOutput", "Localisation", "alarm_intervals", "localise"]
 
 
 @dataclass(frozen=True)
