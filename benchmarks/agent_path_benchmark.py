@@ -62,7 +62,10 @@ import agent  # noqa: E402
 from agent import wire  # noqa: E402
 from agent.join import Joiner  # noqa: E402
 from agent.pipeline import RobotPipeline, build_detector  # noqa: E402
-from agent.ingest import merge_segments  # noqa: E402
+try:                                   # --reference on a checkout before agent.ingest
+    from agent.ingest import merge_segments  # noqa: E402
+except ImportError:
+    from agent.runtime import merge_segments  # noqa: E402
 from models.features import StreamingFeatures  # noqa: E402
 from models.modelfile import load_model  # noqa: E402
 
@@ -164,6 +167,15 @@ def worker_step(rt):
     return step
 
 
+def inbox_take(rt):
+    """``rt._inq.take`` (agent.inbox), or the same on the ``queue.Queue`` of code
+    before it (``--reference`` runs)."""
+    q = rt._inq
+    if hasattr(q, "take"):
+        return q.take
+    return lambda n, _: [q.get_nowait() for _ in range(min(n, q.qsize()))]
+
+
 # --------------------------------------------------------------------------- passes
 
 
@@ -195,7 +207,7 @@ def stage_passes(model_path: Path, model, ticks, paced_ticks: int) -> dict:
     order = [FakeSample(f"robots/b0/{key}", p) for key, p in flat]
 
     def callbacks(rt):
-        cb, take = rt._on_sample(0), rt._inq.take
+        cb, take = rt._on_sample(0), inbox_take(rt)
         for s in order:
             cb(s)
             take(1, 0.0)
@@ -263,9 +275,7 @@ def stage_passes(model_path: Path, model, ticks, paced_ticks: int) -> dict:
         """Callbacks then one worker step per ``every`` ticks; returns the thread CPU
         time of the ticks from ``timed_from`` on, which sleep ``pause`` s after each
         message when ``pause`` (caches go cold in between)."""
-        cb, step, outq = rt._on_sample(0), worker_step(rt), rt._outq
-        take = (rt._inq.take if hasattr(rt._inq, "take") else     # before agent.inbox
-                lambda n, _: [rt._inq.get_nowait() for _ in range(rt._inq.qsize())])
+        cb, step, outq, take = rt._on_sample(0), worker_step(rt), rt._outq, inbox_take(rt)
         pending, cpu = 0, 0.0
         for k, tick in enumerate(by_tick):
             on = k >= timed_from
