@@ -26,8 +26,9 @@ Threads and ownership (see ``docs/zenoh-notes.md`` for the zenoh facts behind th
   converges); a matching listener on each alarm key does the same for a subscriber that
   appears later;
 - :meth:`AgentRuntime.stop` undeclares callback entities first (zenoh-python can hang at
-  exit when a callback subscriber stays declared), then stops the worker, drops the
-  queries still queued, undeclares publishers and the liveliness token.
+  exit when a callback subscriber stays declared), then stops the worker — which first
+  works off what was received, shared channels included — undeclares those channels,
+  drops the queries still queued, undeclares publishers and the liveliness token.
 
 Usage::
 
@@ -214,6 +215,7 @@ class AgentRuntime:
         self._rearm = threading.Event()
         self._session_entities: list = []
         self._shared: list[tuple] = []     # (prefix, try_recv, deliver): worker-read
+        self._shared_subs: list = []        # their (channel) subscribers
         self._pulled: list[tuple] = []     # their messages of the current pull
         self._closing = threading.Event()               # stop() or a failed start()
         # persistence: worker -> persister thread (latest document wins)
@@ -248,9 +250,10 @@ class AgentRuntime:
                         self._on_transport, history=True))
         except BaseException:
             self._closing.set()
-            for entity in self._session_entities:
+            for entity in (*self._session_entities, *self._shared_subs):
                 _undeclare(entity)
             self._session_entities.clear()
+            self._shared_subs.clear()
             self._shared.clear()
             self._undeclare_all()
             self._robots.clear()
@@ -283,10 +286,13 @@ class AgentRuntime:
             robot.entities.clear()
         self._stop.set()
         self._wake()
-        if self._worker is not None:
+        if self._worker is not None:         # it works off what was received first
             self._worker.join(timeout)
             if self._worker.is_alive():
                 log.error("worker did not stop within %.1f s", timeout)
+        for sub in self._shared_subs:        # channels, not callbacks: safe after
+            _undeclare(sub)
+        self._shared_subs.clear()
         try:
             self._outq.put(None, timeout=timeout)    # after every queued output
         except queue.Full:
@@ -379,7 +385,7 @@ class AgentRuntime:
         hand-over, not the work, is what limits the agent.)"""
         sub = self._session.declare_subscriber(
             f"{prefix}/*/joint_$*", zenoh.handlers.FifoChannel(self.cfg.queue_size))
-        self._session_entities.append(sub)
+        self._shared_subs.append(sub)       # undeclared after the worker's last pull
         self._shared.append((prefix, sub.handler.try_recv,
                              self._on_shared_sample(prefix, self._pulled.append)))
 
@@ -540,11 +546,27 @@ class AgentRuntime:
             items = self._pull_shared(coalesce) if self._shared else []
             wait = 0.0 if items else (SHARED_POLL if self._shared else poll)
             items += self._inq.take(coalesce, wait)
-            try:
-                self._work(items)
-            except Exception:                 # keep the agent alive; count and log
-                self.counters.incr("worker_errors")
-                log.exception("agent worker error")
+            self._step(items)
+        # stop(): the robots' callback subscribers are gone, the shared channels still
+        # hold what came before; work off what was received (a bounded number of steps:
+        # a shared channel may keep filling until stop() undeclares it)
+        for _ in range(2 * self.cfg.queue_size // coalesce + 2):
+            items = self._pull_shared(coalesce) if self._shared else []
+            items += self._inq.take(coalesce, 0.0)
+            if not items:
+                break
+            self._step(items)
+        left = self._inq.qsize()
+        if left:
+            self.counters.incr("unprocessed_at_stop", left)
+            log.warning("%d received messages not processed at stop", left)
+
+    def _step(self, items: list) -> None:
+        try:
+            self._work(items)
+        except Exception:                     # keep the agent alive; count and log
+            self.counters.incr("worker_errors")
+            log.exception("agent worker error")
 
     def _work(self, items: list) -> None:
         """One worker step on the messages taken from the input queue (and the

@@ -389,3 +389,59 @@ def test_a_failing_delivery_is_counted_and_the_shared_input_goes_on(
     finally:
         runtime.stop()
         session.close()
+
+
+class _Held(ThresholdPipeline):
+    """Its first update waits (bounded) until released: the worker is busy while
+    more input queues up behind it."""
+
+    def __init__(self):
+        super().__init__()
+        self.entered, self.release = threading.Event(), threading.Event()
+
+    def update(self, t, q, tau, qd=None):
+        self.entered.set()
+        assert self.release.wait(WAIT), "never released"
+        return super().update(t, q, tau, qd)
+
+
+def test_stop_works_off_what_was_received(router_endpoint, client):
+    """SIGTERM while a backlog waits: every message the agent had received when
+    stop() began reaches the pipeline before the worker ends."""
+    held = _Held()
+    cfg = parse_config({
+        "agent": {"subscribe": "robot"},
+        "zenoh": {"mode": "client", "connect": [router_endpoint]},
+        "robots": [{"name": "r1", "model": "unused.pwmp"}],
+    }, check_files=False)
+    session = zenoh.open(client_config(router_endpoint))
+    runtime = AgentRuntime(cfg, lambda r, c: held).start(session)
+    try:
+        wait_alive(client)
+        pub = publisher(client, "robots/r1/joint_samples")
+
+        def put(k):
+            pub.put(msgpack.packb({"t": 0.004 * k, "q": [0.0] * 3, "tau": [0.0] * 3,
+                                   "seq": k}))
+        put(0)
+        assert held.entered.wait(WAIT)               # the worker is in update 1
+        for k in range(1, 20):                       # 19 more queue up behind it
+            put(k)
+        counters = runtime._robots[0].counters
+        deadline = time.monotonic() + WAIT
+        while counters.get("in_sample") < 20 and time.monotonic() < deadline:
+            time.sleep(0.01)                          # polling a counter, bounded
+        assert counters.get("in_sample") == 20        # all 20 received, 19 queued
+        stopper = threading.Thread(target=runtime.stop)
+        stopper.start()
+        assert runtime._stop.wait(WAIT)    # stop() is past its undeclarations: the
+        held.release.set()                 # worker's loop ends after this step
+        stopper.join(3 * WAIT)
+        assert not stopper.is_alive()
+        assert runtime._robots[0].processed == 20
+        assert runtime.counters.get("unprocessed_at_stop") == 0
+        pub.undeclare()
+    finally:
+        held.release.set()
+        runtime.stop()
+        session.close()
