@@ -58,6 +58,7 @@ from agent.config import SHARED_FROM, AgentConfig, RobotConfig, ZenohSettings
 from agent.counters import Counters
 from agent.inbox import Inbox
 from agent.ingest import RobotInput, merge_segments
+from agent.join import JoinParams
 
 log = logging.getLogger("pwmp.agent")
 
@@ -130,7 +131,9 @@ class _Robot:
         self.cfg = robot
         self.pipeline = pipeline
         self.n_axes = int(pipeline.n_axes)
-        self.input = RobotInput(robot.name, self.n_axes, cfg.join, cfg.limits)
+        self.join = cfg.join
+        self.input = RobotInput(robot.name, self.n_axes, sample_join(cfg.join, pipeline),
+                                cfg.limits)
         self.counters = Counters()      # written by callbacks (in) and worker
         self.out_of_domain = np.zeros(self.n_axes, dtype=np.int64)
         self.watch(pipeline)
@@ -736,6 +739,7 @@ class AgentRuntime:
                                 exc_info=True)
                 robot.pipeline = pipeline
                 robot.watch(pipeline)
+                robot.input.joiner.params = sample_join(robot.join, pipeline)
                 robot.reloads += 1
                 robot.force_reset = False     # the new pipeline starts empty anyway
                 log.info("%s: model reloaded %s -> %s", robot.cfg.name, old_id,
@@ -1002,6 +1006,22 @@ class AgentRuntime:
                            "errors": list(self.state_errors[-5:])},
             "axes": [msg for _, msg in self._current_states(robot)],
         }
+
+
+GAP_PERIODS = 1.5
+"""A step longer than this many sample periods of the robot's model is a gap."""
+
+
+def sample_join(join: JoinParams, pipeline) -> JoinParams:
+    """``join`` with ``max_gap`` capped at :data:`GAP_PERIODS` sample periods of the
+    pipeline's model (when it has one): the feature stencils assume the model's fixed
+    period, so one missing sample must reset the derivative buffers (a gap, counted)
+    rather than feed them a wrong spacing — which spikes q̈, the residual, and raises
+    false alarms. Pipelines without a model keep ``join`` as it is."""
+    dt = getattr(getattr(getattr(pipeline, "model", None), "features", None), "dt", None)
+    if dt is None or not dt > 0 or join.max_gap <= GAP_PERIODS * dt:
+        return join
+    return dataclasses.replace(join, max_gap=GAP_PERIODS * float(dt))
 
 
 def shared_prefixes(cfg: AgentConfig) -> set[str]:
