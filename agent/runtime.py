@@ -158,7 +158,6 @@ class _Robot:
         self.last_reload_error: str | None = None
         self.restored_axes = 0
 
-
     def watch(self, pipeline) -> None:
         """The axes ``pipeline`` watches (an axis without polynomial is unmonitored:
         its out-of-domain count is reported null, as by ``pwmp detect``)."""
@@ -404,10 +403,10 @@ class AgentRuntime:
             except zenoh.ZError:                    # undeclared: stop() is under way
                 self._shared.remove(entry)
                 if not self._closing.is_set():      # or not: say so, never silently
-                    self.counters.incr("drain_errors")
+                    self.counters.incr("shared_input_errors")
                     log.exception("shared input subscriber for %s ended", prefix)
             except Exception:                       # a bug: counted, logged, go on
-                self.counters.incr("drain_errors")
+                self.counters.incr("shared_input_errors")
                 log.exception("shared input subscriber for %s", prefix)
         items = pulled[:]
         pulled.clear()
@@ -546,16 +545,12 @@ class AgentRuntime:
             # samples costs far less than k calls (the per-call overhead dominates).
             # Shared subscribers cannot wake the worker: it polls them every
             # SHARED_POLL seconds when idle
-            items = self._pull_shared(coalesce) if self._shared else []
-            wait = 0.0 if items else (SHARED_POLL if self._shared else poll)
-            items += self._inq.take(coalesce, wait)
-            self._step(items)
+            self._step(self._collect(coalesce, SHARED_POLL if self._shared else poll))
         # stop(): the robots' callback subscribers are gone, the shared channels still
         # hold what came before; work off what was received (a bounded number of steps:
         # a shared channel may keep filling until stop() undeclares it)
         for _ in range(2 * self.cfg.queue_size // coalesce + 2):
-            items = self._pull_shared(coalesce) if self._shared else []
-            items += self._inq.take(coalesce, 0.0)
+            items = self._collect(coalesce, 0.0)
             if not items:
                 break
             self._step(items)
@@ -563,6 +558,12 @@ class AgentRuntime:
         if left:
             self.counters.incr("unprocessed_at_stop", left)
             log.warning("%d received messages not processed at stop", left)
+
+    def _collect(self, limit: int, wait: float) -> list:
+        """A step's messages: the shared channels' first, then the inbox's (waiting
+        up to ``wait`` s only when neither had anything)."""
+        items = self._pull_shared(limit) if self._shared else []
+        return items + self._inq.take(limit, 0.0 if items else wait)
 
     def _step(self, items: list) -> None:
         try:
@@ -844,7 +845,19 @@ class AgentRuntime:
                 idx, kind, query = self._queries.get_nowait()
             except queue.Empty:
                 return
-            if kind in WRITES and not self._exact(idx, kind, query):
+            robot = self._robots[idx]
+            fmt = self.cfg.format
+            if query.parameters.get("format") in wire.FORMATS:
+                fmt = query.parameters.get("format")
+            enc = zenoh.Encoding(wire.FORMATS[fmt])
+            key = robot.cfg.key(f"agent/{kind}")
+            if kind in WRITES and str(query.key_expr) != key:
+                # a wildcard query (robots/**, robots/*/agent/ack) reaches every
+                # queryable it intersects: it must not ack, reset or reload anything
+                with query:
+                    self._refuse(robot, kind, query, fmt, enc,
+                                 f"a {kind} must be sent to {key} exactly, not to "
+                                 f"{query.key_expr}")
                 continue
             if kind == "reload":              # answered once the loader is done
                 try:
@@ -854,11 +867,6 @@ class AgentRuntime:
                     _drop_query(query)
                 continue
             with query:                       # finalised even if a reply fails
-                fmt = self.cfg.format
-                if query.parameters.get("format") in wire.FORMATS:
-                    fmt = query.parameters.get("format")
-                enc = zenoh.Encoding(wire.FORMATS[fmt])
-                robot = self._robots[idx]
                 if kind == "status":
                     query.reply(robot.cfg.key("agent/status"),
                                 wire.encode(self._status(robot), fmt), encoding=enc)
@@ -879,32 +887,23 @@ class AgentRuntime:
                 return
             _drop_query(query)
 
-    def _exact(self, idx: int, kind: str, query: zenoh.Query) -> bool:
-        """A query that changes state (operator command, reload) must name this
-        robot's key exactly: a wildcard query (``robots/**``, ``robots/*/agent/ack``)
-        reaches every queryable it intersects, and must not acknowledge, reset or
-        reload anything as a side effect. Otherwise: an error reply, counted."""
-        robot = self._robots[idx]
-        key = robot.cfg.key(f"agent/{kind}")
-        if str(query.key_expr) == key:
-            return True
+    def _refuse(self, robot: _Robot, kind: str, query: zenoh.Query, fmt: str,
+                enc: zenoh.Encoding, why: str, by: str = "unknown") -> None:
+        """Answer a state-changing query (command, reload) with an error reply,
+        counted in ``status.commands.rejected`` and logged."""
         robot.commands_rejected += 1
-        log.warning("%s: %s query on %s refused (not the exact key %s)",
-                    robot.cfg.name, kind, query.key_expr, key)
-        with query:
-            query.reply_err(wire.encode(wire.command_error(
-                kind, f"a {kind} must be sent to {key} exactly, not to "
-                      f"{query.key_expr}"), self.cfg.format), encoding=self._encoding)
-        return False
+        log.warning("%s: %s query on %s by %s refused: %s", robot.cfg.name, kind,
+                    query.key_expr, by, why)
+        query.reply_err(wire.encode(wire.command_error(kind, why), fmt), encoding=enc)
 
     def _command(self, robot: _Robot, kind: str, query: zenoh.Query, fmt: str,
                  enc: zenoh.Encoding) -> None:
-        """An operator's ``agent/ack`` or ``agent/reset`` query (``?axis=S;by=NAME``;
-        every axis without ``axis``): applies :meth:`Detector.ack` / ``reset`` at the
-        robot's latest sample time, publishes the resulting "acked"/"reset" events on
-        the alarm keys, and replies with the changed axes and every axis' state. A bad
-        parameter or a pipeline without alarm commands gets an error reply and is
-        counted (``commands_rejected``)."""
+        """An operator's ``agent/ack`` or ``agent/reset`` query (``?axis=S;by=NAME``,
+        ``axis`` required: ``S``, ``S,T,…`` or ``all``): applies :meth:`Detector.ack` /
+        ``reset`` at :meth:`_command_time`, publishes the resulting "acked"/"reset"
+        events on the alarm keys, and replies with the changed axes and every axis'
+        state. A bad parameter or a pipeline without alarm commands gets an error reply
+        (:meth:`_refuse`)."""
         by = query.parameters.get("by") or "unknown"
         try:
             apply = getattr(robot.pipeline, COMMANDS[kind], None)
@@ -912,12 +911,10 @@ class AgentRuntime:
                 raise ValueError(f"this robot's pipeline has no alarm {kind}")
             axes = wire.command_axes(query.parameters.get("axis"), robot.n_axes)
         except ValueError as exc:
-            robot.commands_rejected += 1
-            log.warning("%s: %s by %s refused: %s", robot.cfg.name, kind, by, exc)
-            query.reply_err(wire.encode(wire.command_error(kind, str(exc)), fmt),
-                            encoding=enc)
+            self._refuse(robot, kind, query, fmt, enc, str(exc), by)
             return
-        events = [e for axis in axes for e in apply(axis, self._command_time(robot))]
+        t = self._command_time(robot)
+        events = [e for axis in axes for e in apply(axis, t)]
         for event in events:
             self._publish_event(robot, event)
         if events:
@@ -992,7 +989,7 @@ class AgentRuntime:
                        "errors": c_all.get("output_errors", 0)},
             "link": self.link_status(),
             "errors": {"worker": c_all.get("worker_errors", 0),
-                       "input_drain": c_all.get("drain_errors", 0),
+                       "shared_input": c_all.get("shared_input_errors", 0),
                        "query_overflow": c_all.get("query_overflow", 0),
                        "reload_overflow": c_all.get("reload_overflow", 0)},
             "commands": {**robot.commands, "rejected": robot.commands_rejected},

@@ -333,7 +333,7 @@ def test_robots_under_one_prefix_share_one_subscriber(router_endpoint, client,
         s = status_until(client, lambda s: s["samples"]["processed"] == 5
                          and s["samples"]["unknown_robot"] == 1, robot=names[-1])
         assert s["samples"]["processed"] == 5 and s["samples"]["unknown_robot"] == 1
-        assert s["errors"] == {"worker": 0, "input_drain": 0, "query_overflow": 0,
+        assert s["errors"] == {"worker": 0, "shared_input": 0, "query_overflow": 0,
                                "reload_overflow": 0}
         for n in names:
             st = status_until(client, lambda s: s["samples"]["processed"] == 5, robot=n)
@@ -352,7 +352,7 @@ def test_robots_under_one_prefix_share_one_subscriber(router_endpoint, client,
 def test_a_failing_delivery_is_counted_and_the_shared_input_goes_on(
         router_endpoint, client, monkeypatch):
     """A bug in one robot's input handler costs that message (counted in
-    ``errors.input_drain``, logged), not the shared subscriber: the other robot's
+    ``errors.shared_input``, logged), not the shared subscriber: the other robot's
     samples still arrive."""
     original = AgentRuntime._input_handler
 
@@ -382,8 +382,8 @@ def test_a_failing_delivery_is_counted_and_the_shared_input_goes_on(
             bad.put(msg)
             good.put(msg)
         s = status_until(client, lambda s: s["samples"]["processed"] == 3
-                         and s["errors"]["input_drain"] == 3, robot="good")
-        assert s["samples"]["processed"] == 3 and s["errors"]["input_drain"] == 3
+                         and s["errors"]["shared_input"] == 3, robot="good")
+        assert s["samples"]["processed"] == 3 and s["errors"]["shared_input"] == 3
         bad.undeclare()
         good.undeclare()
     finally:
