@@ -158,8 +158,7 @@ class Joiner:
         when nothing is pending and every message would be accepted (new on the
         stream, strictly increasing in ``t`` and ``seq``); None, with nothing changed,
         otherwise (the caller then adds them one by one)."""
-        if self._pending["state"] or self._pending["torque"] \
-                or not self._samples_whole(batch):
+        if self.has_pending or not self._samples_whole(batch):
             return None
         self._latest_t = max(self._latest_t, float(batch.t[-1]))
         return self._collect()
@@ -177,7 +176,7 @@ class Joiner:
         before it, and no first message of a pair older than the timeout horizon when
         its partner arrives. None, with nothing changed, otherwise (the caller then
         adds them one by one)."""
-        if self._pending["state"] or self._pending["torque"]:
+        if self.has_pending:
             return None
         ts, tt = states.t, torques.t
         k = ts.shape[0]

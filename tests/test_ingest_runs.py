@@ -164,29 +164,40 @@ def test_runs_are_message_by_message(seed, monkeypatch):
     assert fast == slow
 
 
-def test_runs_are_taken_on_a_clean_backlog(monkeypatch):
-    """The run path is not only equivalent but used: a clean alternating backlog goes
-    through one add_pair_run call and one pipeline update."""
-    rng = np.random.default_rng(0)
+def _pair_items(n, skip=()):
+    rng = np.random.default_rng(2)
     items = []
-    for i in range(50):
+    for i in range(n):
         t = 1.0 + 0.004 * i
-        items.append((0, "state", msgpack.packb({"t": t, "q": rng.random(4).tolist(),
-                                                 "seq": i}), wire.MSGPACK, 0.0))
-        items.append((0, "torque", msgpack.packb({"t": t, "tau": rng.random(4).tolist(),
-                                                  "seq": i}), wire.MSGPACK, 0.0))
-    rt = runtime(JoinParams())
+        for kind, name in (("state", "q"), ("torque", "tau")):
+            if (kind, i) not in skip:
+                items.append((0, kind, msgpack.packb({"t": t, name: rng.random(4).tolist(),
+                                                      "seq": i}), wire.MSGPACK, 0.0))
+    return items
+
+
+
+def spy_pair_runs(monkeypatch) -> list:
+    """``(pairs, taken)`` of every :meth:`Joiner.add_pair_run` call from now on."""
     calls = []
     original = Joiner.add_pair_run
 
-    def spy(self, *args, **kw):
-        out = original(self, *args, **kw)
-        calls.append(out is not None)
+    def spy(self, states, torques, **kw):
+        out = original(self, states, torques, **kw)
+        calls.append((states.t.shape[0], out is not None))
         return out
     monkeypatch.setattr(Joiner, "add_pair_run", spy)
+    return calls
+
+def test_runs_are_taken_on_a_clean_backlog(monkeypatch):
+    """The run path is not only equivalent but used: a clean alternating backlog goes
+    through one add_pair_run call and one pipeline update."""
+    items = _pair_items(50)
+    rt = runtime(JoinParams())
+    calls = spy_pair_runs(monkeypatch)
     rt._work(items[:-1])                      # 49 pairs and one state left waiting
     robot = rt._robots[0]
-    assert calls == [True]
+    assert calls == [(49, True)]
     assert [c[0] for c in robot.pipeline.calls] == ["update"]
     assert robot.input.joiner.counts["joined"] == 49
     assert robot.input.joiner.counts["pending"]["state"] == 1
@@ -240,31 +251,12 @@ def test_pair_run_refuses_what_it_cannot_vouch_for():
     assert j.add_pair_run(*batches([1.012], [1.012])) is None
 
 
-def _pair_items(n, skip=()):
-    rng = np.random.default_rng(2)
-    items = []
-    for i in range(n):
-        t = 1.0 + 0.004 * i
-        for kind, name in (("state", "q"), ("torque", "tau")):
-            if (kind, i) not in skip:
-                items.append((0, kind, msgpack.packb({"t": t, name: rng.random(4).tolist(),
-                                                      "seq": i}), wire.MSGPACK, 0.0))
-    return items
-
-
 @pytest.mark.parametrize("case", ["pending partner", "lost torque", "malformed"])
 def test_a_step_is_cut_into_runs_around_what_breaks_them(case, monkeypatch):
     """A step that starts with the partner of a sample left pending by the previous
     step, or with a lost or malformed message in the middle, still takes the clean
     stretches as runs (and gives what one by one gives: the random streams above)."""
-    calls = []
-    original = Joiner.add_pair_run
-
-    def spy(self, states, torques, **kw):
-        out = original(self, states, torques, **kw)
-        calls.append((states.t.shape[0], out is not None))
-        return out
-    monkeypatch.setattr(Joiner, "add_pair_run", spy)
+    calls = spy_pair_runs(monkeypatch)
     rt = runtime(JoinParams())
     robot = rt._robots[0]
     if case == "pending partner":
