@@ -483,13 +483,7 @@ def schunk_block(args, rec, split, tr_ids, cal_ids, te_ids, metrics, cal_cfg, pa
     rate_plot(sch["summary"], sch["names"], metrics, sch["n_axes"],
               OUT / f"detection_rates_schunk_{split}{tag}.png",
               f"detection rate vs size (Schunk, {split} split; fitted -, hgb :)")
-    return {"coverage": cover, "skipped": False,
-            "summary": [{"model": k[0], "metric": k[1], "kind": k[2], "size": k[3],
-                         "axis": k[4], **v} for k, v in sch["summary"].items()],
-            "false_alarms": sch["false_alarms"], "eta": sch["eta"],
-            "targets": [{"model": k[0], "metric": k[1], "target": t, "pass": ok,
-                         "value": val} for k, tt in sch["targets"].items()
-                        for t, (ok, val) in tt.items()],
+    return {"coverage": cover, "skipped": False, **block_json(sch),
             "n_models": [a.n_models for a in s_model.axes]}
 
 
@@ -523,6 +517,18 @@ def run_block(label, models, cal, fa_rec, ep_rec, metrics, cfg, params, span,
     return {"summary": summ, "false_alarms": fa, "targets": res, "eta": etas,
             "episodes": rows, "names": names, "n_axes": n_axes,
             "unmonitored": unmon}, "\n".join(text)
+
+
+def block_json(block: dict) -> dict:
+    """The JSON of one evaluated block (simulator or Schunk): episode summary rows,
+    false alarms, η and target verdicts."""
+    return {
+        "summary": [{"model": k[0], "metric": k[1], "kind": k[2], "size": k[3],
+                     "axis": k[4], **v} for k, v in block["summary"].items()],
+        "false_alarms": block["false_alarms"], "eta": block["eta"],
+        "targets": [{"model": k[0], "metric": k[1], "target": t, "pass": ok,
+                     "value": val} for k, tt in block["targets"].items()
+                    for t, (ok, val) in tt.items()]}
 
 
 def main():
@@ -613,12 +619,7 @@ def main():
                   OUT / f"detection_rates{tag}.png",
                   "detection rate vs size (simulator; fitted -, oracle --, hgb :)")
         results["simulator"] = {
-            "summary": [{"model": k[0], "metric": k[1], "kind": k[2], "size": k[3],
-                         "axis": k[4], **v} for k, v in sim["summary"].items()],
-            "false_alarms": sim["false_alarms"], "eta": sim["eta"],
-            "targets": [{"model": k[0], "metric": k[1], "target": t, "pass": ok,
-                         "value": val} for k, tt in sim["targets"].items()
-                        for t, (ok, val) in tt.items()],
+            **block_json(sim),
             "n_trajectories": {"calibration": n_cal, "false_alarm": n_fa, "episodes": n_ep}}
         log(f"simulator done at {time.perf_counter() - t_start:.0f} s")
 
