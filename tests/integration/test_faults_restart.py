@@ -152,6 +152,17 @@ def status_until(session, pred, robot="r1", timeout=WAIT) -> dict:
             raise AssertionError(f"status never satisfied the condition: {s}")
 
 
+def saved_states(session, path: Path, pred, robot="robots/r1", timeout=WAIT) -> dict:
+    """The state file once ``pred(robot's entry)`` holds (or at the deadline): written
+    with temp file + ``os.replace``, so every read sees one whole document."""
+    deadline = time.monotonic() + timeout
+    while True:
+        doc = json.loads(path.read_text())
+        if pred(doc["robots"][robot]) or time.monotonic() > deadline:
+            return doc
+        status(session)                   # a round trip through the agent's worker
+
+
 def states_seen(collector: Collector, axes=(1, 2, 3), timeout=WAIT) -> dict[int, dict]:
     """Collect ``"type": "state"`` messages until every axis was seen."""
     seen: dict[int, dict] = {}
@@ -263,7 +274,10 @@ def test_sigkill_restart_keeps_model_and_latched_alarm_sighup_reload(
         before = status_until(client, lambda s: s["samples"]["processed"] == 150
                               and s["state_file"]["saves"] >= 1
                               and s["axes"][1]["latched"])
-        saved = json.loads(state.read_text())
+        # the persister writes the latest states after the step that changed them (a
+        # status reply of that step can already count an earlier save): wait for the
+        # file, each poll a round trip through the agent, with a deadline
+        saved = saved_states(client, state, lambda d: d["axes"][1]["latched"])
         assert saved["robots"]["robots/r1"]["axes"][1]["latched"] is True
 
         agent.kill()                                   # no clean-up of any kind
