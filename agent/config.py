@@ -46,7 +46,6 @@ Example (``deploy/agent.toml`` carries a commented one)::
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 import re
@@ -55,10 +54,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agent.join import JoinParams
-from agent.wire import FORMATS, Limits
-from models.cli._args import positive_float, positive_int
-from models.errors import PwmpError
+from pwmp.agent.join import JoinParams
+from pwmp.agent.wire import FORMATS, Limits
+from pwmp.models.core.errors import PwmpError
 
 MODES = ("client", "peer", "router")
 TLS_FILES = ("root_ca_certificate", "listen_certificate", "listen_private_key",
@@ -427,33 +425,6 @@ def load_config(path: str | Path, *, check_files: bool = True) -> AgentConfig:
     return parse_config(data, path, path.resolve().parent, check_files=check_files)
 
 
-# --------------------------------------------------------------------------- CLI
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options that override the file, grouped next to what they configure."""
-    g = parser.add_argument_group(
-        "agent configuration", "either --config FILE, or --model and --robot for one "
-        "robot with the built-in defaults")
-    g.add_argument("--config", "-c", type=Path, help="agent TOML file")
-    g.add_argument("--model", type=Path, help="model file of the single robot "
-                   "(instead of --config)")
-    g.add_argument("--robot", help="name of the single robot (key chunk), with --model")
-    g.add_argument("--json", action="store_true",
-                   help="publish JSON instead of msgpack (SCADA clients)")
-    g.add_argument("--prefix", help="key prefix for every robot without its own")
-    z = parser.add_argument_group("zenoh")
-    z.add_argument("--mode", "-m", choices=MODES, help="zenoh session mode")
-    z.add_argument("--connect", "-e", action="append", metavar="ENDPOINT",
-                   help="endpoint to connect to (repeatable; replaces the file's)")
-    z.add_argument("--listen", "-l", action="append", metavar="ENDPOINT",
-                   help="endpoint to listen on (repeatable; replaces the file's)")
-    d = parser.add_argument_group("detector")
-    d.add_argument("--window", type=positive_int, help="window length in samples")
-    d.add_argument("--publish-period", type=positive_float,
-                   help="seconds between residual telemetry messages")
-
-
 def apply_overrides(cfg: AgentConfig, *, mode: str | None = None,
                     connect: list[str] | None = None, listen: list[str] | None = None,
                     json: bool = False, prefix: str | None = None,
@@ -495,24 +466,3 @@ def single_robot_config(model: str | Path, robot: str, *,
     return parse_config({"agent": {"prefix": prefix},
                          "robots": [{"name": robot, "model": str(model)}]},
                         "<command line>")
-
-
-def config_from_args(args: argparse.Namespace) -> AgentConfig:
-    """``args.config`` (or ``--model``/``--robot``) with the overrides declared by
-    :func:`add_arguments` applied."""
-    model, robot = getattr(args, "model", None), getattr(args, "robot", None)
-    if args.config is not None:
-        if model is not None or robot is not None:
-            raise ConfigError("<command line>", "model",
-                              "--model/--robot and --config are exclusive: put the "
-                              "robot in the file")
-        cfg = load_config(args.config)
-    elif model is not None and robot is not None:
-        cfg = single_robot_config(model, robot)
-    else:
-        raise ConfigError("<command line>", "config",
-                          "give --config FILE, or --model MODEL and --robot NAME")
-    return apply_overrides(cfg, mode=args.mode,
-                           connect=args.connect, listen=args.listen, json=args.json,
-                           prefix=args.prefix, window=args.window,
-                           publish_period=args.publish_period)

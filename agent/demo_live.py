@@ -21,10 +21,10 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from agent.config import ZenohSettings, single_robot_config
-from agent.observe import BusWatcher, Received, intervals_from_messages
-from agent.replay import Replayer, recording_dt, recording_messages
-from agent.runtime import AgentRuntime, build_zenoh_config
+from pwmp.agent.config import ZenohSettings, single_robot_config
+from pwmp.agent.observe import BusWatcher, Received, intervals_from_messages
+from pwmp.agent.replay import Replayer, recording_dt, recording_messages
+from pwmp.agent.runtime import AgentRuntime, build_zenoh_config
 
 WAIT = 30.0
 """Upper bound (s) of each wait: the agent catching up, messages arriving."""
@@ -60,7 +60,7 @@ class Fault:
 
 def concatenate(first, second):
     """``first`` then ``second`` as one recording (trajectory ids kept distinct)."""
-    from models.recording import Recording
+    from pwmp.models.core.recording import Recording
 
     def cat(a, b):
         return None if a is None or b is None else np.concatenate([a, b])
@@ -150,14 +150,14 @@ def live_demo(model_path: str | Path, rec, faults: list[Fault], *, speed: float 
 
 
 def _window(model_path) -> int:
-    from models.modelfile import load_model
+    from pwmp.models.core.modelfile import load_model
 
     m = load_model(model_path)
     return max(int(a.calibration["metric"].get("window", 0)) for a in m.axes)
 
 
 def _wait_routed(runtime: AgentRuntime, watch: BusWatcher) -> None:
-    from agent.replay import wait_matching
+    from pwmp.agent.replay import wait_matching
 
     for key, pub in runtime.publishers("demo").items():
         if not wait_matching(pub, WAIT):
@@ -174,7 +174,7 @@ def _replay_printing(replayer: Replayer, messages, watch: BusWatcher):
 
 
 def _wait_processed(session: zenoh.Session, n: int) -> dict:
-    from agent import wire
+    from pwmp.agent import wire
 
     deadline = time.monotonic() + WAIT
     while True:

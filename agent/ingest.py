@@ -1,12 +1,12 @@
-"""One robot's input messages to joined segments: decode (:mod:`agent.wire`) and join
-(:mod:`agent.join`).
+"""One robot's input messages to joined segments: decode (:mod:`pwmp.agent.wire`) and join
+(:mod:`pwmp.agent.join`).
 
 Pure logic: no zenoh, no clock. The runtime's worker hands :meth:`RobotInput.take` the
 messages of one robot it took in a step, in arrival order; the segments it returns go
 through :func:`merge_segments` to the pipeline, one call per run of samples.
 
 A backlog of single-sample msgpack messages — alternating states and torques, or all
-``joint_samples`` — is decoded as one array (:func:`agent.wire.decode_single_run`) and
+``joint_samples`` — is decoded as one array (:func:`pwmp.agent.wire.decode_single_run`) and
 joined as one run (:meth:`Joiner.add_pair_run`, :meth:`Joiner.add_sample_run`): the same
 segments and counters as message by message (``tests/test_ingest_runs.py``), for a
 fraction of the per-message cost. Anything else, or a run the join cannot vouch for,
@@ -20,9 +20,9 @@ import logging
 
 import numpy as np
 
-from agent import wire
-from agent.join import Joiner, JoinParams, Segment
-from agent.wire import Limits, WireError
+from pwmp.agent import wire
+from pwmp.agent.join import Joiner, JoinParams, Segment
+from pwmp.agent.wire import Limits, WireError
 
 log = logging.getLogger("pwmp.agent")
 
@@ -43,14 +43,14 @@ class RobotInput:
         Vector length every message must carry (the model's).
     join : JoinParams
     limits : Limits
-        Size limits of :mod:`agent.wire`.
+        Size limits of :mod:`pwmp.agent.wire`.
 
     Attributes
     ----------
     joiner : Joiner
         Its counters (joined, dropped by reason, gaps, …) go into the agent's status.
     rejected : dict
-        Messages refused by the decoder, by :class:`agent.wire.Reason` value.
+        Messages refused by the decoder, by :class:`pwmp.agent.wire.Reason` value.
     """
 
     def __init__(self, name: str, n_axes: int, join: JoinParams = JoinParams(),

@@ -23,7 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from agent.wire import SampleBatch, StateBatch, TorqueBatch
+from pwmp.agent.wire import SampleBatch, StateBatch, TorqueBatch
 
 STREAMS = ("state", "torque", "sample")
 DROP_REASONS = ("unmatched", "timeout", "overflow", "late", "duplicate", "out_of_order")

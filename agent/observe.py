@@ -3,7 +3,7 @@
 A client-side helper (the demo's live view, the replay-vs-offline tests, the
 benchmark): one callback subscriber on ``<prefix>/<robot>/**`` that only decodes and
 queues what arrives, plus functions that turn the received messages back into
-:func:`agent.detector.alarm_intervals` rows — the very function behind ``pwmp detect``,
+:func:`pwmp.models.core.detector.alarm_intervals` rows — the very function behind ``pwmp detect``,
 so an agent run and the offline run are compared on identical terms.
 """
 
@@ -18,8 +18,8 @@ from typing import Self
 import numpy as np
 import zenoh
 
-from agent import wire
-from agent.detector import AlarmEvent, Localisation, alarm_intervals
+from pwmp.agent import wire
+from pwmp.models.core.detector import AlarmEvent, Localisation, alarm_intervals
 
 
 @dataclass

@@ -25,7 +25,7 @@ from typing import Self
 
 import zenoh
 
-from agent import wire
+from pwmp.agent import wire
 
 log = logging.getLogger("pwmp.record")
 

@@ -2,12 +2,12 @@
 
 Two sources, one publisher:
 
-- a CSV recording (:mod:`models.recording`): row ``r`` goes out at ``t = r · dt`` — the
-  concatenated timeline of ``pwmp detect`` (:func:`agent.pipeline.detect_recording`),
+- a CSV recording (:mod:`pwmp.models.core.recording`): row ``r`` goes out at ``t = r · dt`` — the
+  concatenated timeline of ``pwmp detect`` (:func:`pwmp.models.core.pipeline.detect_recording`),
   so the agent's alarm times map back to rows with ``round(t / dt)``. ``seq`` is the row
   and ``segment`` the trajectory's ordinal: a new trajectory resets the agent's
   derivative and metric buffers as ``pwmp detect`` does at each trajectory start;
-- an MCAP file written by ``pwmp record`` (:mod:`agent.record`): the recorded input
+- an MCAP file written by ``pwmp record`` (:mod:`pwmp.agent.record`): the recorded input
   payloads are republished byte for byte, paced by their ``log_time``.
 
 Either way the messages travel the same path live data does (zenoh → the agent's
@@ -31,8 +31,8 @@ import msgpack
 import numpy as np
 import zenoh
 
-from agent import wire
-from models.errors import PwmpError
+from pwmp.agent import wire
+from pwmp.models.core.errors import PwmpError
 
 log = logging.getLogger("pwmp.replay")
 
@@ -65,9 +65,9 @@ class Message:
 
 
 def recording_dt(rec) -> float:
-    """Sample period of a recording: :func:`models.recording.median_dt` (the period
+    """Sample period of a recording: :func:`pwmp.models.core.recording.median_dt` (the period
     ``pwmp inject`` uses for its concatenated timeline)."""
-    from models.recording import median_dt
+    from pwmp.models.core.recording import median_dt
 
     return median_dt(rec)
 
@@ -75,7 +75,7 @@ def recording_dt(rec) -> float:
 def recording_messages(rec, *, batch: int = 1, combined: bool = False,
                        dt: float | None = None, loop_index: int = 0
                        ) -> Iterator[Message]:
-    """Messages of a :class:`models.recording.Recording` on the ``t = row · dt`` timeline.
+    """Messages of a :class:`pwmp.models.core.recording.Recording` on the ``t = row · dt`` timeline.
 
     Parameters
     ----------
@@ -340,7 +340,7 @@ def source_passes(data: str | Path, *, loop: bool = False, batch: int = 1,
                 yield mcap_messages(path, loop_index=i, span=span)
                 i += 1
         return gen(), "mcap"
-    from models.recording import load_recording
+    from pwmp.models.core.recording import load_recording
 
     rec = load_recording(path)
 

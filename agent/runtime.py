@@ -3,12 +3,12 @@
 Threads and ownership (see ``docs/zenoh-notes.md`` for the zenoh facts behind them):
 
 - zenoh callbacks (subscribers, queryables) only copy the payload bytes into the
-  bounded :class:`agent.inbox.Inbox` (queries into a ``queue.Queue``); a full box is
+  bounded :class:`pwmp.agent.inbox.Inbox` (queries into a ``queue.Queue``); a full box is
   counted (``queue_overflow``), never waited on, and callbacks never call zenoh. Robots
   under a shared prefix (``agent.subscribe``) have one subscriber on a FIFO channel
   instead, which the worker reads itself;
 - one worker thread takes what is queued (up to ``coalesce`` messages a step): decode
-  and join each robot's share (:class:`agent.ingest.RobotInput`; a backlog of
+  and join each robot's share (:class:`pwmp.agent.ingest.RobotInput`; a backlog of
   single-sample messages as one run), one ``pipeline.update`` per robot, operator
   commands (``agent/ack``, ``agent/reset``) and the other queries. Pipelines and joiners
   are touched by that thread alone;
@@ -19,7 +19,7 @@ Threads and ownership (see ``docs/zenoh-notes.md`` for the zenoh facts behind th
 - a loader thread builds a new pipeline on reload (SIGHUP or the ``agent/reload``
   query); the worker swaps it in between two batches, or keeps the old one and counts
   the reason when the new file is unusable;
-- a persister thread writes the alarm states (:mod:`agent.state`) after transitions;
+- a persister thread writes the alarm states (:mod:`pwmp.agent.state`) after transitions;
 - zenoh's transport events (a callback that only sets flags) tell the worker that the
   link to the router dropped (derivative buffers are reset on the next data, the gap is
   counted) and came back (every axis' current state is published again, so SCADA
@@ -52,18 +52,18 @@ from typing import Any, Self
 import numpy as np
 import zenoh
 
-from agent import state as state_file
-from agent import wire
-from agent.config import SHARED_FROM, AgentConfig, RobotConfig, ZenohSettings
-from agent.counters import Counters
-from agent.inbox import Inbox
-from agent.ingest import RobotInput, merge_segments
-from agent.join import JoinParams
+from pwmp.agent import state as state_file
+from pwmp.agent import wire
+from pwmp.agent.config import SHARED_FROM, AgentConfig, RobotConfig, ZenohSettings
+from pwmp.agent.counters import Counters
+from pwmp.agent.inbox import Inbox
+from pwmp.agent.ingest import RobotInput, merge_segments
+from pwmp.agent.join import JoinParams
 
 log = logging.getLogger("pwmp.agent")
 
 AXIS_BASE = 1
-"""Axes are numbered from 1 on the bus, as in :mod:`agent.detector`."""
+"""Axes are numbered from 1 on the bus, as in :mod:`pwmp.models.core.detector`."""
 
 INPUTS = {"joint_states": "state", "joint_torques": "torque", "joint_samples": "sample"}
 _IN_COUNTER = {suffix: f"in_{kind}" for suffix, kind in INPUTS.items()}
@@ -88,9 +88,9 @@ def build_zenoh_config(settings: ZenohSettings) -> zenoh.Config:
 def default_pipeline_factory(robot: RobotConfig, cfg: AgentConfig):
     """``RobotPipeline(load_model(robot.model), cfg.detector)``, latching alarms when
     ``detector.latching``."""
-    from agent.detector import AlarmParams
-    from agent.pipeline import RobotPipeline
-    from models.modelfile import load_model
+    from pwmp.models.core.detector import AlarmParams
+    from pwmp.models.core.pipeline import RobotPipeline
+    from pwmp.models.core.modelfile import load_model
 
     return RobotPipeline(load_model(robot.model), cfg.detector,
                          alarm_params=AlarmParams(latching=cfg.detector.latching))
@@ -103,7 +103,7 @@ PwmpError, e.g. no η calibration), ``error`` (anything else the factory raised)
 
 
 def _reload_reason(exc: BaseException) -> str:
-    from models.errors import ModelFileError, PwmpError
+    from pwmp.models.core.errors import ModelFileError, PwmpError
 
     if isinstance(exc, ModelFileError):
         return "unreadable"
@@ -600,7 +600,7 @@ class AgentRuntime:
 
     def _ingest(self, robot: _Robot, items: list) -> list:
         """One robot's messages of this step, in arrival order: lag bookkeeping, then
-        :meth:`agent.ingest.RobotInput.take`; returns the completed segments."""
+        :meth:`pwmp.agent.ingest.RobotInput.take`; returns the completed segments."""
         now = self._clock()
         robot.lag_last = now - items[-1][4]
         lag = now - items[0][4]           # the oldest message of the step
@@ -945,7 +945,7 @@ class AgentRuntime:
             axis = i + AXIS_BASE
             body = {k: _plain_enum(v) for k, v in _state_dict(state).items()}
             if "state" not in body and "condition" in body:
-                body["state"] = body["condition"]     # agent.detector.AxisAlarmState
+                body["state"] = body["condition"]     # pwmp.models.core.detector.AxisAlarmState
             body["type"] = "state"
             out.append((wire.axis_key(robot.cfg.prefix, robot.cfg.name, axis),
                         wire.alarm_message(axis, body)))

@@ -35,7 +35,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from models.errors import PwmpError
+from pwmp.models.core.errors import PwmpError
 
 FORMAT = "pwmp-agent-state"
 VERSION = 1
@@ -77,9 +77,9 @@ def capture_states(pipeline) -> list[dict]:
 
 
 def _axis_state(d: dict):
-    """``agent.detector.AxisAlarmState`` from its plain dict; StateFileError-free
+    """``pwmp.models.core.detector.AxisAlarmState`` from its plain dict; StateFileError-free
     callers wrap the ValueError/TypeError/KeyError this may raise."""
-    from agent.detector import AxisAlarmState, Condition, Severity
+    from pwmp.models.core.detector import AxisAlarmState, Condition, Severity
 
     def opt_float(name):
         v = d.get(name)
@@ -106,7 +106,7 @@ def restore_states(pipeline, axes: list[dict], where: str = "<state>") -> None:
     """Put persisted states back into ``pipeline`` (all axes or none).
 
     A pipeline with ``restore_states(list_of_dicts)`` does it itself; an
-    ``agent.pipeline.RobotPipeline`` gets ``AxisAlarmState`` objects into its detector
+    ``pwmp.models.core.pipeline.RobotPipeline`` gets ``AxisAlarmState`` objects into its detector
     (whose model decides which axes are unmonitored: :meth:`Detector.set_states`).
     """
     if not isinstance(axes, list) or not all(isinstance(a, dict) for a in axes):
@@ -126,7 +126,7 @@ def restore_states(pipeline, axes: list[dict], where: str = "<state>") -> None:
         raise StateFileError(where, f"bad axis state ({type(exc).__name__}: {exc})") \
             from None
     setter = getattr(detector, "set_states", None)
-    if setter is not None:      # agent.detector.Detector: keeps its unmonitored axes
+    if setter is not None:      # pwmp.models.core.detector.Detector: keeps its unmonitored axes
         setter(states)
     else:
         detector._states = states

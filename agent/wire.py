@@ -22,7 +22,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from models.errors import PwmpError
+from pwmp.models.core.errors import PwmpError
 
 WIRE_SCHEMA = 1
 """Version written as ``"v"`` into every payload the agent publishes."""

@@ -35,7 +35,7 @@ def load_schunk(n_train: int = 20, n_test: int | None = None):
         print(msg)
         log(msg)
         return None
-    from models.recording import load_recording
+    from pwmp.models.core.recording import load_recording
 
     rec = load_recording(SCHUNK)
     ids = rec.trajectory_ids()

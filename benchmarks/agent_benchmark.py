@@ -56,9 +56,9 @@ import msgpack
 import zenoh
 from _common import OUT, REPO, log, machine, save_json, table
 
-from agent import wire
-from agent.demo_live import client_config, free_port, loopback_router_config
-from agent.replay import wait_matching
+from pwmp.agent import wire
+from pwmp.agent.demo_live import client_config, free_port, loopback_router_config
+from pwmp.agent.replay import wait_matching
 
 RATE = 250.0
 DT = 1.0 / RATE
@@ -71,10 +71,10 @@ TICK = os.sysconf("SC_CLK_TCK")
 
 
 def fit_model(path: Path):
-    from models.calibration import calibrate_model
-    from models.fit import FitConfig, fit_model
-    from models.modelfile import load_model, save_model
-    from models.simulate import simulate
+    from pwmp.models.core.calibration import calibrate_model
+    from pwmp.models.fit.fitting import FitConfig, fit_model
+    from pwmp.models.core.modelfile import load_model, save_model
+    from pwmp.models.sim.simulate import simulate
 
     model = fit_model(simulate(6, 20.0, seed=1),
                       FitConfig(th=0.3, degree=2, jobs=1, max_iter=300),
@@ -86,8 +86,8 @@ def fit_model(path: Path):
 def fault_data(seconds: float):
     """One long trajectory with alternating bias faults on axis 1 (alarms that go
     active and clear every few seconds)."""
-    from models.faults import inject_fault
-    from models.simulate import simulate
+    from pwmp.models.sim.faults import inject_fault
+    from pwmp.models.sim.simulate import simulate
 
     rec = simulate(1, seconds, seed=11)
     t = 1.0
@@ -265,7 +265,7 @@ class AgentProcess:
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
             [str(self.code), os.environ.get("PYTHONPATH", "")]))
         # cwd too: ``python -m`` puts the working directory before PYTHONPATH
-        self.p = subprocess.Popen([sys.executable, "-m", "models.cli", "agent",
+        self.p = subprocess.Popen([sys.executable, "-m", "pwmp.cli", "agent",
                                    "--config", str(cfg), "--log-level", "WARNING"],
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                   text=True, env=env, cwd=str(self.code))
@@ -510,7 +510,7 @@ def main(argv=None) -> int:
     if args.model is not None:
         import shutil
 
-        from models.modelfile import load_model
+        from pwmp.models.core.modelfile import load_model
 
         shutil.copyfile(args.model, model_path)
         model = load_model(model_path)

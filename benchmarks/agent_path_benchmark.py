@@ -2,8 +2,8 @@
 
     python benchmarks/agent_path_benchmark.py [--quick] [--reference DIR]
 
-The worker path of :mod:`agent.runtime` — callback → queue → decode
-(:mod:`agent.wire`) → join (:mod:`agent.join`) → pipeline (:mod:`agent.pipeline`:
+The worker path of :mod:`pwmp.agent.runtime` — callback → queue → decode
+(:mod:`pwmp.agent.wire`) → join (:mod:`pwmp.agent.join`) → pipeline (:mod:`pwmp.models.core.pipeline`:
 features, model errors with the noise scale, detector) → output queue — fed with the
 payloads of ``benchmarks/agent_benchmark.py`` (the same fitted model, 4 axes, bias
 faults that raise and clear alarms), for four message shapes: separate
@@ -58,16 +58,16 @@ _code_path(sys.argv)       # after _common, which puts this repository first
 import msgpack  # noqa: E402
 import numpy as np  # noqa: E402
 
-import agent  # noqa: E402
-from agent import wire  # noqa: E402
-from agent.join import Joiner  # noqa: E402
-from agent.pipeline import RobotPipeline, build_detector  # noqa: E402
-try:                                   # --reference on a checkout before agent.ingest
-    from agent.ingest import merge_segments  # noqa: E402
+import pwmp.agent  # noqa: E402
+from pwmp.agent import wire  # noqa: E402
+from pwmp.agent.join import Joiner  # noqa: E402
+from pwmp.models.core.pipeline import RobotPipeline, build_detector  # noqa: E402
+try:                                   # --reference on a checkout before pwmp.agent.ingest
+    from pwmp.agent.ingest import merge_segments  # noqa: E402
 except ImportError:
-    from agent.runtime import merge_segments  # noqa: E402
-from models.features import StreamingFeatures  # noqa: E402
-from models.modelfile import load_model  # noqa: E402
+    from pwmp.agent.runtime import merge_segments  # noqa: E402
+from pwmp.models.core.features import StreamingFeatures  # noqa: E402
+from pwmp.models.core.modelfile import load_model  # noqa: E402
 
 MODES = (("pair", 1), ("pair", 25), ("samples", 1), ("samples", 25))
 DECODE = {"joint_states": "decode_joint_states", "joint_torques": "decode_joint_torques",
@@ -131,8 +131,8 @@ class FakePublisher:
 
 def make_runtime(model_path: Path):
     """An ``AgentRuntime`` with one robot and fake publishers, never started."""
-    from agent.config import AgentConfig, RobotConfig
-    from agent.runtime import AgentRuntime, _Robot, default_pipeline_factory
+    from pwmp.agent.config import AgentConfig, RobotConfig
+    from pwmp.agent.runtime import AgentRuntime, _Robot, default_pipeline_factory
 
     rc = RobotConfig("b0", model_path, "robots")
     cfg = AgentConfig(robots=(rc,))
@@ -149,7 +149,7 @@ def worker_step(rt):
     """``rt._work`` (or, on code before it existed, the same statements)."""
     if hasattr(rt, "_work"):
         return rt._work
-    from agent.runtime import _WAKE
+    from pwmp.agent.runtime import _WAKE
 
     def step(items):
         rt._apply_swaps()
@@ -168,7 +168,7 @@ def worker_step(rt):
 
 
 def inbox_take(rt):
-    """``rt._inq.take`` (agent.inbox), or the same on the ``queue.Queue`` of code
+    """``rt._inq.take`` (pwmp.agent.inbox), or the same on the ``queue.Queue`` of code
     before it (``--reference`` runs)."""
     q = rt._inq
     if hasattr(q, "take"):

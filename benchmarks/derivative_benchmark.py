@@ -25,11 +25,11 @@ import numpy as np
 
 from _common import OUT, log, m_q, machine, save_json, table
 
-from models.evaluate import evaluate
-from models.features import FeatureSpec, savgol_stencils
-from models.fit import FitConfig, ProgressPrinter, fit_model
-from models.recording import median_dt
-from models.simulate import ScaraRobot, oracle_residual, simulate, simulate_with_truth
+from pwmp.models.fit.evaluate import evaluate
+from pwmp.models.core.features import FeatureSpec, savgol_stencils
+from pwmp.models.fit.fitting import FitConfig, ProgressPrinter, fit_model
+from pwmp.models.core.recording import median_dt
+from pwmp.models.sim.simulate import ScaraRobot, oracle_residual, simulate, simulate_with_truth
 
 TH = 0.3
 STENCILS = [("central", 1, 2)] + [("savgol", h, p) for h in (2, 3, 5) for p in (2, 3)]

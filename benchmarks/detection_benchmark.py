@@ -3,10 +3,10 @@
     python benchmarks/detection_benchmark.py [--quick] [--th 0.3 --degree 3
         --library monomial --mode grown] [--fa 0.01 --r 2 --window 500]
 
-Models, all scored by the same code (``models.calibration.calibrate_axis`` per metric,
-``agent.detector.Detector``, ``models.metrics``): the fitted model
+Models, all scored by the same code (``pwmp.models.core.calibration.calibrate_axis`` per metric,
+``pwmp.models.core.detector.Detector``, ``pwmp.models.core.metrics``): the fitted model
 (``fit_model(simulate(20, 30 s, seed=1), FitConfig(th, degree, library, mode),
-calibrate=calibrate_model)``), the oracle (``models.oracle.OracleModel``: exact inverse
+calibrate=calibrate_model)``), the oracle (``pwmp.models.sim.oracle.OracleModel``: exact inverse
 dynamics, one candidate per hidden payload, the fitted model's y_scale) and a peer
 (per-axis HistGradientBoostingRegressor τ̂_a(x), one candidate).
 
@@ -29,15 +29,15 @@ import numpy as np
 from _common import OUT, SCHUNK, log, machine, save_json, table
 from detection_common import RegressorPeer, median, pct, sec
 
-from agent.detector import AlarmParams
-from agent.pipeline import detect_recording
-from models import autotune as at
-from models.calibration import CalibrationConfig, calibrate_axis_or_error, calibrate_model
-from models.cli.plot import render
-from models.faults import inject_fault, velocity
-from models.fit import MODES, FitConfig, ProgressPrinter, fit_model
-from models.oracle import OracleModel
-from models.simulate import simulate
+from pwmp.models.core.detector import AlarmParams
+from pwmp.models.core.pipeline import detect_recording
+from pwmp.models.fit import autotune as at
+from pwmp.models.core.calibration import CalibrationConfig, calibrate_axis_or_error, calibrate_model
+from pwmp.cli.plot import render
+from pwmp.models.sim.faults import inject_fault, velocity
+from pwmp.models.fit.fitting import MODES, FitConfig, ProgressPrinter, fit_model
+from pwmp.models.sim.oracle import OracleModel
+from pwmp.models.sim.simulate import simulate
 
 METRICS = ("mean", "count", "cusum", "switching")
 GRID = {"relative": (0.02, 0.03, 0.05, 0.10, 0.20, 0.30),
@@ -61,7 +61,7 @@ def parse():
     p.add_argument("--only-schunk", action="store_true",
                    help="skip the simulator part (Table 6, episodes, false alarms)")
     p.add_argument("--no-noise-scale", action="store_true",
-                   help="calibrate on e itself, not on e/σ(x) (models.noise)")
+                   help="calibrate on e itself, not on e/σ(x) (pwmp.models.core.noise)")
     p.add_argument("--th", type=float, default=FitConfig.th)
     p.add_argument("--degree", type=int, default=FitConfig.degree)
     p.add_argument("--library", default=FitConfig.library,
@@ -629,7 +629,7 @@ def main():
     elif not SCHUNK.exists():
         say(f"\nnote: {SCHUNK} not found; Schunk part skipped")
     else:
-        from models.recording import load_recording
+        from pwmp.models.core.recording import load_recording
 
         rec = load_recording(SCHUNK)
         ids = rec.trajectory_ids()

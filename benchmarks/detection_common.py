@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from models.oracle import OracleAxis
+from pwmp.models.sim.oracle import OracleAxis
 
 
 class RegressorPeer:

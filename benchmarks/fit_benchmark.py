@@ -28,11 +28,11 @@ import numpy as np
 
 from _common import OUT, load_schunk, log, m_q, machine, save_json, table
 
-from models.algorithm import PiecewisePolynomialFitter, accept
-from models.evaluate import PERCENTILES, evaluate, format_table
-from models.fit import FitConfig, ProgressPrinter, fit_model, training_matrix
-from models.simulate import ScaraRobot, oracle_residual, simulate
-from models.solvers import make_solver
+from pwmp.models.fit.algorithm import PiecewisePolynomialFitter, accept
+from pwmp.models.fit.evaluate import PERCENTILES, evaluate, format_table
+from pwmp.models.fit.fitting import FitConfig, ProgressPrinter, fit_model, training_matrix
+from pwmp.models.sim.simulate import ScaraRobot, oracle_residual, simulate
+from pwmp.models.fit.solvers import make_solver
 
 TARGET_WALL = 10.0
 TARGET_RATIO = 20.0
@@ -172,7 +172,7 @@ def speed_table(sp) -> str:
 # ------------------------------------------------------------------ evaluation
 def oracle_scores(model, test):
     """Oracle residual (exact dynamics) on the test features of ``model``."""
-    from models.evaluate import model_inputs
+    from pwmp.models.fit.evaluate import model_inputs
 
     X, tau, _ = model_inputs(model, test)
     robot = ScaraRobot()
@@ -190,8 +190,8 @@ def safe_evaluate(model, test):
     """evaluate(); if it raises (an axis with n_m = 0 -> PwmpError; median |y| = 0 on
     the covered test rows -> ZeroDivisionError, both seen on the Schunk data), redo
     its computation axis by axis and report the failing axes with NaN scores."""
-    from models.evaluate import axis_scores, model_inputs
-    from models.polyset import min_candidate
+    from pwmp.models.fit.evaluate import axis_scores, model_inputs
+    from pwmp.models.core.polyset import min_candidate
 
     try:
         return evaluate(model, test)

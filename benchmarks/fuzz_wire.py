@@ -5,7 +5,7 @@ the three input kinds): byte flips, truncation, insertion, splicing of two seeds
 and structural mutations (values replaced by NaN/inf/huge/wrongly typed/deeply nested
 objects, times reordered or pushed far into the future, rows resized). Every input
 goes through the decoder; the outcome is accepted, rejected (counted by
-:class:`agent.wire.Reason`), or a crash (any other exception: must be 0).
+:class:`pwmp.agent.wire.Reason`), or a crash (any other exception: must be 0).
 
     python benchmarks/fuzz_wire.py --seconds 90 [--seed 1]
 
@@ -29,8 +29,8 @@ import msgpack
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from agent import wire
-from agent.wire import WireError
+from pwmp.agent import wire
+from pwmp.agent.wire import WireError
 
 DECODERS = {"joint_states": wire.decode_joint_states,
             "joint_torques": wire.decode_joint_torques,

@@ -32,7 +32,7 @@ Data: simulated train simulate(20, 30 s, seed=1), test simulate(60, 30 s, seed=2
 Schunk LWA 4P (../shared/data/schunk_lwa4p.csv.gz, skipped with a note if absent):
 first 20 trajectories train, the rest test. Polynomial models at th in {0.1, 0.2, 0.3}
 from fit_model(train, FitConfig(th, degree=3, seed=0)), scored with evaluate(). Both
-scored on the same test rows with models.evaluate.axis_scores (n_m = 1 for the GRU).
+scored on the same test rows with pwmp.models.fit.evaluate.axis_scores (n_m = 1 for the GRU).
 
 Detection: the best GRU (lowest mean test M95 over the axes) as an explicit residual
 generator e = |τ − τ̂| (normalised), a moving mean over 500 samples (eq. 1, windows
@@ -58,15 +58,15 @@ from functools import partial
 import numpy as np
 from _common import OUT, load_schunk, log, machine, save_json, table
 
-from models.evaluate import PERCENTILES, axis_scores, evaluate
-from models.faults import fault_rows, inject_fault
-from models.features import FeatureSpec, Normalizer
-from models.errors import PwmpError
-from models.fit import FitConfig, fit_model
-from models.metrics import make_metric, metric_from_dict
-from models.recording import Recording, median_dt
-from models.simulate import simulate
-from models.threshold import eta_eq2, false_alarm_rate, windowed_metric_over_segments
+from pwmp.models.fit.evaluate import PERCENTILES, axis_scores, evaluate
+from pwmp.models.sim.faults import fault_rows, inject_fault
+from pwmp.models.core.features import FeatureSpec, Normalizer
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.fit.fitting import FitConfig, fit_model
+from pwmp.models.core.metrics import make_metric, metric_from_dict
+from pwmp.models.core.recording import Recording, median_dt
+from pwmp.models.sim.simulate import simulate
+from pwmp.models.core.threshold import eta_eq2, false_alarm_rate, windowed_metric_over_segments
 
 CONFIGS = [(1, 32), (1, 128), (128, 32), (128, 128)]  # (seq_len, hidden_dim)
 THS = (0.1, 0.2, 0.3)
@@ -401,7 +401,7 @@ def gru_detection(best, train_prep, test_prep, test, y_scale, plan, faulty):
 
 def poly_detection(train, test_prep, plan, faulty, th):
     """Same rule with a polynomial model fitted with a held-out calibration."""
-    from models.calibration import calibrate_model
+    from pwmp.models.core.calibration import calibrate_model
 
     # the same metric as the GRU's (mean over WINDOW, eq. 2 at FA, R); η is calibrated
     # on the detection errors (e / σ(x) when the model has a noise scale), so M must be

@@ -15,10 +15,10 @@ import time
 
 import numpy as np
 
-from models.calibration import calibrate_model
-from models.evaluate import evaluate, format_table, model_inputs
-from models.fit import FitConfig, fit_model
-from models.simulate import PAYLOADS_KG, ScaraRobot, oracle_residual, simulate
+from pwmp.models.core.calibration import calibrate_model
+from pwmp.models.fit.evaluate import evaluate, format_table, model_inputs
+from pwmp.models.fit.fitting import FitConfig, fit_model
+from pwmp.models.sim.simulate import PAYLOADS_KG, ScaraRobot, oracle_residual, simulate
 
 CONFIGS = {
     "paper literal (monomial, cube)": dict(

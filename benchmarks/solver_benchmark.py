@@ -26,12 +26,12 @@ from scipy.spatial import cKDTree
 
 from _common import OUT, load_schunk, log, machine, save_json, table
 
-from models.features import FeatureSpec, Normalizer
-from models.fit import FitConfig, training_matrix
-from models.library import make_library
-from models.recording import median_dt
-from models.simulate import simulate
-from models.solvers import make_solver
+from pwmp.models.core.features import FeatureSpec, Normalizer
+from pwmp.models.fit.fitting import FitConfig, training_matrix
+from pwmp.models.core.library import make_library
+from pwmp.models.core.recording import median_dt
+from pwmp.models.sim.simulate import simulate
+from pwmp.models.fit.solvers import make_solver
 
 SOLVERS = ("omp", "lassolarsic", "lassolarscv")
 TH = 0.3

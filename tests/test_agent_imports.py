@@ -8,8 +8,8 @@ import pytest
 HEAVY = ("sklearn", "scipy", "matplotlib")
 
 
-@pytest.mark.parametrize("module", ["agent.pipeline", "agent.runtime", "agent.cli.agent",
-                                    "models.modelfile"])
+@pytest.mark.parametrize("module", ["pwmp.models.core.pipeline", "pwmp.agent.runtime", "pwmp.cli.agent",
+                                    "pwmp.models.core.modelfile"])
 def test_agent_path_imports_no_heavy_packages(module):
     code = (f"import sys, {module}; "
             f"print(','.join(m for m in {HEAVY!r} if m in sys.modules))")

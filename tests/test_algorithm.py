@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from models.algorithm import MODES, PiecewisePolynomialFitter, accept, cube_radius
-from models.errors import PwmpError
-from models.library import MonomialLibrary
-from models.solvers import OMPSolver
+from pwmp.models.fit.algorithm import MODES, PiecewisePolynomialFitter, accept, cube_radius
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.library import MonomialLibrary
+from pwmp.models.fit.solvers import OMPSolver
 
 SIGMA = 0.01  # noise standard deviation of the planted data
 TH = 0.03     # ≈ 3σ / median|y|: removal keeps noise-level samples only

@@ -8,17 +8,17 @@ import io
 import numpy as np
 import pytest
 
-from agent.pipeline import detect_recording
-from models import autotune as at
-from models.calibration import CalibrationConfig
-from models.cli import main
-from models.errors import PwmpError
-from models.faults import inject_fault
-from models.fit import FitConfig
-from models.modelfile import load_model
-from models.oracle import OracleModel
-from models.recording import save_recording
-from models.simulate import simulate
+from pwmp.models.core.pipeline import detect_recording
+from pwmp.models.fit import autotune as at
+from pwmp.models.core.calibration import CalibrationConfig
+from pwmp.cli import main
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.sim.faults import inject_fault
+from pwmp.models.fit.fitting import FitConfig
+from pwmp.models.core.modelfile import load_model
+from pwmp.models.sim.oracle import OracleModel
+from pwmp.models.core.recording import save_recording
+from pwmp.models.sim.simulate import simulate
 
 WINDOW = 100
 

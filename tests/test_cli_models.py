@@ -1,4 +1,4 @@
-"""``pwmp fit``, ``pwmp evaluate``, ``pwmp info`` through :func:`models.cli.main`."""
+"""``pwmp fit``, ``pwmp evaluate``, ``pwmp info`` through :func:`pwmp.cli.main`."""
 
 from __future__ import annotations
 
@@ -8,14 +8,14 @@ import msgpack
 import numpy as np
 import pytest
 
-import models.cli.fit as cli_fit
-from models.cli import build_parser, main
-from models.cli.evaluate import strict_json
-from models.evaluate import evaluate
-from models.fit import FitConfig
-from models.modelfile import load_model
-from models.recording import Recording, load_recording, save_recording
-from models.simulate import simulate
+import pwmp.cli.fit as cli_fit
+from pwmp.cli import build_parser, main
+from pwmp.cli.evaluate import strict_json
+from pwmp.models.fit.evaluate import evaluate
+from pwmp.models.fit.fitting import FitConfig
+from pwmp.models.core.modelfile import load_model
+from pwmp.models.core.recording import Recording, load_recording, save_recording
+from pwmp.models.sim.simulate import simulate
 
 FAST = ["--degree", "2", "--max-iter", "150", "--jobs", "1"]
 
@@ -179,10 +179,10 @@ def test_fit_uses_calibrate_model_when_it_exists(capsys, data, tmp_path, monkeyp
 def test_calibrator_lookup_follows_the_module():
     import importlib.util
 
-    found = importlib.util.find_spec("models.calibration") is not None
+    found = importlib.util.find_spec("pwmp.models.core.calibration") is not None
     cal = cli_fit._calibrator()
     assert (cal is not None) == (
-        found and hasattr(importlib.import_module("models.calibration"),
+        found and hasattr(importlib.import_module("pwmp.models.core.calibration"),
                           "calibrate_model"))
 
 
@@ -309,7 +309,7 @@ def test_info_json(capsys, fitted):
 
 
 def test_info_shows_eta_calibration(capsys, fitted, tmp_path):
-    from models.modelfile import save_model
+    from pwmp.models.core.modelfile import save_model
 
     model = load_model(fitted[0])
     model.axes[1].calibration = {"metric": {"name": "mean", "window": 250},
@@ -342,6 +342,6 @@ def test_info_newer_schema_and_bad_files(capsys, fitted, tmp_path):
 
 
 def test_cli_mode_choices_are_the_fit_modes():
-    from models import fit
+    from pwmp.models.fit import fitting as fit
 
     assert cli_fit.MODES == fit.MODES

@@ -1,4 +1,4 @@
-"""``pwmp plot MODEL DATA -o FILE.png`` through :func:`models.cli.main`."""
+"""``pwmp plot MODEL DATA -o FILE.png`` through :func:`pwmp.cli.main`."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ import io
 
 import pytest
 
-from models.cli import main
-from models.faults import inject_fault
-from models.recording import save_recording
-from models.simulate import simulate
+from pwmp.cli import main
+from pwmp.models.sim.faults import inject_fault
+from pwmp.models.core.recording import save_recording
+from pwmp.models.sim.simulate import simulate
 
 
 def _run(argv):

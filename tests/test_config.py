@@ -6,15 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from agent.config import (
-    ConfigError,
-    add_arguments,
-    apply_overrides,
-    config_from_args,
-    load_config,
-    parse_config,
-)
-from models.errors import PwmpError
+from pwmp.agent.config import ConfigError, apply_overrides, load_config, parse_config
+from pwmp.cli._agent_args import add_arguments, config_from_args
+from pwmp.models.core.errors import PwmpError
 
 FULL = """
 [agent]

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from agent.detector import (
+from pwmp.models.core.detector import (
     AlarmEvent,
     AlarmParams,
     AxisAlarmState,
@@ -26,8 +26,8 @@ from agent.detector import (
     severity_of,
     transition_kinds,
 )
-from models.errors import PwmpError
-from models.metrics import make_metric
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.metrics import make_metric
 
 N, P, A, C = Condition.NORMAL, Condition.PENDING, Condition.ACTIVE, Condition.CLEARING
 

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from models.errors import PwmpError
-from models.evaluate import (
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.fit.evaluate import (
     PERCENTILES,
     TRIVIAL_PERCENTILES,
     axis_scores,
@@ -16,13 +16,13 @@ from models.evaluate import (
     format_table,
     trivial_percentile,
 )
-from models.features import FeatureSpec, Normalizer
-from models.fit import FitConfig, fit_model
-from models.library import MonomialLibrary
-from models.model import AxisModel, PwmpModel
-from models.polyset import PolynomialSet
-from models.recording import Recording
-from models.simulate import simulate
+from pwmp.models.core.features import FeatureSpec, Normalizer
+from pwmp.models.fit.fitting import FitConfig, fit_model
+from pwmp.models.core.library import MonomialLibrary
+from pwmp.models.core.model import AxisModel, PwmpModel
+from pwmp.models.core.polyset import PolynomialSet
+from pwmp.models.core.recording import Recording
+from pwmp.models.sim.simulate import simulate
 
 # ------------------------------------------------------------------- eq. (6)
 

@@ -17,17 +17,17 @@ import msgpack
 import numpy as np
 import pytest
 
-from agent import join as join_mod
-from agent import wire
-from agent.detector import AlarmParams, Condition, Detector
-from agent.join import Joiner, JoinParams
-from agent.wire import SampleBatch
-from models.features import FeatureSpec, Normalizer
-from models.library import ManipulatorLibrary, MonomialLibrary
-from models.metrics import make_metric
-from models.model import AxisModel, PwmpModel
-from models.noise import NoiseScale
-from models.polyset import PolynomialSet
+from pwmp.agent import join as join_mod
+from pwmp.agent import wire
+from pwmp.models.core.detector import AlarmParams, Condition, Detector
+from pwmp.agent.join import Joiner, JoinParams
+from pwmp.agent.wire import SampleBatch
+from pwmp.models.core.features import FeatureSpec, Normalizer
+from pwmp.models.core.library import ManipulatorLibrary, MonomialLibrary
+from pwmp.models.core.metrics import make_metric
+from pwmp.models.core.model import AxisModel, PwmpModel
+from pwmp.models.core.noise import NoiseScale
+from pwmp.models.core.polyset import PolynomialSet
 
 
 def _reference_base(lib: ManipulatorLibrary, X: np.ndarray) -> np.ndarray:

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-import models.cli
-from models.errors import PwmpError
-from models.faults import (
+import pwmp.cli
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.sim.faults import (
     FaultSpecError,
     describe_fault,
     fault_rows,
@@ -20,8 +20,8 @@ from models.faults import (
     velocity,
     write_fault_sidecar,
 )
-from models.recording import Recording, load_recording, save_recording
-from models.simulate import simulate
+from pwmp.models.core.recording import Recording, load_recording, save_recording
+from pwmp.models.sim.simulate import simulate
 
 
 @pytest.fixture(scope="module")
@@ -169,9 +169,9 @@ def test_sidecar_round_trip(rec, tmp_path):
 
 @pytest.fixture
 def cli(monkeypatch):
-    monkeypatch.setattr(models.cli, "VERBS", {k: models.cli.VERBS[k]
+    monkeypatch.setattr(pwmp.cli, "VERBS", {k: pwmp.cli.VERBS[k]
                                               for k in ("simulate", "inject")})
-    return models.cli.main
+    return pwmp.cli.main
 
 
 def test_cli_inject_chain(cli, rec, tmp_path, capsys):

@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from models.errors import PwmpError
-from models.features import (
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.features import (
     FeatureSpec,
     Normalizer,
     StreamingFeatures,
     apply_stencil,
     savgol_stencils,
 )
-from models.recording import Recording
+from pwmp.models.core.recording import Recording
 
 DT = 0.004
 
@@ -290,7 +290,7 @@ def test_normalizer_other_percentile_and_round_trip():
 
 
 def test_normalizer_transform_before_fit_raises_not_fitted():
-    from models.errors import NotFittedError
+    from pwmp.models.core.errors import NotFittedError
 
     with pytest.raises(NotFittedError):
         Normalizer().transform(np.ones((2, 2)))

@@ -16,7 +16,7 @@ if str(BENCH) not in sys.path:
 
 import gru_baseline as gb
 
-from models.simulate import simulate
+from pwmp.models.sim.simulate import simulate
 
 
 @pytest.fixture(scope="module")

@@ -19,11 +19,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agent import state as state_file
-from agent.replay import ReplayError, mcap_messages
-from models.errors import ModelFileError, RecordingError
-from models.modelfile import dumps, loads
-from models.recording import load_recording
+from pwmp.agent import state as state_file
+from pwmp.agent.replay import ReplayError, mcap_messages
+from pwmp.models.core.errors import ModelFileError, RecordingError
+from pwmp.models.core.modelfile import dumps, loads
+from pwmp.models.core.recording import load_recording
 
 SETTINGS = settings(max_examples=60, deadline=2000,
                     suppress_health_check=[HealthCheck.too_slow,
@@ -110,8 +110,8 @@ def test_malformed_cells_and_headers(edits, header_col):
 
 @pytest.fixture(scope="module")
 def model_bytes():
-    from models.fit import FitConfig, fit_model
-    from models.simulate import simulate
+    from pwmp.models.fit.fitting import FitConfig, fit_model
+    from pwmp.models.sim.simulate import simulate
 
     model = fit_model(simulate(2, 5.0, seed=11),
                       FitConfig(th=0.5, degree=1, jobs=1, max_iter=50))

@@ -17,9 +17,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agent import wire
-from agent.join import Joiner, JoinParams
-from agent.wire import Limits, Reason, WireError
+from pwmp.agent import wire
+from pwmp.agent.join import Joiner, JoinParams
+from pwmp.agent.wire import Limits, Reason, WireError
 
 SETTINGS = settings(max_examples=150, deadline=500,
                     suppress_health_check=[HealthCheck.too_slow])

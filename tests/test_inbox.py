@@ -6,7 +6,7 @@ import threading
 
 import pytest
 
-from agent.inbox import Inbox
+from pwmp.agent.inbox import Inbox
 
 
 def test_fifo_bounded_and_taken_in_chunks():

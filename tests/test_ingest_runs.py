@@ -1,7 +1,7 @@
 """A backlog worked off as runs gives what message-by-message ingestion gives.
 
-The agent's worker (:class:`agent.ingest.RobotInput`) decodes and joins a backlog of
-single-sample messages of one robot as one run (:func:`agent.wire.decode_single_run`, :meth:`Joiner.add_pair_run`,
+The agent's worker (:class:`pwmp.agent.ingest.RobotInput`) decodes and joins a backlog of
+single-sample messages of one robot as one run (:func:`pwmp.agent.wire.decode_single_run`, :meth:`Joiner.add_pair_run`,
 :meth:`Joiner.add_sample_run`). Random streams — alternating or not, states or torques
 first, with and without ``seq``/``segment``/``qd``, gaps, duplicates, time going
 backwards, partners outside the tolerance or the timeout, malformed and NaN payloads,
@@ -20,11 +20,11 @@ import msgpack
 import numpy as np
 import pytest
 
-from agent import wire
-from agent.config import AgentConfig, RobotConfig
-from agent.join import JoinParams, Joiner
-from agent.runtime import AgentRuntime, _Robot
-from agent.wire import StateBatch, TorqueBatch
+from pwmp.agent import wire
+from pwmp.agent.config import AgentConfig, RobotConfig
+from pwmp.agent.join import JoinParams, Joiner
+from pwmp.agent.runtime import AgentRuntime, _Robot
+from pwmp.agent.wire import StateBatch, TorqueBatch
 
 N_AXES = 4
 

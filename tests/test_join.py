@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from agent.join import DROP_REASONS, Joiner, JoinParams, Segment
-from agent.wire import SampleBatch, StateBatch, TorqueBatch
+from pwmp.agent.join import DROP_REASONS, Joiner, JoinParams, Segment
+from pwmp.agent.wire import SampleBatch, StateBatch, TorqueBatch
 
 N = 2
 DT = 1e-3

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from models.errors import PwmpError
-from models.library import (
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.library import (
     FeatureLibrary,
     ManipulatorLibrary,
     MonomialLibrary,
@@ -187,7 +187,7 @@ def test_monomial_library_any_number_of_features(n_x):
 
 
 def test_library_evaluate_before_fit_raises_not_fitted():
-    from models.errors import NotFittedError
+    from pwmp.models.core.errors import NotFittedError
 
     with pytest.raises(NotFittedError):
         MonomialLibrary(degree=2).evaluate(np.ones((2, 3)))

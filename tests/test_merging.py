@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from models.errors import PwmpError
-from models.library import MonomialLibrary
-from models.merging import SegmentMergingFitter, segments_of
-from models.solvers import OMPSolver
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.library import MonomialLibrary
+from pwmp.models.fit.merging import SegmentMergingFitter, segments_of
+from pwmp.models.fit.solvers import OMPSolver
 
 SIGMA = 0.01
 

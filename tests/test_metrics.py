@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from models.errors import PwmpError
-from models.metrics import (
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.metrics import (
     METRICS,
     CountMetric,
     CusumMetric,
@@ -300,7 +300,7 @@ def test_min_residual_is_eq5():
 
 def test_agent_modules_import_numpy_only():
     code = (
-        "import sys; import models.metrics, models.threshold, agent.detector; "
+        "import sys; import pwmp.models.core.metrics, pwmp.models.core.threshold, pwmp.models.core.detector; "
         "bad = sorted(m for m in sys.modules if m.split('.')[0] in "
         "('sklearn', 'scipy', 'matplotlib', 'torch')); "
         "print(','.join(bad)); sys.exit(1 if bad else 0)"

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from models.errors import ModelFileError, PwmpError
-from models.fit import FitConfig, fit_model
-from models.library import MonomialLibrary
-from models.modelfile import (
+from pwmp.models.core.errors import ModelFileError, PwmpError
+from pwmp.models.fit.fitting import FitConfig, fit_model
+from pwmp.models.core.library import MonomialLibrary
+from pwmp.models.core.modelfile import (
     SCHEMA_VERSION,
     dumps,
     load_model,
@@ -19,8 +19,8 @@ from models.modelfile import (
     model_to_dict,
     save_model,
 )
-from models.polyset import PolynomialSet
-from models.simulate import simulate
+from pwmp.models.core.polyset import PolynomialSet
+from pwmp.models.sim.simulate import simulate
 
 CFG = {"th": 0.3, "degree": 2, "jobs": 1, "max_iter": 200}
 

@@ -1,11 +1,11 @@
-"""State-dependent noise scale σ(x) (models.noise) and its use by the detector path."""
+"""State-dependent noise scale σ(x) (pwmp.models.core.noise) and its use by the detector path."""
 
 import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from models.errors import PwmpError
-from models.noise import NoiseScale
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.noise import NoiseScale
 
 
 def _healthy(rng, n=6000):
@@ -44,11 +44,11 @@ def test_round_trip_and_too_little_data():
 
 
 def test_model_detection_errors_are_scaled_candidates():
-    from models.calibration import calibrate_model
-    from models.evaluate import model_inputs
-    from models.fit import FitConfig, fit_model
-    from models.modelfile import dumps, loads
-    from models.simulate import simulate
+    from pwmp.models.core.calibration import calibrate_model
+    from pwmp.models.fit.evaluate import model_inputs
+    from pwmp.models.fit.fitting import FitConfig, fit_model
+    from pwmp.models.core.modelfile import dumps, loads
+    from pwmp.models.sim.simulate import simulate
 
     rec = simulate(4, 10.0, seed=5)
     model = fit_model(rec, FitConfig(th=0.3, degree=2, jobs=1, max_iter=150),

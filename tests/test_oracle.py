@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agent.pipeline import detect_recording
-from models.calibration import CalibrationConfig, calibrate_model
-from models.errors import PwmpError
-from models.features import FeatureSpec
-from models.fit import training_matrix
-from models.oracle import OracleModel
-from models.simulate import PAYLOADS_KG, oracle_residual, simulate_with_truth
+from pwmp.models.core.pipeline import detect_recording
+from pwmp.models.core.calibration import CalibrationConfig, calibrate_model
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.features import FeatureSpec
+from pwmp.models.fit.fitting import training_matrix
+from pwmp.models.sim.oracle import OracleModel
+from pwmp.models.sim.simulate import PAYLOADS_KG, oracle_residual, simulate_with_truth
 
 
 @pytest.fixture(scope="module")

@@ -1,14 +1,14 @@
-"""agent.record writes MCAP (one channel per key, JSON-schema'd, ns log times) that
-agent.replay reads back; no network."""
+"""pwmp.agent.record writes MCAP (one channel per key, JSON-schema'd, ns log times) that
+pwmp.agent.replay reads back; no network."""
 
 import json
 
 import msgpack
 from mcap.reader import make_reader
 
-from agent import wire
-from agent.record import Recorder, schema_kind
-from agent.replay import mcap_messages, mcap_span
+from pwmp.agent import wire
+from pwmp.agent.record import Recorder, schema_kind
+from pwmp.agent.replay import mcap_messages, mcap_span
 
 
 def write(path, **kw):

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from models.errors import RecordingError
-from models.recording import Recording, load_recording, median_dt, save_recording
+from pwmp.models.core.errors import RecordingError
+from pwmp.models.core.recording import Recording, load_recording, median_dt, save_recording
 
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 

@@ -1,13 +1,13 @@
-"""agent.replay sources: the t = row · dt timeline, seq, segment, batches, loops."""
+"""pwmp.agent.replay sources: the t = row · dt timeline, seq, segment, batches, loops."""
 
 import msgpack
 import numpy as np
 import pytest
 
-from agent import wire
-from agent.join import Joiner
-from agent.replay import ReplayError, recording_messages, source_passes
-from models.recording import Recording
+from pwmp.agent import wire
+from pwmp.agent.join import Joiner
+from pwmp.agent.replay import ReplayError, recording_messages, source_passes
+from pwmp.models.core.recording import Recording
 
 
 def rec(n_traj=2, n=7, axes=2, qd=False):

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import models.cli
-from models.recording import load_recording, median_dt
-from models.simulate import (
+import pwmp.cli
+from pwmp.models.core.recording import load_recording, median_dt
+from pwmp.models.sim.simulate import (
     PAYLOADS_KG,
     ScaraParams,
     ScaraRobot,
@@ -228,10 +228,10 @@ def test_oracle_rejects_bad_shapes():
 
 @pytest.fixture
 def cli(monkeypatch):
-    """models.cli.main restricted to this module's verbs (others may not exist yet)."""
-    monkeypatch.setattr(models.cli, "VERBS", {k: models.cli.VERBS[k]
+    """pwmp.cli.main restricted to this module's verbs (others may not exist yet)."""
+    monkeypatch.setattr(pwmp.cli, "VERBS", {k: pwmp.cli.VERBS[k]
                                               for k in ("simulate", "inject")})
-    return models.cli.main
+    return pwmp.cli.main
 
 
 def test_cli_simulate(cli, tmp_path, capsys):

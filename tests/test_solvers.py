@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from models.errors import PwmpError
-from models.library import MonomialLibrary
-from models.solvers import (
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.library import MonomialLibrary
+from pwmp.models.fit.solvers import (
     SOLVERS,
     LassoLarsCVSolver,
     LassoLarsICSolver,
@@ -155,7 +155,7 @@ def test_zero_columns_are_ignored_and_an_intercept_needs_a_constant():
 
 
 def test_gram_stats_of_blocks_combine_to_the_stats_of_their_rows():
-    from models.solvers import GramStats
+    from pwmp.models.fit.solvers import GramStats
 
     rng = np.random.default_rng(3)
     Phi = np.column_stack([np.ones(900), rng.normal(5.0, 0.01, 900),
@@ -172,7 +172,7 @@ def test_gram_stats_of_blocks_combine_to_the_stats_of_their_rows():
 
 
 def test_omp_on_the_gram_matrix_equals_omp_on_the_rows():
-    from models.solvers import GramStats
+    from pwmp.models.fit.solvers import GramStats
 
     rng = np.random.default_rng(4)
     Phi = np.column_stack([np.ones(600), rng.normal(size=(600, 30))])
@@ -190,7 +190,7 @@ def test_omp_on_the_gram_matrix_equals_omp_on_the_rows():
 
 
 def test_solvers_without_a_gram_path_say_so():
-    from models.solvers import GramStats, LassoLarsICSolver
+    from pwmp.models.fit.solvers import GramStats, LassoLarsICSolver
 
     stats = GramStats.of(np.ones((3, 1)), np.ones(3))
     assert not LassoLarsICSolver().supports_gram
@@ -199,7 +199,7 @@ def test_solvers_without_a_gram_path_say_so():
 
 
 def test_gram_stats_of_a_residual_target():
-    from models.solvers import GramStats
+    from pwmp.models.fit.solvers import GramStats
 
     rng = np.random.default_rng(5)
     Phi = np.column_stack([np.ones(300), rng.normal(size=(300, 4))])

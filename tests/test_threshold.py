@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from models.errors import PwmpError
-from models.metrics import make_metric
-from models.threshold import (
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.metrics import make_metric
+from pwmp.models.core.threshold import (
     EtaCalibration,
     ThresholdError,
     eta_eq2,

@@ -13,8 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from agent import state as state_file
-from agent.detector import (
+from pwmp.agent import state as state_file
+from pwmp.models.core.detector import (
     AxisAlarmState,
     Condition,
     Detector,
@@ -23,18 +23,18 @@ from agent.detector import (
     localise,
     next_state,
 )
-from agent.pipeline import RobotPipeline, detect_recording
-from models import autotune as at
-from models.calibration import CalibrationConfig, axis_eta, axis_metric, calibrate_model
-from models.cli import main
-from models.errors import PwmpError
-from models.faults import inject_fault
-from models.fit import FitConfig, fit_model
-from models.metrics import make_metric
-from models.modelfile import dumps, loads, save_model
-from models.polyset import PolynomialSet
-from models.recording import save_recording
-from models.simulate import simulate
+from pwmp.models.core.pipeline import RobotPipeline, detect_recording
+from pwmp.models.fit import autotune as at
+from pwmp.models.core.calibration import CalibrationConfig, axis_eta, axis_metric, calibrate_model
+from pwmp.cli import main
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.sim.faults import inject_fault
+from pwmp.models.fit.fitting import FitConfig, fit_model
+from pwmp.models.core.metrics import make_metric
+from pwmp.models.core.modelfile import dumps, loads, save_model
+from pwmp.models.core.polyset import PolynomialSet
+from pwmp.models.core.recording import save_recording
+from pwmp.models.sim.simulate import simulate
 
 FIT = dict(degree=2, max_iter=150, jobs=1)
 TH_EMPTY_2 = [0.3, 1e-6, 0.3, 0.3]   # no fit of axis 2 reaches M95 <= 1e-6
@@ -86,7 +86,7 @@ def test_fit_leaves_axis_2_without_polynomial_nor_eta(empty2):
 def test_model_file_round_trip_keeps_the_unmonitored_axis(empty2, tmp_path):
     path = tmp_path / "e.pwmp"
     model_id = save_model(copy_of(empty2), path)
-    from models.modelfile import load_model
+    from pwmp.models.core.modelfile import load_model
 
     back = load_model(path)
     assert back.model_id == model_id
@@ -298,8 +298,8 @@ def test_the_agent_status_shows_the_unmonitored_axis(empty2, test_rec, tmp_path)
     """The runtime's status and alarm-state replies read the detector's states: the
     empty axis says "unmonitored", and its out-of-domain count is null (as in
     ``pwmp detect``) while the watched axes count theirs."""
-    from agent.config import parse_config
-    from agent.runtime import AgentRuntime, _Robot, default_pipeline_factory
+    from pwmp.agent.config import parse_config
+    from pwmp.agent.runtime import AgentRuntime, _Robot, default_pipeline_factory
 
     path = tmp_path / "e.pwmp"
     save_model(copy_of(empty2), path)
@@ -313,7 +313,7 @@ def test_the_agent_status_shows_the_unmonitored_axis(empty2, test_rec, tmp_path)
     assert [m["axis"] for m in states] == [1, 2, 3, 4]
     assert [a["state"] for a in runtime._status(robot)["axes"]] == \
         ["normal", "unmonitored", "normal", "normal"]
-    from agent.join import Segment
+    from pwmp.agent.join import Segment
 
     n = 12                                   # shorter than the window: no event
     runtime._update(robot, Segment(t=np.arange(n) * 0.004, q=test_rec.q[:n] * 50.0,
@@ -336,7 +336,7 @@ def test_detection_benchmark_reports_the_unmonitored_axis(empty2, test_rec):
         sys.path.insert(0, bench)
     import detection_benchmark as db
 
-    from agent.detector import AlarmParams
+    from pwmp.models.core.detector import AlarmParams
 
     res, text = db.run_block("tiny", {"fitted": copy_of(empty2)}, test_rec, test_rec,
                              test_rec, ("mean",), CalibrationConfig(window=100),

@@ -7,8 +7,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from agent import wire
-from agent.wire import (
+from pwmp.agent import wire
+from pwmp.agent.wire import (
     JSON,
     Limits,
     Reason,
@@ -17,7 +17,7 @@ from agent.wire import (
     decode_joint_states,
     decode_joint_torques,
 )
-from models.errors import PwmpError
+from pwmp.models.core.errors import PwmpError
 
 
 def pack(obj) -> bytes:
@@ -186,4 +186,4 @@ def test_wire_module_needs_only_numpy_and_msgpack():
     imported |= {n.module.split(".")[0] for n in ast.walk(tree)
                  if isinstance(n, ast.ImportFrom) and n.module}
     assert imported <= {"__future__", "json", "math", "dataclasses", "enum",
-                        "itertools", "typing", "msgpack", "numpy", "models"}
+                        "itertools", "typing", "msgpack", "numpy", "pwmp"}

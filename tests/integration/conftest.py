@@ -4,7 +4,7 @@ Also a real model fitted once per session (``model_file``, the fit of issue 4: 6
 simulated trajectories, th 0.3, degree 2) and a faulty recording (``faulty``).
 
 And :class:`ThresholdPipeline`, a *test fixture* pipeline with the interface of
-``agent.pipeline.RobotPipeline`` (alarm when ``|tau| > bound``), so the runtime can be
+``pwmp.models.core.pipeline.RobotPipeline`` (alarm when ``|tau| > bound``), so the runtime can be
 tested before and independently of the real pipeline. It is importable by a subprocess
 agent as ``conftest:make_threshold_pipeline`` with this folder on ``PYTHONPATH``.
 """
@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from agent.replay import wait_matching as _wait_matching
+from pwmp.agent.replay import wait_matching as _wait_matching
 
 WAIT = 10.0
 """Upper bound of every wait in these tests (seconds); the happy path takes ms."""
@@ -97,10 +97,10 @@ def wait_matching(publisher: zenoh.Publisher, timeout: float = WAIT) -> bool:
 
 @pytest.fixture(scope="session")
 def model_file(tmp_path_factory):
-    from models.calibration import calibrate_model
-    from models.fit import FitConfig, fit_model
-    from models.modelfile import save_model
-    from models.simulate import simulate
+    from pwmp.models.core.calibration import calibrate_model
+    from pwmp.models.fit.fitting import FitConfig, fit_model
+    from pwmp.models.core.modelfile import save_model
+    from pwmp.models.sim.simulate import simulate
 
     model = fit_model(simulate(6, 20.0, seed=1),
                       FitConfig(th=0.3, degree=2, jobs=1, max_iter=300),
@@ -112,8 +112,8 @@ def model_file(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def faulty():
-    from models.faults import inject_fault
-    from models.simulate import simulate
+    from pwmp.models.sim.faults import inject_fault
+    from pwmp.models.sim.simulate import simulate
 
     # axis 1 biased from 10 s to 22 s: the alarm spans the trajectory change at 20 s
     return inject_fault(simulate(2, 20.0, seed=5), "bias", 1, 2.0, 10.0, 22.0)
@@ -216,13 +216,13 @@ def make_threshold_pipeline(robot, cfg) -> ThresholdPipeline:
 
 
 class DetectorPipeline:
-    """Test fixture on the real :class:`agent.detector.Detector` (state machine,
+    """Test fixture on the real :class:`pwmp.models.core.detector.Detector` (state machine,
     latching, ack/reset, localisation): the residual of axis S is ``|tau_S|``, a window
     of one sample, η = ``bound``. For the agent's operator commands."""
 
     def __init__(self, n_axes: int = 3, bound: float = 10.0, latching: bool = True):
-        from agent.detector import AlarmParams, Detector
-        from models.metrics import make_metric
+        from pwmp.models.core.detector import AlarmParams, Detector
+        from pwmp.models.core.metrics import make_metric
 
         self.n_axes, self.model_id = n_axes, f"detector-{bound:g}"
         self.detector = Detector(n_axes, [make_metric("mean", 1) for _ in range(n_axes)],

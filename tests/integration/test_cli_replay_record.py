@@ -18,11 +18,11 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from agent.config import parse_config
-from agent.observe import BusWatcher, intervals_from_messages
-from agent.pipeline import detect_recording
-from agent.replay import Replayer, recording_dt, source_passes
-from agent.runtime import AgentRuntime
+from pwmp.agent.config import parse_config
+from pwmp.agent.observe import BusWatcher, intervals_from_messages
+from pwmp.models.core.pipeline import detect_recording
+from pwmp.agent.replay import Replayer, recording_dt, source_passes
+from pwmp.agent.runtime import AgentRuntime
 
 sys.path.insert(0, str(Path(__file__).parent))
 from conftest import WAIT, client_config
@@ -38,7 +38,7 @@ class Proc:
     def __init__(self, *argv):
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
             [str(ROOT), os.environ.get("PYTHONPATH", "")]))
-        self.p = subprocess.Popen([sys.executable, "-m", "models.cli", *argv],
+        self.p = subprocess.Popen([sys.executable, "-m", "pwmp.cli", *argv],
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                   text=True, env=env)
         self.lines: queue.Queue = queue.Queue()
@@ -64,7 +64,7 @@ class Proc:
 
 
 def status(session, robot="r1"):
-    from agent import wire
+    from pwmp.agent import wire
 
     (reply,) = list(session.get(f"robots/{robot}/agent/status", timeout=WAIT))
     return wire.decode_output(bytes(reply.ok.payload), str(reply.ok.encoding))
@@ -90,8 +90,8 @@ def wait_alive(session, robot="r1"):
 
 def test_agent_record_replay_processes_then_mcap_replay(router_endpoint, client,
                                                         model_file, faulty, tmp_path):
-    from models.modelfile import load_model
-    from models.recording import save_recording
+    from pwmp.models.core.modelfile import load_model
+    from pwmp.models.core.recording import save_recording
 
     csv = tmp_path / "faulty.csv.gz"
     save_recording(faulty, csv)
@@ -111,7 +111,7 @@ def test_agent_record_replay_processes_then_mcap_replay(router_endpoint, client,
                         router_endpoint)
         recorder.expect("pwmp-record: ready")
         replay = subprocess.run(
-            [sys.executable, "-m", "models.cli", "replay", str(csv), "--robot", "r1",
+            [sys.executable, "-m", "pwmp.cli", "replay", str(csv), "--robot", "r1",
              "--speed", "0", "--batch", "50", "--connect", router_endpoint],
             capture_output=True, text=True, timeout=60, check=False)
         assert replay.returncode == 0, replay.stderr
@@ -165,7 +165,7 @@ def test_agent_record_replay_processes_then_mcap_replay(router_endpoint, client,
 
 
 def test_agent_cli_needs_config_or_model_and_robot():
-    p = subprocess.run([sys.executable, "-m", "models.cli", "agent", "--robot", "r1"],
+    p = subprocess.run([sys.executable, "-m", "pwmp.cli", "agent", "--robot", "r1"],
                        capture_output=True, text=True, timeout=WAIT, check=False)
     assert p.returncode == 2 and "--model MODEL and --robot NAME" in p.stderr
 
@@ -173,7 +173,8 @@ def test_agent_cli_needs_config_or_model_and_robot():
 def test_single_robot_arguments_build_the_config(tmp_path):
     import argparse
 
-    from agent.config import ConfigError, add_arguments, config_from_args
+    from pwmp.agent.config import ConfigError
+    from pwmp.cli._agent_args import add_arguments, config_from_args
 
     parser = argparse.ArgumentParser()
     add_arguments(parser)

@@ -16,7 +16,7 @@ SMALL = ["--train", "4", "--test", "3", "--duration", "20", "--degree", "2"]
 def demo(*argv, tmp_path):
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(ROOT), os.environ.get("PYTHONPATH", "")]))
-    return subprocess.run([sys.executable, "-m", "models.cli", "demo", *SMALL,
+    return subprocess.run([sys.executable, "-m", "pwmp.cli", "demo", *SMALL,
                            "--out", str(tmp_path), *argv],
                           capture_output=True, text=True, timeout=120, env=env,
                           check=False)

@@ -1,6 +1,6 @@
 """deploy/: every file is exercised as far as this machine allows.
 
-- ``agent.toml`` loads with :func:`agent.config.load_config`;
+- ``agent.toml`` loads with :func:`pwmp.agent.config.load_config`;
 - ``zenoh-router.json5`` parses, and a router opened from it on 127.0.0.1 (certificates
   made here) enforces TLS client certificates and the access-control policy: the
   agent's alarm reaches SCADA, SCADA's status query is answered, while a key the agent
@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from agent.config import TlsSettings, load_config
-from agent.runtime import AgentRuntime, build_zenoh_config
+from pwmp.agent.config import TlsSettings, load_config
+from pwmp.agent.runtime import AgentRuntime, build_zenoh_config
 
 sys.path.insert(0, str(Path(__file__).parent))
 import _certs

@@ -37,8 +37,8 @@ from test_faults_restart import (
     status_until,
 )
 
-from agent.config import parse_config
-from agent.runtime import AgentRuntime
+from pwmp.agent.config import parse_config
+from pwmp.agent.runtime import AgentRuntime
 
 pytestmark = pytest.mark.network
 

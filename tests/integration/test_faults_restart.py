@@ -1,8 +1,8 @@
 """Fault (b) and (d) on a real agent process: SIGKILL and restart, SIGHUP reload.
 
-The agent runs as ``python -m agent.cli.agent -c agent.toml`` connected (client mode) to
+The agent runs as ``python -m pwmp.cli.agent -c agent.toml`` connected (client mode) to
 an in-process router on 127.0.0.1; its pipeline is :class:`DerivativePipeline`, a
-fixture with the real :class:`agent.detector.Detector` (so the alarm states are the
+fixture with the real :class:`pwmp.models.core.detector.Detector` (so the alarm states are the
 real ``AxisAlarmState``, latching included) fed by a one-sample derivative buffer.
 Its "model file" is a small JSON document (``{"bound": 5.0}``), so a restart and a
 reload cost milliseconds; the real model file's reload is in ``test_faults_runtime``.
@@ -32,8 +32,8 @@ import zenoh
 sys.path.insert(0, str(Path(__file__).parent))
 from conftest import WAIT, Collector, wait_matching
 
-from agent import wire
-from models.errors import ModelFileError
+from pwmp.agent import wire
+from pwmp.models.core.errors import ModelFileError
 
 ROOT = Path(__file__).parents[2]
 HERE = Path(__file__).parent
@@ -56,8 +56,8 @@ class DerivativePipeline:
 
     def __init__(self, bound: float = 5.0, n_axes: int = 3, latching: bool = False,
                  model_id: str = "derivative"):
-        from agent.detector import AlarmParams, Detector
-        from models.metrics import make_metric
+        from pwmp.models.core.detector import AlarmParams, Detector
+        from pwmp.models.core.metrics import make_metric
 
         self.n_axes, self.model_id, self.bound = n_axes, model_id, bound
         self.detector = Detector(n_axes, [make_metric("mean", 1) for _ in range(n_axes)],
@@ -186,13 +186,13 @@ def alarm_events(collector: Collector, kind: str, axis: int, timeout=WAIT) -> di
 
 
 class AgentProcess:
-    """``python -m agent.cli.agent -c cfg`` with stdout read by a thread."""
+    """``python -m pwmp.cli.agent -c cfg`` with stdout read by a thread."""
 
     def __init__(self, config: Path):
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
             [str(HERE), str(ROOT), os.environ.get("PYTHONPATH", "")]))
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "agent.cli.agent", "-c", str(config),
+            [sys.executable, "-m", "pwmp.cli.agent", "-c", str(config),
              "--pipeline-factory", "test_faults_restart:make_detector_pipeline",
              "--log-level", "INFO"],
             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,

@@ -28,9 +28,9 @@ sys.path.insert(0, str(Path(__file__).parent))
 from conftest import WAIT, Collector, ThresholdPipeline, client_config, wait_matching
 from test_faults_restart import publisher, status, status_until
 
-from agent import wire
-from agent.config import parse_config
-from agent.runtime import AgentRuntime
+from pwmp.agent import wire
+from pwmp.agent.config import parse_config
+from pwmp.agent.runtime import AgentRuntime
 
 pytestmark = pytest.mark.network
 MSGPACK = zenoh.Encoding("application/msgpack")
@@ -165,8 +165,8 @@ def reload(session) -> dict:
 
 def test_hot_reload_of_the_real_model_file(tmp_path, model_file, router_endpoint,
                                            client, record_property):
-    from agent.replay import recording_messages
-    from models.simulate import simulate
+    from pwmp.agent.replay import recording_messages
+    from pwmp.models.sim.simulate import simulate
 
     model = tmp_path / "r1.pwmp"
     shutil.copy(model_file, model)

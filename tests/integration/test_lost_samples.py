@@ -15,10 +15,10 @@ import msgpack
 import numpy as np
 import pytest
 
-from agent import wire
-from agent.config import parse_config
-from agent.join import JoinParams
-from agent.runtime import AgentRuntime, _Robot, default_pipeline_factory, sample_join
+from pwmp.agent import wire
+from pwmp.agent.config import parse_config
+from pwmp.agent.join import JoinParams
+from pwmp.agent.runtime import AgentRuntime, _Robot, default_pipeline_factory, sample_join
 
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -61,7 +61,7 @@ def _onsets(model_file, rec, drop_every: int) -> tuple[int, int]:
 
 
 def test_a_lost_sample_is_a_gap_not_a_false_alarm(model_file):
-    from models.simulate import simulate
+    from pwmp.models.sim.simulate import simulate
 
     rec = simulate(2, 20.0, seed=7)
     base, base_gaps = _onsets(model_file, rec, 0)

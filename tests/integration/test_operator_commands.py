@@ -12,9 +12,9 @@ import msgpack
 import pytest
 import zenoh
 
-from agent import wire
-from agent.config import parse_config
-from agent.runtime import AgentRuntime
+from pwmp.agent import wire
+from pwmp.agent.config import parse_config
+from pwmp.agent.runtime import AgentRuntime
 
 sys.path.insert(0, str(Path(__file__).parent))
 from conftest import (  # noqa: E402
@@ -164,7 +164,7 @@ def test_a_pipeline_without_alarm_commands_says_so(router_endpoint, client):
 
 
 def test_pwmp_alarm_cli(agent, router_endpoint, capsys):
-    from models.cli import main
+    from pwmp.cli import main
 
     common = ["--robot", "r1", "--connect", router_endpoint]
     assert main(["alarm", "ack", *common, "--axis", "1,3", "--by", "bob", "--json"]) == 0

@@ -3,7 +3,7 @@
 A model is fitted once per module; a faulty two-trajectory recording is replayed through
 zenoh on loopback (in-process router) into ``AgentRuntime`` with ``RobotPipeline``; the
 published alarms, localisation and full-rate residuals must give the same alarm rows and
-the same M per row as :func:`agent.pipeline.detect_recording`. Every wait is bounded.
+the same M per row as :func:`pwmp.models.core.pipeline.detect_recording`. Every wait is bounded.
 """
 
 import sys
@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 import zenoh
 
-from agent.config import parse_config
-from agent.observe import BusWatcher, intervals_from_messages, residual_rows
-from agent.pipeline import detect_recording
-from agent.replay import Replayer, recording_dt, recording_messages
-from agent.runtime import AgentRuntime
+from pwmp.agent.config import parse_config
+from pwmp.agent.observe import BusWatcher, intervals_from_messages, residual_rows
+from pwmp.models.core.pipeline import detect_recording
+from pwmp.agent.replay import Replayer, recording_dt, recording_messages
+from pwmp.agent.runtime import AgentRuntime
 
 sys.path.insert(0, str(Path(__file__).parent))
 from conftest import WAIT, client_config, wait_matching
@@ -36,7 +36,7 @@ def agent_cfg(endpoint, model, **detector):
 
 
 def status(session):
-    from agent import wire
+    from pwmp.agent import wire
 
     (reply,) = list(session.get("robots/r1/agent/status", timeout=WAIT))
     return wire.decode_output(bytes(reply.ok.payload), str(reply.ok.encoding))
@@ -75,7 +75,7 @@ def run_replay(endpoint, model_file, rec, *, batch, combined=False, until=None,
 
 def test_replay_through_agent_equals_detect_recording(router_endpoint, model_file,
                                                       faulty):
-    from models.modelfile import load_model
+    from pwmp.models.core.modelfile import load_model
 
     model = load_model(model_file)
     report, M, _ratio, rows = detect_recording(model, faulty)
@@ -114,7 +114,7 @@ def test_single_sample_joint_samples_rate_limited_residuals(router_endpoint, mod
                                                             faulty):
     """One sample a message on ``joint_samples``: same alarms; each rate-limited
     residual message equals the offline M at its t."""
-    from models.modelfile import load_model
+    from pwmp.models.core.modelfile import load_model
 
     rec = faulty.select(np.arange(faulty.n_samples) < 5500)   # 22 s: faster test
     model = load_model(model_file)

@@ -46,8 +46,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from agent.config import parse_config
-from agent.runtime import AgentRuntime, build_zenoh_config
+from pwmp.agent.config import parse_config
+from pwmp.agent.runtime import AgentRuntime, build_zenoh_config
 
 sys.path.insert(0, str(Path(__file__).parent))
 import _certs

@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 import zenoh
 
-from agent import wire
-from agent.config import parse_config
-from agent.runtime import AgentRuntime
+from pwmp.agent import wire
+from pwmp.agent.config import parse_config
+from pwmp.agent.runtime import AgentRuntime
 
 # the helpers live in conftest.py so that a subprocess agent can import the fixture
 # pipeline too; --import-mode=importlib does not put this folder on sys.path
@@ -275,7 +275,7 @@ def test_agent_process_stops_cleanly_on_sigint(router_endpoint, client, tmp_path
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(here), str(here.parents[1]), os.environ.get("PYTHONPATH", "")]))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "agent.cli.agent", "-c", str(tmp_path / "agent.toml"),
+        [sys.executable, "-m", "pwmp.cli.agent", "-c", str(tmp_path / "agent.toml"),
          "--pipeline-factory", "conftest:make_threshold_pipeline"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     lines, alive = queue.Queue(), queue.Queue()

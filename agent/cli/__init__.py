@@ -1,1 +1,0 @@
-"""Agent verbs of the ``pwmp`` command."""

@@ -1,0 +1,531 @@
+"""Per-robot detector: windowed metric M of eq. (1) per axis, alarm state machine, localisation.
+
+Pure: no I/O and no clock — time comes from the samples — so the offline ``pwmp detect``
+and the streaming agent run this very code and agree row for row.
+
+Per axis a, the detector feeds the candidate errors ``|τ_a − P_κ(x)|`` of the polynomial
+set (eq. 5) to a streaming metric (:mod:`pwmp.models.core.metrics`) and compares ``M_a`` with the
+threshold η_a of eq. (2) through the ratio ``ρ_a = M_a / η_a``; eq. (1) fires when
+``ρ_a ≥ 1``. Around that comparison sits an alarm state machine in the manner of
+ISA-18.2 / OPC UA Alarms & Conditions (on-delay, deadband, off-delay, severity,
+acknowledgement, optional latching), the pure functions of :mod:`pwmp.models.core.alarms`, and a
+localisation rule (:class:`Localisation`). See ``docs/detection.md`` for the table.
+
+An axis without polynomial (n_m = 0) has no residual, no M and no η: it is given no
+metric (None) and η NaN, and stays in the condition UNMONITORED — never in alarm, never
+localised, left out of the localisation ranking.
+
+Only numpy (and ``pwmp.models.core.errors``) is imported.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from pwmp.models.core.alarms import (  # noqa: F401 (the state machine is re-exported)
+    BUSY,
+    TIME_TOLERANCE,
+    UNMONITORED_STATE,
+    AlarmEvent,
+    AlarmParams,
+    AxisAlarmState,
+    Condition,
+    DetectorError,
+    Severity,
+    ack_state,
+    finite_number,
+    next_state,
+    plain_float,
+    reset_state,
+    severity_of,
+    transition_kinds,
+)
+
+from pwmp.models.core import alarms as _alarms
+
+#: the alarm state machine's names (pwmp.models.core.alarms) are part of the detector's interface
+__all__ = [*(n for n in _alarms.__all__ if n not in _alarms.INTERNAL),
+           "Detector", "DetectorOutput", "Localisation", "alarm_intervals", "localise"]
+
+
+@dataclass(frozen=True)
+class Localisation:
+    """Which axis is faulty, emitted whenever the set of axes in alarm changes.
+
+    ``ranking`` holds every monitored axis as (axis, ρ) by decreasing ρ (NaN last;
+    unmonitored axes are left out); ``faulty_axis`` is the axis in alarm with the
+    largest ρ (None when none is); ``several`` flags two or more axes in alarm at once —
+    a collision/contact or a common cause rather than one axis' drive.
+    """
+
+    t: float
+    faulty_axis: int | None
+    active: list[int]
+    ranking: list[tuple[int, float]]
+    several: bool
+    model_id: str = ""
+    sample: int = -1
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"type": "localisation", "t": float(self.t),
+                "faulty_axis": self.faulty_axis, "active": list(self.active),
+                "ranking": [[a, plain_float(r)] for a, r in self.ranking],
+                "several": self.several, "model_id": self.model_id,
+                "sample": self.sample}
+
+
+def localise(t: float, ratio: Sequence[float], states: Sequence[AxisAlarmState],
+             model_id: str = "", sample: int = -1) -> Localisation:
+    """Localisation rule (pure): one axis in alarm → it; several → the largest ρ, flagged.
+
+    ``ratio[a]`` is the current ρ of axis a+1; an axis in alarm with NaN ρ (warm-up after
+    a buffer reset) is ranked by its episode peak. Axes in UNMONITORED are not ranked.
+    """
+    def key(a: int) -> float:
+        r = ratio[a]
+        if not math.isnan(r):
+            return float(r)
+        p = states[a].peak_ratio
+        return float(p) if p is not None else -math.inf
+
+    n = len(states)
+    watched = [a for a in range(n) if states[a].condition is not Condition.UNMONITORED]
+    ranking = sorted(watched, key=lambda a: (math.isnan(ratio[a]), -_nan0(ratio[a]), a))
+    active = [a + 1 for a in range(n) if states[a].in_alarm]
+    faulty = None
+    if active:
+        faulty = max(active, key=lambda ax: (key(ax - 1), -ax))
+    return Localisation(float(t), faulty, active,
+                        [(a + 1, float(ratio[a])) for a in ranking],
+                        len(active) >= 2, model_id, sample)
+
+
+def _nan0(x: float) -> float:
+    return 0.0 if math.isnan(x) else float(x)
+
+
+@dataclass(frozen=True)
+class DetectorOutput:
+    """Result of :meth:`Detector.update` for k samples.
+
+    Attributes
+    ----------
+    t : ndarray, shape (k,)
+    M : ndarray, shape (k, n_axes)
+        Metric of eq. (1) per axis (NaN in warm-up, repeated on out-of-domain samples).
+    ratio : ndarray, shape (k, n_axes)
+        ``M / η``.
+    in_domain : ndarray of bool, shape (k, n_axes)
+    events : list of AlarmEvent and Localisation, in time order
+    """
+
+    t: np.ndarray
+    M: np.ndarray
+    ratio: np.ndarray
+    in_domain: np.ndarray
+    events: list = field(default_factory=list)
+
+
+class Detector:
+    """Per-robot detector: metric M per axis, η of eq. (2), alarms and localisation.
+
+    Parameters
+    ----------
+    n_axes : int
+    metrics : list of metric objects or None, one per axis
+        Streaming metrics of :mod:`pwmp.models.core.metrics` (owned by the detector from now on);
+        None for an axis without polynomial, which is then UNMONITORED (M and ρ NaN,
+        ``in_domain`` False, never an event). At least one axis must be monitored.
+    eta : array_like, shape (n_axes,)
+        Thresholds η of eq. (2): > 0 on a monitored axis, NaN (or None) on the others.
+    params : AlarmParams
+    model_id : str
+        Copied into every event.
+
+    Memory is O(window) per axis (the metrics' rings); the event list of one call is the
+    only thing that grows, and the caller drains it.
+    """
+
+    def __init__(self, n_axes: int, metrics: Sequence[Any], eta: Any,
+                 params: AlarmParams | None = None, model_id: str = ""):
+        if isinstance(n_axes, bool) or not isinstance(n_axes, int | np.integer) \
+                or n_axes < 1:
+            raise DetectorError(f"n_axes must be a positive integer, got {n_axes!r}")
+        self.n_axes = int(n_axes)
+        if len(metrics) != self.n_axes:
+            raise DetectorError(f"{len(metrics)} metrics for {self.n_axes} axes")
+        self._monitored = [m is not None for m in metrics]
+        if not any(self._monitored):
+            raise DetectorError("no axis has a metric (every axis unmonitored): nothing "
+                                "to watch")
+        live = [id(m) for m in metrics if m is not None]
+        if len(set(live)) != len(live):
+            raise DetectorError("each axis needs its own metric object")
+        eta_arr = np.asarray(eta, dtype=float).reshape(-1)
+        if eta_arr.shape != (self.n_axes,):
+            raise DetectorError(f"eta must have shape ({self.n_axes},), got "
+                                f"{np.shape(eta)}")
+        mon = np.array(self._monitored)
+        if not np.all(np.isfinite(eta_arr[mon]) & (eta_arr[mon] > 0)):
+            raise DetectorError(f"eta must be finite and > 0 on the monitored axes, got "
+                                f"{eta_arr.tolist()}")
+        stray = [a + 1 for a in np.flatnonzero(~mon & ~np.isnan(eta_arr))]
+        if stray:
+            raise DetectorError(f"axis {', '.join(map(str, stray))}: no metric "
+                                "(unmonitored) but an η; give η NaN or None")
+        self.params = params if params is not None else AlarmParams()
+        if not isinstance(self.params, AlarmParams):
+            raise DetectorError("params must be an AlarmParams")
+        self.model_id = str(model_id)
+        self._metrics = list(metrics)
+        self._eta = eta_arr
+        self._eta.setflags(write=False)
+        self._states: list[AxisAlarmState] = [
+            AxisAlarmState() if m else UNMONITORED_STATE for m in self._monitored]
+        self._last_t = -math.inf
+        self._n_samples = 0
+        self._ood = np.zeros(self.n_axes, dtype=np.int64)
+        self._last_M = np.full(self.n_axes, np.nan)
+        self._last_ratio = np.full(self.n_axes, np.nan)
+        self._eta_list = eta_arr.tolist()
+        # per axis, the metric's one-sample update returning Python scalars, when it
+        # has one (pwmp.models.core.metrics) and ``update`` is not overridden around it
+        self._update1 = [_scalar_update(m) for m in self._metrics]
+
+    # -- read-only views ------------------------------------------------------------
+    @property
+    def eta(self) -> np.ndarray:
+        return self._eta
+
+    @property
+    def states(self) -> tuple[AxisAlarmState, ...]:
+        return tuple(self._states)
+
+    @property
+    def active_axes(self) -> list[int]:
+        """1-based axes in alarm."""
+        return [a + 1 for a, s in enumerate(self._states) if s.in_alarm]
+
+    @property
+    def unmonitored_axes(self) -> list[int]:
+        """1-based axes without metric and η (no polynomial): never in alarm."""
+        return [a + 1 for a, m in enumerate(self._monitored) if not m]
+
+    @property
+    def n_samples(self) -> int:
+        return self._n_samples
+
+    @property
+    def n_out_of_domain(self) -> np.ndarray:
+        """Out-of-domain samples per axis since construction."""
+        return self._ood.copy()
+
+    @property
+    def last_t(self) -> float:
+        return self._last_t
+
+    # -- streaming -------------------------------------------------------------------
+    def update(self, t: Any, cand: Sequence[np.ndarray]) -> DetectorOutput:
+        """Consume k samples (time order) of every axis.
+
+        Parameters
+        ----------
+        t : ndarray, shape (k,)
+            Sample times in seconds, finite, non-decreasing, not before the last call's.
+        cand : list of n_axes arrays, each (k, n_m_a)
+            Candidate absolute errors of eq. (5) per axis (NaN outside validity domains).
+        """
+        t = np.asarray(t, dtype=float).reshape(-1)
+        k = t.shape[0]
+        if len(cand) != self.n_axes:
+            raise DetectorError(f"{len(cand)} candidate arrays for {self.n_axes} axes")
+        cand = [np.asarray(c, dtype=float) for c in cand]
+        for a, c in enumerate(cand):
+            if c.ndim != 2 or c.shape[0] != k:
+                raise DetectorError(
+                    f"axis {a + 1}: candidates must have shape ({k}, n_m), got {c.shape}"
+                )
+        if k == 0:
+            z = np.zeros((0, self.n_axes))
+            return DetectorOutput(t, z, z.copy(), z.astype(bool), [])
+        if k == 1:
+            return self._update_one(t, cand)
+        if not np.all(np.isfinite(t)):
+            raise DetectorError("sample times must be finite")
+        if t[0] < self._last_t or np.any(np.diff(t) < 0):
+            raise DetectorError(
+                f"sample times must be non-decreasing (last {self._last_t}, got "
+                f"{t[0]}..{t[-1]})"
+            )
+        M = np.empty((k, self.n_axes))
+        ind = np.empty((k, self.n_axes), dtype=bool)
+        for a, metric in enumerate(self._metrics):
+            if metric is None:              # unmonitored: no M, no domain
+                M[:, a] = np.nan
+                ind[:, a] = False
+                continue
+            M[:, a] = metric.update(cand[a])
+            ind[:, a] = metric.last_in_domain
+        ratio = M / self._eta
+        r_sm = np.where(ind, ratio, np.nan)  # the state machine ignores OOD samples
+        with np.errstate(invalid="ignore"):
+            high = r_sm >= 1.0
+        high_rows = np.flatnonzero(high.any(axis=1))
+
+        events: list = []
+        states = self._states
+        params = self.params
+        base = self._n_samples
+        NORMAL = Condition.NORMAL
+        n_busy = sum(s.condition in BUSY for s in states)
+        if n_busy or high_rows.size:
+            # row by row in Python scalars (the same values as the arrays')
+            tl, r_l, ratio_l, M_l, high_l = (t.tolist(), r_sm.tolist(), ratio.tolist(),
+                                             M.tolist(), high.tolist())
+            i = 0
+            while i < k:
+                if not n_busy:
+                    j = int(np.searchsorted(high_rows, i))
+                    if j == high_rows.size:
+                        break
+                    i = int(high_rows[j])  # nothing can happen before the next high row
+                ti = tl[i]
+                hi_row, r_row = high_l[i], r_l[i]
+                changed = False
+                for a in range(self.n_axes):
+                    s = states[a]
+                    if s.condition is NORMAL and not hi_row[a]:
+                        continue
+                    ns = next_state(s, r_row[a], ti, params)
+                    if ns is s:
+                        continue
+                    for kind in transition_kinds(s, ns):
+                        events.append(self._event(a, ti, kind, ns, M_l[i][a],
+                                                  ratio_l[i][a], base + i))
+                    changed |= ns.in_alarm != s.in_alarm
+                    n_busy += (ns.condition is not NORMAL) - (s.condition is not NORMAL)
+                    states[a] = ns
+                if changed:
+                    events.append(localise(ti, ratio_l[i], states, self.model_id,
+                                           base + i))
+                i += 1
+
+        self._last_t = float(t[-1])
+        self._n_samples += k
+        self._ood += k - ind.sum(axis=0)
+        self._last_M = M[-1].copy()
+        self._last_ratio = ratio[-1].copy()
+        return DetectorOutput(t, M, ratio, ind, events)
+
+    def _update_one(self, t: np.ndarray, cand: list[np.ndarray]) -> DetectorOutput:
+        """:meth:`update` of one sample (validated shapes) in Python scalars: the same
+        values, states and events as the array path, without its per-call array work
+        (the streaming agent's single-sample messages)."""
+        ti = float(t[0])
+        if not math.isfinite(ti):
+            raise DetectorError("sample times must be finite")
+        if ti < self._last_t:
+            raise DetectorError(
+                f"sample times must be non-decreasing (last {self._last_t}, got "
+                f"{t[0]}..{t[-1]})"
+            )
+        Ms, inds = [], []
+        for metric, fast, c in zip(self._metrics, self._update1, cand):
+            if metric is None:              # unmonitored: no M, no domain
+                m, ok = math.nan, False
+            elif fast is not None:
+                m, ok = fast(c)
+            else:
+                m = float(metric.update(c)[0])
+                ok = bool(metric.last_in_domain[0])
+            Ms.append(m)
+            inds.append(ok)
+        ratios = [m / e for m, e in zip(Ms, self._eta_list)]   # M / η, elementwise
+        events: list = []
+        states = self._states
+        params = self.params
+        base = self._n_samples
+        changed = False
+        for a in range(self.n_axes):
+            s = states[a]
+            r = ratios[a] if inds[a] else math.nan    # OOD samples are ignored
+            if s.condition is Condition.NORMAL and not r >= 1.0:
+                continue
+            ns = next_state(s, r, ti, params)
+            if ns is s:
+                continue
+            for kind in transition_kinds(s, ns):
+                events.append(self._event(a, ti, kind, ns, Ms[a], ratios[a], base))
+            changed |= ns.in_alarm != s.in_alarm
+            states[a] = ns
+        if changed:
+            events.append(localise(ti, ratios, states, self.model_id, base))
+        self._last_t = ti
+        self._n_samples += 1
+        for a, ok in enumerate(inds):
+            if not ok:
+                self._ood[a] += 1
+        self._last_M = np.array(Ms)
+        self._last_ratio = np.array(ratios)
+        return DetectorOutput(t, self._last_M[None, :].copy(),
+                              self._last_ratio[None, :].copy(), np.array([inds]), events)
+
+    def _event(self, a: int, t: float, kind: str, s: AxisAlarmState, M: float,
+               ratio: float, sample: int) -> AlarmEvent:
+        return AlarmEvent(a + 1, t, kind, s.condition.value, float(M),
+                          float(self._eta[a]), float(ratio), int(s.severity),
+                          self.model_id, s.acked, s.latched, s.peak_ratio, sample)
+
+    def _axis(self, axis: Any) -> int:
+        if isinstance(axis, bool) or not isinstance(axis, int | np.integer) \
+                or not 1 <= axis <= self.n_axes:
+            raise DetectorError(f"axis must be an integer in 1..{self.n_axes}, got "
+                                f"{axis!r}")
+        return int(axis) - 1
+
+    def _operator(self, axis: Any, t: float, kind: str,
+                  fn: Callable[[AxisAlarmState], AxisAlarmState]) -> list[AlarmEvent]:
+        a = self._axis(axis)
+        t = finite_number("t", t)
+        s = self._states[a]
+        ns = fn(s)
+        if ns is s:
+            return []
+        self._states[a] = ns
+        return [self._event(a, t, kind, ns, self._last_M[a], self._last_ratio[a],
+                            self._n_samples - 1)]
+
+    def ack(self, axis: int, t: float) -> list[AlarmEvent]:
+        """Acknowledge axis (1-based) at time t; returns the "acked" event, if any."""
+        return self._operator(axis, t, "acked", ack_state)
+
+    def reset(self, axis: int, t: float) -> list[AlarmEvent]:
+        """Reset a latched, acknowledged, returned alarm; returns the "reset" event, if any."""
+        return self._operator(axis, t, "reset", reset_state)
+
+    def reset_buffers(self) -> None:
+        """Reset every metric (back to warm-up), e.g. after a data gap; alarms are kept.
+
+        During the new warm-up ρ is NaN, which leaves alarm states unchanged: a gap
+        neither raises nor clears an alarm.
+        """
+        for m in self._metrics:
+            if m is not None:
+                m.reset()
+
+    def set_states(self, states: Sequence[AxisAlarmState]) -> None:
+        """Put saved alarm states back (agent restart, model reload).
+
+        The model decides what is watched: an unmonitored axis stays UNMONITORED
+        whatever was saved, and a saved UNMONITORED state on an axis this detector
+        monitors starts NORMAL.
+        """
+        if len(states) != self.n_axes:
+            raise DetectorError(f"{len(states)} states for {self.n_axes} axes")
+        new = []
+        for mon, s in zip(self._monitored, states):
+            if not isinstance(s, AxisAlarmState):
+                raise DetectorError(f"not an AxisAlarmState: {s!r}")
+            if not mon:
+                s = UNMONITORED_STATE
+            elif s.condition is Condition.UNMONITORED:
+                s = AxisAlarmState()
+            new.append(s)
+        self._states = new
+
+
+def _scalar_update(metric: Any) -> Callable | None:
+    """``metric.update1`` (one sample → ``(M, in_domain)``) when its class has one and
+    the ``update`` it uses is the one defined beside it; else None (generic path)."""
+    cls = type(metric)
+    if getattr(cls, "update1", None) is None:
+        return None
+    owner = next(c for c in cls.__mro__ if "update1" in c.__dict__)
+    return metric.update1 if cls.update is owner.__dict__.get("update") else None
+
+
+def alarm_intervals(events: Sequence[Any], n_rows: int,
+                    row_of_t: Callable[[float], int] | np.ndarray | None = None,
+                    ratio: np.ndarray | None = None) -> list[dict[str, Any]]:
+    """Alarm intervals for the offline JSON of ``pwmp detect``.
+
+    Parameters
+    ----------
+    events : sequence of AlarmEvent / Localisation, in time order
+    n_rows : int
+        Rows of the recording; an alarm still active at the end ends at ``n_rows − 1``.
+    row_of_t : callable, ndarray of row times, or None
+        Maps an event time to its 0-based row (an array is searched with
+        ``searchsorted``); ``None`` uses the events' ``sample`` index (rows fed to a fresh
+        detector).
+    ratio : ndarray (n_rows, n_axes), optional
+        ρ per row; when given, ``peak_ratio`` is its maximum over the interval, otherwise
+        the episode peak carried by the events.
+
+    Returns
+    -------
+    list of dict
+        ``{"axis", "start", "end", "peak_ratio", "localised_axis", "several"}`` with
+        inclusive 0-based rows: ``start`` is the row that went active, ``end`` the last
+        row before the "cleared" row. ``localised_axis`` is the faulty axis of the
+        localisation emitted when this alarm went active. Sorted by start, then axis.
+    """
+    if isinstance(row_of_t, np.ndarray):
+        times = row_of_t
+
+        def row(ev: Any) -> int:
+            return int(np.searchsorted(times, ev.t, side="left"))
+    elif row_of_t is None:
+        def row(ev: Any) -> int:
+            return int(ev.sample)
+    else:
+        def row(ev: Any) -> int:
+            return int(row_of_t(ev.t))
+
+    last = n_rows - 1
+    open_: dict[int, dict[str, Any]] = {}
+    awaiting: list[dict[str, Any]] = []  # opened at this instant, localisation pending
+    out: list[dict[str, Any]] = []
+
+    def close(iv: dict[str, Any], end: int, peak: float | None) -> None:
+        iv["end"] = max(iv["start"], min(end, last))
+        if ratio is not None:
+            seg = np.asarray(ratio, dtype=float)[iv["start"]:iv["end"] + 1,
+                                                 iv["axis"] - 1]
+            seg = seg[np.isfinite(seg)]
+            iv["peak_ratio"] = float(seg.max()) if seg.size else None
+        else:
+            iv["peak_ratio"] = plain_float(peak)
+        out.append(iv)
+
+    for ev in events:
+        if isinstance(ev, Localisation):
+            for iv in awaiting:
+                iv["localised_axis"] = ev.faulty_axis
+                iv["several"] = ev.several
+            awaiting = []
+            continue
+        if ev.kind == "active":
+            iv = {"axis": ev.axis, "start": min(row(ev), last), "end": None,
+                  "peak_ratio": None, "localised_axis": None, "several": False,
+                  "_peak": ev.peak_ratio}
+            open_[ev.axis] = iv
+            awaiting.append(iv)
+        elif ev.axis in open_:
+            iv = open_[ev.axis]
+            if ev.peak_ratio is not None:
+                iv["_peak"] = max(iv["_peak"] or -math.inf, ev.peak_ratio)
+            if ev.kind == "cleared":
+                del open_[ev.axis]
+                close(iv, row(ev) - 1, iv["_peak"])
+    for iv in open_.values():
+        close(iv, last, iv["_peak"])
+    for iv in out:
+        del iv["_peak"]
+    out.sort(key=lambda iv: (iv["start"], iv["axis"]))
+    return out

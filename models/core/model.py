@@ -1,0 +1,314 @@
+"""The fitted model of a robot: features, normalisation, one PolynomialSet per axis.
+
+:class:`PwmpModel` is plain data plus the residual computation shared by every
+consumer (``pwmp evaluate``, ``pwmp detect``, the streaming agent). It needs numpy only.
+"""
+
+from __future__ import annotations
+
+from bisect import bisect_right
+from dataclasses import dataclass, field
+from math import isfinite
+
+import numpy as np
+
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.features import FeatureSpec, Normalizer
+from pwmp.models.core.library import FeatureLibrary
+from pwmp.models.core.noise import NoiseScale
+from pwmp.models.core.polyset import PolynomialSet, min_candidate
+
+
+@dataclass
+class AxisModel:
+    """One axis: its polynomial set, torque scale and calibration.
+
+    ``y_scale`` is the 99th percentile of |τ| on training data: residuals are in units of
+    this normalised torque. ``y_ref`` is median |τ/y_scale| on training data, the scale
+    of eqs. (6) and (22). ``calibration`` holds the windowed metric and η (eq. 2).
+    """
+
+    axis: int
+    polyset: PolynomialSet
+    y_scale: float
+    y_ref: float
+    fit: dict = field(default_factory=dict)
+    calibration: dict = field(default_factory=dict)
+    noise: dict = field(default_factory=dict)
+
+    @property
+    def noise_scale(self) -> NoiseScale:
+        """The state-dependent noise scale of the detection residual (cached)."""
+        cached = self.__dict__.get("_noise_obj")
+        if cached is None or cached[0] is not self.noise:
+            cached = (self.noise, NoiseScale.from_dict(self.noise))
+            self.__dict__["_noise_obj"] = cached
+        return cached[1]
+
+    @property
+    def n_models(self) -> int:
+        return self.polyset.n_models
+
+    @property
+    def n_coeffs(self) -> int:
+        return self.polyset.n_coeffs
+
+
+@dataclass
+class PwmpModel:
+    """A fitted piece-wise polynomial residual generator for every axis of a robot.
+
+    ``x_lo``/``x_hi`` bound the normalised features seen in training (with a margin):
+    outside them a sample is *out of the training domain*.
+    """
+
+    features: FeatureSpec
+    normalizer: Normalizer
+    library: FeatureLibrary
+    axes: list[AxisModel]
+    x_lo: np.ndarray
+    x_hi: np.ndarray
+    metadata: dict = field(default_factory=dict)
+    model_id: str = ""
+
+    @property
+    def n_axes(self) -> int:
+        return self.features.n_axes
+
+    def axis(self, number: int) -> AxisModel:
+        for a in self.axes:
+            if a.axis == number:
+                return a
+        raise PwmpError(f"model has no axis {number} (axes: "
+                        f"{[a.axis for a in self.axes]})")
+
+    def normalise(self, X: np.ndarray) -> np.ndarray:
+        return self.normalizer.transform(X)
+
+    def in_training_domain(self, Xn: np.ndarray) -> np.ndarray:
+        """(n,) bool: every normalised feature inside the range seen in training."""
+        with np.errstate(invalid="ignore"):
+            return ((Xn >= self.x_lo) & (Xn <= self.x_hi)).all(axis=1)
+
+    def candidate_errors(self, X: np.ndarray, tau: np.ndarray) -> list[np.ndarray]:
+        """Per axis, |τ_a/y_scale − P_k(x)| (n, n_m) in normalised torque units.
+
+        NaN where a polynomial's validity domain does not cover x, and for every
+        candidate of a row outside the training domain or with NaN features.
+        """
+        X, tau = self._check_inputs(X, tau)
+        plan = self._plan()
+        if plan is None:
+            return self._candidate_errors_generic(X, tau)
+        err, _ = plan.errors(self, X, tau)
+        return plan.split(err)
+
+    def detection_errors(self, X: np.ndarray, tau: np.ndarray) -> list[np.ndarray]:
+        """What the detector sees: candidate errors divided by each axis' healthy noise
+        scale σ_a(x) (:mod:`pwmp.models.core.noise`) when the model has one, else unchanged."""
+        X, tau = self._check_inputs(X, tau)
+        plan = self._plan()
+        if plan is None:
+            return self._detection_errors_generic(X, tau)
+        err, Xn = plan.errors(self, X, tau)
+        if plan.noise:
+            err = err / plan.sigma(Xn)
+        return plan.split(err)
+
+    def _check_inputs(self, X, tau) -> tuple[np.ndarray, np.ndarray]:
+        X = np.asarray(X, dtype=float)
+        tau = np.asarray(tau, dtype=float)
+        if X.ndim != 2 or X.shape[1] != self.features.n_features:
+            raise PwmpError(f"features of shape {X.shape}, model expects "
+                            f"(n, {self.features.n_features})")
+        if tau.ndim != 2 or tau.shape[1] != self.n_axes or tau.shape[0] != X.shape[0]:
+            raise PwmpError(f"torques of shape {tau.shape}, model expects "
+                            f"({X.shape[0]}, {self.n_axes})")
+        return X, tau
+
+    def _plan(self) -> _ResidualPlan | None:
+        """The per-model constants of the residual computation, rebuilt whenever the
+        library, normaliser, domain bounds or an axis' polynomials, scale or noise
+        table is replaced; None when the parts are not the package's own classes."""
+        cached = self.__dict__.get("_plan_cache")
+        if cached is not None and cached.built_for(self):
+            return cached if cached.usable else None
+        plan = _ResidualPlan(self)
+        self.__dict__["_plan_cache"] = plan
+        return plan if plan.usable else None
+
+    def _candidate_errors_generic(self, X, tau) -> list[np.ndarray]:
+        """The definition, axis by axis (for duck-typed parts without a plan)."""
+        Xn = self.normalise(X)
+        ok = np.isfinite(Xn).all(axis=1) & self.in_training_domain(Xn)
+        Xs = np.where(ok[:, None], Xn, 0.0)
+        G = self.library.base(Xs)  # shared by every axis
+        out = []
+        for a in self.axes:
+            err = a.polyset.candidate_errors(Xs, tau[:, a.axis - 1] / a.y_scale, G)
+            err[~ok] = np.nan
+            out.append(err)
+        return out
+
+    def _detection_errors_generic(self, X, tau) -> list[np.ndarray]:
+        cands = self._candidate_errors_generic(X, tau)
+        if not any(a.noise for a in self.axes):
+            return cands
+        Xn = self.normalise(np.asarray(X, dtype=float))
+        out = []
+        for a, c in zip(self.axes, cands):
+            if a.noise:
+                sigma = a.noise_scale.scale(NoiseScale.state(Xn, a.axis, self.n_axes))
+                c = c / sigma[:, None]
+            out.append(c)
+        return out
+
+    def residuals(self, X: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """e of eq. (5) for every modelled axis: (n, n_model_axes), NaN out of domain."""
+        cands = self.candidate_errors(X, tau)
+        return np.stack([min_candidate(c) for c in cands], axis=1)
+
+
+class _ResidualPlan:
+    """Constants of :meth:`PwmpModel.candidate_errors` / ``detection_errors``, built
+    once per model state instead of on every call (the streaming agent calls them for
+    every sample).
+
+    Every value is the very floating-point operation of the axis-by-axis definition
+    (:meth:`PwmpModel._candidate_errors_generic`): the monomials of all axes' term
+    unions are evaluated once and each axis gathers its own columns (a product of the
+    same factors in the same order), the per-axis matrix products are unchanged, and
+    ``|τ_a/y_scale_a − P|``, the domain masks and the division by σ_a are elementwise.
+    So results are bit-identical to the definition, whatever the number of rows.
+    """
+
+    def __init__(self, model: PwmpModel):
+        lib, axes = model.library, model.axes
+        norm = model.normalizer
+        # what the plan was built from (checked by identity on every call)
+        self.parts = (lib, norm, getattr(norm, "scale_", None), model.x_lo, model.x_hi,
+                      axes)
+        self.axis_parts = [(a, a.axis, a.polyset, getattr(a.polyset, "_C", None),
+                            a.y_scale, a.noise) for a in axes]
+        self.usable = (
+            isinstance(lib, FeatureLibrary) and hasattr(lib, "slots_")
+            and isinstance(model.normalizer, Normalizer)
+            and all(isinstance(a.polyset, PolynomialSet) and a.polyset.library is lib
+                    for a in axes))
+        if not self.usable:
+            return
+        self.scale = model.normalizer.scale_
+        self.lo, self.hi = model.x_lo, model.x_hi
+        self.bounds_finite = bool(np.all(np.isfinite(self.lo))
+                                  and np.all(np.isfinite(self.hi)))
+        unions = [a.polyset._union for a in axes]
+        allu = (np.unique(np.concatenate(unions)) if unions
+                else np.empty(0, dtype=np.int64))
+        slots = lib.slots_[allu]
+        self.n_terms = allu.size
+        self.slot_cols = [np.ascontiguousarray(slots[:, j]) for j in range(slots.shape[1])]
+        self.n_models = [a.polyset.n_models for a in axes]
+        self.gather = [np.searchsorted(allu, u) for u in unions]
+        self.coefs = [a.polyset._C for a in axes]
+        self.bounds = np.concatenate([[0], np.cumsum(self.n_models)]).astype(int).tolist()
+        self.total = self.bounds[-1]
+        self.col_tau = np.repeat([a.axis - 1 for a in axes],
+                                 self.n_models).astype(np.intp)
+        self.col_scale = np.repeat(np.array([a.y_scale for a in axes], dtype=float),
+                                   self.n_models)
+        self.domain_axes = [(k, a.polyset) for k, a in enumerate(axes)
+                            if a.polyset.domains is not None and self.n_models[k]]
+        self.base_ones = lib.base_ones
+        # noise scale: per axis (k, columns of |q̇_a|, |q̈_a| in x, NoiseScale, the
+        # same edges and table as Python lists for the one-row path)
+        n = model.n_axes
+        self.noise = []
+        for k, a in enumerate(axes):
+            if a.noise:
+                ns = a.noise_scale
+                self.noise.append((k, n + a.axis - 1, 2 * n + a.axis - 1, ns,
+                                   ns.edges_[0].tolist(), ns.edges_[1].tolist(),
+                                   ns.table_.tolist()))
+        self.noise_cols = np.array([c for _, c1, c2, *_ in self.noise for c in (c1, c2)],
+                                   dtype=np.intp)
+        self.n_axes_model = len(axes)
+        self.repeat = np.array(self.n_models, dtype=np.intp)
+
+    def built_for(self, model: PwmpModel) -> bool:
+        """Is ``model`` still made of the parts this plan was built from?"""
+        lib, norm, scale, lo, hi, axes = self.parts
+        if model.library is not lib or model.normalizer is not norm \
+                or getattr(norm, "scale_", None) is not scale or model.x_lo is not lo \
+                or model.x_hi is not hi or model.axes is not axes \
+                or len(axes) != len(self.axis_parts):
+            return False
+        for a, (a0, axis, ps, C, y_scale, noise) in zip(axes, self.axis_parts):
+            if a is not a0 or a.axis != axis or a.polyset is not ps \
+                    or getattr(ps, "_C", None) is not C or a.y_scale != y_scale \
+                    or a.noise is not noise:
+                return False
+        return True
+
+    def errors(self, model: PwmpModel, X: np.ndarray,
+               tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(n, Σ n_m) candidate errors of every axis side by side, and the normalised
+        features."""
+        Xn = X / self.scale                          # Normalizer.transform
+        inside = ((Xn >= self.lo) & (Xn <= self.hi)).all(axis=1)
+        # with finite bounds a NaN or infinite feature is outside them anyway
+        ok = inside if self.bounds_finite else np.isfinite(Xn).all(axis=1) & inside
+        all_ok = bool(ok.all())
+        Xs = Xn if all_ok else np.where(ok[:, None], Xn, 0.0)
+        n = X.shape[0]
+        if self.n_terms:
+            G1 = self.base_ones(Xs)
+            cols = self.slot_cols
+            phi = G1[:, cols[0]]                     # evaluate_monomials
+            for c in cols[1:]:
+                phi *= G1[:, c]
+        else:
+            phi = np.ones((n, 0))
+        parts = []
+        for k, m in enumerate(self.n_models):
+            if m:
+                parts.append(phi[:, self.gather[k]] @ self.coefs[k])
+        P = (np.concatenate(parts, axis=1) if len(parts) > 1
+             else parts[0] if parts else np.empty((n, 0)))
+        err = np.abs(tau[:, self.col_tau] / self.col_scale - P)
+        for k, ps in self.domain_axes:
+            block = err[:, self.bounds[k]:self.bounds[k + 1]]
+            block[~ps.covers(Xs)] = np.nan
+        if not all_ok:
+            err[~ok] = np.nan
+        return err, Xn
+
+    def sigma(self, Xn: np.ndarray) -> np.ndarray:
+        """σ of every candidate column (one row, (Σ n_m,)) or of every row and column
+        ((n, Σ n_m)); 1 on the axes without a noise scale (x / 1 is x)."""
+        n = Xn.shape[0]
+        if n == 1:
+            row = Xn[0].tolist()
+            sig = [1.0] * self.n_axes_model
+            for k, c1, c2, _, e1, e2, table in self.noise:
+                s1, s2 = abs(row[c1]), abs(row[c2])   # NoiseScale.state and .scale
+                if not isfinite(s1):
+                    s1 = 0.0
+                if not isfinite(s2):
+                    s2 = 0.0
+                sig[k] = table[bisect_right(e1, s1)][bisect_right(e2, s2)]
+            return np.repeat(np.array(sig), self.repeat)
+        sig = np.ones((n, self.n_axes_model))
+        S = np.abs(Xn[:, self.noise_cols])            # NoiseScale.state of every axis
+        S = np.where(np.isfinite(S), S, 0.0)           # NoiseScale.scale, vectorised
+        for m, (k, _, _, ns, _, _, _) in enumerate(self.noise):
+            e1, e2 = ns.edges_
+            sig[:, k] = ns.table_[np.searchsorted(e1, S[:, 2 * m], side="right"),
+                                  np.searchsorted(e2, S[:, 2 * m + 1], side="right")]
+        return np.repeat(sig, self.repeat, axis=1)
+
+    def split(self, err: np.ndarray) -> list[np.ndarray]:
+        b = self.bounds
+        if err.shape[0] == 1:          # one row: every slice is contiguous already
+            return [err[:, b[k]:b[k + 1]] for k in range(len(self.n_models))]
+        return [np.ascontiguousarray(err[:, b[k]:b[k + 1]])
+                for k in range(len(self.n_models))]

@@ -1,0 +1,147 @@
+"""The model file: versioned msgpack of plain data with a SHA-256 checksum, never pickle.
+
+Layout: an outer msgpack map ``{"format": "pwmp-model", "schema": 1, "sha256": hex,
+"body": bytes}``; ``body`` is the msgpack of the model. The model id is the first 12
+hex digits of a hash of what the model computes (metadata and timings left out), so
+two fits of the same data with the same configuration and seed share an id.
+
+An axis without polynomial is stored as an empty ``polynomials`` list (``domains``
+null) with the calibration record ``{"unmonitored": ...}`` (files before it hold an
+``error`` record there; both load and are watched alike, so schema 1 is unchanged).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import msgpack
+import numpy as np
+
+from pwmp.models.core.errors import ModelFileError, PwmpError
+from pwmp.models.core.features import FeatureSpec, Normalizer
+from pwmp.models.core.library import FeatureLibrary
+from pwmp.models.core.model import AxisModel, PwmpModel
+from pwmp.models.core.polyset import PolynomialSet
+
+FORMAT = "pwmp-model"
+SCHEMA_VERSION = 1
+MAX_FILE_BYTES = 256 * 1024 * 1024
+
+
+def _plain(obj):
+    """numpy scalars/arrays → Python types msgpack can store exactly."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def model_to_dict(model: PwmpModel) -> dict:
+    return _plain({
+        "features": model.features.to_dict(),
+        "normalizer": model.normalizer.to_dict(),
+        "library": model.library.to_dict(),
+        "x_lo": model.x_lo, "x_hi": model.x_hi,
+        "axes": [{"axis": a.axis, "y_scale": a.y_scale, "y_ref": a.y_ref,
+                  "polyset": a.polyset.to_dict(), "fit": a.fit,
+                  "calibration": a.calibration, "noise": a.noise}
+                 for a in model.axes],
+        "metadata": model.metadata,
+    })
+
+
+def model_from_dict(d: dict, model_id: str = "") -> PwmpModel:
+    library = FeatureLibrary.from_dict(d["library"])
+    axes = [AxisModel(axis=int(a["axis"]),
+                      polyset=PolynomialSet.from_dict(a["polyset"], library),
+                      y_scale=float(a["y_scale"]), y_ref=float(a["y_ref"]),
+                      fit=a.get("fit", {}), calibration=a.get("calibration", {}),
+                      noise=a.get("noise") or {})
+            for a in d["axes"]]
+    return PwmpModel(features=FeatureSpec.from_dict(d["features"]),
+                     normalizer=Normalizer.from_dict(d["normalizer"]), library=library,
+                     axes=axes, x_lo=np.asarray(d["x_lo"], dtype=float),
+                     x_hi=np.asarray(d["x_hi"], dtype=float),
+                     metadata=d.get("metadata", {}), model_id=model_id)
+
+
+def model_id_of(d: dict) -> str:
+    """Id of what the model computes: a hash of everything but metadata and timings.
+
+    Two fits with the same data, configuration and seed get the same id.
+    """
+    functional = {k: v for k, v in d.items() if k != "metadata"}
+    functional["axes"] = [{k: v for k, v in a.items() if k != "fit"}
+                          for a in d["axes"]]
+    return hashlib.sha256(msgpack.packb(functional, use_bin_type=True)).hexdigest()[:12]
+
+
+def dumps(model: PwmpModel) -> tuple[bytes, str]:
+    """Serialise; returns the file bytes and the model id."""
+    d = model_to_dict(model)
+    body = msgpack.packb(d, use_bin_type=True)
+    digest = hashlib.sha256(body).hexdigest()
+    outer = msgpack.packb({"format": FORMAT, "schema": SCHEMA_VERSION,
+                           "sha256": digest, "body": body}, use_bin_type=True)
+    return outer, model_id_of(d)
+
+
+def save_model(model: PwmpModel, path) -> str:
+    """Write atomically (temp file + rename); sets and returns ``model.model_id``."""
+    data, model_id = dumps(model)
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+    model.model_id = model_id
+    return model_id
+
+
+def loads(data: bytes, where: str = "<bytes>") -> PwmpModel:
+    """Parse and check model bytes; raise :class:`ModelFileError` naming the problem."""
+    try:
+        outer = msgpack.unpackb(data, raw=False, strict_map_key=False)
+    except Exception as exc:  # msgpack raises several types on truncation/garbage
+        raise ModelFileError(where, f"not msgpack or truncated ({type(exc).__name__})")
+    if not isinstance(outer, dict) or outer.get("format") != FORMAT:
+        raise ModelFileError(where, "not a pwmp model file (missing format marker)")
+    schema = outer.get("schema")
+    if not isinstance(schema, int):
+        raise ModelFileError(where, "schema version missing")
+    if schema > SCHEMA_VERSION:
+        raise ModelFileError(where, f"schema {schema} is newer than this pwmp "
+                             f"(reads up to {SCHEMA_VERSION}); upgrade pwmp")
+    if schema < 1:
+        raise ModelFileError(where, f"unknown schema version {schema}")
+    body = outer.get("body")
+    if not isinstance(body, bytes):
+        raise ModelFileError(where, "model body missing")
+    digest = hashlib.sha256(body).hexdigest()
+    if digest != outer.get("sha256"):
+        raise ModelFileError(where, "checksum mismatch: the file is corrupted")
+    try:
+        d = msgpack.unpackb(body, raw=False, strict_map_key=False)
+        return model_from_dict(d, model_id=model_id_of(d))
+    except ModelFileError:
+        raise
+    except (PwmpError, KeyError, TypeError, ValueError) as exc:
+        raise ModelFileError(where, f"inconsistent content ({exc})")
+
+
+def load_model(path) -> PwmpModel:
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ModelFileError(path, f"{size} bytes is larger than any model")
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ModelFileError(path, exc.strerror or str(exc))
+    return loads(data, str(path))

@@ -1,0 +1,139 @@
+"""One robot's online path: streaming features → candidate errors → detector.
+
+The same three pieces as the offline ``pwmp detect`` (:func:`detect_recording`): the
+feature stencil of :mod:`pwmp.models.core.features`, the model's candidate errors (eq. 5) and the
+detector of :mod:`pwmp.models.core.detector`. numpy only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pwmp.models.core.detector import AlarmParams, Detector, alarm_intervals
+from pwmp.models.core.calibration import axis_eta, axis_metric, monitored
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.features import StreamingFeatures
+from pwmp.models.core.model import PwmpModel
+
+
+@dataclass
+class PipelineOutput:
+    """Rows completed by one update (delayed by the stencil lag)."""
+
+    t: np.ndarray
+    M: np.ndarray
+    ratio: np.ndarray
+    in_domain: np.ndarray
+    eta: np.ndarray
+    events: list
+
+
+def build_detector(model: PwmpModel, params: AlarmParams | None = None) -> Detector:
+    """Detector with the model's calibrated metric and η on every axis that has a
+    polynomial; an axis without (n_m = 0) is left unmonitored (no metric, η NaN)."""
+    if [a.axis for a in model.axes] != list(range(1, model.n_axes + 1)):
+        raise PwmpError("the detector needs a model of every axis of the robot")
+    if not any(monitored(a) for a in model.axes):
+        raise PwmpError(f"model {model.model_id}: no axis has a polynomial (n_m = 0 on "
+                        "every axis): nothing to watch; refit with a larger th")
+    missing = [a for a in model.axes if monitored(a) and "metric" not in a.calibration]
+    if missing:
+        why = "; ".join(f"axis {a.axis}: {a.calibration.get('error', 'not calibrated')}"
+                        for a in missing)
+        raise PwmpError(f"model {model.model_id} has no η calibration ({why}); "
+                        "refit with `pwmp fit`")
+    return Detector(model.n_axes, [axis_metric(a) for a in model.axes],
+                    [axis_eta(a) for a in model.axes], params or AlarmParams(),
+                    model_id=model.model_id)
+
+
+class RobotPipeline:
+    """Streaming residuals and alarms of one robot, one sample or batch at a time."""
+
+    def __init__(self, model: PwmpModel, detector_config=None,
+                 alarm_params: AlarmParams | None = None):
+        self.model = model
+        self.detector_config = detector_config
+        self.detector = build_detector(model, alarm_params)
+        self.uses_qd = bool(model.metadata.get("training", {}).get("uses_qd", False))
+        self.features = StreamingFeatures(model.features, has_qd=self.uses_qd)
+
+    @property
+    def n_axes(self) -> int:
+        return self.model.n_axes
+
+    @property
+    def model_id(self) -> str:
+        return self.model.model_id
+
+    @property
+    def states(self):
+        return self.detector.states
+
+    @property
+    def unmonitored_axes(self) -> list[int]:
+        """Axes (from 1) without polynomial: never alarmed, out of the ranking."""
+        return self.detector.unmonitored_axes
+
+    def reset(self) -> None:
+        """Forget derivative and metric buffers (after a gap in the data)."""
+        self.features.reset()
+        self.detector.reset_buffers()
+
+    def ack(self, axis: int, t: float) -> list:
+        """Operator acknowledgement of axis (1-based): :meth:`Detector.ack`."""
+        return self.detector.ack(axis, t)
+
+    def reset_alarm(self, axis: int, t: float) -> list:
+        """Operator reset of a latched, acknowledged, returned alarm:
+        :meth:`Detector.reset`."""
+        return self.detector.reset(axis, t)
+
+    def update(self, t, q, tau, qd=None) -> PipelineOutput:
+        if self.uses_qd and qd is None:
+            raise PwmpError("this model was trained with measured qd: send qd")
+        t_c, x_c, tau_c = self.features.update(t, q, tau, qd if self.uses_qd else None)
+        cand = self.model.detection_errors(x_c, tau_c)
+        out = self.detector.update(t_c, cand)
+        return PipelineOutput(t=out.t, M=out.M, ratio=out.ratio, in_domain=out.in_domain,
+                              eta=self.detector.eta, events=list(out.events))
+
+
+def detect_recording(model: PwmpModel, rec, alarm_params: AlarmParams | None = None):
+    """Offline detection over a recording (the batch twin of :class:`RobotPipeline`).
+
+    The timeline is the concatenated one, t = row · dt, so that a replay of the file
+    through the agent gives the same times. Buffers reset at each trajectory start.
+    Returns ``(report, M, ratio, rows)`` where ``report`` is the JSON of ``pwmp detect``;
+    its ``unmonitored`` lists the axes without polynomial (M and ρ NaN, no alarm,
+    ``out_of_domain`` null).
+    """
+    if rec.n_axes != model.n_axes:
+        raise PwmpError(f"recording has {rec.n_axes} axes, model expects {model.n_axes}")
+    det = build_detector(model, alarm_params)
+    X, valid = model.features.transform(rec)
+    rows = np.flatnonzero(valid)
+    dt = model.features.dt
+    events, Ms, Rs = [], [], []
+    cand_all = model.detection_errors(X[valid], rec.tau[valid])
+    traj = rec.trajectory[valid]
+    cut = np.concatenate([[0], np.flatnonzero(np.diff(traj) != 0) + 1, [rows.size]])
+    for a, b in zip(cut[:-1], cut[1:]):
+        det.reset_buffers()
+        out = det.update(rows[a:b] * dt, [c[a:b] for c in cand_all])
+        events += out.events
+        Ms.append(out.M)
+        Rs.append(out.ratio)
+    M = np.concatenate(Ms) if Ms else np.empty((0, model.n_axes))
+    ratio = np.concatenate(Rs) if Rs else np.empty((0, model.n_axes))
+    intervals = alarm_intervals(events, rec.n_samples, row_of_t=lambda t: int(round(t / dt)))
+    unmonitored = det.unmonitored_axes
+    ood = {str(a.axis): None if a.axis in unmonitored else int(det.n_out_of_domain[i])
+           for i, a in enumerate(model.axes)}
+    report = {"rows": rec.n_samples, "model_id": model.model_id,
+              "alarms": [{k: iv[k] for k in ("axis", "start", "end", "peak_ratio",
+                                             "localised_axis")} for iv in intervals],
+              "out_of_domain": ood, "unmonitored": unmonitored}
+    return report, M, ratio, rows

@@ -1,0 +1,193 @@
+"""Alarm-firing threshold η of eq. (2), calibrated on healthy windowed metrics M.
+
+Alamir & Clavel (eq. 2): with a false-alarm level FA and a moment order r,
+
+    η = μ_M + (μ_r / FA)^(1/r),   μ_r := E[|M − μ_M|^r],
+
+μ_M being the mean of ``M[e(.)]_{t−T}^t`` over every instance t of the healthy training
+data. By Markov's inequality applied to ``|M − μ_M|^r``, ``P(M − μ_M ≥ a) ≤ μ_r / a^r``,
+so the fraction of those same instances with ``M ≥ η`` is at most FA (a distribution-free
+Chebyshev-type bound; on data unlike the training data it is no guarantee, hence
+:func:`false_alarm_rate` to report the measured rate beside the requested one).
+
+Windows never cross a trajectory: :func:`windowed_metric_over_segments` resets the metric
+between segments. Only numpy is imported: the streaming agent imports this module.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from pwmp.models.core.errors import PwmpError
+
+__all__ = [
+    "EtaCalibration",
+    "ThresholdError",
+    "eta_eq2",
+    "eta_quantile",
+    "false_alarm_rate",
+    "windowed_metric_over_segments",
+]
+
+
+class ThresholdError(PwmpError, ValueError):
+    """Bad input for the calibration of η."""
+
+
+@dataclass(frozen=True)
+class EtaCalibration:
+    """Result of a calibration of η (plain Python types, msgpack-ready via :meth:`to_dict`).
+
+    Attributes
+    ----------
+    method : str
+        ``"eq2"`` (eq. 2) or ``"quantile"``.
+    fa : float
+        Requested false-alarm level (``1 − q`` for the quantile method).
+    r : int or None
+        Moment order of eq. (2); ``None`` for the quantile method.
+    mu : float
+        μ_M, mean of the valid instances of M.
+    mu_r : float or None
+        μ_r = mean |M − μ_M|^r; ``None`` for the quantile method.
+    eta : float
+        The threshold η.
+    n_windows : int
+        Number of valid (finite) instances of M used.
+    """
+
+    method: str
+    fa: float
+    r: int | None
+    mu: float
+    mu_r: float | None
+    eta: float
+    n_windows: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> EtaCalibration:
+        try:
+            return cls(
+                method=str(d["method"]),
+                fa=float(d["fa"]),
+                r=None if d["r"] is None else int(d["r"]),
+                mu=float(d["mu"]),
+                mu_r=None if d["mu_r"] is None else float(d["mu_r"]),
+                eta=float(d["eta"]),
+                n_windows=int(d["n_windows"]),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ThresholdError(f"not an η calibration record: {exc!r}") from None
+
+
+def _valid(M: Any) -> np.ndarray:
+    arr = np.asarray(M, dtype=float).ravel()
+    arr = arr[np.isfinite(arr)]
+    if arr.size == 0:
+        raise ThresholdError(
+            "no valid instance of M (all NaN: trajectories shorter than the window, "
+            "or entirely out of domain)"
+        )
+    return arr
+
+
+def eta_eq2(M_healthy: np.ndarray, fa: float, r: int) -> EtaCalibration:
+    """Threshold η of eq. (2): ``η = μ_M + (μ_r / FA)^(1/r)``.
+
+    Parameters
+    ----------
+    M_healthy : ndarray, shape (n,)
+        Windowed metric over healthy data (NaN entries — warm-up, out of domain — are
+        ignored), e.g. from :func:`windowed_metric_over_segments`.
+    fa : float
+        False-alarm level FA ∈ (0, 1], e.g. 0.05.
+    r : int
+        Moment order r ≥ 1 (the paper uses 2 and 3, Table 6).
+
+    Returns
+    -------
+    EtaCalibration
+    """
+    try:
+        fa = float(fa)
+    except (TypeError, ValueError):
+        raise ThresholdError(f"fa must be a number, got {fa!r}") from None
+    if not 0.0 < fa <= 1.0:
+        raise ThresholdError(f"fa must be in (0, 1], got {fa}")
+    if isinstance(r, bool) or not isinstance(r, int | np.integer) or r < 1:
+        raise ThresholdError(f"r must be an integer >= 1, got {r!r}")
+    m = _valid(M_healthy)
+    mu = float(m.mean())
+    mu_r = float(np.mean(np.abs(m - mu) ** int(r)))
+    eta = mu + (mu_r / fa) ** (1.0 / int(r))
+    return EtaCalibration("eq2", fa, int(r), mu, mu_r, float(eta), int(m.size))
+
+
+def eta_quantile(M_healthy: np.ndarray, q: float) -> EtaCalibration:
+    """Empirical alternative to eq. (2): η = q-quantile of the healthy M.
+
+    Parameters
+    ----------
+    M_healthy : ndarray, shape (n,)
+        Healthy windowed metric; NaN ignored.
+    q : float
+        Quantile in (0, 1), e.g. 0.99; recorded as ``fa = 1 − q``.
+    """
+    try:
+        q = float(q)
+    except (TypeError, ValueError):
+        raise ThresholdError(f"q must be a number, got {q!r}") from None
+    if not 0.0 < q < 1.0:
+        raise ThresholdError(f"q must be in (0, 1), got {q}")
+    m = _valid(M_healthy)
+    return EtaCalibration("quantile", 1.0 - q, None, float(m.mean()), None,
+                          float(np.quantile(m, q)), int(m.size))
+
+
+def false_alarm_rate(M: np.ndarray, eta: float) -> float:
+    """Fraction of valid (finite) instants with ``M ≥ η`` — the detector's trip rule.
+
+    Returns NaN when M has no valid instant.
+    """
+    arr = np.asarray(M, dtype=float).ravel()
+    arr = arr[np.isfinite(arr)]
+    if arr.size == 0:
+        return float("nan")
+    return float(np.count_nonzero(arr >= float(eta)) / arr.size)
+
+
+def windowed_metric_over_segments(metric_factory: Callable[[], Any],
+                                  cand_segments: Iterable[np.ndarray]) -> np.ndarray:
+    """Metric M over several trajectories, resetting between them (eq. 1 windows).
+
+    Parameters
+    ----------
+    metric_factory : callable
+        Zero-argument callable returning a metric of :mod:`pwmp.models.core.metrics` (for instance
+        ``functools.partial(make_metric, "mean", 1000)``).
+    cand_segments : iterable of ndarray, each (k_i, n_m)
+        Candidate errors of each healthy trajectory, in time order.
+
+    Returns
+    -------
+    M : ndarray, shape (Σ k_i,)
+        Concatenated M, with NaN wherever M is not a valid instance: during each
+        segment's warm-up and on out-of-domain samples (whose repeated value must not be
+        counted twice in μ_M). Feed it to :func:`eta_eq2`.
+    """
+    metric = metric_factory()
+    out = []
+    for seg in cand_segments:
+        metric.reset()
+        M = metric.update(seg)
+        out.append(np.where(metric.last_in_domain, M, np.nan))
+    if not out:
+        return np.zeros(0)
+    return np.concatenate(out)

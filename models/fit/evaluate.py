@@ -1,0 +1,124 @@
+"""Precision of a fitted model on a recording: Tables 1, 2 and 5 of the paper.
+
+- percentiles of the normalised residual M_q of eq. (22) (normalised by median |y| of
+  the evaluated data), for q ∈ {50, 80, 90, 95, 99};
+- the trivial percentiles of eq. (6) (n_m constant polynomials), q ∈ {50, 90, 99};
+- MAE and MSE of e in units of the normalised torque τ / p99|τ_train|;
+- sensitivity: mean e with a relative torque error of 10 % (eq. 30) over the data,
+  divided by mean e without it (the paper's "+250 %" is ≈ 3.5).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pwmp.models.fit.algorithm import reference_scale
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.model import PwmpModel
+from pwmp.models.core.polyset import min_candidate
+from pwmp.models.core.recording import Recording
+
+PERCENTILES = (50, 80, 90, 95, 99)
+TRIVIAL_PERCENTILES = (50, 90, 99)
+
+
+def trivial_percentile(q: float, y: np.ndarray, n_m: int) -> float:
+    """Eq. (6): q·Δy / (2(n_m − 1)), the error of n_m constant polynomials."""
+    if n_m < 2:
+        return float("inf")
+    return (q / 100.0) * float(np.ptp(y)) / (2.0 * (n_m - 1))
+
+
+def model_inputs(model: PwmpModel, rec: Recording):
+    """Features and torques of the rows with complete features (the shared pipeline)."""
+    if rec.n_axes != model.n_axes:
+        raise PwmpError(f"recording has {rec.n_axes} axes, model expects "
+                        f"{model.n_axes}")
+    X, valid = model.features.transform(rec)
+    return X[valid], rec.tau[valid], valid
+
+
+def axis_scores(e: np.ndarray, y: np.ndarray, n_m: int) -> dict:
+    """Scores of one axis from its residual e and normalised torque y (same rows)."""
+    ok = np.isfinite(e)
+    e_ok, y_ok = e[ok], y[ok]
+    if e_ok.size == 0:  # no polynomial (n_m = 0) or nothing in the domain
+        nan = float("nan")
+        return {"percentiles": {str(q): nan for q in PERCENTILES},
+                "trivial": {str(q): nan for q in TRIVIAL_PERCENTILES},
+                "mae": nan, "mse": nan, "coverage": 0.0, "n_samples": int(e.size)}
+    y_med = reference_scale(y_ok)
+    return {
+        "percentiles": {str(q): float(np.percentile(e_ok, q)) / y_med
+                        for q in PERCENTILES},
+        "trivial": {str(q): trivial_percentile(q, y_ok, n_m) / y_med
+                    for q in TRIVIAL_PERCENTILES},
+        "mae": float(np.mean(e_ok)),
+        "mse": float(np.mean(e_ok ** 2)),
+        "coverage": float(ok.mean()),
+        "n_samples": int(e.size),
+    }
+
+
+def held_out_alarm_rate(axis_model, cand: np.ndarray, traj: np.ndarray) -> dict:
+    """Measured fraction of instants with M ≥ η on these data, beside the requested FA.
+
+    Empty when the axis has no calibration. Meaningful on healthy held-out data only.
+    """
+    cal = axis_model.calibration
+    if "metric" not in cal:
+        return {}
+    from functools import partial
+
+    from pwmp.models.core.metrics import metric_from_dict
+    from pwmp.models.core.threshold import false_alarm_rate, windowed_metric_over_segments
+
+    cut = np.flatnonzero(np.diff(traj) != 0) + 1
+    M = windowed_metric_over_segments(partial(metric_from_dict, cal["metric"]),
+                                      np.split(cand, cut))
+    return {"eta": cal["eta"]["eta"], "requested_fa": cal["eta"].get("fa"),
+            "false_alarm_rate": false_alarm_rate(M, cal["eta"]["eta"])}
+
+
+def evaluate(model: PwmpModel, rec: Recording, *, fault_size: float = 0.10) -> dict:
+    """Per-axis scores of ``model`` on ``rec``: ``{"axes": {"1": {...}, ...}}``."""
+    X, tau, valid = model_inputs(model, rec)
+    traj = rec.trajectory[valid]
+    cand = model.candidate_errors(X, tau)
+    faulty = model.candidate_errors(X, tau * (1.0 + fault_size))
+    det = model.detection_errors(X, tau)
+    out = {}
+    for a, c, cf, d in zip(model.axes, cand, faulty, det):
+        e = min_candidate(c)
+        y = tau[:, a.axis - 1] / a.y_scale
+        scores = axis_scores(e, y, a.n_models)
+        ef = min_candidate(cf)
+        both = np.isfinite(e) & np.isfinite(ef)
+        base = float(np.mean(e[both])) if both.any() else float("nan")
+        faulty_mean = float(np.mean(ef[both])) if both.any() else float("nan")
+        if base > 0:
+            scores["sensitivity"] = faulty_mean / base
+        else:  # an exact model: any fault is infinitely larger than its residual
+            scores["sensitivity"] = float("inf") if faulty_mean > 0 else float("nan")
+        scores.update(held_out_alarm_rate(a, d, traj))
+        scores.update(n_models=a.n_models, n_coeffs=a.n_coeffs,
+                      fit_seconds=float(a.fit.get("fit_seconds", float("nan"))))
+        out[str(a.axis)] = scores
+    return {"axes": out}
+
+
+def format_table(report: dict) -> str:
+    """The evaluation report as a plain-text table (Tables 1, 2, 5 side by side)."""
+    head = (f"{'axis':>4} {'n_m':>4} {'coefs':>6} {'fit s':>6} "
+            + " ".join(f"{'M' + str(q):>6}" for q in PERCENTILES)
+            + " " + " ".join(f"{'triv' + str(q):>7}" for q in TRIVIAL_PERCENTILES)
+            + f" {'MAE':>8} {'MSE':>9} {'sens':>5} {'cover':>6}")
+    lines = [head, "-" * len(head)]
+    for axis, s in report["axes"].items():
+        lines.append(
+            f"{axis:>4} {s['n_models']:>4} {s['n_coeffs']:>6} {s['fit_seconds']:>6.2f} "
+            + " ".join(f"{s['percentiles'][str(q)]:>6.3f}" for q in PERCENTILES) + " "
+            + " ".join(f"{s['trivial'][str(q)]:>7.2f}" for q in TRIVIAL_PERCENTILES)
+            + f" {s['mae']:>8.4f} {s['mse']:>9.2e} {s['sensitivity']:>5.2f}"
+            f" {s['coverage']:>6.3f}")
+    return "\n".join(lines)

@@ -1,0 +1,333 @@
+"""Fit a :class:`~pwmp.models.core.model.PwmpModel` from a healthy recording.
+
+Recording → features (eq. 7) → normalisation (section 4) → Algorithm 1 per axis, the
+axes in parallel over the available cores with live progress → η of eq. (2).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import multiprocessing as mp
+import os
+import platform
+import queue as queue_mod
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pwmp import __version__
+from pwmp.models.fit.algorithm import PiecewisePolynomialFitter
+from pwmp.models.fit.algorithm import MODES as _CUBE_MODES
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.features import FeatureSpec, Normalizer
+from pwmp.models.core.library import make_library
+from pwmp.models.fit.merging import SegmentMergingFitter
+from pwmp.models.core.model import AxisModel, PwmpModel
+from pwmp.models.core.recording import Recording, median_dt
+from pwmp.models.fit.solvers import make_solver
+
+
+@dataclass
+class FitConfig:
+    """Every choice of a fit; stored in the model's metadata.
+
+    ``library`` "manipulator" or "monomial"; ``axis_kinds`` a string such as "RRPR"
+    (manipulator library; all rotary when empty); ``axes`` 1-based axes to fit (all
+    when empty). ``gram_gib``: memory the merged mode may give to the per-trajectory
+    Gram matrices (one p × p matrix per trajectory, shared by all axes, plus those of the
+    clusters being merged); beyond it the fits run on subsampled rows (slower). The
+    remaining fields are those of :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`,
+    :class:`~pwmp.models.fit.merging.SegmentMergingFitter` and
+    :class:`~pwmp.models.core.features.FeatureSpec`.
+    """
+
+    th: float = 0.3
+    degree: int = 3
+    library: str = "manipulator"
+    axis_kinds: str = ""
+    friction_eps: tuple = (0.003, 0.01, 0.03, 0.1)
+    stribeck: bool = True
+    friction_degree: int = 1
+    solver: str = "omp"
+    max_terms: int = 60
+    mode: str = "merged"
+    merge_ratio: float = 1.5
+    n_candidates: int = 6
+    gram_gib: float = 4.0
+    n_min: int = 100
+    rho0: float = 0.02
+    growth: float = 1.2
+    q: float = 95.0
+    max_iter: int = 2000
+    max_failures: int = 60
+    holdout: float = 0.3
+    n_grow: int = 5
+    max_fit_rows: int = 2000
+    domains: bool = False
+    neighbourhood: str = "window"
+    n_seed: int = 500
+    n_refine: int = 1
+    derivative: str = "savgol"
+    half_width: int = 3
+    polyorder: int = 3
+    axes: list[int] = field(default_factory=list)
+    seed: int = 0
+    jobs: int = 0
+    calibration: dict = field(default_factory=dict)
+    calibration_holdout: float = 0.25
+
+    def th_of(self, axis: int) -> float:
+        """th of a 1-based axis: ``th`` may be one number or one per axis."""
+        if isinstance(self.th, (list, tuple)):
+            if not 1 <= axis <= len(self.th):
+                raise PwmpError(f"th gives {len(self.th)} values, axis {axis} has none")
+            return float(self.th[axis - 1])
+        return float(self.th)
+
+    def solver_params(self) -> dict:
+        return {"max_terms": self.max_terms} if self.solver in ("omp", "lassolarsic") else {}
+
+
+#: ``"merged"``: :class:`~pwmp.models.fit.merging.SegmentMergingFitter`; ``"grown"`` and
+#: ``"literal"``: :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`.
+MODES = ("merged",) + _CUBE_MODES
+
+
+def make_fitter(cfg: FitConfig, library, axis: int, progress=None):
+    """The fitter of one axis for ``cfg.mode`` (seeded by ``cfg.seed`` and the axis)."""
+    if cfg.mode not in MODES:
+        raise PwmpError(f"unknown mode {cfg.mode!r} (choose from {MODES})")
+    solver = make_solver(cfg.solver, **cfg.solver_params())
+    common = dict(th=cfg.th_of(axis), q=cfg.q, n_min=cfg.n_min,
+                  random_state=cfg.seed * 1009 + axis, progress=progress)
+    if cfg.mode == "merged":
+        return SegmentMergingFitter(library, solver, merge_ratio=cfg.merge_ratio,
+                                    n_candidates=cfg.n_candidates,
+                                    gram_bytes=int(cfg.gram_gib * 2 ** 30), **common)
+    return PiecewisePolynomialFitter(
+        library, solver, rho0=cfg.rho0, growth=cfg.growth,
+        max_iter=cfg.max_iter, max_failures=cfg.max_failures, mode=cfg.mode,
+        holdout=cfg.holdout, n_grow=cfg.n_grow, max_fit_rows=cfg.max_fit_rows,
+        domain_margin=0.02 if cfg.domains else None, neighbourhood=cfg.neighbourhood,
+        n_seed=cfg.n_seed, n_refine=cfg.n_refine, **common)
+
+
+def recording_digest(rec: Recording) -> str:
+    """SHA-256 over the arrays of a recording: a reference to the training data."""
+    h = hashlib.sha256()
+    for a in (rec.t, rec.q, rec.tau, rec.trajectory):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:16]
+
+
+def training_matrix(rec: Recording, spec: FeatureSpec):
+    """Features, torques and trajectory ids of the rows with complete features."""
+    X, valid = spec.transform(rec)
+    return X[valid], rec.tau[valid], rec.trajectory[valid]
+
+
+def _fit_axis(payload):
+    """Worker: Algorithm 1 for one axis (module-level so it pickles)."""
+    (axis, Xn, y, groups, library, cfg, queue) = payload
+
+    def progress(rec):
+        if queue is not None and (rec["accepted"] or rec["iteration"] % 25 == 0):
+            queue.put((axis, rec))
+
+    from threadpoolctl import threadpool_limits
+
+    fitter = make_fitter(cfg, library, axis, progress)
+    # One BLAS thread per worker: the axes already use every core, and a multi-threaded
+    # BLAS sums in another order, so --jobs would change the model's last bits.
+    with threadpool_limits(limits=1):
+        fitter.fit(Xn, y, groups=groups)
+    if queue is not None:
+        queue.put((axis, None))
+    return axis, fitter.polyset_, fitter.y_ref_, _fit_info(fitter, y.size)
+
+
+def _fit_info(fitter, n_train: int) -> dict:
+    """What a fit leaves in the model's metadata (Fig. 5 history included)."""
+    return {
+        "n_iter": fitter.n_iter_, "fit_seconds": fitter.fit_seconds_,
+        "remaining": fitter.remaining_, "n_train": int(n_train),
+        "tree_rebuilds": getattr(fitter, "tree_rebuilds_", 0), "th": fitter.th,
+        "n_segments": getattr(fitter, "n_segments_", None),
+        "best_rejected_m95": fitter.best_rejected_m95_,
+        "history": [[h["n_models"], round(h["remaining_pct"], 4), h["n_coeffs"]]
+                    for h in fitter.history_ if h["accepted"]],
+    }
+
+
+def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress):
+    """Merged mode: one :class:`~pwmp.models.fit.merging.SegmentDesign` for every axis (the
+    library and the Gram matrices computed once), then the axes in ``jobs`` threads
+    (numpy releases the GIL in the heavy parts; nothing is copied between them)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from threadpoolctl import threadpool_limits
+
+    lock = threading.Lock()
+
+    def report(axis, rec):
+        if progress is not None and (rec is None or rec["accepted"]):
+            with lock:
+                progress(axis, rec)
+
+    with threadpool_limits(limits=1):  # jobs-independent results (see _fit_axis)
+        # the rows are split by cfg.seed alone: every axis sees the same split
+        design = make_fitter(cfg, library, axes[0]).build_design(
+            Xn, Y, traj, random_state=cfg.seed, jobs=jobs)
+
+        def one(k):
+            a = axes[k]
+            fitter = make_fitter(cfg, library, a, lambda r: report(a, r))
+            fitter.fit_design(design, k)
+            report(a, None)
+            return a, (fitter.polyset_, fitter.y_ref_, _fit_info(fitter, Y.shape[0]))
+
+        with ThreadPoolExecutor(max(1, jobs)) as ex:
+            return dict(ex.map(one, range(len(axes))))
+
+
+class ProgressPrinter:
+    """Live Fig.-5 progress on stderr: per axis, models, remaining %, coefficients."""
+
+    def __init__(self, axes, stream=None):
+        self.state = {a: "starting" for a in axes}
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self._last = time.perf_counter()
+
+    def __call__(self, axis, rec):
+        self.state[axis] = ("done" if rec is None else
+                            f"{rec['n_models']} models {rec['remaining_pct']:5.1f}% left "
+                            f"{rec['n_coeffs']} coefs")
+        now = time.perf_counter()
+        # A terminal gets a live line; a log gets a line every 5 s and one per axis done.
+        if rec is None or now - self._last > (0.3 if self.tty else 5.0):
+            self._last = now
+            line = " | ".join(f"axis {a}: {s}" for a, s in self.state.items())
+            print(f"\rfit {line}" if self.tty else f"fit {line}",
+                  end="" if (self.tty and rec is not None) else "\n",
+                  file=self.stream, flush=True)
+
+
+def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
+              calibrate=None) -> PwmpModel:
+    """Fit every requested axis of ``rec`` (Algorithm 1) and calibrate η.
+
+    ``progress(axis, record_or_None)`` is called in the parent process as fits advance.
+    ``calibrate(model, X, tau, traj)`` (optional) fills each axis' calibration, on the
+    last ``cfg.calibration_holdout`` of the trajectories, held out of the fit (when
+    there are at least 4), else on the training rows.
+    """
+    cfg = cfg or FitConfig()
+    cal_rec = None
+    ids = rec.trajectory_ids()
+    if calibrate is not None and cfg.calibration_holdout > 0 and ids.size >= 4:
+        # η is calibrated on healthy trajectories the polynomials were not fitted on.
+        # Interleaved (every k-th trajectory), so that a recording whose conditions
+        # drift over its trajectories calibrates on the same conditions it fits.
+        step = max(2, int(round(1.0 / cfg.calibration_holdout)))
+        cal_ids = ids[step - 1::step]
+        cal_rec = rec.select_trajectories(cal_ids)
+        rec = rec.select_trajectories(np.setdiff1d(ids, cal_ids))
+    spec = FeatureSpec(n_axes=rec.n_axes, dt=median_dt(rec), method=cfg.derivative,
+                       half_width=cfg.half_width, polyorder=cfg.polyorder,
+                       use_measured_qd=True)
+    X, tau, traj = training_matrix(rec, spec)
+    if X.shape[0] <= cfg.n_min:
+        raise PwmpError(f"only {X.shape[0]} samples with complete features")
+    norm = Normalizer().fit(X)
+    Xn = norm.transform(X)
+    lo, hi = Xn.min(axis=0), Xn.max(axis=0)
+    pad = 0.05 * (hi - lo)
+    kinds = cfg.axis_kinds or "R" * rec.n_axes
+    if len(kinds) != rec.n_axes:
+        raise PwmpError(f"axis kinds {kinds!r} do not give one letter per each of "
+                        f"the {rec.n_axes} axes")
+    library = make_library(cfg.library, degree=cfg.degree, n_features=X.shape[1],
+                           q_scale=norm.scale_[:rec.n_axes], axis_kinds=kinds,
+                           **({"friction_eps": tuple(cfg.friction_eps),
+                               "stribeck": cfg.stribeck,
+                               "friction_degree": cfg.friction_degree}
+                              if cfg.library == "manipulator" else {}))
+    axes = cfg.axes or list(range(1, rec.n_axes + 1))
+    bad = [a for a in axes if not 1 <= a <= rec.n_axes]
+    if bad:
+        raise PwmpError(f"unknown axis {bad[0]}: the recording has {rec.n_axes} axes")
+    y_scale = {}
+    for a in axes:
+        s = float(np.percentile(np.abs(tau[:, a - 1]), 99))
+        y_scale[a] = s if s > 0 else 1.0
+    jobs = cfg.jobs or min(len(axes), os.cpu_count() or 1)
+    t0 = time.perf_counter()
+    ctx = mp.get_context("fork") if jobs > 1 and hasattr(os, "fork") else None
+    results = {}
+    if cfg.mode == "merged":
+        Y = np.column_stack([tau[:, a - 1] / y_scale[a] for a in axes])
+        results = _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress)
+    elif ctx is None:
+        q = None
+        for a in axes:
+            payload = (a, Xn, tau[:, a - 1] / y_scale[a], traj, library, cfg, None)
+            cb = None if progress is None else (lambda r, a=a: progress(a, r))
+            if cb is not None:
+                class _Q:  # adapt the worker's queue protocol to the callback
+                    def put(self, item, cb=cb):
+                        cb(item[1])
+                q = _Q()
+            ax, ps, y_ref, info = _fit_axis(payload[:-1] + (q,))
+            results[ax] = (ps, y_ref, info)
+    else:
+        manager = ctx.Manager()
+        queue = manager.Queue() if progress is not None else None
+        stop = threading.Event()
+
+        def drain():
+            while not stop.is_set() or (queue is not None and not queue.empty()):
+                try:
+                    axis, rec_ = queue.get(timeout=0.1)
+                except queue_mod.Empty:
+                    continue
+                progress(axis, rec_)
+
+        th = threading.Thread(target=drain, daemon=True) if queue is not None else None
+        if th is not None:
+            th.start()
+        try:
+            with ctx.Pool(jobs) as pool:
+                payloads = [(a, Xn, tau[:, a - 1] / y_scale[a], traj, library, cfg, queue)
+                            for a in axes]
+                for ax, ps, y_ref, info in pool.imap_unordered(_fit_axis, payloads):
+                    results[ax] = (ps, y_ref, info)
+        finally:
+            stop.set()
+            if th is not None:
+                th.join(timeout=5)
+            manager.shutdown()
+    wall = time.perf_counter() - t0
+    axis_models = [AxisModel(axis=a, polyset=results[a][0], y_scale=y_scale[a],
+                             y_ref=results[a][1], fit=results[a][2]) for a in axes]
+    cfg_dict = {k: v for k, v in vars(cfg).items()}
+    model = PwmpModel(
+        features=spec, normalizer=norm, library=library, axes=axis_models,
+        x_lo=lo - pad, x_hi=hi + pad,
+        metadata={"pwmp_version": __version__, "created_unix": time.time(),
+                  "python": platform.python_version(), "fit_config": cfg_dict,
+                  "fit_wall_seconds": wall, "jobs": jobs,
+                  "training": {"source": rec.source, "digest": recording_digest(rec),
+                               "n_samples": int(X.shape[0]), "uses_qd": rec.qd is not None,
+                               "n_trajectories": int(np.unique(traj).size)}})
+    if calibrate is not None:
+        if cal_rec is not None:
+            X, tau, traj = training_matrix(cal_rec, spec)
+            model.metadata["calibration_data"] = {
+                "n_trajectories": int(np.unique(traj).size), "n_samples": int(X.shape[0]),
+                "note": "trajectories held out of the polynomial fit"}
+        calibrate(model, X, tau, traj)
+    return model

@@ -1,0 +1,177 @@
+"""Oracle residual generator: the simulator's exact inverse dynamics as sub-models.
+
+On the built-in SCARA robot (:mod:`pwmp.models.sim.simulate`) the torque is
+``τ = ID(q, q̇, q̈, m_p) + noise`` with a hidden payload ``m_p`` per trajectory drawn
+from :data:`~pwmp.models.sim.simulate.PAYLOADS_KG`. The best any residual generator of
+x = (q, q̇, q̈) can do is eq. (5) with the true dynamics as the sub-models, one per
+payload: ``e = min_p |τ − ID(x, p)|``.
+
+:class:`OracleModel` exposes that as the same ``candidate_errors(X, tau)`` as
+:class:`~pwmp.models.core.model.PwmpModel` — per axis ``(n, n_payloads)`` absolute errors in units
+of the normalised torque ``τ_a / y_scale_a`` — together with ``features``, ``axes``
+(with their ``calibration`` dicts), ``n_axes``, ``metadata`` and ``model_id``. The
+metrics, η of eq. (2), :func:`pwmp.models.core.calibration.calibrate_model`,
+:func:`pwmp.models.core.pipeline.build_detector` and :func:`pwmp.models.core.pipeline.detect_recording`
+therefore score it with the very code that scores a fitted model. Build it with
+:meth:`OracleModel.from_model` to share a fitted model's feature stencil and
+``y_scale`` (so η and M of both are in the same units), or :meth:`OracleModel.from_recording`.
+
+The features are those of the model's stencil (differentiated encoder positions), so
+the oracle's residual includes the derivative and quantisation error that any model of
+x faces; given the exact (q, q̇, q̈) and the noise-free torque it is zero.
+numpy only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.features import FeatureSpec
+from pwmp.models.core.polyset import min_candidate
+from pwmp.models.core.recording import Recording, median_dt
+from pwmp.models.sim.simulate import PAYLOADS_KG, ScaraRobot
+
+__all__ = ["OracleAxis", "OracleModel"]
+
+
+@dataclass
+class OracleAxis:
+    """One axis of the oracle: torque scale and calibration (as :class:`AxisModel`)."""
+
+    axis: int
+    y_scale: float
+    n_models: int
+    calibration: dict = field(default_factory=dict)
+    fit: dict = field(default_factory=dict)
+
+    @property
+    def n_coeffs(self) -> int:
+        return 0
+
+
+class OracleModel:
+    """Exact inverse dynamics of the SCARA robot, one candidate per hidden payload.
+
+    Parameters
+    ----------
+    features : FeatureSpec
+        How x = (q, q̇, q̈) is built from a recording (4 axes).
+    y_scale : sequence of 4 floats
+        Per-axis torque scale; candidate errors are ``|τ_a − ID_a(x, p)| / y_scale_a``.
+    robot : ScaraRobot, optional
+        The simulated robot (default parameters when omitted).
+    payloads : sequence of float
+        Candidate payloads (kg); the simulator's :data:`PAYLOADS_KG` by default.
+    model_id : str
+        Copied into the detector's events.
+    """
+
+    def __init__(self, features: FeatureSpec, y_scale: Sequence[float],
+                 robot: ScaraRobot | None = None,
+                 payloads: Sequence[float] = PAYLOADS_KG, model_id: str = "oracle"):
+        self.robot = robot if robot is not None else ScaraRobot()
+        if features.n_axes != self.robot.n_axes:
+            raise PwmpError(f"the oracle models the {self.robot.n_axes}-axis SCARA "
+                            f"robot; features have {features.n_axes} axes")
+        scale = np.asarray(y_scale, dtype=float).reshape(-1)
+        if scale.shape != (self.robot.n_axes,) or not np.all(np.isfinite(scale)
+                                                              & (scale > 0)):
+            raise PwmpError(f"y_scale must be {self.robot.n_axes} positive numbers, "
+                            f"got {y_scale!r}")
+        self.payloads = tuple(float(p) for p in payloads)
+        if not self.payloads:
+            raise PwmpError("the oracle needs at least one payload")
+        self.features = features
+        self.axes = [OracleAxis(axis=a + 1, y_scale=float(scale[a]),
+                                n_models=len(self.payloads))
+                     for a in range(self.robot.n_axes)]
+        self.model_id = str(model_id)
+        self.metadata: dict = {"kind": "oracle", "payloads_kg": list(self.payloads),
+                               "y_scale": scale.tolist()}
+
+    # -- constructors ------------------------------------------------------------------
+    @classmethod
+    def from_model(cls, model, robot: ScaraRobot | None = None,
+                   payloads: Sequence[float] = PAYLOADS_KG) -> OracleModel:
+        """Oracle with the feature stencil and per-axis ``y_scale`` of a fitted model."""
+        scales = {a.axis: a.y_scale for a in model.axes}
+        missing = [k for k in range(1, model.n_axes + 1) if k not in scales]
+        if missing:
+            raise PwmpError(f"model {model.model_id} has no axis {missing}: the oracle "
+                            "needs every axis' y_scale")
+        return cls(model.features, [scales[k] for k in range(1, model.n_axes + 1)],
+                   robot=robot, payloads=payloads,
+                   model_id=f"oracle:{model.model_id}" if model.model_id else "oracle")
+
+    @classmethod
+    def from_recording(cls, rec: Recording, robot: ScaraRobot | None = None,
+                       payloads: Sequence[float] = PAYLOADS_KG,
+                       features: FeatureSpec | None = None) -> OracleModel:
+        """Oracle with ``y_scale`` = 99th percentile of |τ| of ``rec`` (as ``fit_model``)."""
+        spec = features or FeatureSpec(n_axes=rec.n_axes, dt=median_dt(rec))
+        s = np.percentile(np.abs(rec.tau), 99, axis=0)
+        return cls(spec, np.where(s > 0, s, 1.0), robot=robot, payloads=payloads)
+
+    # -- the PwmpModel interface -------------------------------------------------------
+    @property
+    def n_axes(self) -> int:
+        return self.features.n_axes
+
+    def axis(self, number: int) -> OracleAxis:
+        for a in self.axes:
+            if a.axis == number:
+                return a
+        raise PwmpError(f"oracle has no axis {number}")
+
+    def predict_all(self, X: np.ndarray) -> np.ndarray:
+        """Exact torques for every payload: (n, n_axes, n_payloads), in N·m / N."""
+        X = self._check_X(X)
+        n = self.n_axes
+        q, qd, qdd = X[:, :n], X[:, n:2 * n], X[:, 2 * n:3 * n]
+        return np.stack([self.robot.inverse_dynamics(q, qd, qdd, p)
+                         for p in self.payloads], axis=2)
+
+    def candidate_errors(self, X: np.ndarray, tau: np.ndarray) -> list[np.ndarray]:
+        """Per axis, ``|τ_a − ID_a(x, p)| / y_scale_a``, shape (n, n_payloads).
+
+        NaN for every candidate of a row with non-finite features (the oracle has no
+        training domain: the true dynamics hold everywhere).
+        """
+        X = self._check_X(X)
+        tau = np.asarray(tau, dtype=float)
+        if tau.ndim != 2 or tau.shape != (X.shape[0], self.n_axes):
+            raise PwmpError(f"torques of shape {tau.shape}, oracle expects "
+                            f"({X.shape[0]}, {self.n_axes})")
+        ok = np.isfinite(X).all(axis=1)
+        pred = self.predict_all(np.where(ok[:, None], X, 0.0))
+        out = []
+        for a in self.axes:
+            k = a.axis - 1
+            err = np.abs(tau[:, k:k + 1] - pred[:, k, :]) / a.y_scale
+            err[~ok] = np.nan
+            out.append(err)
+        return out
+
+    def detection_errors(self, X: np.ndarray, tau: np.ndarray) -> list[np.ndarray]:
+        """What the detector sees: the oracle has no noise scale, so its candidates."""
+        return self.candidate_errors(X, tau)
+
+    def residuals(self, X: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """e of eq. (5) per axis: (n, n_axes)."""
+        return np.stack([min_candidate(c) for c in self.candidate_errors(X, tau)],
+                        axis=1)
+
+    def _check_X(self, X) -> np.ndarray:
+        X = np.asarray(X, dtype=float)
+        if X.ndim != 2 or X.shape[1] != self.features.n_features:
+            raise PwmpError(f"features of shape {X.shape}, oracle expects "
+                            f"(n, {self.features.n_features})")
+        return X
+
+    def __repr__(self) -> str:
+        return (f"OracleModel(payloads={list(self.payloads)}, "
+                f"y_scale={[round(a.y_scale, 4) for a in self.axes]})")

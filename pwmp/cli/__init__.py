@@ -1,0 +1,79 @@
+"""The ``pwmp`` command: one verb a module (ros2cli style), imported lazily.
+
+Each verb module defines ``add_arguments(parser)`` and ``run(args) -> int``. Results go
+to stdout, progress to stderr; bad input exits non-zero with a one-line reason.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+
+from pwmp.models.core.errors import PwmpError
+
+#: verb -> (module, one-line help). Agent verbs live in the agent package.
+VERBS: dict[str, tuple[str, str]] = {
+    "simulate": ("pwmp.cli.simulate", "simulate the built-in SCARA robot to a CSV"),
+    "inject": ("pwmp.cli.inject", "inject a fault of eqs. (30)-(32) into a recording"),
+    "fit": ("pwmp.cli.fit", "fit a piece-wise polynomial model (Algorithm 1)"),
+    "evaluate": ("pwmp.cli.evaluate", "residual percentiles (22), MAE/MSE, sensitivity"),
+    "info": ("pwmp.cli.info", "print a readable summary of a model file"),
+    "detect": ("pwmp.cli.detect", "run the detector over a recording"),
+    "plot": ("pwmp.cli.plot", "plot torques, residual metric, threshold and alarms"),
+    "demo": ("pwmp.cli.demo", "the main job: simulate, fit, evaluate, detect"),
+    "agent": ("pwmp.cli.agent", "run the streaming edge agent on Eclipse Zenoh"),
+    "replay": ("pwmp.cli.replay", "publish a recording on the input keys"),
+    "record": ("pwmp.cli.record", "record a robot's keys to MCAP"),
+    "alarm": ("pwmp.cli.alarm", "acknowledge or reset a robot's alarms on the bus"),
+}
+
+
+def _available() -> dict[str, tuple[str, str]]:
+    out = {}
+    for verb, (module, help_) in VERBS.items():
+        try:
+            found = importlib.util.find_spec(module) is not None
+        except ModuleNotFoundError:  # its package is not installed / not written
+            found = False
+        if found:
+            out[verb] = (module, help_)
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pwmp",
+        description="Implicit piece-wise sparse polynomial residual generators "
+        "for anomaly detection in manipulator robots.",
+    )
+    from pwmp import __version__
+
+    parser.add_argument("--version", action="version", version=f"pwmp {__version__}")
+    sub = parser.add_subparsers(dest="verb", metavar="VERB", required=True)
+    for verb, (module, help_) in _available().items():
+        p = sub.add_parser(verb, help=help_, description=help_)
+        mod = importlib.import_module(module)
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except PwmpError as exc:
+        print(f"pwmp {args.verb}: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # `pwmp ... | head`: the reader left, nothing to report
+        return 0
+    except KeyboardInterrupt:
+        print(f"pwmp {args.verb}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

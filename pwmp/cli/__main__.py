@@ -1,0 +1,5 @@
+import sys
+
+from pwmp.cli import main
+
+sys.exit(main())

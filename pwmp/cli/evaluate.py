@@ -1,0 +1,51 @@
+"""``pwmp evaluate MODEL DATA``: precision of a model on a recording (Tables 1, 2, 5).
+
+Per axis: the normalised residual percentiles M_q of eq. (22), the trivial
+percentiles of eq. (6), MAE/MSE and the sensitivity to a 10 % torque error (eq. 30).
+``--json`` prints the report of :func:`pwmp.models.fit.evaluate.evaluate`,
+``{"axes": {"1": {...}, ...}}``, as strict JSON (a non-finite number, such as the
+trivial percentile of a single polynomial, becomes ``null``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("model", metavar="MODEL", help="model file (from `pwmp fit`)")
+    parser.add_argument("data", metavar="DATA",
+                        help="recording to evaluate on (CSV[.gz]), same axes")
+    parser.add_argument("--json", action="store_true",
+                        help="print the report as JSON instead of a table")
+
+
+def strict_json(obj):
+    """Replace NaN and ±inf by None so that any JSON parser reads the output."""
+    if isinstance(obj, dict):
+        return {k: strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict_json(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def run(args) -> int:
+    from pwmp.models.fit.evaluate import evaluate, format_table
+    from pwmp.models.core.modelfile import load_model
+    from pwmp.models.core.recording import load_recording
+
+    print(f"pwmp evaluate: loading {args.model} ...", file=sys.stderr)
+    model = load_model(args.model)
+    print(f"pwmp evaluate: model {model.model_id}, {model.n_axes} axes; reading "
+          f"{args.data} ...", file=sys.stderr)
+    rec = load_recording(args.data, n_axes=model.n_axes)
+    report = evaluate(model, rec)
+    if args.json:
+        print(json.dumps(strict_json(report), indent=2, allow_nan=False))
+    else:
+        print(format_table(report))
+    return 0

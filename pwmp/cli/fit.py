@@ -1,0 +1,219 @@
+"""``pwmp fit DATA -o MODEL``: Algorithm 1 on every axis of a healthy recording.
+
+Only the options given on the command line are passed to
+:class:`~pwmp.models.fit.fitting.FitConfig`; every default lives there. Progress goes to stderr,
+the per-axis summary and the model id to stdout. When :mod:`pwmp.models.core.calibration`
+provides ``calibrate_model``, η of eq. (2) is calibrated as part of the fit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+import time
+from pathlib import Path
+
+from pwmp.cli._args import axes_list, positive_float, positive_int
+
+LIBRARIES = ("monomial", "manipulator")
+SOLVERS = ("omp", "lassolarscv", "lassolarsic")
+MODES = ("merged", "grown", "literal")  # pwmp.models.fit.fitting.MODES (tested equal)
+
+#: command-line destination -> FitConfig field (only those the user gave are passed)
+_CONFIG_FIELDS = ("th", "degree", "library", "axis_kinds", "solver", "mode", "axes",
+                  "seed", "jobs", "max_iter", "n_min", "merge_ratio")
+
+
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a non-negative integer")
+    return value
+
+
+def _axis_kinds(text: str) -> str:
+    kinds = text.strip().upper()
+    if not kinds or any(k not in "RP" for k in kinds):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: give one letter R (rotary) or P (prismatic) per axis")
+    return kinds
+
+
+def _th(text: str):
+    """One positive th, or a comma-separated list of one per axis."""
+    vals = _float_list(text)
+    return vals[0] if len(vals) == 1 else vals
+
+
+def _list_of(convert, what: str):
+    """argparse type: a comma-separated list of values accepted by ``convert``."""
+    def parse(text: str) -> tuple:
+        try:
+            vals = tuple(convert(v) for v in text.split(",") if v.strip())
+        except (ValueError, argparse.ArgumentTypeError):
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is not a list of {what}") from None
+        if not vals:
+            raise argparse.ArgumentTypeError("give at least one value")
+        return vals
+    return parse
+
+
+_float_list = _list_of(positive_float, "numbers")
+_int_list = _list_of(positive_int, "integers")
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("data", metavar="DATA", help="healthy recording (CSV[.gz])")
+    parser.add_argument("-o", "--output", required=True, metavar="MODEL",
+                        help="model file to write (msgpack, see `pwmp info`)")
+    g = parser.add_argument_group(
+        "model", "Algorithm 1 and its parts; an option left out takes the "
+        "pwmp.models.fit.fitting.FitConfig default")
+    g.add_argument("--th", type=_th, metavar="TH",
+                   help="precision threshold th of eq. (22); one number, or one per "
+                   "axis (e.g. 0.3,0.3,0.3,0.3,1,1) for axes whose noise floor is "
+                   "higher (see 'best rejected M95' in the summary)")
+    g.add_argument("--degree", type=positive_int, metavar="D",
+                   help="maximum total degree d of the monomials (eq. 9)")
+    g.add_argument("--library", choices=LIBRARIES,
+                   help="candidate terms: monomials of x (eq. 8) or manipulator "
+                   "base functions (sin/cos q, q̇, q̈, tanh q̇)")
+    g.add_argument("--axis-kinds", type=_axis_kinds, metavar="KINDS",
+                   help="R or P per axis, e.g. RRPR (manipulator library; all R "
+                   "when left out)")
+    g.add_argument("--solver", choices=SOLVERS, help="sparse solver S of eq. (16)")
+    g.add_argument("--mode", choices=MODES,
+                   help="merged (polynomials grown by merging whole trajectories "
+                   "of one hidden context, pwmp.models.fit.merging), grown (refit on the "
+                   "samples explained from time windows) or literal (the paper's "
+                   "Algorithm 1)")
+    g.add_argument("--merge-ratio", type=positive_float, metavar="R",
+                   help="merged mode: a merge may raise M_q of eq. (22) to at most R "
+                   "times that of its parts")
+    g.add_argument("--n-min", type=positive_int, metavar="N",
+                   help="samples per hypercube N_min (Step 2)")
+    g.add_argument("--max-iter", type=positive_int, metavar="N",
+                   help="iterations of Algorithm 1 per axis")
+    g.add_argument("--seed", type=int, metavar="S",
+                   help="random seed; same data, options and seed give the same "
+                   "model id")
+    d = parser.add_argument_group("data and execution")
+    d.add_argument("--axes", type=axes_list, metavar="A,B",
+                   help="1-based axes to fit, e.g. 1,2 (all when left out)")
+    d.add_argument("--train-trajectories", type=positive_int, metavar="K",
+                   help="use only the first K trajectories of DATA")
+    d.add_argument("--jobs", type=_non_negative_int, metavar="N",
+                   help="parallel axis fits (0: one per core)")
+    a = parser.add_argument_group(
+        "automatic th and degree (pwmp.models.fit.autotune)",
+        "fit every (th, degree) pair on the first trajectories, calibrate η on held-out "
+        "ones, inject the faults of eqs. (30)-(32) into others and keep the pair that "
+        "detects most (ties: fewer coefficients); --th/--degree are then ignored")
+    a.add_argument("--auto", action="store_true",
+                   help="choose th and degree by measured detectability")
+    a.add_argument("--auto-th", type=_float_list, metavar="T,T",
+                   help="candidate th values (default 0.1,0.2,0.3)")
+    a.add_argument("--auto-degree", type=_int_list, metavar="D,D",
+                   help="candidate degrees (default 2,3)")
+
+
+def _config(args):
+    from pwmp.models.fit.fitting import FitConfig
+
+    given = {k: getattr(args, k) for k in _CONFIG_FIELDS
+             if getattr(args, k, None) is not None}
+    return FitConfig(**given)
+
+
+def _calibrator():
+    """``pwmp.models.core.calibration.calibrate_model`` when that module exists, else None."""
+    try:
+        if importlib.util.find_spec("pwmp.models.core.calibration") is None:
+            return None
+    except ModuleNotFoundError:
+        return None
+    return getattr(importlib.import_module("pwmp.models.core.calibration"), "calibrate_model",
+                   None)
+
+
+def _first_trajectories(rec, k: int):
+    from pwmp.models.core.errors import PwmpError
+
+    ids = rec.trajectory_ids()
+    if k > ids.size:
+        raise PwmpError(f"--train-trajectories {k}: {rec.source} has only "
+                        f"{ids.size} trajectories")
+    return rec.select_trajectories(ids[:k])
+
+
+def format_summary(model) -> str:
+    """Per-axis table: axis, th, n_m, #coeffs, fit seconds, and a warning per axis that
+    got no polynomial (with the best M95 its rejected fits reached)."""
+    head = f"{'axis':>4} {'th':>5} {'n_m':>5} {'#coeffs':>8} {'fit s':>8}"
+    lines = [head, "-" * len(head)]
+    warnings = []
+    for a in model.axes:
+        secs = float(a.fit.get("fit_seconds", float("nan")))
+        th = a.fit.get("th", float("nan"))
+        lines.append(f"{a.axis:>4} {th:>5.3g} {a.n_models:>5} {a.n_coeffs:>8} "
+                     f"{secs:>8.2f}")
+        if a.n_models == 0:
+            best = a.fit.get("best_rejected_m95", float("inf"))
+            warnings.append(f"warning: axis {a.axis} has no polynomial: no fit reached "
+                            f"M95 <= th {th:g} (best rejected M95 {best:.3g}); "
+                            "it will not be monitored (no residual, no η): give this "
+                            "axis a larger th")
+    return "\n".join(lines + warnings)
+
+
+def _auto_fit(args, rec, cfg):
+    """``--auto``: :func:`pwmp.models.fit.autotune.autotune` over the requested grid."""
+    from pwmp.models.fit.autotune import AutoConfig, autotune
+
+    grid = {}
+    if args.auto_th is not None:
+        grid["th"] = args.auto_th
+    if args.auto_degree is not None:
+        grid["degree"] = args.auto_degree
+    if args.th is not None or args.degree is not None:
+        print("pwmp fit: --auto chooses th and degree; --th/--degree ignored",
+              file=sys.stderr)
+    return autotune(rec, cfg, AutoConfig(**grid))
+
+
+def run(args) -> int:
+    from pwmp.models.core.errors import PwmpError
+    from pwmp.models.fit.fitting import ProgressPrinter, fit_model
+    from pwmp.models.core.modelfile import save_model
+    from pwmp.models.core.recording import load_recording
+
+    out = Path(args.output)
+    if not out.parent.is_dir():  # fail before a long fit, not after
+        raise PwmpError(f"cannot write {out}: directory {out.parent} does not exist")
+    cfg = _config(args)
+    print(f"pwmp fit: reading {args.data} ...", file=sys.stderr)
+    rec = load_recording(args.data)
+    if args.train_trajectories is not None:
+        rec = _first_trajectories(rec, args.train_trajectories)
+    axes = cfg.axes or list(range(1, rec.n_axes + 1))
+    calibrate = _calibrator()
+    print(f"pwmp fit: {rec.n_samples} rows, {rec.trajectory_ids().size} trajectories, "
+          f"{rec.n_axes} axes; fitting axes {','.join(map(str, axes))} (th "
+          f"{cfg.th}, degree {cfg.degree}, {cfg.library}, {cfg.solver}, {cfg.mode})"
+          + ("" if calibrate is None else " and calibrating η"), file=sys.stderr)
+    t0 = time.perf_counter()
+    if getattr(args, "auto", False):
+        model = _auto_fit(args, rec, cfg)
+    else:
+        kwargs = {} if calibrate is None else {"calibrate": calibrate}
+        model = fit_model(rec, cfg, progress=ProgressPrinter(axes), **kwargs)
+    try:
+        model_id = save_model(model, out)
+    except OSError as exc:
+        raise PwmpError(f"cannot write {out}: {exc.strerror or exc}") from None
+    print(format_summary(model))
+    print(f"model {model_id} written to {out} ({time.perf_counter() - t0:.1f} s)")
+    return 0

@@ -1,0 +1,159 @@
+"""``pwmp info MODEL``: what a model file holds, readable (or ``--json``).
+
+Model id, schema and pwmp versions, the feature spec (eq. 7), the library (eqs. 8–9),
+per axis the number of polynomials n_m, non-zero coefficients, th, the torque scale
+and the fit time, η of eq. (2) when calibrated (an axis without polynomial is "not
+monitored"), and the training-data reference.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from pwmp.cli.evaluate import strict_json
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("model", metavar="MODEL", help="model file (from `pwmp fit`)")
+    parser.add_argument("--json", action="store_true",
+                        help="print the summary as JSON instead of text")
+
+
+def _schema_of(path) -> int | None:
+    """Schema version written in the outer map (the file is known to be valid)."""
+    import msgpack
+
+    with open(path, "rb") as fh:
+        outer = msgpack.unpackb(fh.read(), raw=False, strict_map_key=False)
+    return outer.get("schema")
+
+
+def describe(model, schema=None) -> dict:
+    """Plain-data summary of a :class:`~pwmp.models.core.model.PwmpModel`."""
+    from pwmp.models.core.calibration import monitored
+
+    meta = model.metadata or {}
+    cfg = meta.get("fit_config", {}) or {}
+    spec = model.features
+    lib = model.library
+    library = {"kind": lib.kind, "degree": lib.degree, "n_terms": lib.n_terms,
+               "n_base_features": len(lib.base_names_)}
+    if hasattr(lib, "axis_kinds"):
+        library["axis_kinds"] = "".join(lib.axis_kinds)
+        library["friction_eps"] = lib.friction_eps
+    axes = []
+    for a in model.axes:
+        axes.append({
+            "axis": a.axis, "n_models": a.n_models, "n_coeffs": a.n_coeffs,
+            "monitored": monitored(a),
+            "th": a.fit.get("th", cfg.get("th")), "y_scale": a.y_scale, "y_ref": a.y_ref,
+            "fit_seconds": a.fit.get("fit_seconds"), "n_iter": a.fit.get("n_iter"),
+            "n_train": a.fit.get("n_train"), "remaining": a.fit.get("remaining"),
+            "domains": a.polyset.domains is not None,
+            "calibration": a.calibration or None,
+        })
+    return {
+        "model_id": model.model_id,
+        "schema": schema,
+        "pwmp_version": meta.get("pwmp_version"),
+        "python": meta.get("python"),
+        "created_unix": meta.get("created_unix"),
+        "n_axes": model.n_axes,
+        "features": {"derivative": spec.method, "half_width": spec.half_width,
+                     "polyorder": spec.polyorder, "lag_samples": spec.lag,
+                     "lag_seconds": spec.lag * spec.dt, "dt": spec.dt,
+                     "use_measured_qd": spec.use_measured_qd,
+                     "n_features": spec.n_features},
+        "library": library,
+        "fit": {k: cfg.get(k) for k in ("solver", "mode", "seed", "n_min", "max_iter")
+                if k in cfg} | ({"wall_seconds": meta["fit_wall_seconds"]}
+                                if "fit_wall_seconds" in meta else {}),
+        "axes": axes,
+        "training": meta.get("training"),
+    }
+
+
+def _fmt(value, spec="") -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float) and spec:
+        return format(value, spec)
+    return str(value)
+
+
+def _calibration_text(cal, monitored: bool = True) -> str:
+    """One line for an axis' calibration: η, its rule and the windowed metric."""
+    if not monitored:
+        return "not monitored: no polynomial (no residual, no η)"
+    if not cal:
+        return "not calibrated"
+    if "error" in cal and "eta" not in cal:
+        return f"not calibrated: {cal['error']}"
+    eta, metric = cal.get("eta"), cal.get("metric")
+    parts = []
+    if isinstance(eta, dict) and "eta" in eta:
+        rule = eta.get("method", "?")
+        if rule == "eq2":
+            rule = f"eq. (2), FA {_fmt(eta.get('fa'), 'g')}, r {_fmt(eta.get('r'))}"
+        parts.append(f"η {_fmt(eta['eta'], '.4g')} ({rule})")
+    elif isinstance(eta, (int, float)):
+        parts.append(f"η {eta:.4g}")
+    if isinstance(metric, dict):
+        parts.append(f"metric {metric.get('name', '?')} window "
+                     f"{_fmt(metric.get('window'))}")
+    fa = cal.get("train_false_alarm_rate")
+    if isinstance(fa, (int, float)):
+        parts.append(f"train FA {fa:.3g}")
+    return "; ".join(parts) if parts else "calibrated (" + ", ".join(sorted(cal)) + ")"
+
+
+def format_info(info: dict) -> str:
+    f, lib = info["features"], info["library"]
+    lines = [
+        f"model      {info['model_id']}",
+        (f"schema     {_fmt(info['schema'])}    pwmp {_fmt(info['pwmp_version'])}"
+         f"    python {_fmt(info['python'])}"),
+        (f"features   x = (q, q̇, q̈) of {info['n_axes']} axes, {f['n_features']} "
+         f"columns; derivative {f['derivative']} (half width {f['half_width']}, "
+         f"polyorder {f['polyorder']}), lag {f['lag_samples']} samples = "
+         f"{f['lag_seconds'] * 1e3:.1f} ms, dt {f['dt']:.6g} s, measured q̇ "
+         f"{'used' if f['use_measured_qd'] else 'not used'}"),
+        f"library    {lib['kind']}, degree {lib['degree']}, {lib['n_terms']} terms over "
+        f"{lib['n_base_features']} base features"
+        + (f", axis kinds {lib['axis_kinds']}" if "axis_kinds" in lib else ""),
+    ]
+    fit = info["fit"]
+    if fit:
+        lines.append("fit        " + ", ".join(
+            f"{k} {_fmt(v, '.1f') if k == 'wall_seconds' else _fmt(v)}"
+            for k, v in fit.items()))
+    tr = info.get("training")
+    if tr:
+        lines.append(f"training   {tr.get('source')} (digest {tr.get('digest')}, "
+                     f"{tr.get('n_samples')} samples, {tr.get('n_trajectories')} "
+                     "trajectories)")
+    else:
+        lines.append("training   no reference stored")
+    head = (f"{'axis':>4} {'n_m':>5} {'#coeffs':>8} {'th':>5} {'y_scale':>10} "
+            f"{'y_ref':>7} {'fit s':>7}  calibration")
+    lines += ["", head, "-" * len(head)]
+    for a in info["axes"]:
+        lines.append(
+            f"{a['axis']:>4} {a['n_models']:>5} {a['n_coeffs']:>8} "
+            f"{_fmt(a['th'], 'g'):>5} {a['y_scale']:>10.4g} {a['y_ref']:>7.4f} "
+            f"{_fmt(a['fit_seconds'], '.2f'):>7}  {_calibration_text(a['calibration'], a.get('monitored', True))}")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    from pwmp.models.core.modelfile import load_model
+
+    print(f"pwmp info: loading {args.model} ...", file=sys.stderr)
+    model = load_model(args.model)
+    info = describe(model, _schema_of(args.model))
+    if args.json:
+        print(json.dumps(strict_json(info), indent=2, allow_nan=False))
+    else:
+        print(format_info(info))
+    return 0

@@ -1,0 +1,119 @@
+"""Layers only point down: a module imports its own layer or those below it.
+
+``core`` (numpy and msgpack only) < ``sim`` < ``fit``; ``agent`` stands on ``core``
+alone; ``cli`` is on top. The imports are read with :mod:`ast`, function-level ones
+included, so a lazy import that runs up is caught too.
+"""
+
+from __future__ import annotations
+
+import ast
+import pathlib
+import sys
+
+import pytest
+
+#: layer -> the layers it may import (itself included)
+ALLOWED = {
+    "core": {"core"},
+    "sim": {"core", "sim"},
+    "fit": {"core", "sim", "fit"},
+    "agent": {"core", "agent"},
+    "cli": {"core", "sim", "fit", "agent", "cli"},
+}
+#: third-party packages each layer may use beyond the standard library
+THIRD_PARTY = {
+    "core": {"numpy", "msgpack"},
+    "sim": {"numpy", "msgpack", "pinocchio", "example_robot_data"},
+    "fit": {"numpy", "msgpack", "scipy", "sklearn", "threadpoolctl"},
+    "agent": {"numpy", "msgpack", "zenoh", "mcap"},
+    "cli": None,  # anything declared
+}
+
+
+def _layer(module: str) -> str | None:
+    parts = module.split(".")
+    if parts[0] != "pwmp" or len(parts) == 1:
+        return None  # the root package holds only the version
+    if parts[1] == "models":
+        return parts[2] if len(parts) > 2 and parts[2] in ALLOWED else None
+    return parts[1] if parts[1] in ALLOWED else None
+
+
+def _modules():
+    """(module name, path) of every installed pwmp module, from the package mapping."""
+    import importlib
+
+    seen = set()
+    for prefix in ("pwmp", "pwmp.models", "pwmp.agent"):
+        root = pathlib.Path(importlib.import_module(prefix).__file__).parent
+        for path in sorted(root.rglob("*.py")):
+            parts = [p for p in path.relative_to(root).with_suffix("").parts
+                     if p != "__init__"]
+            name = ".".join([prefix, *parts])
+            if name not in seen:
+                seen.add(name)
+                yield name, path
+
+
+def _imports(name: str, path: pathlib.Path):
+    tree = ast.parse(path.read_text(), str(path))
+    package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield node.lineno, alias.name
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[:len(base) - node.level + 1]
+                mod = ".".join([*base, node.module] if node.module else base)
+            else:
+                mod = node.module
+            yield node.lineno, mod
+            for alias in node.names:  # `from pwmp.models import fit` imports a package
+                yield node.lineno, f"{mod}.{alias.name}"
+
+
+MODULES = sorted(_modules())
+
+
+def test_every_layer_has_modules():
+    layers = {_layer(n) for n, _ in MODULES}
+    assert set(ALLOWED) <= layers
+
+
+@pytest.mark.parametrize("name,path", MODULES, ids=[n for n, _ in MODULES])
+def test_imports_point_down(name, path):
+    layer = _layer(name)
+    if layer is None:
+        return  # pwmp, pwmp.models, pwmp.agent: package docstrings and the version
+    bad = []
+    for line, mod in _imports(name, path):
+        top = mod.split(".")[0]
+        if top == "pwmp":
+            target = _layer(mod)
+            if target is not None and target not in ALLOWED[layer]:
+                bad.append(f"{path.name}:{line} imports {mod} ({layer} -> {target})")
+        elif THIRD_PARTY[layer] is not None and top not in sys.stdlib_module_names \
+                and top not in THIRD_PARTY[layer]:
+            bad.append(f"{path.name}:{line} imports {top} (not allowed in {layer})")
+    assert not bad, "\n".join(bad)
+
+
+def test_the_boundary_check_sees_a_violation(tmp_path):
+    """The checker itself: an upward import in a core module is reported."""
+    bad = tmp_path / "bad.py"
+    bad.write_text("def f():\n    from pwmp.agent.runtime import AgentRuntime\n")
+    found = [m for _, m in _imports("pwmp.models.core.bad", bad)]
+    assert "pwmp.agent.runtime" in found
+    assert _layer("pwmp.agent.runtime") not in ALLOWED["core"]
+
+
+def test_no_generic_top_level_package_is_installed():
+    """Only ``pwmp`` is importable from the install, not ``models`` or ``agent``."""
+    import importlib.util
+
+    for generic in ("models", "agent"):
+        spec = importlib.util.find_spec(generic)
+        assert spec is None or "pwmp" not in (spec.origin or ""), generic
