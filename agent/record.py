@@ -135,8 +135,11 @@ class Recorder:
         return self
 
     def start(self, session: zenoh.Session) -> Recorder:
-        """:meth:`open`, then subscribe to the robot's keys on ``session``."""
-        self.open()
+        """:meth:`open`, then :meth:`attach` to ``session``."""
+        return self.open().attach(session)
+
+    def attach(self, session: zenoh.Session) -> Recorder:
+        """Subscribe to the robot's keys on ``session`` (after :meth:`open`)."""
         self._sub = session.declare_subscriber(self.key, self._callback)
         return self
 

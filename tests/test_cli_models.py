@@ -345,3 +345,15 @@ def test_cli_mode_choices_are_the_fit_modes():
     from pwmp.models.fit import fitting as fit
 
     assert cli_fit.MODES == fit.MODES
+
+
+def test_readme_exit_code_table_is_the_codes():
+    """README's exit-code table is :data:`pwmp.cli.EXIT_CODES`, row for row."""
+    import re
+    from pathlib import Path
+
+    from pwmp.cli import EXIT_CODES
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    rows = dict(re.findall(r"^\| (\d+) \| (.+?) \|$", readme, re.M))
+    assert {int(k): v for k, v in rows.items()} == EXIT_CODES

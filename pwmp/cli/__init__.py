@@ -1,7 +1,8 @@
 """The ``pwmp`` command: one verb a module (ros2cli style), imported lazily.
 
 Each verb module defines ``add_arguments(parser)`` and ``run(args) -> int``. Results go
-to stdout, progress to stderr; bad input exits non-zero with a one-line reason.
+to stdout, progress to stderr; every failure is one line ``pwmp VERB: reason`` and an
+exit code of :data:`EXIT_CODES`, never a traceback.
 """
 
 from __future__ import annotations
@@ -12,6 +13,15 @@ import importlib.util
 import sys
 
 from pwmp.models.core.errors import PwmpError
+
+#: exit status -> meaning (documented in README "Exit codes"; tested)
+EXIT_CODES: dict[int, str] = {
+    0: "success",
+    1: "the verb ran and found what it reports as a failure (e.g. a shortfall)",
+    2: "bad input: arguments, files, recordings, models, configuration",
+    3: "cannot connect: no zenoh router/peer reachable, or an endpoint already in use",
+    130: "interrupted (SIGINT)",
+}
 
 #: verb -> (module, one-line help). Agent verbs live in the agent package.
 VERBS: dict[str, tuple[str, str]] = {
@@ -56,23 +66,46 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(verb, help=help_, description=help_)
         mod = importlib.import_module(module)
         mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
+        p.set_defaults(_run=mod.run, _parser=p)
     return parser
+
+
+def _first_line(exc: BaseException) -> str:
+    """An exception's message on one line (zenoh appends the Rust source location)."""
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return text.split("  at /")[0].rstrip()
+
+
+def _os_reason(exc: OSError) -> str:
+    what = exc.strerror or _first_line(exc)
+    return f"{exc.filename}: {what}" if exc.filename is not None else what
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # the verb's own usage, not the top-level one
+        args._parser.error(f"unrecognized arguments: {' '.join(extra)}")
     try:
         return int(args._run(args) or 0)
     except PwmpError as exc:
         print(f"pwmp {args.verb}: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # missing folder, permission, disk full
+        print(f"pwmp {args.verb}: {_os_reason(exc)}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # `pwmp ... | head`: the reader left, nothing to report
         return 0
     except KeyboardInterrupt:
         print(f"pwmp {args.verb}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:
+        zenoh = sys.modules.get("zenoh")  # only a verb that opened a session imports it
+        if zenoh is not None and isinstance(exc, zenoh.ZError):
+            print(f"pwmp {args.verb}: cannot open the zenoh session: {_first_line(exc)}",
+                  file=sys.stderr)
+            return 3
+        raise
 
 
 if __name__ == "__main__":  # pragma: no cover

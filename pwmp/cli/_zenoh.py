@@ -31,3 +31,40 @@ def zenoh_settings(args: argparse.Namespace) -> ZenohSettings:
         connect=_check_endpoints(src, "zenoh.connect", tuple(args.connect)),
         listen=_check_endpoints(src, "zenoh.listen", tuple(args.listen)),
         config_file=args.zenoh_config)
+
+
+def add_wait_argument(parser: argparse.ArgumentParser, default: float = 10.0,
+                      what: str = "the router") -> None:
+    parser.add_argument("--wait", type=float, default=default, metavar="S",
+                        help=f"seconds to wait for {what} (default {default:g})")
+
+
+def open_session(args: argparse.Namespace, verb: str, *, period: float = 0.5):
+    """``zenoh.open`` of the verb's session, retried until ``args.wait`` seconds pass.
+
+    A client started before its router (``agent & record & replay``) waits for it with
+    one progress line on stderr instead of failing; past the bound the last
+    ``zenoh.ZError`` propagates (exit 3, one line, from :func:`pwmp.cli.main`).
+    """
+    import sys
+    import time
+
+    import zenoh
+
+    from pwmp.agent.runtime import build_zenoh_config
+
+    settings = zenoh_settings(args)
+    deadline = time.monotonic() + max(0.0, float(getattr(args, "wait", 0.0)))
+    said = False
+    while True:
+        try:
+            return zenoh.open(build_zenoh_config(settings))
+        except zenoh.ZError:
+            if time.monotonic() + period > deadline:
+                raise
+            if not said:
+                where = ", ".join(settings.connect) or "a peer"
+                print(f"pwmp {verb}: waiting up to {args.wait:g} s for {where}",
+                      file=sys.stderr, flush=True)
+                said = True
+            time.sleep(period)  # a retry period, not a synchronisation: nothing to wait on

@@ -90,10 +90,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m pwmp.cli.agent -c agent.toml [--mode ...]``; SIGINT/SIGTERM stop it."""
-    parser = argparse.ArgumentParser(prog="pwmp-agent", description=main.__doc__)
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
+    """``python -m pwmp.cli.agent -c agent.toml [--mode ...]``: ``pwmp agent``, with its
+    one-line failures and exit codes; SIGINT/SIGTERM stop it."""
+    from pwmp.cli import main as pwmp_main
+
+    return pwmp_main(["agent", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

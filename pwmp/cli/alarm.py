@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 
-from pwmp.cli._zenoh import add_zenoh_arguments, zenoh_settings
+from pwmp.cli._zenoh import add_wait_argument, add_zenoh_arguments, open_session
 from pwmp.cli._args import positive_float
 from pwmp.models.core.errors import PwmpError
 
@@ -28,6 +28,7 @@ def add_arguments(parser) -> None:
     g.add_argument("--timeout", type=positive_float, default=5.0, metavar="S",
                    help="seconds to wait for the agent's reply (default 5)")
     g.add_argument("--json", action="store_true", help="print the reply as JSON")
+    add_wait_argument(g, default=5.0)
     add_zenoh_arguments(parser)
 
 
@@ -53,13 +54,12 @@ def run(args) -> int:
 
     from pwmp.agent import wire
     from pwmp.agent.config import is_key_chunk
-    from pwmp.agent.runtime import build_zenoh_config
 
     if not is_key_chunk(args.robot):
         raise PwmpError(f"--robot {args.robot!r} must name one robot (no '/', "
                         "wildcards, '?', ';' or spaces): commands go to one robot")
     sel = selector(args)
-    with zenoh.open(build_zenoh_config(zenoh_settings(args))) as session:
+    with open_session(args, "alarm") as session:
         replies = list(session.get(sel, timeout=args.timeout))
     if not replies:
         raise PwmpError(f"no agent answered {sel} within {args.timeout:g} s (is it "

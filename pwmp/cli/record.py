@@ -6,7 +6,7 @@ import signal
 import sys
 import threading
 
-from pwmp.cli._zenoh import add_zenoh_arguments, zenoh_settings
+from pwmp.cli._zenoh import add_wait_argument, add_zenoh_arguments, open_session
 from pwmp.cli._args import positive_float
 
 
@@ -19,25 +19,26 @@ def add_arguments(parser) -> None:
                    help="stop after S seconds (default: until SIGINT/SIGTERM)")
     g.add_argument("--json", action="store_true",
                    help="store msgpack payloads as JSON (Foxglove decodes JSON)")
+    add_wait_argument(g)
     add_zenoh_arguments(parser)
 
 
 def run(args) -> int:
-    import zenoh
-
     from pwmp.agent.record import Recorder
-    from pwmp.agent.runtime import build_zenoh_config
 
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with zenoh.open(build_zenoh_config(zenoh_settings(args))) as session:
-        rec = Recorder(args.out, args.robot, args.prefix, transcode_json=args.json)
-        with rec.start(session):
+    # the file first: a missing folder is bad input (exit 2) before any network wait
+    rec = Recorder(args.out, args.robot, args.prefix, transcode_json=args.json).open()
+    with rec:  # stops the writer and closes the file also when the session fails
+        with open_session(args, "record") as session:
+            rec.attach(session)
             print(f"pwmp record: {rec.key} -> {args.out}"
                   + (f" for {args.duration:g} s" if args.duration else ""),
                   file=sys.stderr, flush=True)
             print("pwmp-record: ready", flush=True)
             stop.wait(args.duration)
+            rec.stop()  # undeclared while the session is still open
     print(rec.stats.summary(args.out))
     return 0

@@ -6,7 +6,7 @@ import signal
 import sys
 import threading
 
-from pwmp.cli._zenoh import add_zenoh_arguments, zenoh_settings
+from pwmp.cli._zenoh import add_wait_argument, add_zenoh_arguments, open_session
 from pwmp.cli._args import positive_int
 
 
@@ -38,16 +38,12 @@ def add_arguments(parser) -> None:
                    help="samples per message (CSV; default 1)")
     g.add_argument("--combined", action="store_true",
                    help="publish joint_samples instead of joint_states + joint_torques")
-    g.add_argument("--wait", type=float, default=10.0, metavar="S",
-                   help="seconds to wait for a subscriber on each key (default 10)")
+    add_wait_argument(g, what="the router, then for a subscriber on each key")
     add_zenoh_arguments(parser)
 
 
 def run(args) -> int:
-    import zenoh
-
     from pwmp.agent.replay import Replayer, source_passes
-    from pwmp.agent.runtime import build_zenoh_config
 
     passes, kind = source_passes(args.data, loop=args.loop, batch=args.batch,
                                  combined=args.combined)
@@ -55,7 +51,7 @@ def run(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with zenoh.open(build_zenoh_config(zenoh_settings(args))) as session:
+    with open_session(args, "replay") as session:
         replayer = Replayer(session, robot, args.prefix, speed=args.speed,
                             wait_subscribers=args.wait, stop=stop)
         print(f"pwmp replay: {args.data} -> {replayer.prefix or 'robots'}/"
