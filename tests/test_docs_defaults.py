@@ -1,0 +1,51 @@
+"""Defaults quoted in README come from the code: each phrase is read back and compared.
+
+A default changed in the code without README (or the reverse) fails here, naming the
+phrase.
+"""
+
+from __future__ import annotations
+
+import inspect
+import re
+from pathlib import Path
+
+import pytest
+
+from pwmp.models.core.calibration import CalibrationConfig
+from pwmp.models.fit.fitting import FitConfig
+from pwmp.models.fit.merging import SegmentMergingFitter
+
+README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+
+
+def _merging_default(name: str):
+    return inspect.signature(SegmentMergingFitter.__init__).parameters[name].default
+
+
+FIT = FitConfig()
+CAL = CalibrationConfig()
+
+#: README phrase (a regex with one group per value) -> the code's values
+QUOTED = [
+    (r"default h = (\d+), polyorder (\d+)", (FIT.half_width, FIT.polyorder)),
+    (r"default moving mean over (\d+) samples, FA = ([\d.]+), r = (\d+)",
+     (CAL.window, CAL.fa, CAL.r)),
+    (r"≤ ([\d.]+)× that of its parts", (FIT.merge_ratio,)),
+    (r"plus a (\d+)-term offset", (_merging_default("offset_terms"),)),
+    (r"ρ₀ = ([\d.]+), growth ([\d.]+)", (FIT.rho0, FIT.growth)),
+    (r"locally standardised terms \(≤ (\d+) terms\)", (FIT.max_terms,)),
+]
+
+
+@pytest.mark.parametrize("phrase,values", QUOTED, ids=[p for p, _ in QUOTED])
+def test_readme_default_is_the_code_default(phrase, values):
+    found = re.search(phrase, README.replace("\n  ", " "))
+    assert found, f"README no longer quotes {phrase!r}: update this table with it"
+    quoted = tuple(type(v)(g) for v, g in zip(values, found.groups()))
+    assert quoted == tuple(values), f"README says {found.group(0)!r}, code has {values}"
+
+
+def test_the_check_reads_the_right_mode():
+    """The fit's default mode is the one README describes as the default."""
+    assert f"The default `{FIT.mode}` mode" in README
