@@ -32,6 +32,7 @@ import numpy as np
 import zenoh
 
 from pwmp.agent import wire
+from pwmp.agent.delivery import INPUT_KINDS, AgentCounts, Delivery, query_counts, settle
 from pwmp.models.core.errors import PwmpError
 
 log = logging.getLogger("pwmp.replay")
@@ -236,12 +237,17 @@ class Replayer:
         check.
     stop : threading.Event, optional
         Set it to end the replay early (checked between messages and while pacing).
+    check_timeout : float or None
+        Read each robot's agent status before its first message and, in :meth:`verify`,
+        after the last (:mod:`pwmp.agent.delivery`), waiting up to this many seconds per
+        query; None sends without accounting.
     """
 
     def __init__(self, session: zenoh.Session, robot: str | None = None,
                  prefix: str | None = None, *, speed: float = 1.0,
                  wait_subscribers: float | None = 10.0,
                  stop: threading.Event | None = None,
+                 check_timeout: float | None = None,
                  clock: Callable[[], float] = time.monotonic):
         if not speed >= 0:
             raise ReplayError(f"speed must be >= 0, got {speed}")
@@ -250,6 +256,9 @@ class Replayer:
         self.stop = stop or threading.Event()
         self._clock = clock
         self._pubs: dict[str, zenoh.Publisher] = {}
+        self.check_timeout = check_timeout
+        self.deliveries: dict[str, Delivery] = {}
+        self._baseline: dict[str, AgentCounts | None] = {}
 
     def key(self, m: Message) -> str:
         robot = self.robot or m.robot
@@ -269,7 +278,21 @@ class Replayer:
                 raise ReplayError(f"no subscriber on {key} within "
                                   f"{self.wait_subscribers:g} s (is the agent running "
                                   "and connected to the same router?)")
+            base = key.rsplit("/", 1)[0]
+            if base not in self.deliveries:
+                self.deliveries[base] = Delivery(base)
+                if self.check_timeout is not None:
+                    self._baseline[base] = query_counts(self.session, base,
+                                                        self.check_timeout)
         return pub
+
+    def verify(self, timeout: float = 10.0) -> list[Delivery]:
+        """Each robot's balance after the replay (before :meth:`close` of the session):
+        sent against what its agent counted, polled up to ``timeout`` seconds."""
+        settle(self.deliveries, self._baseline,
+               lambda base: query_counts(self.session, base, self.check_timeout or 5.0),
+               timeout=timeout)
+        return list(self.deliveries.values())
 
     def run(self, passes: Iterable[Iterable[Message]]) -> ReplayStats:
         """Publish every message of every pass (each an iterable of messages)."""
@@ -278,7 +301,8 @@ class Replayer:
         try:
             for messages in passes:
                 for m in messages:
-                    pub = self._publisher(self.key(m))
+                    key = self.key(m)
+                    pub = self._publisher(key)
                     if start is None:
                         start = self._clock()
                     if self.speed > 0:
@@ -289,6 +313,9 @@ class Replayer:
                         stats.stopped = True
                         return stats
                     pub.put(m.payload, encoding=zenoh.Encoding(m.encoding))
+                    d = self.deliveries[key.rsplit("/", 1)[0]]
+                    d.sent[INPUT_KINDS.get(m.suffix, m.suffix)] += 1
+                    d.samples += m.samples
                     stats.messages += 1
                     stats.samples += m.samples
                     stats.span_s = m.at

@@ -34,7 +34,7 @@ THIRD_PARTY = {
 def _layer(module: str) -> str | None:
     parts = module.split(".")
     if parts[0] != "pwmp" or len(parts) == 1:
-        return None  # the root package holds only the version
+        return None
     if parts[1] == "models":
         return parts[2] if len(parts) > 2 and parts[2] in ALLOWED else None
     return parts[1] if parts[1] in ALLOWED else None
@@ -45,7 +45,7 @@ def _modules():
     import importlib
 
     seen = set()
-    for prefix in ("pwmp", "pwmp.models", "pwmp.agent"):
+    for prefix in ("pwmp.cli", "pwmp.models", "pwmp.agent"):
         root = pathlib.Path(importlib.import_module(prefix).__file__).parent
         for path in sorted(root.rglob("*.py")):
             parts = [p for p in path.relative_to(root).with_suffix("").parts
@@ -87,7 +87,7 @@ def test_every_layer_has_modules():
 def test_imports_point_down(name, path):
     layer = _layer(name)
     if layer is None:
-        return  # pwmp, pwmp.models, pwmp.agent: package docstrings and the version
+        return  # pwmp.models: the package docstring and the version
     bad = []
     for line, mod in _imports(name, path):
         top = mod.split(".")[0]
@@ -111,9 +111,31 @@ def test_the_boundary_check_sees_a_violation(tmp_path):
 
 
 def test_no_generic_top_level_package_is_installed():
-    """Only ``pwmp`` is importable from the install, not ``models`` or ``agent``."""
+    """Only ``pwmp`` is importable from the install, not ``models``, ``agent``, ``cli``."""
     import importlib.util
 
-    for generic in ("models", "agent"):
+    for generic in ("models", "agent", "cli"):
         spec = importlib.util.find_spec(generic)
-        assert spec is None or "pwmp" not in (spec.origin or ""), generic
+        assert spec is None or "pwmp" not in str(spec.origin or spec.submodule_search_locations), generic
+
+
+def test_pyproject_lists_every_package_folder():
+    """A sub-folder with ``__init__.py`` missing from pyproject would not be installed."""
+    import tomllib
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    tool = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
+    listed = set(tool["packages"])
+    found = set()
+    for name, folder in tool["package-dir"].items():
+        for init in (root / folder).rglob("__init__.py"):
+            rel = init.parent.relative_to(root / folder).parts
+            found.add(".".join([name, *rel]))
+    assert found == listed
+
+
+def test_running_from_the_checkout_does_not_shadow_the_install():
+    """No folder named ``pwmp`` at the top: ``python -m pytest`` from the checkout puts
+    it first on sys.path, where it would hide the installed ``pwmp.models``."""
+    root = pathlib.Path(__file__).resolve().parents[1]
+    assert not (root / "pwmp").exists()

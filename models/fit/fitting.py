@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pwmp import __version__
+from pwmp.models import __version__
 from pwmp.models.fit.algorithm import PiecewisePolynomialFitter
 from pwmp.models.fit.algorithm import MODES as _CUBE_MODES
 from pwmp.models.core.errors import PwmpError

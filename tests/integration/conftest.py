@@ -13,7 +13,12 @@ from __future__ import annotations
 
 import json
 import queue
+import signal
 import socket
+import subprocess
+import sys
+import threading
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -247,3 +252,35 @@ class DetectorPipeline:
 
     def reset_alarm(self, axis, t):
         return self.detector.reset(axis, t)
+
+
+# --------------------------------------------------------------------------- processes
+
+
+class Proc:
+    """A ``pwmp`` subprocess whose stdout lines arrive on a queue."""
+
+    def __init__(self, *argv):
+        self.p = subprocess.Popen([sys.executable, "-m", "pwmp.cli", *argv],
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                  text=True)
+        self.lines: queue.Queue = queue.Queue()
+        threading.Thread(target=lambda: [self.lines.put(x) for x in self.p.stdout],
+                         daemon=True).start()
+
+    def expect(self, text):
+        end = time.monotonic() + WAIT
+        while True:
+            line = self.lines.get(timeout=max(end - time.monotonic(), 1e-3))
+            if text in line:
+                return line
+
+    def interrupt(self):
+        self.p.send_signal(signal.SIGINT)
+        rc = self.p.wait(timeout=WAIT)
+        return rc, self.p.stderr.read()
+
+    def kill(self):
+        if self.p.poll() is None:
+            self.p.kill()
+            self.p.wait(timeout=WAIT)

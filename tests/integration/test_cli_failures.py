@@ -21,7 +21,7 @@ from conftest import WAIT, free_port, router_config  # noqa: E402
 
 pytestmark = pytest.mark.network
 
-PWMP = [sys.executable, "-m", "pwmp"]
+PWMP = [sys.executable, "-m", "pwmp.cli"]
 
 
 def _pwmp(*argv: str, timeout: float = 60.0) -> subprocess.CompletedProcess:

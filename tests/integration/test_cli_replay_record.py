@@ -25,43 +25,9 @@ from pwmp.agent.replay import Replayer, recording_dt, source_passes
 from pwmp.agent.runtime import AgentRuntime
 
 sys.path.insert(0, str(Path(__file__).parent))
-from conftest import WAIT, client_config
+from conftest import WAIT, Proc, client_config
 
 pytestmark = pytest.mark.network
-
-ROOT = Path(__file__).parents[2]
-
-
-class Proc:
-    """A ``pwmp`` subprocess whose stdout lines arrive on a queue."""
-
-    def __init__(self, *argv):
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-            [str(ROOT), os.environ.get("PYTHONPATH", "")]))
-        self.p = subprocess.Popen([sys.executable, "-m", "pwmp.cli", *argv],
-                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                  text=True, env=env)
-        self.lines: queue.Queue = queue.Queue()
-        threading.Thread(target=lambda: [self.lines.put(x) for x in self.p.stdout],
-                         daemon=True).start()
-
-    def expect(self, text):
-        end = time.monotonic() + WAIT
-        while True:
-            line = self.lines.get(timeout=max(end - time.monotonic(), 1e-3))
-            if text in line:
-                return line
-
-    def interrupt(self):
-        self.p.send_signal(signal.SIGINT)
-        rc = self.p.wait(timeout=WAIT)
-        return rc, self.p.stderr.read()
-
-    def kill(self):
-        if self.p.poll() is None:
-            self.p.kill()
-            self.p.wait(timeout=WAIT)
-
 
 def status(session, robot="r1"):
     from pwmp.agent import wire

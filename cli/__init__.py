@@ -58,7 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Implicit piece-wise sparse polynomial residual generators "
         "for anomaly detection in manipulator robots.",
     )
-    from pwmp import __version__
+    from pwmp.models import __version__
 
     parser.add_argument("--version", action="version", version=f"pwmp {__version__}")
     sub = parser.add_subparsers(dest="verb", metavar="VERB", required=True)

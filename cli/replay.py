@@ -39,6 +39,9 @@ def add_arguments(parser) -> None:
     g.add_argument("--combined", action="store_true",
                    help="publish joint_samples instead of joint_states + joint_torques")
     add_wait_argument(g, what="the router, then for a subscriber on each key")
+    g.add_argument("--no-check", dest="check", action="store_false",
+                   help="do not compare what was sent with the agent's status counts "
+                   "(default: compare; a shortfall exits 1)")
     add_zenoh_arguments(parser)
 
 
@@ -53,10 +56,35 @@ def run(args) -> int:
         signal.signal(sig, lambda *_: stop.set())
     with open_session(args, "replay") as session:
         replayer = Replayer(session, robot, args.prefix, speed=args.speed,
-                            wait_subscribers=args.wait, stop=stop)
+                            wait_subscribers=args.wait, stop=stop,
+                            check_timeout=5.0 if args.check else None)
+        pace = "as fast as zenoh accepts" if args.speed == 0 else f"at x{args.speed:g}"
         print(f"pwmp replay: {args.data} -> {replayer.prefix or 'robots'}/"
-              f"{robot or '<recorded>'}/... at x{args.speed:g}", file=sys.stderr,
-              flush=True)
+              f"{robot or '<recorded>'}/... {pace}", file=sys.stderr, flush=True)
         stats = replayer.run(passes)
+        deliveries = replayer.verify(timeout=max(args.wait, 1.0)) if args.check else []
     print(stats.summary())
-    return 0
+    return _report(deliveries)
+
+
+def _report(deliveries) -> int:
+    """One line per robot on stdout; a loss, or nothing processed, is exit 1."""
+    lost = unused = 0
+    for d in deliveries:
+        print(d.summary())
+        lost += d.lost
+        if d.counts is not None and d.samples and d.counts.processed == 0:
+            unused += 1
+            print(f"pwmp replay: {d.base}: the agent processed none of the "
+                  f"{d.samples} samples", file=sys.stderr)
+        if d.counts is None:
+            print(f"pwmp replay: {d.base}: not checked, no agent answered its status",
+                  file=sys.stderr)
+        elif d.counts.rejected or d.counts.dropped:
+            print(f"pwmp replay: {d.base}: the agent refused part of it (rejected, "
+                  "dropped above); see its status and docs/wire.md", file=sys.stderr)
+    if lost:
+        print(f"pwmp replay: {lost} message(s) never reached the agent (counted in its "
+              "status samples.in); see the lines above", file=sys.stderr)
+        return 1
+    return 1 if unused else 0
