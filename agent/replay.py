@@ -50,7 +50,8 @@ class Message:
 
     ``at`` is its send time in seconds after the first message (before ``speed``);
     ``robot``/``prefix`` are the recorded ones (MCAP) or None (use the replayer's);
-    ``samples`` counts the rows it carries (for the summary).
+    ``samples`` counts the rows it carries (for the summary); ``t`` is the robot time of
+    its last sample when it differs from ``at`` (an MCAP recorded at another speed).
     """
 
     suffix: str
@@ -60,6 +61,7 @@ class Message:
     samples: int
     robot: str | None = None
     prefix: str | None = None
+    t: float | None = None
 
 
 # --------------------------------------------------------------------------- sources
@@ -162,9 +164,10 @@ def _mcap_messages(path, make_reader, loop_index, span) -> Iterator[Message]:
             if loop_index and span is not None:
                 payload = _shift(payload, encoding, *(loop_index * np.array(span)))
                 at += loop_index * span[0]
+            n, t_last = _count(payload, encoding)
             yield Message(parts[-1], payload, encoding, at,
-                          _count(payload, encoding) if parts[-1] != "joint_torques"
-                          else 0, robot=parts[-2], prefix="/".join(parts[:-2]))
+                          n if parts[-1] != "joint_torques" else 0,
+                          robot=parts[-2], prefix="/".join(parts[:-2]), t=t_last)
 
 
 def mcap_span(path: str | Path) -> tuple[float, int, int]:
@@ -191,13 +194,16 @@ def _shift(payload: bytes, encoding: str, dt: float, dseq: float, dseg: float) -
     return wire.encode(obj, "json" if encoding == wire.JSON else "msgpack")
 
 
-def _count(payload: bytes, encoding: str) -> int:
+def _count(payload: bytes, encoding: str) -> tuple[int, float | None]:
+    """(samples, robot time of the last one) of an input payload; (0, None) if broken."""
     try:
         t = wire.decode_output(payload, encoding).get("t")
+        if isinstance(t, list):
+            return len(t), (float(t[-1]) if t else None)
+        return 1, (None if t is None else float(t))
     except (ValueError, TypeError, msgpack.ExtraData, msgpack.FormatError,
             msgpack.StackError):  # a recorded malformed message is replayed as it was
-        return 0
-    return len(t) if isinstance(t, list) else 1
+        return 0, None
 
 
 # --------------------------------------------------------------------------- publisher
@@ -209,13 +215,22 @@ class ReplayStats:
     samples: int = 0
     passes: int = 0
     wall_s: float = 0.0
-    span_s: float = 0.0
+    span_s: float = 0.0                 # robot time covered (first to last sample)
     stopped: bool = False
+    _t0: float | None = None
+
+    def add(self, m: Message) -> None:
+        """Count one published message."""
+        self.messages += 1
+        self.samples += m.samples
+        t = m.at if m.t is None else m.t
+        self._t0 = t if self._t0 is None else min(self._t0, t)
+        self.span_s = max(self.span_s, t - self._t0)
 
     def summary(self) -> str:
         rate = self.samples / self.wall_s if self.wall_s > 0 else float("inf")
         return (f"replayed {self.samples} samples in {self.messages} messages "
-                f"({self.passes} pass(es), {self.span_s:.2f} s of data) in "
+                f"({self.passes} pass(es), {self.span_s:.2f} s of robot time) in "
                 f"{self.wall_s:.2f} s: {rate:.0f} samples/s"
                 + (" (stopped)" if self.stopped else ""))
 
@@ -316,9 +331,7 @@ class Replayer:
                     d = self.deliveries[key.rsplit("/", 1)[0]]
                     d.sent[INPUT_KINDS.get(m.suffix, m.suffix)] += 1
                     d.samples += m.samples
-                    stats.messages += 1
-                    stats.samples += m.samples
-                    stats.span_s = m.at
+                    stats.add(m)
                 stats.passes += 1
             return stats
         finally:

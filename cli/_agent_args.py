@@ -4,6 +4,7 @@ overrides of the file's values (:func:`pwmp.agent.config.apply_overrides`)."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 from pwmp.agent.config import (
@@ -35,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="endpoint to connect to (repeatable; replaces the file's)")
     z.add_argument("--listen", "-l", action="append", metavar="ENDPOINT",
                    help="endpoint to listen on (repeatable; replaces the file's)")
+    z.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                   help="zenoh json5 configuration the options above override "
+                   "(replaces the file's [zenoh] config_file)")
     d = parser.add_argument_group("detector")
     d.add_argument("--window", type=positive_int, help="window length in samples")
     d.add_argument("--publish-period", type=positive_float,
@@ -56,6 +60,12 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
     else:
         raise ConfigError("<command line>", "config",
                           "give --config FILE, or --model MODEL and --robot NAME")
+    if args.zenoh_config is not None:
+        if not args.zenoh_config.is_file():
+            raise ConfigError("<command line>", "zenoh-config",
+                              f"{args.zenoh_config}: no such file")
+        cfg = dataclasses.replace(cfg, zenoh=dataclasses.replace(
+            cfg.zenoh, config_file=args.zenoh_config))
     return apply_overrides(cfg, mode=args.mode,
                            connect=args.connect, listen=args.listen, json=args.json,
                            prefix=args.prefix, window=args.window,

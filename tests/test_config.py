@@ -190,3 +190,16 @@ def test_cli_arguments(cfg_dir):
     assert cfg.format == "json" and cfg.detector.window == 7
     with pytest.raises(SystemExit):
         parser.parse_args(["-c", "x", "--window", "0"])
+
+
+def test_cli_zenoh_config_replaces_the_files(cfg_dir, tmp_path):
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    z = tmp_path / "zenoh.json5"
+    z.write_text("{}")
+    cfg = config_from_args(parser.parse_args(["-c", str(cfg_dir / "agent.toml"),
+                                              "--zenoh-config", str(z)]))
+    assert cfg.zenoh.config_file == z
+    with pytest.raises(ConfigError, match="no such file"):
+        config_from_args(parser.parse_args(["-c", str(cfg_dir / "agent.toml"),
+                                            "--zenoh-config", str(tmp_path / "no")]))

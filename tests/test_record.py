@@ -80,3 +80,22 @@ def test_schema_kind():
     assert schema_kind("robots/r1/alarms/axis3") == "alarm"
     assert schema_kind("p/q/r1/residuals") == "residuals"
     assert schema_kind("robots/r1/agent/status") == "other"
+
+
+def test_replay_summary_reports_robot_time_not_recorded_wall_time(tmp_path):
+    """An MCAP recorded while a replay ran at x10: 1 s of robot time in 0.1 s of log
+    time; the replay's summary counts robot time (as the payloads' ``t`` say)."""
+    from pwmp.agent.replay import ReplayStats
+
+    path = tmp_path / "fast.mcap"
+    r = Recorder(path, "r1").open()
+    for i in range(251):
+        r.put("robots/r1/joint_states",
+              msgpack.packb({"t": i * 0.004, "q": [0.0], "seq": i, "segment": 0}),
+              t_ns=1_000_000_000 + i * 400_000)
+    r.stop()
+    stats = ReplayStats()
+    for m in mcap_messages(path):
+        stats.add(m)
+    assert abs(stats.span_s - 1.0) < 1e-9 and stats.samples == 251
+    assert "1.00 s of robot time" in stats.summary()

@@ -182,3 +182,29 @@ def test_dockerfile_references_repository_files_only():
     (entry,) = [ln for ln in code if ln.startswith("ENTRYPOINT")]
     assert json.loads(entry.split(None, 1)[1]) == ["pwmp", "agent"]
 
+
+
+def test_loopback_agent_config_runs_without_tls(tmp_path, model_file):
+    """deploy/agent-loopback.toml as written (no TLS, the agent is the router on
+    127.0.0.1) starts, answers its status on loopback, and stops on SIGINT."""
+    import zenoh
+
+    from conftest import Proc, client_config
+
+    port = free_port()
+    text = (DEPLOY / "agent-loopback.toml").read_text()
+    assert 'listen = ["tcp/127.0.0.1:7447"]' in text and 'model = "../robot.pwmp"' in text
+    (tmp_path / "deploy").mkdir()
+    cfg = tmp_path / "deploy" / "agent-loopback.toml"
+    cfg.write_text(text.replace("127.0.0.1:7447", f"127.0.0.1:{port}"))
+    (tmp_path / "robot.pwmp").write_bytes(model_file.read_bytes())
+    agent = Proc("agent", "--config", str(cfg))
+    try:
+        agent.expect("pwmp-agent: ready")
+        with zenoh.open(client_config(f"tcp/127.0.0.1:{port}")) as s:
+            replies = list(s.get("robots/r1/agent/status", timeout=WAIT))
+        assert replies and replies[0].ok is not None
+        rc, err = agent.interrupt()
+        assert rc == 0, err
+    finally:
+        agent.kill()
