@@ -8,6 +8,13 @@ One MCAP channel per zenoh key (``robots/r1/joint_states``, ``robots/r1/alarms/a
 what ``pwmp replay`` paces by. With ``transcode_json=True`` msgpack payloads are stored
 as JSON, which Foxglove decodes natively.
 
+With ``ros2=True`` the file is a ROS 2 MCAP (profile ``ros2``) that Foxglove and
+``rosbags`` open: ``joint_states`` / ``joint_samples`` become ``sensor_msgs/msg/JointState``
+on ``/<robot>/joint_states`` (``joint_torques``: effort only, on ``/<robot>/joint_torques``),
+alarms and localisation one ``diagnostic_msgs/msg/DiagnosticArray`` per change on
+``/<robot>/diagnostics`` (:class:`pwmp.agent.ros2.Diagnostics`), all CDR with ``ros2msg``
+schemas; the other keys (residuals, status) are kept as schemaless JSON channels.
+
 Threads: the zenoh callback copies (key, bytes, encoding, time) into a bounded queue
 (``put_nowait``, overflow counted); one writer thread owns the MCAP writer.
 """
@@ -108,10 +115,13 @@ class Recorder:
     """
 
     def __init__(self, path: str | Path, robot: str, prefix: str = "robots", *,
-                 transcode_json: bool = False, queue_size: int = 65536):
+                 transcode_json: bool = False, queue_size: int = 65536,
+                 ros2: bool = False, joints: tuple[str, ...] | None = None):
         self.path = Path(path)
+        self.robot = robot
         self.key = f"{prefix}/{robot}/**"
-        self.transcode_json = transcode_json
+        self.transcode_json = transcode_json or ros2
+        self.ros2 = _Ros2Channels(robot, joints) if ros2 else None
         self.stats = RecordStats()
         self._q: queue.Queue = queue.Queue(maxsize=queue_size)
         self._stop = threading.Event()
@@ -125,7 +135,7 @@ class Recorder:
 
         self._file = self.path.open("wb")
         self._writer = Writer(self._file)
-        self._writer.start(profile="", library="pwmp record")
+        self._writer.start(profile="ros2" if self.ros2 else "", library="pwmp record")
         self._schemas: dict[str, int] = {}
         self._channels: dict[tuple[str, str], int] = {}
         self._seq = 0
@@ -168,6 +178,12 @@ class Recorder:
                 log.exception("cannot record a message on %s", item[0])
 
     def _write(self, key: str, payload: bytes, encoding: str, t_ns: int) -> None:
+        if self.ros2 is not None:
+            messages = self.ros2.convert(key, payload, encoding)
+            if messages is not None:
+                for topic, typename, data in messages:
+                    self._add(self._ros2_channel(topic, typename), t_ns, data)
+                return
         is_json = "json" in encoding
         if self.transcode_json and not is_json:
             try:
@@ -176,6 +192,12 @@ class Recorder:
             except Exception:  # not decodable: keep the bytes as they came
                 log.debug("cannot transcode %s", key, exc_info=True)
         ch = self._channels.get((key, encoding))
+        if ch is None and self.ros2 is not None:    # a ROS 2 file: schemaless JSON
+            ch = self._channels[(key, encoding)] = self._writer.register_channel(
+                topic=key, message_encoding="json" if is_json else "msgpack",
+                schema_id=0, metadata={"zenoh_encoding": encoding,
+                                       "wire_schema": str(wire.WIRE_SCHEMA)})
+            self.stats.channels += 1
         if ch is None:
             kind = schema_kind(key)
             sid = self._schemas.get(kind)
@@ -187,11 +209,30 @@ class Recorder:
                 schema_id=sid, metadata={"zenoh_encoding": encoding,
                                          "wire_schema": str(wire.WIRE_SCHEMA)})
             self.stats.channels += 1
+        self._add(ch, t_ns, payload)
+
+    def _add(self, ch: int, t_ns: int, payload: bytes) -> None:
         self._writer.add_message(channel_id=ch, log_time=t_ns, data=payload,
                                  publish_time=t_ns, sequence=self._seq)
         self._seq += 1
         self.stats.messages += 1
         self.stats.bytes += len(payload)
+
+    def _ros2_channel(self, topic: str, typename: str) -> int:
+        from pwmp.models.io.ros2msg import message_definition
+
+        ch = self._channels.get((topic, "cdr"))
+        if ch is None:
+            sid = self._schemas.get(typename)
+            if sid is None:
+                sid = self._schemas[typename] = self._writer.register_schema(
+                    name=typename, encoding="ros2msg",
+                    data=message_definition(typename).encode())
+            ch = self._channels[(topic, "cdr")] = self._writer.register_channel(
+                topic=topic, message_encoding="cdr", schema_id=sid,
+                metadata={"offered_qos_profiles": ""})
+            self.stats.channels += 1
+        return ch
 
     def stop(self, timeout: float = 10.0) -> RecordStats:
         """Undeclare the subscriber, write what is queued, finish the file."""
@@ -217,3 +258,70 @@ class Recorder:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+class _Ros2Channels:
+    """Wire payloads -> ``(topic, type, CDR)`` of a ROS 2 MCAP (``Recorder(ros2=True)``).
+
+    Joint names are ``joints`` or ``axis1..axisN``; the header stamp is the sample's
+    ``t`` (s -> integer ns). Keys without a ROS 2 form give None (kept as JSON)."""
+
+    def __init__(self, robot: str, joints: tuple[str, ...] | None):
+        self.robot, self.joints = robot, joints
+        self.diagnostics = None
+
+    def _names(self, n: int) -> list[str]:
+        if self.joints is not None and len(self.joints) == n:
+            return list(self.joints)
+        return [f"axis{k}" for k in range(1, n + 1)]
+
+    def convert(self, key: str, payload: bytes, encoding: str) -> list | None:
+        from pwmp.agent.ros2 import Diagnostics
+        from pwmp.models.io import ros2msg
+
+        kind = schema_kind(key)
+        enc = wire.JSON if "json" in encoding else wire.MSGPACK
+        if kind in ("joint_states", "joint_torques", "joint_samples"):
+            decode = {"joint_states": wire.decode_joint_states,
+                      "joint_torques": wire.decode_joint_torques,
+                      "joint_samples": wire.decode_joint_samples}[kind]
+            try:
+                batch = decode(payload, None, encoding=enc)
+            except wire.WireError:
+                return None                      # kept as it came, like any other
+            q = getattr(batch, "q", None)
+            tau = getattr(batch, "tau", None)
+            n = (q if q is not None else tau).shape[1]
+            names = self._names(n)
+            topic = f"/{self.robot}/" + ("joint_torques" if kind == "joint_torques"
+                                         else "joint_states")
+            out = []
+            for i, t in enumerate(batch.t):
+                out.append((topic, ros2msg.JOINT_STATE, ros2msg.encode_joint_state(
+                    int(round(float(t) * 1e9)), names,
+                    () if q is None else q[i],
+                    () if getattr(batch, "qd", None) is None else batch.qd[i],
+                    () if tau is None else tau[i])))
+            return out
+        if kind not in ("alarm", "localisation"):
+            return None
+        try:
+            body = wire.decode_output(payload, enc)
+        except Exception:
+            return None
+        if not isinstance(body, dict):
+            return None
+        if self.diagnostics is None:
+            n = len(self.joints) if self.joints else 0
+            self.diagnostics = Diagnostics(self.robot, n, self.joints)
+        diag = self.diagnostics
+        if kind == "alarm":
+            axis = body.get("axis")
+            if not isinstance(axis, int) or axis < 1:
+                return None
+            while len(diag.axes) < axis:         # axes appear as they report
+                diag.axes.append({"state": "normal"})
+            diag.alarm(body)
+        else:
+            diag.localisation(body)
+        return [(f"/{self.robot}/diagnostics", ros2msg.DIAGNOSTIC_ARRAY, diag.encode())]

@@ -361,13 +361,19 @@ def wait_matching(publisher: zenoh.Publisher, timeout: float) -> bool:
 
 def source_passes(data: str | Path, *, loop: bool = False, batch: int = 1,
                   combined: bool = False, dt: float | None = None,
-                  max_passes: int | None = None) -> tuple[Iterator, str]:
+                  max_passes: int | None = None, recording=None
+                  ) -> tuple[Iterator, str]:
     """``(passes, kind)`` for a CSV(.gz) recording or an MCAP file; ``loop`` repeats
-    forever (or ``max_passes`` times)."""
+    forever (or ``max_passes`` times). ``recording``, a loaded
+    :class:`~pwmp.models.core.recording.Recording` (a rosbag2 folder or vendor log read
+    by :func:`pwmp.models.io.load.load_any`), is replayed like a CSV instead of
+    ``data``."""
     path = Path(data)
+    n = max_passes if max_passes is not None else (None if loop else 1)
+    if recording is not None:
+        return _recording_passes(recording, n, batch, combined, dt), "csv"
     if not path.is_file():
         raise ReplayError(f"{path}: file not found")
-    n = max_passes if max_passes is not None else (None if loop else 1)
     if path.suffix == ".mcap":
         if batch != 1 or combined:
             raise ReplayError("--batch/--combined apply to CSV recordings; an MCAP is "
@@ -382,12 +388,13 @@ def source_passes(data: str | Path, *, loop: bool = False, batch: int = 1,
         return gen(), "mcap"
     from pwmp.models.core.recording import load_recording
 
-    rec = load_recording(path)
+    return _recording_passes(load_recording(path), n, batch, combined, dt), "csv"
 
-    def gen_csv():
-        i = 0
-        while n is None or i < n:
-            yield recording_messages(rec, batch=batch, combined=combined, dt=dt,
-                                     loop_index=i)
-            i += 1
-    return gen_csv(), "csv"
+
+def _recording_passes(rec, n: int | None, batch: int, combined: bool,
+                      dt: float | None) -> Iterator:
+    i = 0
+    while n is None or i < n:
+        yield recording_messages(rec, batch=batch, combined=combined, dt=dt,
+                                 loop_index=i)
+        i += 1

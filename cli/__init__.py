@@ -37,6 +37,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "replay": ("pwmp.cli.replay", "publish a recording on the input keys"),
     "record": ("pwmp.cli.record", "record a robot's keys to MCAP"),
     "alarm": ("pwmp.cli.alarm", "acknowledge or reset a robot's alarms on the bus"),
+    "import": ("pwmp.cli.import_", "convert a rosbag2/MCAP/vendor log to the CSV layout"),
 }
 
 

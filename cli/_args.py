@@ -45,3 +45,44 @@ def add_alarm_arguments(parser) -> None:
                         help="seconds below the clear ratio before clearing (default 0)")
     parser.add_argument("--clear-ratio", type=float, default=0.8,
                         help="M/η below which an active alarm clears (deadband)")
+
+
+def joint_names(text: str) -> list[str]:
+    """``"shoulder,elbow,wrist"`` -> the joint names in axis order."""
+    names = [n.strip() for n in text.split(",")]
+    if not names or not all(names) or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of "
+                                         "distinct joint names")
+    return names
+
+
+def add_recording_arguments(parser) -> None:
+    """Options of a verb that reads a recording: which topic of a rosbag2 folder or
+    MCAP, which joints in which order, a column map for vendor logs, resampling."""
+    g = parser.add_argument_group("recording input (rosbag2, MCAP, vendor logs)")
+    g.add_argument("--topic", default=None,
+                   help="JointState topic of a rosbag2 folder / .mcap / .db3 "
+                        "(default /joint_states)")
+    g.add_argument("--joints", type=joint_names, default=None, metavar="A,B,…",
+                   help="joint names in axis order (default: the first message's "
+                        "order; needed for named vendor columns)")
+    g.add_argument("--map", dest="column_map", default=None, metavar="SPEC",
+                   help="vendor CSV/parquet column map, e.g. 't=time:scale=1e-3,"
+                        "q=q_*,tau=current_*:gains=10.0,10.7' or a .toml file "
+                        "(docs/connecting.md)")
+    g.add_argument("--resample", action="store_true",
+                   help="interpolate irregular stamps linearly onto a uniform grid "
+                        "of the median step instead of refusing them")
+
+
+def load_data(args, n_axes: int | None = None, path=None):
+    """The recording ``args.data`` (or ``path``) names, through
+    :func:`pwmp.models.io.load.load_any` with the options of
+    :func:`add_recording_arguments` (absent ones take their defaults)."""
+    from pwmp.models.io.load import load_any
+
+    return load_any(args.data if path is None else path,
+                    topic=getattr(args, "topic", None),
+                    joints=getattr(args, "joints", None),
+                    column_map=getattr(args, "column_map", None), n_axes=n_axes,
+                    resample=getattr(args, "resample", False))

@@ -7,12 +7,13 @@ from __future__ import annotations
 
 import json
 
-from pwmp.cli._args import add_alarm_arguments
+from pwmp.cli._args import add_alarm_arguments, add_recording_arguments, load_data
 
 
 def add_arguments(parser):
     parser.add_argument("model", help="model file written by `pwmp fit`")
     parser.add_argument("data", help="recording (CSV or CSV.gz)")
+    add_recording_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print the JSON report")
     add_alarm_arguments(parser)
 
@@ -21,10 +22,9 @@ def run(args) -> int:
     from pwmp.models.core.detector import AlarmParams
     from pwmp.models.core.pipeline import detect_recording
     from pwmp.models.core.modelfile import load_model
-    from pwmp.models.core.recording import load_recording
 
     model = load_model(args.model)
-    rec = load_recording(args.data, n_axes=model.n_axes)
+    rec = load_data(args, n_axes=model.n_axes)
     params = AlarmParams(on_delay=args.on_delay, off_delay=args.off_delay,
                          clear_ratio=args.clear_ratio)
     report, *_ = detect_recording(model, rec, params)

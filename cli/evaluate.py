@@ -13,11 +13,14 @@ import json
 import math
 import sys
 
+from pwmp.cli._args import add_recording_arguments, load_data
+
 
 def add_arguments(parser) -> None:
     parser.add_argument("model", metavar="MODEL", help="model file (from `pwmp fit`)")
     parser.add_argument("data", metavar="DATA",
                         help="recording to evaluate on (CSV[.gz]), same axes")
+    add_recording_arguments(parser)
     parser.add_argument("--json", action="store_true",
                         help="print the report as JSON instead of a table")
 
@@ -36,13 +39,12 @@ def strict_json(obj):
 def run(args) -> int:
     from pwmp.models.fit.evaluate import evaluate, format_table
     from pwmp.models.core.modelfile import load_model
-    from pwmp.models.core.recording import load_recording
 
     print(f"pwmp evaluate: loading {args.model} ...", file=sys.stderr)
     model = load_model(args.model)
     print(f"pwmp evaluate: model {model.model_id}, {model.n_axes} axes; reading "
           f"{args.data} ...", file=sys.stderr)
-    rec = load_recording(args.data, n_axes=model.n_axes)
+    rec = load_data(args, n_axes=model.n_axes)
     report = evaluate(model, rec)
     if args.json:
         print(json.dumps(strict_json(report), indent=2, allow_nan=False))

@@ -15,7 +15,8 @@ import sys
 import time
 from pathlib import Path
 
-from pwmp.cli._args import axes_list, positive_float, positive_int
+from pwmp.cli._args import (add_recording_arguments, axes_list, load_data,
+                            positive_float, positive_int)
 
 LIBRARIES = ("monomial", "manipulator")
 SOLVERS = ("omp", "lassolarscv", "lassolarsic")
@@ -67,6 +68,7 @@ _int_list = _list_of(positive_int, "integers")
 
 def add_arguments(parser) -> None:
     parser.add_argument("data", metavar="DATA", help="healthy recording (CSV[.gz])")
+    add_recording_arguments(parser)
     parser.add_argument("-o", "--output", required=True, metavar="MODEL",
                         help="model file to write (msgpack, see `pwmp info`)")
     g = parser.add_argument_group(
@@ -188,14 +190,13 @@ def run(args) -> int:
     from pwmp.models.core.errors import PwmpError
     from pwmp.models.fit.fitting import ProgressPrinter, fit_model
     from pwmp.models.core.modelfile import save_model
-    from pwmp.models.core.recording import load_recording
 
     out = Path(args.output)
     if not out.parent.is_dir():  # fail before a long fit, not after
         raise PwmpError(f"cannot write {out}: directory {out.parent} does not exist")
     cfg = _config(args)
     print(f"pwmp fit: reading {args.data} ...", file=sys.stderr)
-    rec = load_recording(args.data)
+    rec = load_data(args)
     if args.train_trajectories is not None:
         rec = _first_trajectories(rec, args.train_trajectories)
     axes = cfg.axes or list(range(1, rec.n_axes + 1))

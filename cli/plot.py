@@ -15,12 +15,14 @@ from pathlib import Path
 
 import numpy as np
 
-from pwmp.cli._args import add_alarm_arguments, positive_int
+from pwmp.cli._args import (add_alarm_arguments, add_recording_arguments, load_data,
+                            positive_int)
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("model", metavar="MODEL", help="model file (from `pwmp fit`)")
     parser.add_argument("data", metavar="DATA", help="recording (CSV[.gz]), same axes")
+    add_recording_arguments(parser)
     parser.add_argument("-o", "--output", required=True, metavar="FILE.png",
                         help="image to write (PNG)")
     add_alarm_arguments(parser)
@@ -90,7 +92,6 @@ def run(args) -> int:
     from pwmp.models.core.pipeline import detect_recording
     from pwmp.models.core.errors import PwmpError
     from pwmp.models.core.modelfile import load_model
-    from pwmp.models.core.recording import load_recording
 
     out = Path(args.output)
     if out.suffix.lower() != ".png":
@@ -98,7 +99,7 @@ def run(args) -> int:
     if not out.parent.is_dir():
         raise PwmpError(f"cannot write {out}: directory {out.parent} does not exist")
     model = load_model(args.model)
-    rec = load_recording(args.data, n_axes=model.n_axes)
+    rec = load_data(args, n_axes=model.n_axes)
     try:
         params = AlarmParams(on_delay=args.on_delay, off_delay=args.off_delay,
                              clear_ratio=args.clear_ratio)

@@ -7,7 +7,7 @@ import sys
 import threading
 
 from pwmp.cli._zenoh import add_wait_argument, add_zenoh_arguments, open_session
-from pwmp.cli._args import positive_float
+from pwmp.cli._args import joint_names, positive_float
 
 
 def add_arguments(parser) -> None:
@@ -19,6 +19,11 @@ def add_arguments(parser) -> None:
                    help="stop after S seconds (default: until SIGINT/SIGTERM)")
     g.add_argument("--json", action="store_true",
                    help="store msgpack payloads as JSON (Foxglove decodes JSON)")
+    g.add_argument("--ros2", action="store_true",
+                   help="write a ROS 2 MCAP: joint keys as sensor_msgs/JointState, "
+                        "alarms and localisation as diagnostic_msgs/DiagnosticArray")
+    g.add_argument("--joints", type=joint_names, default=None, metavar="A,B,…",
+                   help="joint names of the JointState messages (default axis1..axisN)")
     add_wait_argument(g)
     add_zenoh_arguments(parser)
 
@@ -30,7 +35,8 @@ def run(args) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     # the file first: a missing folder is bad input (exit 2) before any network wait
-    rec = Recorder(args.out, args.robot, args.prefix, transcode_json=args.json).open()
+    rec = Recorder(args.out, args.robot, args.prefix, transcode_json=args.json,
+                   ros2=args.ros2, joints=args.joints).open()
     with rec:  # stops the writer and closes the file also when the session fails
         with open_session(args, "record") as session:
             rec.attach(session)

@@ -7,7 +7,7 @@ import sys
 import threading
 
 from pwmp.cli._zenoh import add_wait_argument, add_zenoh_arguments, open_session
-from pwmp.cli._args import positive_int
+from pwmp.cli._args import add_recording_arguments, positive_int
 
 
 def _speed(text: str) -> float:
@@ -24,7 +24,9 @@ def _speed(text: str) -> float:
 
 def add_arguments(parser) -> None:
     parser.add_argument("data", metavar="DATA",
-                        help="CSV(.gz) recording, or an MCAP written by `pwmp record`")
+                        help="CSV(.gz) recording, or an MCAP written by `pwmp record`; "
+                             "a rosbag2 folder, or any MCAP/log with --topic/--map")
+    add_recording_arguments(parser)
     g = parser.add_argument_group("replay")
     g.add_argument("--robot", "-r", default=None,
                    help="robot name (default r1 for CSV; the recorded one for MCAP)")
@@ -47,9 +49,15 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     from pwmp.agent.replay import Replayer, source_passes
+    from pwmp.cli._args import load_data
+    from pwmp.models.io.bag import is_bag
 
+    # an MCAP without --topic is one `pwmp record` wrote: replayed as recorded
+    foreign = any((args.topic, args.column_map, args.joints, args.resample)) or (
+        is_bag(args.data) and not args.data.endswith(".mcap"))
     passes, kind = source_passes(args.data, loop=args.loop, batch=args.batch,
-                                 combined=args.combined)
+                                 combined=args.combined,
+                                 recording=load_data(args) if foreign else None)
     robot = args.robot or ("r1" if kind == "csv" else None)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -1,7 +1,8 @@
 """Layers only point down: a module imports its own layer or those below it.
 
-``core`` (numpy and msgpack only) < ``sim`` < ``fit``; ``agent`` stands on ``core``
-alone; ``cli`` is on top. The imports are read with :mod:`ast`, function-level ones
+``core`` (numpy and msgpack only) < ``io`` (recordings from outside: rosbag2, MCAP,
+vendor logs) < ``sim`` < ``fit``; ``agent`` stands on ``core`` and ``io``; ``cli`` is
+on top. The imports are read with :mod:`ast`, function-level ones
 included, so a lazy import that runs up is caught too.
 """
 
@@ -16,14 +17,18 @@ import pytest
 #: layer -> the layers it may import (itself included)
 ALLOWED = {
     "core": {"core"},
-    "sim": {"core", "sim"},
-    "fit": {"core", "sim", "fit"},
-    "agent": {"core", "agent"},
-    "cli": {"core", "sim", "fit", "agent", "cli"},
+    "io": {"core", "io"},
+    "sim": {"core", "io", "sim"},
+    "fit": {"core", "io", "sim", "fit"},
+    "agent": {"core", "io", "agent"},
+    "cli": {"core", "io", "sim", "fit", "agent", "cli"},
 }
 #: third-party packages each layer may use beyond the standard library
 THIRD_PARTY = {
     "core": {"numpy", "msgpack"},
+    # rosbags (pip install 'pwmp[ros]') and pyarrow ('pwmp[logs]', parquet only) are
+    # imported inside the functions that need them
+    "io": {"numpy", "msgpack", "rosbags", "mcap", "pyarrow"},
     "sim": {"numpy", "msgpack", "pinocchio", "example_robot_data"},
     "fit": {"numpy", "msgpack", "scipy", "sklearn", "threadpoolctl"},
     "agent": {"numpy", "msgpack", "zenoh", "mcap"},

@@ -284,7 +284,24 @@ def load_recording(path, *, n_axes=None, dt_tolerance=0.05, resample=False) -> R
     rec = Recording(t=np.ascontiguousarray(data[:, col["t"]]), q=block("q"),
                     tau=block("tau"), trajectory=trajectory, qd=block("qd"),
                     qdd=block("qdd"), fault=fault, source=str(path))
-    _check_timeline(path, rec, lines, dt_tolerance, resample)
+    return check_timeline(rec, dt_tolerance=dt_tolerance, resample=resample, row=lines)
+
+
+def check_timeline(rec: Recording, *, dt_tolerance: float = 0.05,
+                   resample: bool = False, row=None) -> Recording:
+    """The timeline rules of :func:`load_recording` for a recording from any source.
+
+    Contiguous trajectories, strictly increasing ``t`` inside each, and regular
+    sampling (``|dt - median_dt| <= dt_tolerance * median_dt``) unless ``resample``,
+    which linearly interpolates every trajectory onto ``t0 + k * median_dt``. ``row``
+    maps a 0-based row to the number named in errors (default: row + 1).
+
+    Raises
+    ------
+    RecordingError
+        As :func:`load_recording` does, naming ``rec.source``.
+    """
+    _check_timeline(rec.source, rec, row or (lambda i: i + 1), dt_tolerance, resample)
     return _resample(rec) if resample else rec
 
 
