@@ -8,7 +8,7 @@ or as a TOML file with the same keys (``t``, ``t_scale``, ``q``, ``qd``, ``tau``
 ``gains``, ``trajectory``). ``*`` in a pattern stands for the joint: with ``joints``
 it is replaced by each joint name in axis order; without, every match must end in an
 integer and the axes follow those integers. ``tau`` may hold motor currents: each
-column is multiplied by its joint's ``gains`` entry (τ = kᵢ·iᵢ, one gain per joint, or
+column is multiplied by its axis' ``gains`` entry (τ = kᵢ·iᵢ, gains in axis order, or
 one for all). ``t`` is multiplied by ``scale`` (e.g. 1e-3 for milliseconds, 1e-9 for
 nanoseconds) and made relative to the first row.
 
@@ -183,9 +183,11 @@ def _read_csv(path: Path, wanted: list[str] | None) -> tuple[list[str], dict]:
         return header, {}
     index = {name: j for j, name in enumerate(header)}
     cols = {name: [] for name in wanted}
+    lines = []
     for row in reader:
         if not row or not "".join(row).strip():
             continue
+        lines.append(reader.line_num)
         if len(row) != len(header):
             raise RecordingError(path, f"row has {len(row)} fields, header has "
                                  f"{len(header)}", row=reader.line_num)
@@ -197,7 +199,23 @@ def _read_csv(path: Path, wanted: list[str] | None) -> tuple[list[str], dict]:
                 what = "empty cell" if not cell else f"non-numeric value {cell!r}"
                 raise RecordingError(path, what, row=reader.line_num,
                                      column=name) from None
-    return header, {k: np.asarray(v, dtype=np.float64) for k, v in cols.items()}
+    out = {k: np.asarray(v, dtype=np.float64) for k, v in cols.items()}
+    return header, _finite(path, out, lambda i: lines[i])
+
+
+def _finite(path, cols: dict, line) -> dict:
+    """``cols``, unless a value is NaN/inf: then the error names its line (CSV) or
+    row (parquet, ``line`` None) and the file's column."""
+    for name, a in cols.items():
+        bad = ~np.isfinite(a)
+        if bad.any():
+            i = int(np.argmax(bad))
+            if line is None:
+                raise RecordingError(path, f"non-finite value {float(a[i])!r} in row "
+                                     f"{i + 1}", column=name)
+            raise RecordingError(path, f"non-finite value {float(a[i])!r}",
+                                 row=line(i), column=name)
+    return cols
 
 
 def _read_parquet(path: Path, wanted: list[str] | None) -> tuple[list[str], dict]:
@@ -221,7 +239,7 @@ def _read_parquet(path: Path, wanted: list[str] | None) -> tuple[list[str], dict
         except (TypeError, ValueError) as exc:
             raise RecordingError(path, f"column is not numeric: {exc}",
                                  column=name) from None
-    return header, out
+    return header, _finite(path, out, None)
 
 
 def is_table(path: str | Path) -> bool:
@@ -257,7 +275,8 @@ def load_table(path: str | Path, cmap: ColumnMap, joints: Sequence[str] | None =
     def block(key):
         return None if key not in cols else np.column_stack([data[c] for c in cols[key]])
 
-    t = data[cmap.t] * cmap.t_scale
+    raw_t = data[cmap.t]     # relative before scaling: an epoch in ms or ns keeps its digits
+    t = (raw_t - raw_t[0]) * cmap.t_scale if raw_t.shape[0] else raw_t
     tau = block("tau")
     if cmap.gains is not None:
         tau = tau * np.asarray(cmap.gains)
@@ -268,8 +287,6 @@ def load_table(path: str | Path, cmap: ColumnMap, joints: Sequence[str] | None =
             raise RecordingError(path, "trajectory ids must be integers",
                                  column=cmap.trajectory)
         trajectory = traj.astype(np.int64)
-    if t.shape[0]:
-        t = t - t[0]
     return build_recording(t, block("q"), tau, block("qd"), source=str(path),
                            trajectory=trajectory, n_axes=n_axes,
                            dt_tolerance=dt_tolerance, resample=resample, gap=gap)

@@ -121,10 +121,11 @@ def encode_joint_state(stamp_ns: int, names: Sequence[str],
     header = types["std_msgs/msg/Header"](
         stamp=types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec),
         frame_id=frame_id)
+    # the serializer views the buffer: contiguous float64, whatever came in
     msg = types[JOINT_STATE](header=header, name=list(names),
-                             position=np.asarray(position, np.float64),
-                             velocity=np.asarray(velocity, np.float64),
-                             effort=np.asarray(effort, np.float64))
+                             position=np.ascontiguousarray(position, np.float64),
+                             velocity=np.ascontiguousarray(velocity, np.float64),
+                             effort=np.ascontiguousarray(effort, np.float64))
     return bytes(store.serialize_cdr(msg, JOINT_STATE))
 
 

@@ -51,7 +51,7 @@ def build_recording(t: np.ndarray, q: np.ndarray, tau: np.ndarray,
     ------
     RecordingError
         No rows, an axis count other than ``n_axes``, a non-finite value (naming the
-        row: 1-based sample number), or a timeline rule of
+        1-based sample and the column), or a timeline rule of
         :func:`~pwmp.models.core.recording.check_timeline`.
     """
     t = np.ascontiguousarray(t, dtype=np.float64)
@@ -67,8 +67,8 @@ def build_recording(t: np.ndarray, q: np.ndarray, tau: np.ndarray,
         if bad.any():
             i, j = (int(v) for v in np.argwhere(bad)[0])
             col = name if name == "t" else f"{name}{j + 1}"
-            raise RecordingError(source, f"non-finite value {a[i, j]!r}", row=i + 1,
-                                 column=col)
+            raise RecordingError(source, f"non-finite value {float(a[i, j])!r} in "
+                                 f"sample {i + 1}", column=col)
     if trajectory is None:
         trajectory = np.zeros(t.shape[0], dtype=np.int64)
     order_ok = np.diff(trajectory) != 0
