@@ -137,12 +137,15 @@ _INPUT_KEYS = {"format", "layout", "namespace", "topic", "domain", "type_hash",
 
 
 def parse_input(table: dict | None, joints: Sequence[str] | None, robot: str,
-                where: str = "robots.input") -> Ros2Settings | None:
+                prefix: str = "robots", where: str = "robots.input"
+                ) -> Ros2Settings | None:
     """A robot's ``[robots.input]`` table (and its ``joints`` list) -> settings.
 
     ``None`` (or ``format = "native"``) is the native schema: returns None. With
     ``format = "ros2-jointstate"``: ``joints`` is required; ``layout`` defaults to
-    ``"bridge"``, ``namespace`` to the robot's name, the rest to
+    ``"bridge"``; ``namespace`` to ``<prefix>/<robot>`` for the bridge (the keys of
+    ``deploy/zenoh-bridge-ros2dds.json5``, which the router's ACL already admits) and
+    to ``<robot>`` for rmw_zenoh (the robot's ROS namespace); the rest to
     :class:`Ros2Settings`' defaults.
 
     Raises
@@ -165,7 +168,7 @@ def parse_input(table: dict | None, joints: Sequence[str] | None, robot: str,
             raise Ros2ConfigError(where, f"{sorted(set(table) - {'format'})} apply to "
                                   f"format = {ROS2!r} only")
         return None
-    kwargs: dict[str, Any] = {"namespace": robot}
+    kwargs: dict[str, Any] = {}
     for key, types in (("layout", str), ("namespace", str), ("topic", str),
                        ("domain", int), ("type_hash", str), ("diagnostics", str)):
         if key in table:
@@ -177,6 +180,8 @@ def parse_input(table: dict | None, joints: Sequence[str] | None, robot: str,
     if kwargs.get("layout", "bridge") not in LAYOUTS:
         raise Ros2ConfigError(f"{where}.layout", f"{kwargs['layout']!r} is not one "
                               f"of {', '.join(LAYOUTS)}")
+    kwargs.setdefault("namespace", f"{prefix}/{robot}"
+                      if kwargs.get("layout", "bridge") == "bridge" else robot)
     if not 0 <= kwargs.get("domain", 0) <= 232:
         raise Ros2ConfigError(f"{where}.domain", "a ROS domain id is 0..232")
     for key in ("namespace", "topic", "diagnostics"):

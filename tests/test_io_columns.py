@@ -165,3 +165,16 @@ def test_pwmp_import_of_a_vendor_log(tmp_path, capsys):
     rc = main(["import", str(path), str(out), "--map", SPEC])
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert rc == 2 and err.startswith("pwmp import: ") and "irregular sampling" in err
+
+
+def test_documented_defaults_come_from_the_code():
+    import inspect
+    import pathlib
+
+    from pwmp.models.io.timeline import DT_TOLERANCE, GAP_STEPS
+
+    text = (pathlib.Path(__file__).parents[1] / "docs" / "connecting.md").read_text()
+    assert f"within **{DT_TOLERANCE * 100:g} %** of the median step" in text
+    assert f"longer than **{GAP_STEPS:g} median steps**" in text
+    assert inspect.signature(load_recording).parameters["dt_tolerance"].default \
+        == DT_TOLERANCE

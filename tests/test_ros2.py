@@ -47,8 +47,10 @@ def settings(request):
 
 def test_keys_of_both_layouts():
     bridge = parse_input({"format": "ros2-jointstate"}, list(JOINTS), "r1")
-    assert bridge.input_key == bridge.joint_state_key() == "r1/joint_states"
-    assert bridge.diagnostics_key == "r1/diagnostics"
+    assert bridge.input_key == bridge.joint_state_key() == "robots/r1/joint_states"
+    assert bridge.diagnostics_key == "robots/r1/diagnostics"
+    assert parse_input({"format": "ros2-jointstate", "layout": "rmw_zenoh"},
+                       list(JOINTS), "r1").input_key == "0/r1/joint_states/*/*"
     rmw = parse_input({"format": "ros2-jointstate", "layout": "rmw_zenoh",
                        "namespace": "", "domain": 7}, list(JOINTS), "r1")
     assert rmw.input_key == "7/joint_states/*/*"
@@ -215,6 +217,25 @@ def test_the_decoder_path_imports_no_heavy_package():
     assert out.stdout.strip() == ""
 
 
-def test_settings_default_namespace_is_the_robot():
-    s = parse_input({"format": "ros2-jointstate"}, list(JOINTS), "cell3")
-    assert s == Ros2Settings(joints=JOINTS, namespace="cell3")
+def test_settings_default_namespace_is_prefix_and_robot():
+    s = parse_input({"format": "ros2-jointstate"}, list(JOINTS), "cell3", "plant")
+    assert s == Ros2Settings(joints=JOINTS, namespace="plant/cell3")
+
+
+def test_the_bridge_configuration_pairs_with_the_default_keys():
+    """deploy/zenoh-bridge-ros2dds.json5 is a zenoh config whose namespace and topics
+    give the keys a default ``format = "ros2-jointstate"`` robot r1 uses."""
+    import json
+    import pathlib
+
+    import zenoh
+
+    path = pathlib.Path(__file__).parents[1] / "deploy" / "zenoh-bridge-ros2dds.json5"
+    cfg = zenoh.Config.from_json5(path.read_text())          # parses as zenoh's
+    plugin = json.loads(cfg.get_json("plugins/ros2dds"))
+    s = parse_input({"format": "ros2-jointstate"}, list(JOINTS), "r1")
+    ns = plugin["namespace"].strip("/")
+    (pub,) = plugin["allow"]["publishers"]
+    (sub,) = plugin["allow"]["subscribers"]
+    assert f"{ns}/{pub.strip('/')}" == s.input_key
+    assert f"{ns}/{sub.strip('/')}" == s.diagnostics_key
