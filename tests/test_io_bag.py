@@ -227,3 +227,13 @@ def test_topic_on_a_csv_is_refused(tmp_path, capsys):
     save_recording(simulate(1, 1.0, seed=2), tmp_path / "r.csv")
     _fails(capsys, ["import", str(tmp_path / "r.csv"), str(tmp_path / "o.csv"),
                     "--topic", "/joint_states"], "--topic applies to a rosbag2 folder")
+
+
+def test_joint_names_for_the_model(tmp_path):
+    from pwmp.models.io.load import joint_names
+
+    write_bag(tmp_path / "bag", StoragePlugin.MCAP, k=5)
+    assert joint_names(tmp_path / "bag") == ("j1", "j2")         # first message's order
+    assert joint_names(tmp_path / "bag", joints=["j2", "j1"]) == ("j2", "j1")
+    (tmp_path / "r.csv").write_text("t,q1,tau1\n0,0,0\n")
+    assert joint_names(tmp_path / "r.csv") is None

@@ -59,3 +59,22 @@ def load_any(path: str | Path, *, topic: str | None = None,
                              "recording")
     return load_recording(path, n_axes=n_axes, dt_tolerance=dt_tolerance,
                           resample=resample)
+
+
+def joint_names(path: str | Path, *, topic: str | None = None,
+                joints: Sequence[str] | None = None) -> tuple[str, ...] | None:
+    """The joint names in axis order that :func:`load_any` uses for ``path``: ``joints``
+    when given, else a ROS 2 recording's first message's names; None for the
+    project's CSV (numbered axes). What ``pwmp fit`` stores in the model."""
+    from pwmp.models.io.bag import DEFAULT_TOPIC, is_bag, read_joint_states
+
+    if joints is not None:
+        return tuple(joints)
+    if not is_bag(path):
+        return None
+    from contextlib import closing
+
+    with closing(read_joint_states(path, topic or DEFAULT_TOPIC)) as messages:
+        for _, _, msg in messages:      # the first one; closing() ends the read
+            return msg.names
+    return None

@@ -193,11 +193,13 @@ class JointMap:
         q = msg.position[perm]
         qd = msg.velocity[perm] if msg.velocity.shape[0] else None
         tau = msg.effort[perm] if msg.effort.shape[0] else None
-        for name, a in (("position", q), ("velocity", qd), ("effort", tau)):
-            if a is not None and not np.isfinite(a).all():
-                j = int(np.flatnonzero(~np.isfinite(a))[0])
-                raise Ros2MessageError("non_finite", f"{name} of joint "
-                                       f"{self.names[j]!r} is {a[j]!r}")
+        if not np.isfinite(np.concatenate((msg.position, msg.velocity,
+                                           msg.effort))).all():   # one pass; then who
+            for name, a in (("position", q), ("velocity", qd), ("effort", tau)):
+                if a is not None and not np.isfinite(a).all():
+                    j = int(np.flatnonzero(~np.isfinite(a))[0])
+                    raise Ros2MessageError("non_finite", f"{name} of joint "
+                                           f"{self.names[j]!r} is {float(a[j])!r}")
         return q, qd, tau
 
 
