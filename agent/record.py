@@ -118,7 +118,6 @@ class Recorder:
                  transcode_json: bool = False, queue_size: int = 65536,
                  ros2: bool = False, joints: tuple[str, ...] | None = None):
         self.path = Path(path)
-        self.robot = robot
         self.key = f"{prefix}/{robot}/**"
         self.transcode_json = transcode_json or ros2
         self.ros2 = _Ros2Channels(robot, joints) if ros2 else None

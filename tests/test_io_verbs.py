@@ -105,3 +105,21 @@ def test_replay_of_a_bag_sends_what_the_csv_sends(data):
     a, b = list(from_bag), list(from_csv)
     assert len(a) == len(b) == 12000                  # states and torques
     assert [m.payload for m in a] == [m.payload for m in b]
+
+
+@pytest.mark.parametrize("verb", ["fit", "evaluate", "detect", "plot", "replay",
+                                  "import"])
+def test_every_recording_verb_takes_the_input_options(verb, capsys):
+    with pytest.raises(SystemExit) as done:
+        main([verb, "--help"])
+    assert done.value.code == 0
+    out = capsys.readouterr().out
+    for option in ("--topic", "--joints", "--map", "--resample"):
+        assert option in out, (verb, option)
+
+
+def test_record_takes_ros2_and_joints(capsys):
+    with pytest.raises(SystemExit):
+        main(["record", "--help"])
+    out = capsys.readouterr().out
+    assert "--ros2" in out and "--joints" in out
