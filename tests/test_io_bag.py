@@ -218,6 +218,15 @@ def test_pwmp_import_refuses_in_one_line(tmp_path, capsys):
            "cannot read as rosbag2/MCAP")
     _fails(capsys, ["import", str(tmp_path / "bag"), str(tmp_path / "o.csv"),
                     "--map", "q=q*,tau=t*"], "column map applies to CSV/parquet")
+    _fails(capsys, ["import", str(tmp_path / "none.mcap"), str(tmp_path / "o.csv")],
+           "none.mcap: file not found")
+    from pwmp.agent.record import Recorder
+
+    native = Recorder(tmp_path / "native.mcap", "r1").open()
+    native.put("robots/r1/joint_states", b"\x80", t_ns=1)
+    native.stop()
+    _fails(capsys, ["import", str(tmp_path / "native.mcap"), str(tmp_path / "o.csv")],
+           "Profile is not ros2; an MCAP of `pwmp record` without --ros2")
 
 
 def test_topic_on_a_csv_is_refused(tmp_path, capsys):

@@ -47,11 +47,16 @@ def read_joint_states(path: str | Path, topic: str = DEFAULT_TOPIC):
     from rosbags.rosbag2 import ReaderError
 
     source = f"{path} topic {topic}"
+    if not Path(path).exists():
+        raise RecordingError(path, "file not found")
     try:
         reader = AnyReader([Path(path)], default_typestore=typestore())
         reader.open()
     except (AnyReaderError, ReaderError, OSError, ValueError, KeyError) as exc:
-        raise RecordingError(path, f"cannot read as rosbag2/MCAP: {exc}") from None
+        hint = ("; an MCAP of `pwmp record` without --ros2 holds the native schema: "
+                "`pwmp replay` it as it is") if "Profile is not ros2" in str(exc) else ""
+        why = str(exc).rstrip(".") if hint else exc
+        raise RecordingError(path, f"cannot read as rosbag2/MCAP: {why}{hint}") from None
     try:
         conns = [c for c in reader.connections if c.topic == topic]
         if not conns:
