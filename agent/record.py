@@ -9,11 +9,12 @@ what ``pwmp replay`` paces by. With ``transcode_json=True`` msgpack payloads are
 as JSON, which Foxglove decodes natively.
 
 With ``ros2=True`` the file is a ROS 2 MCAP (profile ``ros2``) that Foxglove and
-``rosbags`` open: ``joint_states`` / ``joint_samples`` become ``sensor_msgs/msg/JointState``
-on ``/<robot>/joint_states`` (``joint_torques``: effort only, on ``/<robot>/joint_torques``),
-alarms and localisation one ``diagnostic_msgs/msg/DiagnosticArray`` per change on
-``/<robot>/diagnostics`` (:class:`pwmp.agent.ros2.Diagnostics`), all CDR with ``ros2msg``
-schemas; the other keys (residuals, status) are kept as schemaless JSON channels.
+``rosbags`` open: ``joint_states`` / ``joint_samples`` become
+``sensor_msgs/msg/JointState`` on ``/<robot>/joint_states`` (``joint_torques``: effort
+only, on ``/<robot>/joint_torques``), alarms and localisation one
+``diagnostic_msgs/msg/DiagnosticArray`` per change on ``/<robot>/diagnostics``
+(:class:`pwmp.agent.ros2.Diagnostics`), all CDR with ``ros2msg`` schemas; the other
+keys (residuals, status) are kept as schemaless JSON channels.
 
 Threads: the zenoh callback copies (key, bytes, encoding, time) into a bounded queue
 (``put_nowait``, overflow counted); one writer thread owns the MCAP writer.
@@ -260,7 +261,7 @@ class Recorder:
 
 
 class _Ros2Channels:
-    """Wire payloads -> ``(topic, type, CDR)`` of a ROS 2 MCAP (``Recorder(ros2=True)``).
+    """Wire payloads -> ``(topic, type, CDR)`` of a ROS 2 MCAP (``ros2=True``).
 
     Joint names are ``joints`` or ``axis1..axisN``; the header stamp is the sample's
     ``t`` (s -> integer ns). Keys without a ROS 2 form give None (kept as JSON)."""

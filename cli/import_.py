@@ -10,7 +10,8 @@ from pwmp.cli._args import add_recording_arguments, load_data
 
 def add_arguments(parser) -> None:
     parser.add_argument("data", metavar="IN",
-                        help="rosbag2 folder, .mcap, .db3, or a CSV/parquet log (--map)")
+                        help="rosbag2 folder, .mcap, .db3, or a CSV/parquet log "
+                             "(--map)")
     parser.add_argument("out", metavar="OUT",
                         help="CSV to write (gzip-compressed when it ends in .gz)")
     add_recording_arguments(parser)

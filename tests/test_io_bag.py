@@ -69,7 +69,8 @@ def test_rosbag2_both_storages(tmp_path, storage):
     np.testing.assert_array_equal(rec.t, (stamps - stamps[0]) * 1e-9)   # header stamps
     assert rec.trajectory.tolist() == [0] * len(stamps)
     # the storage file alone reads the same
-    alone = next((tmp_path / "bag").glob("*.db3" if storage is STORAGES[0] else "*.mcap"))
+    suffix = "*.db3" if storage is STORAGES[0] else "*.mcap"
+    alone = next((tmp_path / "bag").glob(suffix))
     np.testing.assert_array_equal(load_any(alone, topic="/joint_states").q, q)
 
 

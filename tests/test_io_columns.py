@@ -54,7 +54,8 @@ def test_column_map_flag_form():
 def test_column_map_toml_file(tmp_path):
     f = tmp_path / "ur.toml"
     f.write_text('t = "timestamp"\nt_scale = 1e-3\nq = "actual_q_*"\n'
-                 'qd = "actual_qd_*"\ntau = "actual_current_*"\ngains = [10.0, 10.7, 3.2]\n')
+                 'qd = "actual_qd_*"\ntau = "actual_current_*"\n'
+                 'gains = [10.0, 10.7, 3.2]\n')
     assert ColumnMap.parse(str(f)) == ColumnMap.parse(SPEC)
 
 

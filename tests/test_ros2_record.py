@@ -21,7 +21,7 @@ JOINTS = ("base", "arm")
 
 def record(path, k=40):
     rng = np.random.default_rng(7)
-    q, tau, qd = rng.normal(size=(k, 2)), rng.normal(size=(k, 2)), rng.normal(size=(k, 2))
+    q, tau, qd = (rng.normal(size=(k, 2)) for _ in range(3))
     rec = Recorder(path, "r1", ros2=True, joints=JOINTS).open()
     for i in range(k):
         t = 100.0 + i * 0.004
@@ -61,7 +61,8 @@ def test_ros2_mcap_schemas_and_messages(tmp_path):
     assert len(diags) == 2                           # one per change
     last = ros2msg.decode_diagnostic_array(diags[-1].data)
     assert [s["level"] for s in last] == [ros2msg.OK, ros2msg.ERROR]
-    assert last[1]["values"]["joint"] == "arm" and last[1]["values"]["faulty_axis"] == "2"
+    assert last[1]["values"]["joint"] == "arm"
+    assert last[1]["values"]["faulty_axis"] == "2"
 
 
 def test_pwmp_reads_its_ros2_mcap_back(tmp_path):

@@ -53,16 +53,20 @@ def read_joint_states(path: str | Path, topic: str = DEFAULT_TOPIC):
         reader = AnyReader([Path(path)], default_typestore=typestore())
         reader.open()
     except (AnyReaderError, ReaderError, OSError, ValueError, KeyError) as exc:
-        hint = ("; an MCAP of `pwmp record` without --ros2 holds the native schema: "
-                "`pwmp replay` it as it is") if "Profile is not ros2" in str(exc) else ""
+        hint = ""
+        if "Profile is not ros2" in str(exc):
+            hint = ("; an MCAP of `pwmp record` without --ros2 holds the native "
+                    "schema: `pwmp replay` it as it is")
         why = str(exc).rstrip(".") if hint else exc
-        raise RecordingError(path, f"cannot read as rosbag2/MCAP: {why}{hint}") from None
+        raise RecordingError(path, f"cannot read as rosbag2/MCAP: {why}{hint}") \
+            from None
     try:
         conns = [c for c in reader.connections if c.topic == topic]
         if not conns:
             have = sorted({f"{c.topic} ({c.msgtype})" for c in reader.connections})
             raise RecordingError(path, f"no topic {topic!r}; the recording has "
-                               f"{', '.join(have) or 'no topics'} (choose with --topic)")
+                                 f"{', '.join(have) or 'no topics'} (choose with "
+                                 "--topic)")
         wrong = [c.msgtype for c in conns if c.msgtype != JOINT_STATE]
         if wrong:
             raise RecordingError(source, f"carries {wrong[0]}, not {JOINT_STATE}")

@@ -2,7 +2,8 @@
 
 A :class:`ColumnMap` says which columns hold what, written as flags::
 
-    t=timestamp:scale=1e-3,q=actual_q_*,qd=actual_qd_*,tau=actual_current_*:gains=10.0,10.7
+    t=timestamp:scale=1e-3,q=actual_q_*,qd=actual_qd_*,
+    tau=actual_current_*:gains=10.0,10.7,…        (one argument, no spaces)
 
 or as a TOML file with the same keys (``t``, ``t_scale``, ``q``, ``qd``, ``tau``,
 ``gains``, ``trajectory``). ``*`` in a pattern stands for the joint: with ``joints``
@@ -273,9 +274,11 @@ def load_table(path: str | Path, cmap: ColumnMap, joints: Sequence[str] | None =
     _, data = read(path, list(dict.fromkeys(wanted)))
 
     def block(key):
-        return None if key not in cols else np.column_stack([data[c] for c in cols[key]])
+        if key not in cols:
+            return None
+        return np.column_stack([data[c] for c in cols[key]])
 
-    raw_t = data[cmap.t]     # relative before scaling: an epoch in ms or ns keeps its digits
+    raw_t = data[cmap.t]     # relative before scaling: an epoch in ms/ns keeps its digits
     t = (raw_t - raw_t[0]) * cmap.t_scale if raw_t.shape[0] else raw_t
     tau = block("tau")
     if cmap.gains is not None:

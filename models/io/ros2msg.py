@@ -203,7 +203,7 @@ class JointMap:
         return q, qd, tau
 
 
-# --------------------------------------------------------------------------- diagnostics
+# ------------------------------------------------------------------------ diagnostics
 
 #: alarm condition (``pwmp.models.core.alarms.Condition`` value) -> status level
 LEVELS = {"normal": OK, "pending": WARN, "active": ERROR, "clearing": ERROR,
@@ -264,5 +264,5 @@ def decode_diagnostic_array(payload: bytes) -> list[dict]:
     "values": {key: value}}]`` (for clients and tests)."""
     msg = typestore().deserialize_cdr(payload, DIAGNOSTIC_ARRAY)
     return [{"level": int(s.level), "name": s.name, "message": s.message,
-             "hardware_id": s.hardware_id, "values": {kv.key: kv.value for kv in s.values}}
-            for s in msg.status]
+             "hardware_id": s.hardware_id,
+             "values": {kv.key: kv.value for kv in s.values}} for s in msg.status]

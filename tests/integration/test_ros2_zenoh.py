@@ -56,7 +56,8 @@ def test_joint_states_over_zenoh(router_endpoint, layout):
         n_bad = 0
         if layout == "rmw_zenoh":                    # a publisher of another hash
             key = settings.joint_state_key().rsplit("/", 1)[0] + "/RIHS01_" + "ab" * 32
-            pub_session.put(key, ros2msg.encode_joint_state(T0, JOINTS, q[0], (), tau[0]))
+            pub_session.put(key, ros2msg.encode_joint_state(T0, JOINTS, q[0], (),
+                                                            tau[0]))
             n_bad = 1
         items = _drain(inbox, k + n_bad)
         sub.undeclare()
@@ -83,7 +84,8 @@ def test_diagnostic_array_over_zenoh(router_endpoint, layout):
             zenoh.open(client_config(router_endpoint)) as b:
         sub = b.declare_subscriber(settings.diagnostics_key,
                                    lambda s: got.put(bytes(s.payload)))
-        pub = a.declare_publisher(settings.diagnostics_key, encoding=zenoh.Encoding(CDR))
+        pub = a.declare_publisher(settings.diagnostics_key,
+                                  encoding=zenoh.Encoding(CDR))
         assert wait_matching(pub)
         pub.put(diag.encode())
         status = ros2msg.decode_diagnostic_array(got.get(timeout=WAIT))
