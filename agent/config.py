@@ -22,10 +22,7 @@ Example (``deploy/agent.toml`` carries a commented one)::
     user = "pwmp-agent"
     password_file = "/etc/pwmp/zenoh-password"   # or the env var named by password_env
 
-    [detector]
-    window = 200               # samples in the windowed metric M
-    fa = 1e-4                  # false-alarm rate behind eta
-    r = 3                      # consecutive windows to confirm (see agent/detector.py)
+    [detector]                 # the metric window and η are the model's (pwmp fit)
     publish_period = 0.1       # seconds between residual telemetry messages
     latching = false           # a cleared alarm stays latched until reset
 
@@ -160,17 +157,22 @@ class ZenohSettings:
 
 @dataclass(frozen=True)
 class DetectorSettings:
-    """Parameters handed to the pipeline (``RobotPipeline(model, detector_config)``)."""
+    """How the agent runs and publishes each robot's detector.
 
-    window: int = 200
-    fa: float = 1e-4
-    r: int = 3
+    What the detector computes — the metric M of eq. (1), its window and η of eq. (2)
+    with its FA and r — is the model's calibration, fixed at ``pwmp fit``: a window
+    other than the one η was calibrated for would void eq. (2)'s false-alarm bound.
+    """
+
     publish_period: float = 0.1
     full_rate_residuals: bool = False
     """Publish every row's M on ``residuals`` (batch form, BLOCK): tests, diagnosis."""
     latching: bool = False
     """Alarms latch on return to normal (``AlarmParams.latching``)."""
 
+
+#: ``[detector]`` keys of earlier versions that nothing read: refused with the reason
+_CALIBRATED = ("window", "fa", "r")
 
 SUBSCRIBE = ("auto", "robot", "prefix")
 SHARED_FROM = 8
@@ -358,10 +360,12 @@ def parse_config(data: dict, source: str | Path = "<config>",
                           tls=tls, multicast_scouting=multicast, auth=auth)
 
     d = _Table(top.get("detector", (dict,), {}), source, "detector")
+    for key in _CALIBRATED:
+        if key in d.data:
+            raise d._err(key, "is not an agent setting: the metric window and η "
+                         "(FA, r of eq. 2) are the model's calibration, chosen when "
+                         "fitting (pwmp fit)")
     detector = DetectorSettings(
-        window=d.integer("window", 200, lo=2),
-        fa=d.number("fa", 1e-4, lo=0.0, lo_open=True, hi_open=1.0),
-        r=d.integer("r", 3, lo=1),
         publish_period=d.number("publish_period", 0.1, lo=0.0, lo_open=True),
         full_rate_residuals=d.get("full_rate_residuals", (bool,), False),
         latching=d.get("latching", (bool,), False),
@@ -428,7 +432,6 @@ def load_config(path: str | Path, *, check_files: bool = True) -> AgentConfig:
 def apply_overrides(cfg: AgentConfig, *, mode: str | None = None,
                     connect: list[str] | None = None, listen: list[str] | None = None,
                     json: bool = False, prefix: str | None = None,
-                    window: int | None = None,
                     publish_period: float | None = None) -> AgentConfig:
     """Return ``cfg`` with the given command-line values replacing the file's."""
     src = "<command line>"
@@ -444,8 +447,6 @@ def apply_overrides(cfg: AgentConfig, *, mode: str | None = None,
         z = dataclasses.replace(z, listen=_check_endpoints(src, "zenoh.listen",
                                                            tuple(listen)))
     d = cfg.detector
-    if window is not None:
-        d = dataclasses.replace(d, window=window)
     if publish_period is not None:
         d = dataclasses.replace(d, publish_period=publish_period)
     robots = cfg.robots

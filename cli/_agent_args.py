@@ -15,7 +15,7 @@ from pwmp.agent.config import (
     load_config,
     single_robot_config,
 )
-from pwmp.cli._args import positive_float, positive_int
+from pwmp.cli._args import positive_float
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -39,8 +39,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     z.add_argument("--zenoh-config", type=Path, metavar="FILE",
                    help="zenoh json5 configuration the options above override "
                    "(replaces the file's [zenoh] config_file)")
-    d = parser.add_argument_group("detector")
-    d.add_argument("--window", type=positive_int, help="window length in samples")
+    d = parser.add_argument_group(
+        "detector", "the metric window and η are the model's calibration (pwmp fit)")
     d.add_argument("--publish-period", type=positive_float,
                    help="seconds between residual telemetry messages")
 
@@ -68,5 +68,5 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
             cfg.zenoh, config_file=args.zenoh_config))
     return apply_overrides(cfg, mode=args.mode,
                            connect=args.connect, listen=args.listen, json=args.json,
-                           prefix=args.prefix, window=args.window,
+                           prefix=args.prefix,
                            publish_period=args.publish_period)

@@ -28,9 +28,6 @@ connect_private_key = "client.key"
 enable_mtls = true
 
 [detector]
-window = 50
-fa = 0.001
-r = 2
 publish_period = 0.5
 
 [join]
@@ -73,7 +70,7 @@ def test_full_file(cfg_dir):
     assert cfg.robots[0].key("joint_states") == "plant/cell1/r1/joint_states"
     assert cfg.zenoh.mode == "peer" and cfg.zenoh.listen == ("tcp/127.0.0.1:7448",)
     assert cfg.zenoh.tls.root_ca_certificate == cfg_dir / "ca.pem"
-    assert cfg.detector.window == 50 and cfg.detector.publish_period == 0.5
+    assert cfg.detector.publish_period == 0.5
     assert cfg.join.tolerance == 0.001 and cfg.join.use_seq is False
     assert cfg.limits.max_payload_bytes == 4096
 
@@ -95,7 +92,7 @@ def test_minimal_config_uses_defaults():
     assert cfg.prefix == "robots" and cfg.format == "msgpack"
     assert cfg.zenoh.mode == "client" and cfg.zenoh.connect == ()
     assert cfg.zenoh.tls is None
-    assert cfg.detector.window == 200 and cfg.join.max_wait == 0.1
+    assert cfg.detector.publish_period == 0.1 and cfg.join.max_wait == 0.1
 
 
 def base(**over):
@@ -126,11 +123,11 @@ def base(**over):
     (base(zenoh={"listen": [7447]}), "zenoh.listen", "list of strings"),
     (base(zenoh={"tls": {"enable_mtls": True}}), "zenoh.tls.enable_mtls", "needs"),
     (base(zenoh={"tls": {"cert": "x"}}), "zenoh.tls.cert", "unknown key"),
-    (base(detector={"window": 1}), "detector.window", ">= 2"),
-    (base(detector={"window": 2.5}), "detector.window", "an integer"),
-    (base(detector={"fa": 0}), "detector.fa", "> 0"),
-    (base(detector={"fa": 1.0}), "detector.fa", "< 1"),
-    (base(detector={"r": True}), "detector.r", "boolean"),
+    # earlier versions parsed these and nothing read them: η and its window are the
+    # model's calibration
+    (base(detector={"window": 200}), "detector.window", "the model's calibration"),
+    (base(detector={"fa": 1e-4}), "detector.fa", "the model's calibration"),
+    (base(detector={"r": 3}), "detector.r", "the model's calibration"),
     (base(detector={"publish_period": 0}), "detector.publish_period", "> 0"),
     (base(join={"tolerance": -1}), "join.tolerance", ">= 0"),
     (base(join={"max_wait": 0}), "join.max_wait", "> 0"),
@@ -166,10 +163,10 @@ def test_bad_toml_syntax(tmp_path):
 def test_overrides_replace_file_values(cfg_dir):
     cfg = load_config(cfg_dir / "agent.toml")
     out = apply_overrides(cfg, mode="client", connect=["tcp/127.0.0.1:9000"],
-                          prefix="p2", window=10, publish_period=1.0)
+                          prefix="p2", publish_period=1.0)
     assert out.zenoh.mode == "client" and out.zenoh.connect == ("tcp/127.0.0.1:9000",)
     assert out.zenoh.listen == cfg.zenoh.listen                  # untouched
-    assert out.detector.window == 10 and out.detector.publish_period == 1.0
+    assert out.detector.publish_period == 1.0
     # robots on the default prefix follow it; one with its own prefix keeps it
     assert [r.prefix for r in out.robots] == ["p2", "other"]
     assert apply_overrides(parse_config(base(), check_files=False),
@@ -183,13 +180,15 @@ def test_cli_arguments(cfg_dir):
     add_arguments(parser)
     args = parser.parse_args(["-c", str(cfg_dir / "agent.toml"), "-m", "router",
                               "-l", "tcp/127.0.0.1:1", "-l", "tcp/127.0.0.1:2",
-                              "--json", "--window", "7"])
+                              "--json", "--publish-period", "0.25"])
     cfg = config_from_args(args)
     assert cfg.zenoh.mode == "router"
     assert cfg.zenoh.listen == ("tcp/127.0.0.1:1", "tcp/127.0.0.1:2")
-    assert cfg.format == "json" and cfg.detector.window == 7
+    assert cfg.format == "json" and cfg.detector.publish_period == 0.25
     with pytest.raises(SystemExit):
-        parser.parse_args(["-c", "x", "--window", "0"])
+        parser.parse_args(["-c", "x", "--publish-period", "0"])
+    with pytest.raises(SystemExit):     # gone: nothing read it
+        parser.parse_args(["-c", "x", "--window", "7"])
 
 
 def test_cli_zenoh_config_replaces_the_files(cfg_dir, tmp_path):
