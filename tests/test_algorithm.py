@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from pwmp.models.fit.algorithm import MODES, PiecewisePolynomialFitter, accept, cube_radius
+from pwmp.models.fit.algorithm import (
+    DOMAIN_MARGIN,
+    MODES,
+    PiecewisePolynomialFitter,
+    accept,
+    cube_radius,
+)
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.library import MonomialLibrary
 from pwmp.models.fit.solvers import OMPSolver
@@ -48,9 +54,15 @@ def test_set():
     return _data(2000, 1)
 
 
+#: the paper's hypercube neighbourhood (eq. 20) on these trajectory-free data, with the
+#: growth settings these tests were written for (the defaults are `pwmp fit`'s)
+CUBE = {"neighbourhood": "cube", "n_grow": 8, "n_refine": 0, "max_fit_rows": 3000,
+        "domain_margin": DOMAIN_MARGIN}
+
+
 def _fitter(library, mode, random_state=0, **kw):
-    args = {"th": TH, "n_min": N_MIN, "mode": mode, "random_state": random_state,
-                "max_iter": 300} | kw
+    args = CUBE | {"th": TH, "n_min": N_MIN, "mode": mode, "random_state": random_state,
+                   "max_iter": 300} | kw
     return PiecewisePolynomialFitter(library, OMPSolver(tol_factor=0.05), **args)
 
 
@@ -222,3 +234,28 @@ def test_cube_radius_follows_the_geometric_schedule(rho0):
 def test_cube_radius_other_growth():
     assert cube_radius(0.5, 0.1, 2.0) == pytest.approx(0.8)
     assert cube_radius(0.4, 0.1, 2.0) == pytest.approx(0.4)
+
+
+def _params(fitter) -> dict:
+    return {k: v for k, v in vars(fitter).items() if k not in ("library", "solver")}
+
+
+def test_pwmp_fit_defaults_are_the_fitters_defaults(library):
+    """One source of defaults: FitConfig reads the fitters' signatures, so `pwmp fit`
+    without options builds the fitter the class gives with its own defaults."""
+    from pwmp.models.fit.fitting import FitConfig, make_fitter
+    from pwmp.models.fit.merging import SegmentMergingFitter
+
+    for mode in MODES:
+        cli = make_fitter(FitConfig(mode=mode), library, axis=1)
+        own = PiecewisePolynomialFitter(library, cli.solver, mode=mode,
+                                        random_state=cli.random_state)
+        assert _params(cli) == _params(own)
+        # the values that won (they were FitConfig's, hence `pwmp fit`'s, already)
+        assert (cli.n_grow, cli.neighbourhood, cli.n_refine) == (5, "window", 1)
+    cli = make_fitter(FitConfig(), library, axis=1)
+    own = SegmentMergingFitter(library, cli.solver, random_state=cli.random_state)
+    # the one field FitConfig keeps its own default for: a memory budget in GiB (4),
+    # where SegmentMergingFitter's gram_bytes defaults to 1 GiB (changing either would
+    # change which fits subsample, hence model ids)
+    assert _params(cli) == _params(own) | {"gram_bytes": 4 * 2 ** 30}

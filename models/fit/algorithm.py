@@ -32,6 +32,9 @@ from pwmp.models.fit.solvers import SparseSolver
 
 MODES = ("grown", "literal")
 
+#: relative margin of the validity boxes when they are asked for (``FitConfig.domains``)
+DOMAIN_MARGIN = 0.02
+
 
 def accept(residual: np.ndarray, y_ref: float, th: float, q: float = 95.0) -> bool:
     """Acceptance test of eq. (22): percentile(|e|, q) / median|y| ≤ th."""
@@ -154,8 +157,8 @@ class PiecewisePolynomialFitter:
         removal's th, so that a polynomial converges on one consistent regime instead
         of bending to absorb neighbouring ones).
     max_fit_rows : rows subsampled for each refit (bounds memory and time).
-    domain_margin : relative margin added to each validity box (grown mode);
-        ``None`` disables validity domains.
+    domain_margin : relative margin added to each validity box (grown mode), e.g.
+        :data:`DOMAIN_MARGIN`; ``None`` disables validity domains.
     neighbourhood : ``"cube"`` — the hypercube H_ρ of ≥ N_min samples around the
         centre (eq. 20, the paper); ``"window"`` — the ``n_seed`` remaining samples of
         the centre's trajectory nearest to it in time. The hidden context that makes
@@ -168,6 +171,10 @@ class PiecewisePolynomialFitter:
         polynomial is refitted on the training samples where it is the closest.
     random_state : seed of the centre choices and subsamples.
     progress : optional callable receiving one dict per iteration.
+
+    The defaults are those of ``pwmp fit``: :class:`~pwmp.models.fit.fitting.FitConfig`
+    reads its own from this signature (the paper's literal setting is
+    ``neighbourhood="cube"``; ``"window"`` needs ``groups`` in :meth:`fit`).
 
     Attributes
     ----------
@@ -183,11 +190,11 @@ class PiecewisePolynomialFitter:
     def __init__(self, library: FeatureLibrary, solver: SparseSolver, *, th: float = 0.3,
                  n_min: int = 100, rho0: float = 0.02, growth: float = 1.2,
                  q: float = 95.0, max_iter: int = 2000, max_failures: int = 60,
-                 mode: str = "grown", holdout: float = 0.3, n_grow: int = 8,
+                 mode: str = "grown", holdout: float = 0.3, n_grow: int = 5,
                  min_gain: float = 0.01, grow_th: float = 0.5,
-                 max_fit_rows: int = 3000,
-                 domain_margin: float | None = 0.02, neighbourhood: str = "cube",
-                 n_seed: int = 1000, n_refine: int = 0, random_state: int = 0,
+                 max_fit_rows: int = 2000,
+                 domain_margin: float | None = None, neighbourhood: str = "window",
+                 n_seed: int = 500, n_refine: int = 1, random_state: int = 0,
                  progress=None):
         self.library = library
         self.solver = solver
