@@ -25,6 +25,7 @@ from pwmp.agent.config import ZenohSettings, single_robot_config
 from pwmp.agent.observe import BusWatcher, Received, intervals_from_messages
 from pwmp.agent.replay import Replayer, recording_dt, recording_messages
 from pwmp.agent.runtime import AgentRuntime, build_zenoh_config
+from pwmp.models.core.modelfile import load_model
 
 WAIT = 30.0
 """Upper bound (s) of each wait: the agent catching up, messages arriving."""
@@ -146,14 +147,15 @@ def live_demo(model_path: str | Path, rec, faults: list[Fault], *, speed: float 
         finally:
             runtime.stop()
     return _summary(faults, intervals, watch.messages, status, stats, dt, wall,
-                    window=_window(model_path))
+                    window=metric_window(load_model(model_path)))
 
 
-def _window(model_path) -> int:
-    from pwmp.models.core.modelfile import load_model
-
-    m = load_model(model_path)
-    return max(int(a.calibration["metric"].get("window", 0)) for a in m.axes)
+def metric_window(model) -> int:
+    """The longest window T of eq. (1) among the axes with a metric (0 when none has
+    one): how long after a fault its alarm may still start. An unmonitored axis (no
+    polynomial) has no metric and does not count."""
+    return max((a.calibration.metric.window for a in model.axes
+                if a.calibration.metric is not None), default=0)
 
 
 def _wait_routed(runtime: AgentRuntime, watch: BusWatcher) -> None:

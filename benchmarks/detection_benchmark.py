@@ -359,7 +359,8 @@ def table6(args, models_by_th, oracle, cal, n6, window, params, tag):
             by_r[r] = [calibrate_axis_or_error(c, traj, cc) for c in cands]
             for axis in (1, 2):
                 etas.append({"model": label, "th": th, "r": r, "axis": axis,
-                             "eta": by_r[r][axis - 1].get("eta", {}).get("eta"),
+                             "eta": (None if by_r[r][axis - 1].eta is None
+                                     else by_r[r][axis - 1].eta.eta),
                              "paper": PAPER_ETA.get((r, th, axis))})
         for a, c in zip(model.axes, by_r[2]):
             a.calibration = c

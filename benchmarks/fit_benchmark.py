@@ -222,7 +222,8 @@ def safe_evaluate(model, test):
                                                if ok.any() else nan)}
             log(f"  axis {a.axis}: {exc!r}")
         scores.update(n_models=a.n_models, n_coeffs=a.n_coeffs,
-                      fit_seconds=float(a.fit.get("fit_seconds", nan)))
+                      fit_seconds=float(nan if a.fit.fit_seconds is None
+                                        else a.fit.fit_seconds))
         out[str(a.axis)] = scores
     return {"axes": out}
 
@@ -246,7 +247,7 @@ def run_dataset(name, train, test, ths, modes, oracle):
                    "n_train": model.metadata["training"]["n_samples"],
                    "n_terms": model.library.n_terms,
                    "report": rep,
-                   "fit_info": {str(a.axis): {k: a.fit[k] for k in
+                   "fit_info": {str(a.axis): {k: a.fit.to_dict()[k] for k in
                                               ("n_iter", "fit_seconds", "remaining",
                                                "n_train", "tree_rebuilds", "history")}
                                 for a in model.axes}}

@@ -63,7 +63,7 @@ from pwmp.models.sim.faults import fault_rows, inject_fault
 from pwmp.models.core.features import FeatureSpec, Normalizer
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.fit.fitting import FitConfig, fit_model
-from pwmp.models.core.metrics import make_metric, metric_from_dict
+from pwmp.models.core.metrics import make_metric
 from pwmp.models.core.recording import Recording, median_dt
 from pwmp.models.sim.simulate import simulate
 from pwmp.models.core.threshold import eta_eq2, false_alarm_rate, windowed_metric_over_segments
@@ -408,12 +408,12 @@ def poly_detection(train, test_prep, plan, faulty, th):
     # computed on them too
     model = fit_model(train, FitConfig(th=th, degree=3, seed=0, calibration={
         "metric": "mean", "window": WINDOW, "fa": FA, "r": R}), calibrate=calibrate_model)
-    empty = [a.axis for a in model.axes if "eta" not in a.calibration]
+    empty = [a.axis for a in model.axes if not a.calibration.calibrated]
     if empty:
         raise PwmpError(f"axes {empty} have no polynomial at th {th} (no η): the "
                         "detection rule needs every axis")
-    etas = [a.calibration["eta"]["eta"] for a in model.axes]
-    facts = [partial(metric_from_dict, a.calibration["metric"]) for a in model.axes]
+    etas = [a.calibration.eta.eta for a in model.axes]
+    facts = [a.calibration.metric.build for a in model.axes]
     clean = model.detection_errors(test_prep.X, test_prep.tau)
     out = {"model": f"poly th={th} (fit on {model.metadata['training']['n_trajectories']}"
            " traj.)", "eta": etas, "faults": {}}

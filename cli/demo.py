@@ -71,10 +71,10 @@ def run(args) -> int:
     train = simulate(args.train, args.duration, seed=args.seed)
     test = simulate(args.test, args.duration, seed=args.seed + 1)
     save_recording(train, out / "train.csv.gz")
-    _say(f"[2/{steps}] fitting th={args.th}, degree {args.degree} (Algorithm 1, "
-         "grown mode)")
-    t0 = time.perf_counter()
     cfg = FitConfig(th=args.th, degree=args.degree, seed=args.seed)
+    _say(f"[2/{steps}] fitting th={args.th}, degree {args.degree} (Algorithm 1, "
+         f"{cfg.mode} mode)")
+    t0 = time.perf_counter()
     model = fit_model(train, cfg, progress=ProgressPrinter(range(1, train.n_axes + 1)),
                       calibrate=calibrate_model)
     model_id = save_model(model, out / "model.pwmp")

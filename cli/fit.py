@@ -2,15 +2,13 @@
 
 Only the options given on the command line are passed to
 :class:`~pwmp.models.fit.fitting.FitConfig`; every default lives there. Progress goes to stderr,
-the per-axis summary and the model id to stdout. When :mod:`pwmp.models.core.calibration`
-provides ``calibrate_model``, η of eq. (2) is calibrated as part of the fit.
+the per-axis summary and the model id to stdout. η of eq. (2) is calibrated as part of
+the fit (:func:`pwmp.models.core.calibration.calibrate_model`).
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
-import importlib.util
 import sys
 import time
 from pathlib import Path
@@ -130,17 +128,6 @@ def _config(args):
     return FitConfig(**given)
 
 
-def _calibrator():
-    """``pwmp.models.core.calibration.calibrate_model`` when that module exists, else None."""
-    try:
-        if importlib.util.find_spec("pwmp.models.core.calibration") is None:
-            return None
-    except ModuleNotFoundError:
-        return None
-    return getattr(importlib.import_module("pwmp.models.core.calibration"), "calibrate_model",
-                   None)
-
-
 def _first_trajectories(rec, k: int):
     from pwmp.models.core.errors import PwmpError
 
@@ -157,13 +144,18 @@ def format_summary(model) -> str:
     head = f"{'axis':>4} {'th':>5} {'n_m':>5} {'#coeffs':>8} {'fit s':>8}"
     lines = [head, "-" * len(head)]
     warnings = []
+    from pwmp.models.core.records import fitted_th
+
+    nan = float("nan")
     for a in model.axes:
-        secs = float(a.fit.get("fit_seconds", float("nan")))
-        th = a.fit.get("th", float("nan"))
+        secs = nan if a.fit.fit_seconds is None else float(a.fit.fit_seconds)
+        th = fitted_th(model, a.axis)
+        th = nan if th is None else th
         lines.append(f"{a.axis:>4} {th:>5.3g} {a.n_models:>5} {a.n_coeffs:>8} "
                      f"{secs:>8.2f}")
         if a.n_models == 0:
-            best = a.fit.get("best_rejected_m95", float("inf"))
+            best = a.fit.best_rejected_m95
+            best = float("inf") if best is None else best
             warnings.append(f"warning: axis {a.axis} has no polynomial: no fit reached "
                             f"M95 <= th {th:g} (best rejected M95 {best:.3g}); "
                             "it will not be monitored (no residual, no η): give this "
@@ -187,6 +179,7 @@ def _auto_fit(args, rec, cfg):
 
 
 def run(args) -> int:
+    from pwmp.models.core.calibration import calibrate_model
     from pwmp.models.core.errors import PwmpError
     from pwmp.models.fit.fitting import ProgressPrinter, fit_model
     from pwmp.models.core.modelfile import save_model
@@ -200,17 +193,16 @@ def run(args) -> int:
     if args.train_trajectories is not None:
         rec = _first_trajectories(rec, args.train_trajectories)
     axes = cfg.axes or list(range(1, rec.n_axes + 1))
-    calibrate = _calibrator()
     print(f"pwmp fit: {rec.n_samples} rows, {rec.trajectory_ids().size} trajectories, "
           f"{rec.n_axes} axes; fitting axes {','.join(map(str, axes))} (th "
-          f"{cfg.th}, degree {cfg.degree}, {cfg.library}, {cfg.solver}, {cfg.mode})"
-          + ("" if calibrate is None else " and calibrating η"), file=sys.stderr)
+          f"{cfg.th}, degree {cfg.degree}, {cfg.library}, {cfg.solver}, {cfg.mode}) "
+          "and calibrating η", file=sys.stderr)
     t0 = time.perf_counter()
     if getattr(args, "auto", False):
         model = _auto_fit(args, rec, cfg)
     else:
-        kwargs = {} if calibrate is None else {"calibrate": calibrate}
-        model = fit_model(rec, cfg, progress=ProgressPrinter(axes), **kwargs)
+        model = fit_model(rec, cfg, progress=ProgressPrinter(axes),
+                          calibrate=calibrate_model)
     try:
         model_id = save_model(model, out)
     except OSError as exc:

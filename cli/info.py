@@ -32,6 +32,7 @@ def _schema_of(path) -> int | None:
 def describe(model, schema=None) -> dict:
     """Plain-data summary of a :class:`~pwmp.models.core.model.PwmpModel`."""
     from pwmp.models.core.calibration import monitored
+    from pwmp.models.core.records import fitted_th
 
     meta = model.metadata or {}
     cfg = meta.get("fit_config", {}) or {}
@@ -47,11 +48,11 @@ def describe(model, schema=None) -> dict:
         axes.append({
             "axis": a.axis, "n_models": a.n_models, "n_coeffs": a.n_coeffs,
             "monitored": monitored(a),
-            "th": a.fit.get("th", cfg.get("th")), "y_scale": a.y_scale, "y_ref": a.y_ref,
-            "fit_seconds": a.fit.get("fit_seconds"), "n_iter": a.fit.get("n_iter"),
-            "n_train": a.fit.get("n_train"), "remaining": a.fit.get("remaining"),
+            "th": fitted_th(model, a.axis), "y_scale": a.y_scale, "y_ref": a.y_ref,
+            "fit_seconds": a.fit.fit_seconds, "n_iter": a.fit.n_iter,
+            "n_train": a.fit.n_train, "remaining": a.fit.remaining,
             "domains": a.polyset.domains is not None,
-            "calibration": a.calibration or None,
+            "calibration": a.calibration.to_dict() or None,
         })
     return {
         "model_id": model.model_id,
@@ -83,29 +84,23 @@ def _fmt(value, spec="") -> str:
 
 
 def _calibration_text(cal, monitored: bool = True) -> str:
-    """One line for an axis' calibration: η, its rule and the windowed metric."""
+    """One line for an axis' calibration (the map of
+    :class:`~pwmp.models.core.records.AxisCalibration`): η, its rule and the metric."""
     if not monitored:
         return "not monitored: no polynomial (no residual, no η)"
-    if not cal:
-        return "not calibrated"
-    if "error" in cal and "eta" not in cal:
-        return f"not calibrated: {cal['error']}"
-    eta, metric = cal.get("eta"), cal.get("metric")
-    parts = []
-    if isinstance(eta, dict) and "eta" in eta:
-        rule = eta.get("method", "?")
-        if rule == "eq2":
-            rule = f"eq. (2), FA {_fmt(eta.get('fa'), 'g')}, r {_fmt(eta.get('r'))}"
-        parts.append(f"η {_fmt(eta['eta'], '.4g')} ({rule})")
-    elif isinstance(eta, (int, float)):
-        parts.append(f"η {eta:.4g}")
-    if isinstance(metric, dict):
-        parts.append(f"metric {metric.get('name', '?')} window "
-                     f"{_fmt(metric.get('window'))}")
+    if not cal or "eta" not in cal or "metric" not in cal:
+        return ("not calibrated" + (f": {cal['error']}" if cal and "error" in cal
+                                    else ""))
+    eta, metric = cal["eta"], cal["metric"]
+    rule = eta["method"]
+    if rule == "eq2":
+        rule = f"eq. (2), FA {_fmt(eta['fa'], 'g')}, r {_fmt(eta['r'])}"
+    parts = [f"η {_fmt(eta['eta'], '.4g')} ({rule})",
+             f"metric {metric['name']} window {_fmt(metric['window'])}"]
     fa = cal.get("train_false_alarm_rate")
-    if isinstance(fa, (int, float)):
+    if fa is not None:
         parts.append(f"train FA {fa:.3g}")
-    return "; ".join(parts) if parts else "calibrated (" + ", ".join(sorted(cal)) + ")"
+    return "; ".join(parts)
 
 
 def format_info(info: dict) -> str:

@@ -74,8 +74,8 @@ def render(model, rec, report, M, rows, path, *, max_points=20000, title=None):
             if iv["axis"] == a.axis:
                 right.axvspan(iv["start"] * dt, (iv["end"] + 1) * dt, color="tab:orange",
                               alpha=0.35, lw=0)
-        metric = a.calibration.get("metric", {})
-        right.set_ylabel(f"M{a.axis} ({metric.get('name', '?')})")
+        metric = a.calibration.metric
+        right.set_ylabel(f"M{a.axis} ({'?' if metric is None else metric.name})")
         right.legend(loc="upper right", fontsize=7)
     ax[0, 0].set_title("torque (fault rows shaded red)")
     ax[0, 1].set_title("windowed metric M, η (eq. 2), alarms shaded orange")

@@ -112,7 +112,7 @@ def test_autotune_picks_the_most_detecting_pair(tiny):
     assert chosen["n_coeffs"] == min(c["n_coeffs"] for c in cands
                                      if c["detection_rate"] == best)
     assert model.metadata["fit_config"]["th"] == chosen["th"]
-    assert all("eta" in a.calibration for a in model.axes)
+    assert all(a.calibration.calibrated for a in model.axes)
     assert "chosen" in err.getvalue()
 
 

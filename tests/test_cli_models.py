@@ -13,7 +13,9 @@ from pwmp.cli import build_parser, main
 from pwmp.cli.evaluate import strict_json
 from pwmp.models.fit.evaluate import evaluate
 from pwmp.models.fit.fitting import FitConfig
-from pwmp.models.core.modelfile import load_model
+from pwmp.models.core.modelfile import dumps, load_model
+from pwmp.models.core.records import AxisCalibration, MetricSpec, fitted_th
+from pwmp.models.core.threshold import EtaCalibration
 from pwmp.models.core.recording import Recording, load_recording, save_recording
 from pwmp.models.sim.simulate import simulate
 
@@ -83,7 +85,7 @@ def test_fit_summary_and_model_id(fitted):
     rows = [ln.split() for ln in lines[2:6]]
     assert [int(r[0]) for r in rows] == [1, 2, 3, 4]
     for r, a in zip(rows, model.axes):
-        assert float(r[1]) == a.fit["th"]
+        assert float(r[1]) == fitted_th(model, a.axis) == FitConfig().th
         assert (int(r[2]), int(r[3])) == (a.n_models, a.n_coeffs)
     for a in model.axes:  # an axis without polynomial is named, with the th it needs
         assert (f"warning: axis {a.axis} has no polynomial" in out) == (a.n_models == 0)
@@ -155,35 +157,21 @@ def test_fit_parallel_gives_the_same_model(capsys, data, tmp_path):
     assert "axis 3: done" in capsys.readouterr().err
 
 
-def test_fit_uses_calibrate_model_when_it_exists(capsys, data, tmp_path, monkeypatch):
-    calls = []
+def test_fit_calibrates_eta_as_fit_model_with_calibrate_model(fitted, data):
+    """`pwmp fit` is fit_model(..., calibrate=calibrate_model) with the options given:
+    the same η records on every axis, hence the same model id."""
+    from pwmp.models.core.calibration import calibrate_model
+    from pwmp.models.fit.fitting import fit_model
 
-    def fake(model, X, tau, traj):
-        calls.append((X.shape, tau.shape, traj.shape))
-        for a in model.axes:
-            a.calibration = {"eta": {"eta": 0.5, "method": "quantile"}}
-        return model
-
-    monkeypatch.setattr(cli_fit, "_calibrator", lambda: fake)
-    path = tmp_path / "cal.pwmp"
-    assert main(["fit", str(data), "-o", str(path), *FAST, "--axes", "3"]) == 0
-    assert len(calls) == 1 and calls[0][0][1] == 12
-    assert load_model(path).axis(3).calibration["eta"]["eta"] == 0.5
-    assert "calibrating" in capsys.readouterr().err
-
-    monkeypatch.setattr(cli_fit, "_calibrator", lambda: None)
-    assert main(["fit", str(data), "-o", str(path), *FAST, "--axes", "3"]) == 0
-    assert load_model(path).axis(3).calibration == {}
-
-
-def test_calibrator_lookup_follows_the_module():
-    import importlib.util
-
-    found = importlib.util.find_spec("pwmp.models.core.calibration") is not None
-    cal = cli_fit._calibrator()
-    assert (cal is not None) == (
-        found and hasattr(importlib.import_module("pwmp.models.core.calibration"),
-                          "calibrate_model"))
+    path, _, err = fitted
+    cli = load_model(path)
+    api = fit_model(load_recording(data), FitConfig(degree=2, max_iter=150, jobs=1),
+                    calibrate=calibrate_model)
+    assert "calibrating η" in err
+    assert all(a.calibration.calibrated and a.calibration.eta_value > 0
+               for a in cli.axes if a.n_models)
+    assert [a.calibration for a in cli.axes] == [a.calibration for a in api.axes]
+    assert cli.model_id == dumps(api)[1]
 
 
 def test_fit_bad_input(capsys, data, tmp_path):
@@ -281,7 +269,7 @@ def test_info_text(capsys, fitted):
     for a in model.axes:
         r = rows[str(a.axis)]
         assert (int(r[1]), int(r[2]), float(r[3])) == (a.n_models, a.n_coeffs, 0.3)
-        if a.calibration:
+        if a.calibration.calibrated:
             assert "η" in " ".join(r)
         else:
             assert "not calibrated" in " ".join(r)
@@ -303,8 +291,8 @@ def test_info_json(capsys, fitted):
     for a, m in zip(info["axes"], model.axes):
         assert (a["n_models"], a["n_coeffs"], a["y_scale"]) == (
             m.n_models, m.n_coeffs, m.y_scale)
-        assert a["th"] == 0.3 and a["fit_seconds"] == m.fit["fit_seconds"]
-        assert a["calibration"] == (m.calibration or None)
+        assert a["th"] == 0.3 and a["fit_seconds"] == m.fit.fit_seconds
+        assert a["calibration"] == (m.calibration.to_dict() or None)
     assert info["training"] == model.metadata["training"]
 
 
@@ -312,10 +300,11 @@ def test_info_shows_eta_calibration(capsys, fitted, tmp_path):
     from pwmp.models.core.modelfile import save_model
 
     model = load_model(fitted[0])
-    model.axes[1].calibration = {"metric": {"name": "mean", "window": 250},
-                                 "eta": {"eta": 0.0123, "method": "eq2", "fa": 0.01,
-                                         "r": 2}, "train_false_alarm_rate": 0.0}
-    model.axes[2].calibration = {}
+    model.axes[1].calibration = AxisCalibration(
+        metric=MetricSpec("mean", 250),
+        eta=EtaCalibration(method="eq2", fa=0.01, r=2, mu=0.01, mu_r=1e-6, eta=0.0123,
+                           n_windows=100), train_false_alarm_rate=0.0)
+    model.axes[2].calibration = AxisCalibration()
     path = tmp_path / "cal.pwmp"
     save_model(model, path)
     assert main(["info", str(path)]) == 0

@@ -83,10 +83,10 @@ def _model(lib, n_axes=4, *, domains_axis=1, empty_axis=3, noise=True, seed=0):
         if a == domains_axis:
             lo = rng.uniform(-1.5, -0.2, size=(n_m, nx))
             doms = np.stack([lo, lo + rng.uniform(0.8, 3.0, size=(n_m, nx))], axis=2)
-        ns = {}
+        ns = None
         if noise and a != empty_axis:
             S = np.abs(rng.normal(size=(3000, 2)))
-            ns = NoiseScale(min_count=20).fit(S, np.abs(rng.normal(size=3000))).to_dict()
+            ns = NoiseScale(min_count=20).fit(S, np.abs(rng.normal(size=3000)))
         axes.append(AxisModel(axis=a, polyset=PolynomialSet(lib, terms, coefs, doms),
                               y_scale=float(rng.uniform(0.5, 3)), y_ref=1.0, noise=ns))
     norm = Normalizer.from_dict({"percentile": 99.0,

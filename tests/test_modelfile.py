@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from dataclasses import FrozenInstanceError
+from pathlib import Path
+
 import msgpack
 import numpy as np
 import pytest
@@ -19,7 +22,15 @@ from pwmp.models.core.modelfile import (
     model_to_dict,
     save_model,
 )
-from pwmp.models.core.polyset import PolynomialSet
+from pwmp.models.core.calibration import axis_eta
+from pwmp.models.core.polyset import PolynomialSet, min_candidate
+from pwmp.models.core.records import (
+    AxisCalibration,
+    CalibrationConfig,
+    MetricSpec,
+    fitted_th,
+)
+from pwmp.models.core.threshold import EtaCalibration
 from pwmp.models.sim.simulate import simulate
 
 CFG = {"th": 0.3, "degree": 2, "jobs": 1, "max_iter": 200}
@@ -222,3 +233,76 @@ def test_polyset_rejects_inconsistent_parts(terms, coefs, domains):
     lib = MonomialLibrary(degree=2).fit(3)
     with pytest.raises(PwmpError):
         PolynomialSet(lib, terms, coefs, domains)
+
+
+# ------------------------------------------------- records, and files written before
+
+DATA = Path(__file__).parent / "data"
+
+
+def _body(path) -> dict:
+    outer = msgpack.unpackb(Path(path).read_bytes(), raw=False, strict_map_key=False)
+    return msgpack.unpackb(outer["body"], raw=False, strict_map_key=False)
+
+
+def test_a_file_written_before_the_typed_records_loads_to_what_it_computed(tmp_path):
+    """tests/data/model_schema1.pwmp was written at commit 46ccd96 (dict records, th in
+    every axis' fit map); it loads to the same residuals, e/σ and η, bit for bit."""
+    old = load_model(DATA / "model_schema1.pwmp")
+    ref = np.load(DATA / "model_schema1.npz")
+    assert old.model_id == str(ref["model_id"])
+    assert_array_equal(old.residuals(ref["X"], ref["tau"]), ref["residuals"])
+    det = np.stack([min_candidate(c) for c in old.detection_errors(ref["X"], ref["tau"])],
+                   axis=1)
+    assert_array_equal(det, ref["detection"])
+    assert_array_equal([axis_eta(a) for a in old.axes], ref["eta"])
+    assert np.isfinite(ref["eta"][:3]).all() and old.axes[3].calibration.unmonitored
+    assert [a.noise is not None for a in old.axes] == [True, True, True, False]
+    # written again by this version: same id and content, th no longer repeated
+    path = tmp_path / "again.pwmp"
+    assert save_model(old, path) == old.model_id
+    before, after = _body(DATA / "model_schema1.pwmp"), _body(path)
+    assert [a["fit"].pop("th") for a in before["axes"]] == [0.3, 0.3, 0.3, 1e-4]
+    assert after == before            # every other key and value as written before
+    assert old.axes[0].fit.history and old.axes[0].fit.n_iter > 0
+    assert after["metadata"]["fit_config"]["th"] == [0.3, 0.3, 0.3, 1e-4]
+    assert [fitted_th(old, a.axis) for a in old.axes] == [0.3, 0.3, 0.3, 1e-4]
+
+
+def test_th_is_stored_once(model, saved):
+    path, _ = saved
+    body = _body(path)
+    assert all("th" not in a["fit"] for a in body["axes"])
+    assert body["metadata"]["fit_config"]["th"] == CFG["th"]
+    assert [fitted_th(model, a.axis) for a in model.axes] == [CFG["th"]] * 4
+
+
+def test_records_are_frozen_and_round_trip(model):
+    cal = AxisCalibration(metric=MetricSpec("mean", 50),
+                          eta=EtaCalibration("eq2", 0.01, 2, 0.1, 0.01, 1.1, 9),
+                          config=CalibrationConfig(window=50), train_false_alarm_rate=0.0)
+    for rec in (cal, AxisCalibration(unmonitored="no polynomial"),
+                AxisCalibration(error="too short", config=CalibrationConfig()),
+                AxisCalibration(), model.axes[0].fit):
+        assert type(rec).from_dict(rec.to_dict()) == rec
+        with pytest.raises(FrozenInstanceError):
+            rec.error = "changed"
+    assert list(cal.to_dict()) == ["metric", "eta", "config", "train_false_alarm_rate"]
+    assert cal.calibrated and not AxisCalibration(unmonitored="x").calibrated
+    assert model.axes[0].fit.n_train == model.metadata["training"]["n_samples"]
+
+
+def test_a_record_with_unknown_keys_is_refused(model, tmp_path):
+    import hashlib
+
+    for where, bad in (("calibration", {"eta": {}, "colour": "red"}),
+                       ("fit", {"n_iter": 3, "speed": 1}),
+                       ("calibration", {"metric": {"name": "mean"}})):
+        d = model_to_dict(model)
+        d["axes"][0][where] = bad
+        body = msgpack.packb(d, use_bin_type=True)
+        path = tmp_path / "bad.pwmp"
+        path.write_bytes(msgpack.packb({"format": "pwmp-model", "schema": 1,
+                                        "sha256": hashlib.sha256(body).hexdigest(),
+                                        "body": body}, use_bin_type=True))
+        _raises(path, "inconsistent content")

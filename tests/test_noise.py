@@ -53,13 +53,13 @@ def test_model_detection_errors_are_scaled_candidates():
     rec = simulate(4, 10.0, seed=5)
     model = fit_model(rec, FitConfig(th=0.3, degree=2, jobs=1, max_iter=150),
                       calibrate=calibrate_model)
-    assert all(a.noise for a in model.axes if a.n_models)
+    assert all(a.noise is not None for a in model.axes if a.n_models)
     X, tau, _ = model_inputs(model, rec)
     raw, det = model.candidate_errors(X, tau), model.detection_errors(X, tau)
     Xn = model.normalise(X)
     for a, r, d in zip(model.axes, raw, det):
-        if a.noise:
-            sigma = a.noise_scale.scale(NoiseScale.state(Xn, a.axis, model.n_axes))
+        if a.noise is not None:
+            sigma = a.noise.scale(NoiseScale.state(Xn, a.axis, model.n_axes))
             assert_array_equal(d, r / sigma[:, None])
     back = loads(dumps(model)[0])
     for d, d2 in zip(det, back.detection_errors(X, tau)):

@@ -104,7 +104,7 @@ def test_scored_by_the_same_calibration_and_detector(sim):
     oracle = _oracle(rec)
     X, tau, traj = training_matrix(rec, oracle.features)
     calibrate_model(oracle, X, tau, traj, CalibrationConfig(window=100))
-    assert all("eta" in a.calibration for a in oracle.axes)
+    assert all(a.calibration.calibrated for a in oracle.axes)
     report, M, _ratio, rows = detect_recording(oracle, rec)
     assert M.shape == (rows.size, 4)
     assert report["model_id"] == oracle.model_id

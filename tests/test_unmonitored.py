@@ -25,7 +25,13 @@ from pwmp.models.core.detector import (
 )
 from pwmp.models.core.pipeline import RobotPipeline, detect_recording
 from pwmp.models.fit import autotune as at
-from pwmp.models.core.calibration import CalibrationConfig, axis_eta, axis_metric, calibrate_model
+from pwmp.models.core.calibration import (
+    AxisCalibration,
+    CalibrationConfig,
+    axis_eta,
+    axis_metric,
+    calibrate_model,
+)
 from pwmp.cli import main
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.sim.faults import inject_fault
@@ -76,8 +82,8 @@ def faulty(rec, axis):
 def test_fit_leaves_axis_2_without_polynomial_nor_eta(empty2):
     assert [a.n_models == 0 for a in empty2.axes] == [False, True, False, False]
     cal = empty2.axes[1].calibration
-    assert "eta" not in cal and "metric" not in cal
-    assert "no polynomial" in cal["unmonitored"]
+    assert cal.eta is None and cal.metric is None and not cal.calibrated
+    assert "no polynomial" in cal.unmonitored
     assert math.isnan(axis_eta(empty2.axes[1])) and axis_metric(empty2.axes[1]) is None
     for a in (empty2.axes[0], empty2.axes[2], empty2.axes[3]):
         assert axis_eta(a) > 0 and axis_metric(a) is not None
@@ -98,8 +104,8 @@ def test_model_file_round_trip_keeps_the_unmonitored_axis(empty2, tmp_path):
 def test_old_file_with_a_calibration_error_on_the_empty_axis_is_watched(empty2):
     """Files written before: the empty axis' calibration was a plain error record."""
     old = copy_of(empty2)
-    old.axes[1].calibration = {"error": "no valid instance of M (all NaN: ...)",
-                               "config": CalibrationConfig().to_dict()}
+    old.axes[1].calibration = AxisCalibration(
+        error="no valid instance of M (all NaN: ...)", config=CalibrationConfig())
     back = loads(dumps(old)[0])
     pipe = RobotPipeline(back)
     assert pipe.detector.unmonitored_axes == [2]
@@ -114,7 +120,7 @@ def test_axis_emptied_through_the_public_api_loads_and_is_unmonitored(full):
     back = loads(dumps(m)[0])
     assert back.axes[1].n_models == 0
     # the stale calibration of the removed polynomials is not used: no polynomial, no η
-    assert "eta" in back.axes[1].calibration
+    assert back.axes[1].calibration.calibrated
     assert RobotPipeline(back).detector.unmonitored_axes == [2]
 
 
@@ -130,7 +136,7 @@ def test_a_model_without_any_polynomial_is_refused(empty2, test_rec):
 
 def test_an_axis_with_polynomials_but_no_eta_is_still_refused(empty2):
     m = copy_of(empty2)
-    m.axes[0].calibration = {"error": "too short", "config": {}}
+    m.axes[0].calibration = AxisCalibration(error="too short")
     with pytest.raises(PwmpError, match="axis 1: too short"):
         RobotPipeline(m)
 
@@ -255,7 +261,7 @@ def test_restored_states_keep_the_model_s_monitoring(empty2):
 def test_autotune_scoring_skips_the_unmonitored_axis(empty2, test_rec):
     cals = at.calibrate_metrics(empty2, test_rec, ["mean"],
                                 CalibrationConfig(window=100))["mean"]
-    assert "unmonitored" in cals[1] and "eta" in cals[0]
+    assert cals[1].unmonitored is not None and cals[0].calibrated
     assert math.isnan(at.etas(cals)[1])
     fa = at.false_alarms(empty2, test_rec, {"mean": cals})["mean"]
     assert fa["onsets_per_axis"][1] == 0
@@ -352,3 +358,18 @@ def test_detection_benchmark_reports_the_unmonitored_axis(empty2, test_rec):
     assert "not monitored" in text
     rows = [ln for ln in text.splitlines() if ln.split()[:3] == ["bias", "0.2", "2"]]
     assert rows and all("not monitored" in ln for ln in rows)
+
+
+# ----------------------------------------------------------------- the live demo
+
+def test_demo_metric_window_skips_the_unmonitored_axis(empty2):
+    """agent/demo_live read every axis' metric window and raised KeyError on an axis
+    without polynomial; the window of the axes that have a metric is the answer."""
+    from pwmp.agent.demo_live import metric_window
+
+    assert empty2.axes[1].calibration.metric is None
+    assert metric_window(empty2) == CalibrationConfig().window
+    none = copy_of(empty2)
+    for a in none.axes:
+        a.calibration = AxisCalibration(unmonitored="no polynomial")
+    assert metric_window(none) == 0

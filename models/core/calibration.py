@@ -1,49 +1,41 @@
 """Calibrate the windowed metric M (eq. 1) and its threshold η (eq. 2) per axis.
 
 η = μ_M + (μ_r / FA)^{1/r} over every valid instant of M on healthy data, windows never
-crossing a trajectory. The result is stored in each axis' ``calibration`` dict, which
-is all the detector needs: ``{"metric": {name, window, params}, "eta": {...}}``.
-An axis without polynomial (n_m = 0) has no residual e of eq. (5), so no M and no η: its
-record is ``{"unmonitored": reason, "config": {...}}`` and the detector leaves it
-unmonitored (:func:`axis_metric` is None, :func:`axis_eta` NaN).
+crossing a trajectory. The result is each axis' :class:`AxisCalibration`, which is all
+the detector needs: the metric (name, window, parameters) and η. An axis without
+polynomial (n_m = 0) has no residual e of eq. (5), so no M and no η: its record is
+``unmonitored`` (a reason) and the detector leaves it unmonitored (:func:`axis_metric`
+is None, :func:`axis_eta` NaN).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
 from functools import partial
 
 import numpy as np
 
 from pwmp.models.core.errors import PwmpError
-from pwmp.models.core.metrics import calibrate_metric_params, make_metric, metric_from_dict
+from pwmp.models.core.metrics import calibrate_metric_params, make_metric
 from pwmp.models.core.model import PwmpModel
 from pwmp.models.core.noise import NoiseScale
 from pwmp.models.core.polyset import min_candidate
+from pwmp.models.core.records import (
+    NO_POLYNOMIAL,
+    AxisCalibration,
+    CalibrationConfig,
+    MetricSpec,
+)
 from pwmp.models.core.threshold import (
-    EtaCalibration,
     eta_eq2,
     eta_quantile,
     false_alarm_rate,
     windowed_metric_over_segments,
 )
 
-
-@dataclass(frozen=True)
-class CalibrationConfig:
-    """Metric of eq. (1) and the rule for η: eq. (2) with (fa, r), or a quantile."""
-
-    metric: str = "mean"
-    window: int = 250
-    fa: float = 0.01
-    r: int = 2
-    method: str = "eq2"
-    quantile: float = 0.999
-    noise_scale: bool = True
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+__all__ = ["NO_POLYNOMIAL", "AxisCalibration", "CalibrationConfig", "axis_eta",
+           "axis_metric", "calibrate_axis", "calibrate_axis_or_error", "calibrate_model",
+           "eta_of", "fit_noise_scales", "metric_of", "monitored"]
 
 
 def _segments(cand: np.ndarray, traj: np.ndarray) -> list[np.ndarray]:
@@ -51,16 +43,12 @@ def _segments(cand: np.ndarray, traj: np.ndarray) -> list[np.ndarray]:
     return np.split(cand, cut)
 
 
-#: key of the calibration record of an axis without polynomial, and its reason
-UNMONITORED = "unmonitored"
-NO_POLYNOMIAL = "no polynomial (n_m = 0): no residual e (eq. 5), so no M and no η"
-
-
-def calibrate_axis(cand: np.ndarray, traj: np.ndarray, cfg: CalibrationConfig) -> dict:
-    """Calibration dict of one axis from its healthy candidate errors (n, n_m);
-    ``{"unmonitored": reason, "config"}`` when n_m = 0."""
+def calibrate_axis(cand: np.ndarray, traj: np.ndarray,
+                   cfg: CalibrationConfig) -> AxisCalibration:
+    """Calibration of one axis from its healthy candidate errors (n, n_m);
+    ``unmonitored`` when n_m = 0."""
     if np.shape(cand)[1] == 0:
-        return {UNMONITORED: NO_POLYNOMIAL, "config": cfg.to_dict()}
+        return AxisCalibration(unmonitored=NO_POLYNOMIAL, config=cfg)
     params = calibrate_metric_params(cfg.metric, min_candidate(cand))
     factory = partial(make_metric, cfg.metric, cfg.window, **params)
     M = windowed_metric_over_segments(factory, _segments(cand, traj))
@@ -68,19 +56,18 @@ def calibrate_axis(cand: np.ndarray, traj: np.ndarray, cfg: CalibrationConfig) -
         eta = eta_quantile(M, cfg.quantile)
     else:
         eta = eta_eq2(M, cfg.fa, cfg.r)
-    return {"metric": factory().to_dict(), "eta": eta.to_dict(),
-            "config": cfg.to_dict(),
-            "train_false_alarm_rate": false_alarm_rate(M, eta.eta)}
+    return AxisCalibration(metric=MetricSpec.of(factory()), eta=eta, config=cfg,
+                           train_false_alarm_rate=false_alarm_rate(M, eta.eta))
 
 
 def calibrate_axis_or_error(cand: np.ndarray, traj: np.ndarray,
-                            cfg: CalibrationConfig) -> dict:
-    """:func:`calibrate_axis`, or ``{"error": reason, "config": ...}`` when the axis
-    cannot be calibrated (nothing in the domain, too short)."""
+                            cfg: CalibrationConfig) -> AxisCalibration:
+    """:func:`calibrate_axis`, or a record with the ``error`` when the axis cannot be
+    calibrated (nothing in the domain, too short)."""
     try:
         return calibrate_axis(cand, traj, cfg)
     except PwmpError as exc:
-        return {"error": str(exc), "config": cfg.to_dict()}
+        return AxisCalibration(error=str(exc), config=cfg)
 
 
 def fit_noise_scales(model: PwmpModel, X: np.ndarray, tau: np.ndarray) -> None:
@@ -88,11 +75,10 @@ def fit_noise_scales(model: PwmpModel, X: np.ndarray, tau: np.ndarray) -> None:
     Xn = model.normalise(X)
     for a, cand in zip(model.axes, model.candidate_errors(X, tau)):
         try:
-            ns = NoiseScale().fit(NoiseScale.state(Xn, a.axis, model.n_axes),
-                                  min_candidate(cand))
-            a.noise = ns.to_dict()
+            a.noise = NoiseScale().fit(NoiseScale.state(Xn, a.axis, model.n_axes),
+                                       min_candidate(cand))
         except PwmpError:
-            a.noise = {}
+            a.noise = None
 
 
 def calibrate_model(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.ndarray,
@@ -102,7 +88,7 @@ def calibrate_model(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.n
     With ``cfg.noise_scale`` the first half of the trajectories learns the noise scale
     σ_a(x) and the other half calibrates η on e/σ (one trajectory: both on it).
     """
-    cfg = cfg or CalibrationConfig(**model.metadata.get("fit_config", {}).get(
+    cfg = cfg or CalibrationConfig.from_dict(model.metadata.get("fit_config", {}).get(
         "calibration", {}))
     learns_noise = isinstance(model, PwmpModel)  # an oracle or a peer has no σ(x)
     if cfg.noise_scale and learns_noise:
@@ -113,20 +99,21 @@ def calibrate_model(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.n
         X, tau, traj = X[rest], tau[rest], traj[rest]
     elif learns_noise:
         for a in model.axes:
-            a.noise = {}
+            a.noise = None
     for a, cand in zip(model.axes, model.detection_errors(X, tau)):
         a.calibration = calibrate_axis_or_error(cand, traj, cfg)
     return model
 
 
-def metric_of(cal: dict):
-    """A fresh streaming metric of a calibration record; None when unmonitored."""
-    return None if UNMONITORED in cal else metric_from_dict(cal["metric"])
+def metric_of(cal: AxisCalibration):
+    """A fresh streaming metric of a calibration record; None without a metric
+    (unmonitored, or not calibrated)."""
+    return None if cal.metric is None else cal.metric.build()
 
 
-def eta_of(cal: dict) -> float:
-    """η of a calibration record; NaN when unmonitored."""
-    return math.nan if UNMONITORED in cal else EtaCalibration.from_dict(cal["eta"]).eta
+def eta_of(cal: AxisCalibration) -> float:
+    """η of a calibration record; NaN without one (unmonitored, or not calibrated)."""
+    return cal.eta_value
 
 
 def monitored(axis_model) -> bool:

@@ -17,33 +17,28 @@ from pwmp.models.core.features import FeatureSpec, Normalizer
 from pwmp.models.core.library import FeatureLibrary
 from pwmp.models.core.noise import NoiseScale
 from pwmp.models.core.polyset import PolynomialSet, min_candidate
+from pwmp.models.core.records import AxisCalibration, FitInfo
 
 
 @dataclass
 class AxisModel:
-    """One axis: its polynomial set, torque scale and calibration.
+    """One axis: its polynomial set, torque scale and its records.
 
     ``y_scale`` is the 99th percentile of |τ| on training data: residuals are in units of
     this normalised torque. ``y_ref`` is median |τ/y_scale| on training data, the scale
-    of eqs. (6) and (22). ``calibration`` holds the windowed metric and η (eq. 2).
+    of eqs. (6) and (22). The records (:mod:`pwmp.models.core.records`) are immutable:
+    a new calibration replaces the old one. ``calibration`` holds the windowed metric
+    and η (eq. 2); ``noise`` the healthy noise scale σ_a(x) the detection residual is
+    divided by (:mod:`pwmp.models.core.noise`), None when the axis has none.
     """
 
     axis: int
     polyset: PolynomialSet
     y_scale: float
     y_ref: float
-    fit: dict = field(default_factory=dict)
-    calibration: dict = field(default_factory=dict)
-    noise: dict = field(default_factory=dict)
-
-    @property
-    def noise_scale(self) -> NoiseScale:
-        """The state-dependent noise scale of the detection residual (cached)."""
-        cached = self.__dict__.get("_noise_obj")
-        if cached is None or cached[0] is not self.noise:
-            cached = (self.noise, NoiseScale.from_dict(self.noise))
-            self.__dict__["_noise_obj"] = cached
-        return cached[1]
+    fit: FitInfo = field(default_factory=FitInfo)
+    calibration: AxisCalibration = field(default_factory=AxisCalibration)
+    noise: NoiseScale | None = None
 
     @property
     def n_models(self) -> int:
@@ -152,13 +147,13 @@ class PwmpModel:
 
     def _detection_errors_generic(self, X, tau) -> list[np.ndarray]:
         cands = self._candidate_errors_generic(X, tau)
-        if not any(a.noise for a in self.axes):
+        if all(a.noise is None for a in self.axes):
             return cands
         Xn = self.normalise(np.asarray(X, dtype=float))
         out = []
         for a, c in zip(self.axes, cands):
-            if a.noise:
-                sigma = a.noise_scale.scale(NoiseScale.state(Xn, a.axis, self.n_axes))
+            if a.noise is not None:
+                sigma = a.noise.scale(NoiseScale.state(Xn, a.axis, self.n_axes))
                 c = c / sigma[:, None]
             out.append(c)
         return out
@@ -224,8 +219,8 @@ class _ResidualPlan:
         n = model.n_axes
         self.noise = []
         for k, a in enumerate(axes):
-            if a.noise:
-                ns = a.noise_scale
+            if a.noise is not None:
+                ns = a.noise
                 self.noise.append((k, n + a.axis - 1, 2 * n + a.axis - 1, ns,
                                    ns.edges_[0].tolist(), ns.edges_[1].tolist(),
                                    ns.table_.tolist()))

@@ -5,9 +5,17 @@ Layout: an outer msgpack map ``{"format": "pwmp-model", "schema": 1, "sha256": h
 hex digits of a hash of what the model computes (metadata and timings left out), so
 two fits of the same data with the same configuration and seed share an id.
 
-An axis without polynomial is stored as an empty ``polynomials`` list (``domains``
-null) with the calibration record ``{"unmonitored": ...}`` (files before it hold an
-``error`` record there; both load and are watched alike, so schema 1 is unchanged).
+Per axis the records of :mod:`pwmp.models.core.records` are stored as their plain
+maps: ``fit`` (:class:`FitInfo`), ``calibration`` (:class:`AxisCalibration`) and
+``noise`` (:class:`~pwmp.models.core.noise.NoiseScale`, ``{}`` when none). An axis
+without polynomial is stored as an empty ``polynomials`` list (``domains`` null) with
+the calibration record ``{"unmonitored": ...}`` (files before it hold an ``error``
+record there; both load and are watched alike).
+
+th is stored once, in ``metadata.fit_config``. Files written before that also repeat
+it in each axis' ``fit`` map; it is read and dropped (the file is still schema 1:
+every key a schema-1 reader needs is written, with the same meaning, and ``fit`` is
+outside the model id).
 """
 
 from __future__ import annotations
@@ -23,7 +31,9 @@ from pwmp.models.core.errors import ModelFileError, PwmpError
 from pwmp.models.core.features import FeatureSpec, Normalizer
 from pwmp.models.core.library import FeatureLibrary
 from pwmp.models.core.model import AxisModel, PwmpModel
+from pwmp.models.core.noise import NoiseScale
 from pwmp.models.core.polyset import PolynomialSet
+from pwmp.models.core.records import AxisCalibration, FitInfo
 
 FORMAT = "pwmp-model"
 SCHEMA_VERSION = 1
@@ -50,8 +60,9 @@ def model_to_dict(model: PwmpModel) -> dict:
         "library": model.library.to_dict(),
         "x_lo": model.x_lo, "x_hi": model.x_hi,
         "axes": [{"axis": a.axis, "y_scale": a.y_scale, "y_ref": a.y_ref,
-                  "polyset": a.polyset.to_dict(), "fit": a.fit,
-                  "calibration": a.calibration, "noise": a.noise}
+                  "polyset": a.polyset.to_dict(), "fit": a.fit.to_dict(),
+                  "calibration": a.calibration.to_dict(),
+                  "noise": {} if a.noise is None else a.noise.to_dict()}
                  for a in model.axes],
         "metadata": model.metadata,
     })
@@ -62,8 +73,9 @@ def model_from_dict(d: dict, model_id: str = "") -> PwmpModel:
     axes = [AxisModel(axis=int(a["axis"]),
                       polyset=PolynomialSet.from_dict(a["polyset"], library),
                       y_scale=float(a["y_scale"]), y_ref=float(a["y_ref"]),
-                      fit=a.get("fit", {}), calibration=a.get("calibration", {}),
-                      noise=a.get("noise") or {})
+                      fit=FitInfo.from_dict(a.get("fit") or {}),
+                      calibration=AxisCalibration.from_dict(a.get("calibration") or {}),
+                      noise=NoiseScale.from_dict(a["noise"]) if a.get("noise") else None)
             for a in d["axes"]]
     return PwmpModel(features=FeatureSpec.from_dict(d["features"]),
                      normalizer=Normalizer.from_dict(d["normalizer"]), library=library,

@@ -52,7 +52,8 @@ class NoiseScale:
             m = (idx[:, 0] == i) & (idx[:, 1] == j)
             if m.sum() >= self.min_count:
                 table[i, j] = float(np.quantile(e[m], self.q))
-        self.table_ = np.maximum(table, self.floor * self.global_)
+        self.table_ = _frozen(np.maximum(table, self.floor * self.global_))
+        self.edges_ = [_frozen(e) for e in self.edges_]
         return self
 
     def _index(self, S):
@@ -73,7 +74,13 @@ class NoiseScale:
     @classmethod
     def from_dict(cls, d: dict) -> NoiseScale:
         obj = cls(d["n_bins"], d["q"], d["min_count"], d["floor"])
-        obj.edges_ = [np.asarray(e, dtype=float) for e in d["edges"]]
+        obj.edges_ = [_frozen(np.asarray(e, dtype=float)) for e in d["edges"]]
         obj.global_ = float(d["global"])
-        obj.table_ = np.asarray(d["table"], dtype=float)
+        obj.table_ = _frozen(np.asarray(d["table"], dtype=float))
         return obj
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """The learned tables are part of a model record: read-only once learned."""
+    a.setflags(write=False)
+    return a

@@ -38,9 +38,9 @@ def build_detector(model: PwmpModel, params: AlarmParams | None = None) -> Detec
     if not any(monitored(a) for a in model.axes):
         raise PwmpError(f"model {model.model_id}: no axis has a polynomial (n_m = 0 on "
                         "every axis): nothing to watch; refit with a larger th")
-    missing = [a for a in model.axes if monitored(a) and "metric" not in a.calibration]
+    missing = [a for a in model.axes if monitored(a) and not a.calibration.calibrated]
     if missing:
-        why = "; ".join(f"axis {a.axis}: {a.calibration.get('error', 'not calibrated')}"
+        why = "; ".join(f"axis {a.axis}: {a.calibration.error or 'not calibrated'}"
                         for a in missing)
         raise PwmpError(f"model {model.model_id} has no η calibration ({why}); "
                         "refit with `pwmp fit`")

@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from pwmp.models.core.calibration import (
-    UNMONITORED,
+    AxisCalibration,
     CalibrationConfig,
     calibrate_axis,
     eta_of,
@@ -37,7 +37,6 @@ from pwmp.models.core.calibration import (
 )
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.sim.faults import fault_scales, inject_fault, velocity
-from pwmp.models.core.metrics import metric_from_dict
 from pwmp.models.core.recording import Recording, median_dt
 
 #: least shift (normalised torque units) used to read the predictions P off candidate
@@ -106,8 +105,8 @@ def trajectories(model, rec: Recording, *, with_pred: bool = True) -> Iterator[T
 
 
 def calibrate_metrics(model, rec: Recording, metrics: Sequence[str],
-                      cfg: CalibrationConfig) -> dict[str, list[dict]]:
-    """Per metric, each axis' calibration dict (``calibrate_axis``) on healthy ``rec``."""
+                      cfg: CalibrationConfig) -> dict[str, list[AxisCalibration]]:
+    """Per metric, each axis' calibration (``calibrate_axis``) on healthy ``rec``."""
     X, valid = model.features.transform(rec)
     cands = model.detection_errors(X[valid], rec.tau[valid])
     traj = rec.trajectory[valid]
@@ -115,12 +114,12 @@ def calibrate_metrics(model, rec: Recording, metrics: Sequence[str],
             for name in metrics}
 
 
-def etas(cals: list[dict]) -> np.ndarray:
+def etas(cals: list[AxisCalibration]) -> np.ndarray:
     """η per axis; NaN on an unmonitored axis (no polynomial)."""
     return np.array([eta_of(c) for c in cals])
 
 
-def healthy_metric(cals: list[dict], tr: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+def healthy_metric(cals: list[AxisCalibration], tr: Trajectory) -> tuple[np.ndarray, np.ndarray]:
     """M and its in-domain mask per axis on a healthy trajectory: (n, n_axes) each
     (NaN and False on an unmonitored axis, as in the detector)."""
     n = tr.rows.size
@@ -161,7 +160,7 @@ class ReplayMetric:
         pass
 
 
-def false_alarms(model, rec: Recording, cals_by_metric: dict[str, list[dict]],
+def false_alarms(model, rec: Recording, cals_by_metric: dict[str, list[AxisCalibration]],
                  params=None) -> dict[str, dict]:
     """Alarm onsets on healthy ``rec`` per metric: ``{name: {onsets, hours, per_hour,
     instants_rate}}``, buffers reset at each trajectory (as ``detect_recording``)."""
@@ -261,7 +260,7 @@ class EpisodeResult:
     cross: bool                  # another axis went active in the window
 
 
-def run_episode(model, cals: list[dict], M_h: np.ndarray, ind_h: np.ndarray,
+def run_episode(model, cals: list[AxisCalibration], M_h: np.ndarray, ind_h: np.ndarray,
                 tr: Trajectory, axis: int, tau_fault_axis: np.ndarray, start: int,
                 stop: int, allowance: int, params=None, chunk: int = 25) -> EpisodeResult:
     """One fault episode on ``axis`` through the detector.
@@ -275,7 +274,7 @@ def run_episode(model, cals: list[dict], M_h: np.ndarray, ind_h: np.ndarray,
     from pwmp.models.core.detector import Detector, Localisation
 
     k = axis - 1
-    if UNMONITORED in cals[k]:
+    if cals[k].unmonitored is not None:
         raise PwmpError(f"axis {axis} is not monitored (no polynomial): no episode")
     if tr.pred is not None:
         y = tau_fault_axis / model.axis(axis).y_scale
@@ -285,11 +284,11 @@ def run_episode(model, cals: list[dict], M_h: np.ndarray, ind_h: np.ndarray,
         tau[:, k] = tau_fault_axis
         cand_f = model.detection_errors(tr.X, tau)[k]
     M, ind = M_h.copy(), ind_h.copy()
-    m = metric_from_dict(cals[k]["metric"])
+    m = metric_of(cals[k])
     M[:, k] = m.update(cand_f)
     ind[:, k] = m.last_in_domain
     n_axes = M.shape[1]
-    replay = [None if UNMONITORED in c else ReplayMetric(M[:, j], ind[:, j])
+    replay = [None if c.unmonitored is not None else ReplayMetric(M[:, j], ind[:, j])
               for j, c in enumerate(cals)]
     det = Detector(n_axes, replay, etas(cals), params)
     empty = np.empty((tr.rows.size, 0))
@@ -470,7 +469,7 @@ def autotune(rec: Recording, base: object | None = None, auto: AutoConfig | None
     train = rec.select_trajectories(train_ids)
     cal_rec = rec.select_trajectories(cal_ids)
     test_rec = rec.select_trajectories(test_ids)
-    cal_cfg = CalibrationConfig(**base.calibration)
+    cal_cfg = CalibrationConfig.from_dict(base.calibration)
     overrides = {k: v for k, v in (("fa", auto.fa), ("metric", auto.metric),
                                    ("window", auto.window)) if v is not None}
     cal_cfg = replace(cal_cfg, **overrides)

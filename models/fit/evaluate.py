@@ -66,18 +66,14 @@ def held_out_alarm_rate(axis_model, cand: np.ndarray, traj: np.ndarray) -> dict:
     Empty when the axis has no calibration. Meaningful on healthy held-out data only.
     """
     cal = axis_model.calibration
-    if "metric" not in cal:
+    if not cal.calibrated:
         return {}
-    from functools import partial
-
-    from pwmp.models.core.metrics import metric_from_dict
     from pwmp.models.core.threshold import false_alarm_rate, windowed_metric_over_segments
 
     cut = np.flatnonzero(np.diff(traj) != 0) + 1
-    M = windowed_metric_over_segments(partial(metric_from_dict, cal["metric"]),
-                                      np.split(cand, cut))
-    return {"eta": cal["eta"]["eta"], "requested_fa": cal["eta"].get("fa"),
-            "false_alarm_rate": false_alarm_rate(M, cal["eta"]["eta"])}
+    M = windowed_metric_over_segments(cal.metric.build, np.split(cand, cut))
+    return {"eta": cal.eta.eta, "requested_fa": cal.eta.fa,
+            "false_alarm_rate": false_alarm_rate(M, cal.eta.eta)}
 
 
 def evaluate(model: PwmpModel, rec: Recording, *, fault_size: float = 0.10) -> dict:
@@ -102,7 +98,8 @@ def evaluate(model: PwmpModel, rec: Recording, *, fault_size: float = 0.10) -> d
             scores["sensitivity"] = float("inf") if faulty_mean > 0 else float("nan")
         scores.update(held_out_alarm_rate(a, d, traj))
         scores.update(n_models=a.n_models, n_coeffs=a.n_coeffs,
-                      fit_seconds=float(a.fit.get("fit_seconds", float("nan"))))
+                      fit_seconds=float("nan") if a.fit.fit_seconds is None
+                      else float(a.fit.fit_seconds))
         out[str(a.axis)] = scores
     return {"axes": out}
 

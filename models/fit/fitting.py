@@ -7,6 +7,7 @@ axes in parallel over the available cores with live progress → η of eq. (2).
 from __future__ import annotations
 
 import hashlib
+import inspect
 import multiprocessing as mp
 import os
 import platform
@@ -15,19 +16,30 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
 from pwmp.models import __version__
-from pwmp.models.fit.algorithm import PiecewisePolynomialFitter
+from pwmp.models.fit.algorithm import DOMAIN_MARGIN, PiecewisePolynomialFitter
 from pwmp.models.fit.algorithm import MODES as _CUBE_MODES
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.features import FeatureSpec, Normalizer
 from pwmp.models.core.library import make_library
 from pwmp.models.fit.merging import SegmentMergingFitter
 from pwmp.models.core.model import AxisModel, PwmpModel
+from pwmp.models.core.records import FitInfo, axis_th
 from pwmp.models.core.recording import Recording, median_dt
 from pwmp.models.fit.solvers import make_solver
+
+
+def _default(estimator, name: str):
+    """The default of a fitter's parameter: the one source of FitConfig's defaults."""
+    return inspect.signature(estimator).parameters[name].default
+
+
+_cube = partial(_default, PiecewisePolynomialFitter)
+_merged = partial(_default, SegmentMergingFitter)
 
 
 @dataclass
@@ -38,13 +50,17 @@ class FitConfig:
     (manipulator library; all rotary when empty); ``axes`` 1-based axes to fit (all
     when empty). ``gram_gib``: memory the merged mode may give to the per-trajectory
     Gram matrices (one p × p matrix per trajectory, shared by all axes, plus those of the
-    clusters being merged); beyond it the fits run on subsampled rows (slower). The
-    remaining fields are those of :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`,
+    clusters being merged); beyond it the fits run on subsampled rows (slower).
+    ``domains``: give each polynomial a validity box (grown mode, margin
+    :data:`~pwmp.models.fit.algorithm.DOMAIN_MARGIN`). The remaining fields are those
+    of :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`,
     :class:`~pwmp.models.fit.merging.SegmentMergingFitter` and
-    :class:`~pwmp.models.core.features.FeatureSpec`.
+    :class:`~pwmp.models.core.features.FeatureSpec`; the fitters' fields take their
+    defaults from the fitters' signatures, so a fitter built with its own defaults and
+    ``pwmp fit`` without options agree.
     """
 
-    th: float = 0.3
+    th: float = _cube("th")
     degree: int = 3
     library: str = "manipulator"
     axis_kinds: str = ""
@@ -54,22 +70,22 @@ class FitConfig:
     solver: str = "omp"
     max_terms: int = 60
     mode: str = "merged"
-    merge_ratio: float = 1.5
-    n_candidates: int = 6
+    merge_ratio: float = _merged("merge_ratio")
+    n_candidates: int = _merged("n_candidates")
     gram_gib: float = 4.0
-    n_min: int = 100
-    rho0: float = 0.02
-    growth: float = 1.2
-    q: float = 95.0
-    max_iter: int = 2000
-    max_failures: int = 60
-    holdout: float = 0.3
-    n_grow: int = 5
-    max_fit_rows: int = 2000
-    domains: bool = False
-    neighbourhood: str = "window"
-    n_seed: int = 500
-    n_refine: int = 1
+    n_min: int = _cube("n_min")
+    rho0: float = _cube("rho0")
+    growth: float = _cube("growth")
+    q: float = _cube("q")
+    max_iter: int = _cube("max_iter")
+    max_failures: int = _cube("max_failures")
+    holdout: float = _cube("holdout")
+    n_grow: int = _cube("n_grow")
+    max_fit_rows: int = _cube("max_fit_rows")
+    domains: bool = _cube("domain_margin") is not None
+    neighbourhood: str = _cube("neighbourhood")
+    n_seed: int = _cube("n_seed")
+    n_refine: int = _cube("n_refine")
     derivative: str = "savgol"
     half_width: int = 3
     polyorder: int = 3
@@ -80,12 +96,8 @@ class FitConfig:
     calibration_holdout: float = 0.25
 
     def th_of(self, axis: int) -> float:
-        """th of a 1-based axis: ``th`` may be one number or one per axis."""
-        if isinstance(self.th, (list, tuple)):
-            if not 1 <= axis <= len(self.th):
-                raise PwmpError(f"th gives {len(self.th)} values, axis {axis} has none")
-            return float(self.th[axis - 1])
-        return float(self.th)
+        """th of a 1-based axis (:func:`axis_th`)."""
+        return axis_th(self.th, axis)
 
     def solver_params(self) -> dict:
         return {"max_terms": self.max_terms} if self.solver in ("omp", "lassolarsic") else {}
@@ -111,7 +123,7 @@ def make_fitter(cfg: FitConfig, library, axis: int, progress=None):
         library, solver, rho0=cfg.rho0, growth=cfg.growth,
         max_iter=cfg.max_iter, max_failures=cfg.max_failures, mode=cfg.mode,
         holdout=cfg.holdout, n_grow=cfg.n_grow, max_fit_rows=cfg.max_fit_rows,
-        domain_margin=0.02 if cfg.domains else None, neighbourhood=cfg.neighbourhood,
+        domain_margin=DOMAIN_MARGIN if cfg.domains else None, neighbourhood=cfg.neighbourhood,
         n_seed=cfg.n_seed, n_refine=cfg.n_refine, **common)
 
 
@@ -149,17 +161,16 @@ def _fit_axis(payload):
     return axis, fitter.polyset_, fitter.y_ref_, _fit_info(fitter, y.size)
 
 
-def _fit_info(fitter, n_train: int) -> dict:
-    """What a fit leaves in the model's metadata (Fig. 5 history included)."""
-    return {
-        "n_iter": fitter.n_iter_, "fit_seconds": fitter.fit_seconds_,
-        "remaining": fitter.remaining_, "n_train": int(n_train),
-        "tree_rebuilds": getattr(fitter, "tree_rebuilds_", 0), "th": fitter.th,
-        "n_segments": getattr(fitter, "n_segments_", None),
-        "best_rejected_m95": fitter.best_rejected_m95_,
-        "history": [[h["n_models"], round(h["remaining_pct"], 4), h["n_coeffs"]]
-                    for h in fitter.history_ if h["accepted"]],
-    }
+def _fit_info(fitter, n_train: int) -> FitInfo:
+    """What a fit leaves in the axis' record (Fig. 5 history included)."""
+    return FitInfo(
+        n_iter=fitter.n_iter_, fit_seconds=fitter.fit_seconds_,
+        remaining=fitter.remaining_, n_train=int(n_train),
+        tree_rebuilds=getattr(fitter, "tree_rebuilds_", 0),
+        n_segments=getattr(fitter, "n_segments_", None),
+        best_rejected_m95=fitter.best_rejected_m95_,
+        history=tuple((h["n_models"], round(h["remaining_pct"], 4), h["n_coeffs"])
+                      for h in fitter.history_ if h["accepted"]))
 
 
 def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress):

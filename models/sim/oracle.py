@@ -9,7 +9,7 @@ payload: ``e = min_p |τ − ID(x, p)|``.
 :class:`OracleModel` exposes that as the same ``candidate_errors(X, tau)`` as
 :class:`~pwmp.models.core.model.PwmpModel` — per axis ``(n, n_payloads)`` absolute errors in units
 of the normalised torque ``τ_a / y_scale_a`` — together with ``features``, ``axes``
-(with their ``calibration`` dicts), ``n_axes``, ``metadata`` and ``model_id``. The
+(with their ``calibration`` records), ``n_axes``, ``metadata`` and ``model_id``. The
 metrics, η of eq. (2), :func:`pwmp.models.core.calibration.calibrate_model`,
 :func:`pwmp.models.core.pipeline.build_detector` and :func:`pwmp.models.core.pipeline.detect_recording`
 therefore score it with the very code that scores a fitted model. Build it with
@@ -33,6 +33,7 @@ from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.features import FeatureSpec
 from pwmp.models.core.polyset import min_candidate
 from pwmp.models.core.recording import Recording, median_dt
+from pwmp.models.core.records import AxisCalibration, FitInfo
 from pwmp.models.sim.simulate import PAYLOADS_KG, ScaraRobot
 
 __all__ = ["OracleAxis", "OracleModel"]
@@ -45,8 +46,8 @@ class OracleAxis:
     axis: int
     y_scale: float
     n_models: int
-    calibration: dict = field(default_factory=dict)
-    fit: dict = field(default_factory=dict)
+    calibration: AxisCalibration = field(default_factory=AxisCalibration)
+    fit: FitInfo = field(default_factory=FitInfo)
 
     @property
     def n_coeffs(self) -> int:

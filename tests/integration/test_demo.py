@@ -40,3 +40,26 @@ def test_demo_offline_skips_the_bus(tmp_path):
     assert "alarm interval(s) on" in p.stdout
     assert "summary (alarms seen on the bus)" not in p.stdout
     assert "[4/4]" in p.stderr and "[5/" not in p.stderr
+
+
+def test_live_demo_with_an_unmonitored_axis():
+    """The bus half of the demo on a model whose axis 4 has no polynomial (the schema-1
+    fixture of tests/data): it ends with its summary (it raised KeyError on that axis'
+    missing metric), every sample processed, axis 4 never in alarm, the fault seen."""
+    import io
+
+    import numpy as np
+
+    from pwmp.agent.demo_live import Fault, live_demo
+    from pwmp.models.sim.faults import inject_fault
+    from pwmp.models.sim.simulate import simulate
+
+    model = ROOT / "tests" / "data" / "model_schema1.pwmp"
+    rec = inject_fault(simulate(2, 6.0, seed=22), "bias", 1, 1.0, 2.0, 5.0)
+    rows = np.flatnonzero(rec.fault)
+    out = io.StringIO()
+    summary = live_demo(model, rec, [Fault("bias", 1, int(rows[0]), int(rows[-1]))],
+                        speed=50.0, say=lambda s: None, out=out)
+    assert summary["status"]["processed"] == rec.n_samples
+    assert summary["intervals"] and all(iv["axis"] != 4 for iv in summary["intervals"])
+    assert summary["faults"][0]["seen"] and summary["faults"][0]["alarm_axis"] == 1

@@ -1,0 +1,197 @@
+"""Typed, immutable records of one fitted axis: how it was fitted and how it is watched.
+
+:class:`FitInfo` is what Algorithm 1 reports (Fig. 5 history included; outside the
+model id). :class:`AxisCalibration` is all the detector needs of an axis: the windowed
+metric M of eq. (1) (:class:`MetricSpec`) and η of eq. (2)
+(:class:`~pwmp.models.core.threshold.EtaCalibration`), with the
+:class:`CalibrationConfig` it came from — or why the axis has none (``unmonitored``:
+no polynomial; ``error``: calibration failed). Each record has one ``to_dict`` /
+``from_dict`` pair: the plain maps of the model file (schema 1, key order included, so
+a model id does not depend on the record types).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.metrics import WindowMetric, metric_from_dict
+from pwmp.models.core.threshold import EtaCalibration
+
+
+class RecordError(PwmpError, ValueError):
+    """A model record of the file does not have the expected keys or types."""
+
+
+def _known(cls, d: Any, what: str, drop: tuple = ()) -> dict:
+    """``d`` (a map) without the keys ``drop``; every other key must be a field of
+    ``cls`` (else :class:`RecordError`)."""
+    if not isinstance(d, dict):
+        raise RecordError(f"{what} record is {type(d).__name__}, not a map")
+    d = {k: v for k, v in d.items() if k not in drop}
+    unknown = sorted(set(d) - {f.name for f in fields(cls)})
+    if unknown:
+        raise RecordError(f"{what} record has unknown keys {unknown}")
+    return d
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    """Metric of eq. (1) and the rule for η: eq. (2) with (fa, r), or a quantile."""
+
+    metric: str = "mean"
+    window: int = 250
+    fa: float = 0.01
+    r: int = 2
+    method: str = "eq2"
+    quantile: float = 0.999
+    noise_scale: bool = True
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> CalibrationConfig:
+        """Missing keys take the defaults above (files older than the key)."""
+        return cls(**_known(cls, d, "calibration config"))
+
+
+@dataclass(frozen=True)
+class MetricSpec:
+    """The windowed metric M of eq. (1) of an axis: name, window T, parameters."""
+
+    name: str
+    window: int
+    params: dict = field(default_factory=dict)
+
+    def build(self) -> WindowMetric:
+        """A fresh streaming metric (:func:`~pwmp.models.core.metrics.metric_from_dict`)."""
+        return metric_from_dict(self.to_dict())
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "window": self.window, "params": dict(self.params)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> MetricSpec:
+        d = _known(cls, d, "metric")
+        try:
+            return cls(str(d["name"]), int(d["window"]), dict(d.get("params") or {}))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise RecordError(f"not a metric record: {exc!r}") from None
+
+    @classmethod
+    def of(cls, metric: WindowMetric) -> MetricSpec:
+        return cls.from_dict(metric.to_dict())
+
+
+#: why an axis without polynomial has no calibration
+NO_POLYNOMIAL = "no polynomial (n_m = 0): no residual e (eq. 5), so no M and no η"
+
+
+@dataclass(frozen=True)
+class AxisCalibration:
+    """The calibration of one axis (eqs. 1-2), or the reason it has none.
+
+    Exactly one of three shapes: calibrated (``metric`` and ``eta``), ``unmonitored``
+    (a reason: the axis has no polynomial) or ``error`` (why calibration failed); the
+    default instance is an axis not calibrated yet.
+    """
+
+    metric: MetricSpec | None = None
+    eta: EtaCalibration | None = None
+    config: CalibrationConfig | None = None
+    train_false_alarm_rate: float | None = None
+    unmonitored: str | None = None
+    error: str | None = None
+
+    @property
+    def calibrated(self) -> bool:
+        """Has a metric and an η (what the detector needs)."""
+        return self.metric is not None and self.eta is not None
+
+    @property
+    def eta_value(self) -> float:
+        """η of eq. (2); NaN without one."""
+        return self.eta.eta if self.eta is not None else math.nan
+
+    def to_dict(self) -> dict:
+        """The file's map: only the keys set, in the order pwmp has always written."""
+        out: dict[str, Any] = {}
+        if self.unmonitored is not None:
+            out["unmonitored"] = self.unmonitored
+        if self.error is not None:
+            out["error"] = self.error
+        if self.metric is not None:
+            out["metric"] = self.metric.to_dict()
+        if self.eta is not None:
+            out["eta"] = self.eta.to_dict()
+        if self.config is not None:
+            out["config"] = self.config.to_dict()
+        if self.train_false_alarm_rate is not None:
+            out["train_false_alarm_rate"] = self.train_false_alarm_rate
+        return out
+
+    @classmethod
+    def from_dict(cls, d: dict) -> AxisCalibration:
+        d = _known(cls, d, "calibration")
+        fa = d.get("train_false_alarm_rate")
+        return cls(
+            metric=None if d.get("metric") is None else MetricSpec.from_dict(d["metric"]),
+            eta=None if d.get("eta") is None else EtaCalibration.from_dict(d["eta"]),
+            config=(None if d.get("config") is None
+                    else CalibrationConfig.from_dict(d["config"])),
+            train_false_alarm_rate=None if fa is None else float(fa),
+            unmonitored=None if d.get("unmonitored") is None else str(d["unmonitored"]),
+            error=None if d.get("error") is None else str(d["error"]))
+
+
+@dataclass(frozen=True)
+class FitInfo:
+    """What the fit of one axis reports (Algorithm 1; left out of the model id).
+
+    ``history``: per accepted iteration ``(n_models, remaining %, n_coeffs)`` (Fig. 5).
+    ``best_rejected_m95``: the smallest M_q of eq. (22) among rejected fits — when the
+    axis got no polynomial, the th it would need. The th of an axis is stored once, in
+    the fit configuration of the model's metadata
+    (:func:`fitted_th`). Unknown values are None.
+    """
+
+    n_iter: int | None = None
+    fit_seconds: float | None = None
+    remaining: int | None = None
+    n_train: int | None = None
+    tree_rebuilds: int | None = None
+    n_segments: int | None = None
+    best_rejected_m95: float | None = None
+    history: tuple = ()
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["history"] = [list(h) for h in self.history]
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> FitInfo:
+        """The file's map; its ``th`` (written by schema-1 files before it was stored
+        once) is dropped: it repeats the fit configuration's."""
+        d = _known(cls, d, "fit", drop=("th",))
+        return cls(**{k: v for k, v in d.items() if k != "history"},
+                   history=tuple(tuple(h) for h in d.get("history") or ()))
+
+
+def axis_th(th, axis: int) -> float:
+    """th of a 1-based axis: ``th`` (of eq. 22) may be one number or one per axis."""
+    if isinstance(th, (list, tuple)):
+        if not 1 <= axis <= len(th):
+            raise PwmpError(f"th gives {len(th)} values, axis {axis} has none")
+        return float(th[axis - 1])
+    return float(th)
+
+
+def fitted_th(model, axis: int) -> float | None:
+    """The th an axis of ``model`` was fitted with, from the fit configuration in its
+    metadata (the one place the model file stores th); None when it has none."""
+    th = (model.metadata.get("fit_config") or {}).get("th")
+    return None if th is None else axis_th(th, axis)
