@@ -259,3 +259,22 @@ def test_pwmp_fit_defaults_are_the_fitters_defaults(library):
     # where SegmentMergingFitter's gram_bytes defaults to 1 GiB (changing either would
     # change which fits subsample, hence model ids)
     assert _params(cli) == _params(own) | {"gram_bytes": 4 * 2 ** 30}
+
+
+def test_modelling_notes_quote_these_defaults():
+    """docs/modelling.md section 5 quotes the defaults that won: read them back."""
+    import re
+    from pathlib import Path
+
+    from pwmp.models.fit.algorithm import DOMAIN_MARGIN as margin
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "modelling.md").read_text()
+    text = re.sub(r"\s+", " ", text)
+    found = re.search(r"n_grow (\d+), `neighbourhood=\"(\w+)\"` of (\d+) samples, "
+                      r"n_refine (\d+), (\d[\d ]*) fit rows", text)
+    assert found, "docs/modelling.md no longer quotes the fitter's defaults"
+    own = PiecewisePolynomialFitter(None, None)
+    assert (int(found[1]), found[2], int(found[3]), int(found[4]),
+            int(found[5].replace(" ", ""))) == (
+        own.n_grow, own.neighbourhood, own.n_seed, own.n_refine, own.max_fit_rows)
+    assert own.domain_margin is None and f"`DOMAIN_MARGIN` = {margin}" in text
