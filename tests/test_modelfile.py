@@ -145,17 +145,21 @@ def test_newer_schema_version(saved):
     _raises(path, "schema version missing")
 
 
-def test_valid_checksum_inconsistent_content(model, tmp_path):
+def _write_body(path, d: dict):
+    """A model file around the body ``d``, with a valid checksum."""
     import hashlib
 
-    d = model_to_dict(model)
-    del d["library"]
     body = msgpack.packb(d, use_bin_type=True)
-    path = tmp_path / "bad.pwmp"
     path.write_bytes(msgpack.packb({"format": "pwmp-model", "schema": 1,
                                     "sha256": hashlib.sha256(body).hexdigest(),
                                     "body": body}, use_bin_type=True))
-    _raises(path, "inconsistent content")
+    return path
+
+
+def test_valid_checksum_inconsistent_content(model, tmp_path):
+    d = model_to_dict(model)
+    del d["library"]
+    _raises(_write_body(tmp_path / "bad.pwmp", d), "inconsistent content")
 
 
 def test_missing_file(tmp_path):
@@ -293,16 +297,9 @@ def test_records_are_frozen_and_round_trip(model):
 
 
 def test_a_record_with_unknown_keys_is_refused(model, tmp_path):
-    import hashlib
-
     for where, bad in (("calibration", {"eta": {}, "colour": "red"}),
                        ("fit", {"n_iter": 3, "speed": 1}),
                        ("calibration", {"metric": {"name": "mean"}})):
         d = model_to_dict(model)
         d["axes"][0][where] = bad
-        body = msgpack.packb(d, use_bin_type=True)
-        path = tmp_path / "bad.pwmp"
-        path.write_bytes(msgpack.packb({"format": "pwmp-model", "schema": 1,
-                                        "sha256": hashlib.sha256(body).hexdigest(),
-                                        "body": body}, use_bin_type=True))
-        _raises(path, "inconsistent content")
+        _raises(_write_body(tmp_path / "bad.pwmp", d), "inconsistent content")
