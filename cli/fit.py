@@ -141,11 +141,11 @@ def _first_trajectories(rec, k: int):
 def format_summary(model) -> str:
     """Per-axis table: axis, th, n_m, #coeffs, fit seconds, and a warning per axis that
     got no polynomial (with the best M95 its rejected fits reached)."""
+    from pwmp.models.core.records import fitted_th
+
     head = f"{'axis':>4} {'th':>5} {'n_m':>5} {'#coeffs':>8} {'fit s':>8}"
     lines = [head, "-" * len(head)]
     warnings = []
-    from pwmp.models.core.records import fitted_th
-
     nan = float("nan")
     for a in model.axes:
         secs = nan if a.fit.fit_seconds is None else float(a.fit.fit_seconds)

@@ -94,9 +94,10 @@ NO_POLYNOMIAL = "no polynomial (n_m = 0): no residual e (eq. 5), so no M and no 
 class AxisCalibration:
     """The calibration of one axis (eqs. 1-2), or the reason it has none.
 
-    Exactly one of three shapes: calibrated (``metric`` and ``eta``), ``unmonitored``
-    (a reason: the axis has no polynomial) or ``error`` (why calibration failed); the
-    default instance is an axis not calibrated yet.
+    One of three shapes, as :mod:`pwmp.models.core.calibration` writes them: calibrated
+    (``metric`` and ``eta``), ``unmonitored`` (a reason: the axis has no polynomial) or
+    ``error`` (why calibration failed); the default instance is an axis not calibrated
+    yet. ``config`` is the :class:`CalibrationConfig` it was made with.
     """
 
     metric: MetricSpec | None = None
