@@ -256,8 +256,8 @@ def test_a_file_written_before_the_typed_records_loads_to_what_it_computed(tmp_p
     ref = np.load(DATA / "model_schema1.npz")
     assert old.model_id == str(ref["model_id"])
     assert_array_equal(old.residuals(ref["X"], ref["tau"]), ref["residuals"])
-    det = np.stack([min_candidate(c) for c in old.detection_errors(ref["X"], ref["tau"])],
-                   axis=1)
+    det = np.stack([min_candidate(c)
+                    for c in old.detection_errors(ref["X"], ref["tau"])], axis=1)
     assert_array_equal(det, ref["detection"])
     assert_array_equal([axis_eta(a) for a in old.axes], ref["eta"])
     assert np.isfinite(ref["eta"][:3]).all() and old.axes[3].calibration.unmonitored
@@ -284,7 +284,8 @@ def test_th_is_stored_once(model, saved):
 def test_records_are_frozen_and_round_trip(model):
     cal = AxisCalibration(metric=MetricSpec("mean", 50),
                           eta=EtaCalibration("eq2", 0.01, 2, 0.1, 0.01, 1.1, 9),
-                          config=CalibrationConfig(window=50), train_false_alarm_rate=0.0)
+                          config=CalibrationConfig(window=50),
+                          train_false_alarm_rate=0.0)
     for rec in (cal, AxisCalibration(unmonitored="no polynomial"),
                 AxisCalibration(error="too short", config=CalibrationConfig()),
                 AxisCalibration(), model.axes[0].fit):

@@ -34,8 +34,8 @@ from pwmp.models.core.threshold import (
 )
 
 __all__ = ["NO_POLYNOMIAL", "AxisCalibration", "CalibrationConfig", "axis_eta",
-           "axis_metric", "calibrate_axis", "calibrate_axis_or_error", "calibrate_model",
-           "eta_of", "fit_noise_scales", "metric_of", "monitored"]
+           "axis_metric", "calibrate_axis", "calibrate_axis_or_error",
+           "calibrate_model", "eta_of", "fit_noise_scales", "metric_of", "monitored"]
 
 
 def _segments(cand: np.ndarray, traj: np.ndarray) -> list[np.ndarray]:

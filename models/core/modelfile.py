@@ -75,7 +75,8 @@ def model_from_dict(d: dict, model_id: str = "") -> PwmpModel:
                       y_scale=float(a["y_scale"]), y_ref=float(a["y_ref"]),
                       fit=FitInfo.from_dict(a.get("fit") or {}),
                       calibration=AxisCalibration.from_dict(a.get("calibration") or {}),
-                      noise=NoiseScale.from_dict(a["noise"]) if a.get("noise") else None)
+                      noise=(NoiseScale.from_dict(a["noise"]) if a.get("noise")
+                             else None))
             for a in d["axes"]]
     return PwmpModel(features=FeatureSpec.from_dict(d["features"]),
                      normalizer=Normalizer.from_dict(d["normalizer"]), library=library,

@@ -67,7 +67,8 @@ class MetricSpec:
     params: dict = field(default_factory=dict)
 
     def build(self) -> WindowMetric:
-        """A fresh streaming metric (:func:`~pwmp.models.core.metrics.metric_from_dict`)."""
+        """A fresh streaming metric
+        (:func:`~pwmp.models.core.metrics.metric_from_dict`)."""
         return metric_from_dict(self.to_dict())
 
     def to_dict(self) -> dict:
@@ -139,7 +140,8 @@ class AxisCalibration:
         d = _known(cls, d, "calibration")
         fa = d.get("train_false_alarm_rate")
         return cls(
-            metric=None if d.get("metric") is None else MetricSpec.from_dict(d["metric"]),
+            metric=(None if d.get("metric") is None
+                    else MetricSpec.from_dict(d["metric"])),
             eta=None if d.get("eta") is None else EtaCalibration.from_dict(d["eta"]),
             config=(None if d.get("config") is None
                     else CalibrationConfig.from_dict(d["config"])),

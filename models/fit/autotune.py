@@ -119,7 +119,8 @@ def etas(cals: list[AxisCalibration]) -> np.ndarray:
     return np.array([eta_of(c) for c in cals])
 
 
-def healthy_metric(cals: list[AxisCalibration], tr: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+def healthy_metric(cals: list[AxisCalibration],
+                   tr: Trajectory) -> tuple[np.ndarray, np.ndarray]:
     """M and its in-domain mask per axis on a healthy trajectory: (n, n_axes) each
     (NaN and False on an unmonitored axis, as in the detector)."""
     n = tr.rows.size
@@ -160,7 +161,8 @@ class ReplayMetric:
         pass
 
 
-def false_alarms(model, rec: Recording, cals_by_metric: dict[str, list[AxisCalibration]],
+def false_alarms(model, rec: Recording,
+                 cals_by_metric: dict[str, list[AxisCalibration]],
                  params=None) -> dict[str, dict]:
     """Alarm onsets on healthy ``rec`` per metric: ``{name: {onsets, hours, per_hour,
     instants_rate}}``, buffers reset at each trajectory (as ``detect_recording``)."""

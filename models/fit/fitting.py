@@ -123,7 +123,8 @@ def make_fitter(cfg: FitConfig, library, axis: int, progress=None):
         library, solver, rho0=cfg.rho0, growth=cfg.growth,
         max_iter=cfg.max_iter, max_failures=cfg.max_failures, mode=cfg.mode,
         holdout=cfg.holdout, n_grow=cfg.n_grow, max_fit_rows=cfg.max_fit_rows,
-        domain_margin=DOMAIN_MARGIN if cfg.domains else None, neighbourhood=cfg.neighbourhood,
+        domain_margin=DOMAIN_MARGIN if cfg.domains else None,
+        neighbourhood=cfg.neighbourhood,
         n_seed=cfg.n_seed, n_refine=cfg.n_refine, **common)
 
 
