@@ -183,6 +183,7 @@ def run(args) -> int:
     from pwmp.models.core.errors import PwmpError
     from pwmp.models.fit.fitting import ProgressPrinter, fit_model
     from pwmp.models.core.modelfile import save_model
+    from pwmp.models.io.load import joint_names
 
     out = Path(args.output)
     if not out.parent.is_dir():  # fail before a long fit, not after
@@ -203,6 +204,10 @@ def run(args) -> int:
     else:
         model = fit_model(rec, cfg, progress=ProgressPrinter(axes),
                           calibrate=calibrate_model)
+    names = joint_names(args.data, topic=getattr(args, "topic", None),
+                        joints=getattr(args, "joints", None))
+    if names is not None:  # a ROS 2 agent maps JointState names to axes with these
+        model.metadata["joint_names"] = list(names)
     try:
         model_id = save_model(model, out)
     except OSError as exc:

@@ -66,6 +66,10 @@ def test_fit_evaluate_detect_on_a_bag(data, tmp_path):
     topic = ["--topic", "/robot/joint_states", "--joints", ",".join(NAMES)]
     run(["fit", str(bag), *topic, "-o", str(tmp_path / "bag.pwmp"), *FAST])
     run(["fit", str(csv), "-o", str(tmp_path / "csv.pwmp"), *FAST])
+    from pwmp.models.core.modelfile import load_model
+
+    assert load_model(tmp_path / "bag.pwmp").joint_names == NAMES   # for the agent
+    assert load_model(tmp_path / "csv.pwmp").joint_names is None    # numbered axes
     from_bag = json.loads(run(["evaluate", str(tmp_path / "bag.pwmp"), str(bag),
                                *topic, "--json"]))
     from_csv = json.loads(run(["evaluate", str(tmp_path / "csv.pwmp"), str(csv),

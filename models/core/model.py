@@ -70,6 +70,13 @@ class PwmpModel:
     def n_axes(self) -> int:
         return self.features.n_axes
 
+    @property
+    def joint_names(self) -> tuple[str, ...] | None:
+        """Joint names in axis order, when the training data named them (a ROS 2
+        recording, ``--joints``); stored in the metadata, outside the model id."""
+        names = self.metadata.get("joint_names")
+        return None if names is None else tuple(names)
+
     def axis(self, number: int) -> AxisModel:
         for a in self.axes:
             if a.axis == number:
