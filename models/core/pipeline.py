@@ -7,7 +7,9 @@ detector of :mod:`pwmp.models.core.detector`. numpy only.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -28,6 +30,47 @@ class PipelineOutput:
     in_domain: np.ndarray
     eta: np.ndarray
     events: list
+
+
+@runtime_checkable
+class Pipeline(Protocol):
+    """What the agent's worker (:mod:`pwmp.agent.worker`) calls on one robot's
+    pipeline; :class:`RobotPipeline` is the real one, test fixtures stand in for it.
+
+    ``update`` returns rows like :class:`PipelineOutput` (``t``, ``M``, ``ratio``,
+    ``eta``, ``in_domain`` — None when the pipeline has no domain — and ``events``:
+    objects with ``to_dict()`` whose ``"type"`` is ``"alarm"`` (with ``axis``) or
+    ``"localisation"``); ``states`` holds one alarm state per axis (a dataclass such
+    as :class:`pwmp.models.core.alarms.AxisAlarmState`, or an object with
+    ``to_dict()``); ``unmonitored_axes`` the axes (from 1) never alarmed.
+    """
+
+    @property
+    def n_axes(self) -> int: ...
+
+    @property
+    def model_id(self) -> str: ...
+
+    @property
+    def states(self) -> Sequence[Any]: ...
+
+    @property
+    def unmonitored_axes(self) -> Sequence[int]: ...
+
+    def update(self, t, q, tau, qd=None) -> Any: ...
+
+    def reset(self) -> None: ...
+
+
+@runtime_checkable
+class AlarmCommands(Protocol):
+    """A :class:`Pipeline` whose alarms take operator commands (``agent/ack``,
+    ``agent/reset``): :meth:`Detector.ack` and :meth:`Detector.reset` of axis (from
+    1) at time ``t``, returning the events they caused."""
+
+    def ack(self, axis: int, t: float) -> list: ...
+
+    def reset_alarm(self, axis: int, t: float) -> list: ...
 
 
 def build_detector(model: PwmpModel, params: AlarmParams | None = None) -> Detector:

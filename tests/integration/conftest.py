@@ -1,10 +1,11 @@
 """Loopback zenoh fixtures: an in-process router on a free 127.0.0.1 port.
 
-Also a real model fitted once per session (``model_file``, the fit of issue 4: 6 × 20 s
-simulated trajectories, th 0.3, degree 2) and a faulty recording (``faulty``).
+The real model (``model_file``) and the faulty recording (``faulty``) are session
+fixtures of ``tests/conftest.py``.
 
 And :class:`ThresholdPipeline`, a *test fixture* pipeline with the interface of
-``pwmp.models.core.pipeline.RobotPipeline`` (alarm when ``|tau| > bound``), so the runtime can be
+``pwmp.models.core.pipeline.RobotPipeline`` (the ``Pipeline`` protocol; alarm when
+``|tau| > bound``), so the runtime can be
 tested before and independently of the real pipeline. It is importable by a subprocess
 agent as ``conftest:make_threshold_pipeline`` with this folder on ``PYTHONPATH``.
 """
@@ -92,33 +93,6 @@ def wait_matching(publisher: zenoh.Publisher, timeout: float = WAIT) -> bool:
     return _wait_matching(publisher, timeout)
 
 
-# --------------------------------------------------------------------------- real model
-
-
-@pytest.fixture(scope="session")
-def model_file(tmp_path_factory):
-    from pwmp.models.core.calibration import calibrate_model
-    from pwmp.models.fit.fitting import FitConfig, fit_model
-    from pwmp.models.core.modelfile import save_model
-    from pwmp.models.sim.simulate import simulate
-
-    model = fit_model(simulate(6, 20.0, seed=1),
-                      FitConfig(th=0.3, degree=2, jobs=1, max_iter=300),
-                      calibrate=calibrate_model)
-    path = tmp_path_factory.mktemp("model") / "r1.pwmp"
-    save_model(model, path)
-    return path
-
-
-@pytest.fixture(scope="session")
-def faulty():
-    from pwmp.models.sim.faults import inject_fault
-    from pwmp.models.sim.simulate import simulate
-
-    # axis 1 biased from 10 s to 22 s: the alarm spans the trajectory change at 20 s
-    return inject_fault(simulate(2, 20.0, seed=5), "bias", 1, 2.0, 10.0, 22.0)
-
-
 # --------------------------------------------------------------------------- fixture pipeline
 
 
@@ -172,6 +146,8 @@ class ThresholdPipeline:
     ``M = |tau|``, ``eta = bound``, ``ratio = M / eta``; samples with ``|q| > q_max``
     are out of domain. Records every ``update`` and ``reset`` call for assertions.
     """
+
+    unmonitored_axes = ()       # every axis watched
 
     def __init__(self, n_axes: int = 3, bound: float = 10.0, q_max: float = 100.0):
         self.n_axes, self.model_id = n_axes, f"threshold-{bound:g}"
@@ -232,6 +208,10 @@ class DetectorPipeline:
     @property
     def states(self):
         return self.detector.states
+
+    @property
+    def unmonitored_axes(self):
+        return self.detector.unmonitored_axes
 
     def reset(self) -> None:
         self.detector.reset_buffers()

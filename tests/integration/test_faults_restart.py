@@ -72,6 +72,10 @@ class DerivativePipeline:
     def states(self):
         return self.detector.states
 
+    @property
+    def unmonitored_axes(self):
+        return self.detector.unmonitored_axes
+
     def reset(self) -> None:
         self._prev = None
         self.resets += 1
