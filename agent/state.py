@@ -62,18 +62,22 @@ def _plain(x: Any) -> Any:
     return x
 
 
+def state_fields(state: Any) -> dict:
+    """One axis state as a dict: its ``to_dict()`` when it has one, else its dataclass
+    fields (:class:`pwmp.models.core.alarms.AxisAlarmState`), else ``{"state": str}``.
+    The one conversion behind the state file and the agent's state messages."""
+    if hasattr(state, "to_dict"):
+        return dict(state.to_dict())
+    if dataclasses.is_dataclass(state):
+        return {f.name: getattr(state, f.name) for f in dataclasses.fields(state)}
+    return {"state": str(state)}
+
+
 def capture_states(pipeline) -> list[dict]:
-    """The pipeline's per-axis states as plain dicts (enums by value)."""
-    out = []
-    for state in pipeline.states:
-        if dataclasses.is_dataclass(state):
-            d = {f.name: getattr(state, f.name) for f in dataclasses.fields(state)}
-        elif hasattr(state, "to_dict"):
-            d = dict(state.to_dict())
-        else:
-            d = {"state": str(state)}
-        out.append({k: _plain(v) for k, v in d.items()})
-    return out
+    """The pipeline's per-axis states as plain dicts (enums by value, non-finite
+    floats as None)."""
+    return [{k: _plain(v) for k, v in state_fields(state).items()}
+            for state in pipeline.states]
 
 
 def _axis_state(d: dict):

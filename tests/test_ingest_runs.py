@@ -5,7 +5,7 @@ single-sample messages of one robot as one run (:func:`pwmp.agent.wire.decode_si
 :meth:`Joiner.add_sample_run`). Random streams — alternating or not, states or torques
 first, with and without ``seq``/``segment``/``qd``, gaps, duplicates, time going
 backwards, partners outside the tolerance or the timeout, malformed and NaN payloads,
-JSON messages — are fed through the real worker step in random chunks, once as it is
+JSON messages — are fed through the real worker step (:meth:`pwmp.agent.worker.AgentWorker.step`) in random chunks, once as it is
 and once with the run path switched off; the pipeline inputs, the join counters and
 the rejection counters must be identical.
 """
@@ -23,7 +23,7 @@ import pytest
 from pwmp.agent import wire
 from pwmp.agent.config import AgentConfig, RobotConfig
 from pwmp.agent.join import JoinParams, Joiner
-from pwmp.agent.runtime import AgentRuntime, _Robot
+from pwmp.agent.worker import AgentWorker
 from pwmp.agent.wire import StateBatch, TorqueBatch
 
 N_AXES = 4
@@ -34,6 +34,8 @@ class RecordingPipeline:
 
     n_axes = N_AXES
     model_id = "recording"
+    states: tuple = ()
+    unmonitored_axes: tuple = ()
 
     def __init__(self):
         self.calls: list = []
@@ -72,13 +74,11 @@ class _Out:
     in_domain = None
 
 
-def runtime(params: JoinParams) -> AgentRuntime:
+def runtime(params: JoinParams) -> AgentWorker:
     rc = RobotConfig("r", Path("unused.pwmp"), "robots")
     cfg = AgentConfig(robots=(rc,))
-    rt = AgentRuntime(cfg)
-    robot = _Robot(rc, RecordingPipeline(), cfg)
-    robot.input.joiner = Joiner(params)
-    rt._robots.append(robot)
+    rt = AgentWorker(cfg, [RecordingPipeline()])
+    rt.robots[0].input.joiner = Joiner(params)
     return rt
 
 
@@ -144,14 +144,15 @@ def stream(seed: int) -> tuple[JoinParams, list]:
 def feed(items: list, params: JoinParams, seed: int, runs: bool, monkeypatch) -> tuple:
     rt = runtime(params)
     if not runs:
-        monkeypatch.setattr(rt._robots[0].input, "_run", lambda messages: None)
+        monkeypatch.setattr(rt.robots[0].input, "_run", lambda messages: None)
     rng = random.Random(seed + 1000)
     i = 0
     while i < len(items):
         k = rng.choice([1, 2, 3, 7, 40, 1000])
-        rt._work([(0, kind, payload, enc, 0.0) for kind, payload, enc in items[i:i + k]])
+        rt.step([(0, kind, payload, enc, 0.0) for kind, payload, enc in items[i:i + k]],
+                0.0)
         i += k
-    robot = rt._robots[0]
+    robot = rt.robots[0]
     return (robot.pipeline.rows(), repr(robot.input.joiner.counts),
             dict(robot.input.rejected))
 
@@ -195,13 +196,13 @@ def test_runs_are_taken_on_a_clean_backlog(monkeypatch):
     items = _pair_items(50)
     rt = runtime(JoinParams())
     calls = spy_pair_runs(monkeypatch)
-    rt._work(items[:-1])                      # 49 pairs and one state left waiting
-    robot = rt._robots[0]
+    rt.step(items[:-1], 0.0)                  # 49 pairs and one state left waiting
+    robot = rt.robots[0]
     assert calls == [(49, True)]
     assert [c[0] for c in robot.pipeline.calls] == ["update"]
     assert robot.input.joiner.counts["joined"] == 49
     assert robot.input.joiner.counts["pending"]["state"] == 1
-    rt._work(items[-1:])
+    rt.step(items[-1:], 0.0)
     assert robot.input.joiner.counts["joined"] == 50
 
 
@@ -258,22 +259,22 @@ def test_a_step_is_cut_into_runs_around_what_breaks_them(case, monkeypatch):
     stretches as runs (and gives what one by one gives: the random streams above)."""
     calls = spy_pair_runs(monkeypatch)
     rt = runtime(JoinParams())
-    robot = rt._robots[0]
+    robot = rt.robots[0]
     if case == "pending partner":
         items = _pair_items(50)
-        rt._work(items[:1])                  # s0 waits for its torque
-        rt._work(items[1:])                  # τ0 one by one, then 49 pairs as a run
+        rt.step(items[:1], 0.0)              # s0 waits for its torque
+        rt.step(items[1:], 0.0)              # τ0 one by one, then 49 pairs as a run
         assert calls == [(49, True)] and robot.input.joiner.counts["joined"] == 50
     elif case == "lost torque":
         # 20 pairs; s20 and s21 wait, τ21 drops s20 (unmatched) and pairs s21; 28 pairs
-        rt._work(_pair_items(50, skip={("torque", 20)}))
+        rt.step(_pair_items(50, skip={("torque", 20)}), 0.0)
         assert calls == [(20, True), (28, True)]
         assert robot.input.joiner.counts["joined"] == 49
         assert robot.input.joiner.counts["dropped"]["state"]["unmatched"] == 1
     else:
         items = _pair_items(50)
         items[41] = (0, "torque", b"\xc1", wire.MSGPACK, 0.0)     # τ20 malformed
-        rt._work(items)
+        rt.step(items, 0.0)
         assert calls == []           # the decoder refuses the run: one by one, once
         assert robot.input.rejected == {"malformed": 1}
         assert robot.input.joiner.counts["joined"] == 49
@@ -288,8 +289,8 @@ def test_an_integer_no_float_holds_is_one_rejection_not_a_lost_step():
                                          "tau": [0.0] * 4}), wire.MSGPACK, 0.0)
             for i in range(5)]
     rt = runtime(JoinParams())
-    rt._work([(0, "sample", huge, wire.JSON, 0.0), (0, "sample", vec, wire.JSON, 0.0),
-              *good])
-    robot = rt._robots[0]
+    rt.step([(0, "sample", huge, wire.JSON, 0.0), (0, "sample", vec, wire.JSON, 0.0),
+             *good], 0.0)
+    robot = rt.robots[0]
     assert robot.input.rejected == {"wrong_type": 2}
     assert robot.pipeline.rows()[-1] == 5

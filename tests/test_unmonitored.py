@@ -298,27 +298,32 @@ def test_the_agent_status_shows_the_unmonitored_axis(empty2, test_rec, tmp_path)
     """The runtime's status and alarm-state replies read the detector's states: the
     empty axis says "unmonitored", and its out-of-domain count is null (as in
     ``pwmp detect``) while the watched axes count theirs."""
+    import msgpack
+
     from pwmp.agent.config import parse_config
-    from pwmp.agent.runtime import AgentRuntime, _Robot, default_pipeline_factory
+    from pwmp.agent.runtime import default_pipeline_factory
+    from pwmp.agent.status import BusFigures, robot_status
+    from pwmp.agent.worker import AgentWorker
 
     path = tmp_path / "e.pwmp"
     save_model(copy_of(empty2), path)
     cfg = parse_config({"zenoh": {"mode": "client", "connect": ["tcp/127.0.0.1:9"]},
                         "robots": [{"name": "r1", "model": str(path)}]})
     pipe = default_pipeline_factory(cfg.robots[0], cfg)
-    runtime = AgentRuntime(cfg)
-    robot = _Robot(cfg.robots[0], pipe, cfg)
-    states = [msg for _, msg in runtime._current_states(robot)]
+    worker = AgentWorker(cfg, [pipe])
+    states = [out.message for out in worker.current_states(0)]
     assert [m["state"] for m in states] == ["normal", "unmonitored", "normal", "normal"]
     assert [m["axis"] for m in states] == [1, 2, 3, 4]
-    assert [a["state"] for a in runtime._status(robot)["axes"]] == \
-        ["normal", "unmonitored", "normal", "normal"]
-    from pwmp.agent.join import Segment
+    assert [a["state"] for a in robot_status(worker, 0, BusFigures.idle()).to_dict()[
+        "axes"]] == ["normal", "unmonitored", "normal", "normal"]
 
     n = 12                                   # shorter than the window: no event
-    runtime._update(robot, Segment(t=np.arange(n) * 0.004, q=test_rec.q[:n] * 50.0,
-                                   tau=test_rec.tau[:n], qd=None, reset=True))
-    ood = runtime._status(robot)["samples"]["out_of_domain"]
+    q = test_rec.q[:n] * 50.0
+    worker.step([worker.message(0, "robots/r1/joint_samples", msgpack.packb(
+        {"t": 0.004 * i, "q": q[i].tolist(), "tau": test_rec.tau[i].tolist()}))
+        for i in range(n)], 0.0)
+    assert worker.robots[0].counters.processed == n
+    ood = robot_status(worker, 0, BusFigures.idle()).to_dict()["samples"]["out_of_domain"]
     assert ood[1] is None and all(isinstance(v, int) for v in ood[:1] + ood[2:])
     assert max(ood[:1] + ood[2:]) > 0        # q far outside the training domain
 

@@ -2,7 +2,7 @@
 
 The feature stencils assume the model's sample period; fed across a missing sample they
 see a wrong spacing, q̈ spikes and so does the residual. The agent caps the join's
-``max_gap`` at 1.5 sample periods of the robot's model (``runtime.sample_join``), so a
+``max_gap`` at 1.5 sample periods of the robot's model (``pwmp.agent.worker.sample_join``), so a
 missing sample is a gap: derivative buffers reset, counted in ``status.samples.gaps``.
 Real model (the session fixture of ``conftest.py``), real pipeline, the runtime's worker
 step; no network needed.
@@ -18,7 +18,8 @@ import pytest
 from pwmp.agent import wire
 from pwmp.agent.config import parse_config
 from pwmp.agent.join import JoinParams
-from pwmp.agent.runtime import AgentRuntime, _Robot, default_pipeline_factory, sample_join
+from pwmp.agent.runtime import default_pipeline_factory
+from pwmp.agent.worker import AgentWorker, sample_join
 
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -40,12 +41,10 @@ def _onsets(model_file, rec, drop_every: int) -> tuple[int, int]:
     """Alarm onsets and gaps when every ``drop_every``-th sample never arrives."""
     cfg = parse_config({"zenoh": {"mode": "client", "connect": ["tcp/127.0.0.1:9"]},
                         "robots": [{"name": "r1", "model": str(model_file)}]})
-    runtime = AgentRuntime(cfg)
     pipeline = default_pipeline_factory(cfg.robots[0], cfg)
-    robot = _Robot(cfg.robots[0], pipeline, cfg)
+    worker = AgentWorker(cfg, [pipeline])
+    robot = worker.robots[0]
     onsets = []
-    runtime._publish_event = lambda r, e: onsets.append(getattr(e, "kind", None))
-    runtime._robots.append(robot)
     dt = pipeline.model.features.dt
     keep = np.ones(rec.q.shape[0], bool)
     if drop_every:
@@ -56,7 +55,7 @@ def _onsets(model_file, rec, drop_every: int) -> tuple[int, int]:
             "t": float(i * dt), "q": rec.q[i].tolist(), "tau": rec.tau[i].tolist(),
             "segment": int(rec.trajectory[i])}), wire.MSGPACK, 0.0))
     for k in range(0, len(items), 500):
-        runtime._work(items[k:k + 500])
+        onsets += [out.message.get("kind") for out in worker.step(items[k:k + 500], 0.0)]
     return onsets.count("active"), robot.input.joiner.counts["gaps"]
 
 

@@ -438,7 +438,7 @@ def test_stop_works_off_what_was_received(router_endpoint, client):
         held.release.set()                 # worker's loop ends after this step
         stopper.join(3 * WAIT)
         assert not stopper.is_alive()
-        assert runtime._robots[0].processed == 20
+        assert runtime.worker.robots[0].counters.processed == 20
         assert runtime.counters.get("unprocessed_at_stop") == 0
         pub.undeclare()
     finally:
