@@ -1,29 +1,32 @@
 """CPU cost of the agent's per-message path, stage by stage (no zenoh, one thread).
 
-    python benchmarks/agent_path_benchmark.py [--quick] [--reference DIR]
+    python benchmarks/agent_path_benchmark.py [--quick] [--compare JSON]
 
-The worker path of :mod:`pwmp.agent.runtime` — callback → queue → decode
-(:mod:`pwmp.agent.wire`) → join (:mod:`pwmp.agent.join`) → pipeline (:mod:`pwmp.models.core.pipeline`:
-features, model errors with the noise scale, detector) → output queue — fed with the
-payloads of ``benchmarks/agent_benchmark.py`` (the same fitted model, 4 axes, bias
-faults that raise and clear alarms), for four message shapes: separate
+The worker path of the agent — callback → inbox → decode (:mod:`pwmp.agent.wire`) →
+join (:mod:`pwmp.agent.join`) → pipeline (:mod:`pwmp.models.core.pipeline`: features,
+model errors with the noise scale, detector) → encoded outputs into the output queue —
+fed with the payloads of ``benchmarks/agent_benchmark.py`` (the same fitted model, 4
+axes, bias faults that raise and clear alarms), for four message shapes: separate
 ``joint_states`` + ``joint_torques`` messages ("pair") or one ``joint_samples``
 message ("samples"), one sample a message or batches of 25.
 
 Each stage is timed in its own pass over the whole stream (thread CPU time, the best of
-``--rounds`` passes with fresh state, spread over the run), so the figures are CPU µs per sample, not wall
-time: the machine may be shared. ``worker`` is the real worker step
-(``AgentRuntime._work``, callbacks included) on one drained tick at a time, ``worker
-paced`` the same with a 2 ms sleep per message (caches gone cold, as at 250 Hz in real
-time) and ``worker backlog`` one step per 10 ticks (the coalescing of a busy agent).
+``--rounds`` passes with fresh state, spread over the run), so the figures are CPU µs
+per sample, not wall time: the machine may be shared. ``callback+queue`` is the
+runtime's input callback (:func:`pwmp.agent.worker.input_handler`) into its
+:class:`pwmp.agent.inbox.Inbox`; ``worker`` the public zenoh-free worker
+(:meth:`pwmp.agent.worker.AgentWorker.step` and ``due_residuals``, outputs encoded and
+handed to a :class:`pwmp.agent.outbox.Outbox`, callbacks included) on one drained tick
+at a time, ``worker paced`` the same with a 2 ms sleep per message (caches gone cold,
+as at 250 Hz in real time) and ``worker backlog`` one step per 10 ticks (the coalescing
+of a busy agent).
 
 Every figure is also given as a multiple of ``bare``: copying the payload, one
 ``msgpack.unpackb`` and a ``queue.Queue`` put/get per message — a yardstick measured in
 the same process that no change to the agent touches, so that runs on a loaded machine
-and runs of different code compare through it. ``--reference DIR`` runs the same
-measurement in a child process on the code in ``DIR`` (e.g. ``git archive HEAD | tar -x
--C DIR`` before a change), on the same model file, and prints after/before ratios of
-the ``× bare`` figures.
+and runs of different code compare through it. ``--compare JSON`` prints after/before
+ratios of the ``× bare`` figures against an earlier run's JSON (e.g. one on the code
+before a change, same model file via ``--model``).
 
 Writes ``benchmarks/out/agent_path_benchmark[_quick].json``.
 """
@@ -33,41 +36,30 @@ from __future__ import annotations
 import argparse
 import gc
 import json
-import os
 import queue
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-
-
-def _code_path(argv) -> None:
-    """``--code DIR``: import ``agent`` and ``models`` from DIR (the reference run)."""
-    if "--code" in argv:
-        sys.path.insert(0, str(Path(argv[argv.index("--code") + 1]).resolve()))
-
-
 sys.path.insert(0, str(HERE))
 from _common import log, machine, save_json, table  # noqa: E402
-
-_code_path(sys.argv)       # after _common, which puts this repository first
 
 import msgpack  # noqa: E402
 import numpy as np  # noqa: E402
 
 import pwmp.agent  # noqa: E402
 from pwmp.agent import wire  # noqa: E402
+from pwmp.agent.counters import Counters  # noqa: E402
+from pwmp.agent.inbox import Inbox  # noqa: E402
+from pwmp.agent.ingest import merge_segments  # noqa: E402
 from pwmp.agent.join import Joiner  # noqa: E402
-from pwmp.models.core.pipeline import RobotPipeline, build_detector  # noqa: E402
-try:                                   # --reference on a checkout before pwmp.agent.ingest
-    from pwmp.agent.ingest import merge_segments  # noqa: E402
-except ImportError:
-    from pwmp.agent.runtime import merge_segments  # noqa: E402
+from pwmp.agent.outbox import Outbox  # noqa: E402
+from pwmp.agent.worker import AgentWorker, input_handler  # noqa: E402
 from pwmp.models.core.features import StreamingFeatures  # noqa: E402
 from pwmp.models.core.modelfile import load_model  # noqa: E402
+from pwmp.models.core.pipeline import RobotPipeline, build_detector  # noqa: E402
 
 MODES = (("pair", 1), ("pair", 25), ("samples", 1), ("samples", 25))
 DECODE = {"joint_states": "decode_joint_states", "joint_torques": "decode_joint_torques",
@@ -129,51 +121,31 @@ class FakePublisher:
         self.n += 1
 
 
-def make_runtime(model_path: Path):
-    """An ``AgentRuntime`` with one robot and fake publishers, never started."""
-    from pwmp.agent.config import AgentConfig, RobotConfig
-    from pwmp.agent.runtime import AgentRuntime, _Robot, default_pipeline_factory
+class WorkerPath:
+    """One robot's worker path as the runtime's worker thread runs it, without zenoh:
+    callback → inbox → :meth:`AgentWorker.step` → encoded outputs → output queue."""
 
-    rc = RobotConfig("b0", model_path, "robots")
-    cfg = AgentConfig(robots=(rc,))
-    rt = AgentRuntime(cfg)
-    robot = _Robot(rc, default_pipeline_factory(rc, cfg), cfg)
-    robot.alarm_pubs = {a: FakePublisher() for a in range(1, robot.n_axes + 1)}
-    robot.loc_pub = FakePublisher()
-    robot.res_pub = FakePublisher()
-    rt._robots.append(robot)
-    return rt
+    def __init__(self, model_path: Path):
+        from pwmp.agent.config import AgentConfig, RobotConfig
+        from pwmp.agent.runtime import default_pipeline_factory
 
+        rc = RobotConfig("b0", model_path, "robots")
+        self.cfg = cfg = AgentConfig(robots=(rc,))
+        self.worker = AgentWorker(cfg, [default_pipeline_factory(rc, cfg)])
+        self.inbox = Inbox(cfg.queue_size)
+        self.outbox = Outbox(cfg.output_queue_size, Counters())
+        self.callback = input_handler(0, Counters(), self.inbox.put, time.monotonic)
+        self.pubs: dict[str, FakePublisher] = {}
 
-def worker_step(rt):
-    """``rt._work`` (or, on code before it existed, the same statements)."""
-    if hasattr(rt, "_work"):
-        return rt._work
-    from pwmp.agent.runtime import _WAKE
-
-    def step(items):
-        rt._apply_swaps()
-        segments: dict[int, list] = {}
-        for item in items:
-            if item is not _WAKE:
-                idx, segs = rt._process(*item)
-                segments.setdefault(idx, []).extend(segs)
-        for idx, segs in segments.items():
-            for seg in merge_segments(segs):
-                rt._update(rt._robots[idx], seg)
-        rt._serve_queries()
-        rt._publish_residuals()
-        rt._persist()
-    return step
-
-
-def inbox_take(rt):
-    """``rt._inq.take`` (pwmp.agent.inbox), or the same on the ``queue.Queue`` of code
-    before it (``--reference`` runs)."""
-    q = rt._inq
-    if hasattr(q, "take"):
-        return q.take
-    return lambda n, _: [q.get_nowait() for _ in range(min(n, q.qsize()))]
+    def step(self) -> None:
+        """One worker step on everything in the inbox."""
+        worker, fmt, pubs, put = self.worker, self.cfg.format, self.pubs, self.outbox.put
+        outs = worker.step(self.inbox.take(1 << 30, 0.0), time.monotonic())
+        outs += worker.due_residuals(time.monotonic())
+        for out in outs:
+            pub = pubs.get(out.key) or pubs.setdefault(out.key, FakePublisher())
+            put(pub, out.payload(fmt), out.droppable)
+        self.outbox.drain()
 
 
 # --------------------------------------------------------------------------- passes
@@ -206,12 +178,12 @@ def stage_passes(model_path: Path, model, ticks, paced_ticks: int) -> dict:
 
     order = [FakeSample(f"robots/b0/{key}", p) for key, p in flat]
 
-    def callbacks(rt):
-        cb, take = rt._on_sample(0), inbox_take(rt)
+    def callbacks(path):
+        cb, take = path.callback, path.inbox.take
         for s in order:
-            cb(s)
+            cb(str(s.key_expr), s)       # the subscriber's lambda (pwmp.agent.runtime)
             take(1, 0.0)
-    passes["callback+queue"] = timed(lambda: make_runtime(model_path), callbacks)
+    passes["callback+queue"] = timed(lambda: WorkerPath(model_path), callbacks)
 
     decoders = {k: getattr(wire, v) for k, v in DECODE.items()}
 
@@ -271,38 +243,36 @@ def stage_passes(model_path: Path, model, ticks, paced_ticks: int) -> dict:
 
     by_tick = [[FakeSample(f"robots/b0/{key}", p) for key, p in tick] for tick in ticks]
 
-    def worker(rt, every=1, pause=0.0, timed_from=0):
+    def worker(path, every=1, pause=0.0, timed_from=0):
         """Callbacks then one worker step per ``every`` ticks; returns the thread CPU
         time of the ticks from ``timed_from`` on, which sleep ``pause`` s after each
         message when ``pause`` (caches go cold in between)."""
-        cb, step, outq, take = rt._on_sample(0), worker_step(rt), rt._outq, inbox_take(rt)
+        cb, step = path.callback, path.step
         pending, cpu = 0, 0.0
         for k, tick in enumerate(by_tick):
             on = k >= timed_from
             c0 = time.thread_time()
             for s in tick:
-                cb(s)
+                cb(str(s.key_expr), s)
                 if pause and on:
                     cpu += time.thread_time() - c0
                     time.sleep(pause)
                     c0 = time.thread_time()
             pending += 1
             if pending == every or k == len(by_tick) - 1:
-                step(take(1 << 30, 0.0))
+                step()
                 pending = 0
-                while not outq.empty():
-                    outq.get_nowait()
             if on:
                 cpu += time.thread_time() - c0
         return cpu
-    passes["worker"] = timed(lambda: make_runtime(model_path), worker)
+    passes["worker"] = timed(lambda: WorkerPath(model_path), worker)
     # paced: only the last ``paced_ticks`` ticks sleep (and are timed); scaled to all
     start = len(by_tick) - min(paced_ticks, len(by_tick))
     scale = len(by_tick) / (len(by_tick) - start)
     passes["worker paced"] = timed(
-        lambda: make_runtime(model_path),
+        lambda: WorkerPath(model_path),
         lambda rt: scale * worker(rt, pause=0.002, timed_from=start))
-    passes["worker backlog"] = timed(lambda: make_runtime(model_path),
+    passes["worker backlog"] = timed(lambda: WorkerPath(model_path),
                                      lambda rt: worker(rt, every=10))
     return passes
 
@@ -341,7 +311,7 @@ def run_all(model_path: Path, quick: bool, rounds: int) -> dict:
             "us_per_message": {k: 1e6 * v / n_msg for k, v in cpu.items()},
             "x_bare": {k: v / cpu["bare"] for k, v in cpu.items()},
         })
-    return {"code": str(Path(agent.__file__).resolve().parent.parent),
+    return {"code": str(Path(pwmp.agent.__file__).resolve().parent),
             "machine": machine(), "quick": quick, "rounds": rounds,
             "results": results}
 
@@ -373,15 +343,16 @@ def main(argv=None) -> int:
                     help="passes per stage, spread over the run (best kept)")
     ap.add_argument("--model", type=Path, help="model file (default: fit the one of "
                     "agent_benchmark.py into a temporary folder)")
-    ap.add_argument("--reference", type=Path, metavar="DIR",
-                    help="also measure the code in DIR (a checkout) and compare")
-    ap.add_argument("--code", type=Path, help=argparse.SUPPRESS)   # see _code_path
-    ap.add_argument("--json-out", type=Path, help=argparse.SUPPRESS)
+    ap.add_argument("--compare", type=Path, metavar="JSON",
+                    help="an earlier run's JSON: print after/before ratios")
     args = ap.parse_args(argv)
     rounds = args.rounds or (3 if args.quick else 5)
-    if args.code is not None and not str(Path(agent.__file__).resolve()).startswith(
-            str(args.code.resolve())):
-        raise SystemExit(f"--code {args.code}: agent imported from {agent.__file__}")
+    ref = None
+    if args.compare is not None:
+        ref = json.loads(args.compare.read_text())
+        if ref.get("quick") != args.quick:
+            raise SystemExit(f"--compare {args.compare}: quick={ref.get('quick')}, "
+                             f"this run quick={args.quick}")
     model_path = args.model
     if model_path is None:
         from agent_benchmark import fit_model
@@ -390,29 +361,15 @@ def main(argv=None) -> int:
         log(f"fitting the benchmark model into {folder}")
         model_path = folder / "bench.pwmp"
         fit_model(model_path)
-    ref = None
-    if args.reference is not None:
-        with tempfile.TemporaryDirectory() as tmp:
-            out = Path(tmp) / "ref.json"
-            cmd = [sys.executable, str(Path(__file__).resolve()), "--code",
-                   str(args.reference), "--model", str(model_path), "--rounds",
-                   str(rounds), "--json-out", str(out)] + (["--quick"] if args.quick
-                                                           else [])
-            log(f"reference run on {args.reference}")
-            subprocess.run(cmd, check=True, env=dict(os.environ, PYTHONPATH=""))
-            ref = json.loads(out.read_text())
-    log(f"run on {Path(agent.__file__).resolve().parent.parent}")
+    log(f"run on {Path(pwmp.agent.__file__).resolve().parent}")
     res = run_all(model_path, args.quick, rounds)
-    if args.json_out is not None:        # the child of --reference
-        args.json_out.write_text(json.dumps(res))
-        return 0
     tab = print_table(res, ref)
     print(tab)
     print(f"thread CPU time per pass, best of {rounds} rounds; x bare = the stage / "
           "(payload copy + msgpack.unpackb + queue put/get) in the same process")
     res["table"] = tab
     if ref is not None:
-        res["reference"] = ref
+        res["compared_with"] = {"file": str(args.compare), "code": ref.get("code")}
     save_json(f"agent_path_benchmark{'_quick' if args.quick else ''}.json", res)
     return 0
 
