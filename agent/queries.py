@@ -1,5 +1,6 @@
 """The agent's queryables: ``alarms/**`` (current states), ``agent/status``, the
-operator commands ``agent/ack`` / ``agent/reset`` and ``agent/reload`` (``docs/wire.md``).
+operator commands ``agent/ack`` / ``agent/reset`` and ``agent/reload``
+(``docs/wire.md``).
 
 A zenoh callback only queues the query (:meth:`QueryDesk.callback`; a full queue is
 counted as ``query_overflow``, and the querier gets its timeout); the worker thread
@@ -121,7 +122,8 @@ class QueryDesk:
                 asked = zenoh.KeyExpr(str(query.key_expr))
                 for out in self.worker.current_states(idx):
                     if asked.intersects(out.key):
-                        query.reply(out.key, wire.encode(out.message, fmt), encoding=enc)
+                        query.reply(out.key, wire.encode(out.message, fmt),
+                                    encoding=enc)
 
     def drop_all(self) -> None:
         """Finalise every query still queued, unanswered (at stop)."""
@@ -161,6 +163,7 @@ class QueryDesk:
             self._publish(out)
         log.info("%s: %s axes %s by %s: %d changed", robot.cfg.name, kind, axes, by,
                  len(events))
-        msg = wire.command_reply(kind, by, sorted({int(o.message["axis"]) for o in events}),
+        changed = sorted({int(o.message["axis"]) for o in events})
+        msg = wire.command_reply(kind, by, changed,
                                  [o.message for o in self.worker.current_states(idx)])
         query.reply(robot.cfg.key(f"agent/{kind}"), wire.encode(msg, fmt), encoding=enc)

@@ -5,8 +5,8 @@ threads and the clock. What it does with a message is the worker's
 Threads and ownership (see ``docs/zenoh-notes.md`` for the zenoh facts behind them):
 
 - zenoh callbacks (subscribers, queryables) only copy the payload bytes into the
-  bounded :class:`pwmp.agent.inbox.Inbox` (queries into :class:`pwmp.agent.queries.QueryDesk`);
-  a full box is counted (``queue_overflow``), never waited on, and callbacks never call
+  bounded :class:`pwmp.agent.inbox.Inbox` (queries into
+  :class:`pwmp.agent.queries.QueryDesk`); a full box is counted (``queue_overflow``), never waited on, and callbacks never call
   zenoh. Robots under a shared prefix (``agent.subscribe``) have one subscriber on a
   FIFO channel instead, which the worker thread reads itself;
 - one worker thread takes what is queued (up to ``coalesce`` messages a step) and hands
@@ -74,13 +74,13 @@ def build_zenoh_config(settings: ZenohSettings) -> zenoh.Config:
 
 
 def default_pipeline_factory(robot: RobotConfig, cfg: AgentConfig):
-    """``RobotPipeline(load_model(robot.model), cfg.detector)``, latching alarms when
-    ``detector.latching``."""
+    """``RobotPipeline(load_model(robot.model))``, latching alarms when
+    ``detector.latching`` (the pipeline reads nothing else of ``cfg.detector``)."""
     from pwmp.models.core.detector import AlarmParams
     from pwmp.models.core.modelfile import load_model
     from pwmp.models.core.pipeline import RobotPipeline
 
-    return RobotPipeline(load_model(robot.model), cfg.detector,
+    return RobotPipeline(load_model(robot.model),
                          alarm_params=AlarmParams(latching=cfg.detector.latching))
 
 
@@ -89,7 +89,8 @@ def shared_prefixes(cfg: AgentConfig) -> set[str]:
     if cfg.subscribe == "robot":
         return set()
     counts = Counter(r.prefix for r in cfg.robots)
-    return {p for p, n in counts.items() if cfg.subscribe == "prefix" or n >= SHARED_FROM}
+    return {p for p, n in counts.items()
+            if cfg.subscribe == "prefix" or n >= SHARED_FROM}
 
 
 class RobotBus:
@@ -195,7 +196,8 @@ class AgentRuntime:
                                         daemon=True)
         self._worker.start()
         for name, target in (("pwmp-agent-publisher", self._out.run),
-                             ("pwmp-agent-loader", lambda: self._loader.run(self._stop)),
+                             ("pwmp-agent-loader",
+                              lambda: self._loader.run(self._stop)),
                              ("pwmp-agent-persister",
                               lambda: self._persister.run(self._stop))):
             thread = threading.Thread(target=target, name=name, daemon=True)
@@ -393,7 +395,8 @@ class AgentRuntime:
     # ------------------------------------------------------------------ status
 
     def _status(self, idx: int) -> dict:
-        """Robot ``idx``'s ``agent/status`` reply (:func:`pwmp.agent.status.robot_status`)."""
+        """Robot ``idx``'s ``agent/status`` reply
+        (:func:`pwmp.agent.status.robot_status`)."""
         cfg = self.cfg
         return robot_status(self.worker, idx, BusFigures(
             robot_in=self._robots[idx].counters.snapshot(),

@@ -143,8 +143,8 @@ class AgentStatus:
 @dataclass(frozen=True)
 class BusFigures:
     """What the bus shell knows of a robot for its status: snapshots of the
-    callbacks' counters (the robot's and the agent's, :class:`pwmp.agent.counters.Counters`),
-    its queues, link and state file. :meth:`idle` is a shell that never ran."""
+    callbacks' counters (the robot's and the agent's,
+    :class:`pwmp.agent.counters.Counters`), its queues, link and state file. :meth:`idle` is a shell that never ran."""
 
     robot_in: dict[str, int]
     agent: dict[str, int]

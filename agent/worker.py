@@ -4,16 +4,18 @@ Zenoh-free, thread-free and clock-free (the time is passed in): the bus shell
 (:mod:`pwmp.agent.runtime`) calls it from its one worker thread, and tests and
 benchmarks drive it directly. For each robot: decode and join
 (:class:`pwmp.agent.ingest.RobotInput`; a backlog of single-sample messages as one
-run), one ``pipeline.update`` per joined run (:class:`pwmp.models.core.pipeline.Pipeline`),
-then the detector's events and the residual telemetry as :class:`Output` (a key and its
-wire message, :mod:`pwmp.agent.wire`), ready to encode and publish.
+run), one ``pipeline.update`` per joined run
+(:class:`pwmp.models.core.pipeline.Pipeline`), then the detector's events and the
+residual telemetry as :class:`Output` (a key and its wire message,
+:mod:`pwmp.agent.wire`), ready to encode and publish.
 
 Example::
 
-    worker = AgentWorker(cfg, [pipeline])
-    outputs = worker.step([worker.message(0, "joint_samples", payload, "application/msgpack",
-                                          received_at=now)], now)
-    outputs += worker.due_residuals(now)
+    worker = AgentWorker(cfg, [pipeline])          # one pipeline per cfg.robots
+    msg = worker.message(0, "robots/r1/joint_samples", payload, received_at=now)
+    outputs = worker.step([msg], now) + worker.due_residuals(now)
+    for out in outputs:
+        publish(out.key, out.payload(cfg.format))
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from pwmp.agent.counters import (AXIS_BASE, COMMANDS, IN_COUNTER, INPUTS, Counte
                                  RobotCounters)
 from pwmp.agent.ingest import RobotInput, merge_segments
 from pwmp.agent.join import JoinParams
+from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.pipeline import AlarmCommands, Pipeline
 
 log = logging.getLogger("pwmp.agent")
@@ -45,6 +48,18 @@ InputMessage = tuple[int, str, bytes, str, float]
 FULL_RATE_ROWS = 250
 GAP_PERIODS = 1.5
 """A step longer than this many sample periods of the robot's model is a gap."""
+
+
+class NotAPipeline(PwmpError, TypeError):
+    """A pipeline factory gave an object without the
+    :class:`pwmp.models.core.pipeline.Pipeline` interface."""
+
+    def __init__(self, robot: str, obj: Any):
+        missing = [n for n in vars(Pipeline) if not n.startswith("_")
+                   and not hasattr(obj, n)]
+        super().__init__(f"robot {robot}: {type(obj).__name__} is not a pwmp Pipeline "
+                         f"(pwmp.models.core.pipeline.Pipeline; missing "
+                         f"{', '.join(missing)})")
 
 
 class Output(NamedTuple):
@@ -138,13 +153,12 @@ class RobotSlot:
 
     def __init__(self, robot: RobotConfig, pipeline: Pipeline, cfg: AgentConfig):
         if not isinstance(pipeline, Pipeline):
-            raise TypeError(f"{type(pipeline).__name__} is not a pwmp Pipeline "
-                            "(pwmp.models.core.pipeline.Pipeline)")
+            raise NotAPipeline(robot.name, pipeline)
         self.cfg, self.pipeline = robot, pipeline
         self.n_axes = int(pipeline.n_axes)
         self.join = cfg.join
-        self.input = RobotInput(robot.name, self.n_axes, sample_join(cfg.join, pipeline),
-                                cfg.limits)
+        self.input = RobotInput(robot.name, self.n_axes,
+                                sample_join(cfg.join, pipeline), cfg.limits)
         self.counters = RobotCounters(self.n_axes)
         self.residuals = Residuals()
         self.force_reset = self.state_dirty = False
@@ -355,7 +369,8 @@ class AgentWorker:
         robot = self.robots[idx]
         old_id = str(robot.pipeline.model_id)
         try:        # alarms the operator has not seen go away carry over
-            state_file.restore_states(pipeline, state_file.capture_states(robot.pipeline))
+            state_file.restore_states(pipeline,
+                                      state_file.capture_states(robot.pipeline))
         except Exception:
             log.warning("%s: alarm states not carried over", robot.cfg.name,
                         exc_info=True)

@@ -139,7 +139,8 @@ class WorkerPath:
 
     def step(self) -> None:
         """One worker step on everything in the inbox."""
-        worker, fmt, pubs, put = self.worker, self.cfg.format, self.pubs, self.outbox.put
+        worker, fmt, pubs = self.worker, self.cfg.format, self.pubs
+        put = self.outbox.put
         outs = worker.step(self.inbox.take(1 << 30, 0.0), time.monotonic())
         outs += worker.due_residuals(time.monotonic())
         for out in outs:

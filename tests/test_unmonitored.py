@@ -323,7 +323,8 @@ def test_the_agent_status_shows_the_unmonitored_axis(empty2, test_rec, tmp_path)
         {"t": 0.004 * i, "q": q[i].tolist(), "tau": test_rec.tau[i].tolist()}))
         for i in range(n)], 0.0)
     assert worker.robots[0].counters.processed == n
-    ood = robot_status(worker, 0, BusFigures.idle()).to_dict()["samples"]["out_of_domain"]
+    ood = robot_status(worker, 0, BusFigures.idle()).to_dict()["samples"][
+        "out_of_domain"]
     assert ood[1] is None and all(isinstance(v, int) for v in ood[:1] + ood[2:])
     assert max(ood[:1] + ood[2:]) > 0        # q far outside the training domain
 

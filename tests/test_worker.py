@@ -1,4 +1,4 @@
-"""The zenoh-free worker (:class:`pwmp.agent.worker.AgentWorker`) equals ``pwmp detect``.
+"""The zenoh-free worker (:class:`pwmp.agent.worker.AgentWorker`) = ``pwmp detect``.
 
 A real model (the session fixture of ``tests/conftest.py``) and a faulty two-trajectory
 recording go through the worker's public API as the replayer's messages; its outputs
@@ -23,7 +23,8 @@ from pwmp.agent.observe import Received, intervals_from_messages, residual_rows
 from pwmp.agent.replay import recording_dt, recording_messages
 from pwmp.agent.runtime import default_pipeline_factory
 from pwmp.agent.status import BusFigures, robot_status
-from pwmp.agent.worker import AgentWorker, Output
+from pwmp.agent.worker import AgentWorker, NotAPipeline, Output
+from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.modelfile import load_model
 from pwmp.models.core.pipeline import (AlarmCommands, Pipeline, RobotPipeline,
                                        detect_recording)
@@ -139,8 +140,10 @@ def test_a_pipeline_without_the_interface_is_refused_by_name():
 
         def reset(self):
             pass
-    with pytest.raises(TypeError, match="NoStates is not a pwmp Pipeline"):
+    with pytest.raises(NotAPipeline, match="r1: NoStates is not a pwmp Pipeline .*"
+                       "missing states"):
         AgentWorker(cfg, [NoStates()])
+    assert issubclass(NotAPipeline, PwmpError)      # `pwmp agent`: a one-line error
 
 
 def test_commands_through_the_worker():
@@ -180,9 +183,9 @@ def test_status_keys_are_the_wire_contract(model_file):
     """``docs/wire.md``'s ``agent/status`` reply, key for key and in order."""
     worker = worker_for(model_file)
     s = robot_status(worker, 0, BusFigures.idle(8192, 4096)).to_dict()
-    assert list(s) == ["v", "robot", "model_id", "uptime_s", "samples", "lag_s", "queue",
-                       "output", "link", "errors", "commands", "model", "state_file",
-                       "axes"]
+    assert list(s) == ["v", "robot", "model_id", "uptime_s", "samples", "lag_s",
+                       "queue", "output", "link", "errors", "commands", "model",
+                       "state_file", "axes"]
     assert list(s["samples"]) == [
         "in", "unknown_key", "unknown_robot", "joined", "direct", "processed",
         "rejected", "dropped", "pending", "gaps", "segments", "queue_overflow",

@@ -55,7 +55,8 @@ def _onsets(model_file, rec, drop_every: int) -> tuple[int, int]:
             "t": float(i * dt), "q": rec.q[i].tolist(), "tau": rec.tau[i].tolist(),
             "segment": int(rec.trajectory[i])}), wire.MSGPACK, 0.0))
     for k in range(0, len(items), 500):
-        onsets += [out.message.get("kind") for out in worker.step(items[k:k + 500], 0.0)]
+        onsets += [out.message.get("kind")
+                   for out in worker.step(items[k:k + 500], 0.0)]
     return onsets.count("active"), robot.input.joiner.counts["gaps"]
 
 
