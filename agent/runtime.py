@@ -122,7 +122,7 @@ class AgentRuntime:
     Attributes
     ----------
     worker : AgentWorker
-        Built by :meth:`start`.
+        The zenoh-free worker; :meth:`start` adds one robot per ``cfg.robots``.
     counters : Counters
         Agent-wide counters (outputs, errors, overflows).
     """
