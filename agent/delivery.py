@@ -23,11 +23,6 @@ from dataclasses import dataclass, field
 
 from pwmp.agent import wire
 
-#: input key suffix -> the kind the agent's status counts it under (``samples.in``)
-INPUT_KINDS = {"joint_states": "state", "joint_torques": "torque",
-               "joint_samples": "sample"}
-
-
 @dataclass(frozen=True)
 class AgentCounts:
     """The accounting part of one agent status reply (docs/wire.md, ``agent/status``)."""

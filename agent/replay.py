@@ -32,7 +32,8 @@ import numpy as np
 import zenoh
 
 from pwmp.agent import wire
-from pwmp.agent.delivery import INPUT_KINDS, AgentCounts, Delivery, query_counts, settle
+from pwmp.agent.counters import INPUTS
+from pwmp.agent.delivery import AgentCounts, Delivery, query_counts, settle
 from pwmp.models.core.errors import PwmpError
 
 log = logging.getLogger("pwmp.replay")
@@ -329,7 +330,7 @@ class Replayer:
                         return stats
                     pub.put(m.payload, encoding=zenoh.Encoding(m.encoding))
                     d = self.deliveries[key.rsplit("/", 1)[0]]
-                    d.sent[INPUT_KINDS.get(m.suffix, m.suffix)] += 1
+                    d.sent[INPUTS.get(m.suffix, m.suffix)] += 1
                     d.samples += m.samples
                     stats.add(m)
                 stats.passes += 1
