@@ -52,6 +52,9 @@ RATIOS = {"nan": float("nan"), "low": 0.5, "dead": 0.9, "hi_low": 1.2, "hi_med":
 TIMES = {"early": 0.5, "late": 1.0}  # delay 1 s not elapsed / exactly elapsed
 SEV = {"hi_low": Severity.LOW, "hi_med": Severity.MEDIUM, "hi_high": Severity.HIGH}
 DELAYED = AlarmParams(on_delay=1.0, off_delay=1.0, clear_ratio=0.8)
+#: no delays and the 0.8 deadband: the mechanics these tests were written for (the
+#: shipped defaults, docs/alarm_timing.md, add a 3 s off-delay)
+IMMEDIATE = dict(on_delay=0.0, off_delay=0.0, clear_ratio=0.8)
 
 
 def _expected_condition(state: str, ratio: str, time: str) -> Condition:
@@ -113,7 +116,7 @@ def test_transition_table_with_delays(state, ratio, time, latching):
 
 @pytest.mark.parametrize("state,ratio", list(itertools.product(STATES, RATIOS)))
 def test_transition_table_without_delays(state, ratio):
-    params = AlarmParams(on_delay=0.0, off_delay=0.0)
+    params = AlarmParams(**IMMEDIATE)
     s0, r = STATES[state], RATIOS[ratio]
     s1 = next_state(s0, r, 0.25, params)
     hi, low = ratio.startswith("hi"), ratio == "low"
@@ -193,7 +196,8 @@ def test_localise_rule():
 def _direct_detector(n_axes=3, params=None, window=1):
     """Mean metric with window 1 and η = 1: ρ equals the residual e."""
     metrics = [make_metric("mean", window) for _ in range(n_axes)]
-    return Detector(n_axes, metrics, np.ones(n_axes), params or AlarmParams(), "m")
+    return Detector(n_axes, metrics, np.ones(n_axes), params or AlarmParams(**IMMEDIATE),
+                    "m")
 
 
 def _scenario(seed=0, k=4000, n_axes=3, dt=0.01):
@@ -310,7 +314,7 @@ def test_severity_escalation_event():
 
 
 def test_out_of_domain_neither_raises_nor_masks():
-    params = AlarmParams(on_delay=0.05)
+    params = AlarmParams(**{**IMMEDIATE, "on_delay": 0.05})
     det = _direct_detector(1, params)
     # a high sample starts the on-delay, then the axis goes out of domain for 1 s: the
     # repeated M must not complete the on-delay
@@ -339,7 +343,7 @@ def test_reset_buffers_keeps_alarms_through_warm_up():
 
 
 def test_latching_ack_and_reset_through_the_detector():
-    det = _direct_detector(2, AlarmParams(latching=True))
+    det = _direct_detector(2, AlarmParams(latching=True, **IMMEDIATE))
     e = np.array([[0.1, 0.1], [2.0, 0.1], [0.1, 0.1]])
     det.update([0.0, 1.0, 2.0], [e[:, [0]], e[:, [1]]])
     s = det.states[0]

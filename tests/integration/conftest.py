@@ -208,7 +208,8 @@ class DetectorPipeline:
         self.n_axes, self.model_id = n_axes, f"detector-{bound:g}"
         self.detector = Detector(n_axes, [make_metric("mean", 1) for _ in range(n_axes)],
                                  np.full(n_axes, float(bound)),
-                                 AlarmParams(latching=latching))
+                                 AlarmParams(latching=latching, off_delay=0.0,
+                                             clear_ratio=0.8))  # immediate clears
 
     @property
     def states(self):

@@ -61,7 +61,9 @@ class DerivativePipeline:
 
         self.n_axes, self.model_id, self.bound = n_axes, model_id, bound
         self.detector = Detector(n_axes, [make_metric("mean", 1) for _ in range(n_axes)],
-                                 [bound] * n_axes, AlarmParams(latching=latching),
+                                 [bound] * n_axes,
+                                 AlarmParams(latching=latching, off_delay=0.0,
+                                             clear_ratio=0.8),  # immediate clears
                                  model_id=model_id)
         self._prev: tuple[float, np.ndarray] | None = None
         self.events: list = []
