@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from pwmp.models.core.alarms import AlarmParams
+
 
 def positive_int(text: str) -> int:
     value = int(text)
@@ -37,11 +39,22 @@ def axes_list(text: str) -> list[int]:
     return axes
 
 
+#: Alarm timing of ``pwmp detect`` and ``pwmp plot``: one alarm interval per fault
+#: episode, chosen by ``benchmarks/alarm_timing_benchmark.py`` (docs/alarm_timing.md,
+#: which quotes these values; tests/test_alarm_defaults.py compares them).
+ALARM_DEFAULTS = AlarmParams(on_delay=0.0, off_delay=3.0, clear_ratio=0.95)
+
+
 def add_alarm_arguments(parser) -> None:
-    """Alarm timing options shared by ``pwmp detect`` and ``pwmp plot``."""
-    parser.add_argument("--on-delay", type=float, default=0.0,
-                        help="seconds M/η must stay ≥ 1 before an alarm (default 0)")
-    parser.add_argument("--off-delay", type=float, default=0.0,
-                        help="seconds below the clear ratio before clearing (default 0)")
-    parser.add_argument("--clear-ratio", type=float, default=0.8,
-                        help="M/η below which an active alarm clears (deadband)")
+    """Alarm timing options shared by ``pwmp detect`` and ``pwmp plot``
+    (defaults :data:`ALARM_DEFAULTS`)."""
+    d = ALARM_DEFAULTS
+    parser.add_argument("--on-delay", type=float, default=d.on_delay,
+                        help="seconds M/η must stay ≥ 1 before an alarm "
+                        f"(default {d.on_delay:g})")
+    parser.add_argument("--off-delay", type=float, default=d.off_delay,
+                        help="seconds below the clear ratio before clearing "
+                        f"(default {d.off_delay:g})")
+    parser.add_argument("--clear-ratio", type=float, default=d.clear_ratio,
+                        help="M/η below which an active alarm clears (deadband; "
+                        f"default {d.clear_ratio:g})")
