@@ -577,7 +577,8 @@ def main():
                 "(no residual, no η); raise --th to watch them")
         say(f"calibration: calibrate_axis per metric on simulate({n_cal}, 30 s, seed=3); "
             f"window T={args.window} samples ({allowance_s:g} s), eq. (2) FA={args.fa:g}, "
-            f"r={args.r}; AlarmParams(on_delay={args.on_delay:g}, clear_ratio=0.8)")
+            f"r={args.r}; AlarmParams(on_delay={params.on_delay:g}, off_delay="
+            f"{params.off_delay:g}, clear_ratio={params.clear_ratio:g})")
         say(f"false alarms: simulate({n_fa}, 30 s, seed=4); episodes: simulate({n_ep}, "
             f"30 s, seed=5), fault on rows [{SPAN[0]:.3f}, {SPAN[1]:.3f}) of each "
             f"trajectory (the middle 10 s), detection = faulty axis goes active in "

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from pwmp.cli._args import ALARM_DEFAULTS
 from pwmp.models.core.calibration import CalibrationConfig
 from pwmp.models.fit.fitting import FitConfig
 from pwmp.models.fit.merging import SegmentMergingFitter
@@ -35,6 +36,8 @@ QUOTED = [
     (r"plus a (\d+)-term offset", (_merging_default("offset_terms"),)),
     (r"ρ₀ = ([\d.]+), growth ([\d.]+)", (FIT.rho0, FIT.growth)),
     (r"locally standardised terms \(≤ (\d+) terms\)", (FIT.max_terms,)),
+    (r"off-delay of ([\d.]+) s below ([\d.]+)·η, on-delay ([\d.]+) s",
+     (ALARM_DEFAULTS.off_delay, ALARM_DEFAULTS.clear_ratio, ALARM_DEFAULTS.on_delay)),
 ]
 
 
