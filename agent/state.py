@@ -25,17 +25,13 @@ File format (JSON, human-readable for the operator)::
 
 from __future__ import annotations
 
-import dataclasses
-import enum
 import json
-import math
 import os
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
-
 from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.plaindata import state_dict
 
 FORMAT = "pwmp-agent-state"
 VERSION = 1
@@ -54,26 +50,10 @@ class StateFileError(PwmpError):
 # --------------------------------------------------------------------------- capture
 
 
-def _plain(x: Any) -> Any:
-    if isinstance(x, enum.Enum):
-        return x.value
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
 def capture_states(pipeline) -> list[dict]:
-    """The pipeline's per-axis states as plain dicts (enums by value)."""
-    out = []
-    for state in pipeline.states:
-        if dataclasses.is_dataclass(state):
-            d = {f.name: getattr(state, f.name) for f in dataclasses.fields(state)}
-        elif hasattr(state, "to_dict"):
-            d = dict(state.to_dict())
-        else:
-            d = {"state": str(state)}
-        out.append({k: _plain(v) for k, v in d.items()})
-    return out
+    """The pipeline's per-axis states as plain dicts
+    (:func:`pwmp.models.core.plaindata.state_dict`)."""
+    return [state_dict(state) for state in pipeline.states]
 
 
 def _axis_state(d: dict):

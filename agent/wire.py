@@ -23,6 +23,7 @@ import msgpack
 import numpy as np
 
 from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.plaindata import plain
 
 WIRE_SCHEMA = 1
 """Version written as ``"v"`` into every payload the agent publishes."""
@@ -356,6 +357,13 @@ def _decode(payload: bytes, fields: tuple[str, ...], n_axes: int | None,
         fast = _single(obj, fields, n_axes, limits)
         if fast is not None:
             return fast
+    return _decode_map(obj, fields, n_axes, limits)
+
+
+def _decode_map(obj: dict, fields: tuple[str, ...], n_axes: int | None,
+                limits: Limits) -> tuple[np.ndarray, dict, dict]:
+    """The definition of schema 1 on an unpacked map: ``(t, {field: (k, N)},
+    {"seq", "segment"})`` or the :class:`WireError` of the first violation."""
     _require(obj, "t", *fields)
     try:
         t, batch = _times(obj["t"], limits)
@@ -523,32 +531,9 @@ def command_error(command: str, error: str) -> dict:
             "error": error}
 
 
-def plain(obj: Any) -> Any:
-    """Turn numpy scalars/arrays, tuples, enums and non-finite floats into plain data.
-
-    Non-finite floats become ``None`` so that JSON stays valid and both formats carry
-    the same values.
-    """
-    if isinstance(obj, dict):
-        return {str(k): plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return plain(obj.tolist())
-    if isinstance(obj, Enum):
-        return plain(obj.value)
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        f = float(obj)
-        return f if math.isfinite(f) else None
-    return obj
-
-
 def encode(obj: dict, fmt: str = "msgpack") -> bytes:
-    """Serialise ``obj`` (made :func:`plain`) as msgpack or JSON (``fmt``)."""
+    """Serialise ``obj`` (made :func:`pwmp.models.core.plaindata.plain`) as msgpack or
+    JSON (``fmt``)."""
     data = plain(obj)
     if fmt == "json":
         return json.dumps(data, separators=(",", ":"), allow_nan=False).encode()

@@ -50,7 +50,6 @@ gru_m95_<data>[_quick].png, gru_curves_<data>[_quick].png.
 from __future__ import annotations
 
 import argparse
-import itertools
 import os
 import time
 from functools import partial
@@ -64,7 +63,7 @@ from pwmp.models.core.features import FeatureSpec, Normalizer
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.fit.fitting import FitConfig, fit_model
 from pwmp.models.core.metrics import make_metric, metric_from_dict
-from pwmp.models.core.recording import Recording, median_dt
+from pwmp.models.core.recording import Recording, median_dt, trajectory_slices
 from pwmp.models.sim.simulate import simulate
 from pwmp.models.core.threshold import eta_eq2, false_alarm_rate, windowed_metric_over_segments
 
@@ -105,9 +104,7 @@ class Prepared:
         self.traj = rec.trajectory[valid]
         self.Xn = norm.transform(self.X).astype(np.float32)
         self.Y = (self.tau / y_scale).astype(np.float32)
-        cut = np.flatnonzero(np.diff(self.traj) != 0) + 1
-        edges = np.concatenate([[0], cut, [self.traj.size]])
-        self.segs = [(int(a), int(b)) for a, b in itertools.pairwise(edges)]
+        self.segs = [(s.start, s.stop) for s in trajectory_slices(self.traj)]
 
 
 def prepare(train: Recording, test: Recording):

@@ -255,6 +255,11 @@ class Detector:
             return DetectorOutput(t, z, z.copy(), z.astype(bool), [])
         if k == 1:
             return self._update_one(t, cand)
+        return self._update_rows(t, cand)
+
+    def _update_rows(self, t: np.ndarray, cand: list[np.ndarray]) -> DetectorOutput:
+        """:meth:`update` of k >= 1 samples (validated shapes): the definition."""
+        k = t.shape[0]
         if not np.all(np.isfinite(t)):
             raise DetectorError("sample times must be finite")
         if t[0] < self._last_t or np.any(np.diff(t) < 0):

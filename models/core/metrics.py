@@ -174,6 +174,12 @@ class _BlockedWindowSum:
         T = self.T
         if m == 1:  # streaming fast path
             return np.array([self.push1(float(v[0]))])
+        return self._push_rows(v)
+
+    def _push_rows(self, v: np.ndarray) -> np.ndarray:
+        """:meth:`push` of m values: the definition."""
+        m = v.shape[0]
+        T = self.T
         out = np.empty(m)
         i = 0
         while i < m:
@@ -280,10 +286,14 @@ class WindowMetric:
             on an out-of-domain sample (see :attr:`last_in_domain`).
         """
         cand = _check_cand(cand)
-        k = cand.shape[0]
-        if k == 1:
+        if cand.shape[0] == 1:
             M, _ = self.update1(cand)
             return np.array([M])
+        return self._update_rows(cand)
+
+    def _update_rows(self, cand: np.ndarray) -> np.ndarray:
+        """:meth:`update` of k samples (checked): the definition."""
+        k = cand.shape[0]
         e = _fmin_rows(cand)  # eq. (5)
         in_domain = ~np.isnan(e)
         n_in = int(np.count_nonzero(in_domain))

@@ -22,6 +22,29 @@ import numpy as np
 from pwmp.models.core.errors import RecordingError
 
 
+def trajectory_slices(trajectory: np.ndarray) -> list[slice]:
+    """Row slices of the runs of equal trajectory id, in row order: the rows are cut
+    wherever the id changes (where metric and derivative buffers start afresh).
+
+    Parameters
+    ----------
+    trajectory : ndarray, shape (n,)
+        Trajectory id of each row.
+
+    Returns
+    -------
+    list of slice
+        ``[slice(0, c1), slice(c1, c2), …, slice(c_m, n)]``; empty for ``n = 0``.
+    """
+    trajectory = np.asarray(trajectory).reshape(-1)
+    n = trajectory.shape[0]
+    if n == 0:
+        return []
+    cut = np.flatnonzero(trajectory[1:] != trajectory[:-1]) + 1
+    edges = [0, *cut.tolist(), n]
+    return [slice(a, b) for a, b in zip(edges[:-1], edges[1:])]
+
+
 @dataclass(frozen=True, eq=False)
 class Recording:
     """Arrays of one recording; rows of a trajectory are contiguous and in time order.
@@ -55,11 +78,7 @@ class Recording:
 
     def segments(self) -> list[slice]:
         """Row slices of the contiguous trajectories, in file order."""
-        if self.n_samples == 0:
-            return []
-        cut = np.flatnonzero(np.diff(self.trajectory) != 0) + 1
-        edges = np.concatenate([[0], cut, [self.n_samples]])
-        return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
+        return trajectory_slices(self.trajectory)
 
     def trajectory_ids(self) -> np.ndarray:
         """Trajectory ids in file order (one per segment)."""

@@ -16,7 +16,7 @@ from pwmp.models.fit.algorithm import reference_scale
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.model import PwmpModel
 from pwmp.models.core.polyset import min_candidate
-from pwmp.models.core.recording import Recording
+from pwmp.models.core.recording import Recording, trajectory_slices
 
 PERCENTILES = (50, 80, 90, 95, 99)
 TRIVIAL_PERCENTILES = (50, 90, 99)
@@ -73,9 +73,8 @@ def held_out_alarm_rate(axis_model, cand: np.ndarray, traj: np.ndarray) -> dict:
     from pwmp.models.core.metrics import metric_from_dict
     from pwmp.models.core.threshold import false_alarm_rate, windowed_metric_over_segments
 
-    cut = np.flatnonzero(np.diff(traj) != 0) + 1
     M = windowed_metric_over_segments(partial(metric_from_dict, cal["metric"]),
-                                      np.split(cand, cut))
+                                      [cand[s] for s in trajectory_slices(traj)])
     return {"eta": cal["eta"]["eta"], "requested_fa": cal["eta"].get("fa"),
             "false_alarm_rate": false_alarm_rate(M, cal["eta"]["eta"])}
 
