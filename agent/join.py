@@ -115,8 +115,8 @@ class Joiner:
     def add_states(self, batch: StateBatch) -> list[Segment]:
         """Feed one decoded ``joint_states`` message."""
         self._arrived(batch.t)
-        if self._pair_whole("state", batch, batch.q) \
-                or self._append_whole("state", batch, batch.q):
+        if batch.t.shape[0] > 1 and (self._pair_whole("state", batch, batch.q)
+                                     or self._append_whole("state", batch)):
             return self._collect()
         for i in range(batch.t.shape[0]):
             qd = None if batch.qd is None else batch.qd[i]
@@ -127,8 +127,8 @@ class Joiner:
     def add_torques(self, batch: TorqueBatch) -> list[Segment]:
         """Feed one decoded ``joint_torques`` message."""
         self._arrived(batch.t)
-        if self._pair_whole("torque", batch, batch.tau) \
-                or self._append_whole("torque", batch, None):
+        if batch.t.shape[0] > 1 and (self._pair_whole("torque", batch, batch.tau)
+                                     or self._append_whole("torque", batch)):
             return self._collect()
         for i in range(batch.t.shape[0]):
             self._add("torque", _Entry(float(batch.t[i]), _seq(batch.seq, i),
@@ -284,27 +284,14 @@ class Joiner:
         and later than anything emitted) as blocks, split where :meth:`_emit` would
         split row by row: at a gap longer than ``max_gap`` or a ``segment`` change."""
         ts = batch.t.tolist()
-        segs = batch.segment.tolist() if batch.segment is not None else None
-        max_gap = self.params.max_gap
+        segs = batch.segment.tolist() if batch.segment is not None else [None] * len(ts)
         last, start = self._last_emit, 0
-        for i, t in enumerate(ts):          # what _emit decides for each row
-            seg = None if segs is None else segs[i]
-            if last is not None:
-                if t - last > max_gap:
-                    self._append_block(batch, start, i)
-                    self._close_rows()
-                    self._rows_reset = True
-                    self._gaps += 1
-                    start = i
-                elif seg is not None and self._last_segment is not None \
-                        and seg != self._last_segment:
-                    self._append_block(batch, start, i)
-                    self._close_rows()
-                    self._rows_reset = True
-                    self._segments += 1
-                    start = i
-            if seg is not None:
-                self._last_segment = seg
+        for i, (t, seg) in enumerate(zip(ts, segs)):    # what _emit decides for each row
+            if self._starts_segment(t, last, seg):
+                self._append_block(batch, start, i)
+                self._close_rows()
+                self._rows_reset = True
+                start = i
             last = t
         self._append_block(batch, start, len(ts))
         self._last_emit = ts[-1]
@@ -319,9 +306,12 @@ class Joiner:
         self._rows.append((batch.t[a:b], batch.q[a:b], batch.tau[a:b], qd, True))
         self._rows_blocks = True
 
-    def _append_whole(self, stream: str, batch, qd_source) -> bool:
-        """Fast path: queue a whole message when the other stream has nothing pending
-        (no pairing can happen now): the same entries and counters as one by one."""
+    def _append_whole(self, stream: str, batch) -> bool:
+        """Fast path of a message of k >= 2 rows: queue it whole when the other stream
+        has nothing pending (no pairing can happen now): the same entries and counters
+        as one by one (``tests/test_fast_paths.py``). One-row messages take the
+        definition (:meth:`_add`), which costs less there
+        (``benchmarks/fast_path_benchmark.py``)."""
         other = "torque" if stream == "state" else "state"
         if self._pending[other] or not self._accepts_whole(stream, batch):
             return False
@@ -340,7 +330,9 @@ class Joiner:
         return True
 
     def _pair_whole(self, stream: str, batch, vecs: np.ndarray) -> bool:
-        """Fast path: pair a whole message with the other stream's pending head.
+        """Fast path of a message of k >= 2 rows: pair it whole with the other stream's
+        pending head (one-row messages take the definition, as for
+        :meth:`_append_whole`).
 
         Taken only when the sample-by-sample path would pair every sample of the
         message with the next pending one of the other stream, in order, with nothing
@@ -457,29 +449,38 @@ class Joiner:
 
     def _emit(self, t: float, q, tau, qd, streams: tuple[str, ...],
               segment: int | None = None) -> bool:
-        if self._last_emit is not None:
-            if t <= self._last_emit:  # only when joint_samples and pairs interleave
-                for stream in streams:
-                    self._dropped[stream]["late"] += 1
-                return False
-            if t - self._last_emit > self.params.max_gap:
-                self._close_rows()
-                self._rows_reset = True
-                self._gaps += 1
-            elif segment is not None and self._last_segment is not None \
-                    and segment != self._last_segment:
-                # the producer says the data are discontinuous (a new trajectory of
-                # a replayed recording): a reset, as for a gap, without a time jump
-                self._close_rows()
-                self._rows_reset = True
-                self._segments += 1
-        if segment is not None:
-            self._last_segment = segment
+        if self._last_emit is not None and t <= self._last_emit:
+            # only when joint_samples and pairs interleave
+            for stream in streams:
+                self._dropped[stream]["late"] += 1
+            return False
+        if self._starts_segment(t, self._last_emit, segment):
+            self._close_rows()
+            self._rows_reset = True
         if self._rows and (self._rows[-1][3] is None) != (qd is None):
             self._close_rows()  # one segment has qd for every row or for none
         self._rows.append((t, q, tau, qd))
         self._last_emit = t
         return True
+
+    def _starts_segment(self, t: float, last: float | None, segment: int | None) -> bool:
+        """The cut rule: does a row at ``t``, emitted after one at ``last``, start a new
+        segment (a reset)? Yes after a gap longer than ``max_gap`` (counted in
+        ``gaps``), or when the producer's ``segment`` changes (counted in
+        ``segments``): the data are discontinuous (a new trajectory of a replayed
+        recording), a reset as for a gap, without a time jump. Remembers ``segment``."""
+        new = False
+        if last is not None:
+            if t - last > self.params.max_gap:
+                self._gaps += 1
+                new = True
+            elif segment is not None and self._last_segment is not None \
+                    and segment != self._last_segment:
+                self._segments += 1
+                new = True
+        if segment is not None:
+            self._last_segment = segment
+        return new
 
     def _close_rows(self) -> None:
         rows = self._rows

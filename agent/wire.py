@@ -300,11 +300,12 @@ def _require(obj: dict, *names: str) -> None:
 _INT64 = (-(1 << 63), 1 << 63)
 
 
-def _single_values(obj: dict, fields: tuple[str, ...], n_axes: int | None,
-                   limits: Limits) -> tuple[float, dict, dict] | None:
-    """The common single-sample message, when it is valid, as plain values: ``(t,
-    {field: list}, {"seq": int | None, "segment": int | None})``; None on anything
-    unusual (the general path then names the violation)."""
+def _single(obj: dict, fields: tuple[str, ...], n_axes: int | None,
+            limits: Limits) -> tuple[np.ndarray, dict, dict] | None:
+    """Fast path of :func:`_decode_map` for the common single-sample message: what it
+    returns when the message is valid, in a fraction of its time
+    (``benchmarks/fast_path_benchmark.py``; ``tests/test_fast_paths.py`` holds the two
+    equal). None on anything unusual: the definition then names the violation."""
     t = obj.get("t")
     if type(t) is not float and type(t) is not int:
         return None
@@ -313,7 +314,7 @@ def _single_values(obj: dict, fields: tuple[str, ...], n_axes: int | None,
             return None
         names = fields + ("qd",) if "q" in fields and obj.get("qd") is not None \
             else fields
-        values = {}
+        arrays = {}
         for name in names:
             value = obj.get(name)
             if type(value) is not list or not value or len(value) > limits.max_axes \
@@ -322,32 +323,16 @@ def _single_values(obj: dict, fields: tuple[str, ...], n_axes: int | None,
                     or not all(map(math.isfinite, value)):
                 return None
             n_axes = len(value)
-            values[name] = value
+            arrays[name] = np.array([value], dtype=np.float64)
         ints = {}
         for name in ("seq", "segment"):
             v = obj.get(name)
             if v is not None and not (type(v) is int and _INT64[0] <= v < _INT64[1]):
                 return None
-            ints[name] = v
-    except (OverflowError, ValueError, TypeError):
+            ints[name] = None if v is None else np.array([v], dtype=np.int64)
+    except (OverflowError, ValueError, TypeError):     # ints beyond float
         return None
-    return float(t), values, ints
-
-
-def _single(obj: dict, fields: tuple[str, ...], n_axes: int | None,
-            limits: Limits) -> tuple[np.ndarray, dict, dict] | None:
-    """:func:`_single_values` as the arrays the general path returns."""
-    plain_values = _single_values(obj, fields, n_axes, limits)
-    if plain_values is None:
-        return None
-    t, values, ints = plain_values
-    try:
-        arrays = {name: np.array([v], dtype=np.float64) for name, v in values.items()}
-    except (OverflowError, ValueError):      # ints beyond float
-        return None
-    return np.array([t]), arrays, {name: None if v is None else
-                                   np.array([v], dtype=np.int64)
-                                   for name, v in ints.items()}
+    return np.array([float(t)]), arrays, ints
 
 
 def _decode(payload: bytes, fields: tuple[str, ...], n_axes: int | None,

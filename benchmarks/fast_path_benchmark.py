@@ -107,7 +107,7 @@ class _RowJoiner(Joiner):
     def _pair_whole(self, stream, batch, vecs):
         return False
 
-    def _append_whole(self, stream, batch, qd_source):
+    def _append_whole(self, stream, batch):
         return False
 
 
@@ -143,7 +143,7 @@ def _join_cases(rec, n: int, batch: int = 1):
     what = "" if batch == 1 else f" (batches of {batch})"
     yield (f"join: joint_samples{what}", "_samples_whole", samples_run(Joiner),
            samples_run(_RowJoiner), n)
-    yield (f"join: states + torques{what}", "_pair_whole, _append_whole",
+    yield (f"join: states + torques{what}", "_pair_whole, _append_whole (k >= 2)",
            pair_run(Joiner), pair_run(_RowJoiner), n)
 
 

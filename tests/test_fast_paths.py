@@ -21,7 +21,7 @@ from pwmp.agent import join as join_mod
 from pwmp.agent import wire
 from pwmp.models.core.detector import AlarmParams, Condition, Detector
 from pwmp.agent.join import Joiner, JoinParams
-from pwmp.agent.wire import SampleBatch
+from pwmp.agent.wire import SampleBatch, StateBatch, TorqueBatch
 from pwmp.models.core.features import FeatureSpec, Normalizer
 from pwmp.models.core.library import ManipulatorLibrary, MonomialLibrary
 from pwmp.models.core.metrics import make_metric
@@ -234,6 +234,73 @@ def test_joint_samples_block_join_is_the_sample_by_sample_join(monkeypatch):
     assert fast == [_join_run(s) for s in range(150)]
 
 
+def _pair_join_run(seed: int) -> list:
+    """Segments and counters of random joint_states / joint_torques streams through a
+    fresh Joiner: messages of 1 to 25 rows, seq on some, torques skewed within or
+    beyond the tolerance, lost, late or reordered messages, gaps, segment changes, qd
+    on some, either stream first. Each message is what the decoder passes: ``t`` and
+    ``seq`` strictly increasing, ``segment`` not decreasing."""
+    rng = random.Random(seed)
+    params = JoinParams(tolerance=5e-4, max_gap=rng.choice([0.01, 0.1]),
+                        max_wait=rng.choice([0.02, 0.05]), max_pending=rng.choice([8, 64]),
+                        use_seq=rng.random() < 0.8)
+    j, t, seq, seg_no, out = Joiner(params), 0.0, 0, 0, []
+    data = np.random.default_rng(seed)
+
+    def record(segments):
+        for s in segments:
+            out.append((s.reset, s.t.tobytes(), s.q.tobytes(), s.tau.tobytes(),
+                        None if s.qd is None else s.qd.tobytes()))
+        out.append(repr(j.counts))
+
+    for _ in range(60):
+        k = rng.choice([1, 1, 1, 2, 3, 25])
+        r = rng.random()
+        t += 0.2 if r < 0.08 else (-0.03 if r < 0.13 else 0.0)
+        seg_no += rng.random() < 0.1
+        ts = t + 0.004 * np.arange(k)
+        with_seq = rng.random() < 0.7
+        s_seq = np.arange(seq, seq + k) if with_seq else None
+        t_seq = None if s_seq is None or rng.random() < 0.1 else s_seq.copy()
+        if t_seq is not None and rng.random() < 0.1:
+            t_seq[rng.randrange(k):] += 1     # mismatched pairs (still increasing)
+        skew = rng.choice([0.0, 0.0, 2e-4, 1e-3])
+        segment = np.full(k, seg_no) if rng.random() < 0.3 else None
+        sb = StateBatch(ts, data.random((k, 4)),
+                        np.ones((k, 4)) if rng.random() < 0.2 else None, s_seq, segment)
+        tb = TorqueBatch(ts + skew, data.random((k, 4)), t_seq,
+                         segment if rng.random() < 0.5 else None)
+        order = [("s", sb), ("t", tb)]
+        if rng.random() < 0.4:
+            order.reverse()
+        if rng.random() < 0.1:
+            order.pop(rng.randrange(2))                   # a lost message
+        for name, batch in order:
+            record(j.add_states(batch) if name == "s" else j.add_torques(batch))
+        if rng.random() < 0.8:
+            t, seq = ts[-1] + 0.004, seq + k
+    record(j.flush())
+    return out
+
+
+def test_states_torques_block_join_is_the_sample_by_sample_join(monkeypatch):
+    """The block paths of ``add_states`` / ``add_torques`` (messages of k >= 2 rows)
+    against the sample-by-sample join, on streams that take both."""
+    taken = []
+    whole = join_mod.Joiner._pair_whole
+
+    def spy(self, stream, batch, vecs):
+        ok = whole(self, stream, batch, vecs)
+        taken.append(ok)
+        return ok
+    monkeypatch.setattr(join_mod.Joiner, "_pair_whole", spy)
+    fast = [_pair_join_run(s) for s in range(200)]
+    assert sum(taken) > 100 and not all(taken)
+    monkeypatch.setattr(join_mod.Joiner, "_pair_whole", lambda self, *a: False)
+    monkeypatch.setattr(join_mod.Joiner, "_append_whole", lambda self, *a: False)
+    assert fast == [_pair_join_run(s) for s in range(200)]
+
+
 @pytest.mark.parametrize("unmonitored", [False, True])
 @pytest.mark.parametrize("metric", ["mean", "count", "cusum", "switching"])
 def test_detector_one_sample_update_is_the_array_update(metric, unmonitored):
@@ -272,3 +339,45 @@ def test_detector_one_sample_update_is_the_array_update(metric, unmonitored):
         assert d.states[1].condition is Condition.UNMONITORED
         assert d.unmonitored_axes == [2] and math.isnan(d.eta[1])
         assert d.ack(2, 9.0) == [] and d.reset(2, 9.0) == []
+
+
+@pytest.mark.parametrize("metric", ["mean", "count", "cusum", "switching"])
+@pytest.mark.parametrize("window", [1, 5, 64])
+def test_metric_one_sample_update_is_the_array_update(metric, window):
+    """``update1`` (and the window sum's ``push1`` under it) against the array
+    definition called with one row, sample after sample: M, domain and counters."""
+    params = {"count": {"e_thr": 0.3}, "cusum": {"mu0": 0.25, "drift": 0.05, "cap": 4.0},
+              "switching": {"penalty": 0.2}}.get(metric, {})
+    rng = np.random.default_rng(window)
+    cand = rng.exponential(0.3, size=(1500, 3))
+    cand[rng.random(cand.shape) < 0.3] = np.nan
+    cand[rng.random(1500) < 0.05] = np.nan          # whole rows out of domain
+    cand[::97, 0] = np.inf
+    fast, general = make_metric(metric, window, **params), \
+        make_metric(metric, window, **params)
+    for i in range(cand.shape[0]):
+        row = cand[i:i + 1]
+        M, ok = fast.update1(row)
+        want = general._update_rows(row)
+        assert type(M) is float and type(ok) is bool
+        assert np.array_equal([M], want, equal_nan=True)
+        assert [ok] == general.last_in_domain.tolist() == fast.last_in_domain.tolist()
+        assert (fast.n_samples, fast.n_out_of_domain, fast.warmed_up) == \
+            (general.n_samples, general.n_out_of_domain, general.warmed_up)
+    assert fast.warmed_up
+
+
+def test_window_sum_push1_is_the_array_push():
+    from pwmp.models.core.metrics import _BlockedWindowSum
+
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=2000) * 10.0 ** rng.integers(-8, 8, size=2000)
+    x[::301] = np.inf
+    for T in (1, 3, 50):
+        fast, general = _BlockedWindowSum(T), _BlockedWindowSum(T)
+        got = [fast.push1(float(v)) for v in x]
+        want = np.concatenate([general._push_rows(x[i:i + 1]) for i in range(x.size)])
+        assert np.array_equal(got, want, equal_nan=True)
+        assert (fast.pos, fast.pre, fast.n) == (general.pos, general.pre, general.n)
+        assert np.array_equal(fast.suf, general.suf) and np.array_equal(fast.ring,
+                                                                        general.ring)

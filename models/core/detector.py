@@ -328,9 +328,10 @@ class Detector:
         return DetectorOutput(t, M, ratio, ind, events)
 
     def _update_one(self, t: np.ndarray, cand: list[np.ndarray]) -> DetectorOutput:
-        """:meth:`update` of one sample (validated shapes) in Python scalars: the same
-        values, states and events as the array path, without its per-call array work
-        (the streaming agent's single-sample messages)."""
+        """Fast path of :meth:`_update_rows` for one sample (validated shapes), in
+        Python scalars: the same values, states and events
+        (``tests/test_fast_paths.py``), without its per-call array work (the streaming
+        agent's single-sample messages; ``benchmarks/fast_path_benchmark.py``)."""
         ti = float(t[0])
         if not math.isfinite(ti):
             raise DetectorError("sample times must be finite")

@@ -149,8 +149,9 @@ class _BlockedWindowSum:
         self.n = 0
 
     def push1(self, x: float) -> float:
-        """Append one value; the window sum after it (NaN in warm-up). The same two IEEE
-        additions as :meth:`push` on a batch."""
+        """Fast path of :meth:`_push_rows` for one value: the window sum after it (NaN in
+        warm-up), by the same two IEEE additions (``tests/test_fast_paths.py``), at a
+        twentieth of its cost (``benchmarks/fast_path_benchmark.py``)."""
         T = self.T
         pos = self.pos
         pre = self.pre + x
@@ -170,9 +171,7 @@ class _BlockedWindowSum:
 
     def push(self, v: np.ndarray) -> np.ndarray:
         """Append values ``v`` (m,) and return the window sums after each (NaN in warm-up)."""
-        m = v.shape[0]
-        T = self.T
-        if m == 1:  # streaming fast path
+        if v.shape[0] == 1:  # streaming fast path
             return np.array([self.push1(float(v[0]))])
         return self._push_rows(v)
 
@@ -315,8 +314,9 @@ class WindowMetric:
         return out
 
     def update1(self, cand: np.ndarray) -> tuple[float, bool]:
-        """:meth:`update` of one sample, ``cand`` of shape (1, n_m) (not checked):
-        ``(M, in_domain)`` as Python scalars. The streaming agent's per-sample path."""
+        """Fast path of :meth:`_update_rows` for one sample, ``cand`` of shape (1, n_m)
+        (not checked): ``(M, in_domain)`` as Python scalars, the same values and state
+        (``tests/test_fast_paths.py``). The streaming agent's per-sample path."""
         row = cand[0]
         e = float(np.fmin.reduce(row)) if row.shape[0] else np.nan  # eq. (5)
         self._n += 1
