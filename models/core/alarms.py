@@ -17,7 +17,7 @@ from dataclasses import replace as _dc_replace
 from enum import Enum, IntEnum
 from typing import Any
 
-from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.errors import PwmpError, finite_float
 
 __all__ = [
     "AlarmEvent",
@@ -74,13 +74,7 @@ TIME_TOLERANCE = 1e-9
 
 def finite_number(name: str, value: Any) -> float:
     """``float(value)``, refused (DetectorError naming ``name``) unless finite."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise DetectorError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise DetectorError(f"{name} must be finite, got {value!r}")
-    return v
+    return finite_float(name, value, DetectorError)
 
 
 @dataclass(frozen=True)

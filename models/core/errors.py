@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 
 class PwmpError(Exception):
     """Root of every error pwmp raises on bad input."""
@@ -44,3 +47,14 @@ def check_is_fitted(estimator, attribute: str) -> None:
         raise NotFittedError(
             f"{type(estimator).__name__} is not fitted yet: call fit() first"
         )
+
+
+def finite_float(name: str, value: Any, error: type[PwmpError] = PwmpError) -> float:
+    """``float(value)``; ``error`` naming ``name`` unless ``value`` is a finite number."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise error(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise error(f"{name} must be finite, got {value!r}")
+    return v

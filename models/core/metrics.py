@@ -32,7 +32,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.errors import PwmpError, finite_float
 
 __all__ = [
     "METRICS",
@@ -109,12 +109,7 @@ def _check_float(name: str, value: Any, *, minimum: float | None = None,
                  allow_none: bool = False) -> float | None:
     if value is None and allow_none:
         return None
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise MetricError(f"{name} must be a number, got {value!r}") from None
-    if not np.isfinite(v):
-        raise MetricError(f"{name} must be finite, got {value!r}")
+    v = finite_float(name, value, MetricError)
     if minimum is not None and v < minimum:
         raise MetricError(f"{name} must be >= {minimum}, got {v}")
     return v

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.errors import PwmpError, finite_float
 from pwmp.models.core.recording import Recording, median_dt
 
 #: Fault kinds and the equation of the paper each implements.
@@ -94,13 +94,7 @@ def _check(rec: Recording, kind, axis, size):
     if not 1 <= axis <= rec.n_axes:
         raise FaultSpecError(f"axis {axis} does not exist; the recording has axes "
                              f"1..{rec.n_axes}")
-    try:
-        size = float(size)
-    except (TypeError, ValueError):
-        raise FaultSpecError(f"size must be a number, got {size!r}") from None
-    if not math.isfinite(size):
-        raise FaultSpecError(f"size must be finite, got {size!r}")
-    return int(axis), size
+    return int(axis), finite_float("size", size, FaultSpecError)
 
 
 def describe_fault(rec: Recording, kind, axis, size, start, end) -> dict:
