@@ -97,6 +97,28 @@ def _wire_cases(rec, n: int):
            decode(wire.decode_joint_states, states, False),
            decode(wire.decode_joint_states, states, True), n)
 
+    batches = []
+    for k in range(n // 25):
+        t, seq, q, tau = tick_fields(rec, k, 25)
+        batches.append(pack({"t": t, "q": q, "tau": tau, "seq": seq}))
+
+    def decode_batches(general: bool):
+        def run():
+            def go():
+                saved = wire._fast_matrix
+                if general:
+                    wire._fast_matrix = lambda *args: None   # the definition alone
+                try:
+                    for p in batches:
+                        wire.decode_joint_samples(p, n_axes)
+                finally:
+                    wire._fast_matrix = saved
+            return go
+        return run
+
+    yield ("wire: decode joint_samples (batches of 25)", "_fast_matrix",
+           decode_batches(False), decode_batches(True), 25 * len(batches))
+
 
 class _RowJoiner(Joiner):
     """The join with its block paths off: the sample-by-sample definition."""

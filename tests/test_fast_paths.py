@@ -197,6 +197,58 @@ def test_single_sample_decode_is_the_general_decode(monkeypatch):
     assert fast == general
 
 
+def _random_batch_message(rng: random.Random) -> dict:
+    """A batch message, mostly valid: rows of 4 numbers, now and then a bad element
+    (NaN, inf, bool, str, None, an int beyond float or int64), a ragged, missing or
+    extra row, a row that is not a list, or too many axes."""
+    k = rng.choice([2, 3, 25])
+
+    def num():
+        if rng.random() < 0.97:
+            return rng.uniform(-5, 5) if rng.random() < 0.9 else rng.randint(-3, 3)
+        return rng.choice([float("nan"), float("inf"), True, "x", None, 10 ** 400,
+                           2 ** 63])
+
+    def matrix():
+        rows = [[num() for _ in range(4)] for _ in range(k)]
+        r = rng.random()
+        if r < 0.05:
+            rows[rng.randrange(k)].append(1.0)            # ragged
+        elif r < 0.08:
+            rows.pop()                                    # a row short
+        elif r < 0.1:
+            rows[rng.randrange(k)] = 1.0                  # not a list
+        elif r < 0.12:
+            rows = [row * 17 for row in rows]             # 68 axes
+        elif r < 0.14:
+            rows = 3.0
+        return rows
+    msg = {"t": [0.004 * i for i in range(k)], "q": matrix(), "tau": matrix()}
+    if rng.random() < 0.3:
+        msg["qd"] = matrix()
+    if rng.random() < 0.5:
+        msg["seq"] = list(range(k))
+    return msg
+
+
+def test_batch_matrix_decode_is_the_row_by_row_decode(monkeypatch):
+    rng = random.Random(11)
+    payloads = []
+    for _ in range(2000):
+        try:
+            payloads.append(msgpack.packb(_random_batch_message(rng)))
+        except (OverflowError, TypeError):        # 10 ** 400: no msgpack integer
+            continue
+    fns = (wire.decode_joint_states, wire.decode_joint_torques,
+           wire.decode_joint_samples)
+    fast = [_decoded(fn, p, n) for p in payloads for fn in fns for n in (4, None)]
+    assert sum(r[0] == "ok" for r in fast) > 1000
+    assert sum(r[0] == "rejected" for r in fast) > 500
+    monkeypatch.setattr(wire, "_fast_matrix", lambda *args: None)
+    general = [_decoded(fn, p, n) for p in payloads for fn in fns for n in (4, None)]
+    assert fast == general
+
+
 def _join_run(seed: int) -> list:
     """Segments and counters of a random joint_samples stream (gaps, segment changes,
     duplicates, late and reordered messages, qd on some) through a fresh Joiner."""
