@@ -308,3 +308,4 @@ def test_agent_modules_import_numpy_only():
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=120, check=False)
     assert res.returncode == 0, f"heavy imports: {res.stdout} {res.stderr}"
+

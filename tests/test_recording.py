@@ -264,3 +264,24 @@ def test_blank_lines_keep_line_numbers(tmp_path):
     rows.append("0,0.5,0.1,0.2,1.0,2.0")                     # line 8: id 0 again
     err = _error(_write(tmp_path, "\n".join(rows) + "\n"))
     assert (err.row, err.column) == (8, "trajectory")
+
+
+def test_trajectory_slices_cut_wherever_the_id_changes():
+    from pwmp.models.core.recording import trajectory_slices
+
+    assert trajectory_slices(np.array([], dtype=np.int64)) == []
+    assert trajectory_slices(np.array([4])) == [slice(0, 1)]
+    ids = np.array([3, 3, 1, 1, 1, 3, 9])       # an id may come back: a new run
+    assert trajectory_slices(ids) == [slice(0, 2), slice(2, 5), slice(5, 6),
+                                      slice(6, 7)]
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        ids = rng.integers(0, 3, size=int(rng.integers(1, 40)))
+        cuts = trajectory_slices(ids)
+        assert cuts[0].start == 0 and cuts[-1].stop == ids.size
+        assert all(a.stop == b.start for a, b in zip(cuts, cuts[1:]))
+        assert all((ids[s] == ids[s.start]).all() for s in cuts)
+        assert all(ids[a.start] != ids[b.start] for a, b in zip(cuts, cuts[1:]))
+    rec = _recording(n_traj=3, n=5)
+    assert rec.segments() == trajectory_slices(rec.trajectory) == [
+        slice(0, 5), slice(5, 10), slice(10, 15)]
