@@ -76,48 +76,34 @@ def _wire_cases(rec, n: int):
         torques.append(pack({"t": t, "tau": tau, "seq": seq}))
     n_axes = rec.n_axes
 
-    def decode(fn, payloads, general: bool):
-        def run():
-            def go():
-                saved = wire._single
-                if general:
-                    wire._single = lambda *args: None   # the definition alone
-                try:
-                    for p in payloads:
-                        fn(p, n_axes)
-                finally:
-                    wire._single = saved
-            return go
-        return run
-
-    yield ("wire: decode joint_samples", "_single",
-           decode(wire.decode_joint_samples, samples, False),
-           decode(wire.decode_joint_samples, samples, True), n)
-    yield ("wire: decode joint_states", "_single",
-           decode(wire.decode_joint_states, states, False),
-           decode(wire.decode_joint_states, states, True), n)
-
     batches = []
     for k in range(n // 25):
         t, seq, q, tau = tick_fields(rec, k, 25)
         batches.append(pack({"t": t, "q": q, "tau": tau, "seq": seq}))
 
-    def decode_batches(general: bool):
+    def decode(fn, payloads, fast_path: str, general: bool):
+        """Decode every payload; with ``general`` the wire module's ``fast_path``
+        declines every message, so the definition alone decodes."""
         def run():
             def go():
-                saved = wire._fast_matrix
+                saved = getattr(wire, fast_path)
                 if general:
-                    wire._fast_matrix = lambda *args: None   # the definition alone
+                    setattr(wire, fast_path, lambda *args: None)
                 try:
-                    for p in batches:
-                        wire.decode_joint_samples(p, n_axes)
+                    for p in payloads:
+                        fn(p, n_axes)
                 finally:
-                    wire._fast_matrix = saved
+                    setattr(wire, fast_path, saved)
             return go
         return run
 
-    yield ("wire: decode joint_samples (batches of 25)", "_fast_matrix",
-           decode_batches(False), decode_batches(True), 25 * len(batches))
+    for what, fn, payloads, fast_path, k in (
+            ("joint_samples", wire.decode_joint_samples, samples, "_single", n),
+            ("joint_states", wire.decode_joint_states, states, "_single", n),
+            ("joint_samples (batches of 25)", wire.decode_joint_samples, batches,
+             "_fast_matrix", 25 * len(batches))):
+        yield (f"wire: decode {what}", fast_path, decode(fn, payloads, fast_path, False),
+               decode(fn, payloads, fast_path, True), k)
 
 
 class _RowJoiner(Joiner):

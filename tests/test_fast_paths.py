@@ -3,9 +3,11 @@
 Each fast path (issue 4, agent CPU per sample) is compared with the general path it
 short-cuts, on the same inputs: the block-wise manipulator base features with their
 column-by-column definition, the model's residual plan with the axis-by-axis
-definition, the single-sample decode with the general decode, the ``joint_samples``
-block join with the sample-by-sample join, and the detector's one-sample update with
-its array update.
+definition, the single-sample decode and the batch matrix decode with the general
+decode, the ``joint_samples`` and the states + torques block joins with the
+sample-by-sample join, the detector's and the metrics' one-sample updates and the
+window sum's ``push1`` with their array updates. What each is worth per sample is
+measured by ``benchmarks/fast_path_benchmark.py``.
 """
 
 from __future__ import annotations
@@ -180,20 +182,31 @@ def _decoded(fn, payload, n_axes):
                    for v in vars(out).values()])
 
 
-def test_single_sample_decode_is_the_general_decode(monkeypatch):
-    rng = random.Random(7)
-    payloads = []
-    for _ in range(3000):
+def _payloads(make, n: int, seed: int) -> list[bytes]:
+    """msgpack of ``n`` random messages ``make(rng)``, less those msgpack cannot hold
+    (an integer of 10 ** 400)."""
+    rng, out = random.Random(seed), []
+    for _ in range(n):
         try:
-            payloads.append(msgpack.packb(_random_message(rng)))
+            out.append(msgpack.packb(make(rng)))
         except (OverflowError, TypeError):
             continue
+    return out
+
+
+def _decode_all(payloads: list[bytes]) -> list:
+    """:func:`_decoded` of every payload by each decoder, 4 axes expected or any."""
     fns = (wire.decode_joint_states, wire.decode_joint_torques,
            wire.decode_joint_samples)
-    fast = [_decoded(fn, p, n) for p in payloads for fn in fns for n in (4, None)]
+    return [_decoded(fn, p, n) for p in payloads for fn in fns for n in (4, None)]
+
+
+def test_single_sample_decode_is_the_general_decode(monkeypatch):
+    payloads = _payloads(_random_message, 3000, 7)
+    fast = _decode_all(payloads)
     assert sum(r[0] == "ok" for r in fast) > 300
     monkeypatch.setattr(wire, "_single", lambda *args: None)
-    general = [_decoded(fn, p, n) for p in payloads for fn in fns for n in (4, None)]
+    general = _decode_all(payloads)
     assert fast == general
 
 
@@ -232,20 +245,12 @@ def _random_batch_message(rng: random.Random) -> dict:
 
 
 def test_batch_matrix_decode_is_the_row_by_row_decode(monkeypatch):
-    rng = random.Random(11)
-    payloads = []
-    for _ in range(2000):
-        try:
-            payloads.append(msgpack.packb(_random_batch_message(rng)))
-        except (OverflowError, TypeError):        # 10 ** 400: no msgpack integer
-            continue
-    fns = (wire.decode_joint_states, wire.decode_joint_torques,
-           wire.decode_joint_samples)
-    fast = [_decoded(fn, p, n) for p in payloads for fn in fns for n in (4, None)]
+    payloads = _payloads(_random_batch_message, 2000, 11)
+    fast = _decode_all(payloads)
     assert sum(r[0] == "ok" for r in fast) > 1000
     assert sum(r[0] == "rejected" for r in fast) > 500
     monkeypatch.setattr(wire, "_fast_matrix", lambda *args: None)
-    general = [_decoded(fn, p, n) for p in payloads for fn in fns for n in (4, None)]
+    general = _decode_all(payloads)
     assert fast == general
 
 
