@@ -7,13 +7,14 @@ decode, the join, the model's candidate errors, the detector and the metrics one
 a time. Several of these have a one-row fast path beside the definition they short-cut
 (each under an equivalence test, ``tests/test_fast_paths.py``). This script times, on the
 data of ``benchmarks/agent_benchmark.py`` (its fitted model, 4 axes, bias faults that
-raise and clear alarms), the fast path and the definition on the same one-row inputs:
-thread CPU µs per sample, best of ``--rounds`` passes with fresh state.
+raise and clear alarms), the fast path and the definition on the same one-row inputs
+(the block paths of the join and the batch decode also on batches of 25): thread CPU µs
+per sample, best of ``--rounds`` passes with fresh state, the two interleaved.
 
 ``saved`` is the difference per sample and ``core @ target`` what it is worth at the
 agent's target of 100 robots x 250 Hz = 25 000 samples/s (fraction of one core): a fast
-path is kept when that is at least 2.5 % (1 µs a sample). RSS is the process' peak
-after the row.
+path is kept when that is at least 2.5 % (1 µs a sample); ``-`` where the code takes
+no fast path (one-row states and torques). RSS is the process' peak after the row.
 
 Writes ``benchmarks/out/fast_path_benchmark[_quick].json``.
 """
@@ -151,7 +152,9 @@ def _join_cases(rec, n: int, batch: int = 1):
     what = "" if batch == 1 else f" (batches of {batch})"
     yield (f"join: joint_samples{what}", "_samples_whole", samples_run(Joiner),
            samples_run(_RowJoiner), n)
-    yield (f"join: states + torques{what}", "_pair_whole, _append_whole (k >= 2)",
+    # one-row messages skip the block paths (k >= 2 only): both runs are the definition
+    yield (f"join: states + torques{what}",
+           "_pair_whole, _append_whole" if batch > 1 else None,
            pair_run(Joiner), pair_run(_RowJoiner), n)
 
 
@@ -211,8 +214,11 @@ def _detector_cases(model, X, tau, n: int):
                 return go
             return setup
 
-        yield (f"metric {name}: update", "update1", metric_run(False),
-               metric_run(True), n)
+        # cusum and switching have no scalar recursion: their update1 runs the array
+        # _push on the row (the definition with scalar bookkeeping, not a second rule)
+        own = name in ("mean", "count")
+        yield (f"metric {name}: update", "update1" if own else "update1 (no _push1)",
+               metric_run(False), metric_run(True), n)
 
     vals = [float(x) for x in np.nan_to_num(cand[0][:, 0])]
     arrs = [np.array([v]) for v in vals]
@@ -255,7 +261,8 @@ def run_all(model_path: Path, quick: bool, rounds: int) -> dict:
                         "fast_us": f_us, "definition_us": g_us,
                         "ratio": g_us / f_us, "saved_us": g_us - f_us,
                         "core_at_target": (g_us - f_us) * 1e-6 * TARGET,
-                        "keep": g_us - f_us >= KEEP_US, "rss_mb": _rss_mb()})
+                        "keep": None if fast_name is None else g_us - f_us >= KEEP_US,
+                        "rss_mb": _rss_mb()})
     return {"machine": machine(), "quick": quick, "rounds": rounds,
             "target_samples_per_s": TARGET, "keep_us": KEEP_US, "results": results}
 
@@ -263,9 +270,10 @@ def run_all(model_path: Path, quick: bool, rounds: int) -> dict:
 def print_table(res: dict) -> str:
     headers = ["path", "fast path", "fast us", "definition us", "definition/fast",
                "saved us", "core @ target", "keep", "RSS MB"]
-    rows = [[r["path"], r["fast_path"], f"{r['fast_us']:.2f}",
+    rows = [[r["path"], r["fast_path"] or "none (k = 1)", f"{r['fast_us']:.2f}",
              f"{r['definition_us']:.2f}", f"{r['ratio']:.2f}", f"{r['saved_us']:.2f}",
-             f"{100 * r['core_at_target']:.1f}%", "yes" if r["keep"] else "no",
+             f"{100 * r['core_at_target']:.1f}%",
+             {True: "yes", False: "no", None: "-"}[r["keep"]],
              f"{r['rss_mb']:.0f}"] for r in res["results"]]
     return table(headers, rows)
 
