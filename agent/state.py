@@ -25,17 +25,13 @@ File format (JSON, human-readable for the operator)::
 
 from __future__ import annotations
 
-import dataclasses
-import enum
 import json
-import math
 import os
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
-
 from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.plaindata import state_dict
 
 FORMAT = "pwmp-agent-state"
 VERSION = 1
@@ -54,30 +50,10 @@ class StateFileError(PwmpError):
 # --------------------------------------------------------------------------- capture
 
 
-def _plain(x: Any) -> Any:
-    if isinstance(x, enum.Enum):
-        return x.value
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
-def state_fields(state: Any) -> dict:
-    """One axis state as a dict: its ``to_dict()`` when it has one, else its dataclass
-    fields (:class:`pwmp.models.core.alarms.AxisAlarmState`), else ``{"state": str}``.
-    The one conversion behind the state file and the agent's state messages."""
-    if hasattr(state, "to_dict"):
-        return dict(state.to_dict())
-    if dataclasses.is_dataclass(state):
-        return {f.name: getattr(state, f.name) for f in dataclasses.fields(state)}
-    return {"state": str(state)}
-
-
 def capture_states(pipeline) -> list[dict]:
-    """The pipeline's per-axis states as plain dicts (enums by value, non-finite
-    floats as None)."""
-    return [{k: _plain(v) for k, v in state_fields(state).items()}
-            for state in pipeline.states]
+    """The pipeline's per-axis states as plain dicts
+    (:func:`pwmp.models.core.plaindata.state_dict`)."""
+    return [state_dict(state) for state in pipeline.states]
 
 
 def _axis_state(d: dict):

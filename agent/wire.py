@@ -23,6 +23,7 @@ import msgpack
 import numpy as np
 
 from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.plaindata import plain
 
 WIRE_SCHEMA = 1
 """Version written as ``"v"`` into every payload the agent publishes."""
@@ -299,11 +300,12 @@ def _require(obj: dict, *names: str) -> None:
 _INT64 = (-(1 << 63), 1 << 63)
 
 
-def _single_values(obj: dict, fields: tuple[str, ...], n_axes: int | None,
-                   limits: Limits) -> tuple[float, dict, dict] | None:
-    """The common single-sample message, when it is valid, as plain values: ``(t,
-    {field: list}, {"seq": int | None, "segment": int | None})``; None on anything
-    unusual (the general path then names the violation)."""
+def _single(obj: dict, fields: tuple[str, ...], n_axes: int | None,
+            limits: Limits) -> tuple[np.ndarray, dict, dict] | None:
+    """Fast path of :func:`_decode_map` for the common single-sample message: what it
+    returns when the message is valid, in a fraction of its time
+    (``benchmarks/fast_path_benchmark.py``; ``tests/test_fast_paths.py`` holds the two
+    equal). None on anything unusual: the definition then names the violation."""
     t = obj.get("t")
     if type(t) is not float and type(t) is not int:
         return None
@@ -312,7 +314,7 @@ def _single_values(obj: dict, fields: tuple[str, ...], n_axes: int | None,
             return None
         names = fields + ("qd",) if "q" in fields and obj.get("qd") is not None \
             else fields
-        values = {}
+        arrays = {}
         for name in names:
             value = obj.get(name)
             if type(value) is not list or not value or len(value) > limits.max_axes \
@@ -321,32 +323,16 @@ def _single_values(obj: dict, fields: tuple[str, ...], n_axes: int | None,
                     or not all(map(math.isfinite, value)):
                 return None
             n_axes = len(value)
-            values[name] = value
+            arrays[name] = np.array([value], dtype=np.float64)
         ints = {}
         for name in ("seq", "segment"):
             v = obj.get(name)
             if v is not None and not (type(v) is int and _INT64[0] <= v < _INT64[1]):
                 return None
-            ints[name] = v
-    except (OverflowError, ValueError, TypeError):
+            ints[name] = None if v is None else np.array([v], dtype=np.int64)
+    except (OverflowError, ValueError, TypeError):     # ints beyond float
         return None
-    return float(t), values, ints
-
-
-def _single(obj: dict, fields: tuple[str, ...], n_axes: int | None,
-            limits: Limits) -> tuple[np.ndarray, dict, dict] | None:
-    """:func:`_single_values` as the arrays the general path returns."""
-    plain_values = _single_values(obj, fields, n_axes, limits)
-    if plain_values is None:
-        return None
-    t, values, ints = plain_values
-    try:
-        arrays = {name: np.array([v], dtype=np.float64) for name, v in values.items()}
-    except (OverflowError, ValueError):      # ints beyond float
-        return None
-    return np.array([t]), arrays, {name: None if v is None else
-                                   np.array([v], dtype=np.int64)
-                                   for name, v in ints.items()}
+    return np.array([float(t)]), arrays, ints
 
 
 def _decode(payload: bytes, fields: tuple[str, ...], n_axes: int | None,
@@ -356,6 +342,13 @@ def _decode(payload: bytes, fields: tuple[str, ...], n_axes: int | None,
         fast = _single(obj, fields, n_axes, limits)
         if fast is not None:
             return fast
+    return _decode_map(obj, fields, n_axes, limits)
+
+
+def _decode_map(obj: dict, fields: tuple[str, ...], n_axes: int | None,
+                limits: Limits) -> tuple[np.ndarray, dict, dict]:
+    """The definition of schema 1 on an unpacked map: ``(t, {field: (k, N)},
+    {"seq", "segment"})`` or the :class:`WireError` of the first violation."""
     _require(obj, "t", *fields)
     try:
         t, batch = _times(obj["t"], limits)
@@ -523,32 +516,9 @@ def command_error(command: str, error: str) -> dict:
             "error": error}
 
 
-def plain(obj: Any) -> Any:
-    """Turn numpy scalars/arrays, tuples, enums and non-finite floats into plain data.
-
-    Non-finite floats become ``None`` so that JSON stays valid and both formats carry
-    the same values.
-    """
-    if isinstance(obj, dict):
-        return {str(k): plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return plain(obj.tolist())
-    if isinstance(obj, Enum):
-        return plain(obj.value)
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        f = float(obj)
-        return f if math.isfinite(f) else None
-    return obj
-
-
 def encode(obj: dict, fmt: str = "msgpack") -> bytes:
-    """Serialise ``obj`` (made :func:`plain`) as msgpack or JSON (``fmt``)."""
+    """Serialise ``obj`` (made :func:`pwmp.models.core.plaindata.plain`) as msgpack or
+    JSON (``fmt``)."""
     data = plain(obj)
     if fmt == "json":
         return json.dumps(data, separators=(",", ":"), allow_nan=False).encode()

@@ -21,7 +21,6 @@ Example::
 from __future__ import annotations
 
 import dataclasses
-import enum
 import logging
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any, NamedTuple
@@ -37,6 +36,7 @@ from pwmp.agent.ingest import RobotInput, merge_segments
 from pwmp.agent.join import JoinParams
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.pipeline import AlarmCommands, Pipeline
+from pwmp.models.core.plaindata import state_dict
 
 log = logging.getLogger("pwmp.agent")
 
@@ -111,10 +111,9 @@ def sample_join(join: JoinParams, pipeline) -> JoinParams:
 
 
 def state_body(state: Any) -> dict:
-    """An axis state as its wire body (:func:`pwmp.agent.state.state_fields`; enums
-    by value, ``state`` named from ``condition``)."""
-    body = {k: v.value if isinstance(v, enum.Enum) else v
-            for k, v in state_file.state_fields(state).items()}
+    """An axis state as its wire body (:func:`pwmp.models.core.plaindata.state_dict`,
+    ``state`` named from ``condition``)."""
+    body = state_dict(state)
     if "state" not in body and "condition" in body:
         body["state"] = body["condition"]   # pwmp.models.core.alarms.AxisAlarmState
     body["type"] = "state"

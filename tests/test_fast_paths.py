@@ -3,9 +3,11 @@
 Each fast path (issue 4, agent CPU per sample) is compared with the general path it
 short-cuts, on the same inputs: the block-wise manipulator base features with their
 column-by-column definition, the model's residual plan with the axis-by-axis
-definition, the single-sample decode with the general decode, the ``joint_samples``
-block join with the sample-by-sample join, and the detector's one-sample update with
-its array update.
+definition, the single-sample decode and the batch matrix decode with the general
+decode, the ``joint_samples`` and the states + torques block joins with the
+sample-by-sample join, the detector's and the metrics' one-sample updates and the
+window sum's ``push1`` with their array updates. What each is worth per sample is
+measured by ``benchmarks/fast_path_benchmark.py``.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from pwmp.agent import join as join_mod
 from pwmp.agent import wire
 from pwmp.models.core.detector import AlarmParams, Condition, Detector
 from pwmp.agent.join import Joiner, JoinParams
-from pwmp.agent.wire import SampleBatch
+from pwmp.agent.wire import SampleBatch, StateBatch, TorqueBatch
 from pwmp.models.core.features import FeatureSpec, Normalizer
 from pwmp.models.core.library import ManipulatorLibrary, MonomialLibrary
 from pwmp.models.core.metrics import make_metric
@@ -180,20 +182,75 @@ def _decoded(fn, payload, n_axes):
                    for v in vars(out).values()])
 
 
-def test_single_sample_decode_is_the_general_decode(monkeypatch):
-    rng = random.Random(7)
-    payloads = []
-    for _ in range(3000):
+def _payloads(make, n: int, seed: int) -> list[bytes]:
+    """msgpack of ``n`` random messages ``make(rng)``, less those msgpack cannot hold
+    (an integer of 10 ** 400)."""
+    rng, out = random.Random(seed), []
+    for _ in range(n):
         try:
-            payloads.append(msgpack.packb(_random_message(rng)))
+            out.append(msgpack.packb(make(rng)))
         except (OverflowError, TypeError):
             continue
+    return out
+
+
+def _decode_all(payloads: list[bytes]) -> list:
+    """:func:`_decoded` of every payload by each decoder, 4 axes expected or any."""
     fns = (wire.decode_joint_states, wire.decode_joint_torques,
            wire.decode_joint_samples)
-    fast = [_decoded(fn, p, n) for p in payloads for fn in fns for n in (4, None)]
+    return [_decoded(fn, p, n) for p in payloads for fn in fns for n in (4, None)]
+
+
+def test_single_sample_decode_is_the_general_decode(monkeypatch):
+    payloads = _payloads(_random_message, 3000, 7)
+    fast = _decode_all(payloads)
     assert sum(r[0] == "ok" for r in fast) > 300
     monkeypatch.setattr(wire, "_single", lambda *args: None)
-    general = [_decoded(fn, p, n) for p in payloads for fn in fns for n in (4, None)]
+    general = _decode_all(payloads)
+    assert fast == general
+
+
+def _random_batch_message(rng: random.Random) -> dict:
+    """A batch message, mostly valid: rows of 4 numbers, now and then a bad element
+    (NaN, inf, bool, str, None, an int beyond float or int64), a ragged, missing or
+    extra row, a row that is not a list, or too many axes."""
+    k = rng.choice([2, 3, 25])
+
+    def num():
+        if rng.random() < 0.97:
+            return rng.uniform(-5, 5) if rng.random() < 0.9 else rng.randint(-3, 3)
+        return rng.choice([float("nan"), float("inf"), True, "x", None, 10 ** 400,
+                           2 ** 63])
+
+    def matrix():
+        rows = [[num() for _ in range(4)] for _ in range(k)]
+        r = rng.random()
+        if r < 0.05:
+            rows[rng.randrange(k)].append(1.0)            # ragged
+        elif r < 0.08:
+            rows.pop()                                    # a row short
+        elif r < 0.1:
+            rows[rng.randrange(k)] = 1.0                  # not a list
+        elif r < 0.12:
+            rows = [row * 17 for row in rows]             # 68 axes
+        elif r < 0.14:
+            rows = 3.0
+        return rows
+    msg = {"t": [0.004 * i for i in range(k)], "q": matrix(), "tau": matrix()}
+    if rng.random() < 0.3:
+        msg["qd"] = matrix()
+    if rng.random() < 0.5:
+        msg["seq"] = list(range(k))
+    return msg
+
+
+def test_batch_matrix_decode_is_the_row_by_row_decode(monkeypatch):
+    payloads = _payloads(_random_batch_message, 2000, 11)
+    fast = _decode_all(payloads)
+    assert sum(r[0] == "ok" for r in fast) > 1000
+    assert sum(r[0] == "rejected" for r in fast) > 500
+    monkeypatch.setattr(wire, "_fast_matrix", lambda *args: None)
+    general = _decode_all(payloads)
     assert fast == general
 
 
@@ -234,6 +291,73 @@ def test_joint_samples_block_join_is_the_sample_by_sample_join(monkeypatch):
     assert fast == [_join_run(s) for s in range(150)]
 
 
+def _pair_join_run(seed: int) -> list:
+    """Segments and counters of random joint_states / joint_torques streams through a
+    fresh Joiner: messages of 1 to 25 rows, seq on some, torques skewed within or
+    beyond the tolerance, lost, late or reordered messages, gaps, segment changes, qd
+    on some, either stream first. Each message is what the decoder passes: ``t`` and
+    ``seq`` strictly increasing, ``segment`` not decreasing."""
+    rng = random.Random(seed)
+    params = JoinParams(tolerance=5e-4, max_gap=rng.choice([0.01, 0.1]),
+                        max_wait=rng.choice([0.02, 0.05]), max_pending=rng.choice([8, 64]),
+                        use_seq=rng.random() < 0.8)
+    j, t, seq, seg_no, out = Joiner(params), 0.0, 0, 0, []
+    data = np.random.default_rng(seed)
+
+    def record(segments):
+        for s in segments:
+            out.append((s.reset, s.t.tobytes(), s.q.tobytes(), s.tau.tobytes(),
+                        None if s.qd is None else s.qd.tobytes()))
+        out.append(repr(j.counts))
+
+    for _ in range(60):
+        k = rng.choice([1, 1, 1, 2, 3, 25])
+        r = rng.random()
+        t += 0.2 if r < 0.08 else (-0.03 if r < 0.13 else 0.0)
+        seg_no += rng.random() < 0.1
+        ts = t + 0.004 * np.arange(k)
+        with_seq = rng.random() < 0.7
+        s_seq = np.arange(seq, seq + k) if with_seq else None
+        t_seq = None if s_seq is None or rng.random() < 0.1 else s_seq.copy()
+        if t_seq is not None and rng.random() < 0.1:
+            t_seq[rng.randrange(k):] += 1     # mismatched pairs (still increasing)
+        skew = rng.choice([0.0, 0.0, 2e-4, 1e-3])
+        segment = np.full(k, seg_no) if rng.random() < 0.3 else None
+        sb = StateBatch(ts, data.random((k, 4)),
+                        np.ones((k, 4)) if rng.random() < 0.2 else None, s_seq, segment)
+        tb = TorqueBatch(ts + skew, data.random((k, 4)), t_seq,
+                         segment if rng.random() < 0.5 else None)
+        order = [("s", sb), ("t", tb)]
+        if rng.random() < 0.4:
+            order.reverse()
+        if rng.random() < 0.1:
+            order.pop(rng.randrange(2))                   # a lost message
+        for name, batch in order:
+            record(j.add_states(batch) if name == "s" else j.add_torques(batch))
+        if rng.random() < 0.8:
+            t, seq = ts[-1] + 0.004, seq + k
+    record(j.flush())
+    return out
+
+
+def test_states_torques_block_join_is_the_sample_by_sample_join(monkeypatch):
+    """The block paths of ``add_states`` / ``add_torques`` (messages of k >= 2 rows)
+    against the sample-by-sample join, on streams that take both."""
+    taken = []
+    whole = join_mod.Joiner._pair_whole
+
+    def spy(self, stream, batch, vecs):
+        ok = whole(self, stream, batch, vecs)
+        taken.append(ok)
+        return ok
+    monkeypatch.setattr(join_mod.Joiner, "_pair_whole", spy)
+    fast = [_pair_join_run(s) for s in range(200)]
+    assert sum(taken) > 100 and not all(taken)
+    monkeypatch.setattr(join_mod.Joiner, "_pair_whole", lambda self, *a: False)
+    monkeypatch.setattr(join_mod.Joiner, "_append_whole", lambda self, *a: False)
+    assert fast == [_pair_join_run(s) for s in range(200)]
+
+
 @pytest.mark.parametrize("unmonitored", [False, True])
 @pytest.mark.parametrize("metric", ["mean", "count", "cusum", "switching"])
 def test_detector_one_sample_update_is_the_array_update(metric, unmonitored):
@@ -272,3 +396,45 @@ def test_detector_one_sample_update_is_the_array_update(metric, unmonitored):
         assert d.states[1].condition is Condition.UNMONITORED
         assert d.unmonitored_axes == [2] and math.isnan(d.eta[1])
         assert d.ack(2, 9.0) == [] and d.reset(2, 9.0) == []
+
+
+@pytest.mark.parametrize("metric", ["mean", "count", "cusum", "switching"])
+@pytest.mark.parametrize("window", [1, 5, 64])
+def test_metric_one_sample_update_is_the_array_update(metric, window):
+    """``update1`` (and the window sum's ``push1`` under it) against the array
+    definition called with one row, sample after sample: M, domain and counters."""
+    params = {"count": {"e_thr": 0.3}, "cusum": {"mu0": 0.25, "drift": 0.05, "cap": 4.0},
+              "switching": {"penalty": 0.2}}.get(metric, {})
+    rng = np.random.default_rng(window)
+    cand = rng.exponential(0.3, size=(1500, 3))
+    cand[rng.random(cand.shape) < 0.3] = np.nan
+    cand[rng.random(1500) < 0.05] = np.nan          # whole rows out of domain
+    cand[::97, 0] = np.inf
+    fast, general = make_metric(metric, window, **params), \
+        make_metric(metric, window, **params)
+    for i in range(cand.shape[0]):
+        row = cand[i:i + 1]
+        M, ok = fast.update1(row)
+        want = general._update_rows(row)
+        assert type(M) is float and type(ok) is bool
+        assert np.array_equal([M], want, equal_nan=True)
+        assert [ok] == general.last_in_domain.tolist() == fast.last_in_domain.tolist()
+        assert (fast.n_samples, fast.n_out_of_domain, fast.warmed_up) == \
+            (general.n_samples, general.n_out_of_domain, general.warmed_up)
+    assert fast.warmed_up
+
+
+def test_window_sum_push1_is_the_array_push():
+    from pwmp.models.core.metrics import _BlockedWindowSum
+
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=2000) * 10.0 ** rng.integers(-8, 8, size=2000)
+    x[::301] = np.inf
+    for T in (1, 3, 50):
+        fast, general = _BlockedWindowSum(T), _BlockedWindowSum(T)
+        got = [fast.push1(float(v)) for v in x]
+        want = np.concatenate([general._push_rows(x[i:i + 1]) for i in range(x.size)])
+        assert np.array_equal(got, want, equal_nan=True)
+        assert (fast.pos, fast.pre, fast.n) == (general.pos, general.pre, general.n)
+        assert np.array_equal(fast.suf, general.suf) and np.array_equal(fast.ring,
+                                                                        general.ring)

@@ -255,6 +255,11 @@ class Detector:
             return DetectorOutput(t, z, z.copy(), z.astype(bool), [])
         if k == 1:
             return self._update_one(t, cand)
+        return self._update_rows(t, cand)
+
+    def _update_rows(self, t: np.ndarray, cand: list[np.ndarray]) -> DetectorOutput:
+        """:meth:`update` of k >= 1 samples (validated shapes): the definition."""
+        k = t.shape[0]
         if not np.all(np.isfinite(t)):
             raise DetectorError("sample times must be finite")
         if t[0] < self._last_t or np.any(np.diff(t) < 0):
@@ -323,9 +328,10 @@ class Detector:
         return DetectorOutput(t, M, ratio, ind, events)
 
     def _update_one(self, t: np.ndarray, cand: list[np.ndarray]) -> DetectorOutput:
-        """:meth:`update` of one sample (validated shapes) in Python scalars: the same
-        values, states and events as the array path, without its per-call array work
-        (the streaming agent's single-sample messages)."""
+        """Fast path of :meth:`_update_rows` for one sample (validated shapes), in
+        Python scalars: the same values, states and events
+        (``tests/test_fast_paths.py``), without its per-call array work (the streaming
+        agent's single-sample messages; ``benchmarks/fast_path_benchmark.py``)."""
         ti = float(t[0])
         if not math.isfinite(ti):
             raise DetectorError("sample times must be finite")

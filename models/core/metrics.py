@@ -32,7 +32,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.errors import PwmpError, finite_float
 
 __all__ = [
     "METRICS",
@@ -109,12 +109,7 @@ def _check_float(name: str, value: Any, *, minimum: float | None = None,
                  allow_none: bool = False) -> float | None:
     if value is None and allow_none:
         return None
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise MetricError(f"{name} must be a number, got {value!r}") from None
-    if not np.isfinite(v):
-        raise MetricError(f"{name} must be finite, got {value!r}")
+    v = finite_float(name, value, MetricError)
     if minimum is not None and v < minimum:
         raise MetricError(f"{name} must be >= {minimum}, got {v}")
     return v
@@ -149,8 +144,9 @@ class _BlockedWindowSum:
         self.n = 0
 
     def push1(self, x: float) -> float:
-        """Append one value; the window sum after it (NaN in warm-up). The same two IEEE
-        additions as :meth:`push` on a batch."""
+        """Fast path of :meth:`_push_rows` for one value: the window sum after it (NaN in
+        warm-up), by the same two IEEE additions (``tests/test_fast_paths.py``), at a
+        twentieth of its cost (``benchmarks/fast_path_benchmark.py``)."""
         T = self.T
         pos = self.pos
         pre = self.pre + x
@@ -170,10 +166,14 @@ class _BlockedWindowSum:
 
     def push(self, v: np.ndarray) -> np.ndarray:
         """Append values ``v`` (m,) and return the window sums after each (NaN in warm-up)."""
+        if v.shape[0] == 1:  # streaming fast path
+            return np.array([self.push1(float(v[0]))])
+        return self._push_rows(v)
+
+    def _push_rows(self, v: np.ndarray) -> np.ndarray:
+        """:meth:`push` of m values: the definition."""
         m = v.shape[0]
         T = self.T
-        if m == 1:  # streaming fast path
-            return np.array([self.push1(float(v[0]))])
         out = np.empty(m)
         i = 0
         while i < m:
@@ -280,10 +280,14 @@ class WindowMetric:
             on an out-of-domain sample (see :attr:`last_in_domain`).
         """
         cand = _check_cand(cand)
-        k = cand.shape[0]
-        if k == 1:
+        if cand.shape[0] == 1:
             M, _ = self.update1(cand)
             return np.array([M])
+        return self._update_rows(cand)
+
+    def _update_rows(self, cand: np.ndarray) -> np.ndarray:
+        """:meth:`update` of k samples (checked): the definition."""
+        k = cand.shape[0]
         e = _fmin_rows(cand)  # eq. (5)
         in_domain = ~np.isnan(e)
         n_in = int(np.count_nonzero(in_domain))
@@ -305,8 +309,9 @@ class WindowMetric:
         return out
 
     def update1(self, cand: np.ndarray) -> tuple[float, bool]:
-        """:meth:`update` of one sample, ``cand`` of shape (1, n_m) (not checked):
-        ``(M, in_domain)`` as Python scalars. The streaming agent's per-sample path."""
+        """Fast path of :meth:`_update_rows` for one sample, ``cand`` of shape (1, n_m)
+        (not checked): ``(M, in_domain)`` as Python scalars, the same values and state
+        (``tests/test_fast_paths.py``). The streaming agent's per-sample path."""
         row = cand[0]
         e = float(np.fmin.reduce(row)) if row.shape[0] else np.nan  # eq. (5)
         self._n += 1
