@@ -50,8 +50,6 @@ def describe(body: dict) -> str:
 
 
 def run(args) -> int:
-    import zenoh
-
     from pwmp.agent import wire
     from pwmp.agent.config import is_key_chunk
 

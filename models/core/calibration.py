@@ -19,6 +19,7 @@ from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.metrics import calibrate_metric_params, make_metric
 from pwmp.models.core.model import PwmpModel
 from pwmp.models.core.noise import NoiseScale
+from pwmp.models.core.recording import trajectory_slices
 from pwmp.models.core.polyset import min_candidate
 from pwmp.models.core.records import (
     NO_POLYNOMIAL,
@@ -39,8 +40,7 @@ __all__ = ["NO_POLYNOMIAL", "AxisCalibration", "CalibrationConfig", "axis_eta",
 
 
 def _segments(cand: np.ndarray, traj: np.ndarray) -> list[np.ndarray]:
-    cut = np.flatnonzero(np.diff(traj) != 0) + 1
-    return np.split(cand, cut)
+    return [cand[s] for s in trajectory_slices(traj)]
 
 
 def calibrate_axis(cand: np.ndarray, traj: np.ndarray,

@@ -32,6 +32,7 @@ from pwmp.models.core.features import FeatureSpec, Normalizer
 from pwmp.models.core.library import FeatureLibrary
 from pwmp.models.core.model import AxisModel, PwmpModel
 from pwmp.models.core.noise import NoiseScale
+from pwmp.models.core.plaindata import plain
 from pwmp.models.core.polyset import PolynomialSet
 from pwmp.models.core.records import AxisCalibration, FitInfo
 
@@ -40,21 +41,8 @@ SCHEMA_VERSION = 1
 MAX_FILE_BYTES = 256 * 1024 * 1024
 
 
-def _plain(obj):
-    """numpy scalars/arrays → Python types msgpack can store exactly."""
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _plain(obj.tolist())
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
-
-
 def model_to_dict(model: PwmpModel) -> dict:
-    return _plain({
+    return plain({
         "features": model.features.to_dict(),
         "normalizer": model.normalizer.to_dict(),
         "library": model.library.to_dict(),
@@ -65,7 +53,7 @@ def model_to_dict(model: PwmpModel) -> dict:
                   "noise": {} if a.noise is None else a.noise.to_dict()}
                  for a in model.axes],
         "metadata": model.metadata,
-    })
+    }, keep_nonfinite=True)  # msgpack stores inf/nan exactly
 
 
 def model_from_dict(d: dict, model_id: str = "") -> PwmpModel:

@@ -18,6 +18,7 @@ from pwmp.models.core.calibration import axis_eta, axis_metric, monitored
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.features import StreamingFeatures
 from pwmp.models.core.model import PwmpModel
+from pwmp.models.core.recording import trajectory_slices
 
 
 @dataclass
@@ -162,10 +163,9 @@ def detect_recording(model: PwmpModel, rec, alarm_params: AlarmParams | None = N
     events, Ms, Rs = [], [], []
     cand_all = model.detection_errors(X[valid], rec.tau[valid])
     traj = rec.trajectory[valid]
-    cut = np.concatenate([[0], np.flatnonzero(np.diff(traj) != 0) + 1, [rows.size]])
-    for a, b in zip(cut[:-1], cut[1:]):
+    for s in trajectory_slices(traj):
         det.reset_buffers()
-        out = det.update(rows[a:b] * dt, [c[a:b] for c in cand_all])
+        out = det.update(rows[s] * dt, [c[s] for c in cand_all])
         events += out.events
         Ms.append(out.M)
         Rs.append(out.ratio)
