@@ -54,7 +54,7 @@ class OracleAxis:
 
 
 class OracleModel:
-    """Exact inverse dynamics of the SCARA robot, one candidate per hidden payload.
+    """Exact inverse dynamics of a simulated robot, one candidate per hidden context.
 
     Parameters
     ----------
@@ -62,10 +62,14 @@ class OracleModel:
         How x = (q, q̇, q̈) is built from a recording (4 axes).
     y_scale : sequence of 4 floats
         Per-axis torque scale; candidate errors are ``|τ_a − ID_a(x, p)| / y_scale_a``.
-    robot : ScaraRobot, optional
-        The simulated robot (default parameters when omitted).
-    payloads : sequence of float
-        Candidate payloads (kg); the simulator's :data:`PAYLOADS_KG` by default.
+    robot : ScaraRobot or zoo robot, optional
+        The simulated robot (the built-in SCARA when omitted): anything with ``n_axes``
+        and ``inverse_dynamics(q, qd, qdd, context)``, e.g. a robot of
+        :mod:`pwmp.models.sim.zoo`.
+    payloads : sequence
+        Candidate hidden contexts: payloads (kg) for a SCARA (the simulator's
+        :data:`PAYLOADS_KG` by default), ``(payload_kg, tool, warmth)`` for a zoo arm
+        (``robot.contexts(truth, trajectory_id)``).
     model_id : str
         Copied into the detector's events.
     """
@@ -75,14 +79,14 @@ class OracleModel:
                  payloads: Sequence[float] = PAYLOADS_KG, model_id: str = "oracle"):
         self.robot = robot if robot is not None else ScaraRobot()
         if features.n_axes != self.robot.n_axes:
-            raise PwmpError(f"the oracle models the {self.robot.n_axes}-axis SCARA "
-                            f"robot; features have {features.n_axes} axes")
+            raise PwmpError(f"the oracle models a {self.robot.n_axes}-axis robot; "
+                            f"features have {features.n_axes} axes")
         scale = np.asarray(y_scale, dtype=float).reshape(-1)
         if scale.shape != (self.robot.n_axes,) or not np.all(np.isfinite(scale)
                                                               & (scale > 0)):
             raise PwmpError(f"y_scale must be {self.robot.n_axes} positive numbers, "
                             f"got {y_scale!r}")
-        self.payloads = tuple(float(p) for p in payloads)
+        self.payloads = tuple(p if isinstance(p, tuple) else float(p) for p in payloads)
         if not self.payloads:
             raise PwmpError("the oracle needs at least one payload")
         self.features = features
@@ -90,7 +94,9 @@ class OracleModel:
                                 n_models=len(self.payloads))
                      for a in range(self.robot.n_axes)]
         self.model_id = str(model_id)
-        self.metadata: dict = {"kind": "oracle", "payloads_kg": list(self.payloads),
+        self.metadata: dict = {"kind": "oracle", "payloads_kg": [
+                                   list(p) if isinstance(p, tuple) else p
+                                   for p in self.payloads],
                                "y_scale": scale.tolist()}
 
     # -- constructors ------------------------------------------------------------------

@@ -285,13 +285,15 @@ def _motion(rng, n, rate_hz, params: ScaraParams):
 # ----------------------------------------------------------------- public entry
 
 def simulate_with_truth(n_trajectories=20, duration=30.0, seed=0, rate_hz=250.0,
-                        params=None) -> tuple[Recording, SimulationTruth]:
+                        params=None, payloads=PAYLOADS_KG
+                        ) -> tuple[Recording, SimulationTruth]:
     """Simulate ``n_trajectories`` random point-to-point runs of the SCARA robot.
 
     Trajectory ``k`` depends only on ``(seed, k)`` (its own child seed of
     ``np.random.SeedSequence(seed)``), so the first trajectories of a longer run equal
     a shorter one's. Each trajectory lasts ``round(duration * rate_hz)`` samples,
-    t = 0, 1/rate_hz, ...; a payload is drawn from :data:`PAYLOADS_KG`, the exact
+    t = 0, 1/rate_hz, ...; a payload is drawn from ``payloads`` (kg; by default
+    :data:`PAYLOADS_KG`; a robot of :mod:`pwmp.models.sim.scara_family` has its own), the exact
     motion gives the torque τ = ID(q, q̇, q̈, payload) + N(0, noise_std²) and the
     recorded q is the encoder-quantised position.
 
@@ -309,6 +311,9 @@ def simulate_with_truth(n_trajectories=20, duration=30.0, seed=0, rate_hz=250.0,
     if not (duration > 0 and rate_hz > 0):
         raise ValueError("duration and rate_hz must be positive")
     params = params if params is not None else ScaraParams()
+    payload_set = tuple(float(p) for p in payloads)
+    if not payload_set:
+        raise ValueError("payloads must hold at least one mass")
     robot = ScaraRobot(params)
     n = max(round(float(duration) * float(rate_hz)), 2)
     children = np.random.SeedSequence(seed).spawn(n_trajectories)
@@ -316,7 +321,7 @@ def simulate_with_truth(n_trajectories=20, duration=30.0, seed=0, rate_hz=250.0,
     parts = []
     for k, child in enumerate(children):
         rng = np.random.default_rng(child)
-        payloads[k] = PAYLOADS_KG[int(rng.integers(len(PAYLOADS_KG)))]
+        payloads[k] = payload_set[int(rng.integers(len(payload_set)))]
         t, q, qd, qdd = _motion(rng, n, rate_hz, params)
         noise = rng.standard_normal((n, 4)) * np.asarray(params.noise_std)
         parts.append((t, q, qd, qdd, noise))
@@ -333,9 +338,10 @@ def simulate_with_truth(n_trajectories=20, duration=30.0, seed=0, rate_hz=250.0,
 
 
 def simulate(n_trajectories=20, duration=30.0, seed=0, rate_hz=250.0,
-             params=None) -> Recording:
+             params=None, payloads=PAYLOADS_KG) -> Recording:
     """The recording of :func:`simulate_with_truth` (same arguments, same output)."""
-    return simulate_with_truth(n_trajectories, duration, seed, rate_hz, params)[0]
+    return simulate_with_truth(n_trajectories, duration, seed, rate_hz, params,
+                               payloads)[0]
 
 
 def oracle_residual(robot: ScaraRobot, x, tau, payloads=PAYLOADS_KG) -> np.ndarray:
