@@ -184,3 +184,15 @@ def test_arm_same_seed_same_recording(pin):
     np.testing.assert_array_equal(a.tau, b.tau)
     np.testing.assert_array_equal(a.t, b.t)
     assert np.all(np.diff(a.t[a.trajectory == 0]) > 0)
+
+
+def test_docs_quote_the_drawn_ranges():
+    """docs/zoo.md lists every drawn range with the code's values."""
+    from pathlib import Path
+
+    from pwmp.models.sim.zoo import ARM_RANGES
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "zoo.md").read_text()
+    for ranges in (FAMILY_RANGES, EFFECT_RANGES, ARM_RANGES):
+        for key, (lo, hi) in ranges.items():
+            assert f"| `{key}` | {lo:g} – {hi:g} |" in doc, key

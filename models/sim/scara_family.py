@@ -14,6 +14,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from pwmp.models.sim.effects import RATES_HZ  # sample rates a member draws one of
 from pwmp.models.sim.simulate import ScaraParams
 
 _TAU = 2.0 * np.pi
@@ -39,8 +40,6 @@ FAMILY_RANGES: dict[str, tuple[float, float]] = {
 #: Payload sets (kg) a member draws one of; one payload per trajectory from the set.
 PAYLOAD_SETS: tuple[tuple[float, ...], ...] = ((0.0, 2.0), (0.0, 2.0, 4.0),
                                                 (0.0, 1.0, 2.0, 3.0), (0.0, 5.0))
-#: Sample rates (Hz) a member draws one of.
-RATES_HZ: tuple[float, ...] = (100.0, 125.0, 200.0, 250.0, 500.0, 1000.0)
 
 
 @dataclass(frozen=True)

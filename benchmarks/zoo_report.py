@@ -1,0 +1,154 @@
+"""The zoo benchmark's summary table, markdown and PNG (not part of the pwmp package)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from _common import OUT, log, table
+
+MODELS = ("fitted", "literal", "hgb", "oracle")
+PAPER = (("relative", 0.10), ("friction", 0.10), ("bias", 0.12))
+
+
+def _ep(r, model, kinds):
+    """Pooled (detected, excited, detected∩detectable, detectable) over (kind, size)s."""
+    d = e = dd = n = 0
+    for kind, size in kinds:
+        s = r.get("episodes", {}).get(f"{model}|{kind}|{size:g}")
+        if not s:
+            continue
+        d, e = d + s["detected"], e + s["excited"]
+        if s["detectable"]:
+            n += s["detectable"]
+            dd += round(s["rel_rate"] * s["detectable"]) if np.isfinite(s["rel_rate"]) else 0
+    return d, e, dd, n
+
+
+def _pct(a, b):
+    return "-" if not b else f"{100 * a / b:.0f}"
+
+
+def _rate_cell(rs, model, kinds):
+    tot = [0, 0, 0, 0]
+    for r in rs:
+        tot = [x + y for x, y in zip(tot, _ep(r, model, kinds))]
+    d, e, dd, n = tot
+    if not e:
+        return "-"
+    return f"{_pct(d, e)} ({_pct(dd, n)})" if n else _pct(d, e)
+
+
+def _med(v):
+    v = [x for x in v if x is not None and np.isfinite(x)]
+    return float(np.median(v)) if v else math.nan
+
+
+def _worst(v):
+    v = [x for x in v if x is not None and np.isfinite(x)]
+    return max(v) if v else math.nan
+
+
+def _f(x, nd=2):
+    return "-" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
+
+
+def _fa_cell(rs, model):
+    on = sum(r.get("false_alarms", {}).get(model, {}).get("onsets", 0) for r in rs)
+    h = sum(r.get("false_alarms", {}).get(model, {}).get("hours", 0.0) for r in rs)
+    return "-" if not h else f"{on / h:.2f} ({h:.1f} h)"
+
+
+def summary(results):
+    cols = [[r] for r in results]
+    groups = {}
+    for r in results:
+        groups.setdefault(r["split"], []).append(r)
+    head = ["", *[f"{r['robot']} ({r['split'][:3]})" for r in results],
+            *[f"{g} pooled" for g in groups]]
+    pooled = list(groups.values())
+    rows = []
+
+    def row(label, per_robot, pool=None):
+        rows.append([label, *[per_robot(c[0]) for c in cols],
+                     *[(pool(g) if pool else "") for g in pooled]])
+
+    row("axes / Hz / fit rows", lambda r: f"{r['n_axes']} / {r['rate_hz']:g} / {r['fit_rows']}")
+    for m in ("fitted", "literal"):
+        row(f"{m} n_m", lambda r, m=m: "/".join(map(str, r.get(m, {}).get("n_m", []))) or "fail")
+        row(f"{m} #coeffs", lambda r, m=m: str(r.get(m, {}).get("n_coeffs", "-")))
+        row(f"{m} fit s / peak RSS GB", lambda r, m=m: (
+            f"{r[m]['fit_wall_s']:.0f} / {r[m]['peak_rss_gb']:.2f}" if m in r else "-"))
+    row("zero predictor M95 (median axis)", lambda r: _f(_med(r.get("zero_m95", []))))
+    for m in MODELS:
+        row(f"{m} M95 median [worst]", lambda r, m=m: (
+            f"{_f(_med(r[m]['m95']))} [{_f(_worst(r[m]['m95']))}]"
+            if "m95" in r.get(m, {}) else "-"))
+    for m in ("fitted", "literal", "hgb"):
+        row(f"{m} sensitivity median", lambda r, m=m: _f(_med(r.get(m, {}).get("sensitivity", []))))
+    for label, kinds in (("paper faults", PAPER), ("relative 5 %", (("relative", 0.05),)),
+                         ("relative 2 %", (("relative", 0.02),))):
+        for m in MODELS:
+            row(f"{label}: {m} det % (of detectable)",
+                lambda r, m=m, k=kinds: _rate_cell([r], m, k),
+                lambda g, m=m, k=kinds: _rate_cell(g, m, k))
+    for m in ("fitted", "oracle"):
+        row(f"{m} median delay s (paper faults)", lambda r, m=m: _f(_med(
+            [r.get("episodes", {}).get(f"{m}|{k}|{s:g}", {}).get("median_delay", math.nan)
+             for k, s in PAPER])))
+    row("fitted localisation % (paper faults)", lambda r: _pct(
+        *[sum(r.get("episodes", {}).get(f"fitted|{k}|{s:g}", {}).get(x, 0) for k, s in PAPER)
+          for x in ("loc_ok", "loc_n")]))
+    row("fitted onsets per detected episode", lambda r: _f(_med(
+        [r.get("episodes", {}).get(f"fitted|{k}|{s:g}", {}).get("onsets_per_episode",
+                                                                 math.nan) for k, s in PAPER])))
+    for m in MODELS:
+        row(f"{m} false alarms / h", lambda r, m=m: _fa_cell([r], m),
+            lambda g, m=m: _fa_cell(g, m))
+    return table(head, rows)
+
+
+def rate_plot(results, path):
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4))
+    names = [r["robot"] for r in results]
+    x = np.arange(len(names))
+    for i, m in enumerate(MODELS):
+        v = []
+        fa = []
+        for r in results:
+            d, e, _, _ = _ep(r, m, PAPER)
+            v.append(100 * d / e if e else np.nan)
+            f = r.get("false_alarms", {}).get(m, {})
+            fa.append(f.get("per_hour", np.nan) if f else np.nan)
+        ax[0].bar(x + 0.2 * i - 0.3, v, 0.2, label=m)
+        ax[1].bar(x + 0.2 * i - 0.3, np.asarray(fa, dtype=float) + 1e-3, 0.2, label=m)
+    for a in ax:
+        a.set_xticks(x, names, rotation=30, fontsize=8)
+    ax[0].set_ylabel("paper faults detected % of excited")
+    ax[1].set_ylabel("false alarms per hour (healthy)")
+    ax[1].set_yscale("log")
+    ax[0].legend(fontsize=8)
+    fig.suptitle("zoo benchmark: today's defaults vs literal Algorithm 1, HGB peer, oracle",
+                 fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    log(f"wrote {path}")
+
+
+def write_report(results, meta, tag) -> str:
+    OUT.mkdir(parents=True, exist_ok=True)
+    text = summary(results)
+    cells = "det % (of detectable): detected among excited episodes (in brackets: among "
+    "those the oracle detects)"
+    md = [f"# Zoo benchmark{' ' + tag if tag else ''}", "",
+          f"`python benchmarks/zoo_benchmark.py {' '.join(meta.get('argv', []))}`"
+          f"{' (merged: ' + ','.join(meta['merged']) + ')' if meta.get('merged') else ''}, "
+          f"{meta['machine']['time']}, "
+          f"{meta['wall_s']:.0f} s wall", "", cells, "", "```", text, "```"]
+    (OUT / f"zoo{tag}.md").write_text("\n".join(md) + "\n")
+    log(f"wrote {OUT / f'zoo{tag}.md'}")
+    rate_plot(results, OUT / f"zoo_rates{tag}.png")
+    return text

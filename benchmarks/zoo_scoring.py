@@ -1,0 +1,147 @@
+"""Scoring pieces of the zoo benchmark (not part of the pwmp package).
+
+Every model is seen trajectory by trajectory through :func:`per_trajectory`, which
+gives the :class:`pwmp.models.fit.autotune.Trajectory` of a fitted model, a peer, or the
+oracle of that trajectory (exact dynamics, min over the hidden contexts present in it).
+Then the same code scores every model: calibration (``calibrate_axis``), alarm onsets
+on healthy data, fault episodes (``autotune.run_episode``) and the chattering count.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import resource
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from pwmp.models.core.calibration import (
+    UNMONITORED,
+    CalibrationConfig,
+    calibrate_axis_or_error,
+    metric_of,
+)
+from pwmp.models.core.detector import Detector
+from pwmp.models.core.metrics import metric_from_dict
+from pwmp.models.fit import autotune as at
+from pwmp.models.sim.oracle import OracleModel
+
+
+@dataclass
+class Scored:
+    """A model under test: its name, the object, and how to get one trajectory's view."""
+
+    name: str
+    model: object
+    oracle_of: object = None  # (rec, k) -> OracleModel of trajectory k, for the oracle
+
+    def view(self, rec, k, with_pred=True):
+        m = self.oracle_of(rec, k) if self.oracle_of else self.model
+        sub = rec.select_trajectories([k])
+        return m, next(at.trajectories(m, sub, with_pred=with_pred), None)
+
+
+def oracle_factory(bot, truths, features, y_scale):
+    """(rec, k) -> the oracle of trajectory k of ``rec`` (``truths[id(rec)]`` its truth)."""
+    def make(rec, k):
+        return OracleModel(features, y_scale, robot=bot,
+                           payloads=bot.contexts(truths[id(rec)], k))
+    return make
+
+
+def calibrate(scored: Scored, rec, cfg: CalibrationConfig | None = None) -> list[dict]:
+    """Per-axis calibration of a peer or the oracle on healthy ``rec`` (every trajectory)."""
+    cfg = cfg or CalibrationConfig()
+    cands, trajs = None, []
+    for k in rec.trajectory_ids():
+        _, tr = scored.view(rec, k, with_pred=False)
+        if tr is None:
+            continue
+        c = tr.cand
+        cands = [x.copy() for x in c] if cands is None else [
+            np.vstack([a, b]) for a, b in zip(cands, c)]
+        trajs.append(np.full(tr.rows.size, k))
+    traj = np.concatenate(trajs)
+    return usable([calibrate_axis_or_error(c, traj, cfg) for c in cands])
+
+
+def usable(cals: list[dict]) -> list[dict]:
+    """Calibrations with an axis that could not be calibrated marked unmonitored."""
+    return [c if "metric" in c or UNMONITORED in c
+            else {UNMONITORED: c.get("error", "not calibrated")} for c in cals]
+
+
+def healthy_onsets(scored: Scored, cals, rec, params=None) -> dict:
+    """Alarm onsets on healthy ``rec`` (buffers reset per trajectory): counts and rows."""
+    det = Detector(len(cals), [metric_of(c) for c in cals],
+                   at.etas(cals), params)
+    onsets = np.zeros(len(cals), dtype=int)
+    rows, clock = 0, 0.0
+    for k in rec.trajectory_ids():
+        _, tr = scored.view(rec, k, with_pred=False)
+        if tr is None:
+            continue
+        rows += tr.rows.size
+        det.reset_buffers()
+        # one timeline: each trajectory after the last (a sub-recording restarts at 0)
+        t = tr.t + clock
+        clock = float(t[-1]) + 1.0
+        for ev in det.update(t, tr.cand).events:
+            if getattr(ev, "kind", None) == "active":
+                onsets[ev.axis - 1] += 1
+    return {"onsets": onsets, "rows": rows}
+
+
+def count_onsets(model, cals, Mh, indh, tr, axis, tau_f, start, stop, params=None) -> int:
+    """Onsets of the faulty axis over the fault window ``[start, stop)`` (chattering):
+    the detector runs over the whole trajectory with the fault's metric on that axis."""
+    k = axis - 1
+    if tr.pred is not None:
+        cand_f = np.abs((tau_f / model.axis(axis).y_scale)[:, None] - tr.pred[k])
+    else:
+        tau = tr.tau.copy()
+        tau[:, k] = tau_f
+        cand_f = model.detection_errors(tr.X, tau)[k]
+    M, ind = Mh.copy(), indh.copy()
+    m = metric_from_dict(cals[k]["metric"])
+    M[:, k] = m.update(cand_f)
+    ind[:, k] = m.last_in_domain
+    replay = [None if UNMONITORED in c else at.ReplayMetric(M[:, j], ind[:, j])
+              for j, c in enumerate(cals)]
+    det = Detector(M.shape[1], replay, at.etas(cals), params)
+    empty = np.empty((tr.rows.size, 0))
+    out = det.update(tr.t, [empty] * M.shape[1])
+    t0, t1 = tr.t[start], tr.t[min(stop, tr.rows.size - 1)]
+    return sum(1 for ev in out.events if getattr(ev, "kind", None) == "active"
+               and ev.axis == axis and t0 <= ev.t <= t1)
+
+
+def _child(conn, fn, args):
+    t0 = time.perf_counter()
+    try:
+        out = fn(*args)
+        err = None
+    except Exception as exc:  # reported to the parent, which prints it
+        out, err = None, f"{type(exc).__name__}: {exc}"
+    wall = time.perf_counter() - t0
+    rss = max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+              resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
+    conn.send((out, err, wall, rss * 1024))
+    conn.close()
+
+
+def measured(fn, *args):
+    """``fn(*args)`` in a forked child: (result, error, wall s, peak RSS bytes)."""
+    ctx = mp.get_context("fork")
+    a, b = ctx.Pipe(duplex=False)
+    p = ctx.Process(target=_child, args=(b, fn, args))
+    p.start()
+    b.close()
+    try:
+        res = a.recv()
+    except EOFError:
+        res = (None, f"fit process died (exit {p.exitcode})", math.nan, math.nan)
+    p.join()
+    return res
