@@ -162,7 +162,8 @@ def episodes(models, cals, ep_rec, grid, excitation):
                         tau_f = tr.tau[:, axis - 1] + size * dirs[(kind, axis)][g]
                         r = at.run_episode(m, c, Mh, indh, tr, axis, tau_f, a0, a1,
                                            allowance, chunk=125)
-                        ons = (count_onsets(m, c, Mh, indh, tr, axis, tau_f, a0, a1)
+                        ons = (count_onsets(s, c, ep_rec, k, axis, tau_f, tr.rows,
+                                            tr.t[a0], tr.t[a1 - 1])
                                if PAPER.get(kind) == size else None)
                         out[key] = (True, r.detected, r.delay,
                                     None if r.localised is None else r.localised == axis,
@@ -208,12 +209,12 @@ def false_alarm_hours(bot, motion, models, cals, hours, dur, fit_model_):
         rec, truth = bot.simulate(n, dur, SEEDS["false_alarms"] * 1000 + c0 // chunk,
                                   motion=motion, **({"shift_start_s": c0 * dur}
                                                     if hasattr(bot, "effects") else {}))
-        TRUTHS[id(rec)] = truth
+        TRUTHS[rec.source] = truth
         for s in models:
             r = healthy_onsets(s, cals[s.name], rec)
             tot[s.name] += r["onsets"]
             rows[s.name] += r["rows"]
-        TRUTHS.pop(id(rec))
+        TRUTHS.pop(rec.source)
         if (c0 // chunk) % 10 == 0:
             log(f"  false alarms: {c0 + n}/{n_traj} trajectories "
                 f"({time.perf_counter() - t0:.0f} s)")
@@ -236,7 +237,7 @@ def run_robot(name, motion, split, args):
     sim = {}
     for role, n in (("fit", n_fit), ("test", n_test), ("episodes", n_ep)):
         sim[role] = bot.simulate(n, dur, SEEDS[role], motion=motion)
-        TRUTHS[id(sim[role][0])] = sim[role][1]
+        TRUTHS[sim[role][0].source] = sim[role][1]
     fit_rec = sim["fit"][0]
     res = {"robot": name, "split": split, "n_axes": bot.n_axes, "rate_hz": bot.rate_hz,
            "motion": motion, "trajectory_s": dur, "fit_rows": fit_rec.n_samples}
@@ -248,7 +249,6 @@ def run_robot(name, motion, split, args):
     ids = fit_rec.trajectory_ids()
     cal_ids = ids[3::4]
     cal_rec = fit_rec.select_trajectories(cal_ids)
-    TRUTHS[id(cal_rec)] = _sub_truth(sim["fit"][1], fit_rec, cal_ids, cal_rec)
     scale = [a.y_scale for a in fitted.axes]
     t0 = time.perf_counter()
     peer = RegressorPeer(fitted.features, scale).fit(
@@ -278,19 +278,8 @@ def run_robot(name, motion, split, args):
         hours = min(hours, args.fa_max_rows / bot.rate_hz / 3600.0)
     res["false_alarms"] = false_alarm_hours(bot, motion, models, cals, hours, dur, fitted)
     for r in sim.values():
-        TRUTHS.pop(id(r[0]), None)
-    TRUTHS.pop(id(cal_rec), None)
+        TRUTHS.pop(r[0].source, None)
     return res
-
-
-def _sub_truth(truth, rec, ids, sub):
-    """The truth of ``rec.select_trajectories(ids)``: rows and trajectories kept."""
-    rows = np.isin(rec.trajectory, ids)
-    from pwmp.models.sim.zoo import ZooTruth
-
-    return ZooTruth(truth.q[rows], truth.qd[rows], truth.qdd[rows], truth.tau_clean[rows],
-                    truth.payload_kg[rows], truth.tool[rows], truth.warmth,
-                    truth.trajectory[rows])
 
 
 # ------------------------------------------------------------------ Schunk (real case)

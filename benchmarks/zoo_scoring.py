@@ -13,7 +13,7 @@ import math
 import multiprocessing as mp
 import resource
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -24,7 +24,6 @@ from pwmp.models.core.calibration import (
     metric_of,
 )
 from pwmp.models.core.detector import Detector
-from pwmp.models.core.metrics import metric_from_dict
 from pwmp.models.fit import autotune as at
 from pwmp.models.sim.oracle import OracleModel
 
@@ -44,10 +43,11 @@ class Scored:
 
 
 def oracle_factory(bot, truths, features, y_scale):
-    """(rec, k) -> the oracle of trajectory k of ``rec`` (``truths[id(rec)]`` its truth)."""
+    """(rec, k) -> the oracle of trajectory k of ``rec`` (``truths[rec.source]`` its
+    truth: a faulty copy or a selection of trajectories keeps the source)."""
     def make(rec, k):
         return OracleModel(features, y_scale, robot=bot,
-                           payloads=bot.contexts(truths[id(rec)], k))
+                           payloads=bot.contexts(truths[rec.source], k))
     return make
 
 
@@ -73,13 +73,16 @@ def usable(cals: list[dict]) -> list[dict]:
             else {UNMONITORED: c.get("error", "not calibrated")} for c in cals]
 
 
-def healthy_onsets(scored: Scored, cals, rec, params=None) -> dict:
-    """Alarm onsets on healthy ``rec`` (buffers reset per trajectory): counts and rows."""
+def healthy_onsets(scored: Scored, cals, rec, params=None, only=None) -> dict:
+    """Alarm onsets on ``rec`` (buffers reset per trajectory): counts per axis, rows
+    scored and the onset events (times on each trajectory's own timeline for a single
+    trajectory ``only=[k]``)."""
     det = Detector(len(cals), [metric_of(c) for c in cals],
                    at.etas(cals), params)
     onsets = np.zeros(len(cals), dtype=int)
     rows, clock = 0, 0.0
-    for k in rec.trajectory_ids():
+    events = []
+    for k in (rec.trajectory_ids() if only is None else only):
         _, tr = scored.view(rec, k, with_pred=False)
         if tr is None:
             continue
@@ -91,31 +94,21 @@ def healthy_onsets(scored: Scored, cals, rec, params=None) -> dict:
         for ev in det.update(t, tr.cand).events:
             if getattr(ev, "kind", None) == "active":
                 onsets[ev.axis - 1] += 1
-    return {"onsets": onsets, "rows": rows}
+                events.append(ev)
+    return {"onsets": onsets, "rows": rows, "events": events}
 
 
-def count_onsets(model, cals, Mh, indh, tr, axis, tau_f, start, stop, params=None) -> int:
-    """Onsets of the faulty axis over the fault window ``[start, stop)`` (chattering):
-    the detector runs over the whole trajectory with the fault's metric on that axis."""
-    k = axis - 1
-    if tr.pred is not None:
-        cand_f = np.abs((tau_f / model.axis(axis).y_scale)[:, None] - tr.pred[k])
-    else:
-        tau = tr.tau.copy()
-        tau[:, k] = tau_f
-        cand_f = model.detection_errors(tr.X, tau)[k]
-    M, ind = Mh.copy(), indh.copy()
-    m = metric_from_dict(cals[k]["metric"])
-    M[:, k] = m.update(cand_f)
-    ind[:, k] = m.last_in_domain
-    replay = [None if UNMONITORED in c else at.ReplayMetric(M[:, j], ind[:, j])
-              for j, c in enumerate(cals)]
-    det = Detector(M.shape[1], replay, at.etas(cals), params)
-    empty = np.empty((tr.rows.size, 0))
-    out = det.update(tr.t, [empty] * M.shape[1])
-    t0, t1 = tr.t[start], tr.t[min(stop, tr.rows.size - 1)]
-    return sum(1 for ev in out.events if getattr(ev, "kind", None) == "active"
-               and ev.axis == axis and t0 <= ev.t <= t1)
+def count_onsets(scored: Scored, cals, rec, k, axis, tau_f, tr_rows, t0, t1,
+                 params=None) -> int:
+    """Onsets of the faulty axis within ``[t0, t1]`` s of trajectory ``k`` (chattering):
+    the detector runs over the whole trajectory with ``tau_f``, the τ of ``axis`` on its
+    rows ``tr_rows`` (positions inside the trajectory, as ``Trajectory.rows``)."""
+    rows = np.flatnonzero(rec.trajectory == k)[tr_rows]
+    tau = rec.tau.copy()
+    tau[rows, axis - 1] = tau_f
+    faulty = replace(rec, tau=tau)
+    events = healthy_onsets(scored, cals, faulty, params, only=[k])["events"]
+    return sum(1 for ev in events if ev.axis == axis and t0 <= ev.t <= t1)
 
 
 def _child(conn, fn, args):
