@@ -55,18 +55,19 @@ ALLOWANCE_S = 2.0
 
 def parse():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--quick", action="store_true", help="small data (< 10 min)")
+    p.add_argument("--quick", action="store_true",
+                   help="development smoke run: scara-1 and ur5-1, small data")
     p.add_argument("--split", default="both", choices=("development", "held-out", "both"))
     p.add_argument("--robots", default="", help="only these robots (comma list)")
     p.add_argument("--fa-hours", type=float, default=None,
-                   help="healthy hours per robot for false alarms (default 10; quick 0.5)")
+                   help="healthy hours per robot for false alarms (default 10; quick 0.25)")
     p.add_argument("--fa-max-rows", type=int, default=None,
                    help="cap the healthy false-alarm rows per robot (hours = rows/rate)")
     p.add_argument("--fit-trajectories", type=int, default=None,
-                   help="fit trajectories per robot (default 16; quick 8)")
+                   help="fit trajectories per robot (default 16; quick 6)")
     p.add_argument("--rows-per-trajectory", type=int, default=None,
                    help="trajectory length in rows, clipped to 6-30 s (default 6000; "
-                   "quick 2000)")
+                   "quick 1500)")
     p.add_argument("--merge", default="",
                    help="comma list of tags: combine their JSON into one report, no run")
     p.add_argument("--no-schunk", action="store_true")
@@ -76,11 +77,11 @@ def parse():
 
 def sizes(args):
     """(fit trajectories, test, episodes, seconds per trajectory at rate)."""
-    rows = args.rows_per_trajectory or (2000 if args.quick else 6000)
+    rows = args.rows_per_trajectory or (1500 if args.quick else 6000)
 
     def dur(rate):
         return float(np.clip(rows / rate, 6.0, 30.0))
-    n_fit = args.fit_trajectories or (8 if args.quick else 16)
+    n_fit = args.fit_trajectories or (6 if args.quick else 16)
     return (n_fit, 2, 3, dur) if args.quick else (n_fit, 3, 4, dur)
 
 
@@ -273,7 +274,7 @@ def run_robot(name, motion, split, args):
     ep = episodes(models, cals, sim["episodes"][0], grid, at.Excitation(fit_rec))
     res["episodes"] = {f"{n}|{k}|{s:g}": v for (n, k, s), v in
                        summarise_episodes(ep, [s.name for s in models]).items()}
-    hours = args.fa_hours if args.fa_hours is not None else (0.5 if args.quick else 10.0)
+    hours = args.fa_hours if args.fa_hours is not None else (0.25 if args.quick else 10.0)
     if args.fa_max_rows:
         hours = min(hours, args.fa_max_rows / bot.rate_hz / 3600.0)
     res["false_alarms"] = false_alarm_hours(bot, motion, models, cals, hours, dur, fitted)
@@ -349,17 +350,17 @@ def main():
     only = [r for r in args.robots.split(",") if r]
     if only:
         lists = [x for x in lists if x[0] in only]
-    if args.quick and not only:
-        keep = {"development": ("scara-1", "ur5-1"), "held-out": ("scara-101", "xarm7-101")}
-        lists = [x for x in lists if x[0] in keep[x[2]]]
+    if args.quick and not only:  # for developing: two development robots, no held-out
+        lists = [x for x in lists if x[0] in ("scara-1", "ur5-1")]
     results = []
     for name, motion, split in lists:
         r0 = time.perf_counter()
         results.append(run_robot(name, motion, split, args))
         results[-1]["wall_s"] = time.perf_counter() - r0
         log(f"   {name} done in {results[-1]['wall_s']:.0f} s")
+        save_json(f"zoo{args.tag}.partial.json", {"robots": results})
     if not args.no_schunk and args.split in ("held-out", "both") and \
-            (not only or "schunk" in only):
+            ("schunk" in only if only else not args.quick):
         r0 = time.perf_counter()
         s = run_schunk(args)
         if s is not None:

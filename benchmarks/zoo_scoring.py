@@ -54,15 +54,20 @@ def oracle_factory(bot, truths, features, y_scale):
 def calibrate(scored: Scored, rec, cfg: CalibrationConfig | None = None) -> list[dict]:
     """Per-axis calibration of a peer or the oracle on healthy ``rec`` (every trajectory)."""
     cfg = cfg or CalibrationConfig()
-    cands, trajs = None, []
+    parts, trajs = [], []
     for k in rec.trajectory_ids():
         _, tr = scored.view(rec, k, with_pred=False)
         if tr is None:
             continue
-        c = tr.cand
-        cands = [x.copy() for x in c] if cands is None else [
-            np.vstack([a, b]) for a, b in zip(cands, c)]
+        parts.append(tr.cand)
         trajs.append(np.full(tr.rows.size, k))
+    # an oracle has as many candidates as contexts in the trajectory: pad with +inf
+    # (never the min) to stack trajectories with one and two contexts
+    cands = []
+    for a in range(len(parts[0])):
+        width = max(p[a].shape[1] for p in parts)
+        cands.append(np.vstack([np.pad(p[a], ((0, 0), (0, width - p[a].shape[1])),
+                                       constant_values=np.inf) for p in parts]))
     traj = np.concatenate(trajs)
     return usable([calibrate_axis_or_error(c, traj, cfg) for c in cands])
 
