@@ -70,6 +70,9 @@ def parse():
                    "quick 1500)")
     p.add_argument("--merge", default="",
                    help="comma list of tags: combine their JSON into one report, no run")
+    p.add_argument("--schunk", default=str(SCHUNK), metavar="PATH",
+                   help="the real recording (default ../shared/data/schunk_lwa4p.csv.gz "
+                   "beside the repository); skipped when absent")
     p.add_argument("--no-schunk", action="store_true")
     p.add_argument("--tag", default="")
     return p.parse_args()
@@ -285,12 +288,16 @@ def run_robot(name, motion, split, args):
 
 # ------------------------------------------------------------------ Schunk (real case)
 def run_schunk(args):
-    from _common import load_schunk
+    from pathlib import Path
 
-    split = load_schunk(n_train=20, n_test=4 if args.quick else None)
-    if split is None:
+    from pwmp.models.core.recording import load_recording
+
+    if not Path(args.schunk).exists():
+        log(f"note: {args.schunk} not found; skipping the Schunk part")
         return None
-    train, test = split
+    rec = load_recording(args.schunk)
+    ids = rec.trajectory_ids()
+    train, test = rec.select_trajectories(ids[:20]), rec.select_trajectories(ids[20:])
     log(f"== schunk (real, held-out): {train.n_samples} fit rows, {test.n_samples} test")
     res = {"robot": "schunk-lwa4p", "split": "held-out", "n_axes": train.n_axes,
            "fit_rows": train.n_samples, "rate_hz": 1.0 / float(np.median(np.diff(train.t)))}
@@ -369,7 +376,7 @@ def main():
     meta = {"machine": machine(), "quick": args.quick, "split": args.split,
             "fa_hours": args.fa_hours, "argv": sys.argv[1:], "wall_s": time.perf_counter() - t0,
             "fit_config": vars(FitConfig()), "grid": FULL_GRID,
-            "schunk": str(SCHUNK) if SCHUNK.exists() else None}
+            "schunk": args.schunk}
     text = write_report(results, meta, args.tag)
     print(text)
     save_json(f"zoo{args.tag}.json", {"meta": meta, "robots": results})

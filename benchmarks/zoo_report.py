@@ -141,8 +141,13 @@ def rate_plot(results, path):
 def write_report(results, meta, tag) -> str:
     OUT.mkdir(parents=True, exist_ok=True)
     text = summary(results)
-    cells = "det % (of detectable): detected among excited episodes (in brackets: among "
-    "those the oracle detects)"
+    cells = ("det % (of detectable): detected among excited episodes (in brackets: among "
+             "those the oracle detects; no bracket: the oracle detects none). FA/h: alarm "
+             "onsets per hour of healthy data (hours in brackets). M95: eq. (22) per axis "
+             "on a held-out healthy recording, median over monitored axes [worst]. "
+             "Models: fitted = today's defaults (FitConfig()), literal = Algorithm 1 "
+             "(mode literal), hgb = explicit regressor peer, oracle = exact dynamics "
+             "over the hidden contexts present, on the fitted model's features.")
     md = [f"# Zoo benchmark{' ' + tag if tag else ''}", "",
           f"`python benchmarks/zoo_benchmark.py {' '.join(meta.get('argv', []))}`"
           f"{' (merged: ' + ','.join(meta['merged']) + ')' if meta.get('merged') else ''}, "
