@@ -339,7 +339,9 @@ def merge(tags, out_tag):
         metas.append(d["meta"])
     order = {"development": 0, "held-out": 1}
     results.sort(key=lambda r: order[r["split"]])
-    meta = dict(metas[0], merged=tags, wall_s=sum(m["wall_s"] for m in metas))
+    meta = dict(metas[0], merged=tags, wall_s=sum(m["wall_s"] for m in metas),
+                argv=["--merge", ",".join(tags), "--tag", out_tag],
+                runs=[m.get("argv") for m in metas])
     print(write_report(results, meta, out_tag))
     save_json(f"zoo{out_tag}.json", {"meta": meta, "robots": results})
 
