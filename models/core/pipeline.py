@@ -96,10 +96,8 @@ def build_detector(model: PwmpModel, params: AlarmParams | None = None) -> Detec
 class RobotPipeline:
     """Streaming residuals and alarms of one robot, one sample or batch at a time."""
 
-    def __init__(self, model: PwmpModel, detector_config=None,
-                 alarm_params: AlarmParams | None = None):
+    def __init__(self, model: PwmpModel, alarm_params: AlarmParams | None = None):
         self.model = model
-        self.detector_config = detector_config
         self.detector = build_detector(model, alarm_params)
         self.uses_qd = bool(model.metadata.get("training", {}).get("uses_qd", False))
         self.features = StreamingFeatures(model.features, has_qd=self.uses_qd)
