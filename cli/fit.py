@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import warnings
 from pathlib import Path
 
 from pwmp.cli._args import (add_recording_arguments, axes_list, load_data,
@@ -160,6 +161,15 @@ def format_summary(model) -> str:
                             f"M95 <= th {th:g} (best rejected M95 {best:.3g}); "
                             "it will not be monitored (no residual, no η): give this "
                             "axis a larger th")
+    meta, dt = model.metadata, model.features.dt
+    tr, cal = meta.get("training"), meta.get("calibration_data")
+    if tr:
+        lines.append(f"fitted on {tr['n_trajectories']} trajectories "
+                     f"({tr['n_samples'] * dt:.0f} s); η calibrated on "
+                     + (f"{cal['n_trajectories']} held-out trajectories "
+                        f"({cal['n_samples'] * dt:.0f} s)" if cal
+                        else "the same rows (no held-out trajectories)"))
+    warnings += [f"warning: {w}" for w in meta.get("data_warnings", [])]
     return "\n".join(lines + warnings)
 
 
@@ -181,6 +191,7 @@ def _auto_fit(args, rec, cfg):
 def run(args) -> int:
     from pwmp.models.core.calibration import calibrate_model
     from pwmp.models.core.errors import PwmpError
+    from pwmp.models.fit.adequacy import InsufficientDataWarning
     from pwmp.models.fit.fitting import ProgressPrinter, fit_model
     from pwmp.models.core.modelfile import save_model
     from pwmp.models.io.load import joint_names
@@ -199,11 +210,13 @@ def run(args) -> int:
           f"{cfg.th}, degree {cfg.degree}, {cfg.library}, {cfg.solver}, {cfg.mode}) "
           "and calibrating η", file=sys.stderr)
     t0 = time.perf_counter()
-    if getattr(args, "auto", False):
-        model = _auto_fit(args, rec, cfg)
-    else:
-        model = fit_model(rec, cfg, progress=ProgressPrinter(axes),
-                          calibrate=calibrate_model)
+    with warnings.catch_warnings():  # said once, in the summary below
+        warnings.simplefilter("ignore", InsufficientDataWarning)
+        if getattr(args, "auto", False):
+            model = _auto_fit(args, rec, cfg)
+        else:
+            model = fit_model(rec, cfg, progress=ProgressPrinter(axes),
+                              calibrate=calibrate_model)
     names = joint_names(args.data, topic=getattr(args, "topic", None),
                         joints=getattr(args, "joints", None))
     if names is not None:  # a ROS 2 agent maps JointState names to axes with these

@@ -72,6 +72,8 @@ def describe(model, schema=None) -> dict:
                                 if "fit_wall_seconds" in meta else {}),
         "axes": axes,
         "training": meta.get("training"),
+        "calibration_data": meta.get("calibration_data"),
+        "data_warnings": list(meta.get("data_warnings", [])),
     }
 
 
@@ -130,6 +132,10 @@ def format_info(info: dict) -> str:
                      "trajectories)")
     else:
         lines.append("training   no reference stored")
+    cal = info.get("calibration_data")
+    lines.append(f"η from     {cal['n_trajectories']} held-out trajectories, "
+                 f"{cal['n_samples']} samples" if cal else
+                 "η from     the training rows (no held-out trajectories)")
     head = (f"{'axis':>4} {'n_m':>5} {'#coeffs':>8} {'th':>5} {'y_scale':>10} "
             f"{'y_ref':>7} {'fit s':>7}  calibration")
     lines += ["", head, "-" * len(head)]
@@ -138,6 +144,7 @@ def format_info(info: dict) -> str:
             f"{a['axis']:>4} {a['n_models']:>5} {a['n_coeffs']:>8} "
             f"{_fmt(a['th'], 'g'):>5} {a['y_scale']:>10.4g} {a['y_ref']:>7.4f} "
             f"{_fmt(a['fit_seconds'], '.2f'):>7}  {_calibration_text(a['calibration'], a.get('monitored', True))}")
+    lines += [f"warning: {w}" for w in info["data_warnings"]]
     return "\n".join(lines)
 
 

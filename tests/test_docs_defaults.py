@@ -14,6 +14,7 @@ import pytest
 
 from pwmp.cli._args import ALARM_DEFAULTS
 from pwmp.models.core.calibration import CalibrationConfig
+from pwmp.models.fit import adequacy
 from pwmp.models.fit.fitting import FitConfig
 from pwmp.models.fit.merging import SegmentMergingFitter
 
@@ -36,6 +37,10 @@ QUOTED = [
     (r"plus a (\d+)-term offset", (_merging_default("offset_terms"),)),
     (r"ρ₀ = ([\d.]+), growth ([\d.]+)", (FIT.rho0, FIT.growth)),
     (r"locally standardised terms \(≤ (\d+) terms\)", (FIT.max_terms,)),
+    (r"fewer than (\d+) trajectories, fewer than (\d+) metric windows of calibration, "
+     r"less than (\d+) s of motion",
+     (adequacy.MIN_TRAJECTORIES_HOLDOUT, adequacy.MIN_CALIBRATION_WINDOWS,
+      int(adequacy.MIN_FIT_SECONDS))),
     (r"off-delay of ([\d.]+) s below ([\d.]+)·η, on-delay ([\d.]+) s",
      (ALARM_DEFAULTS.off_delay, ALARM_DEFAULTS.clear_ratio, ALARM_DEFAULTS.on_delay)),
 ]

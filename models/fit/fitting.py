@@ -21,9 +21,11 @@ from functools import partial
 import numpy as np
 
 from pwmp.models import __version__
+from pwmp.models.fit.adequacy import data_warnings, warn_data
 from pwmp.models.fit.algorithm import DOMAIN_MARGIN, PiecewisePolynomialFitter
 from pwmp.models.fit.algorithm import MODES as _CUBE_MODES
 from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.records import CalibrationConfig
 from pwmp.models.core.features import FeatureSpec, Normalizer
 from pwmp.models.core.library import make_library
 from pwmp.models.fit.merging import SegmentMergingFitter
@@ -342,4 +344,12 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
                 "n_trajectories": int(np.unique(traj).size), "n_samples": int(X.shape[0]),
                 "note": "trajectories held out of the polynomial fit"}
         calibrate(model, X, tau, traj)
+        windows = [a.calibration.metric.window for a in model.axes
+                   if a.calibration.calibrated]
+        lines = data_warnings(model.metadata["training"],
+                              model.metadata.get("calibration_data"), dt=spec.dt,
+                              window=windows[0] if windows else CalibrationConfig.window)
+        if lines:
+            model.metadata["data_warnings"] = lines
+            warn_data(lines)
     return model
