@@ -1,0 +1,117 @@
+"""Helpers of the OPC UA bridge tests: throw-away PKI (asyncua's ``cert_gen`` on the
+``cryptography`` package: RSA 2048, as Basic256Sha256 needs), a users file, the bridge
+running in a thread with its own event loop, and asyncua client settings."""
+
+from __future__ import annotations
+
+import asyncio
+import ipaddress
+import secrets
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+SERVER_URI = "urn:pwmp:scada:bridge"
+CLIENT_URI = "urn:pwmp:test:client"
+
+
+@dataclass
+class Pki:
+    folder: Path
+    server_cert: Path
+    server_key: Path
+    client_cert: Path
+    client_key: Path
+    rogue_cert: Path
+    rogue_key: Path
+    trust: Path
+    users: Path
+    passwords: dict
+
+
+def _app_cert(folder: Path, stem: str, cn: str, uri: str, server: bool):
+    from cryptography import x509
+    from cryptography.x509.oid import ExtendedKeyUsageOID
+
+    from asyncua.crypto import cert_gen
+
+    key = cert_gen.generate_private_key()
+    san = [x509.UniformResourceIdentifier(uri), x509.DNSName("localhost"),
+           x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]
+    usage = [ExtendedKeyUsageOID.SERVER_AUTH if server else ExtendedKeyUsageOID.CLIENT_AUTH]
+    cert = cert_gen.generate_self_signed_app_certificate(key, cn, {}, san, usage, days=1)
+    from cryptography.hazmat.primitives import serialization
+
+    (folder / f"{stem}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    (folder / f"{stem}-key.pem").write_bytes(cert_gen.dump_private_key_as_pem(key))
+    return folder / f"{stem}.pem", folder / f"{stem}-key.pem"
+
+
+def make_pki(folder: Path) -> Pki:
+    folder.mkdir(parents=True, exist_ok=True)
+    trust = folder / "trusted"
+    trust.mkdir()
+    server = _app_cert(folder, "server", "pwmp-bridge", SERVER_URI, True)
+    client = _app_cert(folder, "client", "test-client", CLIENT_URI, False)
+    rogue = _app_cert(folder, "rogue", "test-client", CLIENT_URI, False)
+    (trust / "client.pem").write_bytes(client[0].read_bytes())
+    passwords = {"alice": secrets.token_urlsafe(12), "victor": secrets.token_urlsafe(12)}
+    users = folder / "opcua-users.txt"
+    users.write_text(f"alice:{passwords['alice']}:operator\n"
+                     f"victor:{passwords['victor']}:viewer\n")
+    users.chmod(0o600)
+    return Pki(folder, *server, *client, *rogue, trust, users, passwords)
+
+
+class BridgeThread:
+    """``pwmp.agent.bridges.opcua.serve`` in a thread with its own event loop."""
+
+    def __init__(self, bridge, session):
+        self.bridge, self.session = bridge, session
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self):
+        from pwmp.agent.bridges.opcua import serve
+
+        async def main():
+            self.loop = asyncio.get_running_loop()
+            self._stop = asyncio.Event()
+            await serve(self.bridge, self.session, self._stop, self._ready.set)
+        try:
+            asyncio.run(main())
+        except BaseException as exc:        # surfaced by start()
+            self._error = exc
+            self._ready.set()
+
+    def start(self, timeout: float = 30.0) -> BridgeThread:
+        self._thread.start()
+        if not self._ready.wait(timeout) or self._error is not None:
+            raise RuntimeError(f"bridge did not start: {self._error!r}")
+        return self
+
+    def settled(self, timeout: float = 10.0) -> None:
+        """Every change handed to the bridge so far is in its address space."""
+        asyncio.run_coroutine_threadsafe(self.bridge.settled(), self.loop).result(timeout)
+
+    def stop(self) -> None:
+        self.loop.call_soon_threadsafe(self._stop.set)
+        self._thread.join(timeout=30)
+
+
+async def secure_client(url: str, pki: Pki, user: str | None, password: str | None,
+                        cert: Path | None = None, key: Path | None = None):
+    """An asyncua client with Basic256Sha256 sign-and-encrypt (not connected)."""
+    from asyncua import Client
+    from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
+
+    client = Client(url, timeout=10)
+    client.application_uri = CLIENT_URI
+    if user is not None:
+        client.set_user(user)
+        client.set_password(password)
+    await client.set_security(SecurityPolicyBasic256Sha256, str(cert or pki.client_cert),
+                              str(key or pki.client_key),
+                              server_certificate=str(pki.server_cert))
+    return client
