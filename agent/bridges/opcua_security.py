@@ -131,7 +131,8 @@ async def configure(server, *, policies, certificate: Path | None,
                                   f"{sorted(POLICIES)}")
     server.set_security_policy([POLICIES[p] for p in policies])
     secure = any(p != "NoSecurity" for p in policies)
-    if secure:
+    if secure or certificate is not None:
+        # NoSecurity with a certificate still encrypts the user's password with it
         if certificate is None or private_key is None:
             raise SecurityConfigError("a secure policy needs opcua.certificate and "
                                       "opcua.private_key")

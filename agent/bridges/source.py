@@ -216,6 +216,8 @@ class AgentSource:
                 view = self._views[robot]
                 if arg == "alarm":
                     axes, what = view.apply_alarm(body), "alarm"
+                    if body.get("kind") == "active":
+                        self.counters.incr(f"alarms.{robot}.{body['axis']}")
                 elif arg == "localisation":
                     axes, what = (), "localisation" if view.apply_localisation(body) else ""
                 else:
@@ -239,25 +241,30 @@ class AgentSource:
             log.info("%s: agent %s", robot, "alive" if alive else "gone")
             self._emit(robot, "alive", ())
 
-    def _sync(self, robot: str) -> None:
-        """Every axis' state from ``agent/status`` (a new or restarted agent)."""
+    def query_status(self, robot: str) -> dict | None:
+        """The agent's ``agent/status`` reply body, or None (no answer in time)."""
         self.counters.incr("status_queries")
         for reply in self._session.get(self.key(robot, "agent/status"),
                                        timeout=self.timeout):
-            if reply.ok is None:
-                continue
-            try:
-                body = wire.decode_output(bytes(reply.ok.payload), str(reply.ok.encoding))
-                with self._lock:
-                    axes = self._views[robot].apply_status(body)
-            except (ViewError, ValueError) as exc:
-                self._reject(robot, "status", getattr(exc, "reason", "malformed"), str(exc))
-                return
-            self._emit(robot, "status", axes)
-            return
+            if reply.ok is not None:
+                return wire.decode_output(bytes(reply.ok.payload), str(reply.ok.encoding))
         self.counters.incr("status_unanswered")
         log.warning("%s: the agent did not answer %s within %g s", robot,
                     self.key(robot, "agent/status"), self.timeout)
+        return None
+
+    def _sync(self, robot: str) -> None:
+        """Every axis' state from ``agent/status`` (a new or restarted agent)."""
+        try:
+            body = self.query_status(robot)
+            if body is None:
+                return
+            with self._lock:
+                axes = self._views[robot].apply_status(body)
+        except (ViewError, ValueError) as exc:
+            self._reject(robot, "status", getattr(exc, "reason", "malformed"), str(exc))
+            return
+        self._emit(robot, "status", axes)
 
     def _emit(self, robot: str, what: str, axes: tuple[int, ...]) -> None:
         view = self.view(robot)

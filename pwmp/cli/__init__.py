@@ -27,6 +27,8 @@ VERBS: dict[str, tuple[str, str]] = {
     "replay": ("pwmp.cli.replay", "publish a recording on the input keys"),
     "record": ("pwmp.cli.record", "record a robot's keys to MCAP"),
     "alarm": ("pwmp.cli.alarm", "acknowledge or reset a robot's alarms on the bus"),
+    "opcua": ("pwmp.cli.opcua", "OPC UA Alarms & Conditions server of the agent's alarms"),
+    "mqtt": ("pwmp.cli.mqtt", "the agent's alarm states as retained MQTT messages"),
 }
 
 

@@ -1,0 +1,105 @@
+"""An independent OPC UA client: node-opcua (npm) against the bridge.
+
+asyncua testing asyncua proves less: here node-opcua's client (``node/opcua_client.js``,
+``node-opcua-client`` pinned in ``node/package.json``; ``.ci/run`` installs it when npm
+is there) subscribes to the Server's events, gets a latched, unacknowledged alarm with
+ConditionRefresh, is refused a stale EventId (BadEventIdUnknown), acknowledges with a
+comment, and sees the AckedState event; the agent's status agrees. Skipped cleanly
+without node or the npm package.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import msgpack
+import pytest
+
+pytest.importorskip("asyncua")
+pytest.importorskip("cryptography")
+
+import zenoh  # noqa: E402
+
+from pwmp.agent import wire  # noqa: E402
+from pwmp.agent.bridges.config import OpcUaSettings  # noqa: E402
+from pwmp.agent.bridges.opcua import OpcUaBridge  # noqa: E402
+from pwmp.agent.bridges.opcua_security import PasswordUserManager, read_users  # noqa: E402
+from pwmp.agent.bridges.source import AgentSource  # noqa: E402
+from pwmp.agent.config import parse_config  # noqa: E402
+from pwmp.agent.runtime import AgentRuntime  # noqa: E402
+
+HERE = Path(__file__).parent
+sys.path.insert(0, str(HERE))
+from _opcua import CLIENT_URI, BridgeThread, make_pki  # noqa: E402
+from conftest import WAIT, DetectorPipeline, client_config, free_port, wait_matching  # noqa: E402
+
+pytestmark = pytest.mark.network
+NODE = shutil.which("node")
+CLIENT_JS = HERE / "node" / "opcua_client.js"
+
+
+def test_node_opcua_client_refreshes_and_acknowledges(router_endpoint, client, tmp_path):
+    if NODE is None:
+        pytest.skip("node is not installed")
+    if not (HERE / "node" / "node_modules" / "node-opcua-client").is_dir():
+        pytest.skip("node-opcua-client is not installed (npm install --prefix "
+                    "tests/integration/node)")
+    pki = make_pki(tmp_path / "pki")
+    agent_session = zenoh.open(client_config(router_endpoint))
+    cfg = parse_config({"zenoh": {"mode": "client", "connect": [router_endpoint]},
+                        "detector": {"publish_period": 0.05, "latching": True},
+                        "robots": [{"name": "n1", "model": "unused.pwmp"}]},
+                       check_files=False)
+    runtime = AgentRuntime(cfg, lambda r, c: DetectorPipeline()).start(agent_session)
+    bridge_session = zenoh.open(client_config(router_endpoint))
+    url = f"opc.tcp://127.0.0.1:{free_port()}/pwmp"
+    settings = OpcUaSettings(endpoint=url, policies=("NoSecurity",),
+                             certificate=pki.server_cert, private_key=pki.server_key,
+                             trust=pki.trust, users_file=pki.users)
+    source = AgentSource(["n1"], timeout=WAIT)
+    thread = BridgeThread(OpcUaBridge(source, settings,
+                                      PasswordUserManager(read_users(pki.users))),
+                          bridge_session).start()
+    try:
+        pub = client.declare_publisher("robots/n1/joint_samples",
+                                       congestion_control=zenoh.CongestionControl.BLOCK)
+        assert wait_matching(pub)
+        for k, tau2 in enumerate([0.0, 20.0, 0.0]):     # active, then latched
+            pub.put(msgpack.packb({"t": 0.004 * k, "q": [0.0] * 3,
+                                   "tau": [0.0, tau2, 0.0], "seq": k}))
+        pub.undeclare()
+
+        def axis2():
+            (reply,) = list(client.get("robots/n1/agent/status", timeout=WAIT))
+            body = wire.decode_output(bytes(reply.ok.payload), str(reply.ok.encoding))
+            return body["axes"][1]
+        end = time.monotonic() + WAIT
+        while not axis2()["latched"]:                   # each poll: a round trip
+            assert time.monotonic() < end
+        thread.settled()
+        p = subprocess.run([NODE, str(CLIENT_JS), url, "alice", pki.passwords["alice"],
+                            "n1/axis2", "seen from node-opcua", str(pki.client_cert),
+                            str(pki.client_key), CLIENT_URI],
+                           capture_output=True, text=True, timeout=60)
+        steps = {s["step"]: s for s in map(json.loads, [ln for ln in p.stdout.splitlines()
+                                                     if ln.startswith("{")])}
+        assert p.returncode == 0, (p.stdout, p.stderr[-2000:])
+        assert steps["refresh"]["status"] == "Good"
+        cond = steps["condition"]
+        assert cond["active"] is False and cond["acked"] is False and cond["retain"]
+        assert "latched" in cond["message"]
+        assert steps["stale"]["status"] == "BadEventIdUnknown"
+        assert steps["ack"]["status"] == "Good"
+        assert steps["acked"] == {"step": "acked", "comment": "seen from node-opcua",
+                                  "user": "alice", "retain": True}
+        assert axis2()["acked"] is True
+    finally:
+        thread.stop()
+        bridge_session.close()
+        runtime.stop()
+        agent_session.close()
