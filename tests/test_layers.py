@@ -21,12 +21,15 @@ ALLOWED = {
     "agent": {"core", "agent"},
     "cli": {"core", "sim", "fit", "agent", "cli"},
 }
+#: the SCADA bridges' libraries (the ``[scada]`` extra): only ``pwmp.agent.bridges``
+#: may import them, so the agent's runtime path never does
+BRIDGE_LIBRARIES = {"asyncua", "paho", "prometheus_client"}
 #: third-party packages each layer may use beyond the standard library
 THIRD_PARTY = {
     "core": {"numpy", "msgpack"},
     "sim": {"numpy", "msgpack", "pinocchio", "example_robot_data"},
     "fit": {"numpy", "msgpack", "scipy", "sklearn", "threadpoolctl"},
-    "agent": {"numpy", "msgpack", "zenoh", "mcap"},
+    "agent": {"numpy", "msgpack", "zenoh", "mcap", *BRIDGE_LIBRARIES},
     "cli": None,  # anything declared
 }
 
@@ -117,3 +120,22 @@ def test_no_generic_top_level_package_is_installed():
     for generic in ("models", "agent"):
         spec = importlib.util.find_spec(generic)
         assert spec is None or "pwmp" not in (spec.origin or ""), generic
+
+
+@pytest.mark.parametrize("name,path", MODULES, ids=[n for n, _ in MODULES])
+def test_bridge_libraries_stay_in_the_bridges(name, path):
+    if name.startswith("pwmp.agent.bridges"):
+        return
+    used = {mod.split(".")[0] for _, mod in _imports(name, path)} & BRIDGE_LIBRARIES
+    assert not used, f"{name} imports {sorted(used)} (only pwmp.agent.bridges may)"
+
+
+@pytest.mark.parametrize("module", ["pwmp.agent.runtime", "pwmp.cli.agent", "pwmp.cli"])
+def test_the_agent_runtime_path_loads_no_bridge_library(module):
+    import subprocess
+
+    code = (f"import sys, {module}; print(','.join(m for m in {sorted(BRIDGE_LIBRARIES)!r}"
+            " if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, timeout=120)
+    assert out.stdout.strip() == "", f"{module} imported {out.stdout.strip()}"
