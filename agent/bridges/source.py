@@ -233,10 +233,10 @@ class AgentSource:
         log.warning("%s: %s message rejected (%s): %s", robot, kind, reason, detail)
 
     def _alive(self, robot: str, alive: bool) -> None:
-        if alive:
-            self._sync(robot)
         with self._lock:
             changed = self._views[robot].set_alive(alive)
+        if alive:              # (re)appeared: every axis' state from its status
+            self._sync(robot)
         if changed:
             log.info("%s: agent %s", robot, "alive" if alive else "gone")
             self._emit(robot, "alive", ())

@@ -51,7 +51,7 @@ from pwmp.agent.runtime import AgentRuntime, build_zenoh_config
 
 sys.path.insert(0, str(Path(__file__).parent))
 import _certs
-from conftest import WAIT, ThresholdPipeline, free_port, wait_matching
+from conftest import WAIT, DetectorPipeline, ThresholdPipeline, free_port, wait_matching
 
 ROOT = Path(__file__).parents[2]
 DEPLOY = ROOT / "deploy"
@@ -61,8 +61,9 @@ VARIANTS = tuple(ROUTER_FILES)
 LISTEN = "tls/0.0.0.0:7447"
 
 AGENT, ROBOT, SCADA, OPERATOR = "pwmp-agent", "robot-controller", "scada", "operator"
+BRIDGE = "pwmp-bridge"            # the SCADA bridges: the operator's rights, no more
 INTRUDER, MONITOR = "intruder", "pwmp-test-monitor"
-IDENTITIES = (AGENT, ROBOT, SCADA, OPERATOR, INTRUDER, MONITOR)
+IDENTITIES = (AGENT, ROBOT, SCADA, OPERATOR, BRIDGE, INTRUDER, MONITOR)
 ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply",
                 "declare_queryable", "liveliness_token",
                 "declare_liveliness_subscriber", "liveliness_query"]
@@ -284,7 +285,11 @@ def test_both_routers_have_the_same_rules_and_policies():
     by_cn = {s["id"]: s["cert_common_names"] for s in am["subjects"]}
     by_user = {s["id"]: s["usernames"] for s in at["subjects"]}
     assert by_cn == by_user == {"agent": [AGENT], "robot": [ROBOT], "scada": [SCADA],
-                                "operator": [OPERATOR]}
+                                "operator": [OPERATOR], "bridge": [BRIDGE]}
+    # the bridge is in exactly the operator's policy
+    for acl in (am, at):
+        holding = [p for p in acl["policies"] if "bridge" in p["subjects"]]
+        assert [p["subjects"] for p in holding] == [["operator", "bridge"]]
     for s in am["subjects"]:
         assert s["usernames"] is None and s["interfaces"] is None
     for s in at["subjects"]:
@@ -431,6 +436,11 @@ SENDS = [
     (OPERATOR, "put", "robots/{n}/alarms/axis1", False),
     (OPERATOR, "put", "robots/{n}/joint_states", False),
     (OPERATOR, "token", "robots/{n}/agent/alive", False),
+    (BRIDGE, "put", "robots/{n}/alarms/axis1", False),
+    (BRIDGE, "put", "robots/{n}/localisation", False),
+    (BRIDGE, "put", "robots/{n}/joint_states", False),
+    (BRIDGE, "delete", "robots/{n}/alarms/axis1", False),
+    (BRIDGE, "token", "robots/{n}/agent/alive", False),
     (INTRUDER, "put", "robots/{n}/alarms/axis1", False),
     (INTRUDER, "put", "robots/{n}/joint_states", False),
     (INTRUDER, "token", "robots/{n}/agent/alive", False),
@@ -473,6 +483,8 @@ QUERYABLES = [
     (AGENT, "robots/{n}/agent/ack", True),
     (AGENT, "robots/{n}/agent/reset", True),
     (OPERATOR, "robots/{n}/agent/ack", False),
+    (BRIDGE, "robots/{n}/agent/ack", False),
+    (BRIDGE, "robots/{n}/agent/status", False),
     (SCADA, "robots/{n}/agent/reset", False),
     (ROBOT, "robots/{n}/agent/status", False),
     (SCADA, "robots/{n}/agent/status", False),
@@ -515,6 +527,11 @@ RECEIVES = [
     (OPERATOR, "robots/{n}/alarms/**", "robots/{n}/alarms/axis3", True),
     (OPERATOR, "robots/{n}/localisation", "robots/{n}/localisation", True),
     (OPERATOR, "robots/{n}/joint_$*", "robots/{n}/joint_states", False),
+    (BRIDGE, "robots/{n}/alarms/**", "robots/{n}/alarms/axis3", True),
+    (BRIDGE, "robots/{n}/localisation", "robots/{n}/localisation", True),
+    (BRIDGE, "robots/{n}/residuals", "robots/{n}/residuals", True),
+    (BRIDGE, "robots/{n}/joint_$*", "robots/{n}/joint_states", False),
+    (BRIDGE, "robots/{n}/**", "robots/{n}/alarms/axis1", False),
     (ROBOT, "robots/{n}/alarms/**", "robots/{n}/alarms/axis1", False),
     (ROBOT, "robots/{n}/joint_$*", "robots/{n}/joint_states", False),
     (AGENT, "robots/{n}/alarms/**", "robots/{n}/alarms/axis1", False),
@@ -552,6 +569,7 @@ LEARNS = [
     (SCADA, "robots/{n}/alarms/axis1", False),
     (SCADA, "robots/{n}/joint_states", False),
     (OPERATOR, "robots/{n}/alarms/axis1", False),
+    (BRIDGE, "robots/{n}/alarms/axis1", False),
     (INTRUDER, "robots/{n}/alarms/axis1", False),
 ]
 
@@ -586,6 +604,10 @@ QUERIES = [
     (ROBOT, "robots/{n}/agent/ack", False),
     (INTRUDER, "robots/{n}/agent/reset", False),
     (OPERATOR, "robots/{n}/alarms/**", False),
+    (BRIDGE, "robots/{n}/agent/status", True),
+    (BRIDGE, "robots/{n}/agent/ack", True),
+    (BRIDGE, "robots/{n}/agent/reset", True),
+    (BRIDGE, "robots/{n}/alarms/**", False),
     (MONITOR, "robots/{n}/alarms/**", True),        # the alarm queryable is there
     (SCADA, "robots/{n}/alarms/**", False),
     (SCADA, "robots/{n}/alarms/axis1", False),
@@ -619,7 +641,8 @@ def test_who_may_query(cell, querier, key, allowed):
         assert elapsed < WAIT / 2, "denied at once, not after the query's timeout"
 
 
-WATCHERS = [(SCADA, True), (OPERATOR, True), (ROBOT, False), (INTRUDER, False)]
+WATCHERS = [(SCADA, True), (OPERATOR, True), (BRIDGE, True), (ROBOT, False),
+            (INTRUDER, False)]
 
 
 def liveliness_seen(session: zenoh.Session, key: str, tries: int = 5) -> bool:
@@ -802,6 +825,48 @@ def test_agent_runtime_through_the_usrpwd_router(cell, tmp_path, monkeypatch, so
             assert list(cell[SCADA].get(f"robots/{n}/agent/reload", timeout=WAIT)) == []
             assert liveliness_seen(cell[SCADA], f"robots/{n}/agent/alive")
         finally:
+            cell.undeclare_all()
+            runtime.stop()
+
+
+@network
+@pytest.mark.parametrize("cell_env", ["usrpwd"], indirect=True)
+def test_the_scada_bridge_source_through_the_usrpwd_router(cell, tmp_path):
+    """The bridges' zenoh side (``AgentSource``) as ``pwmp-bridge`` with the deploy
+    rules alone: it learns the agent is alive, syncs from its status, receives the
+    alarm and acknowledges it (the agent's reply says so)."""
+    from pwmp.agent.bridges.source import AgentSource
+
+    n = fresh_name()
+    pw_file = tmp_path / "zenoh-password"
+    pw_file.write_text(cell.passwords[AGENT] + "\n")
+    cfg = _agent_config(cell, tmp_path, n, {"user": AGENT, "password_file": str(pw_file)})
+    changes: queue.Queue = queue.Queue()
+    source = AgentSource([n], timeout=WAIT)
+    source.add_listener(changes.put)
+
+    def next_change(pred):
+        while not pred(change := changes.get(timeout=WAIT)):
+            pass
+        return change
+    with zenoh.open(build_zenoh_config(cfg.zenoh)) as session:
+        runtime = AgentRuntime(cfg, lambda r, c: DetectorPipeline()).start(session)
+        source.start(cell[BRIDGE])
+        try:
+            synced = next_change(lambda c: c.what == "status")
+            assert synced.view.alive is True and synced.view.n_axes == 3
+            pub = cell.keep(cell[ROBOT].declare_publisher(f"robots/{n}/joint_samples",
+                                                          congestion_control=BLOCK))
+            assert wait_matching(pub)
+            pub.put(msgpack.packb({"t": 0.0, "q": [0.0] * 3, "tau": [0.0, 50.0, 0.0]}))
+            alarm = next_change(lambda c: c.what == "alarm" and c.axes == (2,))
+            assert alarm.view.axis(2).active and not alarm.view.axis(2).acked
+            reply = source.command(n, "ack", 2, "alice")
+            assert reply["changed"] == [2]
+            acked = next_change(lambda c: c.what == "alarm" and c.view.axis(2).acked)
+            assert acked.view.axis(2).kind == "acked"
+        finally:
+            source.stop()
             cell.undeclare_all()
             runtime.stop()
 
