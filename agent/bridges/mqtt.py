@@ -86,6 +86,7 @@ class MqttBridge:
                       keyfile=str(s.private_key) if s.private_key else None)
         c.will_set(self.bridge_topic, "offline", qos=s.qos, retain=True)
         c.reconnect_delay_set(1, max(1, int(s.reconnect_max)))
+        c.enable_logger(logging.getLogger("pwmp.bridges.mqtt.paho"))
         c.on_connect, c.on_disconnect = self._on_connect, self._on_disconnect
         c.on_connect_fail = self._on_connect_fail
         self.source.add_listener(self._on_change)

@@ -29,6 +29,7 @@ from asyncua.server.internal_session import InternalSession
 
 from pwmp.models.core.errors import PwmpError
 
+ANONYMOUS = "anonymous"
 CALLER: contextvars.ContextVar = contextvars.ContextVar("pwmp_opcua_caller", default=None)
 ROLES = ("operator", "viewer")
 POLICIES = {name: getattr(ua.SecurityPolicyType, name) for name in (
@@ -67,6 +68,9 @@ def read_users(path: Path) -> dict[str, tuple[str, str]]:
         parts = line.split(":")
         if len(parts) not in (2, 3) or not parts[0] or not parts[1]:
             raise SecurityConfigError(f"{path}:{n}: expected name:password[:role]")
+        if parts[0] == ANONYMOUS:
+            raise SecurityConfigError(f"{path}:{n}: {ANONYMOUS!r} is reserved for "
+                                      "anonymous sessions")
         role = parts[2] if len(parts) == 3 else "operator"
         if role not in ROLES:
             raise SecurityConfigError(f"{path}:{n}: role {role!r} is not one of {ROLES}")
@@ -82,9 +86,11 @@ class PasswordUserManager:
         self.users, self.allow_anonymous = users, allow_anonymous
 
     def get_user(self, iserver, username=None, password=None, certificate=None):
-        if username is None:
-            return User(role=UserRole.Anonymous, name="anonymous") \
-                if self.allow_anonymous else None
+        if username is None:     # asyncua's Anonymous role may not even read: a
+            # User role named "anonymous", a viewer by :meth:`operator` (our variables
+            # are read-only, so it cannot write either)
+            return User(role=UserRole.User, name=ANONYMOUS) if self.allow_anonymous \
+                else None
         known = self.users.get(username)
         given = password.encode() if isinstance(password, str) else (password or b"")
         if known is None or not hmac.compare_digest(known[0].encode(), given):
@@ -94,7 +100,7 @@ class PasswordUserManager:
     def operator(self, user) -> Operator:
         """The :class:`Operator` of a session's user (anonymous: a viewer)."""
         if user is None or user.name not in self.users:
-            return Operator(getattr(user, "name", None) or "anonymous", "viewer")
+            return Operator(getattr(user, "name", None) or ANONYMOUS, "viewer")
         return Operator(user.name, self.users[user.name][1])
 
 

@@ -121,6 +121,10 @@ async def add_condition(server, idx: int, axis_obj, robot: str, axis: int,
              "SourceNode": (axis_obj.nodeid, ua.VariantType.NodeId),
              "EventType": (ua.NodeId(ua.ObjectIds.AlarmConditionType),
                            ua.VariantType.NodeId),
+             "ConditionClassId": (ua.NodeId(ua.ObjectIds.ProcessConditionClassType),
+                                  ua.VariantType.NodeId),
+             "ConditionClassName": (ua.LocalizedText("ProcessConditionClass"),
+                                    ua.VariantType.LocalizedText),
              "ActiveState/TrueState": (ua.LocalizedText("Active"),
                                        ua.VariantType.LocalizedText),
              "ActiveState/FalseState": (ua.LocalizedText("Inactive"),
@@ -164,19 +168,35 @@ async def add_root(server, idx: int):
     return root
 
 
+def _show(value):
+    if isinstance(value, ua.LocalizedText):
+        return repr(value.Text)
+    if isinstance(value, ua.NodeId):
+        return value.to_string()
+    if isinstance(value, ua.StatusCode):
+        return value.name
+    if isinstance(value, list) and value and isinstance(value[0], ua.Argument):
+        return "[" + ", ".join(a.Name for a in value) + "]"
+    if hasattr(value, "isoformat"):
+        return value.isoformat(timespec="milliseconds")
+    return repr(value)
+
+
 async def dump(node, depth: int = 0, max_depth: int = 6) -> list[str]:
-    """Indented browse of ``node`` (name, class, value): docs/scada.md's listing."""
-    lines = []
+    """Indented browse of ``node`` (name, class, value, a bad status): docs/scada.md's
+    listing. A child reached by two references (HasComponent and HasEventSource) is
+    listed once."""
+    lines, seen = [], set()
     for child in await node.get_children(refs=ua.ObjectIds.HierarchicalReferences):
+        if child.nodeid in seen:
+            continue
+        seen.add(child.nodeid)
         name = (await child.read_browse_name()).Name
         cls = await child.read_node_class()
         text = f"{'  ' * depth}{name} ({cls.name})"
         if cls == ua.NodeClass.Variable:
             dv = await child.read_data_value(raise_on_bad_status=False)
-            value = dv.Value.Value if dv.Value is not None else None
-            if isinstance(value, ua.LocalizedText):
-                value = value.Text
-            text += f" = {value!r}"
+            text += f" = {_show(dv.Value.Value if dv.Value is not None else None)}"
             if not dv.StatusCode.is_good():
                 text += f" [{dv.StatusCode.name}]"
         lines.append(text)

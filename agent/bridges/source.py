@@ -110,9 +110,11 @@ class AgentSource:
                                  ("residuals", "residuals")):
                 self._entities.append(session.declare_subscriber(
                     self.key(robot, suffix), self._on_sample(robot, kind)))
+        for robot in self.robots:
             self._entities.append(session.liveliness().declare_subscriber(
                 self.key(robot, "agent/alive"), self._on_token(robot), history=True))
-        for robot in self.robots:      # absence is not announced: ask once
+            # absence is not announced, and a liveliness get may miss a token (zenoh
+            # 1.10, a fresh session): the status query decides until a token is seen
             self._put(("probe", robot, None, None))
         return self
 
@@ -192,12 +194,8 @@ class AgentSource:
 
     def _handle(self, op: str, robot: str, arg, data) -> None:
         if op == "probe":
-            alive = any(r.ok is not None for r in self._session.liveliness().get(
-                self.key(robot, "agent/alive"), timeout=self.timeout))
-            with self._lock:
-                known = self._views[robot].alive is not None
-            if not known:
-                self._alive(robot, alive)
+            if self.view(robot).alive is None:
+                self._alive(robot, self.query_status(robot) is not None, probed=True)
             return
         if op == "alive":
             self._alive(robot, arg)
@@ -232,10 +230,12 @@ class AgentSource:
         self.counters.incr(f"rejected.{reason}")
         log.warning("%s: %s message rejected (%s): %s", robot, kind, reason, detail)
 
-    def _alive(self, robot: str, alive: bool) -> None:
+    def _alive(self, robot: str, alive: bool, probed: bool = False) -> None:
         with self._lock:
+            if probed and self._views[robot].alive is not None:
+                return            # a token event came first: it is the better witness
             changed = self._views[robot].set_alive(alive)
-        if alive:              # (re)appeared: every axis' state from its status
+        if alive and changed:  # (re)appeared: every axis' state from its status
             self._sync(robot)
         if changed:
             log.info("%s: agent %s", robot, "alive" if alive else "gone")

@@ -74,6 +74,11 @@ def run_bridge(args, cfg, body) -> int:
 
     logging.basicConfig(level=args.log_level.upper(),
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    # asyncua logs every node of the standard address space at INFO (seconds of it)
+    logging.getLogger("asyncua").setLevel(max(logging.WARNING,
+                                              logging.getLogger().level))
+    # and warns of every optional attribute it does not copy when instantiating a type
+    logging.getLogger("asyncua.common.copy_node_util").setLevel(logging.ERROR)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

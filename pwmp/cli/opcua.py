@@ -91,8 +91,10 @@ def run(args) -> int:
     async def _dump(bridge, source, path):
         import asyncio
 
-        while any(source.view(r).alive is None for r in source.robots):
-            await asyncio.sleep(0.05)           # the first liveliness answers
+        def known(view):
+            return view.alive is False or (view.alive and view.n_axes is not None)
+        while not all(known(source.view(r)) for r in source.robots):
+            await asyncio.sleep(0.05)           # the liveliness answers, the status
         await bridge.settled()
         path.write_text("\n".join(await opcua_space.dump(bridge.root)) + "\n")
         print(f"pwmp opcua: address space written to {path}", flush=True)

@@ -1,8 +1,9 @@
 """The MQTT bridge against a real mosquitto (Debian's package) on 127.0.0.1.
 
-The fixture writes a mosquitto configuration with two listeners on free ports: plain
-TCP and TLS (a throw-away CA and server certificate from ``_certs``), both requiring a
-username and password (``mosquitto_passwd``); anonymous is refused. The agent runtime
+The fixture runs ``deploy/mosquitto.conf`` (paths pointed at a temporary folder, its
+TLS listener on a free 127.0.0.1 port, a throw-away CA and server certificate from
+``_certs``) plus a plain TCP listener; both require a username and password
+(``mosquitto_passwd``), anonymous is refused. The agent runtime
 (with the real detector, latching) publishes alarms on zenoh; the bridge republishes
 them as retained QoS 1 JSON. Skipped cleanly without the mosquitto binaries (CI
 installs them). Every wait is bounded.
@@ -43,6 +44,7 @@ pytestmark = pytest.mark.network
 
 MOSQUITTO = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
 MOSQUITTO_PASSWD = shutil.which("mosquitto_passwd")
+DEPLOY_CONF = Path(__file__).parents[2] / "deploy" / "mosquitto.conf"
 
 
 class Broker:
@@ -58,20 +60,23 @@ class Broker:
         self.port, self.tls_port = free_port(), free_port()
         self.passwords = {"bridge": secrets.token_urlsafe(12),
                           "reader": secrets.token_urlsafe(12)}
-        pw = folder / "passwd"
+        pw = folder / "mosquitto.passwd"
         for user, password in self.passwords.items():
             subprocess.run([MOSQUITTO_PASSWD, *(["-c"] if not pw.exists() else []),
                             "-b", str(pw), user, password], check=True,
                            capture_output=True, timeout=WAIT)
+        for ext in ("pem", "key"):
+            shutil.copy(self.tls / f"router.{ext}", self.tls / f"mqtt.{ext}")
+        # deploy/mosquitto.conf as it is (paths -> here, its TLS listener on
+        # 127.0.0.1), plus a plain listener for the tcp variant and test logging
+        text = DEPLOY_CONF.read_text()
+        assert "/etc/pwmp/" in text and "listener 8883\n" in text
+        text = (text.replace("/etc/pwmp/", f"{folder}/")
+                .replace("listener 8883\n", f"listener {self.tls_port} 127.0.0.1\n"))
         user = pwd.getpwuid(os.geteuid()).pw_name     # as root it would switch user
         (folder / "mosquitto.conf").write_text(
-            f"user {user}\npersistence false\nper_listener_settings false\n"
-            f"allow_anonymous false\npassword_file {pw}\n"
-            f"log_dest file {folder / 'mosquitto.log'}\n"
-            f"listener {self.port} 127.0.0.1\n"
-            f"listener {self.tls_port} 127.0.0.1\n"
-            f"cafile {self.tls / 'ca.pem'}\ncertfile {self.tls / 'router.pem'}\n"
-            f"keyfile {self.tls / 'router.key'}\n")
+            f"user {user}\nlog_dest file {folder / 'mosquitto.log'}\n{text}"
+            f"listener {self.port} 127.0.0.1\n")
         self.proc = None
         self.start()
 
@@ -126,10 +131,15 @@ class Reader:
         c.loop_start()
 
     def wait_for(self, pred, timeout=WAIT):
-        end = time.monotonic() + timeout
+        end, seen = time.monotonic() + timeout, []
         while True:
-            topic, payload, retain = self.q.get(timeout=max(end - time.monotonic(), 1e-3))
+            try:
+                topic, payload, retain = self.q.get(timeout=max(end - time.monotonic(),
+                                                                1e-3))
+            except queue.Empty:
+                pytest.fail(f"no matching message within {timeout} s; got {seen}")
             body = payload.decode() if not payload.startswith(b"{") else json.loads(payload)
+            seen.append((topic, body))
             if pred(topic, body, retain):
                 return topic, body, retain
 
@@ -164,6 +174,13 @@ def bridge_for(router_endpoint, broker, *, tls=False, password=None, ca=True,
     return bridge, source, session
 
 
+def matched(runtime, robot="m1"):
+    """The agent's output publishers see the bridge's subscribers (zenoh drops a put
+    without a known subscriber at the publisher)."""
+    for key, pub in runtime.publishers(robot).items():
+        assert wait_matching(pub), key
+
+
 def close(bridge, source, session):
     bridge.stop()
     source.stop()
@@ -188,14 +205,20 @@ def test_retained_alarm_state_for_a_late_subscriber(router_endpoint, broker, age
     parts = bridge_for(router_endpoint, broker)
     try:
         assert parts[0].connected.wait(WAIT)
+        matched(agent)
         early = Reader(broker, "pwmp/#")
         early.wait_for(lambda t, b, r: t == "pwmp/m1/agent" and b["alive"] is True)
         alarm(client, [0.0, 20.0, 20.0, 0.0])
         _, body, _ = early.wait_for(axis2(lambda b: b["active"]))
         assert body["severity"] == 2 and body["acked"] is False and body["v"] == 1
-        early.wait_for(lambda t, b, r: t == "pwmp/m1/localisation"
-                       and b["faulty_axis"] == 2)
-        early.wait_for(axis2(lambda b: not b["active"] and b["latched"]))
+        # two keys: the localisation and the axis' return may come in either order
+        want = {"localised": lambda t, b: t == "pwmp/m1/localisation"
+                and b["faulty_axis"] == 2,
+                "latched": lambda t, b: axis2(lambda b: not b["active"]
+                                              and b["latched"])(t, b, None)}
+        while want:
+            t, b, _ = early.wait_for(lambda t, b, r: any(p(t, b) for p in want.values()))
+            want = {k: p for k, p in want.items() if not p(t, b)}
         early.close()
         late = Reader(broker, "pwmp/m1/#")          # after the fact: retained state
         _, body, retain = late.wait_for(axis2(lambda b: True))
@@ -212,6 +235,7 @@ def test_last_will_and_reconnect_republishes_after_a_broker_restart(
     bridge = parts[0]
     try:
         assert bridge.connected.wait(WAIT)
+        matched(agent)
         alarm(client, [0.0, 20.0])
         r = Reader(broker, "pwmp/#")
         r.wait_for(axis2(lambda b: b["active"]))

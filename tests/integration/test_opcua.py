@@ -35,7 +35,7 @@ from pwmp.agent.runtime import AgentRuntime  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _opcua import BridgeThread, make_pki, secure_client  # noqa: E402
-from conftest import WAIT, client_config, free_port  # noqa: E402
+from conftest import WAIT, client_config, free_port, wait_matching  # noqa: E402
 
 pytestmark = pytest.mark.network
 
@@ -174,6 +174,8 @@ def test_alarm_becomes_active_and_is_acknowledged_with_a_comment(cell, faulty):
         client = await connected(cell)
         try:
             events, _ = await subscribe(client)
+            for key, pub in cell.runtime.publishers("r1").items():
+                assert wait_matching(pub), key          # the bridge's subscribers
             await asyncio.to_thread(replay, cell, faulty)
             active = await events.wait_for(
                 lambda e: of_axis(1)(e) and val(e, "ActiveState/Id") is True)

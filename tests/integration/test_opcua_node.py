@@ -66,6 +66,8 @@ def test_node_opcua_client_refreshes_and_acknowledges(router_endpoint, client, t
                                       PasswordUserManager(read_users(pki.users))),
                           bridge_session).start()
     try:
+        for key, out in runtime.publishers("n1").items():
+            assert wait_matching(out), key              # the bridge's subscribers
         pub = client.declare_publisher("robots/n1/joint_samples",
                                        congestion_control=zenoh.CongestionControl.BLOCK)
         assert wait_matching(pub)

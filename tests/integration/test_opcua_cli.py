@@ -1,0 +1,137 @@
+"""``pwmp opcua`` and ``pwmp mqtt`` as processes: start, serve, dump, metrics, SIGINT.
+
+The agent runtime (real detector, 3 axes, latching) runs in this process on the
+in-process router; the bridge verbs run as subprocesses (as ``pwmp agent`` is tested),
+are stopped with SIGINT and must exit 0. Bad options get ``pwmp VERB: reason``, exit 2.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import urllib.request
+from pathlib import Path
+
+import msgpack
+import pytest
+
+pytest.importorskip("asyncua")
+pytest.importorskip("prometheus_client")
+
+import zenoh  # noqa: E402
+from asyncua import Client, ua  # noqa: E402
+
+from pwmp.agent.config import parse_config  # noqa: E402
+from pwmp.agent.runtime import AgentRuntime  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+from conftest import WAIT, DetectorPipeline, client_config, free_port, wait_matching  # noqa: E402
+
+pytestmark = pytest.mark.network
+
+
+@pytest.fixture
+def agent(router_endpoint, client):
+    session = zenoh.open(client_config(router_endpoint))
+    cfg = parse_config({"zenoh": {"mode": "client", "connect": [router_endpoint]},
+                        "detector": {"publish_period": 0.05, "latching": True},
+                        "robots": [{"name": "r1", "model": "unused.pwmp"}]},
+                       check_files=False)
+    runtime = AgentRuntime(cfg, lambda r, c: DetectorPipeline()).start(session)
+    pub = client.declare_publisher("robots/r1/joint_samples",
+                                   congestion_control=zenoh.CongestionControl.BLOCK)
+    assert wait_matching(pub)
+    for k, tau2 in enumerate([0.0, 20.0, 0.0]):        # axis 2: active, then latched
+        pub.put(msgpack.packb({"t": 0.004 * k, "q": [0.0] * 3,
+                               "tau": [0.0, tau2, 0.0], "seq": k}))
+    pub.undeclare()
+    yield runtime
+    runtime.stop()
+    session.close()
+
+
+class Verb:
+    """A ``pwmp`` verb as a subprocess; stdout lines in a queue."""
+
+    def __init__(self, *args):
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        self.p = subprocess.Popen([sys.executable, "-m", "pwmp", *args], env=env,
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.lines: queue.Queue = queue.Queue()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self):
+        for line in self.p.stdout:
+            self.lines.put(line.rstrip("\n"))
+
+    def wait_line(self, text, timeout=60.0):
+        while True:
+            try:
+                line = self.lines.get(timeout=timeout)
+            except queue.Empty:
+                self.p.kill()
+                pytest.fail(f"no line with {text!r}; stderr: {self.p.stderr.read()[-2000:]}")
+            if text in line:
+                return line
+
+    def interrupt(self) -> int:
+        self.p.send_signal(signal.SIGINT)
+        return self.p.wait(timeout=30)
+
+
+def test_pwmp_opcua_serves_dumps_and_exports_metrics(router_endpoint, agent, tmp_path):
+    url = f"opc.tcp://127.0.0.1:{free_port()}/pwmp"
+    dump, port = tmp_path / "space.txt", free_port()
+    verb = Verb("opcua", "--connect", router_endpoint, "--robots", "r1", "--endpoint", url,
+                "--policy", "NoSecurity", "--allow-anonymous", "--dump", str(dump),
+                "--metrics-port", str(port))
+    try:
+        verb.wait_line("metrics on")
+        verb.wait_line("serving r1")
+        verb.wait_line("address space written")
+        text = dump.read_text()
+        for line in ("AgentAlive (Variable) = True", "Axis2 (Object)", "Alarm (Object)",
+                     "LatchedState (Variable) = 'Latched'", "ShelvingState (Object)",
+                     "AckedState (Variable) = 'Unacknowledged'"):
+            assert line in text, line
+
+        async def anonymous():
+            async with Client(url, timeout=30) as c:
+                cond = await c.nodes.objects.get_child(["2:PWMP", "2:r1", "2:Axis2",
+                                                        "2:Alarm"])
+                retain = await (await cond.get_child("0:Retain")).read_value()
+                with pytest.raises(ua.UaStatusCodeError) as exc:
+                    await cond.call_method("0:Reset")
+                return retain, ua.StatusCode(exc.value.code).name
+        assert asyncio.run(anonymous()) == (True, "BadUserAccessDenied")
+        body = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics",
+                                      timeout=WAIT).read().decode()
+        assert 'pwmp_agent_up{robot="r1"} 1.0' in body
+        assert 'pwmp_alarm_latched{axis="2",robot="r1"} 1.0' in body
+        assert 'pwmp_bridge_alarms_total{axis="2",robot="r1"}' in body or \
+            "pwmp_bridge_total" in body
+        assert 'pwmp_samples_processed_total{robot="r1"} 3.0' in body
+    finally:
+        assert verb.interrupt() == 0
+
+
+@pytest.mark.parametrize("verb,args,reason", [
+    ("opcua", ["--robots", "r1"], "no user may connect"),
+    ("opcua", ["--robots", "r1", "--allow-anonymous", "--policy", "Basic128"],
+     "security policies"),
+    ("opcua", ["--robots", "r1", "--allow-anonymous"], "needs opcua.certificate"),
+    ("mqtt", ["--robots", "r1", "--broker", "http://x"], "is not mqtt(s)://"),
+    ("mqtt", ["--robots", "r1", "--topic", "pwmp/{robot}"], "needs {robot} and {axis}"),
+    ("mqtt", [], "no robot to bridge"),
+])
+def test_bad_options_are_one_line_errors(router_endpoint, capsys, verb, args, reason):
+    from pwmp.cli import main
+
+    assert main([verb, "--connect", router_endpoint, *args]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"pwmp {verb}: ") and reason in err and err.count("\n") == 1
