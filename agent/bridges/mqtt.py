@@ -64,6 +64,8 @@ class MqttBridge:
         self.source, self.settings, self.password = source, settings, password
         self.counters = source.counters
         self.connected = threading.Event()
+        self.refused = threading.Event()
+        """Set when a connection attempt was refused or failed (logged, counted)."""
         self._client = None
 
     @property
@@ -109,6 +111,7 @@ class MqttBridge:
     def _on_connect(self, client, userdata, flags, reason_code, properties) -> None:
         if reason_code.is_failure:
             self.counters.incr("mqtt.connect_refused")
+            self.refused.set()
             log.error("MQTT broker %s refused the connection: %s", self.settings.broker,
                       reason_code)
             return
@@ -129,6 +132,7 @@ class MqttBridge:
 
     def _on_connect_fail(self, client, userdata) -> None:
         self.counters.incr("mqtt.connect_failed")
+        self.refused.set()
         log.error("MQTT broker %s unreachable; retrying", self.settings.broker)
 
     # ------------------------------------------------------------------ publishing

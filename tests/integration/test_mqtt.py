@@ -23,7 +23,6 @@ import sys
 import time
 from pathlib import Path
 
-import msgpack
 import pytest
 
 mqtt = pytest.importorskip("paho.mqtt.client")
@@ -33,12 +32,11 @@ import zenoh  # noqa: E402
 from pwmp.agent.bridges.config import MqttSettings  # noqa: E402
 from pwmp.agent.bridges.mqtt import MqttBridge  # noqa: E402
 from pwmp.agent.bridges.source import AgentSource  # noqa: E402
-from pwmp.agent.config import parse_config  # noqa: E402
-from pwmp.agent.runtime import AgentRuntime  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 import _certs  # noqa: E402
-from conftest import WAIT, DetectorPipeline, client_config, free_port, wait_matching  # noqa: E402
+from _bridges import detector_agent, outputs_matched, put_axis2  # noqa: E402
+from conftest import WAIT, client_config, free_port  # noqa: E402
 
 pytestmark = pytest.mark.network
 
@@ -150,12 +148,7 @@ class Reader:
 
 @pytest.fixture
 def agent(router_endpoint):
-    session = zenoh.open(client_config(router_endpoint))
-    cfg = parse_config({"zenoh": {"mode": "client", "connect": [router_endpoint]},
-                        "detector": {"publish_period": 0.05, "latching": True},
-                        "robots": [{"name": "m1", "model": "unused.pwmp"}]},
-                       check_files=False)
-    runtime = AgentRuntime(cfg, lambda r, c: DetectorPipeline()).start(session)
+    runtime, session = detector_agent(router_endpoint, "m1")
     yield runtime
     runtime.stop()
     session.close()
@@ -174,11 +167,8 @@ def bridge_for(router_endpoint, broker, *, tls=False, password=None, ca=True,
     return bridge, source, session
 
 
-def matched(runtime, robot="m1"):
-    """The agent's output publishers see the bridge's subscribers (zenoh drops a put
-    without a known subscriber at the publisher)."""
-    for key, pub in runtime.publishers(robot).items():
-        assert wait_matching(pub), key
+def matched(runtime):
+    outputs_matched(runtime, "m1")
 
 
 def close(bridge, source, session):
@@ -188,13 +178,7 @@ def close(bridge, source, session):
 
 
 def alarm(client, tau2_values):
-    pub = client.declare_publisher("robots/m1/joint_samples",
-                                   congestion_control=zenoh.CongestionControl.BLOCK)
-    assert wait_matching(pub)
-    for k, tau2 in enumerate(tau2_values):
-        pub.put(msgpack.packb({"t": 0.004 * k, "q": [0.0] * 3,
-                               "tau": [0.0, tau2, 0.0], "seq": k}))
-    pub.undeclare()
+    put_axis2(client, "m1", tau2_values)
 
 
 def axis2(pred):
@@ -264,11 +248,7 @@ def source_counter(source, name):
 
 
 def test_agent_gone_is_published(router_endpoint, broker, client):
-    session = zenoh.open(client_config(router_endpoint))
-    cfg = parse_config({"zenoh": {"mode": "client", "connect": [router_endpoint]},
-                        "robots": [{"name": "m1", "model": "unused.pwmp"}]},
-                       check_files=False)
-    runtime = AgentRuntime(cfg, lambda r, c: DetectorPipeline()).start(session)
+    runtime, session = detector_agent(router_endpoint, "m1")
     parts = bridge_for(router_endpoint, broker)
     r = Reader(broker, "pwmp/m1/agent")
     try:
@@ -293,10 +273,8 @@ def test_credentials_both_ways(router_endpoint, broker, agent, tls):
         close(*ok)
     bad = bridge_for(router_endpoint, broker, tls=tls, password="wrong")
     try:
-        end = time.monotonic() + WAIT
-        while source_counter(bad[1], "mqtt.connect_refused") == 0:
-            assert time.monotonic() < end, "no refusal counted"
-            time.sleep(0.02)
+        assert bad[0].refused.wait(WAIT), "no refusal"
+        assert source_counter(bad[1], "mqtt.connect_refused") >= 1
         assert not bad[0].connected.is_set()
     finally:
         close(*bad)
@@ -309,10 +287,8 @@ def test_credentials_both_ways(router_endpoint, broker, agent, tls):
 def test_tls_without_the_ca_is_refused(router_endpoint, broker, agent):
     bad = bridge_for(router_endpoint, broker, tls=True, ca=False)
     try:
-        end = time.monotonic() + WAIT
-        while source_counter(bad[1], "mqtt.connect_failed") == 0:
-            assert time.monotonic() < end, "the TLS failure was not counted"
-            time.sleep(0.02)
+        assert bad[0].refused.wait(WAIT), "the TLS failure was not noticed"
+        assert source_counter(bad[1], "mqtt.connect_failed") >= 1
         assert not bad[0].connected.is_set()
     finally:
         close(*bad)

@@ -12,6 +12,7 @@ Every wait is bounded.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import sys
 import time
 from pathlib import Path
@@ -24,7 +25,6 @@ pytest.importorskip("cryptography")
 import zenoh  # noqa: E402
 from asyncua import ua  # noqa: E402
 
-from pwmp.agent import wire  # noqa: E402
 from pwmp.agent.bridges.config import OpcUaSettings  # noqa: E402
 from pwmp.agent.bridges.opcua import OpcUaBridge  # noqa: E402
 from pwmp.agent.bridges.opcua_security import PasswordUserManager, read_users  # noqa: E402
@@ -34,7 +34,7 @@ from pwmp.agent.replay import Replayer, recording_messages  # noqa: E402
 from pwmp.agent.runtime import AgentRuntime  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _opcua import BridgeThread, make_pki, secure_client  # noqa: E402
+from _bridges import BridgeThread, agent_status, make_pki, secure_client  # noqa: E402
 from conftest import WAIT, client_config, free_port, wait_matching  # noqa: E402
 
 pytestmark = pytest.mark.network
@@ -79,8 +79,7 @@ class Cell:
         self.agent_session.close()
 
     def status(self):
-        (reply,) = list(self.client.get("robots/r1/agent/status", timeout=WAIT))
-        return wire.decode_output(bytes(reply.ok.payload), str(reply.ok.encoding))
+        return agent_status(self.client, "r1")
 
     def close(self):
         self.thread.stop()
@@ -131,11 +130,16 @@ def of_axis(axis, robot="r1"):
     return lambda ev: val(ev, "SourceName") == f"{robot}/axis{axis}"
 
 
+@contextlib.asynccontextmanager
 async def connected(cell, user="alice", password=None, **kw):
+    """A connected asyncua client (Basic256Sha256 sign-and-encrypt, ``user``)."""
     client = await secure_client(cell.url, cell.pki, user,
                                  password or cell.pki.passwords.get(user), **kw)
     await client.connect()
-    return client
+    try:
+        yield client
+    finally:
+        await client.disconnect()
 
 
 async def subscribe(client):
@@ -171,8 +175,7 @@ def replay(cell, faulty):
 
 def test_alarm_becomes_active_and_is_acknowledged_with_a_comment(cell, faulty):
     async def flow():
-        client = await connected(cell)
-        try:
+        async with connected(cell) as client:
             events, _ = await subscribe(client)
             for key, pub in cell.runtime.publishers("r1").items():
                 assert wait_matching(pub), key          # the bridge's subscribers
@@ -216,15 +219,12 @@ def test_alarm_becomes_active_and_is_acknowledged_with_a_comment(cell, faulty):
             assert await call_status(cond, ack, val(acked, "EventId"),
                                      ua.LocalizedText("again")) == \
                 "BadConditionBranchAlreadyAcked"
-        finally:
-            await client.disconnect()
     asyncio.run(flow())
 
 
 def test_a_late_client_gets_the_retained_condition_with_condition_refresh(cell):
     async def flow():
-        client = await connected(cell)
-        try:
+        async with connected(cell) as client:
             events, sub = await subscribe(client)
             condition_type = client.get_node(ua.NodeId(ua.ObjectIds.ConditionType))
             await condition_type.call_method(
@@ -242,15 +242,12 @@ def test_a_late_client_gets_the_retained_condition_with_condition_refresh(cell):
             (c,) = conditions
             assert val(c, "Retain") and val(c, "LatchedState/Id") is True
             assert val(c, "AckedState/Id") is True and val(c, "ActiveState/Id") is False
-        finally:
-            await client.disconnect()
     asyncio.run(flow())
 
 
 def test_shelving_state_machine(cell):
     async def flow():
-        client = await connected(cell)
-        try:
+        async with connected(cell) as client:
             events, _ = await subscribe(client)
             shelving = await axis_node(client, "r1", 1, "2:Alarm", "0:ShelvingState")
 
@@ -276,26 +273,20 @@ def test_shelving_state_machine(cell):
             assert 0 < val(ev, "ShelvingState/UnshelveTime") <= 300.0
             await events.wait_for(shelved("Unshelved"))       # the timer ran out
             assert time.monotonic() - t0 >= 0.3
-        finally:
-            await client.disconnect()
     asyncio.run(flow())
 
 
 def test_a_viewer_may_not_acknowledge_nor_reset(cell):
     async def flow():
-        client = await connected(cell, "victor")
-        try:
+        async with connected(cell, "victor") as client:
             cond = await axis_node(client, "r1", 1, "2:Alarm")
             assert await call_status(cond, "0:Reset") == "BadUserAccessDenied"
-        finally:
-            await client.disconnect()
     asyncio.run(flow())
 
 
 def test_reset_clears_the_latched_alarm_in_the_agent(cell):
     async def flow():
-        client = await connected(cell)
-        try:
+        async with connected(cell) as client:
             events, _ = await subscribe(client)
             cond = await axis_node(client, "r1", 1, "2:Alarm")
             assert await call_status(cond, "0:Reset", 1) == "BadTooManyArguments"
@@ -305,8 +296,6 @@ def test_reset_clears_the_latched_alarm_in_the_agent(cell):
             assert val(ev, "Retain") is False
             assert cell.status()["axes"][0]["latched"] is False
             assert await call_status(cond, "0:Reset") == "BadInvalidState"
-        finally:
-            await client.disconnect()
     asyncio.run(flow())
 
 
@@ -337,23 +326,19 @@ def test_refused_clients(cell, how):
 
 def test_a_robot_without_agent_reports_bad_status(cell):
     async def flow():
-        client = await connected(cell)
-        try:
+        async with connected(cell) as client:
             ghost = await client.nodes.objects.get_child(["2:PWMP", "2:ghost"])
             alive = await ghost.get_child("2:AgentAlive")
             assert await alive.read_value() is False
             dv = await (await ghost.get_child("2:LocalisedAxis")).read_data_value(
                 raise_on_bad_status=False)
             assert dv.StatusCode.name == "BadNoCommunication"
-        finally:
-            await client.disconnect()
     asyncio.run(flow())
 
 
 def test_agent_gone_and_back(cell):
     async def flow():
-        client = await connected(cell)
-        try:
+        async with connected(cell) as client:
             events, _ = await subscribe(client)
             m = await axis_node(client, "r1", 2, "2:M")
             cell.stop_agent()
@@ -371,6 +356,4 @@ def test_agent_gone_and_back(cell):
             ev = await events.wait_for(lambda e: of_axis(2)(e)
                                        and val(e, "Quality").is_good())
             assert val(ev, "ActiveState/Id") is False
-        finally:
-            await client.disconnect()
     asyncio.run(flow())

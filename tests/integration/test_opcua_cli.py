@@ -17,39 +17,25 @@ import threading
 import urllib.request
 from pathlib import Path
 
-import msgpack
 import pytest
 
 pytest.importorskip("asyncua")
 pytest.importorskip("prometheus_client")
 
-import zenoh  # noqa: E402
 from asyncua import Client, ua  # noqa: E402
 
-from pwmp.agent.config import parse_config  # noqa: E402
-from pwmp.agent.runtime import AgentRuntime  # noqa: E402
-
 sys.path.insert(0, str(Path(__file__).parent))
-from conftest import WAIT, DetectorPipeline, client_config, free_port, wait_matching  # noqa: E402
+from _bridges import detector_agent, put_axis2, status_until  # noqa: E402
+from conftest import WAIT, free_port  # noqa: E402
 
 pytestmark = pytest.mark.network
 
 
 @pytest.fixture
 def agent(router_endpoint, client):
-    session = zenoh.open(client_config(router_endpoint))
-    cfg = parse_config({"zenoh": {"mode": "client", "connect": [router_endpoint]},
-                        "detector": {"publish_period": 0.05, "latching": True},
-                        "robots": [{"name": "r1", "model": "unused.pwmp"}]},
-                       check_files=False)
-    runtime = AgentRuntime(cfg, lambda r, c: DetectorPipeline()).start(session)
-    pub = client.declare_publisher("robots/r1/joint_samples",
-                                   congestion_control=zenoh.CongestionControl.BLOCK)
-    assert wait_matching(pub)
-    for k, tau2 in enumerate([0.0, 20.0, 0.0]):        # axis 2: active, then latched
-        pub.put(msgpack.packb({"t": 0.004 * k, "q": [0.0] * 3,
-                               "tau": [0.0, tau2, 0.0], "seq": k}))
-    pub.undeclare()
+    runtime, session = detector_agent(router_endpoint, "r1")
+    put_axis2(client, "r1", [0.0, 20.0, 0.0])       # axis 2: active, then latched
+    status_until(client, "r1", lambda s: s["axes"][1]["latched"])
     yield runtime
     runtime.stop()
     session.close()

@@ -14,10 +14,8 @@ import json
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
-import msgpack
 import pytest
 
 pytest.importorskip("asyncua")
@@ -25,18 +23,24 @@ pytest.importorskip("cryptography")
 
 import zenoh  # noqa: E402
 
-from pwmp.agent import wire  # noqa: E402
 from pwmp.agent.bridges.config import OpcUaSettings  # noqa: E402
 from pwmp.agent.bridges.opcua import OpcUaBridge  # noqa: E402
 from pwmp.agent.bridges.opcua_security import PasswordUserManager, read_users  # noqa: E402
 from pwmp.agent.bridges.source import AgentSource  # noqa: E402
-from pwmp.agent.config import parse_config  # noqa: E402
-from pwmp.agent.runtime import AgentRuntime  # noqa: E402
 
 HERE = Path(__file__).parent
 sys.path.insert(0, str(HERE))
-from _opcua import CLIENT_URI, BridgeThread, make_pki  # noqa: E402
-from conftest import WAIT, DetectorPipeline, client_config, free_port, wait_matching  # noqa: E402
+from _bridges import (  # noqa: E402
+    CLIENT_URI,
+    BridgeThread,
+    agent_status,
+    detector_agent,
+    make_pki,
+    outputs_matched,
+    put_axis2,
+    status_until,
+)
+from conftest import WAIT, client_config, free_port  # noqa: E402
 
 pytestmark = pytest.mark.network
 NODE = shutil.which("node")
@@ -50,12 +54,7 @@ def test_node_opcua_client_refreshes_and_acknowledges(router_endpoint, client, t
         pytest.skip("node-opcua-client is not installed (npm install --prefix "
                     "tests/integration/node)")
     pki = make_pki(tmp_path / "pki")
-    agent_session = zenoh.open(client_config(router_endpoint))
-    cfg = parse_config({"zenoh": {"mode": "client", "connect": [router_endpoint]},
-                        "detector": {"publish_period": 0.05, "latching": True},
-                        "robots": [{"name": "n1", "model": "unused.pwmp"}]},
-                       check_files=False)
-    runtime = AgentRuntime(cfg, lambda r, c: DetectorPipeline()).start(agent_session)
+    runtime, agent_session = detector_agent(router_endpoint, "n1")
     bridge_session = zenoh.open(client_config(router_endpoint))
     url = f"opc.tcp://127.0.0.1:{free_port()}/pwmp"
     settings = OpcUaSettings(endpoint=url, policies=("NoSecurity",),
@@ -66,23 +65,10 @@ def test_node_opcua_client_refreshes_and_acknowledges(router_endpoint, client, t
                                       PasswordUserManager(read_users(pki.users))),
                           bridge_session).start()
     try:
-        for key, out in runtime.publishers("n1").items():
-            assert wait_matching(out), key              # the bridge's subscribers
-        pub = client.declare_publisher("robots/n1/joint_samples",
-                                       congestion_control=zenoh.CongestionControl.BLOCK)
-        assert wait_matching(pub)
-        for k, tau2 in enumerate([0.0, 20.0, 0.0]):     # active, then latched
-            pub.put(msgpack.packb({"t": 0.004 * k, "q": [0.0] * 3,
-                                   "tau": [0.0, tau2, 0.0], "seq": k}))
-        pub.undeclare()
+        outputs_matched(runtime, "n1")                  # the bridge's subscribers
+        put_axis2(client, "n1", [0.0, 20.0, 0.0])       # active, then latched
 
-        def axis2():
-            (reply,) = list(client.get("robots/n1/agent/status", timeout=WAIT))
-            body = wire.decode_output(bytes(reply.ok.payload), str(reply.ok.encoding))
-            return body["axes"][1]
-        end = time.monotonic() + WAIT
-        while not axis2()["latched"]:                   # each poll: a round trip
-            assert time.monotonic() < end
+        status_until(client, "n1", lambda s: s["axes"][1]["latched"])
         thread.settled()
         p = subprocess.run([NODE, str(CLIENT_JS), url, "alice", pki.passwords["alice"],
                             "n1/axis2", "seen from node-opcua", str(pki.client_cert),
@@ -99,7 +85,7 @@ def test_node_opcua_client_refreshes_and_acknowledges(router_endpoint, client, t
         assert steps["ack"]["status"] == "Good"
         assert steps["acked"] == {"step": "acked", "comment": "seen from node-opcua",
                                   "user": "alice", "retain": True}
-        assert axis2()["acked"] is True
+        assert agent_status(client, "n1")["axes"][1]["acked"] is True
     finally:
         thread.stop()
         bridge_session.close()

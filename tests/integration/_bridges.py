@@ -1,6 +1,7 @@
-"""Helpers of the OPC UA bridge tests: throw-away PKI (asyncua's ``cert_gen`` on the
-``cryptography`` package: RSA 2048, as Basic256Sha256 needs), a users file, the bridge
-running in a thread with its own event loop, and asyncua client settings."""
+"""Helpers of the bridge tests: the agent runtime on the real detector, throw-away PKI
+(asyncua's ``cert_gen`` on the ``cryptography`` package: RSA 2048, as Basic256Sha256
+needs), a users file, the OPC UA bridge in a thread with its own event loop, and
+asyncua client settings."""
 
 from __future__ import annotations
 
@@ -12,6 +13,69 @@ from dataclasses import dataclass
 from pathlib import Path
 
 SERVER_URI = "urn:pwmp:scada:bridge"
+
+
+def detector_agent(endpoint: str, robot: str, latching: bool = True):
+    """(runtime, session): ``AgentRuntime`` for ``robot`` with the conftest's
+    ``DetectorPipeline`` (real detector, 3 axes, η 10), on its own session."""
+    import zenoh
+    from conftest import DetectorPipeline, client_config
+
+    from pwmp.agent.config import parse_config
+    from pwmp.agent.runtime import AgentRuntime
+
+    session = zenoh.open(client_config(endpoint))
+    cfg = parse_config({"zenoh": {"mode": "client", "connect": [endpoint]},
+                        "detector": {"publish_period": 0.05, "latching": latching},
+                        "robots": [{"name": robot, "model": "unused.pwmp"}]},
+                       check_files=False)
+    return AgentRuntime(cfg, lambda r, c: DetectorPipeline()).start(session), session
+
+
+def put_axis2(session, robot: str, tau2_values) -> None:
+    """Joint samples whose axis-2 torque is ``tau2_values`` (η is 10: > 10 alarms)."""
+    import msgpack
+    import zenoh
+    from conftest import wait_matching
+
+    pub = session.declare_publisher(f"robots/{robot}/joint_samples",
+                                    congestion_control=zenoh.CongestionControl.BLOCK)
+    assert wait_matching(pub)
+    for k, tau2 in enumerate(tau2_values):
+        pub.put(msgpack.packb({"t": 0.004 * k, "q": [0.0] * 3,
+                               "tau": [0.0, tau2, 0.0], "seq": k}))
+    pub.undeclare()
+
+
+def agent_status(session, robot: str) -> dict:
+    from conftest import WAIT
+
+    from pwmp.agent import wire
+
+    (reply,) = list(session.get(f"robots/{robot}/agent/status", timeout=WAIT))
+    return wire.decode_output(bytes(reply.ok.payload), str(reply.ok.encoding))
+
+
+def status_until(session, robot: str, pred) -> dict:
+    """The agent's status once ``pred(status)`` holds (bounded; each poll a round trip
+    through the agent's worker)."""
+    import time
+
+    from conftest import WAIT
+
+    end = time.monotonic() + WAIT
+    while not pred(status := agent_status(session, robot)):
+        assert time.monotonic() < end, f"status never satisfied the condition: {status}"
+    return status
+
+
+def outputs_matched(runtime, robot: str) -> None:
+    """The agent's output publishers see the bridge's subscribers (zenoh drops a put
+    without a known subscriber at the publisher)."""
+    from conftest import wait_matching
+
+    for key, pub in runtime.publishers(robot).items():
+        assert wait_matching(pub), key
 CLIENT_URI = "urn:pwmp:test:client"
 
 
