@@ -56,7 +56,8 @@ def test_router_config_parses(tmp_path):
     rules = {r["id"] for r in acl["rules"]}
     for policy in acl["policies"]:
         assert set(policy["rules"]) <= rules
-    assert {s["id"] for s in acl["subjects"]} == {"agent", "robot", "scada", "operator"}
+    assert {s["id"] for s in acl["subjects"]} == {"agent", "robot", "scada", "operator",
+                                                  "bridge"}
     tls = json.loads(cfg.get_json("transport/link/tls"))
     assert tls["enable_mtls"] and tls["root_ca_certificate"] == f"{tmp_path}/ca.pem"
 
