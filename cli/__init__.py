@@ -38,6 +38,8 @@ VERBS: dict[str, tuple[str, str]] = {
     "record": ("pwmp.cli.record", "record a robot's keys to MCAP"),
     "alarm": ("pwmp.cli.alarm", "acknowledge or reset a robot's alarms on the bus"),
     "import": ("pwmp.cli.import_", "convert a rosbag2/MCAP/vendor log to the CSV layout"),
+    "opcua": ("pwmp.cli.opcua", "OPC UA Alarms & Conditions server of the agent's alarms"),
+    "mqtt": ("pwmp.cli.mqtt", "the agent's alarm states as retained MQTT messages"),
 }
 
 
