@@ -180,6 +180,13 @@ SHARED_FROM = 8
 
 
 @dataclass(frozen=True)
+class MetricsSettings:
+    port: int | None = None
+    """Prometheus endpoint port; None: no endpoint."""
+    address: str = "127.0.0.1"
+
+
+@dataclass(frozen=True)
 class AgentConfig:
     robots: tuple[RobotConfig, ...]
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
@@ -203,6 +210,8 @@ class AgentConfig:
     output_queue_size: int = 4096
     """Outputs waiting for the publisher thread; residual telemetry is dropped (counted)
     beyond half of it, alarms only when it is full (counted, logged)."""
+    metrics: MetricsSettings = field(default_factory=MetricsSettings)
+    """``[metrics]``: the Prometheus endpoint (docs/scada.md), off unless a port is set."""
 
 
 # --------------------------------------------------------------------------- parsing
@@ -387,6 +396,7 @@ def parse_config(data: dict, source: str | Path = "<config>",
                     max_batch=lim.integer("max_batch", 10_000, lo=1),
                     max_axes=lim.integer("max_axes", 64, lo=1))
     lim.finish()
+    metrics = parse_metrics(top.get("metrics", (dict,), {}), source)
 
     raw_robots = top.get("robots", (list,), None, required=True)
     if not raw_robots:
@@ -413,7 +423,18 @@ def parse_config(data: dict, source: str | Path = "<config>",
                        limits=limits, format=fmt, queue_size=queue_size, prefix=prefix,
                        coalesce=coalesce, subscribe=subscribe,
                        state_file=state_file,
-                       output_queue_size=output_queue_size)
+                       output_queue_size=output_queue_size, metrics=metrics)
+
+
+def parse_metrics(data: dict, source) -> MetricsSettings:
+    """``[metrics] port, address`` (the agent's and the bridges' files alike)."""
+    t = _Table(data, source, "metrics")
+    port = t.get("port", (int,), None)
+    if port is not None and not 0 <= port < 65536:
+        raise ConfigError(source, "metrics.port", f"must be 0..65535, got {port}")
+    out = MetricsSettings(port=port, address=t.get("address", (str,), "127.0.0.1"))
+    t.finish()
+    return out
 
 
 def load_config(path: str | Path, *, check_files: bool = True) -> AgentConfig:

@@ -145,6 +145,7 @@ class AgentRuntime:
         self._stop = threading.Event()
         self._closing = threading.Event()               # stop() or a failed start()
         self._worker: threading.Thread | None = None
+        self._metrics = None            # the Prometheus endpoint ([metrics] port)
         self._threads: list[threading.Thread] = []
         self._session: zenoh.Session | None = None
         self._robots: list[RobotBus] = []
@@ -203,10 +204,18 @@ class AgentRuntime:
             thread = threading.Thread(target=target, name=name, daemon=True)
             thread.start()
             self._threads.append(thread)
+        if self.cfg.metrics.port is not None:   # prometheus_client only when asked for
+            from pwmp.agent.bridges.metrics import StatusCollector, serve
+
+            m = self.cfg.metrics
+            self._metrics, _ = serve(StatusCollector(self._statuses), m.port, m.address)
         return self
 
     def stop(self, timeout: float = 5.0) -> None:
         """Undeclare everything and stop the threads (each bounded by ``timeout``)."""
+        if self._metrics is not None:
+            self._metrics.shutdown()
+            self._metrics = None
         self._closing.set()
         for entity in self._session_entities:
             _undeclare(entity)
@@ -393,6 +402,19 @@ class AgentRuntime:
         self._out.put(pub, out.payload(self.cfg.format), out.droppable)
 
     # ------------------------------------------------------------------ status
+
+    def _statuses(self) -> dict:
+        """Every robot's status as its queryable answers it, for a Prometheus scrape:
+        the scrape thread reads what the worker publishes, never its counters."""
+        out = {}
+        for r in self._robots:
+            out[r.cfg.name] = None
+            for reply in self._session.get(f"{r.cfg.key('agent/status')}?format=json",
+                                           timeout=2.0):
+                if reply.ok is not None:
+                    out[r.cfg.name] = wire.decode_output(bytes(reply.ok.payload),
+                                                         str(reply.ok.encoding))
+        return out
 
     def _status(self, idx: int) -> dict:
         """Robot ``idx``'s ``agent/status`` reply

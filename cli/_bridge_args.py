@@ -83,12 +83,8 @@ def run_bridge(args, cfg, body) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     source = AgentSource(cfg.robots, cfg.prefix, timeout=cfg.timeout)
-    try:
-        session = zenoh.open(build_zenoh_config(cfg.zenoh))
-    except zenoh.ZError as exc:
-        raise PwmpError(f"cannot open the zenoh session: {str(exc).split('  at ')[0]}") \
-            from None
-    with session:
+    # a zenoh.ZError here is exit 3 in one line (pwmp.cli.main), as for every verb
+    with zenoh.open(build_zenoh_config(cfg.zenoh)) as session:
         metrics = None
         if cfg.metrics.port is not None:
             from pwmp.agent.bridges.metrics import BridgeCollector, serve

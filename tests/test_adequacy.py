@@ -44,7 +44,7 @@ def test_each_shortfall_is_one_line_naming_what_to_add():
     short_cal = data_warnings({"n_trajectories": 12, "n_samples": _rows(120)},
                               {"n_trajectories": 4, "n_samples": WINDOW * 5},
                               dt=DT, window=WINDOW)
-    assert len(short_cal) == 1 and "5.0 metric windows" in short_cal[0]
+    assert len(short_cal) == 1 and "5 complete metric windows" in short_cal[0]
 
 
 def test_fit_on_one_short_trajectory_warns_and_records_it():

@@ -16,10 +16,12 @@ from urllib.parse import urlparse
 
 from pwmp.agent.config import (
     ConfigError,
+    MetricsSettings,
     ZenohSettings,
     _Table,
     is_key_chunk,
     parse_config,
+    parse_metrics,
 )
 
 POLICY_DEFAULT = ("Basic256Sha256_SignAndEncrypt",)
@@ -66,13 +68,6 @@ class MqttSettings:
         u = urlparse(self.broker)
         tls = u.scheme == "mqtts"
         return u.hostname or "127.0.0.1", u.port or (8883 if tls else 1883), tls
-
-
-@dataclass(frozen=True)
-class MetricsSettings:
-    port: int | None = None
-    """Prometheus endpoint port; None: no endpoint."""
-    address: str = "127.0.0.1"
 
 
 @dataclass(frozen=True)
@@ -134,16 +129,6 @@ def parse_mqtt(data: dict, source, base: Path) -> MqttSettings:
         certificate=_path(t, "certificate", base), private_key=_path(t, "private_key", base),
         keepalive=t.integer("keepalive", d.keepalive, lo=1),
         reconnect_max=t.number("reconnect_max", d.reconnect_max, lo=0, lo_open=True))
-    t.finish()
-    return out
-
-
-def parse_metrics(data: dict, source) -> MetricsSettings:
-    t = _Table(data, source, "metrics")
-    port = t.get("port", (int,), None)
-    if port is not None and not 0 <= port < 65536:
-        raise ConfigError(source, "metrics.port", f"must be 0..65535, got {port}")
-    out = MetricsSettings(port=port, address=t.get("address", (str,), "127.0.0.1"))
     t.finish()
     return out
 

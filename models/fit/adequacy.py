@@ -49,11 +49,11 @@ def data_warnings(training: Mapping, calibration: Mapping | None, *, dt: float,
         cal_rows = int(training["n_samples"])
     else:
         cal_rows = int(calibration["n_samples"])
-    windows = cal_rows / max(window, 1)
+    windows = cal_rows // max(window, 1)   # complete, non-overlapping windows
     if windows < MIN_CALIBRATION_WINDOWS:
         need_s = MIN_CALIBRATION_WINDOWS * window * dt
         out.append(f"η rests on {cal_rows * dt:.1f} s of calibration data, "
-                   f"{windows:.1f} metric windows of {window} samples (fewer than "
+                   f"{windows} complete metric windows of {window} samples (fewer than "
                    f"{MIN_CALIBRATION_WINDOWS}): record at least {need_s:.0f} s of "
                    "healthy motion for calibration")
     if fit_s < MIN_FIT_SECONDS:

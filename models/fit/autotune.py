@@ -544,6 +544,6 @@ def autotune(rec: Recording, base: object | None = None, auto: AutoConfig | None
                 "level of eq. (2); ties -> fewer coefficients",
     }
     model.metadata["calibration_data"] = {
-        "n_trajectories": int(cal_ids.size), "note": "trajectories held out of the fit "
-        "(autotune calibration set)"}
+        "n_trajectories": int(cal_ids.size), "n_samples": int(cal_rec.n_samples),
+        "note": "trajectories held out of the fit (autotune calibration set)"}
     return model
