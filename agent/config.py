@@ -49,9 +49,11 @@ import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
 from pwmp.agent.join import JoinParams
+from pwmp.agent.ros2 import Ros2ConfigError, Ros2Settings, parse_input
 from pwmp.agent.wire import FORMATS, Limits
 from pwmp.models.core.errors import PwmpError
 
@@ -81,6 +83,10 @@ class RobotConfig:
     name: str
     model: Path
     prefix: str
+    ros2: Ros2Settings | None = None
+    """ROS 2 JointState input (``[robots.input]``, :mod:`pwmp.agent.ros2`); None: the
+    native schema. Its ``joints`` are empty when the TOML gives none: the model's
+    ``joint_names`` are used when the pipeline is built (:func:`with_model_joints`)."""
 
     def key(self, suffix: str) -> str:
         """``<prefix>/<name>/<suffix>``."""
@@ -294,6 +300,50 @@ def _check_endpoints(source, key: str, endpoints: tuple[str, ...]) -> tuple[str,
     return endpoints
 
 
+_PENDING_JOINTS = ("?",)
+"""Stands in for the joint names of a ros2 robot without ``joints`` (the model's)."""
+
+
+def _robot_input(r: _Table, name: str, prefix: str, source, i: int
+                 ) -> Ros2Settings | None:
+    """Robot ``i``'s ``input`` table and ``joints`` list -> ROS 2 settings (None:
+    native). Without ``joints`` the settings' joints stay empty (the model's)."""
+    joints = r.strings("joints") or None
+    raw_input = r.get("input", (dict,), None)
+    if joints is not None and (raw_input or {}).get("format") != "ros2-jointstate":
+        raise ConfigError(source, f"robots[{i}].joints",
+                          'applies to input.format = "ros2-jointstate" only')
+    try:
+        ros2 = parse_input(raw_input, joints or _PENDING_JOINTS, name, prefix,
+                           where=f"robots[{i}].input")
+    except Ros2ConfigError as exc:
+        key, _, reason = str(exc).partition(": ")
+        raise ConfigError(source, key, reason) from None
+    if ros2 is not None and joints is None:
+        ros2 = dataclasses.replace(ros2, joints=())
+    return ros2
+
+
+def with_model_joints(robot: RobotConfig, model_joints: Sequence[str] | None
+                      ) -> RobotConfig:
+    """``robot`` with its ROS 2 joint names taken from the model (``joint_names``,
+    stored by ``pwmp fit``) when its TOML gives none.
+
+    Raises
+    ------
+    ConfigError
+        A ros2 robot with neither ``joints`` nor model joint names.
+    """
+    if robot.ros2 is None or robot.ros2.joints:
+        return robot
+    if not model_joints:
+        raise ConfigError(robot.model, f"robots.{robot.name}.joints",
+                          "the model stores no joint names: add joints = [\"…\", …] "
+                          "to the robot (axis order), or fit with --joints")
+    return dataclasses.replace(robot, ros2=dataclasses.replace(
+        robot.ros2, joints=tuple(model_joints)))
+
+
 def parse_config(data: dict, source: str | Path = "<config>",
                  base_dir: Path | None = None, *,
                  check_files: bool = True) -> AgentConfig:
@@ -402,12 +452,13 @@ def parse_config(data: dict, source: str | Path = "<config>",
         rprefix = _check_prefix(source, f"robots[{i}].prefix",
                                 r.get("prefix", (str,), prefix))
         model = r.path("model", base, must_exist=check_files, required=True)
+        ros2 = _robot_input(r, name, rprefix, source, i)
         r.finish()
         if (rprefix, name) in seen:
             raise ConfigError(source, f"robots[{i}].name",
                               f"robot {name!r} appears twice under prefix {rprefix!r}")
         seen.add((rprefix, name))
-        robots.append(RobotConfig(name=name, model=model, prefix=rprefix))
+        robots.append(RobotConfig(name=name, model=model, prefix=rprefix, ros2=ros2))
     top.finish()
     return AgentConfig(robots=tuple(robots), zenoh=zenoh, detector=detector, join=join,
                        limits=limits, format=fmt, queue_size=queue_size, prefix=prefix,
@@ -461,9 +512,15 @@ def apply_overrides(cfg: AgentConfig, *, mode: str | None = None,
 
 
 def single_robot_config(model: str | Path, robot: str, *,
-                        prefix: str = "robots") -> AgentConfig:
+                        prefix: str = "robots", input: dict | None = None,
+                        joints: Sequence[str] | None = None) -> AgentConfig:
     """The configuration of ``pwmp agent --model M --robot R``: one robot, defaults
-    everywhere else (zenoh client mode, no endpoint until overridden)."""
-    return parse_config({"agent": {"prefix": prefix},
-                         "robots": [{"name": robot, "model": str(model)}]},
+    everywhere else (zenoh client mode, no endpoint until overridden); ``input`` and
+    ``joints`` as the robot's ``[robots.input]`` table and ``joints`` list."""
+    entry: dict[str, Any] = {"name": robot, "model": str(model)}
+    if input:
+        entry["input"] = dict(input)
+    if joints:
+        entry["joints"] = list(joints)
+    return parse_config({"agent": {"prefix": prefix}, "robots": [entry]},
                         "<command line>")

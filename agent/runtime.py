@@ -55,7 +55,9 @@ from pwmp.agent.persist import StatePersister
 from pwmp.agent.queries import KINDS, QueryDesk
 from pwmp.agent.shared_input import SharedInput
 from pwmp.agent.status import BusFigures, QueueStatus, robot_status
-from pwmp.agent.worker import AgentWorker, Output, input_handler
+from pwmp.agent.ros2 import CDR
+from pwmp.agent.worker import (AgentWorker, Output, input_handler,
+                                ros2_input_handler)
 
 log = logging.getLogger("pwmp.agent")
 
@@ -85,10 +87,11 @@ def default_pipeline_factory(robot: RobotConfig, cfg: AgentConfig):
 
 
 def shared_prefixes(cfg: AgentConfig) -> set[str]:
-    """The prefixes whose robots share one input subscriber (``agent.subscribe``)."""
+    """The prefixes whose robots share one input subscriber (``agent.subscribe``);
+    ROS 2 robots (``ros2`` set) always have their own."""
     if cfg.subscribe == "robot":
         return set()
-    counts = Counter(r.prefix for r in cfg.robots)
+    counts = Counter(r.prefix for r in cfg.robots if r.ros2 is None)
     return {p for p, n in counts.items()
             if cfg.subscribe == "prefix" or n >= SHARED_FROM}
 
@@ -168,11 +171,13 @@ class AgentRuntime:
                 idx = self.worker.add(robot_cfg, self._factory(robot_cfg, self.cfg))
                 self._persister.restore(self.worker.robots[idx], saved)
                 self._robots.append(RobotBus(robot_cfg))
-                self._declare(idx, own_input=robot_cfg.prefix not in shared)
+                self._declare(idx, own_input=robot_cfg.ros2 is not None
+                              or robot_cfg.prefix not in shared)
             for prefix in sorted(shared):
                 self._shared.declare(session, prefix, self.cfg.queue_size, {
                     r.cfg.name: self._input_handler(i, self._shared.put)
-                    for i, r in enumerate(self._robots) if r.cfg.prefix == prefix})
+                    for i, r in enumerate(self._robots)
+                    if r.cfg.prefix == prefix and r.cfg.ros2 is None})
             if self.cfg.zenoh.mode != "router":
                 self._session_entities.append(
                     session.info.declare_transport_events_listener(
@@ -272,10 +277,12 @@ class AgentRuntime:
         # racy order (a fast replay then looks like badly skewed streams to the join);
         # one subscriber keeps the order in which the link delivered them. Robots
         # under a shared prefix get theirs from the prefix's subscriber (start()).
+        ros2 = self.worker.robots[idx].cfg.ros2     # joint names resolved
         if own_input:
             handle = self._input_handler(idx)
             robot.entities.append(s.declare_subscriber(
-                key("joint_$*"), lambda sample: handle(str(sample.key_expr), sample)))
+                key("joint_$*") if ros2 is None else ros2.input_key,
+                lambda sample: handle(str(sample.key_expr), sample)))
         for kind in KINDS:
             robot.entities.append(s.declare_queryable(
                 self._queries.key_expr(idx, kind), self._queries.callback(idx, kind)))
@@ -294,6 +301,11 @@ class AgentRuntime:
             congestion_control=(zenoh.CongestionControl.BLOCK if full
                                 else zenoh.CongestionControl.DROP),
             priority=zenoh.Priority.DATA_LOW)
+        if ros2 is not None and ros2.diagnostics_key:
+            robot.pubs[ros2.diagnostics_key] = s.declare_publisher(
+                ros2.diagnostics_key, encoding=zenoh.Encoding(CDR),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE)
         robot.token = s.liveliness().declare_token(key("agent/alive"))
 
     def _alarm_publisher(self, idx: int, axis: int) -> zenoh.Publisher:
@@ -318,8 +330,9 @@ class AgentRuntime:
     def _input_handler(self, idx: int, put: Callable[[tuple], Any] | None = None):
         """``handle(key, sample)`` of robot ``idx``
         (:func:`pwmp.agent.worker.input_handler` into the inbox, or ``put``)."""
-        return input_handler(idx, self._robots[idx].counters, put or self._inq.put,
-                             self._clock)
+        make = (input_handler if self._robots[idx].cfg.ros2 is None
+                else ros2_input_handler)
+        return make(idx, self._robots[idx].counters, put or self._inq.put, self._clock)
 
     # ------------------------------------------------------------------ worker thread
 

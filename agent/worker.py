@@ -29,11 +29,12 @@ import numpy as np
 
 from pwmp.agent import state as state_file
 from pwmp.agent import wire
-from pwmp.agent.config import AgentConfig, RobotConfig
+from pwmp.agent.config import AgentConfig, RobotConfig, with_model_joints
 from pwmp.agent.counters import (AXIS_BASE, COMMANDS, IN_COUNTER, INPUTS, Counters,
                                  RobotCounters)
-from pwmp.agent.ingest import RobotInput, merge_segments
+from pwmp.agent.ingest import merge_segments
 from pwmp.agent.join import JoinParams
+from pwmp.agent.ros2 import Diagnostics, make_input
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.pipeline import AlarmCommands, Pipeline
 from pwmp.models.core.plaindata import state_dict
@@ -42,7 +43,8 @@ log = logging.getLogger("pwmp.agent")
 
 InputMessage = tuple[int, str, bytes, str, float]
 """``(robot index, kind, payload, encoding, received_at)``; kind is a value of
-:data:`pwmp.agent.counters.INPUTS` (``"state"``, ``"torque"``, ``"sample"``)."""
+:data:`pwmp.agent.counters.INPUTS` (``"state"``, ``"torque"``, ``"sample"``) — for a
+ROS 2 robot (``RobotConfig.ros2``), the message's key (its layout checks it)."""
 
 #: rows per full-rate residual message (``detector.full_rate_residuals``)
 FULL_RATE_ROWS = 250
@@ -65,16 +67,18 @@ class NotAPipeline(PwmpError, TypeError):
 class Output(NamedTuple):
     """One message to publish: on ``key`` (an alarm key, ``localisation`` or
     ``residuals`` of robot ``robot``), the wire ``message``; ``droppable`` outputs
-    (rate-limited residuals) may be shed under output congestion."""
+    (rate-limited residuals) may be shed under output congestion. A ROS 2
+    DiagnosticArray carries its CDR bytes in ``raw`` (``message`` empty)."""
 
     robot: int
     key: str
     message: dict
     droppable: bool = False
+    raw: bytes | None = None
 
     def payload(self, fmt: str = "msgpack") -> bytes:
-        """The bytes to publish (:func:`pwmp.agent.wire.encode`)."""
-        return wire.encode(self.message, fmt)
+        """The bytes to publish (:func:`pwmp.agent.wire.encode`, or ``raw``)."""
+        return self.raw if self.raw is not None else wire.encode(self.message, fmt)
 
 
 def input_handler(idx: int, counters: Counters, put: Callable[[InputMessage], Any],
@@ -92,6 +96,20 @@ def input_handler(idx: int, counters: Counters, put: Callable[[InputMessage], An
             return
         counters.incr(IN_COUNTER[suffix])
         if put((idx, kind, bytes(sample.payload), str(sample.encoding),
+                clock())) is False:
+            counters.incr("queue_overflow")
+    return handle
+
+
+def ros2_input_handler(idx: int, counters: Counters,
+                       put: Callable[[InputMessage], Any],
+                       clock: Callable[[], float]) -> Callable[[str, Any], None]:
+    """:func:`input_handler` of a ROS 2 robot: every JointState is one
+    ``joint_samples`` row (counted ``in_sample``); the message carries its key in
+    place of the kind (the layout's type and hash chunks are checked on decoding)."""
+    def handle(key: str, sample: Any) -> None:
+        counters.incr(IN_COUNTER["joint_samples"])
+        if put((idx, key, bytes(sample.payload), str(sample.encoding),
                 clock())) is False:
             counters.incr("queue_overflow")
     return handle
@@ -138,8 +156,11 @@ class RobotSlot:
     ----------
     cfg : RobotConfig
     pipeline : Pipeline
-    input : RobotInput
-        Decoder and joiner (their counts go into the status).
+    input : RobotInput or Ros2Input
+        Decoder and joiner (their counts go into the status;
+        :func:`pwmp.agent.ros2.make_input`).
+    diagnostics : Diagnostics or None
+        A ROS 2 robot's DiagnosticArray state (``ros2.diagnostics_key`` set).
     counters : RobotCounters
     residuals : Residuals
     force_reset : bool
@@ -153,11 +174,16 @@ class RobotSlot:
     def __init__(self, robot: RobotConfig, pipeline: Pipeline, cfg: AgentConfig):
         if not isinstance(pipeline, Pipeline):
             raise NotAPipeline(robot.name, pipeline)
+        model = getattr(pipeline, "model", None)     # optional: not part of Pipeline
+        robot = with_model_joints(robot, getattr(model, "joint_names", None))
         self.cfg, self.pipeline = robot, pipeline
         self.n_axes = int(pipeline.n_axes)
         self.join = cfg.join
-        self.input = RobotInput(robot.name, self.n_axes,
+        self.input = make_input(robot.name, self.n_axes, robot.ros2,
                                 sample_join(cfg.join, pipeline), cfg.limits)
+        self.diagnostics = (Diagnostics(robot.name, self.n_axes, robot.ros2.joints)
+                            if robot.ros2 is not None and robot.ros2.diagnostics_key
+                            else None)
         self.counters = RobotCounters(self.n_axes)
         self.residuals = Residuals()
         self.force_reset = self.state_dirty = False
@@ -239,7 +265,26 @@ class AgentWorker:
                 robot.counters.lag_max = lag
             for seg in merge_segments(robot.input.take([item[1:4] for item in items])):
                 self._update(idx, robot, seg, out)
-        return out
+        return self.with_diagnostics(out)
+
+    def with_diagnostics(self, outputs: list[Output]) -> list[Output]:
+        """``outputs`` followed, for each ROS 2 robot with diagnostics among them, by
+        its DiagnosticArray after them (:class:`pwmp.agent.ros2.Diagnostics`)."""
+        changed: dict[int, None] = {}
+        for out in outputs:
+            diag = self.robots[out.robot].diagnostics
+            if diag is None or out.raw is not None or out.droppable:
+                continue
+            if "axis" in out.message:
+                diag.alarm(out.message)
+            elif out.key.endswith("/localisation"):
+                diag.localisation(out.message)
+            else:
+                continue
+            changed[out.robot] = None
+        return outputs + [Output(idx, self.robots[idx].cfg.ros2.diagnostics_key, {},
+                                 raw=self.robots[idx].diagnostics.encode())
+                          for idx in changed]
 
     def _update(self, idx: int, robot: RobotSlot, seg, out: list[Output]) -> None:
         c = robot.counters
@@ -313,9 +358,9 @@ class AgentWorker:
     def current_states(self, idx: int) -> list[Output]:
         """Every axis' current state on its alarm key (``"type": "state"``)."""
         robot = self.robots[idx]
-        return [Output(idx, robot.alarm_key(axis), wire.alarm_message(axis,
-                                                                      state_body(s)))
-                for axis, s in enumerate(robot.pipeline.states, AXIS_BASE)]
+        return self.with_diagnostics([
+            Output(idx, robot.alarm_key(axis), wire.alarm_message(axis, state_body(s)))
+            for axis, s in enumerate(robot.pipeline.states, AXIS_BASE)])
 
     def take_dirty(self) -> bool:
         """Whether an alarm state changed since the last call (and clear the flags)."""
@@ -344,7 +389,8 @@ class AgentWorker:
         if events:
             robot.state_dirty = True
         robot.counters.commands[kind] += 1
-        return axes, [self._event(idx, robot, e) for e in events]
+        return axes, self.with_diagnostics([self._event(idx, robot, e)
+                                            for e in events])
 
     def command_time(self, idx: int) -> float:
         """The time an operator command is stamped with: the latest sample's, or —
