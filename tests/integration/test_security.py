@@ -434,6 +434,11 @@ SENDS = [
     (INTRUDER, "put", "robots/{n}/alarms/axis1", False),
     (INTRUDER, "put", "robots/{n}/joint_states", False),
     (INTRUDER, "token", "robots/{n}/agent/alive", False),
+    # ROS 2 diagnostics
+    (AGENT, "put", "robots/{n}/diagnostics", True),
+    (ROBOT, "put", "robots/{n}/diagnostics", False),
+    (SCADA, "put", "robots/{n}/diagnostics", False),
+    (INTRUDER, "put", "robots/{n}/diagnostics", False),
 ]
 
 
@@ -521,6 +526,11 @@ RECEIVES = [
     (AGENT, "robots/{n}/residuals", "robots/{n}/residuals", False),
     (INTRUDER, "robots/{n}/alarms/**", "robots/{n}/alarms/axis1", False),
     (INTRUDER, "robots/{n}/joint_$*", "robots/{n}/joint_states", False),
+    # ROS 2 diagnostics
+    (ROBOT, "robots/{n}/diagnostics", "robots/{n}/diagnostics", True),
+    (SCADA, "robots/{n}/diagnostics", "robots/{n}/diagnostics", False),
+    (AGENT, "robots/{n}/diagnostics", "robots/{n}/diagnostics", False),
+    (INTRUDER, "robots/{n}/diagnostics", "robots/{n}/diagnostics", False),
 ]
 
 
@@ -553,6 +563,9 @@ LEARNS = [
     (SCADA, "robots/{n}/joint_states", False),
     (OPERATOR, "robots/{n}/alarms/axis1", False),
     (INTRUDER, "robots/{n}/alarms/axis1", False),
+    # ROS 2 diagnostics
+    (AGENT, "robots/{n}/diagnostics", True),
+    (ROBOT, "robots/{n}/diagnostics", False),
 ]
 
 
@@ -730,6 +743,11 @@ EXERCISED = {
     "scada receives status": "who_may_query[scada-agent/status]",
     "scada watches agent liveliness": "who_may_watch_agent_liveliness[scada]",
     "scada learns agent liveliness": "who_may_watch_agent_liveliness[scada]",
+    # ROS 2 diagnostics
+    "agent publishes diagnostics": "who_may_send_what[agent-put-diagnostics]",
+    "agent learns diagnostics subscribers": "who_learns_subscribers[agent-diagnostics]",
+    "robots subscribe diagnostics": "who_may_receive_what[robot-diagnostics]",
+    "robots receive diagnostics": "who_may_receive_what[robot-diagnostics]",
 }
 
 
