@@ -174,10 +174,12 @@ class AgentRuntime:
                 self._declare(idx, own_input=robot_cfg.ros2 is not None
                               or robot_cfg.prefix not in shared)
             for prefix in sorted(shared):
+                # a ROS 2 robot's bridge key (<prefix>/<robot>/joint_states) also
+                # matches the shared subscriber: its own subscriber takes it
                 self._shared.declare(session, prefix, self.cfg.queue_size, {
-                    r.cfg.name: self._input_handler(i, self._shared.put)
-                    for i, r in enumerate(self._robots)
-                    if r.cfg.prefix == prefix and r.cfg.ros2 is None})
+                    r.cfg.name: (self._input_handler(i, self._shared.put)
+                                 if r.cfg.ros2 is None else _elsewhere)
+                    for i, r in enumerate(self._robots) if r.cfg.prefix == prefix})
             if self.cfg.zenoh.mode != "router":
                 self._session_entities.append(
                     session.info.declare_transport_events_listener(
@@ -421,6 +423,10 @@ class AgentRuntime:
             state_file=None if cfg.state_file is None else str(cfg.state_file),
             state_saves=self._persister.saves, state_errors=self._persister.errors,
         )).to_dict()
+
+
+def _elsewhere(key: str, sample: Any) -> None:
+    """A shared subscriber's sample of a robot with its own subscriber: taken there."""
 
 
 def _undeclare(entity: Any) -> None:

@@ -97,3 +97,16 @@ def test_cli_flags_of_the_single_robot(tmp_path):
         parser.parse_args(["--model", "m", "--robot", "r", "--joints", "a,,b"])
     with pytest.raises(SystemExit):
         parser.parse_args(["--model", "m", "--robot", "r", "--ros2-layout", "dds"])
+
+
+def test_ros2_robots_never_share_the_prefix_subscriber():
+    from pwmp.agent.runtime import shared_prefixes
+
+    ros2 = {"joints": ["a"], "input": {"format": "ros2-jointstate"}}
+    many = parse_config({"robots": [{"name": f"r{i}", "model": "m", **ros2}
+                                    for i in range(12)]}, check_files=False)
+    assert shared_prefixes(many) == set()      # auto: 8 or more *native* robots
+    mixed = parse_config({"agent": {"subscribe": "prefix"},
+                          "robots": [{"name": "a", "model": "m", **ros2},
+                                     {"name": "b", "model": "m"}]}, check_files=False)
+    assert shared_prefixes(mixed) == {"robots"}
