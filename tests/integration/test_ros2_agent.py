@@ -170,3 +170,22 @@ def test_ros2_agent_joint_states(router_endpoint, model_file, rec, native_alarms
             sub.undeclare()
         finally:
             runtime.stop()
+
+
+def test_cli_ros2_robot_without_joint_names_fails_in_one_line(model_file):
+    """``pwmp agent --input-format ros2-jointstate`` on a model that stores no joint
+    names, without ``--joints``: exit 2 at start, one line naming what to add."""
+    import subprocess
+
+    from conftest import free_port
+
+    p = subprocess.run([sys.executable, "-m", "pwmp.cli", "agent", "--model",
+                        str(model_file), "--robot", "r1", "--mode", "peer",
+                        "--listen", f"tcp/127.0.0.1:{free_port()}",
+                        "--input-format", "ros2-jointstate"],
+                       capture_output=True, text=True, timeout=60,
+                       stdin=subprocess.DEVNULL)
+    assert p.returncode == 2, p.stderr
+    assert "Traceback" not in p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith("pwmp agent: ") and "joints" in last, p.stderr
