@@ -504,11 +504,21 @@ def apply_overrides(cfg: AgentConfig, *, mode: str | None = None,
     new_prefix = cfg.prefix
     if prefix is not None:
         new_prefix = _check_prefix(src, "agent.prefix", prefix)
-        robots = tuple(dataclasses.replace(r, prefix=new_prefix)
-                       if r.prefix == cfg.prefix else r for r in robots)
+        robots = tuple(_moved(r, new_prefix) if r.prefix == cfg.prefix else r
+                       for r in robots)
     return dataclasses.replace(cfg, zenoh=z, detector=d, robots=robots,
                                prefix=new_prefix,
                                format="json" if json else cfg.format)
+
+
+def _moved(robot: RobotConfig, prefix: str) -> RobotConfig:
+    """``robot`` under ``prefix``; a bridge namespace left at its default
+    (``<prefix>/<robot>``, :func:`pwmp.agent.ros2.parse_input`) moves with it."""
+    ros2 = robot.ros2
+    if ros2 is not None and ros2.layout == "bridge" and \
+            ros2.namespace == f"{robot.prefix}/{robot.name}":
+        ros2 = dataclasses.replace(ros2, namespace=f"{prefix}/{robot.name}")
+    return dataclasses.replace(robot, prefix=prefix, ros2=ros2)
 
 
 def single_robot_config(model: str | Path, robot: str, *,

@@ -110,3 +110,17 @@ def test_ros2_robots_never_share_the_prefix_subscriber():
                           "robots": [{"name": "a", "model": "m", **ros2},
                                      {"name": "b", "model": "m"}]}, check_files=False)
     assert shared_prefixes(mixed) == {"robots"}
+
+
+def test_prefix_override_moves_a_default_bridge_namespace():
+    from pwmp.agent.config import apply_overrides
+
+    cfg = parse_config({"robots": [
+        {"name": "a", "model": "m", "joints": ["x"],
+         "input": {"format": "ros2-jointstate"}},
+        {"name": "b", "model": "m", "joints": ["x"],
+         "input": {"format": "ros2-jointstate", "namespace": "ros/b"}}]},
+        check_files=False)
+    a, b = apply_overrides(cfg, prefix="cell2").robots
+    assert a.ros2.input_key == "cell2/a/joint_states" and a.prefix == "cell2"
+    assert b.ros2.input_key == "ros/b/joint_states"     # given: kept
