@@ -18,7 +18,7 @@ from typing import Any
 import zenoh
 
 from pwmp.agent import wire
-from pwmp.agent.config import AgentConfig
+from pwmp.agent.config import AgentConfig, RobotConfig
 from pwmp.agent.queries import drop_query
 from pwmp.agent.worker import AgentWorker
 
@@ -27,6 +27,16 @@ log = logging.getLogger("pwmp.agent")
 
 class _Incompatible(Exception):
     """A reloaded pipeline that does not fit the robot (other axis count)."""
+
+
+def _check_joints(robot: RobotConfig, pipeline) -> None:
+    """A ROS 2 robot maps JointState names to axes with the joint names it started
+    with; a new model fitted on other joints would silently mix them up."""
+    names = getattr(getattr(pipeline, "model", None), "joint_names", None)
+    if robot.ros2 is not None and names and tuple(names) != tuple(robot.ros2.joints):
+        raise _Incompatible(f"the new model's joints {','.join(names)} are not the ones "
+                            f"this robot maps ({','.join(robot.ros2.joints)}): restart "
+                            "the agent to map them")
 
 
 def reload_reason(exc: BaseException) -> str:
@@ -83,6 +93,7 @@ class Loader:
                 if int(pipeline.n_axes) != robot.n_axes:
                     raise _Incompatible(f"the new model has {pipeline.n_axes} axes, "
                                         f"the robot {robot.n_axes}")
+                _check_joints(robot.cfg, pipeline)
                 result = (idx, pipeline, None, None, query)
             except Exception as exc:
                 if not isinstance(exc, _Incompatible):

@@ -189,3 +189,36 @@ def test_cli_ros2_robot_without_joint_names_fails_in_one_line(model_file):
     assert "Traceback" not in p.stderr
     last = p.stderr.strip().splitlines()[-1]
     assert last.startswith("pwmp agent: ") and "joints" in last, p.stderr
+
+
+def test_reload_of_a_model_fitted_on_other_joints_is_refused(router_endpoint, model_file,
+                                                            tmp_path):
+    """The robot maps JointState names with the joints it started with: a model fitted
+    on other joint names is refused (``incompatible``), the running one kept."""
+    import shutil
+
+    from pwmp.models.core.modelfile import load_model, save_model
+
+    n_axes = load_model(model_file).n_axes
+    path = tmp_path / "r1.pwmp"
+    shutil.copy(model_file, path)
+    cfg = agent_cfg(router_endpoint, path, joints=[f"joint_{i + 1}" for i in
+                                                   range(n_axes)],
+                    input={"format": "ros2-jointstate"})
+    other = load_model(model_file)
+    other.metadata["joint_names"] = [f"link_{i + 1}" for i in range(n_axes)]
+    with zenoh.open(client_config(router_endpoint)) as agent_s, \
+            zenoh.open(client_config(router_endpoint)) as client:
+        runtime = AgentRuntime(cfg).start(agent_s)
+        try:
+            save_model(other, path)
+            runtime.request_reload("r1")
+            deadline = time.monotonic() + WAIT
+            model = status(client)["model"]
+            while not model["reload_rejected"]["incompatible"] \
+                    and time.monotonic() < deadline:
+                model = status(client)["model"]
+            assert model["reload_rejected"]["incompatible"] == 1, model
+            assert "link_1" in model["last_reload_error"] and model["reloads"] == 0
+        finally:
+            runtime.stop()
