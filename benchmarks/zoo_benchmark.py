@@ -40,7 +40,7 @@ from zoo_scoring import (
     usable,
 )
 
-from pwmp.models.core.calibration import UNMONITORED, calibrate_model
+from pwmp.models.core.calibration import calibrate_model
 from pwmp.models.core.modelfile import dumps, loads
 from pwmp.models.fit import autotune as at
 from pwmp.models.fit.evaluate import axis_scores, evaluate
@@ -160,7 +160,7 @@ def episodes(models, cals, ep_rec, grid, excitation):
                                      qd[g[a0:a1], axis - 1])
                     for size in szs:
                         key = (s.name, kind, size, axis, int(k))
-                        if not exc or UNMONITORED in c[axis - 1]:
+                        if not exc or not c[axis - 1].calibrated:
                             out[key] = (exc, None if exc else False, math.nan, None, None)
                             continue
                         tau_f = tr.tau[:, axis - 1] + size * dirs[(kind, axis)][g]

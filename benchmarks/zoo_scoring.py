@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from pwmp.models.core.calibration import (
-    UNMONITORED,
+    AxisCalibration,
     CalibrationConfig,
     calibrate_axis_or_error,
     metric_of,
@@ -72,10 +72,10 @@ def calibrate(scored: Scored, rec, cfg: CalibrationConfig | None = None) -> list
     return usable([calibrate_axis_or_error(c, traj, cfg) for c in cands])
 
 
-def usable(cals: list[dict]) -> list[dict]:
+def usable(cals: list[AxisCalibration]) -> list[AxisCalibration]:
     """Calibrations with an axis that could not be calibrated marked unmonitored."""
-    return [c if "metric" in c or UNMONITORED in c
-            else {UNMONITORED: c.get("error", "not calibrated")} for c in cals]
+    return [c if c.calibrated or c.unmonitored is not None
+            else AxisCalibration(unmonitored=c.error or "not calibrated") for c in cals]
 
 
 def healthy_onsets(scored: Scored, cals, rec, params=None, only=None) -> dict:

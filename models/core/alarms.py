@@ -98,8 +98,8 @@ class AlarmParams:
     """
 
     on_delay: float = 0.0
-    off_delay: float = 3.0      # docs/alarm_timing.md: one alarm interval per fault episode
-    clear_ratio: float = 0.95
+    off_delay: float = 0.0      # 3 s measured, not adopted: docs/alarm_timing.md
+    clear_ratio: float = 0.8
     severity_bands: tuple[float, float] = (1.5, 3.0)
     latching: bool = False
 
