@@ -97,13 +97,20 @@ def _reasons(counts: Mapping[str, int]) -> str:
     return ", ".join(f"{k} {v}" for k, v in sorted(counts.items())) or "none"
 
 
-def query_counts(session, base: str, timeout: float) -> AgentCounts | None:
-    """The agent's counts for ``base`` (``<prefix>/<robot>``), or None if none answers."""
-    for reply in session.get(f"{base}/agent/status?format=json", timeout=timeout):
+def query_status(session, base: str, timeout: float) -> dict | None:
+    """The ``agent/status`` reply body of the agent of ``base`` (``<prefix>/<robot>``),
+    or None when no agent answers within ``timeout`` seconds. The one status client of
+    replay's balance, the agent's Prometheus scrape and the SCADA bridges."""
+    for reply in session.get(f"{base}/agent/status", timeout=timeout):
         if reply.ok is not None:
-            body = wire.decode_output(bytes(reply.ok.payload), str(reply.ok.encoding))
-            return AgentCounts.from_status(body)
+            return wire.decode_output(bytes(reply.ok.payload), str(reply.ok.encoding))
     return None
+
+
+def query_counts(session, base: str, timeout: float) -> AgentCounts | None:
+    """The agent's counts for ``base``, or None if none answers."""
+    body = query_status(session, base, timeout)
+    return None if body is None else AgentCounts.from_status(body)
 
 
 def settle(deliveries: Mapping[str, Delivery], baseline: Mapping[str, AgentCounts | None],

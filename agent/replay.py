@@ -38,7 +38,7 @@ from pwmp.models.core.errors import PwmpError
 
 log = logging.getLogger("pwmp.replay")
 
-INPUT_SUFFIXES = ("joint_states", "joint_torques", "joint_samples")
+INPUT_SUFFIXES = tuple(INPUTS)  # the input keys (agent.counters.INPUTS)
 
 
 class ReplayError(PwmpError):

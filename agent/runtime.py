@@ -54,6 +54,7 @@ from pwmp.agent.outbox import Outbox
 from pwmp.agent.persist import StatePersister
 from pwmp.agent.queries import KINDS, QueryDesk
 from pwmp.agent.shared_input import SharedInput
+from pwmp.agent.delivery import query_status
 from pwmp.agent.status import BusFigures, QueueStatus, robot_status
 from pwmp.agent.ros2 import CDR
 from pwmp.agent.worker import (AgentWorker, Output, input_handler,
@@ -421,15 +422,9 @@ class AgentRuntime:
     def _statuses(self) -> dict:
         """Every robot's status as its queryable answers it, for a Prometheus scrape:
         the scrape thread reads what the worker publishes, never its counters."""
-        out = {}
-        for r in self._robots:
-            out[r.cfg.name] = None
-            for reply in self._session.get(f"{r.cfg.key('agent/status')}?format=json",
-                                           timeout=2.0):
-                if reply.ok is not None:
-                    out[r.cfg.name] = wire.decode_output(bytes(reply.ok.payload),
-                                                         str(reply.ok.encoding))
-        return out
+        return {r.cfg.name: query_status(self._session, f"{r.cfg.prefix}/{r.cfg.name}",
+                                          2.0)
+                for r in self._robots}
 
     def _status(self, idx: int) -> dict:
         """Robot ``idx``'s ``agent/status`` reply

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pwmp.agent import wire
 from pwmp.agent.bridges.view import RobotView, ViewError
 from pwmp.agent.counters import Counters
+from pwmp.agent.delivery import query_status
 from pwmp.models.core.errors import PwmpError
 
 log = logging.getLogger("pwmp.bridges")
@@ -244,10 +245,9 @@ class AgentSource:
     def query_status(self, robot: str) -> dict | None:
         """The agent's ``agent/status`` reply body, or None (no answer in time)."""
         self.counters.incr("status_queries")
-        for reply in self._session.get(self.key(robot, "agent/status"),
-                                       timeout=self.timeout):
-            if reply.ok is not None:
-                return wire.decode_output(bytes(reply.ok.payload), str(reply.ok.encoding))
+        body = query_status(self._session, f"{self.prefix}/{robot}", self.timeout)
+        if body is not None:
+            return body
         self.counters.incr("status_unanswered")
         log.warning("%s: the agent did not answer %s within %g s", robot,
                     self.key(robot, "agent/status"), self.timeout)
