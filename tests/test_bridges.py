@@ -75,6 +75,8 @@ def test_part9_state_mapping(alive, quality):
     assert "peak 4" in s1.message and s1.quality == quality
     assert (s2.active, s2.latched, s2.retain) == (False, True, True)
     assert not s3.enabled and not s3.retain and "not monitored" in s3.message
+    d1 = part9_state(v, 1, Shelving(), enabled=False)     # Disable()d by an operator
+    assert (d1.enabled, d1.retain, d1.active, d1.acked) == (False, False, True, False)
 
 
 def test_shelving_state_machine_every_transition():

@@ -143,21 +143,24 @@ def message(robot: str, view: AxisView, faulty_axis: int | None) -> str:
             f"(peak {num(view.peak_ratio)}), M {num(view.M)}, eta {num(view.eta)}; {where}")
 
 
-def part9_state(robot: RobotView, axis: int, shelving: Shelving) -> Part9State:
+def part9_state(robot: RobotView, axis: int, shelving: Shelving,
+                enabled: bool = True) -> Part9State:
     """Part 9 state of ``axis`` of ``robot`` (docs/scada.md has the mapping table).
 
     ActiveState = the agent's condition active or clearing; AckedState = acked;
     LatchedState = latched (AlarmConditionType, Part 9 1.05 §5.8.2); Retain while any of
     the three asks for the operator; Quality BadNoCommunication while the agent's
     liveliness token is gone (BadWaitingForInitialData before it was seen), so a
-    vanished agent never looks like a healthy "normal".
+    vanished agent never looks like a healthy "normal". EnabledState = ``enabled`` (not
+    Disable()d by an operator) and the axis monitored; a disabled condition is not
+    retained (Part 9 §5.5.4: a refresh leaves it out).
     """
     view = robot.axis(axis)
     quality = {True: "Good", False: "BadNoCommunication",
                None: "BadWaitingForInitialData"}[robot.alive]
     return Part9State(
         active=view.active, acked=view.acked, latched=view.latched,
-        retain=bool(view.active or not view.acked or view.latched),
+        retain=enabled and bool(view.active or not view.acked or view.latched),
         severity=SEVERITY.get(view.severity, SEVERITY[3]),
         message=message(robot.name, view, robot.faulty_axis), quality=quality,
-        shelved_state=shelving.state, enabled=view.monitored)
+        shelved_state=shelving.state, enabled=enabled and view.monitored)

@@ -6,20 +6,9 @@ in step with the agent (:func:`.conditions.part9_state`). Every change is a cond
 event from the Server object with a fresh, unique EventId; retained conditions are
 what ConditionRefresh (asyncua's, ``bind_condition_methods``) replays to a late client.
 
-Methods (Part 9), routed to the agent so that its latched state stays the one truth:
-
-- ``Acknowledge(EventId, Comment)`` -> ``agent/ack``; the agent's "acked" event comes
-  back on the bus and becomes the condition event carrying the comment and the user;
-- ``Reset()`` (AlarmConditionType, Part 9 1.05 latching alarms) -> ``agent/reset``;
-- ``ShelvingState.TimedShelve(ShelvingTime)``, ``OneShotShelve()``, ``Unshelve()``:
-  the bridge's own state machine (:class:`.conditions.Shelving`); the agent has none.
-
-Refusals are Part 4/9 status codes: BadEventIdUnknown (an EventId not of this
-condition's current episode), BadConditionBranchAlreadyAcked, BadConditionAlreadyShelved,
-BadConditionNotShelved, BadShelvingTimeOutOfRange, BadArgumentsMissing,
-BadTooManyArguments, BadInvalidArgument (+ BadTypeMismatch per argument),
-BadMethodInvalid (not a pwmp condition), BadUserAccessDenied (a viewer),
-BadNoCommunication (the agent is gone), BadTimeout (no answer). Each is logged.
+Methods (Acknowledge with a comment, Reset, the shelving ones, Enable, Disable,
+AddComment) and their refusals: :mod:`.opcua_methods`. A disabled condition reports
+no event between its Disable and its Enable (Part 9 §5.5.4).
 """
 
 from __future__ import annotations
@@ -33,51 +22,19 @@ from asyncua import Server, ua
 from asyncua.common import event_objects
 
 from pwmp.agent.bridges import opcua_space as space
-from pwmp.agent.bridges.conditions import (
-    ConditionError,
-    EventIds,
-    Part9State,
-    Shelving,
-    part9_state,
-)
-from pwmp.agent.bridges.opcua_security import CALLER, configure
-from pwmp.agent.bridges.source import CommandError
+from pwmp.agent.bridges.conditions import EventIds, Part9State, Shelving, part9_state
+from pwmp.agent.bridges.opcua_methods import TYPE_METHODS, ConditionMethods, status
+from pwmp.agent.bridges.opcua_security import configure
 
 log = logging.getLogger("pwmp.bridges.opcua")
 
-#: type method nodes clients call with the condition (or ShelvingState) as ObjectId
-TYPE_METHODS = {
-    "Acknowledge": ua.ObjectIds.AcknowledgeableConditionType_Acknowledge,
-    "Reset": ua.ObjectIds.AlarmConditionType_Reset,
-    "TimedShelve": ua.ObjectIds.ShelvedStateMachineType_TimedShelve,
-    "OneShotShelve": ua.ObjectIds.ShelvedStateMachineType_OneShotShelve,
-    "Unshelve": ua.ObjectIds.ShelvedStateMachineType_Unshelve,
-}
 SHELVED_STATE_IDS = {"Unshelved": ua.ObjectIds.ShelvedStateMachineType_Unshelved,
                      "TimedShelved": ua.ObjectIds.ShelvedStateMachineType_TimedShelved,
                      "OneShotShelved": ua.ObjectIds.ShelvedStateMachineType_OneShotShelved}
 LT, BOOL, VT = ua.VariantType.LocalizedText, ua.VariantType.Boolean, ua.VariantType
 
 
-def status(name: str) -> ua.StatusCode:
-    return ua.StatusCode(getattr(ua.StatusCodes, name))
-
-
-def _check_args(args, spec) -> list | ua.CallMethodResult:
-    """The argument values, or the Part 4 refusal of a wrong call."""
-    if len(args) < len(spec):
-        return ua.CallMethodResult(StatusCode=status("BadArgumentsMissing"))
-    if len(args) > len(spec):
-        return ua.CallMethodResult(StatusCode=status("BadTooManyArguments"))
-    results = [status("Good") if a.VariantType == vt else status("BadTypeMismatch")
-               for a, vt in zip(args, spec)]
-    if any(not r.is_good() for r in results):
-        return ua.CallMethodResult(StatusCode=status("BadInvalidArgument"),
-                                   InputArgumentResults=results)
-    return [a.Value for a in args]
-
-
-class OpcUaBridge:
+class OpcUaBridge(ConditionMethods):
     """The OPC UA server of ``source``'s robots (see the module docstring).
 
     Parameters
@@ -104,6 +61,7 @@ class OpcUaBridge:
         self._shelving: dict = {}
         self._last: dict[tuple[str, int], Part9State] = {}
         self._comment: dict = {}
+        self._disabled: set[tuple[str, int]] = set()   # Disable()d conditions
         self._changes: asyncio.Queue | None = None
         self._task: asyncio.Task | None = None
         self._loop = None
@@ -121,10 +79,7 @@ class OpcUaBridge:
                         private_key=s.private_key, trust=s.trust, users=self.users)
         self.idx = await server.register_namespace(space.NS_URI)
         self.root = await space.add_root(server, self.idx)
-        self._methods = {"Acknowledge": self._acknowledge, "Reset": self._reset,
-                         "TimedShelve": self._timed_shelve,
-                         "OneShotShelve": self._one_shot_shelve,
-                         "Unshelve": self._unshelve}
+        self._methods = self.method_callbacks()
         for name, node_id in TYPE_METHODS.items():
             server.link_method(server.get_node(ua.NodeId(node_id)), self._methods[name])
         for robot in self.source.robots:
@@ -207,15 +162,20 @@ class OpcUaBridge:
             for axis in sorted(axes | set(nodes.axes)):
                 await self._condition_changed(robot, axis, force=axis in axes)
 
-    async def _condition_changed(self, robot: str, axis: int, force: bool) -> None:
+    async def _condition_changed(self, robot: str, axis: int, force: bool,
+                                 announce: bool = False) -> None:
         """Trigger the condition event of ``axis`` if its Part 9 state changed (or
-        ``force``: a transition of the agent, e.g. severity)."""
+        ``force``: a transition of the agent, e.g. severity). A disabled condition
+        triggers none, but for the one ``announce``-d by Disable."""
         key = (robot, axis)
         view = self._views[robot]
         prev = self._last.get(key)
         if prev is not None and prev.active and not view.axis(axis).active:
             self._shelving[key] = self._shelving[key].on_inactive()
-        state = part9_state(view, axis, self._shelving[key])
+        disabled = key in self._disabled
+        if disabled and not announce:
+            return
+        state = part9_state(view, axis, self._shelving[key], enabled=not disabled)
         if state == prev and not force:
             return
         await self._trigger(robot, axis, state, activated=state.active and not (
@@ -281,109 +241,6 @@ class OpcUaBridge:
             ev.add_property(path, value, vt)
         self.counters.incr("opcua.events")
         await self.server.iserver.subscription_service.trigger_event(ev)
-
-    # ------------------------------------------------------------------ methods
-    def _condition(self, parent: ua.NodeId):
-        cond = self._conditions.get(parent)
-        if cond is None:
-            raise ConditionError("BadMethodInvalid", f"{parent} is not a pwmp condition")
-        return cond
-
-    def _operator(self, method: str, cond):
-        op = self.users.operator(CALLER.get())
-        if not op.may_command:
-            raise ConditionError("BadUserAccessDenied",
-                                 f"{op.name} ({op.role}) may not call {method}")
-        view = self._views.get(cond.robot)
-        if view is None or view.alive is not True:
-            raise ConditionError("BadNoCommunication",
-                                 f"the agent of {cond.robot} is not alive")
-        return op
-
-    async def _call(self, method: str, parent, args, spec, body):
-        """Common frame of every method: arguments, condition, refusal -> status."""
-        values = _check_args(args, spec)
-        if isinstance(values, ua.CallMethodResult):
-            self.counters.incr("opcua.method_refused.arguments")
-            log.warning("%s on %s refused: %s", method, parent, values.StatusCode.name)
-            return values
-        try:
-            cond = self._condition(parent)
-            return await body(cond, *values) or status("Good")
-        except ConditionError as exc:
-            self.counters.incr(f"opcua.method_refused.{exc.code}")
-            log.warning("%s on %s refused: %s", method, parent, exc)
-            return status(exc.code)
-
-    async def _command(self, command: str, cond, op) -> dict:
-        loop = asyncio.get_running_loop()
-        try:
-            return await loop.run_in_executor(None, self.source.command, cond.robot,
-                                              command, cond.axis, op.name)
-        except CommandError as exc:
-            raise ConditionError("BadInvalidArgument" if exc.answered else "BadTimeout",
-                                 str(exc)) from None
-
-    async def _acknowledge(self, parent, *args):
-        async def body(cond, event_id, comment):
-            op = self._operator("Acknowledge", cond)
-            self.event_ids.check(cond.robot, cond.axis, event_id)
-            key = (cond.robot, cond.axis)
-            if self._views[cond.robot].axis(cond.axis).acked:
-                raise ConditionError("BadConditionBranchAlreadyAcked", "already acknowledged")
-            old, self._comment[key] = self._comment.get(key), (comment.Text or "", op.name)
-            try:
-                reply = await self._command("ack", cond, op)
-            except ConditionError:
-                self._comment[key] = old or ("", "")
-                raise
-            if cond.axis not in reply.get("changed", []):
-                raise ConditionError("BadConditionBranchAlreadyAcked",
-                                     "the agent had it acknowledged already")
-            log.info("%s axis %d acknowledged by %s: %s", cond.robot, cond.axis, op.name,
-                     comment.Text)
-        return await self._call("Acknowledge", parent, args, (VT.ByteString, LT), body)
-
-    async def _reset(self, parent, *args):
-        async def body(cond):
-            op = self._operator("Reset", cond)
-            reply = await self._command("reset", cond, op)
-            if cond.axis not in reply.get("changed", []):
-                raise ConditionError("BadInvalidState", "only an acknowledged latched "
-                                     "alarm whose condition returned can be reset")
-            log.info("%s axis %d reset by %s", cond.robot, cond.axis, op.name)
-        return await self._call("Reset", parent, args, (), body)
-
-    async def _shelve(self, name: str, parent, args, spec, change):
-        async def body(cond, *values):
-            op = self._operator(name, cond)
-            key = (cond.robot, cond.axis)
-            self._shelving[key] = new = change(self._shelving[key], *values)
-            if new.until is not None:
-                self._loop.call_later(new.until - self.clock() + 1e-3,
-                                      lambda: asyncio.ensure_future(self._expire(key)))
-            log.info("%s axis %d %s by %s", cond.robot, cond.axis, new.state, op.name)
-            await self._condition_changed(cond.robot, cond.axis, force=True)
-        return await self._call(name, parent, args, spec, body)
-
-    async def _timed_shelve(self, parent, *args):
-        return await self._shelve("TimedShelve", parent, args, (VT.Double,),
-                                  lambda s, ms: s.timed_shelve(ms, self.clock()))
-
-    async def _one_shot_shelve(self, parent, *args):
-        return await self._shelve("OneShotShelve", parent, args, (),
-                                  lambda s: s.one_shot_shelve(self.clock()))
-
-    async def _unshelve(self, parent, *args):
-        return await self._shelve("Unshelve", parent, args, (), lambda s: s.unshelve())
-
-    async def _expire(self, key) -> None:
-        old = self._shelving[key]
-        self._shelving[key] = new = old.expire(self.clock())
-        if new is not old:
-            log.info("%s axis %d: shelving expired", *key)
-            await self._condition_changed(*key, force=True)
-
 
 async def serve(bridge: OpcUaBridge, session, stop: asyncio.Event, ready=None) -> None:
     """Run ``bridge`` on ``session`` until ``stop`` is set (the CLI and the tests):

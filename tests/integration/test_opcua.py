@@ -34,7 +34,13 @@ from pwmp.agent.replay import Replayer, recording_messages  # noqa: E402
 from pwmp.agent.runtime import AgentRuntime  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _bridges import BridgeThread, agent_status, make_pki, secure_client  # noqa: E402
+from _bridges import (  # noqa: E402
+    BridgeThread,
+    agent_status,
+    make_pki,
+    secure_client,
+    status_until,
+)  # noqa: E402
 from conftest import WAIT, client_config, free_port, wait_matching  # noqa: E402
 
 pytestmark = pytest.mark.network
@@ -166,10 +172,12 @@ async def call_status(node, method, *args):
     return "Good"
 
 
-def replay(cell, faulty):
+def replay(cell, faulty, again: int = 0):
+    """``faulty`` through the agent; ``again`` = i continues the timeline for the
+    i-th repetition (as ``pwmp replay --loop``)."""
     with zenoh.open(client_config(cell.endpoint)) as s:
         stats = Replayer(s, "r1", speed=0.0, wait_subscribers=WAIT).run(
-            [recording_messages(faulty, batch=50)])
+            [recording_messages(faulty, batch=50, loop_index=again)])
         assert stats.samples == faulty.n_samples
 
 
@@ -281,6 +289,10 @@ def test_a_viewer_may_not_acknowledge_nor_reset(cell):
         async with connected(cell, "victor") as client:
             cond = await axis_node(client, "r1", 1, "2:Alarm")
             assert await call_status(cond, "0:Reset") == "BadUserAccessDenied"
+            assert await call_status(cond, "0:Disable") == "BadUserAccessDenied"
+            event_id = await (await cond.get_child("0:EventId")).read_value()
+            assert await call_status(cond, "0:AddComment", event_id,
+                                     ua.LocalizedText("x")) == "BadUserAccessDenied"
     asyncio.run(flow())
 
 
@@ -296,6 +308,70 @@ def test_reset_clears_the_latched_alarm_in_the_agent(cell):
             assert val(ev, "Retain") is False
             assert cell.status()["axes"][0]["latched"] is False
             assert await call_status(cond, "0:Reset") == "BadInvalidState"
+    asyncio.run(flow())
+
+
+async def refreshed(client, sub, events):
+    """The condition events of one ConditionRefresh (between its markers)."""
+    condition_type = client.get_node(ua.NodeId(ua.ObjectIds.ConditionType))
+    await condition_type.call_method(
+        ua.NodeId(ua.ObjectIds.ConditionType_ConditionRefresh),
+        ua.Variant(sub.subscription_id, ua.VariantType.UInt32))
+    await events.wait_for(lambda e: val(e, "EventType")
+                          == ua.NodeId(ua.ObjectIds.RefreshStartEventType))
+    got = []
+    while val(ev := await events.wait_for(lambda e: True), "EventType") != \
+            ua.NodeId(ua.ObjectIds.RefreshEndEventType):
+        got.append(ev)
+    return got
+
+
+def test_add_comment_disable_and_enable(cell, faulty):
+    """AddComment sets Comment/ClientUserId; Disable reports EnabledState False with
+    Retain False and then nothing (a refresh leaves the condition out) while the agent
+    keeps detecting; Enable reports the state the agent reached meanwhile."""
+    async def flow():
+        async with connected(cell) as client:
+            events, sub = await subscribe(client)
+            cond = await axis_node(client, "r1", 1, "2:Alarm")
+            shelving = await axis_node(client, "r1", 1, "2:Alarm", "0:ShelvingState")
+            event_id = await (await cond.get_child("0:EventId")).read_value()
+            assert await call_status(cond, "0:AddComment", b"7:r1:1:0",
+                                     ua.LocalizedText("x")) == "BadEventIdUnknown"
+            assert await call_status(cond, "0:AddComment", event_id) == \
+                "BadArgumentsMissing"
+            add_comment = client.get_node(ua.NodeId(ua.ObjectIds.ConditionType_AddComment))
+            assert await call_status(cond, add_comment, event_id,
+                                     ua.LocalizedText("bearing noise heard")) == "Good"
+            ev = await events.wait_for(lambda e: of_axis(1)(e)
+                                       and val(e, "Comment") == "bearing noise heard")
+            assert val(ev, "ClientUserId") == "alice" and val(ev, "EventId") != event_id
+            assert await call_status(cond, "0:Enable") == "BadConditionAlreadyEnabled"
+            assert await call_status(cond, "0:Disable") == "Good"
+            ev = await events.wait_for(lambda e: of_axis(1)(e)
+                                       and val(e, "EnabledState/Id") is False)
+            assert val(ev, "EnabledState") == "Disabled" and val(ev, "Retain") is False
+            assert await call_status(cond, "0:Disable") == "BadConditionAlreadyDisabled"
+            last = val(ev, "EventId")
+            for node, method, args in (
+                    (cond, "0:Acknowledge", (last, ua.LocalizedText("x"))),
+                    (cond, "0:AddComment", (last, ua.LocalizedText("x"))),
+                    (cond, "0:Reset", ()), (shelving, "0:OneShotShelve", ())):
+                assert await call_status(node, method, *args) == "BadConditionDisabled"
+            # the agent detects the fault while the condition is disabled
+            await asyncio.to_thread(replay, cell, faulty, 1)
+            await asyncio.to_thread(
+                lambda: status_until(cell.client, "r1",
+                                     lambda s: s["axes"][0]["acked"] is False))
+            cell.thread.settled()
+            assert not [e for e in await refreshed(client, sub, events) if of_axis(1)(e)]
+            assert await call_status(cond, "0:Enable") == "Good"
+            ev = await events.wait_for(lambda e: of_axis(1)(e)
+                                       and val(e, "EnabledState/Id") is True)
+            assert val(ev, "AckedState/Id") is False and val(ev, "Retain") is True
+            assert val(ev, "LatchedState/Id") is True
+            (again,) = [e for e in await refreshed(client, sub, events) if of_axis(1)(e)]
+            assert val(again, "EnabledState/Id") is True
     asyncio.run(flow())
 
 
