@@ -10,7 +10,12 @@ import signal
 import threading
 from dataclasses import replace
 
-from pwmp.cli._zenoh import add_zenoh_arguments, zenoh_settings
+from pwmp.cli._zenoh import (
+    add_wait_argument,
+    add_zenoh_arguments,
+    open_session,
+    zenoh_settings,
+)
 from pwmp.models.core.errors import PwmpError
 
 
@@ -38,6 +43,7 @@ def add_bridge_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--log-level", default="info",
                    choices=("debug", "info", "warning", "error"))
     add_zenoh_arguments(parser)
+    add_wait_argument(parser)
 
 
 def bridge_config(args):
@@ -67,10 +73,7 @@ def bridge_config(args):
 def run_bridge(args, cfg, body) -> int:
     """Logging, zenoh session, source, metrics; ``body(cfg, source, session, stop)``
     runs the bridge until SIGINT/SIGTERM sets ``stop``."""
-    import zenoh
-
     from pwmp.agent.bridges.source import AgentSource
-    from pwmp.agent.runtime import build_zenoh_config
 
     logging.basicConfig(level=args.log_level.upper(),
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -83,8 +86,9 @@ def run_bridge(args, cfg, body) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     source = AgentSource(cfg.robots, cfg.prefix, timeout=cfg.timeout)
-    # a zenoh.ZError here is exit 3 in one line (pwmp.cli.main), as for every verb
-    with zenoh.open(build_zenoh_config(cfg.zenoh)) as session:
+    # a router not up yet is waited for (--wait); past it, the zenoh.ZError is exit 3
+    # in one line (pwmp.cli.main), as for every verb
+    with open_session(args, args.verb, settings=cfg.zenoh) as session:
         metrics = None
         if cfg.metrics.port is not None:
             from pwmp.agent.bridges.metrics import BridgeCollector, serve

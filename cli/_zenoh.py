@@ -39,8 +39,12 @@ def add_wait_argument(parser: argparse.ArgumentParser, default: float = 10.0,
                         help=f"seconds to wait for {what} (default {default:g})")
 
 
-def open_session(args: argparse.Namespace, verb: str, *, period: float = 0.5):
+def open_session(args: argparse.Namespace, verb: str, *, period: float = 0.5,
+                 settings: ZenohSettings | None = None):
     """``zenoh.open`` of the verb's session, retried until ``args.wait`` seconds pass.
+
+    ``settings`` (default: the command line's, :func:`zenoh_settings`) when the verb
+    reads its session from a file too (the bridges' ``[zenoh]``).
 
     A client started before its router (``agent & record & replay``) waits for it with
     one progress line on stderr instead of failing; past the bound the last
@@ -53,7 +57,7 @@ def open_session(args: argparse.Namespace, verb: str, *, period: float = 0.5):
 
     from pwmp.agent.runtime import build_zenoh_config
 
-    settings = zenoh_settings(args)
+    settings = zenoh_settings(args) if settings is None else settings
     deadline = time.monotonic() + max(0.0, float(getattr(args, "wait", 0.0)))
     said = False
     while True:

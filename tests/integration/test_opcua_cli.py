@@ -18,6 +18,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+import zenoh
 
 pytest.importorskip("asyncua")
 pytest.importorskip("prometheus_client")
@@ -26,7 +27,7 @@ from asyncua import Client, ua  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _bridges import detector_agent, put_axis2, status_until  # noqa: E402
-from conftest import WAIT, free_port  # noqa: E402
+from conftest import WAIT, free_port, router_config  # noqa: E402
 
 pytestmark = pytest.mark.network
 
@@ -42,26 +43,34 @@ def agent(router_endpoint, client):
 
 
 class Verb:
-    """A ``pwmp`` verb as a subprocess; stdout lines in a queue."""
+    """A ``pwmp`` verb as a subprocess; stdout and stderr lines in queues."""
 
     def __init__(self, *args):
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         self.p = subprocess.Popen([sys.executable, "-m", "pwmp.cli", *args], env=env,
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lines: queue.Queue = queue.Queue()
-        threading.Thread(target=self._read, daemon=True).start()
+        self.errors: queue.Queue = queue.Queue()
+        self.stderr: list[str] = []
+        threading.Thread(target=self._read, args=(self.p.stdout, self.lines),
+                         daemon=True).start()
+        threading.Thread(target=self._read, args=(self.p.stderr, self.errors),
+                         daemon=True).start()
 
-    def _read(self):
-        for line in self.p.stdout:
-            self.lines.put(line.rstrip("\n"))
+    def _read(self, stream, lines):
+        for line in stream:
+            lines.put(line.rstrip("\n"))
+            if stream is self.p.stderr:
+                self.stderr.append(line)
 
-    def wait_line(self, text, timeout=60.0):
+    def wait_line(self, text, timeout=60.0, stream="stdout"):
+        lines = self.lines if stream == "stdout" else self.errors
         while True:
             try:
-                line = self.lines.get(timeout=timeout)
+                line = lines.get(timeout=timeout)
             except queue.Empty:
                 self.p.kill()
-                pytest.fail(f"no line with {text!r}; stderr: {self.p.stderr.read()[-2000:]}")
+                pytest.fail(f"no line with {text!r}; stderr: {''.join(self.stderr)[-2000:]}")
             if text in line:
                 return line
 
@@ -121,3 +130,34 @@ def test_bad_options_are_one_line_errors(router_endpoint, capsys, verb, args, re
     assert main([verb, "--connect", router_endpoint, *args]) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"pwmp {verb}: ") and reason in err and err.count("\n") == 1
+
+
+ANONYMOUS = ("--policy", "NoSecurity", "--allow-anonymous")
+
+
+@pytest.mark.parametrize("verb,args", [("opcua", ANONYMOUS), ("mqtt", ())])
+def test_no_router_waits_then_fails_in_one_line(verb, args):
+    nothing = f"tcp/127.0.0.1:{free_port()}"
+    p = subprocess.run([sys.executable, "-m", "pwmp.cli", verb, "--robots", "r1",
+                        "--connect", nothing, "--wait", "1", *args],
+                       capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+    assert p.returncode == 3, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 2 and "Traceback" not in p.stderr, p.stderr
+    assert lines[0] == f"pwmp {verb}: waiting up to 1 s for {nothing}"
+    assert lines[1].startswith(f"pwmp {verb}: cannot open the zenoh session")
+
+
+def test_a_bridge_started_before_its_router_waits_for_it():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    url = f"opc.tcp://127.0.0.1:{free_port()}/pwmp"
+    verb = Verb("opcua", "--connect", endpoint, "--robots", "r1", "--endpoint", url,
+                "--wait", str(WAIT), *ANONYMOUS)
+    try:
+        verb.wait_line("waiting up to", stream="stderr")
+        with zenoh.open(router_config(endpoint)):
+            verb.wait_line("serving r1")
+            assert verb.interrupt() == 0
+    finally:
+        if verb.p.poll() is None:
+            verb.p.kill()
