@@ -50,12 +50,15 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pwmp.agent.join import JoinParams
 from pwmp.agent.ros2 import Ros2ConfigError, Ros2Settings, parse_input
 from pwmp.agent.wire import FORMATS, Limits
 from pwmp.models.core.errors import PwmpError
+
+if TYPE_CHECKING:       # the bridges' config module imports this one
+    from pwmp.agent.bridges.config import AgentBridges
 
 MODES = ("client", "peer", "router")
 TLS_FILES = ("root_ca_certificate", "listen_certificate", "listen_private_key",
@@ -218,6 +221,9 @@ class AgentConfig:
     beyond half of it, alarms only when it is full (counted, logged)."""
     metrics: MetricsSettings = field(default_factory=MetricsSettings)
     """``[metrics]``: the Prometheus endpoint (docs/scada.md), off unless a port is set."""
+    bridges: AgentBridges | None = None
+    """``[opcua]``, ``[mqtt]``, ``[bridge]``: SCADA bridges run in the agent's process
+    (``pwmp.agent.bridges.config.parse_agent_bridges``, docs/scada.md); None: none."""
 
 
 # --------------------------------------------------------------------------- parsing
@@ -447,6 +453,7 @@ def parse_config(data: dict, source: str | Path = "<config>",
                     max_axes=lim.integer("max_axes", 64, lo=1))
     lim.finish()
     metrics = parse_metrics(top.get("metrics", (dict,), {}), source)
+    bridges = _bridges(top, source, base)
 
     raw_robots = top.get("robots", (list,), None, required=True)
     if not raw_robots:
@@ -469,20 +476,35 @@ def parse_config(data: dict, source: str | Path = "<config>",
                               f"robot {name!r} appears twice under prefix {rprefix!r}")
         seen.add((rprefix, name))
         robots.append(RobotConfig(name=name, model=model, prefix=rprefix, ros2=ros2))
+    if bridges is not None and len({r.prefix for r in robots}) > 1:
+        raise ConfigError(source, "opcua" if bridges.opcua else "mqtt",
+                          "the agent's bridges follow one key prefix: give its robots "
+                          "one, or run pwmp opcua/mqtt per prefix")
     top.finish()
     return AgentConfig(robots=tuple(robots), zenoh=zenoh, detector=detector, join=join,
                        limits=limits, format=fmt, queue_size=queue_size, prefix=prefix,
                        coalesce=coalesce, subscribe=subscribe,
                        state_file=state_file,
-                       output_queue_size=output_queue_size, metrics=metrics)
+                       output_queue_size=output_queue_size, metrics=metrics,
+                       bridges=bridges)
 
 
-def parse_metrics(data: dict, source) -> MetricsSettings:
-    """``[metrics] port, address`` (the agent's and the bridges' files alike)."""
-    t = _Table(data, source, "metrics")
+def _bridges(top: _Table, source, base: Path) -> AgentBridges | None:
+    """The agent's ``[opcua]``/``[mqtt]``/``[bridge]`` tables, validated by the
+    bridges' parser (imported here: it imports this module); None without them."""
+    from pwmp.agent.bridges.config import BRIDGE_TABLES, parse_agent_bridges
+
+    tables = {k: top.get(k, (dict,), {}) for k in BRIDGE_TABLES if k in top.data}
+    return parse_agent_bridges(tables, source, base) if tables else None
+
+
+def parse_metrics(data: dict, source, name: str = "metrics") -> MetricsSettings:
+    """``[metrics] port, address`` (the agent's and the bridges' files alike; ``name``
+    the table's, e.g. ``bridge.metrics``)."""
+    t = _Table(data, source, name)
     port = t.get("port", (int,), None)
     if port is not None and not 0 <= port < 65536:
-        raise ConfigError(source, "metrics.port", f"must be 0..65535, got {port}")
+        raise ConfigError(source, f"{name}.port", f"must be 0..65535, got {port}")
     out = MetricsSettings(port=port, address=t.get("address", (str,), "127.0.0.1"))
     t.finish()
     return out

@@ -9,6 +9,7 @@ ends.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import socket
@@ -95,12 +96,17 @@ def _fmt_alarm(m: Received, dt: float) -> str | None:
 
 def live_demo(model_path: str | Path, rec, faults: list[Fault], *, speed: float = 30.0,
               batch: int = 25, say: Callable[[str], None] | None = None,
-              out=sys.stdout) -> dict:
+              out=sys.stdout, attach: Callable | None = None) -> dict:
     """Run the bus part of the demo on ``rec`` (healthy rows then faulty rows).
 
     Returns a summary dict: ``faults`` (each with the alarm that saw it, if any, and
     its localisation), ``false_alarms`` (alarm intervals overlapping no fault),
     ``messages`` (counts by kind) and ``status`` (the agent's sample counters).
+
+    ``attach(endpoint)``, a context manager, is entered with the router's endpoint
+    once the agent runs and exited before the bus closes (``pwmp demo --scada``: the
+    SCADA bridges); if what it yields is callable, it is called with the summary
+    while the bus is still up.
     """
     say = say or (lambda s: print(s, file=sys.stderr, flush=True))
     dt = recording_dt(rec)
@@ -123,7 +129,8 @@ def live_demo(model_path: str | Path, rec, faults: list[Fault], *, speed: float 
             zenoh.open(client_config(endpoint)) as client:
         runtime = AgentRuntime(cfg).start(agent_s)
         try:
-            with BusWatcher(client, "demo", on_message=show) as watch:
+            with (attach or _no_attachment)(endpoint) as attached, \
+                    BusWatcher(client, "demo", on_message=show) as watch:
                 _wait_routed(runtime, watch)
                 say(f"  replaying {rec.n_samples} samples ({rec.n_samples * dt:.0f} s "
                     f"of motion) at x{speed:g}, {batch} samples a message")
@@ -144,10 +151,18 @@ def live_demo(model_path: str | Path, rec, faults: list[Fault], *, speed: float 
                     watch.drain(0.2)
                 intervals = seen_rows(watch)
                 wall = time.monotonic() - t0
+                summary = _summary(faults, intervals, watch.messages, status, stats, dt,
+                                   wall, window=metric_window(load_model(model_path)))
+                if callable(attached):
+                    attached(summary)
         finally:
             runtime.stop()
-    return _summary(faults, intervals, watch.messages, status, stats, dt, wall,
-                    window=metric_window(load_model(model_path)))
+    return summary
+
+
+@contextlib.contextmanager
+def _no_attachment(endpoint: str):
+    yield None
 
 
 def metric_window(model) -> int:

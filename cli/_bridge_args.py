@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import signal
 import threading
 from dataclasses import replace
@@ -73,15 +72,12 @@ def bridge_config(args):
 def run_bridge(args, cfg, body) -> int:
     """Logging, zenoh session, source, metrics; ``body(cfg, source, session, stop)``
     runs the bridge until SIGINT/SIGTERM sets ``stop``."""
+    from pwmp.agent.bridges.embedded import quiet_asyncua
     from pwmp.agent.bridges.source import AgentSource
 
     logging.basicConfig(level=args.log_level.upper(),
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    # asyncua logs every node of the standard address space at INFO (seconds of it)
-    logging.getLogger("asyncua").setLevel(max(logging.WARNING,
-                                              logging.getLogger().level))
-    # and warns of every optional attribute it does not copy when instantiating a type
-    logging.getLogger("asyncua.common.copy_node_util").setLevel(logging.ERROR)
+    quiet_asyncua()
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -102,12 +98,3 @@ def run_bridge(args, cfg, body) -> int:
             if metrics is not None:
                 metrics.shutdown()
 
-
-def secret(path, env: str) -> str | None:
-    """A password from ``path`` (first line) or else the environment variable."""
-    if path is not None:
-        try:
-            return path.read_text().strip()
-        except OSError as exc:
-            raise PwmpError(f"{path}: cannot read the password ({exc.strerror})") from None
-    return os.environ.get(env)

@@ -28,10 +28,20 @@ def run_agent(cfg: AgentConfig, stop: threading.Event,
               on_ready: Callable[[], None] | None = None,
               reload: threading.Event | None = None) -> int:
     """Open the session, run until ``stop`` is set, shut down cleanly; each time
-    ``reload`` is set (SIGHUP), every robot's model file is reloaded."""
+    ``reload`` is set (SIGHUP), every robot's model file is reloaded. The SCADA
+    bridges of the file's ``[opcua]``/``[mqtt]`` run on the same session."""
     with zenoh.open(build_zenoh_config(cfg.zenoh)) as session:
         runtime = AgentRuntime(cfg, pipeline_factory)
         runtime.start(session)
+        bridges = None
+        if cfg.bridges is not None:      # [opcua]/[mqtt]: the SCADA bridges, in-process
+            from pwmp.agent.bridges.embedded import start_agent_bridges
+
+            try:
+                bridges = start_agent_bridges(cfg, session)
+            except BaseException:
+                runtime.stop()
+                raise
         # models and pipelines live as long as the process: move them out of the
         # collector's reach so that full collections (tens of ms on a loaded machine)
         # do not rescan them on the latency path
@@ -48,6 +58,8 @@ def run_agent(cfg: AgentConfig, stop: threading.Event,
                     log.info("reloading the model files")
                     runtime.request_reload()
         finally:
+            if bridges is not None:
+                bridges.stop()
             runtime.stop()
     return 0
 

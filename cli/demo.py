@@ -6,16 +6,27 @@ evaluates it on unseen ones (Tables 1, 2, 5), injects the paper's three faults
 ``--offline``, the same data go over a real Eclipse Zenoh bus on 127.0.0.1: an
 in-process router, the streaming agent, and a replay of healthy motion followed by the
 faults, faster than real time, with alarms and localisation printed as they arrive.
+
+With ``--scada`` the SCADA bridges join the bus too: the OPC UA Alarms & Conditions
+server (anonymous read-only, no security: loopback only) and, when mosquitto is
+installed, a broker on 127.0.0.1 with the MQTT bridge; after the replay they keep
+serving the retained alarm states (``--hold``, default until Ctrl-C) for a client.
 """
 
 from __future__ import annotations
 
+import argparse
+import contextlib
+import logging
+import signal
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 from pwmp.cli._args import positive_float, positive_int
+from pwmp.models.core.errors import PwmpError
 
 # the faults of the demo on a 180 s test timeline; other lengths scale them
 FAULTS_180 = (("relative", 0.10, 10.0, 40.0), ("friction", 0.10, 60.0, 90.0),
@@ -41,10 +52,36 @@ def add_arguments(parser):
                      help="replay at real time x SPEED (default 50)")
     bus.add_argument("--batch", type=positive_int, default=25,
                      help="samples per bus message (default 25)")
+    scada = parser.add_argument_group("SCADA bridges (--scada)")
+    scada.add_argument("--scada", action="store_true",
+                       help="also serve the alarms over OPC UA and MQTT (docs/scada.md)")
+    scada.add_argument("--opcua-port", type=port_number, default=4840,
+                       help="OPC UA server port on 127.0.0.1 (default 4840)")
+    scada.add_argument("--mqtt-port", type=port_number, default=0,
+                       help="mosquitto port on 127.0.0.1 (default 0: a free one)")
+    scada.add_argument("--mosquitto", type=Path, metavar="BINARY",
+                       help="mosquitto binary (default: on PATH, else /usr/sbin)")
+    scada.add_argument("--hold", type=non_negative_float, metavar="S",
+                       help="seconds to keep serving after the replay (default: "
+                            "until Ctrl-C)")
 
 
 def _say(text):
     print(text, file=sys.stderr, flush=True)
+
+
+def port_number(text: str) -> int:
+    value = int(text)
+    if not 0 <= value < 65536:
+        raise argparse.ArgumentTypeError(f"{text}: a port is 0..65535")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    value = float(text)
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"{text}: must be >= 0")
+    return value
 
 
 def fault_windows(span: float) -> list[tuple[str, float, float, float]]:
@@ -64,6 +101,10 @@ def run(args) -> int:
     from pwmp.models.sim.simulate import simulate
 
     steps = 4 if args.offline else 5
+    if args.scada and args.offline:
+        raise PwmpError("--scada needs the bus: drop --offline")
+    if args.scada:
+        _check_free(args.opcua_port, "--opcua-port")   # before minutes of fitting
     out = Path(args.out or tempfile.mkdtemp(prefix="pwmp-demo-"))
     out.mkdir(parents=True, exist_ok=True)
     _say(f"[1/{steps}] simulating {args.train} + {args.test} trajectories of "
@@ -130,6 +171,84 @@ def _live(args, out, model, faulty, windows, steps) -> None:
          + ", ".join(f"{f.start * dt:.1f}-{(f.end + 1) * dt:.1f} s" for f in faults)
          + " on the bus timeline")
     print("alarms and localisation as they arrive on the bus:", flush=True)
+    attach = (lambda endpoint: _scada(args, out, endpoint)) if args.scada else None
     summary = live_demo(out / "model.pwmp", rec, faults, speed=args.speed,
-                        batch=args.batch, say=_say)
-    print_summary(summary)
+                        batch=args.batch, say=_say, attach=attach)
+    if not args.scada:                   # else printed before the hold
+        print_summary(summary)
+
+
+def _check_free(port: int, option: str) -> None:
+    import socket
+
+    if port == 0:
+        return
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as exc:
+            raise PwmpError(f"127.0.0.1:{port} is not free ({exc.strerror}): choose "
+                            f"another {option}") from None
+
+
+@contextlib.contextmanager
+def _scada(args, out: Path, endpoint: str):
+    """The bridges on their own zenoh session to the demo's router (as a SCADA
+    bridge process would be); yields the hold run after the summary."""
+    import zenoh
+
+    from pwmp.agent.bridges.broker import BrokerError, LocalBroker
+    from pwmp.agent.bridges.config import BridgeConfig, MqttSettings, OpcUaSettings
+    from pwmp.agent.bridges.embedded import EmbeddedBridges
+    from pwmp.agent.demo_live import client_config, free_port, print_summary
+
+    opcua = OpcUaSettings(endpoint=f"opc.tcp://127.0.0.1:{args.opcua_port}/pwmp",
+                          policies=("NoSecurity",), allow_anonymous=True,
+                          name="pwmp demo")
+    with contextlib.ExitStack() as stack:
+        mqtt = None
+        try:
+            broker = stack.enter_context(LocalBroker(
+                out / "mosquitto", args.mqtt_port or free_port(), binary=args.mosquitto))
+            mqtt = MqttSettings(broker=broker.url, client_id="pwmp-demo")
+        except BrokerError as exc:
+            print(f"pwmp demo: {exc}: going on without MQTT", file=sys.stderr, flush=True)
+        session = stack.enter_context(zenoh.open(client_config(endpoint)))
+        # ERROR: asyncua warns that NoSecurity sends passwords in clear (none here)
+        bridges = EmbeddedBridges(BridgeConfig(robots=("demo",)), opcua, mqtt,
+                                  quiet=logging.ERROR)
+        bridges.start(session)
+        stack.callback(bridges.stop)
+        for line in _how_to_connect(opcua, mqtt):
+            _say(line)
+
+        def hold(summary) -> None:
+            print_summary(summary)
+            _hold(args.hold)
+        yield hold
+
+
+def _how_to_connect(opcua, mqtt) -> list[str]:
+    url = opcua.endpoint
+    lines = [f"  OPC UA: {url} (anonymous, read-only, no security; loopback only): "
+             "conditions under Objects/PWMP/demo/Axis<S>/Alarm, events from the Server "
+             f"object, e.g. uals -u {url} -p 0:Objects,2:PWMP,2:demo -d 3 -l"]
+    if mqtt is not None:
+        _, port, _ = mqtt.host_port
+        lines.append(f"  MQTT: {mqtt.broker}, retained: mosquitto_sub -h 127.0.0.1 "
+                     f"-p {port} -t 'pwmp/#' -v")
+    return lines
+
+
+def _hold(seconds: float | None) -> None:
+    """Serve until ``seconds`` pass (None: until SIGINT/SIGTERM)."""
+    stop = threading.Event()
+    old = {sig: signal.signal(sig, lambda *_: stop.set())
+           for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        _say("SCADA bridges serving the retained alarm states "
+             + ("until Ctrl-C" if seconds is None else f"for {seconds:g} s"))
+        stop.wait(seconds)
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)

@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-from pwmp.cli._bridge_args import add_bridge_arguments, run_bridge, secret
+from pwmp.cli._bridge_args import add_bridge_arguments, run_bridge
 
 
 def add_arguments(parser) -> None:
@@ -30,7 +30,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from pwmp.agent.bridges.config import parse_mqtt
+    from pwmp.agent.bridges.config import mqtt_password, parse_mqtt
     from pwmp.agent.bridges.mqtt import MqttBridge
     from pwmp.cli._bridge_args import bridge_config
 
@@ -43,7 +43,7 @@ def run(args) -> int:
     # the [mqtt] checks (broker URL, topic placeholders) on the final settings
     parse_mqtt({"broker": settings.broker, "topic": settings.topic}, "<command line>",
                Path.cwd())
-    password = secret(settings.password_file, "PWMP_MQTT_PASSWORD")
+    password = mqtt_password(settings)
 
     def body(cfg, source, session, stop):
         bridge = MqttBridge(source, settings, password)

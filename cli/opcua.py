@@ -15,7 +15,6 @@ from pathlib import Path
 
 from pwmp.cli._bridge_args import add_bridge_arguments, run_bridge
 from pwmp.cli._args import positive_float
-from pwmp.models.core.errors import PwmpError
 
 
 def add_arguments(parser) -> None:
@@ -58,16 +57,12 @@ def run(args) -> int:
 
     from pwmp.agent.bridges import opcua_space
     from pwmp.agent.bridges.opcua import OpcUaBridge, serve
-    from pwmp.agent.bridges.opcua_security import PasswordUserManager, read_users
+    from pwmp.agent.bridges.opcua_security import user_manager
     from pwmp.cli._bridge_args import bridge_config
 
     cfg = bridge_config(args)
     settings = _settings(args, cfg)
-    if settings.users_file is None and not settings.allow_anonymous:
-        raise PwmpError("no user may connect: give --users-file (or "
-                        "--allow-anonymous for a read-only server)")
-    users = PasswordUserManager(read_users(settings.users_file)
-                                if settings.users_file else {}, settings.allow_anonymous)
+    users = user_manager(settings)
 
     def body(cfg, source, session, stop):
         bridge = OpcUaBridge(source, settings, users)

@@ -127,7 +127,7 @@ def test_deploy_bridges_toml_loads():
     assert cfg.opcua.policies == ("Basic256Sha256_SignAndEncrypt",)
     assert not cfg.opcua.allow_anonymous and cfg.opcua.users_file is not None
     assert cfg.mqtt.host_port == ("mqtt.cell.local", 8883, True) and cfg.mqtt.qos == 1
-    assert cfg.metrics.port == 9464
+    assert cfg.metrics.port == 9465          # a bridge file: [metrics] is the bridge's
 
 
 @pytest.mark.parametrize("data,key", [

@@ -1,20 +1,33 @@
-"""The bridges' TOML sections: ``[opcua]``, ``[mqtt]``, ``[metrics]`` (and ``[bridge]``).
+"""The bridges' TOML sections: ``[opcua]``, ``[mqtt]``, ``[bridge]``, ``[metrics]``.
 
-Read from the same kind of file as the agent's (``deploy/bridges.toml``): ``[zenoh]``
-(the bridge's own identity on the router) is validated by the agent's parser,
-``[agent] prefix`` and ``[[robots]] name`` say which keys to follow; tables the
-bridges do not use (``[detector]``, ``[join]``, ``[limits]``) are ignored, so an
-agent's file can be given too. Command-line options override the file.
+Two kinds of file hold them:
+
+- a **bridge file** (``deploy/bridges.toml``, ``pwmp opcua|mqtt --config``): ``[zenoh]``
+  (the bridge's own identity on the router) is validated by the agent's parser,
+  ``[agent] prefix`` and ``[[robots]] name`` say which keys to follow;
+- an **agent's file** (``deploy/agent.toml``: its ``[[robots]]`` have a ``model``):
+  ``[opcua]`` and ``[mqtt]`` there make ``pwmp agent --config`` run those bridges in
+  its own process, on its own session (:mod:`.embedded`, :func:`parse_agent_bridges`);
+  ``pwmp opcua|mqtt --config`` accept such a file too, ignoring the agent's tables
+  (``[detector]``, ``[join]``, ``[limits]``).
+
+``[metrics]``, the rule: it is the endpoint of the process the file is written for.
+In an agent's file it is the **agent's** (a bridge verb given that file leaves it
+alone, its port being the agent's); in a bridge file it is the bridge's. The bridges'
+own endpoint, in either kind of file, is ``[bridge.metrics]``, which wins over
+``[metrics]``. Command-line options override the file.
 """
 
 from __future__ import annotations
 
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import urlparse
 
 from pwmp.agent.config import (
+    AgentConfig,
     ConfigError,
     MetricsSettings,
     ZenohSettings,
@@ -133,6 +146,25 @@ def parse_mqtt(data: dict, source, base: Path) -> MqttSettings:
     return out
 
 
+BRIDGE_TABLES = ("opcua", "mqtt", "bridge")
+"""The tables of an agent's file that start bridges in the agent (``[bridge]``: their
+common settings)."""
+
+
+def _bridge_table(data: dict, source) -> tuple[float, MetricsSettings | None]:
+    """``[bridge] timeout`` and ``[bridge.metrics]`` (None when absent)."""
+    b = _Table(data, source, "bridge")
+    timeout = b.number("timeout", 5.0, lo=0, lo_open=True)
+    metrics = b.get("metrics", (dict,), None)
+    b.finish()
+    return timeout, None if metrics is None else parse_metrics(metrics, source,
+                                                               "bridge.metrics")
+
+
+def _is_agent_file(robots: list) -> bool:
+    return any(isinstance(r, dict) and "model" in r for r in robots)
+
+
 def parse_bridge_config(data: dict, source="<config>", base_dir: Path | None = None
                         ) -> BridgeConfig:
     """A :class:`BridgeConfig` from a parsed TOML document (see the module docstring)."""
@@ -152,14 +184,69 @@ def parse_bridge_config(data: dict, source="<config>", base_dir: Path | None = N
                          "agent": {"prefix": agent.get("prefix", "robots")},
                          "robots": [{"name": "bridge", "model": "-"}]},
                         source, base, check_files=False)
-    b = _Table(top.get("bridge", (dict,), {}), source, "bridge")
-    timeout = b.number("timeout", 5.0, lo=0, lo_open=True)
-    b.finish()
+    timeout, metrics = _bridge_table(top.get("bridge", (dict,), {}), source)
+    if metrics is None:            # [metrics]: the agent's in an agent's file
+        metrics = MetricsSettings() if _is_agent_file(robots) else \
+            parse_metrics(top.get("metrics", (dict,), {}), source)
     return BridgeConfig(
         robots=tuple(names), prefix=zcfg.prefix, zenoh=zcfg.zenoh, timeout=timeout,
         opcua=parse_opcua(top.get("opcua", (dict,), {}), source, base),
         mqtt=parse_mqtt(top.get("mqtt", (dict,), {}), source, base),
-        metrics=parse_metrics(top.get("metrics", (dict,), {}), source))
+        metrics=metrics)
+
+
+@dataclass(frozen=True)
+class AgentBridges:
+    """The bridges an agent's file asks the agent to run (``[opcua]``, ``[mqtt]``,
+    ``[bridge]``); a bridge whose table is absent is None."""
+
+    opcua: OpcUaSettings | None = None
+    mqtt: MqttSettings | None = None
+    timeout: float = 5.0
+    metrics: MetricsSettings = field(default_factory=MetricsSettings)
+    """``[bridge.metrics]``: the bridges' own endpoint (``[metrics]`` is the agent's)."""
+
+
+def parse_agent_bridges(tables: dict, source, base: Path) -> AgentBridges:
+    """The :data:`BRIDGE_TABLES` of an agent's file (``pwmp.agent.config.parse_config``).
+
+    Raises
+    ------
+    ConfigError
+        A ``[bridge]`` without ``[opcua]`` or ``[mqtt]``, or a bad key.
+    """
+    if "opcua" not in tables and "mqtt" not in tables:
+        raise ConfigError(source, "bridge", "configures the bridges of [opcua] or "
+                          "[mqtt], and the file has neither")
+    timeout, metrics = _bridge_table(tables.get("bridge", {}), source)
+    return AgentBridges(
+        opcua=parse_opcua(tables["opcua"], source, base) if "opcua" in tables else None,
+        mqtt=parse_mqtt(tables["mqtt"], source, base) if "mqtt" in tables else None,
+        timeout=timeout, metrics=metrics or MetricsSettings())
+
+
+def agent_bridge_config(cfg: AgentConfig) -> BridgeConfig:
+    """The :class:`BridgeConfig` of the bridges ``cfg`` (an agent's) runs in-process:
+    its robots, its prefix, its zenoh session."""
+    b = cfg.bridges if cfg.bridges is not None else AgentBridges()
+    prefixes = {r.prefix for r in cfg.robots}
+    return BridgeConfig(robots=tuple(r.name for r in cfg.robots),
+                        prefix=prefixes.pop() if len(prefixes) == 1 else cfg.prefix,
+                        zenoh=cfg.zenoh, timeout=b.timeout,
+                        opcua=b.opcua or OpcUaSettings(), mqtt=b.mqtt or MqttSettings(),
+                        metrics=b.metrics)
+
+
+def mqtt_password(settings: MqttSettings, env: str = "PWMP_MQTT_PASSWORD") -> str | None:
+    """The broker password: ``settings.password_file``'s first line, else ``$env``."""
+    path = settings.password_file
+    if path is not None:
+        try:
+            return path.read_text().strip()
+        except OSError as exc:
+            raise ConfigError(path, "mqtt.password_file",
+                              f"cannot read the password ({exc.strerror})") from None
+    return os.environ.get(env)
 
 
 def load_bridge_config(path: str | Path) -> BridgeConfig:

@@ -103,6 +103,7 @@ class MqttBridge:
         if self.connected.is_set():
             self._client.publish(self.bridge_topic, "offline", qos=self.settings.qos,
                                  retain=True).wait_for_publish(timeout=5.0)
+        self.connected.clear()           # a disconnection asked for, not a loss
         self._client.disconnect()
         self._client.loop_stop()
         self._client = None

@@ -162,3 +162,13 @@ async def configure(server, *, policies, certificate: Path | None,
     server.set_identity_tokens(tokens)
     server.iserver.user_manager = users
     hook_sessions(server)
+
+
+def user_manager(settings) -> PasswordUserManager:
+    """The users of ``settings`` (an ``OpcUaSettings``): its users file, anonymous
+    viewers if allowed; a server nobody could use is refused."""
+    if settings.users_file is None and not settings.allow_anonymous:
+        raise SecurityConfigError("no user may connect: give --users-file (or "
+                                  "--allow-anonymous for a read-only server)")
+    return PasswordUserManager(read_users(settings.users_file) if settings.users_file
+                               else {}, settings.allow_anonymous)

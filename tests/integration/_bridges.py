@@ -5,10 +5,8 @@ asyncua client settings."""
 
 from __future__ import annotations
 
-import asyncio
 import ipaddress
 import secrets
-import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -127,41 +125,11 @@ def make_pki(folder: Path) -> Pki:
     return Pki(folder, *server, *client, *rogue, trust, users, passwords)
 
 
-class BridgeThread:
+def BridgeThread(bridge, session):
     """``pwmp.agent.bridges.opcua.serve`` in a thread with its own event loop."""
+    from pwmp.agent.bridges.embedded import OpcUaThread
 
-    def __init__(self, bridge, session):
-        self.bridge, self.session = bridge, session
-        self._ready = threading.Event()
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self):
-        from pwmp.agent.bridges.opcua import serve
-
-        async def main():
-            self.loop = asyncio.get_running_loop()
-            self._stop = asyncio.Event()
-            await serve(self.bridge, self.session, self._stop, self._ready.set)
-        try:
-            asyncio.run(main())
-        except BaseException as exc:        # surfaced by start()
-            self._error = exc
-            self._ready.set()
-
-    def start(self, timeout: float = 30.0) -> BridgeThread:
-        self._thread.start()
-        if not self._ready.wait(timeout) or self._error is not None:
-            raise RuntimeError(f"bridge did not start: {self._error!r}")
-        return self
-
-    def settled(self, timeout: float = 10.0) -> None:
-        """Every change handed to the bridge so far is in its address space."""
-        asyncio.run_coroutine_threadsafe(self.bridge.settled(), self.loop).result(timeout)
-
-    def stop(self) -> None:
-        self.loop.call_soon_threadsafe(self._stop.set)
-        self._thread.join(timeout=30)
+    return OpcUaThread(bridge, session)
 
 
 async def secure_client(url: str, pki: Pki, user: str | None, password: str | None,

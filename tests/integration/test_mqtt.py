@@ -17,7 +17,6 @@ import pwd
 import queue
 import secrets
 import shutil
-import socket
 import subprocess
 import sys
 import time
@@ -29,6 +28,7 @@ mqtt = pytest.importorskip("paho.mqtt.client")
 
 import zenoh  # noqa: E402
 
+from pwmp.agent.bridges.broker import BrokerError, wait_listening  # noqa: E402
 from pwmp.agent.bridges.config import MqttSettings  # noqa: E402
 from pwmp.agent.bridges.mqtt import MqttBridge  # noqa: E402
 from pwmp.agent.bridges.source import AgentSource  # noqa: E402
@@ -81,18 +81,11 @@ class Broker:
     def start(self) -> None:
         self.proc = subprocess.Popen([MOSQUITTO, "-c", str(self.folder / "mosquitto.conf")],
                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        end = time.monotonic() + WAIT
         for port in (self.port, self.tls_port):
-            while True:                               # bounded: until it listens
-                if self.proc.poll() is not None:
-                    pytest.fail(f"mosquitto exited: {self.proc.stderr.read().decode()}")
-                try:
-                    socket.create_connection(("127.0.0.1", port), timeout=1).close()
-                    break
-                except OSError:
-                    if time.monotonic() > end:
-                        pytest.fail("mosquitto did not listen")
-                    time.sleep(0.02)
+            try:
+                wait_listening(self.proc, port, WAIT)
+            except BrokerError as exc:
+                pytest.fail(str(exc))
 
     def stop(self) -> None:
         self.proc.terminate()
