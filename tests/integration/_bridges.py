@@ -147,3 +147,39 @@ async def secure_client(url: str, pki: Pki, user: str | None, password: str | No
                               str(key or pki.client_key),
                               server_certificate=str(pki.server_cert))
     return client
+
+
+async def condition_refresh(client) -> list[dict]:
+    """The condition events of a ConditionRefresh on a new subscription to the Server
+    object, as ``{field: value}`` (LocalizedText as its text); bounded waits."""
+    import asyncio
+
+    from asyncua import ua
+    from conftest import WAIT
+
+    class Handler:
+        def __init__(self):
+            self.q: asyncio.Queue = asyncio.Queue()
+
+        def event_notification(self, event):
+            self.q.put_nowait(event.get_event_props_as_fields_dict())
+
+    def plain(v):
+        v = None if v is None else v.Value
+        return v.Text if isinstance(v, ua.LocalizedText) else v
+
+    h = Handler()
+    sub = await client.create_subscription(20, h)
+    await sub.subscribe_alarms_and_conditions(
+        client.nodes.server, [ua.ObjectIds.AlarmConditionType,
+                              ua.ObjectIds.RefreshEndEventType])
+    await client.get_node(ua.NodeId(ua.ObjectIds.ConditionType)).call_method(
+        ua.NodeId(ua.ObjectIds.ConditionType_ConditionRefresh),
+        ua.Variant(sub.subscription_id, ua.VariantType.UInt32))
+    got = []
+    while True:
+        ev = {k: plain(v) for k, v in (await asyncio.wait_for(h.q.get(), WAIT)).items()}
+        if ev.get("EventType") == ua.NodeId(ua.ObjectIds.RefreshEndEventType):
+            await sub.delete()
+            return got
+        got.append(ev)

@@ -19,10 +19,10 @@ import zenoh
 pytest.importorskip("asyncua")
 pytest.importorskip("paho.mqtt")
 
-from asyncua import Client, ua  # noqa: E402
+from asyncua import Client  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _bridges import status_until  # noqa: E402
+from _bridges import condition_refresh, status_until  # noqa: E402
 from conftest import WAIT, client_config, free_port  # noqa: E402
 from test_opcua_cli import Verb  # noqa: E402
 
@@ -69,30 +69,10 @@ class Subscriber:
 
 
 async def axis1_condition(url: str) -> dict:
-    class Handler:
-        def __init__(self):
-            self.q = asyncio.Queue()
-
-        def event_notification(self, event):
-            self.q.put_nowait(event.get_event_props_as_fields_dict())
-
     async with Client(url, timeout=WAIT) as client:
-        h = Handler()
-        sub = await client.create_subscription(20, h)
-        await sub.subscribe_alarms_and_conditions(
-            client.nodes.server, [ua.ObjectIds.AlarmConditionType,
-                                  ua.ObjectIds.RefreshEndEventType])
-        await client.get_node(ua.NodeId(ua.ObjectIds.ConditionType)).call_method(
-            ua.NodeId(ua.ObjectIds.ConditionType_ConditionRefresh),
-            ua.Variant(sub.subscription_id, ua.VariantType.UInt32))
-        found = {}
-        while True:
-            ev = await asyncio.wait_for(h.q.get(), WAIT)
-            fields = {k: v.Value for k, v in ev.items() if v is not None}
-            if fields.get("EventType") == ua.NodeId(ua.ObjectIds.RefreshEndEventType):
-                return found
-            if fields.get("SourceName") == "r1/axis1":
-                found = fields
+        (cond,) = [e for e in await condition_refresh(client)
+                   if e.get("SourceName") == "r1/axis1"]
+        return cond
 
 
 def test_agent_config_with_opcua_and_mqtt_runs_both(router_endpoint, model_file,

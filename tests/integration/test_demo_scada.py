@@ -24,6 +24,7 @@ pytest.importorskip("asyncua")
 from asyncua import Client, ua  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
+from _bridges import condition_refresh  # noqa: E402
 from conftest import WAIT, free_port  # noqa: E402
 from test_demo import ROOT, SMALL  # noqa: E402
 
@@ -69,36 +70,10 @@ class Demo:
 async def conditions(url: str) -> tuple[dict, str]:
     """{axis: last condition event} of a ConditionRefresh, and the status of an
     anonymous Acknowledge."""
-    class Handler:
-        def __init__(self):
-            self.q = asyncio.Queue()
-
-        def event_notification(self, event):
-            self.q.put_nowait(event.get_event_props_as_fields_dict())
-
-    def val(ev, name):
-        v = ev.get(name)
-        v = None if v is None else v.Value
-        return v.Text if isinstance(v, ua.LocalizedText) else v
-
     async with Client(url, timeout=WAIT) as client:
-        h = Handler()
-        sub = await client.create_subscription(20, h)
-        await sub.subscribe_alarms_and_conditions(
-            client.nodes.server, [ua.ObjectIds.AlarmConditionType,
-                                  ua.ObjectIds.RefreshEndEventType])
-        await client.get_node(ua.NodeId(ua.ObjectIds.ConditionType)).call_method(
-            ua.NodeId(ua.ObjectIds.ConditionType_ConditionRefresh),
-            ua.Variant(sub.subscription_id, ua.VariantType.UInt32))
-        got = {}
-        while True:
-            ev = await asyncio.wait_for(h.q.get(), WAIT)
-            if val(ev, "EventType") == ua.NodeId(ua.ObjectIds.RefreshEndEventType):
-                break
-            name = val(ev, "SourceName")
-            if name and name.startswith("demo/axis"):
-                got[int(name.removeprefix("demo/axis"))] = {
-                    k: val(ev, k) for k in ("Retain", "AckedState/Id", "ActiveState/Id")}
+        got = {int(e["SourceName"].removeprefix("demo/axis")): e
+               for e in await condition_refresh(client)
+               if (e.get("SourceName") or "").startswith("demo/axis")}
         cond = await client.nodes.objects.get_child(["2:PWMP", "2:demo", "2:Axis1",
                                                      "2:Alarm"])
         event_id = await (await cond.get_child("0:EventId")).read_value()
