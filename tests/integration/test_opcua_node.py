@@ -4,7 +4,8 @@ asyncua testing asyncua proves less: here node-opcua's client (``node/opcua_clie
 ``node-opcua-client`` pinned in ``node/package.json``; ``.ci/run`` installs it when npm
 is there) subscribes to the Server's events, gets a latched, unacknowledged alarm with
 ConditionRefresh, is refused a stale EventId (BadEventIdUnknown), acknowledges with a
-comment, and sees the AckedState event; the agent's status agrees. Skipped cleanly
+comment, and sees the AckedState event; the agent's status agrees; then AddComment,
+Disable (its event not retained, a second Disable refused) and Enable. Skipped cleanly
 without node or the npm package.
 """
 
@@ -86,6 +87,11 @@ def test_node_opcua_client_refreshes_and_acknowledges(router_endpoint, client, t
         assert steps["acked"] == {"step": "acked", "comment": "seen from node-opcua",
                                   "user": "alice", "retain": True}
         assert agent_status(client, "n1")["axes"][1]["acked"] is True
+        assert steps["comment"] == {"step": "comment", "status": "Good", "user": "alice"}
+        assert steps["disable"] == {"step": "disable", "status": "Good", "retain": False,
+                                    "again": "BadConditionAlreadyDisabled"}
+        assert steps["enable"] == {"step": "enable", "status": "Good", "retain": True,
+                                   "acked": True}           # latched, acknowledged
     finally:
         thread.stop()
         bridge_session.close()

@@ -3,7 +3,8 @@
 // Connects (no channel security; the password is encrypted with the server's
 // certificate per its user token policy), subscribes to the Server's events, calls
 // ConditionRefresh, acknowledges SOURCE_NAME's condition (first with a stale EventId,
-// then with the right one) and prints one JSON line per step. CERT/KEY/URI: the
+// then with the right one), adds a comment, disables and enables it, and prints one
+// JSON line per step. CERT/KEY/URI: the
 // application certificate the server trusts (its ApplicationUri in the SAN).
 "use strict";
 const {
@@ -15,7 +16,7 @@ const [url, userName, password, sourceName, comment, certificateFile, privateKey
   applicationUri] = process.argv.slice(2);
 const FIELDS = ["EventId", "EventType", "SourceName", "Message", "Severity", "Retain",
   "ActiveState.Id", "AckedState.Id", "LatchedState.Id", "Comment", "ClientUserId",
-  "ConditionId"];
+  "ConditionId", "EnabledState.Id"];
 const out = (obj) => process.stdout.write(JSON.stringify(obj) + "\n");
 const REFRESH_END = resolveNodeId("RefreshEndEventType").toString();
 
@@ -73,6 +74,22 @@ async function main() {
   const acked = await next((e) => e.SourceName === sourceName && e["AckedState.Id"] === true);
   out({ step: "acked", comment: acked.Comment.text, user: acked.ClientUserId,
         retain: acked.Retain });
+  const call = (method, inputArguments = []) => session.call({
+    objectId: cond.ConditionId, methodId: resolveNodeId(method), inputArguments });
+  const noted = await call("ConditionType_AddComment", [
+    { dataType: DataType.ByteString, value: acked.EventId },
+    { dataType: DataType.LocalizedText, value: { text: comment + " (note)" } }]);
+  const note = await next((e) => e.SourceName === sourceName && e.Comment
+                          && e.Comment.text === comment + " (note)");
+  out({ step: "comment", status: noted.statusCode.name, user: note.ClientUserId });
+  const disabled = await call("ConditionType_Disable");
+  const off = await next((e) => e.SourceName === sourceName && e["EnabledState.Id"] === false);
+  out({ step: "disable", status: disabled.statusCode.name, retain: off.Retain,
+        again: (await call("ConditionType_Disable")).statusCode.name });
+  const enabled = await call("ConditionType_Enable");
+  const on = await next((e) => e.SourceName === sourceName && e["EnabledState.Id"] === true);
+  out({ step: "enable", status: enabled.statusCode.name, retain: on.Retain,
+        acked: on["AckedState.Id"] });
   await sub.terminate();
   await session.close();
   await client.disconnect();
