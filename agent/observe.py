@@ -130,7 +130,8 @@ def intervals_from_messages(messages: list[Received], n_rows: int, dt: float) ->
     """``pwmp detect``'s alarm rows from bus messages on the ``t = row · dt`` timeline."""
     rows = alarm_intervals(events_from_messages(messages), n_rows,
                            row_of_t=lambda t: round(t / dt))
-    return [{k: iv[k] for k in ("axis", "start", "end", "peak_ratio", "localised_axis")}
+    return [{k: iv[k] for k in ("axis", "start", "end", "peak_ratio", "localised_axis",
+                                 "several")}
             for iv in rows]
 
 

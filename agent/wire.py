@@ -542,8 +542,8 @@ def alarm_message(axis: int, body: dict) -> dict:
 
 def localisation_message(body: dict) -> dict:
     """``<prefix>/<robot>/localisation`` payload: ``t``, ``faulty_axis``, ``active``,
-    ``ranking`` as given by the pipeline, plus ``"v"``."""
-    msg = {"t": None, "faulty_axis": None, "active": [], "ranking": []}
+    ``ranking``, ``several`` as given by the pipeline, plus ``"v"``."""
+    msg = {"t": None, "faulty_axis": None, "active": [], "ranking": [], "several": False}
     msg.update(body)
     msg["ranking"] = [_rank(r) for r in msg["ranking"]]
     msg["v"] = WIRE_SCHEMA

@@ -39,8 +39,11 @@ def run(args) -> int:
     print(f"{'axis':>4} {'start':>8} {'end':>8} {'peak M/η':>9} {'localised':>9}")
     for a in report["alarms"]:
         loc = "-" if a["localised_axis"] is None else a["localised_axis"]
+        loc = f"{loc}+" if a.get("several") else loc  # several axes moved at once
         print(f"{a['axis']:>4} {a['start']:>8} {a['end']:>8} {a['peak_ratio']:>9.2f} "
               f"{loc:>9}")
+    if any(a.get("several") for a in report["alarms"]):
+        print("+: several axes moved at once (a contact or a common cause?)")
     ood = ", ".join(f"axis {k}: {'-' if v is None else v}"
                     for k, v in report["out_of_domain"].items())
     print(f"out of domain: {ood}")

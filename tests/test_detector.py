@@ -414,7 +414,9 @@ def test_alarm_intervals_from_events():
     assert iv == [
         {"axis": 2, "start": 10, "end": 19, "peak_ratio": 2.0, "localised_axis": 2,
          "several": False},
-        {"axis": 1, "start": 15, "end": 29, "peak_ratio": 3.5, "localised_axis": 2,
+        # axis 2 has held ρ = 2 for 2.5 s (its own recent peak: change 1.0), axis 1
+        # moves from 0.1 to 1.2: the mover is named, both count as moved
+        {"axis": 1, "start": 15, "end": 29, "peak_ratio": 3.5, "localised_axis": 1,
          "several": True},
         {"axis": 3, "start": 90, "end": 99, "peak_ratio": 1.1, "localised_axis": 3,
          "several": False},

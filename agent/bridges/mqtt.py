@@ -41,7 +41,8 @@ def axis_payload(view: RobotView, axis: int) -> dict:
 
 def localisation_payload(view: RobotView) -> dict:
     return {"v": SCHEMA, "robot": view.name, "faulty_axis": view.faulty_axis,
-            "active": list(view.active), "agent_alive": view.alive}
+            "active": list(view.active), "several": view.several,
+            "agent_alive": view.alive}
 
 
 def agent_payload(view: RobotView) -> dict:

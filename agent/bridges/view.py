@@ -114,6 +114,7 @@ class RobotView:
     model_id: str | None = None
     faulty_axis: int | None = None
     active: tuple[int, ...] = ()
+    several: bool = False
     axes: dict[int, AxisView] = field(default_factory=dict)
     status: dict | None = None
 
@@ -164,8 +165,10 @@ class RobotView:
         active = body.get("active", [])
         if not isinstance(active, list):
             raise ViewError("wrong_type", "localisation active is not a list")
-        new = (faulty, tuple(_axis_of({"axis": a}, self.n_axes) for a in active))
-        old, (self.faulty_axis, self.active) = (self.faulty_axis, self.active), new
+        new = (faulty, tuple(_axis_of({"axis": a}, self.n_axes) for a in active),
+               body.get("several") is True)
+        old = (self.faulty_axis, self.active, self.several)
+        self.faulty_axis, self.active, self.several = new
         return old != new
 
     def apply_residuals(self, body: dict) -> tuple[int, ...]:
@@ -196,4 +199,5 @@ class RobotView:
     def to_dict(self) -> dict[str, Any]:
         return {"robot": self.name, "alive": self.alive, "model_id": self.model_id,
                 "faulty_axis": self.faulty_axis, "active": list(self.active),
+                "several": self.several,
                 "axes": [self.axes[a].to_dict() for a in sorted(self.axes)]}

@@ -47,7 +47,7 @@ from pwmp.models.core.alarms import (  # noqa: F401 (the state machine is re-exp
 )
 
 from pwmp.models.core import alarms as _alarms
-from pwmp.models.core.localisation import Localisation, localise
+from pwmp.models.core.localisation import Localisation, RatioBaseline, localise
 
 #: the alarm state machine's names (pwmp.models.core.alarms) are part of the detector's interface
 __all__ = [*(n for n in _alarms.__all__ if n not in _alarms.INTERNAL),
@@ -141,6 +141,7 @@ class Detector:
         # per axis, the metric's one-sample update returning Python scalars, when it
         # has one (pwmp.models.core.metrics) and ``update`` is not overridden around it
         self._update1 = [_scalar_update(m) for m in self._metrics]
+        self._baseline = RatioBaseline(self.n_axes)  # each axis' recent peak of ρ
 
     # -- read-only views ------------------------------------------------------------
     @property
@@ -226,6 +227,7 @@ class Detector:
         with np.errstate(invalid="ignore"):
             high = r_sm >= 1.0
         high_rows = np.flatnonzero(high.any(axis=1))
+        self._baseline.observe(t, r_sm)
 
         events: list = []
         states = self._states
@@ -262,7 +264,7 @@ class Detector:
                     states[a] = ns
                 if changed:
                     events.append(localise(ti, ratio_l[i], states, self.model_id,
-                                           base + i))
+                                           base + i, self._baseline.peak(ti)))
                 i += 1
 
         self._last_t = float(t[-1])
@@ -297,6 +299,7 @@ class Detector:
             Ms.append(m)
             inds.append(ok)
         ratios = [m / e for m, e in zip(Ms, self._eta_list)]   # M / η, elementwise
+        self._baseline.observe1(ti, [r if ok else math.nan for r, ok in zip(ratios, inds)])
         events: list = []
         states = self._states
         params = self.params
@@ -315,7 +318,8 @@ class Detector:
             changed |= ns.in_alarm != s.in_alarm
             states[a] = ns
         if changed:
-            events.append(localise(ti, ratios, states, self.model_id, base))
+            events.append(localise(ti, ratios, states, self.model_id, base,
+                                   self._baseline.peak(ti)))
         self._last_t = ti
         self._n_samples += 1
         for a, ok in enumerate(inds):

@@ -175,6 +175,7 @@ def detect_recording(model: PwmpModel, rec, alarm_params: AlarmParams | None = N
            for i, a in enumerate(model.axes)}
     report = {"rows": rec.n_samples, "model_id": model.model_id,
               "alarms": [{k: iv[k] for k in ("axis", "start", "end", "peak_ratio",
-                                             "localised_axis")} for iv in intervals],
+                                             "localised_axis", "several")}
+                         for iv in intervals],
               "out_of_domain": ood, "unmonitored": unmonitored}
     return report, M, ratio, rows
