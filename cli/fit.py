@@ -33,6 +33,13 @@ def _non_negative_int(text: str) -> int:
     return value
 
 
+def _non_negative_float(text: str) -> float:
+    value = float(text)
+    if not 0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a non-negative number")
+    return value
+
+
 def _axis_kinds(text: str) -> str:
     kinds = text.strip().upper()
     if not kinds or any(k not in "RP" for k in kinds):
@@ -112,13 +119,20 @@ def add_arguments(parser) -> None:
         "automatic th and degree (pwmp.models.fit.autotune)",
         "fit every (th, degree) pair on the first trajectories, calibrate η on held-out "
         "ones, inject the faults of eqs. (30)-(32) into others and keep the pair that "
-        "detects most (ties: fewer coefficients); --th/--degree are then ignored")
+        "detects most among those within the false-alarm constraint (ties: fewer "
+        "coefficients); refused (exit 2, with what to change) when no pair detects "
+        "anything or none meets the constraint; --th/--degree are then ignored")
     a.add_argument("--auto", action="store_true",
                    help="choose th and degree by measured detectability")
     a.add_argument("--auto-th", type=_float_list, metavar="T,T",
                    help="candidate th values (default 0.1,0.2,0.3)")
     a.add_argument("--auto-degree", type=_int_list, metavar="D,D",
                    help="candidate degrees (default 2,3)")
+    from pwmp.models.fit.autochoice import MAX_FA_PER_HOUR  # numpy-free, light
+
+    a.add_argument("--auto-max-fa", type=_non_negative_float, metavar="F",
+                   help="false-alarm constraint: alarm onsets per hour on the held-out "
+                   f"healthy trajectories (default {MAX_FA_PER_HOUR:g})")
 
 
 def _config(args):
@@ -182,6 +196,8 @@ def _auto_fit(args, rec, cfg):
         grid["th"] = args.auto_th
     if args.auto_degree is not None:
         grid["degree"] = args.auto_degree
+    if getattr(args, "auto_max_fa", None) is not None:
+        grid["max_fa_per_hour"] = args.auto_max_fa
     if args.th is not None or args.degree is not None:
         print("pwmp fit: --auto chooses th and degree; --th/--degree ignored",
               file=sys.stderr)

@@ -5,9 +5,10 @@ more sub-models n_m, which has "antagonistic effects on the detection rate". Her
 candidate pair is *measured*: fit on the training trajectories (Algorithm 1), calibrate
 the metric and η of eq. (2) on held-out healthy trajectories at the requested
 false-alarm level, inject the torque faults of eqs. (30)-(32) into other held-out healthy
-trajectories, and count how many are detected by the detector. The best detection rate
-wins; ties go to fewer coefficients. :func:`autotune` returns the chosen model with the
-table in ``metadata["auto"]``.
+trajectories, and count how many are detected by the detector. The choice is a decision
+under the false-alarm constraint (:func:`pwmp.models.fit.autochoice.choose`): the most
+detecting candidate among those within ``max_fa_per_hour``, or a refusal that says what to
+change. :func:`autotune` returns the chosen model with the table in ``metadata["auto"]``.
 
 The first half of the module is the detectability scoring shared with
 ``benchmarks/detection_benchmark.py``: per-trajectory candidate errors and predictions
@@ -36,6 +37,7 @@ from pwmp.models.core.calibration import (
     metric_of,
 )
 from pwmp.models.core.errors import PwmpError
+from pwmp.models.fit.autochoice import MAX_FA_PER_HOUR, choose, rule_text
 from pwmp.models.sim.faults import fault_scales, inject_fault, velocity
 from pwmp.models.core.recording import Recording, median_dt
 
@@ -334,7 +336,8 @@ class AutoConfig:
     fraction ``span`` of the trajectory; default the paper's sizes and half of them.
     ``cal_fraction``/``test_fraction`` of the trajectories (the last ones) are held out
     for η and for the fault episodes; ``fa`` overrides the calibration's false-alarm
-    level.
+    level; ``max_fa_per_hour`` is the constraint on the measured false alarms
+    (:mod:`pwmp.models.fit.autochoice`).
     """
 
     th: tuple[float, ...] = (0.1, 0.2, 0.3)
@@ -347,6 +350,7 @@ class AutoConfig:
     fa: float | None = None
     metric: str | None = None
     window: int | None = None
+    max_fa_per_hour: float = MAX_FA_PER_HOUR
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -365,6 +369,9 @@ class Candidate:
     false_alarm_instants: float = math.nan
     fit_seconds: float = math.nan
     excluded: str | None = None   # why the candidate could not be scored
+    detected_per_axis: list = field(default_factory=list)
+    episodes_per_axis: list = field(default_factory=list)
+    false_alarm_onsets_per_axis: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -388,8 +395,9 @@ def score_model(model, cal_rec: Recording, test_rec: Recording, cal_cfg: Calibra
                 excitation: ExcitationRule | None = None) -> dict:
     """Calibrate ``model`` on ``cal_rec``, then count detected faults on ``test_rec``.
 
-    Returns ``{"detection_rate", "n_episodes", "median_delay", "false_alarms"}``;
-    episodes where the faulty axis is not excited (:class:`ExcitationRule`) are left out.
+    Returns ``{"detection_rate", "n_episodes", "median_delay", "false_alarms",
+    "detected_per_axis", "episodes_per_axis"}``; episodes where the faulty axis is not
+    excited (:class:`ExcitationRule`) are left out.
     """
     cals = calibrate_metrics(model, cal_rec, [cal_cfg.metric], cal_cfg)[cal_cfg.metric]
     fa = false_alarms(model, test_rec, {cal_cfg.metric: cals}, params)[cal_cfg.metric]
@@ -399,6 +407,7 @@ def score_model(model, cal_rec: Recording, test_rec: Recording, cal_cfg: Calibra
     qd_all = velocity(test_rec)
     window = int(cal_cfg.window)
     hits, delays, n = 0, [], 0
+    hits_axis, n_axis = [0] * model.n_axes, [0] * model.n_axes
     for tr in trajectories(model, test_rec):
         M_h, ind_h = healthy_metric(cals, tr)
         L = tr.rows.size
@@ -415,14 +424,17 @@ def score_model(model, cal_rec: Recording, test_rec: Recording, cal_cfg: Calibra
                 r = run_episode(model, cals, M_h, ind_h, tr, axis, tau_f, s, e, window,
                                 params)
                 n += 1
+                n_axis[axis - 1] += 1
                 if r.detected:
                     hits += 1
+                    hits_axis[axis - 1] += 1
                     delays.append(r.delay)
     for a, cal in zip(model.axes, cals):
         a.calibration = cal
     return {"detection_rate": hits / n if n else math.nan, "n_episodes": n,
             "median_delay": float(np.median(delays)) if delays else math.nan,
-            "false_alarms": fa}
+            "false_alarms": fa, "detected_per_axis": hits_axis,
+            "episodes_per_axis": n_axis}
 
 
 def format_candidates(cands: Sequence[Candidate], chosen: Candidate | None = None) -> str:
@@ -442,7 +454,7 @@ def format_candidates(cands: Sequence[Candidate], chosen: Candidate | None = Non
 
 def autotune(rec: Recording, base: object | None = None, auto: AutoConfig | None = None,
              *, stream=None, params=None, progress=None):
-    """Fit every (th, degree) of ``auto``, keep the most detecting one.
+    """Fit every (th, degree) of ``auto``; keep the one :func:`choose` decides on.
 
     Parameters
     ----------
@@ -460,6 +472,13 @@ def autotune(rec: Recording, base: object | None = None, auto: AutoConfig | None
         The chosen candidate, fitted on the training trajectories and calibrated on the
         calibration ones; ``metadata["auto"]`` holds the grid, every candidate's figures
         and the choice.
+
+    Raises
+    ------
+    AutoRefused
+        No candidate detects any injected fault, none that does meets
+        ``auto.max_fa_per_hour``, or none has a polynomial on every axis (the table is
+        printed first).
     """
     from pwmp.models.fit.fitting import FitConfig, fit_model
 
@@ -511,37 +530,37 @@ def autotune(rec: Recording, base: object | None = None, auto: AutoConfig | None
                           detection_rate=sc["detection_rate"], n_episodes=sc["n_episodes"],
                           median_delay=sc["median_delay"],
                           false_alarms_per_hour=fa["per_hour"],
-                          false_alarm_instants=fa["instants_rate"], fit_seconds=fit_s)
+                          false_alarm_instants=fa["instants_rate"], fit_seconds=fit_s,
+                          detected_per_axis=sc["detected_per_axis"],
+                          episodes_per_axis=sc["episodes_per_axis"],
+                          false_alarm_onsets_per_axis=fa["onsets_per_axis"])
             print(f"  th {th:g} degree {degree}: detection {100 * c.detection_rate:.1f} % "
-                  f"of {c.n_episodes}, {c.n_coeffs} coefficients, {fit_s:.1f} s",
+                  f"of {c.n_episodes}, {c.false_alarms_per_hour:.3g} false alarms/h, "
+                  f"{c.n_coeffs} coefficients, {fit_s:.1f} s",
                   file=stream, flush=True)
             results.append((c, model))
 
-    def rank(item):
-        c = item[0]
-        det = c.detection_rate if np.isfinite(c.detection_rate) else -1.0
-        return (-round(det, 9), c.n_coeffs)
-
     cands = [c for c, _ in results]
-    scored = [r for r in results if r[1] is not None]
-    if not scored:
-        raise PwmpError("pwmp fit --auto: no (th, degree) of the grid gives a polynomial "
-                        "on every axis (" + "; ".join(
-                            f"th {c.th:g} degree {c.degree}: {c.excluded}"
-                            for c in cands) + "); raise --auto-th or give more data")
-    chosen, model = min(scored, key=rank)
+    try:
+        chosen = choose(cands, auto.max_fa_per_hour,
+                        cal_rec.n_samples * median_dt(cal_rec))
+    except PwmpError:
+        print(format_candidates(cands), file=stream, flush=True)
+        raise
+    model = next(m for c, m in results if c is chosen)
     print(format_candidates(cands, chosen), file=stream, flush=True)
     print(f"pwmp fit --auto: chose th {chosen.th:g}, degree {chosen.degree} "
-          f"(detection {100 * chosen.detection_rate:.1f} %, {chosen.n_coeffs} "
-          "coefficients)", file=stream, flush=True)
+          f"(detection {100 * chosen.detection_rate:.1f} %, "
+          f"{chosen.false_alarms_per_hour:.3g} false alarms/h <= "
+          f"{auto.max_fa_per_hour:g}, {chosen.n_coeffs} coefficients)", file=stream,
+          flush=True)
     model.metadata["auto"] = {
         "config": auto.to_dict(), "calibration": cal_cfg.to_dict(),
         "trajectories": {"train": train_ids.tolist(), "calibration": cal_ids.tolist(),
                          "fault_test": test_ids.tolist()},
         "candidates": [c.to_dict() for c in cands],
         "chosen": {"th": chosen.th, "degree": chosen.degree},
-        "rule": "highest detection rate of the injected faults at the requested FA "
-                "level of eq. (2); ties -> fewer coefficients",
+        "rule": rule_text(auto.max_fa_per_hour),
     }
     model.metadata["calibration_data"] = {
         "n_trajectories": int(cal_ids.size), "n_samples": int(cal_rec.n_samples),
