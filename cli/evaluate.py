@@ -1,7 +1,9 @@
 """``pwmp evaluate MODEL DATA``: precision of a model on a recording (Tables 1, 2, 5).
 
 Per axis: the normalised residual percentiles M_q of eq. (22), the trivial
-percentiles of eq. (6), MAE/MSE and the sensitivity to a 10 % torque error (eq. 30).
+percentiles of eq. (6), the M95 of two baselines on the same rows (the zero predictor
+and a single least-squares fit of the library, ``baselines`` in the JSON; see
+docs/modelling.md), MAE/MSE and the sensitivity to a 10 % torque error (eq. 30).
 ``--json`` prints the report of :func:`pwmp.models.fit.evaluate.evaluate`,
 ``{"axes": {"1": {...}, ...}}``, as strict JSON (a non-finite number, such as the
 trivial percentile of a single polynomial, becomes ``null``).

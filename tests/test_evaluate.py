@@ -13,6 +13,7 @@ from pwmp.models.fit.evaluate import (
     TRIVIAL_PERCENTILES,
     axis_scores,
     evaluate,
+    BASELINES,
     format_table,
     trivial_percentile,
 )
@@ -87,7 +88,11 @@ def test_report_keys_and_types(report, fitted):
     for axis, s in report["axes"].items():
         assert set(s) == {"percentiles", "trivial", "mae", "mse", "coverage",
                           "n_samples", "sensitivity", "n_models", "n_coeffs",
-                          "fit_seconds"}
+                          "fit_seconds", "baselines"}
+        assert set(s["baselines"]) == {*BASELINES, "n_samples"}
+        for b in BASELINES:
+            assert list(s["baselines"][b]) == [str(q) for q in PERCENTILES]
+            assert all(type(v) is float for v in s["baselines"][b].values())
         assert list(s["percentiles"]) == [str(q) for q in PERCENTILES]
         assert list(s["trivial"]) == [str(q) for q in TRIVIAL_PERCENTILES]
         assert all(type(v) is float for v in s["percentiles"].values())
@@ -131,6 +136,7 @@ def test_format_table(report):
     lines = text.splitlines()
     assert len(lines) == 2 + len(report["axes"])
     assert "M95" in lines[0] and "triv99" in lines[0] and "sens" in lines[0]
+    assert "zero95" in lines[0] and "sngl95" in lines[0]
     assert [ln.split()[0] for ln in lines[2:]] == list(report["axes"])
 
 
@@ -190,3 +196,41 @@ def test_sensitivity_of_a_zero_residual_model_is_not_nan():
     rep = evaluate(model, rec)
     assert rep["axes"]["2"]["mae"] == 0.0
     assert rep["axes"]["2"]["sensitivity"] > 1.0
+
+
+# ------------------------------------------------------------- baselines
+def test_baselines_are_on_the_model_rows_and_ordered(report, fitted):
+    """Same rows as M_q (n_samples = the finite residuals); the zero predictor's M50 is
+    1 by construction (median |y| / median |y|); one least-squares fit of the library
+    on these rows beats predicting zero."""
+    for s in report["axes"].values():
+        base = s["baselines"]
+        assert base["n_samples"] == round(s["coverage"] * s["n_samples"])
+        assert base["zero"]["50"] == pytest.approx(1.0)
+        for b in BASELINES:
+            p = [base[b][str(q)] for q in PERCENTILES]
+            assert all(np.isfinite(p)) and p == sorted(p)
+        assert base["single"]["95"] < base["zero"]["95"]
+
+
+def test_single_regressor_recovers_a_planted_polynomial():
+    """y exactly in the span of the degree-2 terms: the single fit's residual is ~0;
+    a degree-3 term outside it is left in the residual."""
+    from pwmp.models.core.library import MonomialLibrary
+    from pwmp.models.fit.evaluate import single_regressor_residual
+
+    rng = np.random.default_rng(3)
+    X = rng.uniform(-1, 1, size=(5000, 3))
+    lib = MonomialLibrary(degree=3).fit(3)
+    y = 0.5 + X[:, 0] - 2.0 * X[:, 1] * X[:, 2]
+    assert np.max(single_regressor_residual(lib, X, y, max_rows=1000)) < 1e-6
+    e = single_regressor_residual(lib, X, y + X[:, 0] ** 3)
+    assert np.percentile(e, 95) > 0.05
+
+
+def test_an_axis_with_one_polynomial_still_has_a_comparison(report):
+    """eq. (6) is inf for n_m = 1; the baselines are finite there."""
+    ones = [s for s in report["axes"].values() if s["n_models"] == 1]
+    for s in ones:
+        assert s["trivial"]["99"] == float("inf")
+        assert np.isfinite(s["baselines"]["single"]["95"])
