@@ -1,6 +1,7 @@
 """Localisation against each axis' own recent baseline (models/core/localisation.py)."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -134,3 +135,30 @@ def test_several_is_carried_to_the_wire_the_view_and_mqtt():
     # the flag alone changing is a change
     assert v.apply_localisation({**msg, "several": False})
     assert localisation_payload(v)["several"] is False
+
+
+def test_pwmp_detect_report_carries_several():
+    """Two axes faulted at the same instant: the offline report (``pwmp detect``
+    JSON) flags the second onset as several, with its localisation."""
+    from pwmp.models.core.calibration import CalibrationConfig
+    from pwmp.models.core.pipeline import detect_recording
+    from pwmp.models.fit import autotune as at
+    from pwmp.models.sim.faults import inject_fault
+    from pwmp.models.sim.oracle import OracleModel
+    from pwmp.models.sim.simulate import simulate
+
+    rec = simulate(4, 6.0, seed=11)
+    oracle = OracleModel.from_recording(rec)
+    cals = at.calibrate_metrics(oracle, rec.select_trajectories([0, 1, 2]), ["mean"],
+                                CalibrationConfig(window=100))["mean"]
+    for a, c in zip(oracle.axes, cals):
+        a.calibration = c
+    test = rec.select_trajectories([3])
+    faulty = inject_fault(test, "bias", 1, 0.5, 2.0, 5.0)
+    both = faulty.tau + inject_fault(test, "bias", 2, 0.5, 2.0, 5.0).tau - test.tau
+    faulty = replace(faulty, tau=both)     # the fault column holds one axis a row
+    report, *_ = detect_recording(oracle, faulty)
+    assert report["alarms"] and all("several" in iv for iv in report["alarms"])
+    first = {iv["axis"]: iv for iv in report["alarms"] if iv["start"] >= 2.0 * 250}
+    assert {1, 2} <= set(first)
+    assert any(iv["several"] for iv in first.values())
