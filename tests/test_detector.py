@@ -320,14 +320,16 @@ def test_out_of_domain_neither_raises_nor_masks():
     # repeated M must not complete the on-delay
     e = np.r_[0.1, 2.0, np.full(100, np.nan)][:, None]
     out = det.update(np.arange(102) * 0.01, [e])
-    assert not out.events and det.states[0].condition is P
+    # no alarm event; the axis is published not monitored after domain_delay (0.5 s)
+    assert [(ev.kind, ev.sample) for ev in out.events] == [("not_monitored", 52)]
+    assert det.states[0].condition is P and det.not_monitored_axes == [1]
     assert not out.in_domain[2:, 0].any() and (out.M[2:, 0] == 2.0).all()
     assert det.n_out_of_domain[0] == 100
     # an active alarm is not cleared by out-of-domain samples
     out = det.update([1.02, 1.03], [np.array([[2.0], [2.0]])])
     assert [ev.kind for ev in out.events if isinstance(ev, AlarmEvent)] == ["active"]
     out = det.update(np.arange(1.04, 2.0, 0.01), [np.full((96, 1), np.nan)])
-    assert not out.events and det.states[0].in_alarm
+    assert not out.events and det.states[0].in_alarm and det.not_monitored_axes == [1]
 
 
 def test_reset_buffers_keeps_alarms_through_warm_up():

@@ -95,6 +95,9 @@ class AlarmParams:
     latching : bool
         A latched alarm stays annunciated after return to normal until acknowledged and
         reset.
+    domain_delay : float
+        Seconds an axis' samples must stay out of (back in) its training domain before
+        it is published not monitored (monitored again): :mod:`pwmp.models.core.domain`.
     """
 
     on_delay: float = 0.0
@@ -102,12 +105,15 @@ class AlarmParams:
     clear_ratio: float = 0.8
     severity_bands: tuple[float, float] = (1.5, 3.0)
     latching: bool = False
+    domain_delay: float = 0.5   # not measured: bounds the events of a grazing motion
 
     def __post_init__(self) -> None:
         on, off = finite_number("on_delay", self.on_delay), finite_number("off_delay", self.off_delay)
         cr = finite_number("clear_ratio", self.clear_ratio)
-        if on < 0 or off < 0:
-            raise DetectorError(f"delays must be >= 0 s, got on={on}, off={off}")
+        dd = finite_number("domain_delay", self.domain_delay)
+        if on < 0 or off < 0 or dd < 0:
+            raise DetectorError(f"delays must be >= 0 s, got on={on}, off={off}, "
+                                f"domain={dd}")
         if not 0.0 < cr <= 1.0:
             raise DetectorError(f"clear_ratio must be in (0, 1], got {cr}")
         try:
@@ -123,16 +129,18 @@ class AlarmParams:
         object.__setattr__(self, "clear_ratio", cr)
         object.__setattr__(self, "severity_bands", b)
         object.__setattr__(self, "latching", bool(self.latching))
+        object.__setattr__(self, "domain_delay", dd)
 
     def to_dict(self) -> dict[str, Any]:
         return {"on_delay": self.on_delay, "off_delay": self.off_delay,
                 "clear_ratio": self.clear_ratio,
-                "severity_bands": list(self.severity_bands), "latching": self.latching}
+                "severity_bands": list(self.severity_bands), "latching": self.latching,
+                "domain_delay": self.domain_delay}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> AlarmParams:
         unknown = set(d) - {"on_delay", "off_delay", "clear_ratio", "severity_bands",
-                            "latching"}
+                            "latching", "domain_delay"}
         if unknown:
             raise DetectorError(f"unknown alarm parameters {sorted(unknown)}")
         d = dict(d)

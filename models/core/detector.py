@@ -20,6 +20,7 @@ Only numpy (and ``pwmp.models.core.errors``) is imported.
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -47,6 +48,8 @@ from pwmp.models.core.alarms import (  # noqa: F401 (the state machine is re-exp
 )
 
 from pwmp.models.core import alarms as _alarms
+from pwmp.models.core.domain import (MONITORED, NOT_MONITORED, WATCHED, DomainEvent,
+                                     DomainState, domain_rows, next_domain)
 
 #: the alarm state machine's names (pwmp.models.core.alarms) are part of the detector's interface
 __all__ = [*(n for n in _alarms.__all__ if n not in _alarms.INTERNAL),
@@ -121,7 +124,8 @@ class DetectorOutput:
     ratio : ndarray, shape (k, n_axes)
         ``M / η``.
     in_domain : ndarray of bool, shape (k, n_axes)
-    events : list of AlarmEvent and Localisation, in time order
+    events : list of AlarmEvent, DomainEvent and Localisation, in time order (a
+        sample's domain events first)
     """
 
     t: np.ndarray
@@ -193,6 +197,9 @@ class Detector:
         self._last_M = np.full(self.n_axes, np.nan)
         self._last_ratio = np.full(self.n_axes, np.nan)
         self._eta_list = eta_arr.tolist()
+        # the not monitored flag of each watched axis (pwmp.models.core.domain)
+        self._domain: list[DomainState] = [WATCHED] * self.n_axes
+        self._not_monitored = np.zeros(self.n_axes, dtype=np.int64)
         # per axis, the metric's one-sample update returning Python scalars, when it
         # has one (pwmp.models.core.metrics) and ``update`` is not overridden around it
         self._update1 = [_scalar_update(m) for m in self._metrics]
@@ -224,6 +231,23 @@ class Detector:
     def n_out_of_domain(self) -> np.ndarray:
         """Out-of-domain samples per axis since construction."""
         return self._ood.copy()
+
+    @property
+    def domain_states(self) -> tuple[DomainState, ...]:
+        """Per axis, the not monitored flag (:mod:`pwmp.models.core.domain`); always
+        monitored on an UNMONITORED axis, which has no domain."""
+        return tuple(self._domain)
+
+    @property
+    def not_monitored_axes(self) -> list[int]:
+        """1-based axes out of their training domain now (not monitored)."""
+        return [a + 1 for a, d in enumerate(self._domain) if not d.monitored]
+
+    @property
+    def n_not_monitored(self) -> np.ndarray:
+        """Samples per axis after which the axis was not monitored, since
+        construction (0 on an UNMONITORED axis)."""
+        return self._not_monitored.copy()
 
     @property
     def last_t(self) -> float:
@@ -286,6 +310,7 @@ class Detector:
         states = self._states
         params = self.params
         base = self._n_samples
+        domain_events = self._domain_rows(t, ind, base)
         NORMAL = Condition.NORMAL
         n_busy = sum(s.condition in BUSY for s in states)
         if n_busy or high_rows.size:
@@ -325,7 +350,28 @@ class Detector:
         self._ood += k - ind.sum(axis=0)
         self._last_M = M[-1].copy()
         self._last_ratio = ratio[-1].copy()
+        if domain_events:   # in sample order, a sample's domain events first
+            events = list(heapq.merge(domain_events, events, key=_sample_of))
         return DetectorOutput(t, M, ratio, ind, events)
+
+    def _domain_rows(self, t: np.ndarray, ind: np.ndarray, base: int) -> list:
+        """The not monitored flags over k samples (:func:`domain_rows`); their events
+        by sample, then axis."""
+        delay = self.params.domain_delay
+        out = []
+        for a, mon in enumerate(self._monitored):
+            if not mon:
+                continue
+            col = ind[:, a]
+            d = self._domain[a]
+            if d.monitored and d.since is None and col.all():
+                continue                     # the common case: nothing changes
+            self._domain[a], flips, n_not = domain_rows(d, col, t, delay)
+            self._not_monitored[a] += n_not
+            out += [DomainEvent(a + 1, float(t[i]), MONITORED if m else NOT_MONITORED,
+                                self.model_id, base + i) for i, m in flips]
+        out.sort(key=lambda e: e.sample)     # stable: axes ascending within a sample
+        return out
 
     def _update_one(self, t: np.ndarray, cand: list[np.ndarray]) -> DetectorOutput:
         """Fast path of :meth:`_update_rows` for one sample (validated shapes), in
@@ -356,6 +402,18 @@ class Detector:
         states = self._states
         params = self.params
         base = self._n_samples
+        domain = self._domain
+        for a, ok in enumerate(inds):
+            d = domain[a]
+            if ok and d.monitored and d.since is None or not self._monitored[a]:
+                continue                     # the common case: nothing changes
+            nd = next_domain(d, ok, ti, params.domain_delay)
+            if nd.monitored != d.monitored:
+                events.append(DomainEvent(a + 1, ti, MONITORED if nd.monitored
+                                          else NOT_MONITORED, self.model_id, base))
+            if not nd.monitored:
+                self._not_monitored[a] += 1
+            domain[a] = nd
         changed = False
         for a in range(self.n_axes):
             s = states[a]
@@ -443,6 +501,10 @@ class Detector:
                 s = AxisAlarmState()
             new.append(s)
         self._states = new
+
+
+def _sample_of(event: Any) -> int:
+    return event.sample
 
 
 def _scalar_update(metric: Any) -> Callable | None:

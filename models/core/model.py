@@ -12,6 +12,7 @@ from math import isfinite
 
 import numpy as np
 
+from pwmp.models.core.domain import term_features
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.features import FeatureSpec, Normalizer
 from pwmp.models.core.library import FeatureLibrary
@@ -30,6 +31,9 @@ class AxisModel:
     a new calibration replaces the old one. ``calibration`` holds the windowed metric
     and η (eq. 2); ``noise`` the healthy noise scale σ_a(x) the detection residual is
     divided by (:mod:`pwmp.models.core.noise`), None when the axis has none.
+    ``domain_features`` are the feature columns whose training range bounds this axis'
+    domain (:func:`axis_domain_features`); None (files written before them) means every
+    feature its polynomials' terms use.
     """
 
     axis: int
@@ -39,6 +43,7 @@ class AxisModel:
     fit: FitInfo = field(default_factory=FitInfo)
     calibration: AxisCalibration = field(default_factory=AxisCalibration)
     noise: NoiseScale | None = None
+    domain_features: tuple[int, ...] | None = None
 
     @property
     def n_models(self) -> int:
@@ -53,8 +58,10 @@ class AxisModel:
 class PwmpModel:
     """A fitted piece-wise polynomial residual generator for every axis of a robot.
 
-    ``x_lo``/``x_hi`` bound the normalised features seen in training (with a margin):
-    outside them a sample is *out of the training domain*.
+    ``x_lo``/``x_hi`` bound the normalised features seen in training (with a margin).
+    Axis a's sample is *out of its training domain* when one of the axis' domain
+    features (:meth:`axis_domain_mask`) is outside them, or when a feature its terms
+    use is not finite: the other features do not enter its polynomials, or barely.
     """
 
     features: FeatureSpec
@@ -91,6 +98,27 @@ class PwmpModel:
         """(n,) bool: every normalised feature inside the range seen in training."""
         with np.errstate(invalid="ignore"):
             return ((Xn >= self.x_lo) & (Xn <= self.x_hi)).all(axis=1)
+
+    def axis_term_mask(self, axis_model: AxisModel) -> np.ndarray:
+        """(n_x,) bool: the features the terms of this axis' polynomials use."""
+        return term_features(self.library, axis_model.polyset)
+
+    def axis_domain_mask(self, axis_model: AxisModel) -> np.ndarray:
+        """(n_x,) bool: the features whose training range bounds this axis' domain
+        (``domain_features``, else every feature its terms use)."""
+        if axis_model.domain_features is None:
+            return self.axis_term_mask(axis_model)
+        mask = np.zeros(self.features.n_features, dtype=bool)
+        mask[list(axis_model.domain_features)] = True
+        return mask
+
+    def in_axis_domain(self, Xn: np.ndarray, axis_model: AxisModel) -> np.ndarray:
+        """(n,) bool: rows in the training domain of one axis (the model docstring)."""
+        Xn = np.asarray(Xn, dtype=float)
+        dom, uses = self.axis_domain_mask(axis_model), self.axis_term_mask(axis_model)
+        with np.errstate(invalid="ignore"):
+            inside = (Xn[:, dom] >= self.x_lo[dom]) & (Xn[:, dom] <= self.x_hi[dom])
+        return inside.all(axis=1) & np.isfinite(Xn[:, uses]).all(axis=1)
 
     def candidate_errors(self, X: np.ndarray, tau: np.ndarray) -> list[np.ndarray]:
         """Per axis, |τ_a/y_scale − P_k(x)| (n, n_m) in normalised torque units.
@@ -142,13 +170,14 @@ class PwmpModel:
     def _candidate_errors_generic(self, X, tau) -> list[np.ndarray]:
         """The definition, axis by axis (for duck-typed parts without a plan)."""
         Xn = self.normalise(X)
-        ok = np.isfinite(Xn).all(axis=1) & self.in_training_domain(Xn)
-        Xs = np.where(ok[:, None], Xn, 0.0)
-        G = self.library.base(Xs)  # shared by every axis
+        Xs = np.where(np.isfinite(Xn), Xn, 0.0)
+        with np.errstate(over="ignore", invalid="ignore"):
+            G = self.library.base(Xs)  # shared by every axis
         out = []
         for a in self.axes:
-            err = a.polyset.candidate_errors(Xs, tau[:, a.axis - 1] / a.y_scale, G)
-            err[~ok] = np.nan
+            with np.errstate(over="ignore", invalid="ignore"):
+                err = a.polyset.candidate_errors(Xs, tau[:, a.axis - 1] / a.y_scale, G)
+            err[~self.in_axis_domain(Xn, a)] = np.nan
             out.append(err)
         return out
 
@@ -191,7 +220,7 @@ class _ResidualPlan:
         self.parts = (lib, norm, getattr(norm, "scale_", None), model.x_lo, model.x_hi,
                       axes)
         self.axis_parts = [(a, a.axis, a.polyset, getattr(a.polyset, "_C", None),
-                            a.y_scale, a.noise) for a in axes]
+                            a.y_scale, a.noise, a.domain_features) for a in axes]
         self.usable = (
             isinstance(lib, FeatureLibrary) and hasattr(lib, "slots_")
             and isinstance(model.normalizer, Normalizer)
@@ -218,6 +247,8 @@ class _ResidualPlan:
                                  self.n_models).astype(np.intp)
         self.col_scale = np.repeat(np.array([a.y_scale for a in axes], dtype=float),
                                    self.n_models)
+        # per axis: the features bounding its domain and those its terms use
+        self.masks = [(model.axis_domain_mask(a), model.axis_term_mask(a)) for a in axes]
         self.domain_axes = [(k, a.polyset) for k, a in enumerate(axes)
                             if a.polyset.domains is not None and self.n_models[k]]
         self.base_ones = lib.base_ones
@@ -244,10 +275,10 @@ class _ResidualPlan:
                 or model.x_hi is not hi or model.axes is not axes \
                 or len(axes) != len(self.axis_parts):
             return False
-        for a, (a0, axis, ps, C, y_scale, noise) in zip(axes, self.axis_parts):
+        for a, (a0, axis, ps, C, y_scale, noise, dom) in zip(axes, self.axis_parts):
             if a is not a0 or a.axis != axis or a.polyset is not ps \
                     or getattr(ps, "_C", None) is not C or a.y_scale != y_scale \
-                    or a.noise is not noise:
+                    or a.noise is not noise or a.domain_features != dom:
                 return False
         return True
 
@@ -256,12 +287,33 @@ class _ResidualPlan:
         """(n, Σ n_m) candidate errors of every axis side by side, and the normalised
         features."""
         Xn = X / self.scale                          # Normalizer.transform
-        inside = ((Xn >= self.lo) & (Xn <= self.hi)).all(axis=1)
+        inside = (Xn >= self.lo) & (Xn <= self.hi)   # (n, n_x)
         # with finite bounds a NaN or infinite feature is outside them anyway
-        ok = inside if self.bounds_finite else np.isfinite(Xn).all(axis=1) & inside
-        all_ok = bool(ok.all())
-        Xs = Xn if all_ok else np.where(ok[:, None], Xn, 0.0)
+        all_ok = bool(inside.all()) and (self.bounds_finite
+                                         or bool(np.isfinite(Xn).all()))
+        if all_ok:
+            Xs = finite = Xn
+        else:   # in_axis_domain per axis; a non-finite feature is evaluated as 0
+            finite = np.isfinite(Xn)
+            Xs = Xn if finite.all() else np.where(finite, Xn, 0.0)
         n = X.shape[0]
+        if all_ok:
+            P = self._predict(Xs, n)
+        else:   # an excluded feature far out of range may overflow a term
+            with np.errstate(over="ignore", invalid="ignore"):
+                P = self._predict(Xs, n)
+        err = np.abs(tau[:, self.col_tau] / self.col_scale - P)
+        for k, ps in self.domain_axes:
+            block = err[:, self.bounds[k]:self.bounds[k + 1]]
+            block[~ps.covers(Xs)] = np.nan
+        if not all_ok:
+            for k, (dom, uses) in enumerate(self.masks):
+                ok = inside[:, dom].all(axis=1) & finite[:, uses].all(axis=1)
+                err[~ok, self.bounds[k]:self.bounds[k + 1]] = np.nan
+        return err, Xn
+
+    def _predict(self, Xs: np.ndarray, n: int) -> np.ndarray:
+        """(n, Σ n_m) values of every axis' polynomials."""
         if self.n_terms:
             G1 = self.base_ones(Xs)
             cols = self.slot_cols
@@ -274,15 +326,8 @@ class _ResidualPlan:
         for k, m in enumerate(self.n_models):
             if m:
                 parts.append(phi[:, self.gather[k]] @ self.coefs[k])
-        P = (np.concatenate(parts, axis=1) if len(parts) > 1
-             else parts[0] if parts else np.empty((n, 0)))
-        err = np.abs(tau[:, self.col_tau] / self.col_scale - P)
-        for k, ps in self.domain_axes:
-            block = err[:, self.bounds[k]:self.bounds[k + 1]]
-            block[~ps.covers(Xs)] = np.nan
-        if not all_ok:
-            err[~ok] = np.nan
-        return err, Xn
+        return (np.concatenate(parts, axis=1) if len(parts) > 1
+                else parts[0] if parts else np.empty((n, 0)))
 
     def sigma(self, Xn: np.ndarray) -> np.ndarray:
         """σ of every candidate column (one row, (Σ n_m,)) or of every row and column

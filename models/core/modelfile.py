@@ -10,7 +10,9 @@ maps: ``fit`` (:class:`FitInfo`), ``calibration`` (:class:`AxisCalibration`) and
 ``noise`` (:class:`~pwmp.models.core.noise.NoiseScale`, ``{}`` when none). An axis
 without polynomial is stored as an empty ``polynomials`` list (``domains`` null) with
 the calibration record ``{"unmonitored": ...}`` (files before it hold an ``error``
-record there; both load and are watched alike).
+record there; both load and are watched alike). ``domain_features`` lists the feature
+columns bounding the axis' training domain; files without it (written before) bound it
+by every feature the axis' terms use.
 
 th is stored once, in ``metadata.fit_config``. Files written before that also repeat
 it in each axis' ``fit`` map; it is read and dropped (the file is still schema 1:
@@ -50,7 +52,9 @@ def model_to_dict(model: PwmpModel) -> dict:
         "axes": [{"axis": a.axis, "y_scale": a.y_scale, "y_ref": a.y_ref,
                   "polyset": a.polyset.to_dict(), "fit": a.fit.to_dict(),
                   "calibration": a.calibration.to_dict(),
-                  "noise": {} if a.noise is None else a.noise.to_dict()}
+                  "noise": {} if a.noise is None else a.noise.to_dict(),
+                  **({} if a.domain_features is None
+                     else {"domain_features": list(a.domain_features)})}
                  for a in model.axes],
         "metadata": model.metadata,
     }, keep_nonfinite=True)  # msgpack stores inf/nan exactly
@@ -64,13 +68,27 @@ def model_from_dict(d: dict, model_id: str = "") -> PwmpModel:
                       fit=FitInfo.from_dict(a.get("fit") or {}),
                       calibration=AxisCalibration.from_dict(a.get("calibration") or {}),
                       noise=(NoiseScale.from_dict(a["noise"]) if a.get("noise")
-                             else None))
+                             else None),
+                      domain_features=_domain_features(a, library))
             for a in d["axes"]]
     return PwmpModel(features=FeatureSpec.from_dict(d["features"]),
                      normalizer=Normalizer.from_dict(d["normalizer"]), library=library,
                      axes=axes, x_lo=np.asarray(d["x_lo"], dtype=float),
                      x_hi=np.asarray(d["x_hi"], dtype=float),
                      metadata=d.get("metadata", {}), model_id=model_id)
+
+
+def _domain_features(a: dict, library: FeatureLibrary) -> tuple[int, ...] | None:
+    """An axis' ``domain_features`` (None in files written before them: every feature
+    its terms use, :meth:`PwmpModel.axis_domain_mask`)."""
+    cols = a.get("domain_features")
+    if cols is None:
+        return None
+    cols = tuple(int(c) for c in cols)
+    if any(not 0 <= c < library.n_features_in_ for c in cols):
+        raise PwmpError(f"axis {a.get('axis')}: domain feature outside 0.."
+                        f"{library.n_features_in_ - 1}")
+    return cols
 
 
 def model_id_of(d: dict) -> str:

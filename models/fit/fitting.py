@@ -30,6 +30,7 @@ from pwmp.models.core.features import FeatureSpec, Normalizer
 from pwmp.models.core.library import make_library
 from pwmp.models.fit.merging import SegmentMergingFitter
 from pwmp.models.core.model import AxisModel, PwmpModel
+from pwmp.models.core.domain import axis_domain_features
 from pwmp.models.core.records import FitInfo, axis_th
 from pwmp.models.core.recording import Recording, median_dt
 from pwmp.models.fit.solvers import make_solver
@@ -337,6 +338,9 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
                   "training": {"source": rec.source, "digest": recording_digest(rec),
                                "n_samples": int(X.shape[0]), "uses_qd": rec.qd is not None,
                                "n_trajectories": int(np.unique(traj).size)}})
+    # the features bounding each axis' domain (a joint that barely matters does not)
+    for a, cols in zip(model.axes, axis_domain_features(model, Xn, tau)):
+        a.domain_features = cols
     if calibrate is not None:
         if cal_rec is not None:
             X, tau, traj = training_matrix(cal_rec, spec)
