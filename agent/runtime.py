@@ -320,8 +320,11 @@ class AgentRuntime:
                 reliability=zenoh.Reliability.RELIABLE)
         robot.token = s.liveliness().declare_token(key("agent/alive"))
 
-    def _alarm_publisher(self, idx: int, axis: int) -> zenoh.Publisher:
-        key = self.worker.robots[idx].alarm_key(axis)
+    def _alarm_publisher(self, idx: int, axis: int,
+                         key: str | None = None) -> zenoh.Publisher:
+        """The publisher of one axis' alarm key (or of its other per-axis ``key``,
+        ``domain/axisS``), declared now."""
+        key = key or self.worker.robots[idx].alarm_key(axis)
         pub = self._robots[idx].pubs[key] = self._session.declare_publisher(
             key, encoding=self._encoding,
             congestion_control=zenoh.CongestionControl.BLOCK,
@@ -413,8 +416,8 @@ class AgentRuntime:
         """Encode ``out`` and hand it to the publisher thread (an alarm key not
         declared at start gets its publisher now)."""
         pub = self._robots[out.robot].pubs.get(out.key)
-        if pub is None:     # only alarm keys can be new: the others are declared
-            pub = self._alarm_publisher(out.robot, int(out.message["axis"]))
+        if pub is None:     # only per-axis keys can be new: the others are declared
+            pub = self._alarm_publisher(out.robot, int(out.message["axis"]), out.key)
         self._out.put(pub, out.payload(self.cfg.format), out.droppable)
 
     # ------------------------------------------------------------------ status

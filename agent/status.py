@@ -101,6 +101,25 @@ class StateFileStatus(_Section):
 
 
 @dataclass(frozen=True)
+class DomainStatus(_Section):
+    """``status.domain``: the axes out of their training domain now (not monitored,
+    :mod:`pwmp.models.core.domain`) and per axis the samples spent so since the model
+    was loaded (null on an axis without polynomial, or a pipeline without domain)."""
+
+    not_monitored: list[int]
+    not_monitored_samples: list[int | None]
+
+    @classmethod
+    def of(cls, pipeline, unmonitored) -> DomainStatus:
+        n = getattr(pipeline, "n_not_monitored", None)
+        counts = ([None] * int(pipeline.n_axes) if n is None else
+                  [None if a in unmonitored else int(c)
+                   for a, c in enumerate(n, AXIS_BASE)])
+        return cls([int(a) for a in getattr(pipeline, "not_monitored_axes", ())],
+                   counts)
+
+
+@dataclass(frozen=True)
 class AgentStatus:
     """One robot's ``agent/status`` reply."""
 
@@ -117,6 +136,7 @@ class AgentStatus:
     counters: RobotCounters         # commands and model reloads
     state_file: StateFileStatus
     axes: list[dict]
+    domain: DomainStatus | None = None
 
     def to_dict(self) -> dict:
         c = self.counters
@@ -137,6 +157,7 @@ class AgentStatus:
                       "last_reload_error": c.reload.last_error},
             "state_file": self.state_file.to_dict(),
             "axes": list(self.axes),
+            **({} if self.domain is None else {"domain": self.domain.to_dict()}),
         }
 
 
@@ -183,7 +204,8 @@ def robot_status(worker: AgentWorker, idx: int, bus: BusFigures) -> AgentStatus:
         counters=slot.counters,
         state_file=StateFileStatus(bus.state_file, slot.counters.restored_axes,
                                    bus.state_saves, bus.state_errors[-5:]),
-        axes=[o.message for o in worker.current_states(idx)])
+        axes=[o.message for o in worker.current_states(idx)],
+        domain=DomainStatus.of(slot.pipeline, slot.unmonitored))
 
 
 def sample_status(robot_in: dict[str, int], agent_in: dict[str, int], joins: dict,

@@ -573,3 +573,15 @@ def residual_message(t: Any, M: np.ndarray, eta: np.ndarray,
 def axis_key(prefix: str, robot: str, axis: int) -> str:
     """The alarm key of one axis, e.g. ``robots/r1/alarms/axis1``."""
     return f"{prefix}/{robot}/alarms/axis{int(axis)}"
+
+
+def domain_key(prefix: str, robot: str, axis: int) -> str:
+    """The not monitored key of one axis, e.g. ``robots/r1/domain/axis1``."""
+    return f"{prefix}/{robot}/domain/axis{int(axis)}"
+
+
+def domain_message(axis: int, body: dict) -> dict:
+    """``<prefix>/<robot>/domain/axis<S>`` payload: the axis left (``"kind":
+    "not_monitored"``) or re-entered (``"monitored"``) its training domain
+    (:class:`pwmp.models.core.domain.DomainEvent`), plus ``"v"`` and ``"axis"``."""
+    return {**body, "v": WIRE_SCHEMA, "axis": int(axis)}

@@ -275,6 +275,8 @@ class AgentWorker:
             diag = self.robots[out.robot].diagnostics
             if diag is None or out.raw is not None or out.droppable:
                 continue
+            if out.message.get("type") == "domain":
+                continue
             if "axis" in out.message:
                 diag.alarm(out.message)
             elif out.key.endswith("/localisation"):
@@ -335,6 +337,9 @@ class AgentWorker:
             return Output(idx, robot.cfg.key("localisation"),
                           wire.localisation_message(body))
         axis = int(body["axis"])
+        if body.get("type") == "domain":
+            return Output(idx, wire.domain_key(robot.cfg.prefix, robot.cfg.name, axis),
+                          wire.domain_message(axis, body))
         return Output(idx, robot.alarm_key(axis), wire.alarm_message(axis, body))
 
     def due_residuals(self, now: float) -> list[Output]:

@@ -1,13 +1,21 @@
 """``pwmp detect MODEL DATA [--json]``: alarm intervals and localisation of a recording.
 
 Axes without polynomial (n_m = 0) are not monitored: named in the text, listed in the
-JSON's ``unmonitored``, ``out_of_domain`` null."""
+JSON's ``unmonitored``, ``out_of_domain`` null. An axis out of its training domain is
+not monitored while it lasts (:mod:`pwmp.models.core.domain`): the text gives each
+axis' share of rows out of domain and of time not monitored, and a ``WARNING`` line
+when most rows of an axis are out of its domain; the exit code is then 1 (the alarm
+count says nothing about that axis), also with ``--json``."""
 
 from __future__ import annotations
 
 import json
+import sys
 
 from pwmp.cli._args import add_alarm_arguments, add_recording_arguments, load_data
+
+#: exit code when most rows of a monitored axis are out of its training domain
+EXIT_MOSTLY_OUT = 1
 
 
 def add_arguments(parser):
@@ -16,6 +24,22 @@ def add_arguments(parser):
     add_recording_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print the JSON report")
     add_alarm_arguments(parser)
+
+
+def _pct(v) -> str:
+    return "-" if v is None else f"{100 * v:.1f} %"
+
+
+def mostly_out_line(report: dict) -> str | None:
+    """The loud line when most rows of an axis are out of its training domain."""
+    axes = report["mostly_out_of_domain"]
+    if not axes:
+        return None
+    share = report["out_of_domain_share"]
+    what = ", ".join(f"axis {a} ({_pct(share[str(a)])})" for a in axes)
+    return (f"WARNING: most rows out of the training domain on {what}: these axes were "
+            "not monitored there, so no alarm on them means nothing; record the "
+            "motions of this recording in the training data and refit")
 
 
 def run(args) -> int:
@@ -28,11 +52,17 @@ def run(args) -> int:
     params = AlarmParams(on_delay=args.on_delay, off_delay=args.off_delay,
                          clear_ratio=args.clear_ratio)
     report, *_ = detect_recording(model, rec, params)
+    loud = mostly_out_line(report)
+    code = EXIT_MOSTLY_OUT if loud else 0
     if args.json:
         print(json.dumps(report))
-        return 0
+        if loud:
+            print(f"pwmp detect: {loud}", file=sys.stderr)
+        return code
     print(f"{report['rows']} rows, model {report['model_id']}, "
           f"{len(report['alarms'])} alarm interval(s)")
+    if loud:
+        print(loud)
     if report["unmonitored"]:
         print("not monitored (no polynomial): "
               + ", ".join(f"axis {a}" for a in report["unmonitored"]))
@@ -44,4 +74,7 @@ def run(args) -> int:
     ood = ", ".join(f"axis {k}: {'-' if v is None else v}"
                     for k, v in report["out_of_domain"].items())
     print(f"out of domain: {ood}")
-    return 0
+    nm = ", ".join(f"axis {k}: {_pct(v)}"
+                   for k, v in report["not_monitored_share"].items())
+    print(f"time not monitored (out of domain): {nm}")
+    return code

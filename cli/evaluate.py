@@ -36,6 +36,21 @@ def strict_json(obj):
     return obj
 
 
+def mostly_out_line(report: dict) -> str | None:
+    """A warning when most rows of an axis are out of its training domain (their
+    scores rest on the few rows left: ``coverage`` is the share in domain)."""
+    from pwmp.models.core.domain import mostly_out
+
+    out = [(k, 1.0 - ax["coverage"]) for k, ax in report["axes"].items()
+           if ax.get("n_samples") and ax.get("n_models", 1)
+           and mostly_out(1.0 - ax["coverage"])]
+    if not out:
+        return None
+    what = ", ".join(f"axis {k} ({100 * s:.1f} %)" for k, s in out)
+    return (f"WARNING: most rows out of the training domain on {what}: the scores of "
+            "these axes rest on the rows left")
+
+
 def run(args) -> int:
     from pwmp.models.fit.evaluate import evaluate, format_table
     from pwmp.models.core.modelfile import load_model
@@ -46,6 +61,9 @@ def run(args) -> int:
           f"{args.data} ...", file=sys.stderr)
     rec = load_data(args, n_axes=model.n_axes)
     report = evaluate(model, rec)
+    line = mostly_out_line(report)
+    if line:
+        print(f"pwmp evaluate: {line}", file=sys.stderr)
     if args.json:
         print(json.dumps(strict_json(report), indent=2, allow_nan=False))
     else:

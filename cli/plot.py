@@ -4,7 +4,8 @@ Left column, per axis: the raw torque τ_a on the concatenated timeline (row · 
 ``pwmp detect``) with the rows of the recording's ``fault`` column that carry a fault
 on this axis shaded (Figs. 6-9). Right column, per axis: the windowed metric M of
 eq. (1) with the threshold η of eq. (2) and the alarm intervals of
-:func:`pwmp.models.core.pipeline.detect_recording` as bands (Figs. 10-11). matplotlib (Agg) is
+:func:`pwmp.models.core.pipeline.detect_recording` as bands (Figs. 10-11), and the
+intervals an axis was not monitored (out of its training domain) hatched grey. matplotlib (Agg) is
 imported inside :func:`run` only.
 """
 
@@ -70,6 +71,10 @@ def render(model, rec, report, M, rows, path, *, max_points=20000, title=None):
         else:
             right.text(0.5, 0.5, "not monitored (no polynomial, no η)",
                        transform=right.transAxes, ha="center", va="center", fontsize=8)
+        for iv in report.get("not_monitored_intervals", ()):
+            if iv["axis"] == a.axis:   # out of the training domain: not watched
+                right.axvspan(iv["start"] * dt, (iv["end"] + 1) * dt, color="0.5",
+                              alpha=0.3, lw=0, hatch="//")
         for iv in report["alarms"]:
             if iv["axis"] == a.axis:
                 right.axvspan(iv["start"] * dt, (iv["end"] + 1) * dt, color="tab:orange",
@@ -78,7 +83,8 @@ def render(model, rec, report, M, rows, path, *, max_points=20000, title=None):
         right.set_ylabel(f"M{a.axis} ({'?' if metric is None else metric.name})")
         right.legend(loc="upper right", fontsize=7)
     ax[0, 0].set_title("torque (fault rows shaded red)")
-    ax[0, 1].set_title("windowed metric M, η (eq. 2), alarms shaded orange")
+    ax[0, 1].set_title("windowed metric M, η (eq. 2), alarms shaded orange, "
+                       "not monitored (out of domain) grey")
     ax[-1, 0].set_xlabel("t (s, concatenated timeline)")
     ax[-1, 1].set_xlabel("t (s, concatenated timeline)")
     fig.suptitle(title or "", fontsize=10)

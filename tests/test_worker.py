@@ -185,7 +185,9 @@ def test_status_keys_are_the_wire_contract(model_file):
     s = robot_status(worker, 0, BusFigures.idle(8192, 4096)).to_dict()
     assert list(s) == ["v", "robot", "model_id", "uptime_s", "samples", "lag_s",
                        "queue", "output", "link", "errors", "commands", "model",
-                       "state_file", "axes"]
+                       "state_file", "axes", "domain"]
+    assert s["domain"] == {"not_monitored": [],
+                           "not_monitored_samples": [0] * worker.robots[0].n_axes}
     assert list(s["samples"]) == [
         "in", "unknown_key", "unknown_robot", "joined", "direct", "processed",
         "rejected", "dropped", "pending", "gaps", "segments", "queue_overflow",

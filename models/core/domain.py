@@ -32,7 +32,8 @@ from pwmp.models.core.alarms import TIME_TOLERANCE
 
 __all__ = ["DOMAIN_IMPORTANCE", "MOSTLY_OUT", "DomainEvent", "DomainState",
            "axis_domain_features", "base_dependence", "domain_rows", "mostly_out",
-           "next_domain", "periodic_features", "term_features"]
+           "next_domain", "not_monitored_report", "periodic_features",
+           "term_features"]
 
 #: share of an axis' rows out of its training domain from which ``pwmp detect`` and
 #: ``pwmp evaluate`` warn (and ``pwmp detect`` exits 3): "most rows".
@@ -263,3 +264,42 @@ def axis_domain_features(model: Any, Xn: np.ndarray, tau: np.ndarray,
                     keep.discard(j)
         out.append(tuple(sorted(keep)))
     return out
+
+
+# ----------------------------------------------------------------- offline report
+
+def not_monitored_report(det: Any, events: list, rows: np.ndarray,
+                         axes: list) -> dict[str, Any]:
+    """The domain part of ``pwmp detect``'s JSON, from a detector that ran over
+    ``rows`` (recording row of each sample fed, in order) and its events.
+
+    ``out_of_domain_share`` and ``not_monitored_share``: per axis (``"1"``…), the share
+    of those samples out of the axis' training domain and spent not monitored (None
+    on an axis without polynomial); ``not_monitored_intervals``: ``{"axis", "start",
+    "end"}`` in inclusive recording rows; ``mostly_out_of_domain``: the axes with more
+    than :data:`MOSTLY_OUT` of their samples out of domain.
+    """
+    n = max(int(det.n_samples), 1)
+    unmonitored = set(det.unmonitored_axes)
+    ood, nm = det.n_out_of_domain, det.n_not_monitored
+    ood_share = {str(a.axis): None if a.axis in unmonitored else float(ood[i]) / n
+                 for i, a in enumerate(axes)}
+    nm_share = {str(a.axis): None if a.axis in unmonitored else float(nm[i]) / n
+                for i, a in enumerate(axes)}
+    rows = np.asarray(rows)
+    intervals, open_ = [], {}
+    for ev in events:
+        if not isinstance(ev, DomainEvent):
+            continue
+        if not ev.monitored:
+            open_[ev.axis] = int(rows[ev.sample])
+        elif ev.axis in open_:
+            intervals.append({"axis": ev.axis, "start": open_.pop(ev.axis),
+                              "end": int(rows[ev.sample - 1])})
+    intervals += [{"axis": ax, "start": s, "end": int(rows[-1])}
+                  for ax, s in open_.items()]
+    intervals.sort(key=lambda iv: (iv["start"], iv["axis"]))
+    return {"out_of_domain_share": ood_share, "not_monitored_share": nm_share,
+            "not_monitored_intervals": intervals,
+            "mostly_out_of_domain": [int(k) for k, v in ood_share.items()
+                                     if mostly_out(v)]}

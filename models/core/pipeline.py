@@ -15,6 +15,7 @@ import numpy as np
 
 from pwmp.models.core.detector import AlarmParams, Detector, alarm_intervals
 from pwmp.models.core.calibration import axis_eta, axis_metric, monitored
+from pwmp.models.core.domain import not_monitored_report
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.features import StreamingFeatures
 from pwmp.models.core.model import PwmpModel
@@ -119,6 +120,16 @@ class RobotPipeline:
         """Axes (from 1) without polynomial: never alarmed, out of the ranking."""
         return self.detector.unmonitored_axes
 
+    @property
+    def not_monitored_axes(self) -> list[int]:
+        """Axes (from 1) out of their training domain now: :mod:`pwmp.models.core.domain`."""
+        return self.detector.not_monitored_axes
+
+    @property
+    def n_not_monitored(self) -> np.ndarray:
+        """Samples per axis spent not monitored since the model was loaded."""
+        return self.detector.n_not_monitored
+
     def reset(self) -> None:
         """Forget derivative and metric buffers (after a gap in the data)."""
         self.features.reset()
@@ -176,5 +187,6 @@ def detect_recording(model: PwmpModel, rec, alarm_params: AlarmParams | None = N
     report = {"rows": rec.n_samples, "model_id": model.model_id,
               "alarms": [{k: iv[k] for k in ("axis", "start", "end", "peak_ratio",
                                              "localised_axis")} for iv in intervals],
-              "out_of_domain": ood, "unmonitored": unmonitored}
+              "out_of_domain": ood, "unmonitored": unmonitored,
+              **not_monitored_report(det, events, rows, model.axes)}
     return report, M, ratio, rows
