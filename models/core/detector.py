@@ -572,6 +572,8 @@ def alarm_intervals(events: Sequence[Any], n_rows: int,
         out.append(iv)
 
     for ev in events:
+        if isinstance(ev, DomainEvent):      # not an alarm: not_monitored_report's
+            continue
         if isinstance(ev, Localisation):
             for iv in awaiting:
                 iv["localised_axis"] = ev.faulty_axis
