@@ -58,7 +58,8 @@ def _stream(state, ind, t, delay):
     return state, flips, n_not
 
 
-@pytest.mark.parametrize("seed,delay", itertools.product(range(6), (0.0, 0.03, 0.2)))
+@pytest.mark.parametrize("seed,delay",
+                         list(itertools.product(range(6), (0.0, 0.03, 0.2))))
 def test_batch_twin_is_the_rule_whatever_the_cut(seed, delay):
     rng = np.random.default_rng(seed)
     k = 600
@@ -254,3 +255,15 @@ def test_a_file_written_before_is_bounded_by_its_terms():
         assert np.array_equal(model.axis_domain_mask(a), model.axis_term_mask(a))
         assert np.array_equal(model.axis_term_mask(a),
                               term_features(model.library, a.polyset))
+
+
+def test_the_docs_quote_the_code_defaults():
+    from pwmp.models.core import domain
+
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    agent, wire_md = (docs / "agent.md").read_text(), (docs / "wire.md").read_text()
+    delay = f"{AlarmParams().domain_delay:g} s"
+    assert f"`domain_delay` (`AlarmParams`, {delay})" in agent
+    assert f"`domain_delay` seconds (`AlarmParams`, {delay})" in wire_md
+    assert f"`MOSTLY_OUT` = {domain.MOSTLY_OUT:g}" in agent
+    assert f"`DOMAIN_IMPORTANCE` ({domain.DOMAIN_IMPORTANCE:g})" in agent

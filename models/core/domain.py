@@ -17,6 +17,11 @@ that grazes the boundary from publishing a pair of events per sample.
 :func:`domain_rows` is the faster twin for a batch of samples (same states, same
 events, whatever the batching; ``tests/test_domain.py``).
 
+Which features bound an axis' domain (:func:`axis_domain_features`, run by ``pwmp
+fit``; :func:`term_features` for files written before): those its polynomials depend
+on, not every feature. :func:`not_monitored_report` is the domain part of ``pwmp
+detect``'s JSON.
+
 Only the standard library and numpy are imported (the streaming agent imports this).
 """
 
