@@ -20,37 +20,41 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
-from collections import defaultdict
-from dataclasses import replace
 
 import numpy as np
-from _common import OUT, SCHUNK, log, machine, save_json, table
-from detection_common import RegressorPeer, median
+from _common import OUT, SCHUNK, log, machine, save_json
+from detection_common import RegressorPeer
+from pwmp.models.fit import autotune as at
+from pwmp.models.fit.fitting import FitConfig
+from pwmp.models.sim.zoo import robot
+from zoo_episodes import (
+    FULL_GRID,
+    episodes,
+    fit_measured,
+    precision,
+    summarise_episodes,
+    zero_m95,
+)
 from zoo_report import write_report
 from zoo_robots import DEVELOPMENT, HELD_OUT, SEEDS
+from zoo_schunk import run_schunk
 from zoo_scoring import (
+    ETA_FACTORS,
     Scored,
     calibrate,
-    count_onsets,
     healthy_onsets,
-    measured,
+    matched_factors,
     oracle_factory,
+    scaled,
     usable,
 )
 
-from pwmp.models.core.calibration import calibrate_model
-from pwmp.models.core.modelfile import dumps, loads
-from pwmp.models.fit import autotune as at
-from pwmp.models.fit.evaluate import axis_scores, evaluate
-from pwmp.models.fit.fitting import FitConfig, fit_model
-from pwmp.models.sim.faults import velocity
-from pwmp.models.sim.zoo import robot
-
-FULL_GRID = {"relative": (0.02, 0.03, 0.05, 0.10), "friction": (0.10,), "bias": (0.12,)}
-PAPER = dict(at.PAPER_FAULTS)
-ALLOWANCE_S = 2.0
+#: oracle (features): exact dynamics on the fitted model's features; oracle-x: on the
+#: simulator's exact (q, q̇, q̈); "@fa" variants: at the fitted model's false alarms
+ORACLES = ("oracle", "oracle-x")
 
 
 def parse():
@@ -74,8 +78,17 @@ def parse():
                    help="the real recording (default ../shared/data/schunk_lwa4p.csv.gz "
                    "beside the repository); skipped when absent")
     p.add_argument("--no-schunk", action="store_true")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="robots run in parallel (forked processes; each fit forks its own)")
+    p.add_argument("--cache", default=str(OUT / "zoo_cache"), metavar="DIR",
+                   help="cache of the simulated recordings (keyed by robot, sizes, seed, "
+                   "motion and the simulator's source); '' for none")
     p.add_argument("--tag", default="")
-    return p.parse_args()
+    args = p.parse_args()
+    args.cache = args.cache or None
+    if args.jobs < 1:
+        p.error("--jobs must be >= 1")
+    return args
 
 
 def sizes(args):
@@ -88,145 +101,77 @@ def sizes(args):
     return (n_fit, 2, 3, dur) if args.quick else (n_fit, 3, 4, dur)
 
 
-def _fit(rec, cfg):
-    return dumps(fit_model(rec, cfg, calibrate=calibrate_model))[0]
-
-
-def fit_measured(rec, cfg, label):
-    data, err, wall, rss = measured(_fit, rec, cfg)
-    if err:
-        log(f"  {label}: fit failed: {err}")
-        return None, {"error": err, "fit_wall_s": wall, "peak_rss_gb": rss / 2**30}
-    model = loads(data)
-    info = {"fit_wall_s": wall, "peak_rss_gb": rss / 2**30,
-            "n_m": [a.n_models for a in model.axes],
-            "n_coeffs": int(sum(a.n_coeffs for a in model.axes))}
-    log(f"  {label}: n_m {info['n_m']}, {info['n_coeffs']} coeffs, {wall:.1f} s, "
-        f"{info['peak_rss_gb']:.2f} GB")
-    return model, info
-
-
-def precision(scored: Scored, rec):
-    """Per axis M95 (eq. 22) and sensitivity (10 % relative error) on healthy ``rec``."""
-    if scored.oracle_of is None:
-        ev = evaluate(scored.model, rec)["axes"]
-        return ([ev[str(k)]["percentiles"]["95"] for k in sorted(map(int, ev))],
-                [ev[str(k)]["sensitivity"] for k in sorted(map(int, ev))])
-    es, efs, ys = [], [], []
-    for k in rec.trajectory_ids():
-        m, tr = scored.view(rec, k, with_pred=False)
-        es.append(m.residuals(tr.X, tr.tau))
-        efs.append(m.residuals(tr.X, tr.tau * 1.1))
-        ys.append(tr.tau / np.array([a.y_scale for a in m.axes]))
-    e, ef, y = (np.vstack(v) for v in (es, efs, ys))
-    m95 = [axis_scores(e[:, a], y[:, a], 1)["percentiles"]["95"] for a in range(y.shape[1])]
-    sens = [float(np.mean(ef[:, a]) / np.mean(e[:, a])) if np.mean(e[:, a]) > 0
-            else math.inf for a in range(y.shape[1])]
-    return m95, sens
-
-
-def zero_m95(model, rec):
-    from pwmp.models.fit.evaluate import model_inputs
-
-    _, tau, _ = model_inputs(model, rec)
-    y = tau / np.array([a.y_scale for a in model.axes])
-    return [axis_scores(np.abs(y[:, a]), y[:, a], 1)["percentiles"]["95"]
-            for a in range(y.shape[1])]
-
-
-def episodes(models, cals, ep_rec, grid, excitation):
-    """(model, kind, size, axis, traj) -> (excited, detected, delay, localised ok,
-    onsets in the window or None)."""
-    dirs = at.fault_directions(ep_rec, list(grid))
-    qd = velocity(ep_rec)
-    starts = {k: int(np.flatnonzero(ep_rec.trajectory == k)[0])
-              for k in ep_rec.trajectory_ids()}
-    out = {}
-    for s in models:
-        t0 = time.perf_counter()
-        c = cals[s.name]
-        for k in ep_rec.trajectory_ids():
-            m, tr = s.view(ep_rec, k)
-            if tr is None:
-                continue
-            L = tr.rows.size
-            a0, a1 = L // 3, 2 * L // 3
-            allowance = round(ALLOWANCE_S / m.features.dt)
-            Mh, indh = at.healthy_metric(c, tr)
-            g = starts[k] + tr.rows
-            for axis in range(1, m.n_axes + 1):
-                for kind, szs in grid.items():
-                    exc = excitation(kind, axis, tr.tau[a0:a1, axis - 1],
-                                     qd[g[a0:a1], axis - 1])
-                    for size in szs:
-                        key = (s.name, kind, size, axis, int(k))
-                        if not exc or not c[axis - 1].calibrated:
-                            out[key] = (exc, None if exc else False, math.nan, None, None)
-                            continue
-                        tau_f = tr.tau[:, axis - 1] + size * dirs[(kind, axis)][g]
-                        r = at.run_episode(m, c, Mh, indh, tr, axis, tau_f, a0, a1,
-                                           allowance, chunk=125)
-                        ons = (count_onsets(s, c, ep_rec, k, axis, tau_f, tr.rows,
-                                            tr.t[a0], tr.t[a1 - 1])
-                               if PAPER.get(kind) == size else None)
-                        out[key] = (True, r.detected, r.delay,
-                                    None if r.localised is None else r.localised == axis,
-                                    ons)
-        log(f"  episodes {s.name}: {time.perf_counter() - t0:.1f} s")
-    return out
-
-
-def summarise_episodes(ep, names, oracle="oracle"):
-    """(model, kind, size) -> excited, detected, detectable, rate, rel. rate, delay,
-    localisation, chattering; ``detected`` None (unmonitored) counts as missed."""
-    g = defaultdict(list)
-    for (n, kind, size, axis, k), v in ep.items():
-        g[(n, kind, size)].append(((axis, k), v))
-    out = {}
-    for (n, kind, size), items in g.items():
-        o = {key: v for key, v in (g.get((oracle, kind, size)) or [])}
-        exc = [(key, v) for key, v in items if v[0]]
-        det = [v for _, v in exc if v[1]]
-        dtb = [(key, v) for key, v in exc if key in o and o[key][1]]
-        out[(n, kind, size)] = {
-            "excited": len(exc), "detected": len(det),
-            "rate": len(det) / len(exc) if exc else math.nan,
-            "detectable": len(dtb) if o else None,
-            "rel_rate": (sum(1 for _, v in dtb if v[1]) / len(dtb)) if dtb else math.nan,
-            "median_delay": median([v[2] for v in det]),
-            "loc_ok": sum(1 for v in det if v[3]), "loc_n": sum(1 for v in det
-                                                               if v[3] is not None),
-            "onsets_per_episode": (float(np.mean([v[4] for v in det if v[4] is not None]))
-                                   if any(v[4] is not None for v in det) else math.nan)}
-    return out
-
-
-def false_alarm_hours(bot, motion, models, cals, hours, dur, fit_model_):
-    """Alarm onsets per hour of each model on ``hours`` of healthy data (chunks)."""
+def false_alarm_hours(bot, motion, models, cals, hours, dur, fit_model_, scan=(),
+                      cache=None):
+    """Alarm onsets per hour of each model on ``hours`` of healthy data (chunks of 20
+    trajectories over the shift); for the models in ``scan`` also the onsets per axis
+    at every η factor of ``ETA_FACTORS`` (``onsets_at``, the same M)."""
     n_traj = max(1, math.ceil(hours * 3600.0 / dur))
     chunk = 20
     tot = {s.name: np.zeros(fit_model_.n_axes, dtype=int) for s in models}
+    at_f = {s.name: np.zeros((len(ETA_FACTORS), fit_model_.n_axes), dtype=int)
+            for s in models if s.name in scan}
     rows = dict.fromkeys(tot, 0)
     t0 = time.perf_counter()
     for c0 in range(0, n_traj, chunk):
         n = min(chunk, n_traj - c0)
-        rec, truth = bot.simulate(n, dur, SEEDS["false_alarms"] * 1000 + c0 // chunk,
-                                  motion=motion, **({"shift_start_s": c0 * dur}
-                                                    if hasattr(bot, "effects") else {}))
+        rec, truth = simulated(bot, n, dur, SEEDS["false_alarms"] * 1000 + c0 // chunk,
+                               motion, c0 * dur if hasattr(bot, "effects") else None,
+                               cache)
         TRUTHS[rec.source] = truth
         for s in models:
-            r = healthy_onsets(s, cals[s.name], rec)
+            r = healthy_onsets(s, cals[s.name], rec,
+                               factors=ETA_FACTORS if s.name in at_f else None)
             tot[s.name] += r["onsets"]
             rows[s.name] += r["rows"]
+            if s.name in at_f:
+                at_f[s.name] += r["onsets_at"]
         TRUTHS.pop(rec.source)
         if (c0 // chunk) % 10 == 0:
-            log(f"  false alarms: {c0 + n}/{n_traj} trajectories "
+            log(f"  false alarms {bot.name}: {c0 + n}/{n_traj} trajectories "
                 f"({time.perf_counter() - t0:.0f} s)")
     dt = fit_model_.features.dt
-    return {n: {"onsets": int(v.sum()), "per_axis": v.tolist(),
-                "hours": rows[n] * dt / 3600.0,
-                "per_hour": v.sum() / (rows[n] * dt / 3600.0) if rows[n] else math.nan}
-            for n, v in tot.items()}
+    out = {n: {"onsets": int(v.sum()), "per_axis": v.tolist(),
+               "hours": rows[n] * dt / 3600.0,
+               "per_hour": v.sum() / (rows[n] * dt / 3600.0) if rows[n] else math.nan}
+           for n, v in tot.items()}
+    for n, v in at_f.items():
+        out[n]["onsets_at"] = v
+    return out
+
+
+def _sim_key() -> str:
+    """Hash of the simulator's source: a cached recording is stale when it changes."""
+    import hashlib
+    from pathlib import Path
+
+    import pwmp.models.sim as sim_pkg
+
+    h = hashlib.sha1()
+    for f in sorted(Path(sim_pkg.__path__[0]).glob("*.py")):
+        h.update(f.read_bytes())
+    return h.hexdigest()[:12]
+
+
+def simulated(bot, n, dur, seed, motion, shift_start_s=None, cache=None):
+    """``bot.simulate(...)``, cached as a pickle under ``cache`` (a folder; None: no
+    cache) keyed by robot, sizes, seed, motion, shift start and the simulator's source."""
+    import pickle
+    from pathlib import Path
+
+    kw = {} if shift_start_s is None else {"shift_start_s": shift_start_s}
+    if cache is None:
+        return bot.simulate(n, dur, seed, motion=motion, **kw)
+    path = Path(cache) / (f"{bot.name}_{n}x{dur:g}_s{seed}_{motion or 'own'}_"
+                          f"{shift_start_s}_{_sim_key()}.pkl").replace(",", "+")
+    if path.exists():
+        return pickle.loads(path.read_bytes())
+    out = bot.simulate(n, dur, seed, motion=motion, **kw)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    tmp.write_bytes(pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))
+    tmp.replace(path)
+    return out
 
 
 TRUTHS: dict = {}
@@ -240,7 +185,7 @@ def run_robot(name, motion, split, args):
         f"{motion or getattr(bot, 'default_motion', 'ptp')}, {n_fit} x {dur:g} s fit")
     sim = {}
     for role, n in (("fit", n_fit), ("test", n_test), ("episodes", n_ep)):
-        sim[role] = bot.simulate(n, dur, SEEDS[role], motion=motion)
+        sim[role] = simulated(bot, n, dur, SEEDS[role], motion, cache=args.cache)
         TRUTHS[sim[role][0].source] = sim[role][1]
     fit_rec = sim["fit"][0]
     res = {"robot": name, "split": split, "n_axes": bot.n_axes, "rate_hz": bot.rate_hz,
@@ -262,66 +207,44 @@ def run_robot(name, motion, split, args):
     models = [Scored("fitted", fitted)]
     if literal is not None:
         models.append(Scored("literal", literal))
-    models += [Scored("hgb", peer),
-               Scored("oracle", None, oracle_factory(bot, TRUTHS, fitted.features, scale))]
+    models += [Scored("hgb", peer)] + [
+        Scored(o, None, oracle_factory(bot, TRUTHS, fitted.features, scale,
+                                       exact=o == "oracle-x")) for o in ORACLES]
     cals = {s.name: usable([a.calibration for a in s.model.axes])
             for s in models if s.name in ("fitted", "literal")}
-    for s in models[-2:]:
+    for s in models[-3:]:
         cals[s.name] = calibrate(s, cal_rec)
     test_rec = sim["test"][0]
     res["zero_m95"] = zero_m95(fitted, test_rec)
     for s in models:
         m95, sens = precision(s, test_rec)
         res.setdefault(s.name, {}).update(m95=m95, sensitivity=sens)
-    grid = FULL_GRID
-    ep = episodes(models, cals, sim["episodes"][0], grid, at.Excitation(fit_rec))
-    res["episodes"] = {f"{n}|{k}|{s:g}": v for (n, k, s), v in
-                       summarise_episodes(ep, [s.name for s in models]).items()}
+    excitation = at.Excitation(fit_rec)
+    ep = episodes(models, cals, sim["episodes"][0], FULL_GRID, excitation)
     hours = args.fa_hours if args.fa_hours is not None else (0.25 if args.quick else 10.0)
     if args.fa_max_rows:
         hours = min(hours, args.fa_max_rows / bot.rate_hz / 3600.0)
-    res["false_alarms"] = false_alarm_hours(bot, motion, models, cals, hours, dur, fitted)
+    fa = false_alarm_hours(bot, motion, models, cals, hours, dur, fitted,
+                           scan=set(ORACLES), cache=args.cache)
+    # the oracles at the fitted model's false-alarm rate: per axis, the smallest η
+    # factor with no more healthy onsets than the fitted model on the same data
+    matched = []
+    for o in ORACLES:
+        scan = fa[o].pop("onsets_at")
+        f = matched_factors(scan, fa["fitted"]["per_axis"])
+        name = f"{o}@fa"
+        cals[name] = scaled(cals[o], f)
+        on = np.array([scan[ETA_FACTORS.index(x), a] for a, x in enumerate(f)])
+        fa[name] = {"onsets": int(on.sum()), "per_axis": on.tolist(),
+                    "hours": fa[o]["hours"], "eta_factors": f.tolist(),
+                    "per_hour": on.sum() / fa[o]["hours"] if fa[o]["hours"] else math.nan}
+        matched.append(Scored(name, None, next(s for s in models if s.name == o).oracle_of))
+    ep.update(episodes(matched, cals, sim["episodes"][0], FULL_GRID, excitation))
+    res["episodes"] = {f"{n}|{k}|{s:g}": v for (n, k, s), v in
+                       summarise_episodes(ep, [s.name for s in models + matched]).items()}
+    res["false_alarms"] = fa
     for r in sim.values():
         TRUTHS.pop(r[0].source, None)
-    return res
-
-
-# ------------------------------------------------------------------ Schunk (real case)
-def run_schunk(args):
-    from pathlib import Path
-
-    from pwmp.models.core.recording import load_recording
-
-    if not Path(args.schunk).exists():
-        log(f"note: {args.schunk} not found; skipping the Schunk part")
-        return None
-    rec = load_recording(args.schunk)
-    ids = rec.trajectory_ids()
-    train, test = rec.select_trajectories(ids[:20]), rec.select_trajectories(ids[20:])
-    log(f"== schunk (real, held-out): {train.n_samples} fit rows, {test.n_samples} test")
-    res = {"robot": "schunk-lwa4p", "split": "held-out", "n_axes": train.n_axes,
-           "fit_rows": train.n_samples, "rate_hz": 1.0 / float(np.median(np.diff(train.t)))}
-    fitted, res["fitted"] = fit_measured(train, FitConfig(), "schunk defaults")
-    literal, res["literal"] = fit_measured(train, FitConfig(mode="literal"),
-                                           "schunk literal")
-    if fitted is None:
-        return res
-    models = [Scored("fitted", fitted)] + ([Scored("literal", literal)] if literal else [])
-    cals = {s.name: usable([a.calibration for a in s.model.axes]) for s in models}
-    res["zero_m95"] = zero_m95(fitted, test)
-    for s in models:
-        m95, sens = precision(s, test)
-        res[s.name].update(m95=m95, sensitivity=sens)
-    ep = episodes(models, cals, test, FULL_GRID, at.Excitation(train))
-    res["episodes"] = {f"{n}|{k}|{s:g}": v for (n, k, s), v in
-                       summarise_episodes(ep, [s.name for s in models]).items()}
-    res["false_alarms"] = {}
-    for s in models:
-        r = healthy_onsets(s, cals[s.name], test)
-        h = r["rows"] * fitted.features.dt / 3600.0
-        res["false_alarms"][s.name] = {"onsets": int(r["onsets"].sum()), "hours": h,
-                                       "per_axis": r["onsets"].tolist(),
-                                       "per_hour": r["onsets"].sum() / h if h else math.nan}
     return res
 
 
@@ -346,6 +269,15 @@ def merge(tags, out_tag):
     save_json(f"zoo{out_tag}.json", {"meta": meta, "robots": results})
 
 
+def timed_robot(item, args):
+    name, motion, split = item
+    r0 = time.perf_counter()
+    res = run_robot(name, motion, split, args)
+    res["wall_s"] = time.perf_counter() - r0
+    log(f"   {name} done in {res['wall_s']:.0f} s")
+    return res
+
+
 def main():
     args = parse()
     if args.merge:
@@ -362,12 +294,22 @@ def main():
     if args.quick and not only:  # for developing: two development robots, no held-out
         lists = [x for x in lists if x[0] in ("scara-1", "ur5-1")]
     results = []
-    for name, motion, split in lists:
-        r0 = time.perf_counter()
-        results.append(run_robot(name, motion, split, args))
-        results[-1]["wall_s"] = time.perf_counter() - r0
-        log(f"   {name} done in {results[-1]['wall_s']:.0f} s")
-        save_json(f"zoo{args.tag}.partial.json", {"robots": results})
+    if args.jobs == 1 or len(lists) == 1:
+        for item in lists:
+            results.append(timed_robot(item, args))
+            save_json(f"zoo{args.tag}.partial.json", {"robots": results})
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        # non-daemonic workers (each fit forks a child), the robots with most axes
+        # first (longest fits); results in list order
+        order = sorted(range(len(lists)), key=lambda i: -robot(lists[i][0]).n_axes)
+        with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("fork")) as pool:
+            futures = {i: pool.submit(timed_robot, lists[i], args) for i in order}
+            for i in range(len(lists)):
+                results.append(futures[i].result())
+                save_json(f"zoo{args.tag}.partial.json", {"robots": results})
     if not args.no_schunk and args.split in ("held-out", "both") and \
             ("schunk" in only if only else not args.quick):
         r0 = time.perf_counter()
@@ -376,7 +318,7 @@ def main():
             s["wall_s"] = time.perf_counter() - r0
             results.append(s)
     meta = {"machine": machine(), "quick": args.quick, "split": args.split,
-            "fa_hours": args.fa_hours, "argv": sys.argv[1:], "wall_s": time.perf_counter() - t0,
+            "fa_hours": args.fa_hours, "jobs": args.jobs, "argv": sys.argv[1:], "wall_s": time.perf_counter() - t0,
             "fit_config": vars(FitConfig()), "grid": FULL_GRID,
             "schunk": args.schunk}
     text = write_report(results, meta, args.tag)

@@ -7,7 +7,9 @@ import math
 import numpy as np
 from _common import OUT, log, table
 
-MODELS = ("fitted", "literal", "hgb", "oracle")
+MODELS = ("fitted", "literal", "hgb", "oracle", "oracle-x")
+#: detection rows: the oracles also at the fitted model's false alarms (matched FA)
+DETECTORS = ("fitted", "literal", "hgb", "oracle", "oracle@fa", "oracle-x", "oracle-x@fa")
 PAPER = (("relative", 0.10), ("friction", 0.10), ("bias", 0.12))
 
 
@@ -59,6 +61,11 @@ def _fa_cell(rs, model):
     return "-" if not h else f"{on / h:.2f} ({h:.1f} h)"
 
 
+def _factor_cell(r, m):
+    f = r.get("false_alarms", {}).get(m, {}).get("eta_factors", [])
+    return f"{_f(_med(f))} [{_f(_worst(f))}]" if f else "-"
+
+
 def summary(results):
     cols = [[r] for r in results]
     groups = {}
@@ -88,11 +95,11 @@ def summary(results):
         row(f"{m} sensitivity median", lambda r, m=m: _f(_med(r.get(m, {}).get("sensitivity", []))))
     for label, kinds in (("paper faults", PAPER), ("relative 5 %", (("relative", 0.05),)),
                          ("relative 2 %", (("relative", 0.02),))):
-        for m in MODELS:
+        for m in DETECTORS:
             row(f"{label}: {m} det % (of detectable)",
                 lambda r, m=m, k=kinds: _rate_cell([r], m, k),
                 lambda g, m=m, k=kinds: _rate_cell(g, m, k))
-    for m in ("fitted", "oracle"):
+    for m in ("fitted", "oracle", "oracle-x"):
         row(f"{m} median delay s (paper faults)", lambda r, m=m: _f(_med(
             [r.get("episodes", {}).get(f"{m}|{k}|{s:g}", {}).get("median_delay", math.nan)
              for k, s in PAPER])))
@@ -102,9 +109,11 @@ def summary(results):
     row("fitted onsets per detected episode", lambda r: _f(_med(
         [r.get("episodes", {}).get(f"fitted|{k}|{s:g}", {}).get("onsets_per_episode",
                                                                  math.nan) for k, s in PAPER])))
-    for m in MODELS:
+    for m in DETECTORS:
         row(f"{m} false alarms / h", lambda r, m=m: _fa_cell([r], m),
             lambda g, m=m: _fa_cell(g, m))
+    for m in ("oracle@fa", "oracle-x@fa"):
+        row(f"{m} eta factor median [max]", lambda r, m=m: _factor_cell(r, m))
     return table(head, rows)
 
 
@@ -122,8 +131,10 @@ def rate_plot(results, path):
             v.append(100 * d / e if e else np.nan)
             f = r.get("false_alarms", {}).get(m, {})
             fa.append(f.get("per_hour", np.nan) if f else np.nan)
-        ax[0].bar(x + 0.2 * i - 0.3, v, 0.2, label=m)
-        ax[1].bar(x + 0.2 * i - 0.3, np.asarray(fa, dtype=float) + 1e-3, 0.2, label=m)
+        w = 0.8 / len(MODELS)
+        ax[0].bar(x + w * (i - (len(MODELS) - 1) / 2), v, w, label=m)
+        ax[1].bar(x + w * (i - (len(MODELS) - 1) / 2), np.asarray(fa, dtype=float) + 1e-3,
+                  w, label=m)
     for a in ax:
         a.set_xticks(x, names, rotation=30, fontsize=8)
     ax[0].set_ylabel("paper faults detected % of excited")
@@ -147,7 +158,13 @@ def write_report(results, meta, tag) -> str:
              "on a held-out healthy recording, median over monitored axes [worst]. "
              "Models: fitted = today's defaults (FitConfig()), literal = Algorithm 1 "
              "(mode literal), hgb = explicit regressor peer, oracle = exact dynamics "
-             "over the hidden contexts present, on the fitted model's features.")
+             "over the hidden contexts present, on the fitted model's features (the "
+             "limit for the features); oracle-x = the same on the simulator's exact "
+             "(q, qd, qdd) (the limit for the robot: only the torque sensor's noise "
+             "remains); @fa = that oracle with each axis' eta scaled (factor row) to "
+             "the smallest value whose healthy onsets do not exceed the fitted "
+             "model's on the same data (matched false alarms). Detectable = the "
+             "oracle on the features detects the episode.")
     md = [f"# Zoo benchmark{' ' + tag if tag else ''}", "",
           f"`python benchmarks/zoo_benchmark.py {' '.join(meta.get('argv', []))}`"
           f"{' (merged: ' + ','.join(meta['merged']) + ')' if meta.get('merged') else ''}, "

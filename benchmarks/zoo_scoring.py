@@ -16,7 +16,7 @@ import time
 from dataclasses import dataclass, replace
 
 import numpy as np
-
+from pwmp.models.core.alarms import AlarmParams
 from pwmp.models.core.calibration import (
     AxisCalibration,
     CalibrationConfig,
@@ -25,7 +25,7 @@ from pwmp.models.core.calibration import (
 )
 from pwmp.models.core.detector import Detector
 from pwmp.models.fit import autotune as at
-from pwmp.models.sim.oracle import OracleModel
+from pwmp.models.sim.oracle import ExactFeatures, OracleModel
 
 
 @dataclass
@@ -42,13 +42,42 @@ class Scored:
         return m, next(at.trajectories(m, sub, with_pred=with_pred), None)
 
 
-def oracle_factory(bot, truths, features, y_scale):
+def oracle_factory(bot, truths, features, y_scale, exact=False):
     """(rec, k) -> the oracle of trajectory k of ``rec`` (``truths[rec.source]`` its
-    truth: a faulty copy or a selection of trajectories keeps the source)."""
+    truth: a faulty copy or a selection of trajectories keeps the source). ``exact``:
+    on the simulator's exact (q, q̇, q̈) of the trajectory (``ExactFeatures``) instead
+    of the stencil's derivatives of the quantised positions."""
     def make(rec, k):
-        return OracleModel(features, y_scale, robot=bot,
-                           payloads=bot.contexts(truths[rec.source], k))
+        truth = truths[rec.source]
+        feats = features
+        if exact:
+            sel = truth.trajectory == k
+            feats = ExactFeatures(features, truth.q[sel], truth.qd[sel], truth.qdd[sel])
+        return OracleModel(feats, y_scale, robot=bot, payloads=bot.contexts(truth, k))
     return make
+
+
+def scaled(cals: list[AxisCalibration], factors) -> list[AxisCalibration]:
+    """The calibrations with η_a multiplied by ``factors[a]`` (metric unchanged)."""
+    return [replace(c, eta=replace(c.eta, eta=c.eta.eta * float(f)))
+            if c.calibrated and np.isfinite(f) else c for c, f in zip(cals, factors)]
+
+
+#: η factors scanned for the oracle at the fitted model's false-alarm rate
+ETA_FACTORS = tuple(float(2.0 ** (i / 4)) for i in range(-16, 17))
+
+
+def matched_factors(onsets: np.ndarray, target, factors=ETA_FACTORS) -> np.ndarray:
+    """Per axis, the smallest η factor whose healthy onsets (``onsets[f, a]``, one row
+    per factor of ``factors``) do not exceed ``target[a]`` (the fitted model's onsets
+    on the same data); the largest factor when none does."""
+    onsets = np.asarray(onsets)
+    out = np.full(onsets.shape[1], float(factors[-1]))
+    for a in range(onsets.shape[1]):
+        ok = np.flatnonzero(onsets[:, a] <= target[a])
+        if ok.size:
+            out[a] = factors[ok[0]]
+    return out
 
 
 def calibrate(scored: Scored, rec, cfg: CalibrationConfig | None = None) -> list[dict]:
@@ -78,13 +107,64 @@ def usable(cals: list[AxisCalibration]) -> list[AxisCalibration]:
             else AxisCalibration(unmonitored=c.error or "not calibrated") for c in cals]
 
 
-def healthy_onsets(scored: Scored, cals, rec, params=None, only=None) -> dict:
+class _Feed:
+    """A metric that hands the detector precomputed M (``load`` per trajectory), so
+    one M feeds detectors at several η; batch ≡ stream, so the events are exact."""
+
+    def __init__(self):
+        self.M = self.ind = np.zeros(0)
+        self.pos = 0
+        self.last_in_domain = np.zeros(0, dtype=bool)
+
+    def load(self, M, ind):
+        self.M, self.ind, self.pos = M, ind, 0
+
+    def update(self, cand):
+        n = len(cand)
+        sl = slice(self.pos, self.pos + n)
+        self.pos += n
+        self.last_in_domain = self.ind[sl]
+        return self.M[sl]
+
+    def reset(self):
+        pass
+
+
+def hysteresis_onsets(ratio: np.ndarray, clear_ratio: float,
+                      active: bool) -> tuple[int, bool]:
+    """Alarm onsets of one axis under zero on/off delays (``alarms.next_state``:
+    NORMAL -> ACTIVE at ρ ≥ 1, ACTIVE -> NORMAL at ρ < clear_ratio, NaN and the
+    deadband hold), from state ``active``: (onsets, active at the end). Vectorised:
+    the state after each row that moves it is the sign of that move."""
+    with np.errstate(invalid="ignore"):
+        move = np.where(ratio >= 1.0, 1, np.where(ratio < clear_ratio, -1, 0))
+    idx = np.flatnonzero(move)
+    if not idx.size:
+        return 0, active
+    on = move[idx] > 0
+    before = np.concatenate([[active], on[:-1]])
+    return int(np.count_nonzero(on & ~before)), bool(on[-1])
+
+
+def healthy_onsets(scored: Scored, cals, rec, params=None, only=None,
+                   factors=None) -> dict:
     """Alarm onsets on ``rec`` (buffers reset per trajectory): counts per axis, rows
-    scored and the onset events (times on each trajectory's own timeline for a single
-    trajectory ``only=[k]``)."""
-    det = Detector(len(cals), [metric_of(c) for c in cals],
-                   at.etas(cals), params)
-    onsets = np.zeros(len(cals), dtype=int)
+    scored and the onset events (for a single trajectory ``only=[k]``: times on its own
+    timeline). ``factors``: also the onsets per axis with η scaled by each factor
+    (``onsets_at``, one row per factor, from the same M). Under zero on/off delays and
+    without events to report (``only`` None) the counts are the vectorised
+    :func:`hysteresis_onsets` (the detector's transitions, tested equal); otherwise one
+    :class:`Detector` per factor replays M."""
+    params = params or AlarmParams()
+    eta = at.etas(cals)
+    fs = [1.0, *(factors or ())]
+    fast = (only is None and params.on_delay <= 0.0 and params.off_delay <= 0.0
+            and not params.latching)
+    feeds = [] if fast else [[None if metric_of(c) is None else _Feed() for c in cals]
+                             for _ in fs]
+    dets = [Detector(len(cals), fd, eta * f, params) for fd, f in zip(feeds, fs)]
+    onsets = np.zeros((len(fs), len(cals)), dtype=int)
+    active = np.zeros((len(fs), len(cals)), dtype=bool)
     rows, clock = 0, 0.0
     events = []
     for k in (rec.trajectory_ids() if only is None else only):
@@ -92,15 +172,30 @@ def healthy_onsets(scored: Scored, cals, rec, params=None, only=None) -> dict:
         if tr is None:
             continue
         rows += tr.rows.size
-        det.reset_buffers()
+        M, ind = at.healthy_metric(cals, tr)  # fresh metrics: buffers reset
+        if fast:
+            r_sm = np.where(ind, M, np.nan)
+            for a in np.flatnonzero(np.isfinite(eta)):
+                for i, f in enumerate(fs):
+                    n_on, active[i, a] = hysteresis_onsets(
+                        r_sm[:, a] / (eta[a] * f), params.clear_ratio, active[i, a])
+                    onsets[i, a] += n_on
+            continue
         # one timeline: each trajectory after the last (a sub-recording restarts at 0)
         t = tr.t + clock
         clock = float(t[-1]) + 1.0
-        for ev in det.update(t, tr.cand).events:
-            if getattr(ev, "kind", None) == "active":
-                onsets[ev.axis - 1] += 1
-                events.append(ev)
-    return {"onsets": onsets, "rows": rows, "events": events}
+        dummy = [np.zeros((t.size, 1))] * len(cals)
+        for i, (det, fd) in enumerate(zip(dets, feeds)):
+            for a, f in enumerate(fd):
+                if f is not None:
+                    f.load(M[:, a], ind[:, a])
+            for ev in det.update(t, dummy).events:
+                if getattr(ev, "kind", None) == "active":
+                    onsets[i, ev.axis - 1] += 1
+                    if i == 0:
+                        events.append(ev)
+    return {"onsets": onsets[0], "rows": rows, "events": events,
+            "onsets_at": onsets[1:]}
 
 
 def count_onsets(scored: Scored, cals, rec, k, axis, tau_f, tr_rows, t0, t1,

@@ -18,7 +18,10 @@ therefore score it with the very code that scores a fitted model. Build it with
 
 The features are those of the model's stencil (differentiated encoder positions), so
 the oracle's residual includes the derivative and quantisation error that any model of
-x faces; given the exact (q, q̇, q̈) and the noise-free torque it is zero.
+x faces; given the exact (q, q̇, q̈) and the noise-free torque it is zero. Built with
+``features=ExactFeatures(spec, q, q̇, q̈)`` (:class:`ExactFeatures`: the simulator's exact
+motion on the rows the stencil keeps) it is the limit for the *robot*: only the torque
+sensor's noise, ripple and quantisation remain.
 numpy only.
 """
 
@@ -36,7 +39,47 @@ from pwmp.models.core.recording import Recording, median_dt
 from pwmp.models.core.records import AxisCalibration, FitInfo
 from pwmp.models.sim.simulate import PAYLOADS_KG, ScaraRobot
 
-__all__ = ["OracleAxis", "OracleModel"]
+__all__ = ["ExactFeatures", "OracleAxis", "OracleModel"]
+
+
+class ExactFeatures:
+    """A feature stencil that returns the simulator's exact x = (q, q̇, q̈).
+
+    ``transform(rec)`` keeps the rows (``valid`` mask) of ``base`` on ``rec`` — so an
+    oracle on exact features is scored on the same rows as one on the stencil's — but
+    gives the exact motion of those rows instead of the Savitzky–Golay derivatives of
+    the quantised encoder positions. Every other attribute (``dt``, ``n_axes``,
+    ``n_features``, ...) is ``base``'s.
+
+    Parameters
+    ----------
+    base : FeatureSpec
+        The fitted model's stencil.
+    q, qd, qdd : ndarray, shape (n, n_axes)
+        Exact motion of the ``n`` rows of the recordings it will transform (one
+        trajectory of a simulated recording, or a faulty copy of it).
+    """
+
+    def __init__(self, base: FeatureSpec, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray):
+        self.base = base
+        X = np.hstack([np.asarray(v, dtype=float) for v in (q, qd, qdd)])
+        if X.ndim != 2 or X.shape[1] != base.n_features:
+            raise PwmpError(f"exact motion of shape {X.shape}, features expect "
+                            f"(n, {base.n_features})")
+        self.X = X
+
+    def __getattr__(self, name):
+        if name == "base":  # not set yet (copy/pickle): no recursion
+            raise AttributeError(name)
+        return getattr(self.base, name)
+
+    def transform(self, rec: Recording) -> tuple[np.ndarray, np.ndarray]:
+        """(exact X, the base stencil's valid mask) of ``rec``'s rows."""
+        if rec.n_samples != self.X.shape[0]:
+            raise PwmpError(f"recording of {rec.n_samples} rows, exact motion of "
+                            f"{self.X.shape[0]}")
+        _, valid = self.base.transform(rec)
+        return self.X, valid
 
 
 @dataclass
@@ -59,8 +102,9 @@ class OracleModel:
 
     Parameters
     ----------
-    features : FeatureSpec
-        How x = (q, q̇, q̈) is built from a recording (4 axes).
+    features : FeatureSpec or ExactFeatures
+        How x = (q, q̇, q̈) is built from a recording: the fitted model's stencil, or
+        the simulator's exact motion (:class:`ExactFeatures`).
     y_scale : sequence of 4 floats
         Per-axis torque scale; candidate errors are ``|τ_a − ID_a(x, p)| / y_scale_a``.
     robot : ScaraRobot or zoo robot, optional
@@ -75,7 +119,7 @@ class OracleModel:
         Copied into the detector's events.
     """
 
-    def __init__(self, features: FeatureSpec, y_scale: Sequence[float],
+    def __init__(self, features: FeatureSpec | ExactFeatures, y_scale: Sequence[float],
                  robot: ScaraRobot | None = None,
                  payloads: Sequence[float] = PAYLOADS_KG, model_id: str = "oracle"):
         self.robot = robot if robot is not None else ScaraRobot()
