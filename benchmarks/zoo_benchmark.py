@@ -32,6 +32,7 @@ from pwmp.models.fit.fitting import FitConfig
 from pwmp.models.sim.zoo import robot
 from zoo_episodes import (
     FULL_GRID,
+    calibration_split,
     episodes,
     fit_measured,
     precision,
@@ -196,12 +197,12 @@ def run_robot(name, motion, split, args):
     if fitted is None:
         return res
     ids = fit_rec.trajectory_ids()
-    cal_ids = ids[3::4]
+    poly_ids, cal_ids = calibration_split(ids)
     cal_rec = fit_rec.select_trajectories(cal_ids)
     scale = [a.y_scale for a in fitted.axes]
     t0 = time.perf_counter()
     peer = RegressorPeer(fitted.features, scale).fit(
-        fit_rec.select_trajectories(np.setdiff1d(ids, cal_ids)),
+        fit_rec.select_trajectories(poly_ids),
         max_iter=60 if args.quick else 200, max_rows=15000 if args.quick else 40000)
     res["peer"] = {"fit_wall_s": time.perf_counter() - t0}
     models = [Scored("fitted", fitted)]

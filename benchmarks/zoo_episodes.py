@@ -16,7 +16,7 @@ from pwmp.models.core.calibration import calibrate_model
 from pwmp.models.core.modelfile import dumps, loads
 from pwmp.models.fit import autotune as at
 from pwmp.models.fit.evaluate import axis_scores, evaluate
-from pwmp.models.fit.fitting import fit_model
+from pwmp.models.fit.fitting import FitConfig, fit_model
 from pwmp.models.sim.faults import velocity
 from zoo_scoring import Scored, count_onsets, measured
 
@@ -24,6 +24,19 @@ from zoo_scoring import Scored, count_onsets, measured
 FULL_GRID = {"relative": (0.02, 0.03, 0.05, 0.10), "friction": (0.10,), "bias": (0.12,)}
 PAPER = dict(at.PAPER_FAULTS)
 ALLOWANCE_S = 2.0
+
+
+def calibration_split(ids, cfg=None):
+    """(polynomial-fit ids, calibration ids) as ``fit_model`` splits them: every
+    ``1/calibration_holdout``-th trajectory held out when there are at least 4, else
+    all of them for both (the peer and the oracles are calibrated on the same rows)."""
+    cfg = cfg or FitConfig()
+    ids = np.asarray(ids)
+    if cfg.calibration_holdout > 0 and ids.size >= 4:
+        step = max(2, round(1.0 / cfg.calibration_holdout))
+        cal = ids[step - 1::step]
+        return np.setdiff1d(ids, cal), cal
+    return ids, ids
 
 
 def _fit(rec, cfg):

@@ -149,9 +149,32 @@ def rate_plot(results, path):
     log(f"wrote {path}")
 
 
+def noise_table(results) -> str:
+    """Per axis of the robots with a ``noise_floor`` (the Schunk recording): the
+    oracle-free bound of ``zoo_schunk.noise_floor``."""
+    rows = []
+    for r in results:
+        for a in r.get("noise_floor", []):
+            rows.append([r["robot"], str(a["axis"]), f"{a['sigma']:.4g}", f"{a['shift']:.4g}",
+                         f"{a['snr_sample']:.2f}", f"{a['snr_window']:.1f}",
+                         f"{a['d_lag1']:.2f}",
+                         "yes" if a["allowed_sample"] else "no",
+                         "yes" if a["allowed_window"] else "no"])
+    if not rows:
+        return ""
+    return table(["robot", "axis", "noise sigma", "10 % shift", "SNR sample",
+                  "SNR 1 s mean", "d lag-1", ">= 3 per sample", ">= 3 over 1 s"], rows)
+
+
 def write_report(results, meta, tag) -> str:
     OUT.mkdir(parents=True, exist_ok=True)
     text = summary(results)
+    noise = noise_table(results)
+    if noise:
+        text += ("\n\nNoise floor (oracle-free): sigma = 1.4826 MAD(second difference of "
+                 "tau)/sqrt(6) per axis; 10 % shift = 0.1 median|tau|; SNR = shift/sigma, "
+                 "over a 1 s mean x sqrt(rows) (white noise; d lag-1 = -0.67 if white)\n"
+                 + noise)
     cells = ("det % (of detectable): detected among excited episodes (in brackets: among "
              "those the oracle detects; no bracket: the oracle detects none). FA/h: alarm "
              "onsets per hour of healthy data (hours in brackets). M95: eq. (22) per axis "

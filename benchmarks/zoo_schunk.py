@@ -16,18 +16,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+import zoo_episodes as ze
 from _common import log
 from detection_common import RegressorPeer
 from pwmp.models.fit import autotune as at
 from pwmp.models.fit.fitting import FitConfig
-from zoo_episodes import (
-    FULL_GRID,
-    episodes,
-    fit_measured,
-    precision,
-    summarise_episodes,
-    zero_m95,
-)
 from zoo_scoring import Scored, calibrate, healthy_onsets, usable
 
 #: noise floor: a fault is allowed when its shift over a 1 s mean is >= this × σ/√n
@@ -48,6 +41,9 @@ def noise_floor(rec, window_s: float = 1.0, fault: float = FAULT,
     ``snr``·σ; over a ``window_s`` mean of n samples (white noise: σ/√n) when shift ≥
     ``snr``·σ/√n — an optimistic bound (any model's residual is at least the noise),
     so an axis failing it cannot be monitored for that fault by any residual generator.
+    ``d_lag1`` is the lag-1 autocorrelation of d: −2/3 for white noise; away from it
+    the residual is coloured (or the motion is not smooth at the rate) and the √n gain
+    of the window is optimistic.
     """
     out = []
     dt = float(np.median(np.diff(rec.t)))
@@ -56,10 +52,12 @@ def noise_floor(rec, window_s: float = 1.0, fault: float = FAULT,
         d = np.concatenate([np.diff(rec.tau[rec.trajectory == k, a], 2)
                             for k in rec.trajectory_ids()])
         sigma = 1.4826 * float(np.median(np.abs(d - np.median(d)))) / math.sqrt(6.0)
+        dc = d - d.mean()
+        lag1 = float(np.mean(dc[1:] * dc[:-1]) / np.mean(dc * dc)) if dc.size > 1 else math.nan
         shift = fault * float(np.median(np.abs(rec.tau[:, a])))
         ratio = shift / sigma if sigma > 0 else math.inf
         out.append({"axis": a + 1, "sigma": sigma, "shift": shift, "snr_sample": ratio,
-                    "snr_window": ratio * math.sqrt(n_w), "window_rows": n_w,
+                    "snr_window": ratio * math.sqrt(n_w), "window_rows": n_w, "d_lag1": lag1,
                     "allowed_sample": bool(ratio >= snr),
                     "allowed_window": bool(ratio * math.sqrt(n_w) >= snr)})
     return out
@@ -79,8 +77,8 @@ def run_schunk(args):
     res = {"robot": "schunk-lwa4p", "split": "held-out", "n_axes": train.n_axes,
            "fit_rows": train.n_samples, "rate_hz": 1.0 / float(np.median(np.diff(train.t))),
            "noise_floor": noise_floor(rec)}
-    fitted, res["fitted"] = fit_measured(train, FitConfig(), "schunk defaults")
-    literal, res["literal"] = fit_measured(train, FitConfig(mode="literal"),
+    fitted, res["fitted"] = ze.fit_measured(train, FitConfig(), "schunk defaults")
+    literal, res["literal"] = ze.fit_measured(train, FitConfig(mode="literal"),
                                            "schunk literal")
     if fitted is None:
         return res
@@ -89,21 +87,21 @@ def run_schunk(args):
     # the peer as on the simulated robots: fitted on the fit trajectories the
     # polynomials use, calibrated on every 4th (those calibrate_model holds out)
     tids = train.trajectory_ids()
-    cal_ids = tids[3::4]
+    poly_ids, cal_ids = ze.calibration_split(tids)
     t0 = time.perf_counter()
     peer = RegressorPeer(fitted.features, [a.y_scale for a in fitted.axes]).fit(
-        train.select_trajectories(np.setdiff1d(tids, cal_ids)),
+        train.select_trajectories(poly_ids),
         max_iter=60 if args.quick else 200, max_rows=15000 if args.quick else 40000)
     res["hgb"] = {"fit_wall_s": time.perf_counter() - t0}
     models.append(Scored("hgb", peer))
     cals["hgb"] = calibrate(models[-1], train.select_trajectories(cal_ids))
-    res["zero_m95"] = zero_m95(fitted, test)
+    res["zero_m95"] = ze.zero_m95(fitted, test)
     for s in models:
-        m95, sens = precision(s, test)
+        m95, sens = ze.precision(s, test)
         res[s.name].update(m95=m95, sensitivity=sens)
-    ep = episodes(models, cals, test, FULL_GRID, at.Excitation(train))
+    ep = ze.episodes(models, cals, test, ze.FULL_GRID, at.Excitation(train))
     res["episodes"] = {f"{n}|{k}|{s:g}": v for (n, k, s), v in
-                       summarise_episodes(ep, [s.name for s in models]).items()}
+                       ze.summarise_episodes(ep, [s.name for s in models]).items()}
     res["false_alarms"] = {}
     for s in models:
         r = healthy_onsets(s, cals[s.name], test)

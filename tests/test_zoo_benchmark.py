@@ -119,6 +119,7 @@ def test_noise_floor_finds_the_sensor_noise():
                     trajectory=np.repeat([0, 1], n // 2))
     fl = noise_floor(rec)
     np.testing.assert_allclose([a["sigma"] for a in fl], sigma, rtol=0.1)
+    np.testing.assert_allclose([a["d_lag1"] for a in fl], -2 / 3, atol=0.05)  # white
     # axis 1: 10 % of ~6.4 N·m against 0.05: visible per sample; axis 2: 10 % of ~0.6
     # against 0.5 is hidden per sample but visible over a 1 s mean (250 samples)
     assert fl[0]["allowed_sample"] and not fl[1]["allowed_sample"]
