@@ -301,16 +301,19 @@ def main():
             save_json(f"zoo{args.tag}.partial.json", {"robots": results})
     else:
         import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures import ProcessPoolExecutor, as_completed
 
         # non-daemonic workers (each fit forks a child), the robots with most axes
         # first (longest fits); results in list order
         order = sorted(range(len(lists)), key=lambda i: -robot(lists[i][0]).n_axes)
+        done = {}
         with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("fork")) as pool:
-            futures = {i: pool.submit(timed_robot, lists[i], args) for i in order}
-            for i in range(len(lists)):
-                results.append(futures[i].result())
-                save_json(f"zoo{args.tag}.partial.json", {"robots": results})
+            futures = {pool.submit(timed_robot, lists[i], args): i for i in order}
+            for f in as_completed(futures):
+                done[futures[f]] = f.result()
+                save_json(f"zoo{args.tag}.partial.json",
+                          {"robots": [done[i] for i in sorted(done)]})
+        results = [done[i] for i in range(len(lists))]
     if not args.no_schunk and args.split in ("held-out", "both") and \
             ("schunk" in only if only else not args.quick):
         r0 = time.perf_counter()
