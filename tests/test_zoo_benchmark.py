@@ -140,3 +140,15 @@ def test_onsets_at_eta_factors_through_detectors_when_delays_are_set(scara):
                               only=list(rec.trajectory_ids()))
     assert alone["onsets"].sum() > 0
     np.testing.assert_array_equal(r["onsets_at"][0], alone["onsets"])
+
+
+def test_docs_quote_the_scan_and_the_noise_bound():
+    import zoo_schunk
+
+    doc = (BENCH.parent / "docs" / "zoo.md").read_text()
+    lo, hi = zs.ETA_FACTORS[0], zs.ETA_FACTORS[-1]
+    assert f"({lo:g} – {hi:g}; `zoo_scoring.ETA_FACTORS`" in doc
+    assert round(np.log2(lo) * 4) == -16 and round(np.log2(hi) * 4) == 16
+    assert "i = −16 … 16" in doc
+    assert zoo_schunk.SNR_NEEDED == 3.0 and "SNR ≥ 3 per sample" in doc
+    assert zoo_schunk.FAULT == 0.10 and "0.1·median|τ|" in doc
