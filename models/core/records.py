@@ -150,6 +150,10 @@ class AxisCalibration:
             error=None if d.get("error") is None else str(d["error"]))
 
 
+#: FitInfo keys written only when set, so a file written before them reads back as it was
+_FIT_KEYS_SINCE_ISSUE_12 = ("coverage_target", "th_steps", "n_models_fitted")
+
+
 @dataclass(frozen=True)
 class FitInfo:
     """What the fit of one axis reports (Algorithm 1; left out of the model id).
@@ -158,7 +162,12 @@ class FitInfo:
     ``best_rejected_m95``: the smallest M_q of eq. (22) among rejected fits — when the
     axis got no polynomial, the th it would need. The th of an axis is stored once, in
     the fit configuration of the model's metadata
-    (:func:`fitted_th`). Unknown values are None.
+    (:func:`fitted_th`). ``coverage_target``: the share of training rows the fit had
+    to explain (:mod:`pwmp.models.fit.coverage`); ``th_steps``: ``(th, share
+    explained)`` of every th tried when the coverage rule raised th (empty when it did
+    not). ``n_models_fitted``: n_m before the post-fit consolidation
+    (:mod:`pwmp.models.fit.consolidate`). Unknown values are None (files older than
+    a field load with its default).
     """
 
     n_iter: int | None = None
@@ -169,19 +178,35 @@ class FitInfo:
     n_segments: int | None = None
     best_rejected_m95: float | None = None
     history: tuple = ()
+    coverage_target: float | None = None
+    th_steps: tuple = ()
+    n_models_fitted: int | None = None
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["history"] = [list(h) for h in self.history]
+        d["th_steps"] = [list(s) for s in self.th_steps]
+        for k in _FIT_KEYS_SINCE_ISSUE_12:  # unset: written as files before them were
+            if d[k] in (None, []):
+                del d[k]
         return d
+
+    @property
+    def explained_share(self) -> float | None:
+        """1 − remaining / n_train: the share of the training rows some polynomial
+        explains within th (eq. 22 row by row); None when unknown."""
+        if self.remaining is None or not self.n_train:
+            return None
+        return max(0.0, 1.0 - float(self.remaining) / float(self.n_train))
 
     @classmethod
     def from_dict(cls, d: dict) -> FitInfo:
         """The file's map; its ``th`` (written by schema-1 files before it was stored
         once) is dropped: it repeats the fit configuration's."""
         d = _known(cls, d, "fit", drop=("th",))
-        return cls(**{k: v for k, v in d.items() if k != "history"},
-                   history=tuple(tuple(h) for h in d.get("history") or ()))
+        return cls(**{k: v for k, v in d.items() if k not in ("history", "th_steps")},
+                   history=tuple(tuple(h) for h in d.get("history") or ()),
+                   th_steps=tuple(tuple(s) for s in d.get("th_steps") or ()))
 
 
 def axis_th(th, axis: int) -> float:
