@@ -140,20 +140,34 @@ def _first_trajectories(rec, k: int):
 
 
 def format_summary(model) -> str:
-    """Per-axis table: axis, th, n_m, #coeffs, fit seconds, and a warning per axis that
-    got no polynomial (with the best M95 its rejected fits reached)."""
+    """Per-axis table: axis, final th, n_m (before consolidation when it merged),
+    #coeffs, share of training rows explained, fit seconds; a warning per axis that got
+    no polynomial (with the best M95 its rejected fits reached) or explains less of its
+    training rows than the coverage target (:mod:`pwmp.models.fit.coverage`), a note
+    per axis whose th the coverage rule raised, and where the trajectories went."""
     from pwmp.models.core.records import fitted_th
+    from pwmp.models.fit.coverage import coverage_warning
 
-    head = f"{'axis':>4} {'th':>5} {'n_m':>5} {'#coeffs':>8} {'fit s':>8}"
+    head = (f"{'axis':>4} {'th':>5} {'n_m':>7} {'#coeffs':>8} {'expl %':>7} "
+            f"{'fit s':>8}")
     lines = [head, "-" * len(head)]
-    warnings = []
+    warnings, notes = [], []
     nan = float("nan")
     for a in model.axes:
         secs = nan if a.fit.fit_seconds is None else float(a.fit.fit_seconds)
         th = fitted_th(model, a.axis)
-        th = nan if th is None else th
-        lines.append(f"{a.axis:>4} {th:>5.3g} {a.n_models:>5} {a.n_coeffs:>8} "
+        share = a.fit.explained_share
+        n_m = (f"{a.fit.n_models_fitted}>{a.n_models}"
+               if a.fit.n_models_fitted not in (None, a.n_models) else str(a.n_models))
+        lines.append(f"{a.axis:>4} {nan if th is None else th:>5.3g} {n_m:>7} "
+                     f"{a.n_coeffs:>8} {nan if share is None else 100 * share:>7.1f} "
                      f"{secs:>8.2f}")
+        if a.fit.th_steps:
+            notes.append(f"note: axis {a.axis}: th raised to cover its training rows: "
+                         + ", ".join(f"th {t:g} explains "
+                                     + ("?" if s is None else f"{100 * s:.1f} %")
+                                     for t, s in a.fit.th_steps)
+                         + f"; kept th {th:g}")
         if a.n_models == 0:
             best = a.fit.best_rejected_m95
             best = float("inf") if best is None else best
@@ -161,11 +175,18 @@ def format_summary(model) -> str:
                             f"M95 <= th {th:g} (best rejected M95 {best:.3g}); "
                             "it will not be monitored (no residual, no η): give this "
                             "axis a larger th")
+        else:
+            line = coverage_warning(a.axis, a.fit, th)
+            if line:
+                warnings.append(f"WARNING: {line}")
     meta, dt = model.metadata, model.features.dt
     tr, cal = meta.get("training"), meta.get("calibration_data")
+    lines += notes
     if tr:
-        lines.append(f"fitted on {tr['n_trajectories']} trajectories "
-                     f"({tr['n_samples'] * dt:.0f} s); η calibrated on "
+        lines.append(f"trajectories: {tr['n_trajectories']} to the polynomial fit "
+                     f"({tr['n_samples'] * dt:.0f} s), "
+                     + (f"{cal['n_trajectories']}" if cal else "0") + " to η; η "
+                     "calibrated on "
                      + (f"{cal['n_trajectories']} held-out trajectories "
                         f"({cal['n_samples'] * dt:.0f} s)" if cal
                         else "the same rows (no held-out trajectories)"))

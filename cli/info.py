@@ -33,6 +33,7 @@ def describe(model, schema=None) -> dict:
     """Plain-data summary of a :class:`~pwmp.models.core.model.PwmpModel`."""
     from pwmp.models.core.calibration import monitored
     from pwmp.models.core.records import fitted_th
+    from pwmp.models.fit.coverage import coverage_warning
 
     meta = model.metadata or {}
     cfg = meta.get("fit_config", {}) or {}
@@ -51,6 +52,13 @@ def describe(model, schema=None) -> dict:
             "th": fitted_th(model, a.axis), "y_scale": a.y_scale, "y_ref": a.y_ref,
             "fit_seconds": a.fit.fit_seconds, "n_iter": a.fit.n_iter,
             "n_train": a.fit.n_train, "remaining": a.fit.remaining,
+            "explained_share": a.fit.explained_share,
+            "coverage_target": a.fit.coverage_target,
+            "th_steps": [list(t) for t in a.fit.th_steps],
+            "n_models_fitted": a.fit.n_models_fitted,
+            "coverage_warning": (coverage_warning(a.axis, a.fit,
+                                                  fitted_th(model, a.axis))
+                                 if a.n_models else None),
             "domains": a.polyset.domains is not None,
             "calibration": a.calibration.to_dict() or None,
         })
@@ -136,14 +144,23 @@ def format_info(info: dict) -> str:
     lines.append(f"η from     {cal['n_trajectories']} held-out trajectories, "
                  f"{cal['n_samples']} samples" if cal else
                  "η from     the training rows (no held-out trajectories)")
-    head = (f"{'axis':>4} {'n_m':>5} {'#coeffs':>8} {'th':>5} {'y_scale':>10} "
-            f"{'y_ref':>7} {'fit s':>7}  calibration")
+    head = (f"{'axis':>4} {'n_m':>5} {'#coeffs':>8} {'th':>5} {'expl %':>7} "
+            f"{'y_scale':>10} {'y_ref':>7} {'fit s':>7}  calibration")
     lines += ["", head, "-" * len(head)]
     for a in info["axes"]:
         lines.append(
             f"{a['axis']:>4} {a['n_models']:>5} {a['n_coeffs']:>8} "
-            f"{_fmt(a['th'], 'g'):>5} {a['y_scale']:>10.4g} {a['y_ref']:>7.4f} "
+            f"{_fmt(a['th'], 'g'):>5} "
+            f"{_fmt(None if a.get('explained_share') is None else 100 * a['explained_share'], '.1f'):>7} "
+            f"{a['y_scale']:>10.4g} {a['y_ref']:>7.4f} "
             f"{_fmt(a['fit_seconds'], '.2f'):>7}  {_calibration_text(a['calibration'], a.get('monitored', True))}")
+    for a in info["axes"]:
+        if a.get("th_steps"):
+            lines.append(f"note: axis {a['axis']}: coverage rule raised th: " + ", ".join(
+                f"{t:g} explains {_fmt(None if s is None else 100 * s, '.1f')} %"
+                for t, s in a["th_steps"]))
+    lines += [f"WARNING: {a['coverage_warning']}" for a in info["axes"]
+              if a.get("coverage_warning")]
     lines += [f"warning: {w}" for w in info["data_warnings"]]
     return "\n".join(lines)
 

@@ -93,3 +93,25 @@ def test_new_fit_fields_round_trip_and_are_absent_when_unset():
     plain = _info(3).to_dict()  # written as files before issue 12 were
     assert not {"coverage_target", "th_steps", "n_models_fitted"} & set(plain)
     assert FitInfo.from_dict(plain) == _info(3)
+
+
+def test_fit_model_raises_th_of_an_under_covered_axis_and_stores_it():
+    """A real (small) fit: axis 1 at th 0.02 leaves rows unexplained; the rule refits
+    it with a larger th, the final th is the fit configuration's, the steps are kept."""
+    from pwmp.models.core.records import fitted_th
+    from pwmp.models.fit.fitting import FitConfig, fit_model
+    from pwmp.models.sim.simulate import simulate
+
+    rec = simulate(4, 6.0, seed=2)
+    off = fit_model(rec, FitConfig(th=0.02, degree=2, axes=[1], jobs=1,
+                                   coverage_target=0.0))
+    on = fit_model(rec, FitConfig(th=0.02, degree=2, axes=[1], jobs=1,
+                                  coverage_target=0.99))
+    before, after = off.axes[0].fit, on.axes[0].fit
+    assert before.explained_share < 0.99 and before.th_steps == ()
+    assert after.th_steps[0] == (0.02, before.explained_share)
+    assert after.explained_share >= before.explained_share
+    th = fitted_th(on, 1)
+    assert th > 0.02 and th in [t for t, _ in after.th_steps]
+    assert on.metadata["fit_config"]["th"][0] == th       # stored once, per axis
+    assert on.metadata["fit_config"]["th"][1:] == [0.02, 0.02, 0.02]

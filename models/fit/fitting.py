@@ -15,13 +15,14 @@ import queue as queue_mod
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 
 import numpy as np
 
 from pwmp.models import __version__
 from pwmp.models.fit.adequacy import data_warnings, warn_data
+from pwmp.models.fit.coverage import COVERAGE_TARGET, settle_axis
 from pwmp.models.fit.algorithm import DOMAIN_MARGIN, PiecewisePolynomialFitter
 from pwmp.models.fit.algorithm import MODES as _CUBE_MODES
 from pwmp.models.core.errors import PwmpError
@@ -96,6 +97,8 @@ class FitConfig:
     jobs: int = 0
     calibration: dict = field(default_factory=dict)
     calibration_holdout: float = 0.25
+    coverage_target: float = COVERAGE_TARGET
+    consolidate: bool = True
 
     def th_of(self, axis: int) -> float:
         """th of a 1-based axis (:func:`axis_th`)."""
@@ -324,6 +327,17 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
             if th is not None:
                 th.join(timeout=5)
             manager.shutdown()
+    th_final = {}  # issue 12: consolidation and the coverage rule, axis by axis
+    for a in axes:
+        def refit(th, a=a):
+            ths = [th if b == a else cfg.th_of(b) for b in range(1, rec.n_axes + 1)]
+            return _fit_axis((a, Xn, tau[:, a - 1] / y_scale[a], traj, library,
+                              replace(cfg, th=ths), None))[1:]
+        results[a], th_final[a] = settle_axis(results[a], a, Xn, tau[:, a - 1]
+                                              / y_scale[a], traj, library, cfg, refit)
+    if any(th_final[a] != cfg.th_of(a) for a in axes):  # the final th, stored once
+        cfg = replace(cfg, th=[th_final.get(b) or cfg.th_of(b)
+                               for b in range(1, rec.n_axes + 1)])
     wall = time.perf_counter() - t0
     axis_models = [AxisModel(axis=a, polyset=results[a][0], y_scale=y_scale[a],
                              y_ref=results[a][1], fit=results[a][2]) for a in axes]
