@@ -115,3 +115,19 @@ def test_fit_model_raises_th_of_an_under_covered_axis_and_stores_it():
     assert th > 0.02 and th in [t for t, _ in after.th_steps]
     assert on.metadata["fit_config"]["th"][0] == th       # stored once, per axis
     assert on.metadata["fit_config"]["th"][1:] == [0.02, 0.02, 0.02]
+
+
+def test_docs_quote_the_rule_defaults():
+    import re
+    from pathlib import Path
+
+    from pwmp.models.fit.coverage import MAX_STEPS, MAX_TH, TH_STEP
+    from pwmp.models.fit.fitting import FitConfig
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "modelling.md").read_text()
+    found = re.search(r"default (\d+) %\) is refitted with th × ([\d.]+), at most (\d+) "
+                      r"times\s+and never beyond th ([\d.]+)", text)
+    assert found, "docs/modelling.md no longer quotes the coverage rule's defaults"
+    assert (int(found.group(1)) / 100, float(found.group(2)), int(found.group(3)),
+            float(found.group(4))) == (FitConfig().coverage_target, TH_STEP,
+                                       MAX_STEPS, MAX_TH)
