@@ -148,17 +148,19 @@ def format_info(info: dict) -> str:
             f"{'y_scale':>10} {'y_ref':>7} {'fit s':>7}  calibration")
     lines += ["", head, "-" * len(head)]
     for a in info["axes"]:
+        share = a.get("explained_share")
         lines.append(
             f"{a['axis']:>4} {a['n_models']:>5} {a['n_coeffs']:>8} "
             f"{_fmt(a['th'], 'g'):>5} "
-            f"{_fmt(None if a.get('explained_share') is None else 100 * a['explained_share'], '.1f'):>7} "
+            f"{_fmt(None if share is None else 100 * share, '.1f'):>7} "
             f"{a['y_scale']:>10.4g} {a['y_ref']:>7.4f} "
             f"{_fmt(a['fit_seconds'], '.2f'):>7}  {_calibration_text(a['calibration'], a.get('monitored', True))}")
     for a in info["axes"]:
         if a.get("th_steps"):
-            lines.append(f"note: axis {a['axis']}: coverage rule raised th: " + ", ".join(
-                f"{t:g} explains {_fmt(None if s is None else 100 * s, '.1f')} %"
-                for t, s in a["th_steps"]))
+            lines.append(
+                f"note: axis {a['axis']}: coverage rule raised th: " + ", ".join(
+                    f"{t:g} explains {_fmt(None if s is None else 100 * s, '.1f')} %"
+                    for t, s in a["th_steps"]))
     lines += [f"WARNING: {a['coverage_warning']}" for a in info["axes"]
               if a.get("coverage_warning")]
     lines += [f"warning: {w}" for w in info["data_warnings"]]
