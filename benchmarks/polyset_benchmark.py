@@ -91,8 +91,9 @@ def main(argv=None) -> int:
                 print(f"{name:>8} {var:>9} {a.axis:>4} {ctx:>4} {a.n_models:>4} "
                       f"{left:>7.1f} {th:>5.3g} {row['m95']:>7.3f} "
                       f"{row['sensitivity']:>6.2f} {wall:>6.1f}", flush=True)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps({"args": vars(args), "rows": rows}, indent=1))
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)  # after each robot
+        Path(args.out).write_text(json.dumps({"args": vars(args), "rows": rows},
+                                             indent=1))
     print(f"written {args.out}")
     return 0
 
