@@ -23,13 +23,23 @@ MODES = ("merged", "grown", "literal")  # pwmp.models.fit.fitting.MODES (tested 
 
 #: command-line destination -> FitConfig field (only those the user gave are passed)
 _CONFIG_FIELDS = ("th", "degree", "library", "axis_kinds", "solver", "mode", "axes",
-                  "seed", "jobs", "max_iter", "n_min", "merge_ratio")
+                  "seed", "jobs", "max_iter", "n_min", "merge_ratio", "coverage_target")
 
 
 def _non_negative_int(text: str) -> int:
     value = int(text)
     if value < 0:
         raise argparse.ArgumentTypeError(f"{text!r} is not a non-negative integer")
+    return value
+
+
+def _share(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a share between 0 and 1")
     return value
 
 
@@ -94,6 +104,10 @@ def add_arguments(parser) -> None:
     g.add_argument("--merge-ratio", type=positive_float, metavar="R",
                    help="merged mode: a merge may raise M_q of eq. (22) to at most R "
                    "times that of its parts")
+    g.add_argument("--coverage-target", type=_share, metavar="S",
+                   help="share of an axis' training rows its polynomials must explain; "
+                   "below it th of that axis is raised stepwise "
+                   "(pwmp.models.fit.coverage; 0: only warn)")
     g.add_argument("--n-min", type=positive_int, metavar="N",
                    help="samples per hypercube N_min (Step 2)")
     g.add_argument("--max-iter", type=positive_int, metavar="N",
@@ -140,11 +154,11 @@ def _first_trajectories(rec, k: int):
 
 
 def format_summary(model) -> str:
-    """Per-axis table: axis, final th, n_m (before consolidation when it merged),
-    #coeffs, share of training rows explained, fit seconds; a warning per axis that got
-    no polynomial (with the best M95 its rejected fits reached) or explains less of its
-    training rows than the coverage target (:mod:`pwmp.models.fit.coverage`), a note
-    per axis whose th the coverage rule raised, and where the trajectories went."""
+    """Per-axis table: axis, final th, n_m, #coeffs, share of training rows explained,
+    fit seconds; a warning per axis that got no polynomial (with the best M95 its
+    rejected fits reached) or explains less of its training rows than the coverage
+    target (:mod:`pwmp.models.fit.coverage`); a note per axis whose th the coverage
+    rule raised or whose polynomials were consolidated; where the trajectories went."""
     from pwmp.models.core.records import fitted_th
     from pwmp.models.fit.coverage import coverage_warning
 
@@ -157,9 +171,10 @@ def format_summary(model) -> str:
         secs = nan if a.fit.fit_seconds is None else float(a.fit.fit_seconds)
         th = fitted_th(model, a.axis)
         share = a.fit.explained_share
-        n_m = (f"{a.fit.n_models_fitted}>{a.n_models}"
-               if a.fit.n_models_fitted not in (None, a.n_models) else str(a.n_models))
-        lines.append(f"{a.axis:>4} {nan if th is None else th:>5.3g} {n_m:>7} "
+        if a.fit.n_models_fitted not in (None, a.n_models):
+            notes.append(f"note: axis {a.axis}: {a.fit.n_models_fitted} polynomials "
+                         f"consolidated to {a.n_models} (pwmp.models.fit.consolidate)")
+        lines.append(f"{a.axis:>4} {nan if th is None else th:>5.3g} {a.n_models:>7} "
                      f"{a.n_coeffs:>8} {nan if share is None else 100 * share:>7.1f} "
                      f"{secs:>8.2f}")
         if a.fit.th_steps:

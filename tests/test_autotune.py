@@ -94,7 +94,8 @@ def test_excitation_rule(tiny):
 
 
 FAST = FitConfig(degree=2, max_iter=40, n_min=60, jobs=1,
-                 calibration={"window": WINDOW})
+                 calibration={"window": WINDOW},
+                 coverage_target=0.0)  # th as the search chose it (coverage: warn only)
 
 
 def test_autotune_picks_the_most_detecting_pair(tiny):

@@ -81,7 +81,7 @@ def test_fit_summary_and_model_id(fitted):
     path, out, err = fitted
     model = load_model(path)
     lines = out.strip().splitlines()
-    assert lines[0].split() == ["axis", "th", "n_m", "#coeffs", "fit", "s"]
+    assert lines[0].split() == ["axis", "th", "n_m", "#coeffs", "expl", "%", "fit", "s"]
     rows = [ln.split() for ln in lines[2:6]]
     assert [int(r[0]) for r in rows] == [1, 2, 3, 4]
     for r, a in zip(rows, model.axes):
@@ -116,11 +116,13 @@ def test_fit_options_reach_the_model(capsys, data, tmp_path):
     path = tmp_path / "m.pwmp"
     rc = main(["fit", str(data), "-o", str(path), "--degree", "2", "--max-iter", "40",
                "--jobs", "1", "--axes", "1,3", "--th", "0.4", "--mode", "literal",
-               "--seed", "3", "--n-min", "120", "--train-trajectories", "2"])
+               "--seed", "3", "--n-min", "120", "--train-trajectories", "2",
+               "--coverage-target", "0"])
     assert rc == 0, capsys.readouterr().err
     model = load_model(path)
     assert [a.axis for a in model.axes] == [1, 3]
     cfg = model.metadata["fit_config"]
+    assert cfg["coverage_target"] == 0.0  # th as given: the rule only warns
     assert (cfg["th"], cfg["mode"], cfg["seed"], cfg["n_min"], cfg["max_iter"]) == (
         0.4, "literal", 3, 120, 40)
     assert cfg["solver"] == FitConfig().solver  # not given: FitConfig's default
