@@ -501,8 +501,10 @@ def autotune(rec: Recording, base: object | None = None, auto: AutoConfig | None
     results: list[tuple[Candidate, object]] = []
     for th in auto.th:
         for degree in auto.degree:
+            # a candidate is its th: the coverage rule's refits (which raise th) would
+            # score another candidate than the one the table names (the warning stays)
             cfg = replace(base, th=float(th), degree=int(degree), calibration_holdout=0.0,
-                          calibration=cal_cfg.to_dict())
+                          calibration=cal_cfg.to_dict(), coverage_target=0.0)
             t0 = time.perf_counter()
             model = fit_model(train, cfg, progress=progress)
             fit_s = time.perf_counter() - t0
