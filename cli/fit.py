@@ -108,6 +108,7 @@ def add_arguments(parser) -> None:
                    help="use only the first K trajectories of DATA")
     d.add_argument("--jobs", type=_non_negative_int, metavar="N",
                    help="parallel axis fits (0: one per core)")
+    add_calibration_arguments(parser)
     a = parser.add_argument_group(
         "automatic th and degree (pwmp.models.fit.autotune)",
         "fit every (th, degree) pair on the first trajectories, calibrate η on held-out "
@@ -126,7 +127,102 @@ def _config(args):
 
     given = {k: getattr(args, k) for k in _CONFIG_FIELDS
              if getattr(args, k, None) is not None}
+    given.update(_calibration_given(args))
     return FitConfig(**given)
+
+
+# ------------------------------------------------------------------ calibration of η
+#: command-line destination -> CalibrationConfig field (the defaults live there)
+_CALIBRATION_FIELDS = {"fa": "fa", "r": "r", "window": "window", "metric": "metric",
+                       "eta_method": "method", "quantile": "quantile",
+                       "margin": "margin", "folds": "folds"}
+
+
+def _probability(text: str) -> float:
+    value = float(text)
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not in (0, 1]")
+    return value
+
+
+def _holdout(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not in [0, 1)")
+    return value
+
+
+def add_calibration_arguments(parser) -> None:
+    """Options of η (eqs. 1-2): an option left out takes the
+    pwmp.models.core.records.CalibrationConfig default (stored in the model)."""
+    from pwmp.models.core.metrics import METRICS
+    from pwmp.models.core.records import ETA_METHODS, CalibrationConfig
+
+    d = CalibrationConfig()
+    c = parser.add_argument_group(
+        "calibration of η (eqs. 1-2)",
+        "η is calibrated on healthy residuals the polynomials were not fitted on; an "
+        "option left out takes the pwmp.models.core.records.CalibrationConfig default; "
+        "the false-alarm rate it gives on those residuals is printed beside the request")
+    c.add_argument("--metric", choices=sorted(METRICS),
+                   help=f"windowed metric M of eq. (1) (default {d.metric})")
+    c.add_argument("--window", type=positive_int, metavar="T",
+                   help=f"window T of M in samples (default {d.window})")
+    c.add_argument("--eta-method", choices=ETA_METHODS,
+                   help="rule for η: eq2 (eq. 2 with --fa, --r), quantile (--margin × "
+                   "the --quantile of M) or trajmax (--margin × the --quantile of the "
+                   f"per-trajectory maxima of M) (default {d.method})")
+    c.add_argument("--fa", type=_probability, metavar="FA",
+                   help=f"false-alarm level FA of eq. (2) (default {d.fa:g})")
+    c.add_argument("--r", type=positive_int, metavar="R",
+                   help=f"moment order r of eq. (2) (default {d.r})")
+    c.add_argument("--quantile", type=_probability, metavar="Q",
+                   help=f"quantile of the quantile/trajmax rules (default {d.quantile:g})")
+    c.add_argument("--margin", type=positive_float, metavar="X",
+                   help=f"factor on that quantile (default {d.margin:g})")
+    c.add_argument("--folds", type=_non_negative_int, metavar="K",
+                   help="cross-fitting: K models fitted on K-1 folds of the trajectories "
+                   "give every trajectory's out-of-fold residual for η; 0 or 1: one "
+                   f"held-out share, --calibration-holdout (default {d.folds})")
+    c.add_argument("--calibration-holdout", type=_holdout, metavar="F",
+                   help="without cross-fitting: share of the trajectories (every "
+                   "1/F-th) held out of the fit for η; 0: η on the training rows "
+                   "(default pwmp.models.fit.fitting.FitConfig.calibration_holdout)")
+
+
+def _calibration_given(args) -> dict:
+    """FitConfig fields of the calibration options given (the others keep defaults)."""
+    cal = {f: getattr(args, k) for k, f in _CALIBRATION_FIELDS.items()
+           if getattr(args, k, None) is not None}
+    out = {"calibration": cal} if cal else {}
+    if getattr(args, "calibration_holdout", None) is not None:
+        out["calibration_holdout"] = args.calibration_holdout
+    return out
+
+
+def format_calibration(model) -> str:
+    """Per axis: η, its rule, the requested false-alarm level and the share of the
+    calibration instants with M ≥ η (out of fold when cross-fitted), and the calibration
+    rows no polynomial covered (left out of M)."""
+    meta = model.metadata.get("calibration_data") or {}
+    where = (f"out-of-fold residuals ({meta['folds']} folds)" if meta.get("folds")
+             else "held-out trajectories" if meta else "training rows")
+    head = (f"{'axis':>4} {'η':>9} {'rule':>14} {'FA asked':>9} {'FA on cal.':>10} "
+            f"{'rows out':>8}")
+    lines = [f"η calibrated on {where}:", head, "-" * len(head)]
+    for a in model.axes:
+        c = a.calibration
+        if not c.calibrated:
+            lines.append(f"{a.axis:>4} {'-':>9} {c.unmonitored or c.error or '-'}")
+            continue
+        e = c.eta
+        rule = (f"eq2 r={e.r}" if e.method == "eq2"
+                else f"{e.method} x{e.margin:g}")
+        measured = c.train_false_alarm_rate
+        measured = float("nan") if measured is None else measured
+        lines.append(f"{a.axis:>4} {e.eta:>9.4g} {rule:>14} {e.fa:>9.4g} "
+                     f"{measured:>10.4g} {e.n_out_of_domain:>8}")
+    return "\n".join(lines)
 
 
 def _first_trajectories(rec, k: int):
@@ -226,5 +322,6 @@ def run(args) -> int:
     except OSError as exc:
         raise PwmpError(f"cannot write {out}: {exc.strerror or exc}") from None
     print(format_summary(model))
+    print(format_calibration(model))
     print(f"model {model_id} written to {out} ({time.perf_counter() - t0:.1f} s)")
     return 0

@@ -16,6 +16,7 @@ from pwmp.models.core.threshold import (
     ThresholdError,
     eta_eq2,
     eta_quantile,
+    eta_trajectory_max,
     false_alarm_rate,
     windowed_metric_over_segments,
 )
@@ -107,7 +108,9 @@ def test_validation_errors():
     with pytest.raises(ThresholdError, match="no valid"):
         eta_eq2([np.nan, np.nan], fa=0.05, r=2)
     with pytest.raises(ThresholdError, match="q must"):
-        eta_quantile([1.0], 1.0)
+        eta_quantile([1.0], 1.5)
+    with pytest.raises(ThresholdError, match="margin"):
+        eta_quantile([1.0], 0.9, margin=0.0)
     assert issubclass(ThresholdError, PwmpError)
 
 
@@ -129,3 +132,37 @@ def test_windows_never_cross_a_segment():
     cal = eta_eq2(M, 0.05, 2)
     assert cal.n_windows == (300 - 19) + (200 - 19 - 10)
     assert windowed_metric_over_segments(factory, []).shape == (0,)
+
+
+def test_eta_quantile_margin_scales_the_quantile():
+    M = np.arange(1.0, 101.0)
+    base = eta_quantile(M, 0.9)
+    wide = eta_quantile(M, 0.9, margin=1.5)
+    assert wide.eta == pytest.approx(1.5 * base.eta)
+    assert (wide.method, wide.margin, wide.fa) == ("quantile", 1.5, pytest.approx(0.1))
+    assert eta_quantile(M, 1.0).eta == 100.0   # q = 1: the largest healthy M
+
+
+def test_eta_trajectory_max_is_a_quantile_of_the_maxima():
+    """η = margin · quantile of the per-trajectory maxima; NaN (warm-up, OOD) ignored,
+    a trajectory without a valid instant does not count."""
+    segs = [np.array([np.nan, 0.5, 1.0]), np.array([2.0, np.nan]),
+            np.array([0.1, 3.0, 0.2]), np.array([np.nan, np.nan])]
+    cal = eta_trajectory_max(segs, 1.0, margin=1.5)
+    assert cal.eta == pytest.approx(4.5)
+    assert (cal.n_trajectories, cal.n_windows, cal.method) == (3, 6, "trajmax")
+    assert cal.mu == pytest.approx(np.mean([0.5, 1.0, 2.0, 0.1, 3.0, 0.2]))
+    assert eta_trajectory_max(segs, 0.5).eta == pytest.approx(2.0)  # median of 1, 2, 3
+    with pytest.raises(ThresholdError, match="no valid"):
+        eta_trajectory_max([np.array([np.nan])], 1.0)
+    with pytest.raises(ThresholdError, match="margin"):
+        eta_trajectory_max(segs, 1.0, margin=-1.0)
+
+
+def test_eta_record_of_an_older_file_reads_with_the_new_fields_defaulted():
+    cal = eta_trajectory_max([np.array([1.0, 2.0])], 1.0, margin=2.0)
+    assert EtaCalibration.from_dict(cal.to_dict()) == cal
+    old = {"method": "eq2", "fa": 0.01, "r": 2, "mu": 1.0, "mu_r": 0.1, "eta": 4.0,
+           "n_windows": 10}
+    rec = EtaCalibration.from_dict(old)
+    assert (rec.margin, rec.n_out_of_domain, rec.n_trajectories) == (1.0, 0, None)

@@ -1,7 +1,11 @@
 """Calibrate the windowed metric M (eq. 1) and its threshold η (eq. 2) per axis.
 
 η = μ_M + (μ_r / FA)^{1/r} over every valid instant of M on healthy data, windows never
-crossing a trajectory. The result is each axis' :class:`AxisCalibration`, which is all
+crossing a trajectory (or the quantile rules of :mod:`~pwmp.models.core.threshold`,
+``CalibrationConfig.method``). Rows no polynomial covers are left out of M and counted
+(``EtaCalibration.n_out_of_domain``). The healthy data are given as rows (the model's
+own residuals) or as candidate errors computed elsewhere (the out-of-fold residuals of
+:mod:`pwmp.models.fit.crossfit`). The result is each axis' :class:`AxisCalibration`, which is all
 the detector needs: the metric (name, window, parameters) and η. An axis without
 polynomial (n_m = 0) has no residual e of eq. (5), so no M and no η: its record is
 ``unmonitored`` (a reason) and the detector leaves it unmonitored (:func:`axis_metric`
@@ -11,6 +15,7 @@ is None, :func:`axis_eta` NaN).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from functools import partial
 
 import numpy as np
@@ -22,21 +27,24 @@ from pwmp.models.core.noise import NoiseScale
 from pwmp.models.core.recording import trajectory_slices
 from pwmp.models.core.polyset import min_candidate
 from pwmp.models.core.records import (
+    ETA_METHODS,
     NO_POLYNOMIAL,
     AxisCalibration,
     CalibrationConfig,
     MetricSpec,
 )
 from pwmp.models.core.threshold import (
+    EtaCalibration,
     eta_eq2,
     eta_quantile,
+    eta_trajectory_max,
     false_alarm_rate,
     windowed_metric_over_segments,
 )
 
 __all__ = ["NO_POLYNOMIAL", "AxisCalibration", "CalibrationConfig", "axis_eta",
            "axis_metric", "calibrate_axis", "calibrate_axis_or_error",
-           "calibrate_model", "eta_of", "fit_noise_scales", "metric_of", "monitored"]
+           "calibrate_model", "eta_of", "eta_rule", "fit_noise_scales", "metric_of", "monitored"]
 
 
 def _segments(cand: np.ndarray, traj: np.ndarray) -> list[np.ndarray]:
@@ -49,15 +57,24 @@ def calibrate_axis(cand: np.ndarray, traj: np.ndarray,
     ``unmonitored`` when n_m = 0."""
     if np.shape(cand)[1] == 0:
         return AxisCalibration(unmonitored=NO_POLYNOMIAL, config=cfg)
-    params = calibrate_metric_params(cfg.metric, min_candidate(cand))
+    e = min_candidate(cand)
+    params = calibrate_metric_params(cfg.metric, e)
     factory = partial(make_metric, cfg.metric, cfg.window, **params)
     M = windowed_metric_over_segments(factory, _segments(cand, traj))
-    if cfg.method == "quantile":
-        eta = eta_quantile(M, cfg.quantile)
-    else:
-        eta = eta_eq2(M, cfg.fa, cfg.r)
+    eta = replace(eta_rule(M, traj, cfg), n_out_of_domain=int(np.isnan(e).sum()))
     return AxisCalibration(metric=MetricSpec.of(factory()), eta=eta, config=cfg,
                            train_false_alarm_rate=false_alarm_rate(M, eta.eta))
+
+
+def eta_rule(M: np.ndarray, traj: np.ndarray, cfg: CalibrationConfig) -> EtaCalibration:
+    """η of the healthy M (rows of ``traj``) by the rule ``cfg.method``."""
+    if cfg.method == "quantile":
+        return eta_quantile(M, cfg.quantile, cfg.margin)
+    if cfg.method == "trajmax":
+        return eta_trajectory_max(_segments(M, traj), cfg.quantile, cfg.margin)
+    if cfg.method == "eq2":
+        return eta_eq2(M, cfg.fa, cfg.r)
+    raise PwmpError(f"unknown η method {cfg.method!r} (choose from {ETA_METHODS})")
 
 
 def calibrate_axis_or_error(cand: np.ndarray, traj: np.ndarray,
@@ -70,10 +87,13 @@ def calibrate_axis_or_error(cand: np.ndarray, traj: np.ndarray,
         return AxisCalibration(error=str(exc), config=cfg)
 
 
-def fit_noise_scales(model: PwmpModel, X: np.ndarray, tau: np.ndarray) -> None:
-    """Learn each axis' noise scale σ_a(x) (:mod:`pwmp.models.core.noise`) from healthy rows."""
+def fit_noise_scales(model: PwmpModel, X: np.ndarray, tau: np.ndarray,
+                     candidates: list[np.ndarray] | None = None) -> None:
+    """Learn each axis' noise scale σ_a(x) (:mod:`pwmp.models.core.noise`) from healthy
+    rows: the model's own candidate errors, or ``candidates`` (one (n, ·) per axis)."""
     Xn = model.normalise(X)
-    for a, cand in zip(model.axes, model.candidate_errors(X, tau)):
+    cands = model.candidate_errors(X, tau) if candidates is None else candidates
+    for a, cand in zip(model.axes, cands):
         try:
             a.noise = NoiseScale().fit(NoiseScale.state(Xn, a.axis, model.n_axes),
                                        min_candidate(cand))
@@ -81,11 +101,26 @@ def fit_noise_scales(model: PwmpModel, X: np.ndarray, tau: np.ndarray) -> None:
             a.noise = None
 
 
+def _scaled(model: PwmpModel, X: np.ndarray, candidates: list[np.ndarray]):
+    """``candidates`` as the detector sees them: divided by each axis' σ_a(x) (as
+    :meth:`PwmpModel.detection_errors` does for the model's own)."""
+    if all(getattr(a, "noise", None) is None for a in model.axes):
+        return candidates
+    Xn = model.normalise(X)
+    return [c if a.noise is None else
+            c / a.noise.scale(NoiseScale.state(Xn, a.axis, model.n_axes))[:, None]
+            for a, c in zip(model.axes, candidates)]
+
+
 def calibrate_model(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.ndarray,
-                    cfg: CalibrationConfig | None = None) -> PwmpModel:
+                    cfg: CalibrationConfig | None = None, *,
+                    candidates: list[np.ndarray] | None = None) -> PwmpModel:
     """Fill every axis' calibration from healthy features/torques (rows of ``traj``).
 
-    With ``cfg.noise_scale`` the first half of the trajectories learns the noise scale
+    ``candidates`` (one (n, ·) array per axis, in the model's units): the healthy
+    candidate errors to calibrate on instead of the model's own on these rows — the
+    out-of-fold residuals of :func:`pwmp.models.fit.crossfit.out_of_fold`. With
+    ``cfg.noise_scale`` the first half of the trajectories learns the noise scale
     σ_a(x) and the other half calibrates η on e/σ (one trajectory: both on it).
     """
     cfg = cfg or CalibrationConfig.from_dict(model.metadata.get("fit_config", {}).get(
@@ -95,12 +130,19 @@ def calibrate_model(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.n
         ids = np.unique(traj)
         first = np.isin(traj, ids[:max(1, ids.size // 2)])
         rest = ~first if ids.size > 1 else first
-        fit_noise_scales(model, X[first], tau[first])
+        fit_noise_scales(model, X[first], tau[first],
+                         None if candidates is None else [c[first] for c in candidates])
         X, tau, traj = X[rest], tau[rest], traj[rest]
+        if candidates is not None:
+            candidates = [c[rest] for c in candidates]
     elif learns_noise:
         for a in model.axes:
             a.noise = None
-    for a, cand in zip(model.axes, model.detection_errors(X, tau)):
+    errors = (model.detection_errors(X, tau) if candidates is None
+              else _scaled(model, X, candidates))
+    for a, cand in zip(model.axes, errors):
+        if candidates is not None and a.n_models == 0:
+            cand = cand[:, :0]  # no polynomial in the model: unmonitored, whatever the folds
         a.calibration = calibrate_axis_or_error(cand, traj, cfg)
     return model
 

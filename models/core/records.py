@@ -37,9 +37,21 @@ def _known(cls, d: Any, what: str, drop: tuple = ()) -> dict:
     return d
 
 
+#: the rules for η: eq. (2), a quantile of M, a quantile of the per-trajectory maxima
+ETA_METHODS = ("eq2", "quantile", "trajmax")
+
+
 @dataclass(frozen=True)
 class CalibrationConfig:
-    """Metric of eq. (1) and the rule for η: eq. (2) with (fa, r), or a quantile."""
+    """Metric of eq. (1), the rule for η and the healthy data it is computed on.
+
+    ``method``: ``"eq2"`` (eq. 2 with ``fa``, ``r``), ``"quantile"`` (``margin`` times
+    the ``quantile`` of M) or ``"trajmax"`` (``margin`` times the ``quantile`` of the
+    per-trajectory maxima of M); see :mod:`pwmp.models.core.threshold`. ``folds``: K of
+    the cross-fitting (:mod:`pwmp.models.fit.crossfit`: η from the out-of-fold M of
+    every trajectory); below 2, one held-out share of the trajectories
+    (``FitConfig.calibration_holdout``). The one source of these defaults.
+    """
 
     metric: str = "mean"
     window: int = 250
@@ -48,6 +60,8 @@ class CalibrationConfig:
     method: str = "eq2"
     quantile: float = 0.999
     noise_scale: bool = True
+    margin: float = 1.0
+    folds: int = 4
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -29,6 +29,7 @@ __all__ = [
     "ThresholdError",
     "eta_eq2",
     "eta_quantile",
+    "eta_trajectory_max",
     "false_alarm_rate",
     "windowed_metric_over_segments",
 ]
@@ -45,7 +46,7 @@ class EtaCalibration:
     Attributes
     ----------
     method : str
-        ``"eq2"`` (eq. 2) or ``"quantile"``.
+        ``"eq2"`` (eq. 2), ``"quantile"`` or ``"trajmax"``.
     fa : float
         Requested false-alarm level (``1 − q`` for the quantile method).
     r : int or None
@@ -58,6 +59,13 @@ class EtaCalibration:
         The threshold η.
     n_windows : int
         Number of valid (finite) instances of M used.
+    margin : float
+        Factor applied to the quantile (``quantile``, ``trajmax``); 1 for eq. (2).
+    n_out_of_domain : int
+        Calibration rows left out of M because no polynomial covered them (counted,
+        never in μ_M); 0 in files older than the field.
+    n_trajectories : int or None
+        Trajectories whose M entered η (``trajmax``: the number of maxima).
     """
 
     method: str
@@ -67,6 +75,9 @@ class EtaCalibration:
     mu_r: float | None
     eta: float
     n_windows: int
+    margin: float = 1.0
+    n_out_of_domain: int = 0
+    n_trajectories: int | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -82,6 +93,10 @@ class EtaCalibration:
                 mu_r=None if d["mu_r"] is None else float(d["mu_r"]),
                 eta=float(d["eta"]),
                 n_windows=int(d["n_windows"]),
+                margin=float(d.get("margin", 1.0)),
+                n_out_of_domain=int(d.get("n_out_of_domain", 0)),
+                n_trajectories=(None if d.get("n_trajectories") is None
+                                else int(d["n_trajectories"])),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ThresholdError(f"not an η calibration record: {exc!r}") from None
@@ -130,25 +145,73 @@ def eta_eq2(M_healthy: np.ndarray, fa: float, r: int) -> EtaCalibration:
     return EtaCalibration("eq2", fa, int(r), mu, mu_r, float(eta), int(m.size))
 
 
-def eta_quantile(M_healthy: np.ndarray, q: float) -> EtaCalibration:
-    """Empirical alternative to eq. (2): η = q-quantile of the healthy M.
+def _check_q(q: Any) -> float:
+    try:
+        q = float(q)
+    except (TypeError, ValueError):
+        raise ThresholdError(f"q must be a number, got {q!r}") from None
+    if not 0.0 < q <= 1.0:
+        raise ThresholdError(f"q must be in (0, 1], got {q}")
+    return q
+
+
+def _check_margin(margin: Any) -> float:
+    try:
+        margin = float(margin)
+    except (TypeError, ValueError):
+        raise ThresholdError(f"margin must be a number, got {margin!r}") from None
+    if not margin > 0.0 or not np.isfinite(margin):
+        raise ThresholdError(f"margin must be a positive number, got {margin}")
+    return margin
+
+
+def eta_quantile(M_healthy: np.ndarray, q: float, margin: float = 1.0) -> EtaCalibration:
+    """Empirical alternative to eq. (2): η = margin · (q-quantile of the healthy M).
 
     Parameters
     ----------
     M_healthy : ndarray, shape (n,)
         Healthy windowed metric; NaN ignored.
     q : float
-        Quantile in (0, 1), e.g. 0.99; recorded as ``fa = 1 − q``.
+        Quantile in (0, 1], e.g. 0.999; recorded as ``fa = 1 − q``.
+    margin : float
+        Factor > 0 on the quantile (1: the quantile itself).
     """
-    try:
-        q = float(q)
-    except (TypeError, ValueError):
-        raise ThresholdError(f"q must be a number, got {q!r}") from None
-    if not 0.0 < q < 1.0:
-        raise ThresholdError(f"q must be in (0, 1), got {q}")
+    q, margin = _check_q(q), _check_margin(margin)
     m = _valid(M_healthy)
     return EtaCalibration("quantile", 1.0 - q, None, float(m.mean()), None,
-                          float(np.quantile(m, q)), int(m.size))
+                          margin * float(np.quantile(m, q)), int(m.size), margin)
+
+
+def eta_trajectory_max(M_segments: Iterable[np.ndarray], q: float,
+                       margin: float = 1.0) -> EtaCalibration:
+    """η = margin · (q-quantile of the per-trajectory maxima of the healthy M).
+
+    An alarm of eq. (1) fires on a whole healthy trajectory as soon as one instant of M
+    reaches η, so the rate that matters to an operator is the share of healthy
+    trajectories with an alarm: this rule sets η above the largest M of all but a share
+    ``1 − q`` of the calibration trajectories, ``margin`` covering trajectories not seen
+    (q = 1: the largest healthy M). Segments without a valid instant are skipped.
+
+    Parameters
+    ----------
+    M_segments : iterable of ndarray
+        Healthy M of each trajectory (NaN ignored), e.g. split from
+        :func:`windowed_metric_over_segments`.
+    q : float
+        Quantile in (0, 1] over the trajectories' maxima; recorded as ``fa = 1 − q``.
+    margin : float
+        Factor > 0 on that quantile.
+    """
+    q, margin = _check_q(q), _check_margin(margin)
+    valid = [m[np.isfinite(m)] for m in (np.asarray(s, dtype=float).ravel()
+                                         for s in M_segments)]
+    valid = [m for m in valid if m.size]
+    m = _valid(np.concatenate(valid) if valid else np.zeros(0))
+    peaks = np.array([v.max() for v in valid])
+    return EtaCalibration("trajmax", 1.0 - q, None, float(m.mean()), None,
+                          margin * float(np.quantile(peaks, q)), int(m.size), margin,
+                          n_trajectories=int(peaks.size))
 
 
 def false_alarm_rate(M: np.ndarray, eta: float) -> float:

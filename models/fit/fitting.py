@@ -28,6 +28,7 @@ from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.records import CalibrationConfig
 from pwmp.models.core.features import FeatureSpec, Normalizer
 from pwmp.models.core.library import make_library
+from pwmp.models.fit.crossfit import n_folds, out_of_fold
 from pwmp.models.fit.merging import SegmentMergingFitter
 from pwmp.models.core.model import AxisModel, PwmpModel
 from pwmp.models.core.records import FitInfo, axis_th
@@ -235,14 +236,18 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     """Fit every requested axis of ``rec`` (Algorithm 1) and calibrate η.
 
     ``progress(axis, record_or_None)`` is called in the parent process as fits advance.
-    ``calibrate(model, X, tau, traj)`` (optional) fills each axis' calibration, on the
-    last ``cfg.calibration_holdout`` of the trajectories, held out of the fit (when
-    there are at least 4), else on the training rows.
+    ``calibrate(model, X, tau, traj)`` (optional) fills each axis' calibration: with
+    ``folds`` ≥ 2 in ``cfg.calibration`` on the out-of-fold residuals of every
+    trajectory (:mod:`pwmp.models.fit.crossfit`, passed as ``candidates=``), else on
+    every ``1/cfg.calibration_holdout``-th trajectory, held out of the fit (when there
+    are at least 4), else on the training rows.
     """
     cfg = cfg or FitConfig()
     cal_rec = None
     ids = rec.trajectory_ids()
-    if calibrate is not None and cfg.calibration_holdout > 0 and ids.size >= 4:
+    folds = n_folds(cfg, ids.size) if calibrate is not None else 0
+    if calibrate is not None and not folds and cfg.calibration_holdout > 0 \
+            and ids.size >= 4:
         # η is calibrated on healthy trajectories the polynomials were not fitted on.
         # Interleaved (every k-th trajectory), so that a recording whose conditions
         # drift over its trajectories calibrates on the same conditions it fits.
@@ -338,7 +343,10 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
                                "n_samples": int(X.shape[0]), "uses_qd": rec.qd is not None,
                                "n_trajectories": int(np.unique(traj).size)}})
     if calibrate is not None:
-        if cal_rec is not None:
+        if folds:  # η from every trajectory's out-of-fold residuals
+            calibrate = partial(calibrate, candidates=out_of_fold(
+                model, rec, X, tau, traj, cfg, folds, fit_model))
+        elif cal_rec is not None:
             X, tau, traj = training_matrix(cal_rec, spec)
             model.metadata["calibration_data"] = {
                 "n_trajectories": int(np.unique(traj).size), "n_samples": int(X.shape[0]),
