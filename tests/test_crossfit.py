@@ -89,7 +89,7 @@ def test_fit_model_calibrates_on_the_out_of_fold_residuals(rec, crossfitted):
     calibrate_model(model, X, tau, traj, CalibrationConfig(folds=3), candidates=cands)
     assert [a.calibration for a in fitted.axes] == [a.calibration for a in model.axes]
     for a in fitted.axes:
-        assert a.calibration.calibrated and a.calibration.config.folds == 3
+        assert a.calibration.calibrated
         assert 0.0 <= a.calibration.train_false_alarm_rate <= 1.0
 
 

@@ -64,7 +64,14 @@ class CalibrationConfig:
     folds: int = 4
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """The file's map. ``margin`` only when it is not 1 (a file older than the key
+        means 1); ``folds`` never: which data η came from is the model's
+        ``metadata["calibration_data"]`` (``folds`` there when cross-fitted)."""
+        d = asdict(self)
+        del d["folds"]
+        if d["margin"] == 1.0:
+            del d["margin"]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> CalibrationConfig:

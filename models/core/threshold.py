@@ -80,7 +80,14 @@ class EtaCalibration:
     n_trajectories: int | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """The file's map; the fields added after schema 1 only when they differ from
+        what an older file means by their absence (margin 1, no row out of domain)."""
+        d = asdict(self)
+        for k, absent in (("margin", 1.0), ("n_out_of_domain", 0),
+                          ("n_trajectories", None)):
+            if d[k] == absent:
+                del d[k]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EtaCalibration:
@@ -130,12 +137,7 @@ def eta_eq2(M_healthy: np.ndarray, fa: float, r: int) -> EtaCalibration:
     -------
     EtaCalibration
     """
-    try:
-        fa = float(fa)
-    except (TypeError, ValueError):
-        raise ThresholdError(f"fa must be a number, got {fa!r}") from None
-    if not 0.0 < fa <= 1.0:
-        raise ThresholdError(f"fa must be in (0, 1], got {fa}")
+    fa = _number("fa", fa, lambda v: 0.0 < v <= 1.0, "in (0, 1]")
     if isinstance(r, bool) or not isinstance(r, int | np.integer) or r < 1:
         raise ThresholdError(f"r must be an integer >= 1, got {r!r}")
     m = _valid(M_healthy)
@@ -145,24 +147,24 @@ def eta_eq2(M_healthy: np.ndarray, fa: float, r: int) -> EtaCalibration:
     return EtaCalibration("eq2", fa, int(r), mu, mu_r, float(eta), int(m.size))
 
 
-def _check_q(q: Any) -> float:
+def _number(name: str, value: Any, ok: Callable[[float], bool], what: str) -> float:
+    """``value`` as a float for which ``ok`` holds, else :class:`ThresholdError`."""
     try:
-        q = float(q)
+        value = float(value)
     except (TypeError, ValueError):
-        raise ThresholdError(f"q must be a number, got {q!r}") from None
-    if not 0.0 < q <= 1.0:
-        raise ThresholdError(f"q must be in (0, 1], got {q}")
-    return q
+        raise ThresholdError(f"{name} must be a number, got {value!r}") from None
+    if not ok(value):
+        raise ThresholdError(f"{name} must be {what}, got {value}")
+    return value
+
+
+def _check_q(q: Any) -> float:
+    return _number("q", q, lambda v: 0.0 < v <= 1.0, "in (0, 1]")
 
 
 def _check_margin(margin: Any) -> float:
-    try:
-        margin = float(margin)
-    except (TypeError, ValueError):
-        raise ThresholdError(f"margin must be a number, got {margin!r}") from None
-    if not margin > 0.0 or not np.isfinite(margin):
-        raise ThresholdError(f"margin must be a positive number, got {margin}")
-    return margin
+    return _number("margin", margin, lambda v: 0.0 < v < float("inf"),
+                   "a positive number")
 
 
 def eta_quantile(M_healthy: np.ndarray, q: float, margin: float = 1.0) -> EtaCalibration:
