@@ -33,6 +33,7 @@ QUOTED = [
     (r"default h = (\d+), polyorder (\d+)", (FIT.half_width, FIT.polyorder)),
     (r"default moving mean over (\d+) samples, FA = ([\d.]+), r = (\d+)",
      (CAL.window, CAL.fa, CAL.r)),
+    (r"cross-fitting, default (\d+) folds by trajectory", (CAL.folds,)),
     (r"≤ ([\d.]+)× that of its parts", (FIT.merge_ratio,)),
     (r"plus a (\d+)-term offset", (_merging_default("offset_terms"),)),
     (r"ρ₀ = ([\d.]+), growth ([\d.]+)", (FIT.rho0, FIT.growth)),
