@@ -107,7 +107,7 @@ def _scaled(model: PwmpModel, X: np.ndarray, candidates: list[np.ndarray]):
     if all(getattr(a, "noise", None) is None for a in model.axes):
         return candidates
     Xn = model.normalise(X)
-    return [c if a.noise is None else
+    return [c if getattr(a, "noise", None) is None else
             c / a.noise.scale(NoiseScale.state(Xn, a.axis, model.n_axes))[:, None]
             for a, c in zip(model.axes, candidates)]
 
