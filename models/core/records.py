@@ -61,7 +61,7 @@ class CalibrationConfig:
     quantile: float = 0.999
     noise_scale: bool = True
     margin: float = 1.0
-    folds: int = 3
+    folds: int = 0
 
     def to_dict(self) -> dict:
         """The file's map. ``margin`` only when it is not 1 (a file older than the key
