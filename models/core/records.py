@@ -37,9 +37,21 @@ def _known(cls, d: Any, what: str, drop: tuple = ()) -> dict:
     return d
 
 
+#: the rules for η: eq. (2), a quantile of M, a quantile of the per-trajectory maxima
+ETA_METHODS = ("eq2", "quantile", "trajmax")
+
+
 @dataclass(frozen=True)
 class CalibrationConfig:
-    """Metric of eq. (1) and the rule for η: eq. (2) with (fa, r), or a quantile."""
+    """Metric of eq. (1), the rule for η and the healthy data it is computed on.
+
+    ``method``: ``"eq2"`` (eq. 2 with ``fa``, ``r``), ``"quantile"`` (``margin`` times
+    the ``quantile`` of M) or ``"trajmax"`` (``margin`` times the ``quantile`` of the
+    per-trajectory maxima of M); see :mod:`pwmp.models.core.threshold`. ``folds``: K of
+    the cross-fitting (:mod:`pwmp.models.fit.crossfit`: η from the out-of-fold M of
+    every trajectory); below 2, one held-out share of the trajectories
+    (``FitConfig.calibration_holdout``). The one source of these defaults.
+    """
 
     metric: str = "mean"
     window: int = 250
@@ -48,9 +60,18 @@ class CalibrationConfig:
     method: str = "eq2"
     quantile: float = 0.999
     noise_scale: bool = True
+    margin: float = 1.0
+    folds: int = 0
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """The file's map. ``margin`` only when it is not 1 (a file older than the key
+        means 1); ``folds`` never: which data η came from is the model's
+        ``metadata["calibration_data"]`` (``folds`` there when cross-fitted)."""
+        d = asdict(self)
+        del d["folds"]
+        if d["margin"] == 1.0:
+            del d["margin"]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> CalibrationConfig:
