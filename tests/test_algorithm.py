@@ -255,10 +255,9 @@ def test_pwmp_fit_defaults_are_the_fitters_defaults(library):
         assert (cli.n_grow, cli.neighbourhood, cli.n_refine) == (5, "window", 1)
     cli = make_fitter(FitConfig(), library, axis=1)
     own = SegmentMergingFitter(library, cli.solver, random_state=cli.random_state)
-    # the one field FitConfig keeps its own default for: a memory budget in GiB (4),
-    # where SegmentMergingFitter's gram_bytes defaults to 1 GiB (changing either would
-    # change which fits subsample, hence model ids)
-    assert _params(cli) == _params(own) | {"gram_bytes": 4 * 2 ** 30}
+    # the memory budget too: FitConfig.gram_gib is the fitter's gram_bytes in GiB
+    assert _params(cli) == _params(own)
+    assert FitConfig().gram_gib * 2 ** 30 == own.gram_bytes
 
 
 def test_modelling_notes_quote_these_defaults():

@@ -74,7 +74,7 @@ class FitConfig:
     mode: str = "merged"
     merge_ratio: float = _merged("merge_ratio")
     n_candidates: int = _merged("n_candidates")
-    gram_gib: float = 4.0
+    gram_gib: float = _merged("gram_bytes") / 2 ** 30
     n_min: int = _cube("n_min")
     rho0: float = _cube("rho0")
     growth: float = _cube("growth")
@@ -177,34 +177,78 @@ def _fit_info(fitter, n_train: int) -> FitInfo:
 
 
 def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress):
-    """Merged mode: one :class:`~pwmp.models.fit.merging.SegmentDesign` for every axis (the
-    library and the Gram matrices computed once), then the axes in ``jobs`` threads
-    (numpy releases the GIL in the heavy parts; nothing is copied between them)."""
-    from concurrent.futures import ThreadPoolExecutor
-
+    """Merged mode: one :class:`~pwmp.models.fit.merging.SegmentDesign` for every axis
+    (the library screened, evaluated and the Gram matrices computed once, ``jobs``
+    threads), then the axes in ``jobs`` forked processes that inherit the design
+    (copy-on-write: only the fitted terms and coefficients come back). The axes' OMP
+    loops are Python-bound, so threads would share one core under the GIL. Without
+    ``fork`` or with one job, the axes run in this process; the models are the same."""
     from threadpoolctl import threadpool_limits
 
-    lock = threading.Lock()
-
-    def report(axis, rec):
-        if progress is not None and (rec is None or rec["accepted"]):
-            with lock:
-                progress(axis, rec)
+    from pwmp.models.core.polyset import PolynomialSet
 
     with threadpool_limits(limits=1):  # jobs-independent results (see _fit_axis)
         # the rows are split by cfg.seed alone: every axis sees the same split
         design = make_fitter(cfg, library, axes[0]).build_design(
             Xn, Y, traj, random_state=cfg.seed, jobs=jobs)
 
-        def one(k):
-            a = axes[k]
-            fitter = make_fitter(cfg, library, a, lambda r: report(a, r))
+    def one(k, report):
+        a = axes[k]
+        fitter = make_fitter(cfg, library, a,
+                             lambda r: report(a, r) if r["accepted"] else None)
+        with threadpool_limits(limits=1):
             fitter.fit_design(design, k)
-            report(a, None)
-            return a, (fitter.polyset_, fitter.y_ref_, _fit_info(fitter, Y.shape[0]))
+        ps = fitter.polyset_
+        return k, ([t.copy() for t in ps.terms], [c.copy() for c in ps.coefs],
+                   fitter.y_ref_, _fit_info(fitter, Y.shape[0]))
 
-        with ThreadPoolExecutor(max(1, jobs)) as ex:
-            return dict(ex.map(one, range(len(axes))))
+    def done(k, res):
+        if progress is not None:
+            progress(axes[k], None)
+        terms, coefs, y_ref, info = res
+        return axes[k], (PolynomialSet(library, terms, coefs), y_ref, info)
+
+    n_workers = min(max(1, jobs), len(axes))
+    if n_workers == 1 or not hasattr(os, "fork"):
+        rep = progress or (lambda a, r: None)
+        return dict(done(*one(k, rep)) for k in range(len(axes)))
+    ctx = mp.get_context("fork")
+    queue = ctx.Queue()
+
+    def worker(w):
+        try:
+            for k in range(w, len(axes), n_workers):
+                queue.put(("result",) + one(k, lambda a, r: queue.put(("progress", a, r))))
+        except Exception as exc:  # re-raised by the parent
+            queue.put(("error", w, f"{type(exc).__name__}: {exc}"))
+
+    procs = [ctx.Process(target=worker, args=(w,), daemon=True) for w in range(n_workers)]
+    for p in procs:
+        p.start()
+    results = {}
+    try:
+        while len(results) < len(axes):
+            try:
+                item = queue.get(timeout=1.0)
+            except queue_mod.Empty:
+                dead = [p.exitcode for p in procs if p.exitcode not in (None, 0)]
+                if dead:
+                    raise PwmpError(f"a fit process died (exit code {dead[0]})")
+                continue
+            if item[0] == "error":
+                raise PwmpError(f"fit failed: {item[2]}")
+            if item[0] == "progress":
+                if progress is not None:
+                    progress(item[1], item[2])
+                continue
+            axis, res = done(item[1], item[2])
+            results[axis] = res
+    finally:
+        for p in procs:
+            p.join(timeout=5)
+            if p.is_alive():
+                p.terminate()
+    return {a: results[a] for a in axes}
 
 
 class ProgressPrinter:

@@ -50,6 +50,7 @@ from pwmp.models.fit.algorithm import reference_scale, validate_training
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.library import FeatureLibrary
 from pwmp.models.core.polyset import PolynomialSet
+from pwmp.models.fit.screening import screen_terms, subsample_rows
 from pwmp.models.fit.solvers import GramStats, SparseSolver
 
 
@@ -81,8 +82,11 @@ class SegmentDesign:
     alone: every axis sees the same split.
     """
 
-    def __init__(self, library, Y, segments, fit_idx, chk_idx, Pc, stats, Pf):
+    def __init__(self, library, Y, segments, fit_idx, chk_idx, Pc, stats, Pf,
+                 terms=None):
         self.library, self.Y = library, Y
+        #: library indices of the design's columns (all terms when not screened)
+        self.terms = np.arange(library.n_terms) if terms is None else terms
         self.segments, self.fit_idx, self.chk_idx = segments, fit_idx, chk_idx
         self.Pc, self.stats, self.Pf = Pc, stats, Pf
 
@@ -94,13 +98,16 @@ class SegmentDesign:
     def build(cls, library: FeatureLibrary, Xn: np.ndarray, Y: np.ndarray,
               groups, *, n_min: int, segment_rows: int, holdout: float, fit_rows: int,
               check_rows: int, gram: bool, gram_bytes: int, random_state: int,
-              jobs: int = 1) -> SegmentDesign:
+              jobs: int = 1, screen: int = 0, screen_rows: int = 0) -> SegmentDesign:
         """Cut (Xn, Y) into segments and evaluate what the fits need.
 
         ``Y`` (n, T): the targets (one per axis). ``gram``: whether the solver can fit
         from Gram statistics; they are used when the segments' matrices fit in
         ``gram_bytes``. ``jobs`` threads evaluate the segments (each with its own rows,
-        so the result does not depend on ``jobs``). The other parameters are those of
+        so the result does not depend on ``jobs``). ``screen`` > 0: the columns are
+        the terms :func:`~pwmp.models.fit.screening.screen_terms` keeps with
+        ``screen`` terms per target on ``screen_rows`` fit rows drawn evenly over the
+        segments (seeded by ``random_state``). The other parameters are those of
         :class:`SegmentMergingFitter`, whose :meth:`~SegmentMergingFitter.build_design`
         passes them.
         """
@@ -120,11 +127,17 @@ class SegmentDesign:
             n_chk = max(1, int(round(holdout * rows.size)))
             chk_idx.append(np.sort(perm[:min(n_chk, check_rows)]))
             fit_idx.append(np.sort(perm[n_chk:][:fit_rows]))
-        use_gram = gram and len(segs) * library.n_terms ** 2 * 8 <= gram_bytes
+        terms = None
+        if screen > 0:
+            pick = subsample_rows(fit_idx, screen_rows, np.random.default_rng(
+                [random_state, 1]))
+            terms = screen_terms(library, Xn[pick], Y[pick], screen)
+        p = library.n_terms if terms is None else terms.size
+        use_gram = gram and len(segs) * p ** 2 * 8 <= gram_bytes
 
         def one(k):
-            Pf = library.evaluate(Xn[fit_idx[k]])
-            Pc = library.evaluate(Xn[chk_idx[k]])
+            Pf = library.evaluate(Xn[fit_idx[k]], terms)
+            Pc = library.evaluate(Xn[chk_idx[k]], terms)
             return Pc, (GramStats.of_targets(Pf, Y[fit_idx[k]]) if use_gram else Pf)
 
         if jobs > 1:
@@ -137,7 +150,7 @@ class SegmentDesign:
         Pc = [d[0] for d in done]
         return cls(library, Y, segs, fit_idx, chk_idx, Pc,
                    [d[1] for d in done] if use_gram else None,
-                   None if use_gram else [d[1] for d in done])
+                   None if use_gram else [d[1] for d in done], terms)
 
 
 class SegmentMergingFitter:
@@ -160,6 +173,12 @@ class SegmentMergingFitter:
     max_fit_rows : rows of one joint fit (subsampled evenly over its segments) when
         the fit runs on rows.
     final_rows : rows of the final refit of each accepted cluster (on rows).
+    screen_terms : > 0: before the segment fits, the library is screened to the union
+        over targets of ``screen_terms`` OMP terms each, on ``screen_rows`` pooled
+        rows (:mod:`~pwmp.models.fit.screening`); every fit then chooses among those
+        columns (the polynomials keep indices into the whole library). 0: the whole
+        library.
+    screen_rows : rows of the screening (drawn evenly over the segments).
     gram_bytes : when the solver supports it (OMP) and the segments' Gram matrices
         fit in this many bytes, every fit uses the sufficient statistics of *all* the
         fit rows of its segments (:class:`~pwmp.models.fit.solvers.GramStats`), at a cost
@@ -186,6 +205,7 @@ class SegmentMergingFitter:
                  n_candidates: int = 6, segment_rows: int = 7500, holdout: float = 0.3,
                  fit_rows: int = 5000, check_rows: int = 1000,
                  max_fit_rows: int = 8000, final_rows: int = 16000,
+                 screen_terms: int = 150, screen_rows: int = 6000,
                  gram_bytes: int = 2 ** 30, offset_terms: int = 10,
                  fit_tol: float = 0.05,
                  random_state: int = 0, progress=None):
@@ -202,6 +222,8 @@ class SegmentMergingFitter:
         self.check_rows = check_rows
         self.max_fit_rows = max_fit_rows
         self.final_rows = final_rows
+        self.screen_terms = screen_terms
+        self.screen_rows = screen_rows
         self.gram_bytes = gram_bytes
         self.offset_terms = offset_terms
         self.fit_tol = fit_tol
@@ -268,7 +290,7 @@ class SegmentMergingFitter:
         if self.offset_terms <= 0 or not accepted:
             return [c + ("own",) for c in accepted], [m for _, _, m in rejected]
         segs0, p0, _ = accepted[0]
-        base = np.zeros(self.library.n_terms)
+        base = np.zeros(self._n_cols)
         base[p0[0]] = p0[1]
         out, still = [accepted[0] + ("own",)], []
         for segs, p, m in accepted[1:] + rejected:
@@ -309,7 +331,7 @@ class SegmentMergingFitter:
             fit_rows=self.fit_rows, check_rows=self.check_rows,
             gram=self.solver.supports_gram, gram_bytes=self.gram_bytes,
             random_state=self.random_state if random_state is None else random_state,
-            jobs=jobs)
+            jobs=jobs, screen=self.screen_terms, screen_rows=self.screen_rows)
 
     def fit_design(self, design: SegmentDesign, target: int = 0) -> SegmentMergingFitter:
         """Fit target column ``target`` of a :class:`SegmentDesign` (shared by axes)."""
@@ -331,6 +353,7 @@ class SegmentMergingFitter:
         self._Pf = design.Pf
         self._yf = None if use_gram else [y[r] for r in design.fit_idx]
         self._Pc = design.Pc
+        self._n_cols = design.terms.size
         self._yc = [y[r] for r in design.chk_idx]
         # clusters: id -> (segments, (terms, coefs), M_q)
         clusters = {}
@@ -416,7 +439,7 @@ class SegmentMergingFitter:
         terms, coefs, info = [], [], []
         polys, rejected = self._shared_base(accepted, failed, rng, stats_of)
         for segs, (t, c), m, kind in polys:
-            terms.append(t)
+            terms.append(design.terms[t])
             coefs.append(c)
             info.append({"segments": len(segs),
                          "rows": int(sum(segs_rows[s].size for s in segs)),
@@ -430,7 +453,7 @@ class SegmentMergingFitter:
         self.best_rejected_m95_ = min(rejected) if rejected else float("inf")
         if terms:  # estimated on the check rows (already evaluated), scaled to n
             e = np.concatenate([np.min([np.abs(yc - Pc[:, t] @ c)
-                                        for t, c in zip(terms, coefs)], axis=0)
+                                        for (_, (t, c), _, _) in polys], axis=0)
                                 for yc, Pc in zip(self._yc, self._Pc)])
             self.remaining_ = int(round(n * np.mean(e / y_ref > self.th)))
         else:

@@ -137,7 +137,7 @@ class OMPSolver(SparseSolver):
         cap = min(cap, max(1, stats.n - 1))  # as omp() on the rows
 
         def column(j):  # a column of the standardised Gram matrix, formed on demand
-            return stats.G[idx, idx[j]] / (scale * scale[j])
+            return stats.G[idx[j], idx] / (scale * scale[j])  # G is symmetric: a row
 
         beta = (np.zeros(idx.size) if idx.size == 0 or stats.yy <= 0 else
                 omp_core(column, bz, norms, stats.yy, cap, target))
@@ -161,50 +161,126 @@ def _trsv(L: np.ndarray, b: np.ndarray, trans: int = 0) -> np.ndarray:
     return x
 
 
-def omp_core(column, Zty: np.ndarray, norms: np.ndarray, yy: float, max_terms: int,
-             rss_target: float | None) -> np.ndarray:
-    """OMP from inner products only: ``column(j)`` = Zᵀz_j, Zᵀy, ‖z_j‖², yᵀy.
+class OmpPath:
+    """The state of one OMP run from inner products (Zᵀy, ‖z_j‖², yᵀy), one step at a
+    time: :meth:`choose` names the next columns, :meth:`add` takes their Zᵀz_j.
 
-    The same greedy choice as on the rows (corr = Zᵀy − Zᵀz_S β, rss = yᵀy − (Zᵀy)_S·β
-    at the least-squares β of the support), so it runs on rows or on a Gram matrix.
+    The greedy choice is corr = Zᵀy − Zᵀz_S β, rss = yᵀy − (Zᵀy)_S·β at the
+    least-squares β of the support (Cholesky-updated), so it runs on rows or on a Gram
+    matrix, and several paths over the same Z can share the columns they ask for
+    (:func:`omp_supports`).
     """
-    p = Zty.size
-    k_max = int(min(max_terms, p))
-    usable = norms > 0
-    support: list[int] = []
-    L = np.zeros((k_max, k_max))
-    C = np.zeros((p, k_max))  # Zᵀz_j of the support's columns
-    beta_s = np.zeros(0)
-    rss = yy
-    for k in range(k_max):
-        if rss_target is not None and rss <= rss_target:
-            break
-        corr = np.abs(Zty - C[:, :k] @ beta_s)
-        corr[~usable] = -1.0
-        if support:
-            corr[support] = -1.0
-        j = int(np.argmax(corr))
-        if corr[j] <= 1e-12 * np.sqrt(norms[j] * max(yy, 1e-300)):
-            break
-        cj = column(j)
+
+    def __init__(self, Zty: np.ndarray, norms: np.ndarray, yy: float, max_terms: int,
+                 rss_target: float | None):
+        self.Zty, self.norms, self.yy, self.rss_target = Zty, norms, yy, rss_target
+        p = Zty.size
+        self.k_max = int(min(max_terms, p))
+        self.usable = norms > 0
+        self.support: list[int] = []
+        self._sup = np.zeros(self.k_max, dtype=np.intp)  # the support as an array
+        self.L = np.zeros((self.k_max, self.k_max), order="F")  # as LAPACK wants it
+        self.Ct = np.zeros((self.k_max, p))  # row k: Zᵀz_j of the k-th support column
+        self.corr_ = np.empty(p)
+        self.beta_s = np.zeros(0)
+        self.rss = yy
+        self.done = self.k_max == 0
+
+    def choose(self, n_best: int = 1) -> list[int]:
+        """The next ``n_best`` columns by correlation with the residual (OMP: 1);
+        empty (and ``done``) when the path stops."""
+        k = len(self.support)
+        if self.done or k >= self.k_max or (self.rss_target is not None
+                                            and self.rss <= self.rss_target):
+            self.done = True
+            return []
+        corr = self.corr_
         if k:
-            w = _trsv(L[:k, :k], cj[support])
-            d2 = norms[j] - w @ w
-            if d2 <= 1e-10 * norms[j]:  # collinear with the support: stop here
-                break
+            np.subtract(self.Zty, self.beta_s @ self.Ct[:k], out=corr)
+        else:
+            corr[:] = self.Zty
+        np.abs(corr, out=corr)
+        corr[~self.usable] = -1.0
+        corr[self._sup[:k]] = -1.0
+        n_best = min(n_best, self.k_max - k)
+        best = (np.argsort(-corr, kind="stable")[:n_best] if n_best > 1
+                else [int(np.argmax(corr))])
+        out = [int(j) for j in best
+               if corr[j] > 1e-12 * np.sqrt(self.norms[j] * max(self.yy, 1e-300))]
+        self.done = not out
+        return out
+
+    def add(self, j: int, cj: np.ndarray) -> bool:
+        """Put column j (``cj`` = Zᵀz_j) in the support; False (nothing changes) when
+        it is collinear with the support."""
+        k, L, support = len(self.support), self.L, self.support
+        sup = self._sup[:k]
+        if k:
+            w = _trsv(L[:k, :k], cj[sup])
+            d2 = self.norms[j] - w @ w
+            if d2 <= 1e-10 * self.norms[j]:  # collinear with the support
+                return False
             L[k, :k] = w
             L[k, k] = np.sqrt(d2)
         else:
-            L[0, 0] = np.sqrt(norms[j])
+            L[0, 0] = np.sqrt(self.norms[j])
         support.append(j)
-        C[:, k] = cj
+        self._sup[k] = j
+        self.Ct[k] = cj
         Lk = L[:k + 1, :k + 1]
-        beta_s = _trsv(Lk, _trsv(Lk, Zty[support]), trans=1)
-        rss = yy - float(Zty[support] @ beta_s)
-    beta = np.zeros(p)
-    if support:
-        beta[support] = beta_s
-    return beta
+        zs = self.Zty[self._sup[:k + 1]]
+        self.beta_s = _trsv(Lk, _trsv(Lk, zs), trans=1)
+        self.rss = self.yy - float(zs @ self.beta_s)
+        return True
+
+    def beta(self) -> np.ndarray:
+        beta = np.zeros(self.Zty.size)
+        if self.support:
+            beta[self.support] = self.beta_s
+        return beta
+
+
+def omp_core(column, Zty: np.ndarray, norms: np.ndarray, yy: float, max_terms: int,
+             rss_target: float | None) -> np.ndarray:
+    """OMP from inner products only: ``column(j)`` = Zᵀz_j, Zᵀy, ‖z_j‖², yᵀy
+    (:class:`OmpPath` run to its end; a collinear column stops it)."""
+    path = OmpPath(Zty, norms, yy, max_terms, rss_target)
+    while (j := path.choose()) and path.add(j[0], column(j[0])):
+        pass
+    return path.beta()
+
+
+def omp_supports(Z: np.ndarray, Y: np.ndarray, max_terms: int,
+                 per_step: int = 1) -> list[np.ndarray]:
+    """Supports of one greedy path per column of ``Y`` (n, T) on the same
+    standardised ``Z`` (n, p), run in lockstep.
+
+    Each step of a path adds its ``per_step`` columns most correlated with its
+    residual (generalised OMP, Wang, Kwon & Shim 2012; ``per_step`` = 1 is the path of
+    :func:`omp`), a collinear one skipped. The columns Zᵀz_j that the paths ask for in
+    one step are computed in one product (one pass over Z, not one per column), and a
+    column asked for twice is computed once: the cost is about
+    (max_terms / per_step) passes over Z.
+    """
+    ZtY = Z.T @ Y
+    norms = np.einsum("ij,ij->j", Z, Z)
+    cap = min(max_terms, max(1, Z.shape[0] - 1))
+    paths = [OmpPath(ZtY[:, t], norms, float(Y[:, t] @ Y[:, t]), cap, None)
+             for t in range(Y.shape[1])]
+    cache: dict[int, np.ndarray] = {}
+    while True:
+        want = [(path, path.choose(per_step)) for path in paths if not path.done]
+        want = [(path, js) for path, js in want if js]
+        if not want:
+            break
+        new = sorted({j for _, js in want for j in js if j not in cache})
+        if new:
+            cols = Z[:, new].T @ Z  # (len(new), p): row i is Zᵀz_new[i]
+            cache.update((j, cols[i]) for i, j in enumerate(new))
+        for path, js in want:
+            added = [path.add(j, cache[j]) for j in js]
+            path.done = path.done or not any(added)
+    return [np.asarray(sorted(path.support), dtype=np.int64) for path in paths]
 
 
 class GramStats:

@@ -1,0 +1,187 @@
+"""Cost of the default fit against the number of axes, rows and pieces.
+
+    python benchmarks/fit_scale_benchmark.py [--quick] [--tag T]
+
+Each cell simulates a zoo DEVELOPMENT robot (``scara-1`` 4 axes, ``ur5-1`` 6 axes,
+``panda-1`` 7 axes; fit seed 11) and runs ``fit_model(rec, FitConfig())`` (mode
+"merged", library screening on) in a forked child: wall and CPU time of the fit, peak
+RSS of the child (``resource.getrusage(RUSAGE_SELF)`` in the child, recording
+included, as ``pwmp fit`` holds it). Pieces (segments) are trajectories: a cell with
+``pieces`` P of R rows simulates P trajectories of R / P rows.
+
+Baseline, in the same process: the whole-library fit of before the screening
+(``SegmentMergingFitter(screen_terms=0)``, as the code was) on the smallest cell of
+each baseline axis count; every cell of that axis count gets its wall time divided by
+that baseline's. Targets (issue 12): 6 axes, 160 k rows ≤ 30 s wall and ≤ 2 GB; 7 axes,
+160 k rows ≤ 45 s.
+
+Full grid: axes 4/6/7 × rows 20k/80k/160k at 2 500 rows a piece, pieces 8/32/64 at
+80 k rows on 6 axes, baselines on 4 and 6 axes at 20 k rows. ``--quick``: axes 4/6/7
+at 20 k rows and 6 axes at 160 k, baseline on 4 axes. Writes
+``benchmarks/out/fit_scale_benchmark{tag}.json``, ``.md`` and ``.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import multiprocessing as mp
+import os
+import resource
+import time
+
+from _common import OUT, log, machine, save_json, table
+
+ROBOTS = {4: ("scara-1", None), 6: ("ur5-1", "pick-place"), 7: ("panda-1", "mixed")}
+TARGETS = {6: (30.0, 2.0), 7: (45.0, 2.0)}   # at 160 k rows: wall s, peak RSS GB
+TARGET_ROWS = 160_000
+
+
+def grid(quick: bool):
+    """(cells, baselines): cells (axes, rows, pieces); baselines (axes, rows, pieces)."""
+    if quick:
+        cells = [(a, 20_000, 8) for a in (4, 6, 7)] + [(6, 160_000, 64)]
+        return cells, [(4, 20_000, 8)]
+    cells = [(a, r, r // 2500) for a in (4, 6, 7) for r in (20_000, 80_000, 160_000)]
+    cells += [(6, 80_000, p) for p in (8, 64) if (6, 80_000, p) not in cells]
+    return cells, [(4, 20_000, 8), (6, 20_000, 8)]
+
+
+def _child(conn, axes, rows, pieces, screen_terms):
+    from pwmp.models.fit import merging
+    from pwmp.models.fit.fitting import FitConfig, fit_model
+    from pwmp.models.sim.zoo import robot
+
+    try:
+        name, motion = ROBOTS[axes]
+        bot = robot(name)
+        rec = bot.simulate(pieces, rows / pieces / bot.rate_hz, 11, motion=motion)[0]
+        if screen_terms is not None:  # the baseline: the fitter as it was
+            own = merging.SegmentMergingFitter.__init__
+
+            def init(self, *a, **k):
+                own(self, *a, **(k | {"screen_terms": screen_terms}))
+            merging.SegmentMergingFitter.__init__ = init
+        terms = []
+        build = merging.SegmentDesign.build.__func__
+
+        def spy(cls, *a, **k):  # records the number of columns the fit chose among
+            d = build(cls, *a, **k)
+            terms.append(int(d.terms.size))
+            return d
+        merging.SegmentDesign.build = classmethod(spy)
+        t0, c0 = time.perf_counter(), time.process_time()
+        model = fit_model(rec, FitConfig())
+        out = {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+               "rows": int(rec.n_samples), "library_terms": model.library.n_terms,
+               "screened_terms": terms[0] if terms else None,
+               "n_m": [a.n_models for a in model.axes],
+               "n_coeffs": int(sum(a.n_coeffs for a in model.axes))}
+    except Exception as exc:  # reported by the parent
+        out = {"error": f"{type(exc).__name__}: {exc}"}
+    out["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
+    conn.send(out)
+    conn.close()
+
+
+def run_cell(axes, rows, pieces, screen_terms=None) -> dict:
+    """One fit in a forked child: its measurements (or ``error``)."""
+    ctx = mp.get_context("fork")
+    a, b = ctx.Pipe(duplex=False)
+    p = ctx.Process(target=_child, args=(b, axes, rows, pieces, screen_terms))
+    p.start()
+    b.close()
+    try:
+        res = a.recv()
+    except EOFError:
+        res = {"error": f"fit process died (exit {p.exitcode})"}
+    p.join()
+    res.update(axes=axes, pieces=pieces, robot=ROBOTS[axes][0],
+               target_rows=rows, load=os.getloadavg()[0])
+    return res
+
+
+def verdict(r) -> str:
+    if "error" in r or r["axes"] not in TARGETS or r["target_rows"] != TARGET_ROWS:
+        return ""
+    wall, rss = TARGETS[r["axes"]]
+    ok = r["wall_s"] <= wall and r["peak_rss_gb"] <= rss
+    return f"{'PASS' if ok else 'FAIL'} (≤{wall:g} s, ≤{rss:g} GB)"
+
+
+def report(cells, base) -> tuple[list, list]:
+    head = ["axes", "robot", "rows", "pieces", "terms", "screened", "wall s", "CPU s",
+            "RSS GB", "wall / base", "load", "n_m", "target"]
+    rows = []
+    for r in cells:
+        if "error" in r:
+            rows.append([r["axes"], r["robot"], r["target_rows"], r["pieces"]]
+                        + ["-"] * 8 + [r["error"]])
+            continue
+        b = base.get(r["axes"])
+        ratio = (r["wall_s"] / b["wall_s"] if b and "error" not in b else math.nan)
+        rows.append([r["axes"], r["robot"], r["rows"], r["pieces"], r["library_terms"],
+                     r["screened_terms"], round(r["wall_s"], 1), round(r["cpu_s"], 1),
+                     round(r["peak_rss_gb"], 2), round(ratio, 3), round(r["load"], 1),
+                     "/".join(map(str, r["n_m"])), verdict(r)])
+    return head, rows
+
+
+def plot(cells, path):
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    for axes in sorted({r["axes"] for r in cells}):
+        pts = sorted((r["rows"], r["wall_s"], r["peak_rss_gb"]) for r in cells
+                     if r["axes"] == axes and "error" not in r
+                     and r["pieces"] == r["target_rows"] // 2500)
+        if pts:
+            n, w, m = zip(*pts)
+            ax[0].plot(n, w, "o-", label=f"{axes} axes")
+            ax[1].plot(n, m, "o-", label=f"{axes} axes")
+    for a, lab in zip(ax, ("fit wall time (s)", "peak RSS (GB)")):
+        a.set_xlabel("training rows")
+        a.set_ylabel(lab)
+        a.grid(alpha=0.3)
+        a.legend()
+    fig.suptitle("fit_model(FitConfig()) cost (benchmarks/fit_scale_benchmark.py)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    log(f"wrote {path}")
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="small grid (smoke run)")
+    p.add_argument("--tag", default="", help="suffix of the output files")
+    args = p.parse_args()
+    cells, baselines = grid(args.quick)
+    base = {}
+    for axes, rows, pieces in baselines:
+        log(f"baseline (whole library): {axes} axes, {rows} rows, {pieces} pieces")
+        base[axes] = run_cell(axes, rows, pieces, screen_terms=0)
+        log(f"  {base[axes]}")
+    results = []
+    for axes, rows, pieces in cells:
+        log(f"cell: {axes} axes, {rows} rows, {pieces} pieces")
+        results.append(run_cell(axes, rows, pieces))
+        log(f"  {results[-1]}")
+    head, rows = report(results, base)
+    bhead, brows = report(list(base.values()), base)
+    text = (f"fit cost, default FitConfig() (wall / base: against the whole-library fit "
+            f"of the same axis count in this process)\n\n{table(head, rows)}\n\n"
+            f"baselines (screen_terms=0, as before the screening)\n\n"
+            f"{table(bhead, brows)}\n")
+    print(text)
+    OUT.mkdir(parents=True, exist_ok=True)
+    md = OUT / f"fit_scale_benchmark{args.tag}.md"
+    md.write_text("```\n" + text + "```\n")
+    log(f"wrote {md}")
+    save_json(f"fit_scale_benchmark{args.tag}.json",
+              {"machine": machine(), "quick": args.quick, "cells": results,
+               "baselines": list(base.values())})
+    plot(results, OUT / f"fit_scale_benchmark{args.tag}.png")
+
+
+if __name__ == "__main__":
+    main()
