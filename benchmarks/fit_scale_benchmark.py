@@ -4,9 +4,11 @@
 
 Each cell simulates a zoo DEVELOPMENT robot (``scara-1`` 4 axes, ``ur5-1`` 6 axes,
 ``panda-1`` 7 axes; fit seed 11) and runs ``fit_model(rec, FitConfig())`` (mode
-"merged", library screening on) in a forked child: wall and CPU time of the fit, peak
-RSS of the child (``resource.getrusage(RUSAGE_SELF)`` in the child, recording
-included, as ``pwmp fit`` holds it). Pieces (segments) are trajectories: a cell with
+"merged", library screening on) in a forked child: wall and CPU time of the fit (CPU
+of the child and of the axis processes it forks), peak RSS of the child
+(``resource.getrusage(RUSAGE_SELF)`` in the child, recording included, as ``pwmp fit``
+holds it) and, apart, the largest of its axis processes (RUSAGE_CHILDREN; they share
+the child's design pages copy-on-write, so the two do not add up). Pieces (segments) are trajectories: a cell with
 ``pieces`` P of R rows simulates P trajectories of R / P rows.
 
 Baseline, in the same process: the whole-library fit of before the screening
@@ -19,6 +21,13 @@ Full grid: axes 4/6/7 × rows 20k/80k/160k at 2 500 rows a piece, pieces 8/32/64
 80 k rows on 6 axes, baselines on 4 and 6 axes at 20 k rows. ``--quick``: axes 4/6/7
 at 20 k rows and 6 axes at 160 k, baseline on 4 axes. Writes
 ``benchmarks/out/fit_scale_benchmark{tag}.json``, ``.md`` and ``.png``.
+
+``--quality ROBOTS`` (comma list; ``builtin`` is the built-in SCARA): instead of the
+grid, held-out M95 and sensitivity of :func:`pwmp.models.fit.evaluate.evaluate` per
+axis, whole library (``screen_terms=0``) against the default, each fit in a forked
+child. Built-in: train ``simulate(20, 30 s, seed=1)``, test ``simulate(10, 30 s,
+seed=2)``; zoo robots: 6 fit trajectories of 1 500 rows (seed 11), 3 test ones (seed
+12). Writes ``benchmarks/out/fit_scale_quality{tag}.json`` and ``.md``.
 """
 
 from __future__ import annotations
@@ -47,6 +56,13 @@ def grid(quick: bool):
     return cells, [(4, 20_000, 8), (6, 20_000, 8)]
 
 
+def _cpu() -> float:
+    """CPU seconds of this process and of its finished children (the axis processes)."""
+    return sum(getattr(resource.getrusage(w), f) for w in
+               (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
+               for f in ("ru_utime", "ru_stime"))
+
+
 def _child(conn, axes, rows, pieces, screen_terms):
     from pwmp.models.fit import merging
     from pwmp.models.fit.fitting import FitConfig, fit_model
@@ -70,25 +86,67 @@ def _child(conn, axes, rows, pieces, screen_terms):
             terms.append(int(d.terms.size))
             return d
         merging.SegmentDesign.build = classmethod(spy)
-        t0, c0 = time.perf_counter(), time.process_time()
+        t0, c0 = time.perf_counter(), _cpu()
         model = fit_model(rec, FitConfig())
-        out = {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+        out = {"wall_s": time.perf_counter() - t0, "cpu_s": _cpu() - c0,
                "rows": int(rec.n_samples), "library_terms": model.library.n_terms,
                "screened_terms": terms[0] if terms else None,
                "n_m": [a.n_models for a in model.axes],
                "n_coeffs": int(sum(a.n_coeffs for a in model.axes))}
     except Exception as exc:  # reported by the parent
         out = {"error": f"{type(exc).__name__}: {exc}"}
-    out["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
+    own, kids = (resource.getrusage(w).ru_maxrss / 2 ** 20
+                 for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+    out["peak_rss_gb"], out["axis_process_rss_gb"] = own, kids
     conn.send(out)
     conn.close()
 
 
-def run_cell(axes, rows, pieces, screen_terms=None) -> dict:
-    """One fit in a forked child: its measurements (or ``error``)."""
+QUALITY_MOTION = {"ur5-1": "pick-place", "panda-1": "mixed"}
+
+
+def _quality_child(conn, name, screen_terms):
+    import numpy as np
+
+    from pwmp.models.fit import merging
+    from pwmp.models.fit.evaluate import evaluate
+    from pwmp.models.fit.fitting import FitConfig, fit_model
+    from pwmp.models.sim.simulate import simulate
+    from pwmp.models.sim.zoo import robot
+
+    try:
+        if name == "builtin":
+            train, test = simulate(20, 30.0, seed=1), simulate(10, 30.0, seed=2)
+        else:
+            bot, motion = robot(name), QUALITY_MOTION.get(name)
+            dur = float(np.clip(1500 / bot.rate_hz, 6, 30))
+            train = bot.simulate(6, dur, 11, motion=motion)[0]
+            test = bot.simulate(3, dur, 12, motion=motion)[0]
+        if screen_terms is not None:
+            own = merging.SegmentMergingFitter.__init__
+
+            def init(self, *a, **k):
+                own(self, *a, **(k | {"screen_terms": screen_terms}))
+            merging.SegmentMergingFitter.__init__ = init
+        t0 = time.perf_counter()
+        model = fit_model(train, FitConfig())
+        wall = time.perf_counter() - t0
+        ev = evaluate(model, test)["axes"]
+        keys = sorted(ev, key=int)
+        out = {"robot": name, "wall_s": wall, "n_m": [a.n_models for a in model.axes],
+               "m95": [ev[k]["percentiles"]["95"] for k in keys],
+               "sensitivity": [ev[k]["sensitivity"] for k in keys]}
+    except Exception as exc:
+        out = {"robot": name, "error": f"{type(exc).__name__}: {exc}"}
+    conn.send(out)
+    conn.close()
+
+
+def forked(target, *args) -> dict:
+    """``target(conn, *args)`` in a forked child: what it sends (or ``error``)."""
     ctx = mp.get_context("fork")
     a, b = ctx.Pipe(duplex=False)
-    p = ctx.Process(target=_child, args=(b, axes, rows, pieces, screen_terms))
+    p = ctx.Process(target=target, args=(b,) + args)
     p.start()
     b.close()
     try:
@@ -96,6 +154,35 @@ def run_cell(axes, rows, pieces, screen_terms=None) -> dict:
     except EOFError:
         res = {"error": f"fit process died (exit {p.exitcode})"}
     p.join()
+    return res
+
+
+def quality(names, tag):
+    rows, out = [], []
+    for name in names:
+        for label, screen in (("whole library", 0), ("screened", None)):
+            log(f"quality: {name}, {label}")
+            r = forked(_quality_child, name, screen) | {"fit": label}
+            log(f"  {r}")
+            out.append(r)
+            if "error" in r:
+                rows.append([name, label, "-", r["error"], "-", "-"])
+                continue
+            rows.append([name, label, "/".join(map(str, r["n_m"])),
+                         " ".join(f"{v:.3f}" for v in r["m95"]),
+                         " ".join(f"{v:.2f}" for v in r["sensitivity"]),
+                         round(r["wall_s"], 1)])
+    text = table(["robot", "fit", "n_m", "held-out M95 per axis", "sensitivity per axis",
+                  "wall s"], rows)
+    print(text)
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / f"fit_scale_quality{tag}.md").write_text("```\n" + text + "\n```\n")
+    save_json(f"fit_scale_quality{tag}.json", {"machine": machine(), "runs": out})
+
+
+def run_cell(axes, rows, pieces, screen_terms=None) -> dict:
+    """One fit in a forked child: its measurements (or ``error``)."""
+    res = forked(_child, axes, rows, pieces, screen_terms)
     res.update(axes=axes, pieces=pieces, robot=ROBOTS[axes][0],
                target_rows=rows, load=os.getloadavg()[0])
     return res
@@ -111,18 +198,21 @@ def verdict(r) -> str:
 
 def report(cells, base) -> tuple[list, list]:
     head = ["axes", "robot", "rows", "pieces", "terms", "screened", "wall s", "CPU s",
-            "RSS GB", "wall / base", "load", "n_m", "target"]
+            "RSS GB", "axis RSS GB", "wall / base", "CPU / base", "load", "n_m", "target"]
     rows = []
     for r in cells:
         if "error" in r:
             rows.append([r["axes"], r["robot"], r["target_rows"], r["pieces"]]
-                        + ["-"] * 8 + [r["error"]])
+                        + ["-"] * 10 + [r["error"]])
             continue
         b = base.get(r["axes"])
-        ratio = (r["wall_s"] / b["wall_s"] if b and "error" not in b else math.nan)
+        ok = b is not None and "error" not in b
+        ratio = r["wall_s"] / b["wall_s"] if ok else math.nan
+        cratio = r["cpu_s"] / b["cpu_s"] if ok else math.nan
         rows.append([r["axes"], r["robot"], r["rows"], r["pieces"], r["library_terms"],
                      r["screened_terms"], round(r["wall_s"], 1), round(r["cpu_s"], 1),
-                     round(r["peak_rss_gb"], 2), round(ratio, 3), round(r["load"], 1),
+                     round(r["peak_rss_gb"], 2), round(r["axis_process_rss_gb"], 2),
+                     round(ratio, 3), round(cratio, 3), round(r["load"], 1),
                      "/".join(map(str, r["n_m"])), verdict(r)])
     return head, rows
 
@@ -154,7 +244,13 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="small grid (smoke run)")
     p.add_argument("--tag", default="", help="suffix of the output files")
+    p.add_argument("--quality", default="", metavar="ROBOTS",
+                   help="held-out M95 / sensitivity, whole library vs screened, on "
+                   "these robots (comma list, 'builtin' = built-in SCARA) instead")
     args = p.parse_args()
+    if args.quality:
+        quality(args.quality.split(","), args.tag)
+        return
     cells, baselines = grid(args.quick)
     base = {}
     for axes, rows, pieces in baselines:

@@ -39,9 +39,11 @@ def scara():
 def test_screening_keeps_the_exact_dynamics_terms_of_the_scara(scara):
     _, lib, Xn, tau, traj = scara
     segs = [np.flatnonzero(traj == g) for g in np.unique(traj)]
-    pick = subsample_rows(segs, 4000, np.random.default_rng(0))
+    pick, piece = subsample_rows(segs, 4000, np.random.default_rng(0))
     assert 4000 <= pick.size <= 4000 + len(segs) and np.all(np.diff(pick) > 0)
-    kept = screen_terms(lib, Xn[pick], tau[pick] / np.abs(tau).max(axis=0), 150)
+    assert_array_equal(traj[pick], np.unique(traj)[piece])
+    kept = screen_terms(lib, Xn[pick], tau[pick] / np.abs(tau).max(axis=0), 150,
+                        groups=piece)
     assert kept.size < lib.n_terms
     names = set(lib.term_names(kept))
     for axis, terms in SCARA_TERMS.items():
@@ -88,3 +90,25 @@ def test_merged_fit_is_deterministic_and_independent_of_jobs(scara):
     assert all(a.polyset.library is two.library for a in two.axes)
     top = max(int(t.max()) for a in one.axes for t in a.polyset.terms)
     assert top < one.library.n_terms
+
+
+def test_modelling_notes_quote_the_screening_defaults():
+    """docs/modelling.md §2c quotes the screening defaults: read them back."""
+    import inspect
+    import re
+    from pathlib import Path
+
+    from pwmp.models.fit.merging import SegmentMergingFitter
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "modelling.md").read_text()
+    text = re.sub(r"\s+", " ", text)
+    found = re.search(r"on (\d[\d ]*) fit rows drawn evenly over the pieces, standardised "
+                      r"as the solver does, screen_terms = (\d+) terms per axis, (\d+) "
+                      r"added per step", text)
+    assert found, "docs/modelling.md no longer quotes the screening defaults"
+    own = SegmentMergingFitter(None, None)
+    step = inspect.signature(screen_terms).parameters["per_step"].default
+    assert (int(found[1].replace(" ", "")), int(found[2]), int(found[3])) == (
+        own.screen_rows, own.screen_terms, step)
+    assert (f"`SegmentMergingFitter(screen_terms={own.screen_terms}, "
+            f"screen_rows={own.screen_rows})`") in text

@@ -32,7 +32,10 @@ replaces the random centre and the growing cube by an agglomeration of segments:
 
 Only the ``n_candidates`` partners with the smallest cross-prediction error are fitted
 jointly for each cluster (the others are never the minimum in practice), so the cost is
-O(S · n_candidates) joint fits for S segments instead of O(S²).
+O(S · n_candidates) joint fits for S segments instead of O(S²). Before the segment
+fits the library is screened to a few hundred candidate terms for all targets
+(:mod:`~pwmp.models.fit.screening`), so each Gram matrix and each OMP step costs
+p_s² resp. p_s for those p_s terms, not for the whole library (docs/modelling.md §2c).
 
 Measured on the simulator (15 training trajectories, 3 hidden payloads, th = 0.3): the
 clusters are exactly the payload classes on every axis, n_m = 3–4 instead of 5–26, and
@@ -129,9 +132,9 @@ class SegmentDesign:
             fit_idx.append(np.sort(perm[n_chk:][:fit_rows]))
         terms = None
         if screen > 0:
-            pick = subsample_rows(fit_idx, screen_rows, np.random.default_rng(
+            pick, piece = subsample_rows(fit_idx, screen_rows, np.random.default_rng(
                 [random_state, 1]))
-            terms = screen_terms(library, Xn[pick], Y[pick], screen)
+            terms = screen_terms(library, Xn[pick], Y[pick], screen, groups=piece)
         p = library.n_terms if terms is None else terms.size
         use_gram = gram and len(segs) * p ** 2 * 8 <= gram_bytes
 

@@ -27,36 +27,50 @@ from pwmp.models.core.library import FeatureLibrary
 from pwmp.models.fit.solvers import _constant_column, _live, omp_supports
 
 
-def subsample_rows(segments: list[np.ndarray], n_rows: int, rng) -> np.ndarray:
-    """About ``n_rows`` row indices drawn evenly over ``segments`` (sorted)."""
+def subsample_rows(segments: list[np.ndarray], n_rows: int, rng):
+    """About ``n_rows`` row indices drawn evenly over ``segments``: (rows, the index of
+    each row's segment), in segment order."""
     per = max(1, int(np.ceil(n_rows / max(1, len(segments)))))
-    out = [rows if rows.size <= per else rng.choice(rows, per, replace=False)
+    out = [np.sort(rows if rows.size <= per else rng.choice(rows, per, replace=False))
            for rows in segments]
-    return np.sort(np.concatenate(out))
+    return (np.concatenate(out),
+            np.repeat(np.arange(len(out)), [r.size for r in out]))
 
 
-def screen_terms(library: FeatureLibrary, Xn: np.ndarray, Y: np.ndarray,
-                 per_target: int, per_step: int = 10) -> np.ndarray:
-    """Sorted library indices of the screened terms for the targets ``Y`` (n, T).
-
-    One greedy path of ``per_target`` terms per target on the standardised library of
-    the rows ``Xn`` (all of them: subsample first, :func:`subsample_rows`), adding
-    ``per_step`` terms per step (:func:`~pwmp.models.fit.solvers.omp_supports`); the
-    union over targets, with the constant term (it holds the intercept of every fit).
-    """
-    Y = np.asarray(Y, dtype=float).reshape(Xn.shape[0], -1)
-    Phi = library.evaluate(Xn)
-    const = _constant_column(Phi)
+def _paths(Phi: np.ndarray, Y: np.ndarray, n_terms: int, per_step: int) -> set[int]:
+    """Library columns on the greedy paths of every target over the rows (Phi, Y)."""
     mean = Phi.mean(axis=0)
     std = Phi.std(axis=0)
     live = np.flatnonzero(_live(mean, std))
     Z = Phi[:, live]
-    del Phi
     Z -= mean[live]
     Z /= std[live]
-    keep = {int(live[j]) for s in omp_supports(Z, Y - Y.mean(axis=0), per_target,
-                                                      per_step)
+    return {int(live[j]) for s in omp_supports(Z, Y - Y.mean(axis=0), n_terms, per_step)
             for j in s}
+
+
+def screen_terms(library: FeatureLibrary, Xn: np.ndarray, Y: np.ndarray,
+                 per_target: int, per_step: int = 10, groups: np.ndarray | None = None,
+                 per_group: int = 40) -> np.ndarray:
+    """Sorted library indices of the screened terms for the targets ``Y`` (n, T).
+
+    One greedy path of ``per_target`` terms per target on the standardised library of
+    the rows ``Xn`` (all of them: subsample first, :func:`subsample_rows`), adding
+    ``per_step`` terms per step (:func:`~pwmp.models.fit.solvers.omp_supports`); with
+    ``groups`` (a piece id per row) also one path of ``per_group`` terms per target on
+    the rows of each piece alone (one hidden context: the terms its own fit would
+    take); the union, with the constant term (it holds the intercept of every fit).
+    """
+    Y = np.asarray(Y, dtype=float).reshape(Xn.shape[0], -1)
+    Phi = library.evaluate(Xn)
+    const = _constant_column(Phi)
+    keep = _paths(Phi, Y, per_target, per_step)
+    if groups is not None and per_group > 0:
+        for g in np.unique(groups):
+            rows = np.flatnonzero(groups == g)
+            if rows.size > 2:
+                keep |= _paths(Phi[rows], Y[rows], min(per_group, rows.size - 2),
+                               per_step)
     if const is not None:
         keep.add(const)
     return np.asarray(sorted(keep), dtype=np.int64)
