@@ -37,16 +37,22 @@ def subsample_rows(segments: list[np.ndarray], n_rows: int, rng):
             np.repeat(np.arange(len(out)), [r.size for r in out]))
 
 
-def _paths(Phi: np.ndarray, Y: np.ndarray, n_terms: int, per_step: int) -> set[int]:
-    """Library columns on the greedy paths of every target over the rows (Phi, Y)."""
+#: most terms a screening keeps: the pooled paths' terms, then the pieces' terms taken by
+#: the most paths (64 pieces × 1 000² × 8 B = 512 MB of Gram matrices)
+MAX_SCREENED = 1000
+
+
+def _paths(Phi: np.ndarray, Y: np.ndarray, n_terms: int, per_step: int) -> list[int]:
+    """Library columns on the greedy paths of every target over the rows (Phi, Y), one
+    entry per path that takes the column."""
     mean = Phi.mean(axis=0)
     std = Phi.std(axis=0)
     live = np.flatnonzero(_live(mean, std))
     Z = Phi[:, live]
     Z -= mean[live]
     Z /= std[live]
-    return {int(live[j]) for s in omp_supports(Z, Y - Y.mean(axis=0), n_terms, per_step)
-            for j in s}
+    return [int(live[j]) for s in omp_supports(Z, Y - Y.mean(axis=0), n_terms, per_step)
+            for j in s]
 
 
 def screen_terms(library: FeatureLibrary, Xn: np.ndarray, Y: np.ndarray,
@@ -59,18 +65,24 @@ def screen_terms(library: FeatureLibrary, Xn: np.ndarray, Y: np.ndarray,
     ``per_step`` terms per step (:func:`~pwmp.models.fit.solvers.omp_supports`); with
     ``groups`` (a piece id per row) also one path of ``per_group`` terms per target on
     the rows of each piece alone (one hidden context: the terms its own fit would
-    take); the union, with the constant term (it holds the intercept of every fit).
+    take); the union, with the constant term (it holds the intercept of every fit), of
+    at most :data:`MAX_SCREENED` terms: the pooled paths' terms first, then those of the
+    pieces' paths by the number of paths that took them (ties: lower index first).
     """
     Y = np.asarray(Y, dtype=float).reshape(Xn.shape[0], -1)
     Phi = library.evaluate(Xn)
     const = _constant_column(Phi)
-    keep = _paths(Phi, Y, per_target, per_step)
+    keep = set(_paths(Phi, Y, per_target, per_step))
+    if const is not None:
+        keep.add(const)
+    votes = np.zeros(Phi.shape[1], dtype=np.int64)
     if groups is not None and per_group > 0:
         for g in np.unique(groups):
             rows = np.flatnonzero(groups == g)
             if rows.size > 2:
-                keep |= _paths(Phi[rows], Y[rows], min(per_group, rows.size - 2),
-                               per_step)
-    if const is not None:
-        keep.add(const)
+                np.add.at(votes, _paths(Phi[rows], Y[rows],
+                                        min(per_group, rows.size - 2), per_step), 1)
+    votes[list(keep)] = 0
+    extra = [int(j) for j in np.argsort(-votes, kind="stable") if votes[j] > 0]
+    keep.update(extra[:max(0, MAX_SCREENED - len(keep))])
     return np.asarray(sorted(keep), dtype=np.int64)
