@@ -3,6 +3,8 @@ lockstep paths are OMP's, and the fit stays deterministic and independent of --j
 
 from __future__ import annotations
 
+import inspect
+
 import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
@@ -80,9 +82,11 @@ def _polys(model):
 
 def test_merged_fit_is_deterministic_and_independent_of_jobs(scara):
     rec = scara[0]
-    one = fit_model(rec, FitConfig(jobs=1))
-    two = fit_model(rec, FitConfig(jobs=2))
-    again = fit_model(rec, FitConfig(jobs=1))
+    # screen_above=0: the SCARA's 933-term library is screened too (by default only
+    # libraries of more than screen_above terms are)
+    one = fit_model(rec, FitConfig(jobs=1, screen_above=0))
+    two = fit_model(rec, FitConfig(jobs=2, screen_above=0))
+    again = fit_model(rec, FitConfig(jobs=1, screen_above=0))
     assert _polys(one) == _polys(two) == _polys(again)
     assert all(a.n_models >= 1 for a in one.axes)
     # the polynomials index the whole library (model files do not change), the one
@@ -111,4 +115,25 @@ def test_modelling_notes_quote_the_screening_defaults():
     assert (int(found[1].replace(" ", "")), int(found[2]), int(found[3])) == (
         own.screen_rows, own.screen_terms, step)
     assert (f"`SegmentMergingFitter(screen_terms={own.screen_terms}, "
-            f"screen_rows={own.screen_rows})`") in text
+            f"screen_rows={own.screen_rows}, screen_above={own.screen_above})`: only a "
+            f"library of more than {own.screen_above} terms is screened") in text
+
+
+def test_only_a_large_library_is_screened_by_default(scara):
+    """screen_above: a 4-axis library (933 terms) keeps every column, a larger one is
+    screened; FitConfig takes the fitter's defaults."""
+    from pwmp.models.fit.fitting import make_fitter
+    from pwmp.models.fit.merging import SegmentMergingFitter
+
+    rec = scara[0]
+    assert FitConfig().screen_above == inspect.signature(
+        SegmentMergingFitter).parameters["screen_above"].default
+    model = fit_model(rec, FitConfig(jobs=1))
+    X, tau, traj = training_matrix(rec, model.features)
+    Xn = model.normalizer.transform(X)
+    for above, screened in ((FitConfig().screen_above, False), (0, True)):
+        fitter = make_fitter(FitConfig(screen_above=above), model.library, 1)
+        design = fitter.build_design(Xn[:4000], tau[:4000] / np.abs(tau).max(axis=0),
+                                     traj[:4000])
+        n_cols = design.terms.size
+        assert (n_cols < model.library.n_terms) is screened

@@ -77,6 +77,9 @@ class FitConfig:
     mode: str = "merged"
     merge_ratio: float = _merged("merge_ratio")
     n_candidates: int = _merged("n_candidates")
+    screen_terms: int = _merged("screen_terms")
+    screen_rows: int = _merged("screen_rows")
+    screen_above: int = _merged("screen_above")
     gram_gib: float = _merged("gram_bytes") / 2 ** 30
     n_min: int = _cube("n_min")
     rho0: float = _cube("rho0")
@@ -125,6 +128,9 @@ def make_fitter(cfg: FitConfig, library, axis: int, progress=None):
     if cfg.mode == "merged":
         return SegmentMergingFitter(library, solver, merge_ratio=cfg.merge_ratio,
                                     n_candidates=cfg.n_candidates,
+                                    screen_terms=cfg.screen_terms,
+                                    screen_rows=cfg.screen_rows,
+                                    screen_above=cfg.screen_above,
                                     gram_bytes=int(cfg.gram_gib * 2 ** 30), **common)
     return PiecewisePolynomialFitter(
         library, solver, rho0=cfg.rho0, growth=cfg.growth,

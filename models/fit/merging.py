@@ -182,6 +182,10 @@ class SegmentMergingFitter:
         columns (the polynomials keep indices into the whole library). 0: the whole
         library.
     screen_rows : rows of the screening (drawn evenly over the segments).
+    screen_above : screen only a library of more than this many terms. Screening
+        pays on arms (2 823 terms for 6 axes: 4.8x less CPU) but saves nothing on a
+        4-axis library (933 terms) and cost the built-in SCARA's axis 4 precision
+        (held-out M95 0.105 -> 0.145; docs/modelling.md section 2c).
     gram_bytes : when the solver supports it (OMP) and the segments' Gram matrices
         fit in this many bytes, every fit uses the sufficient statistics of *all* the
         fit rows of its segments (:class:`~pwmp.models.fit.solvers.GramStats`), at a cost
@@ -209,7 +213,7 @@ class SegmentMergingFitter:
                  fit_rows: int = 5000, check_rows: int = 1000,
                  max_fit_rows: int = 8000, final_rows: int = 16000,
                  screen_terms: int = 150, screen_rows: int = 6000,
-                 gram_bytes: int = 2 ** 30, offset_terms: int = 10,
+                 screen_above: int = 1500, gram_bytes: int = 2 ** 30, offset_terms: int = 10,
                  fit_tol: float = 0.05,
                  random_state: int = 0, progress=None):
         self.library = library
@@ -227,6 +231,7 @@ class SegmentMergingFitter:
         self.final_rows = final_rows
         self.screen_terms = screen_terms
         self.screen_rows = screen_rows
+        self.screen_above = screen_above
         self.gram_bytes = gram_bytes
         self.offset_terms = offset_terms
         self.fit_tol = fit_tol
@@ -334,7 +339,9 @@ class SegmentMergingFitter:
             fit_rows=self.fit_rows, check_rows=self.check_rows,
             gram=self.solver.supports_gram, gram_bytes=self.gram_bytes,
             random_state=self.random_state if random_state is None else random_state,
-            jobs=jobs, screen=self.screen_terms, screen_rows=self.screen_rows)
+            jobs=jobs, screen=(self.screen_terms
+                               if self.library.n_terms > self.screen_above else 0),
+            screen_rows=self.screen_rows)
 
     def fit_design(self, design: SegmentDesign, target: int = 0) -> SegmentMergingFitter:
         """Fit target column ``target`` of a :class:`SegmentDesign` (shared by axes)."""
