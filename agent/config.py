@@ -438,6 +438,7 @@ def parse_config(data: dict, source: str | Path = "<config>",
         max_pending=j.integer("max_pending", 4096, lo=1),
         max_gap=j.number("max_gap", 0.1, lo=0.0, lo_open=True),
         use_seq=j.get("use_seq", (bool,), True),
+        epoch_back=j.number("epoch_back", 1.0, lo=0.0, lo_open=True),
     )
     j.finish()
 

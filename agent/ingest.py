@@ -51,6 +51,9 @@ class RobotInput:
         Its counters (joined, dropped by reason, gaps, …) go into the agent's status.
     rejected : dict
         Messages refused by the decoder, by :class:`pwmp.agent.wire.Reason` value.
+    samples_in : dict
+        Samples in the messages the decoder accepted, by kind (``status.samples``
+        ``in_samples``; ``in`` counts messages).
     """
 
     def __init__(self, name: str, n_axes: int, join: JoinParams = JoinParams(),
@@ -58,6 +61,7 @@ class RobotInput:
         self.name, self.n_axes, self.limits = name, int(n_axes), limits
         self.joiner = Joiner(join)
         self.rejected: dict[str, int] = {}
+        self.samples_in = {kind: 0 for kind in _DECODE}
 
     def take(self, messages: list[tuple[str, bytes, str]]) -> list[Segment]:
         """``(kind, payload, encoding)`` messages in arrival order (kind ``"state"``,
@@ -69,6 +73,7 @@ class RobotInput:
         step, the neighbours of a lost or malformed message — go one by one. A run the
         decoder or the join refuses goes one by one as a whole (never retried)."""
         out: list[Segment] = []
+        epochs = self.joiner.epochs
         i, n = 0, len(messages)
         while i < n:
             j = _run_end(messages, i) if not self.joiner.has_pending else i
@@ -83,6 +88,8 @@ class RobotInput:
                 continue
             out.extend(self._one(*messages[i]))
             i += 1
+        if self.joiner.epochs != epochs:
+            log_epoch(self.name, self.joiner, self.joiner.epochs - epochs)
         return out
 
     def _run(self, messages: list) -> list[Segment] | None:
@@ -93,7 +100,10 @@ class RobotInput:
         if kind == "sample":
             batch = decode("sample", [m[1] for m in messages], self.n_axes,
                            limits=self.limits)
-            return None if batch is None else self.joiner.add_sample_run(batch)
+            out = None if batch is None else self.joiner.add_sample_run(batch)
+            if out is not None:
+                self.samples_in["sample"] += batch.t.shape[0]
+            return out
         other = "torque" if kind == "state" else "state"
         heads = decode(kind, [m[1] for m in messages[0::2]], self.n_axes,
                        limits=self.limits)
@@ -102,7 +112,11 @@ class RobotInput:
         if tails is None:
             return None
         states, torques = (heads, tails) if kind == "state" else (tails, heads)
-        return self.joiner.add_pair_run(states, torques, torque_first=kind == "torque")
+        out = self.joiner.add_pair_run(states, torques, torque_first=kind == "torque")
+        if out is not None:
+            self.samples_in["state"] += states.t.shape[0]
+            self.samples_in["torque"] += torques.t.shape[0]
+        return out
 
     def _one(self, kind: str, payload: bytes, encoding: str) -> list[Segment]:
         """Decode and join one message; a refused one is counted by reason."""
@@ -119,7 +133,20 @@ class RobotInput:
             self.rejected["decoder_error"] = self.rejected.get("decoder_error", 0) + 1
             log.exception("%s/%s: decoder error", self.name, kind)
             return []
+        self.samples_in[kind] += batch.t.shape[0]
         return getattr(self.joiner, add)(batch)
+
+
+def log_epoch(name: str, joiner: Joiner, new: int) -> None:
+    """One WARNING line for the stream epochs a step started (the join's rule)."""
+    e = joiner.last_epoch
+    why = "time went back" if e["cause"] == "time" else "seq went back"
+    log.warning("%s: stream restarted (%s on %s: t %.6g -> %.6g): epoch %d%s, buffers "
+                "reset (%d pending sample(s) dropped as restart so far)", name, why,
+                e["stream"],
+                e["from_t"], e["to_t"], e["epoch"],
+                f" ({new} new in this step)" if new > 1 else "",
+                sum(r["restart"] for r in joiner.counts["dropped"].values()))
 
 
 def _run_end(messages: list, i: int) -> int:

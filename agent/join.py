@@ -13,10 +13,18 @@ is later still) and is dropped as ``unmatched``. Pairing is greedy first-fit, wh
 exact when ``tolerance`` is below half the sample period.
 
 Every sample that is not emitted is counted under one reason of :data:`DROP_REASONS`.
+
+Stream epochs (``docs/wire.md``): a message whose first sample goes back in time by more
+than ``epoch_back`` against the previous sample of its stream, or whose ``seq`` goes back
+while its time goes forward (a restarted counter), is a restarted producer, not a late
+sample: the join starts a new epoch — what is pending is dropped as ``restart``, the order
+state of every stream is forgotten, the next segment carries ``reset=True`` — and counts
+it (``epochs``, ``last_epoch``). A smaller step back stays ``out_of_order``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections import deque
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -26,7 +34,8 @@ import numpy as np
 from pwmp.agent.wire import SampleBatch, StateBatch, TorqueBatch
 
 STREAMS = ("state", "torque", "sample")
-DROP_REASONS = ("unmatched", "timeout", "overflow", "late", "duplicate", "out_of_order")
+DROP_REASONS = ("unmatched", "timeout", "overflow", "late", "duplicate", "out_of_order",
+                "restart")
 
 
 @dataclass(frozen=True)
@@ -47,6 +56,10 @@ class JoinParams:
         segment with ``reset=True`` (the caller resets derivative buffers).
     use_seq : bool
         Pair on ``seq`` when both samples carry it.
+    epoch_back : float
+        A message whose first ``t`` is earlier than its stream's previous sample by
+        more than this starts a new stream epoch (a restarted producer); a smaller step
+        back is ``out_of_order``.
     """
 
     tolerance: float = 0.5e-3
@@ -54,6 +67,7 @@ class JoinParams:
     max_pending: int = 4096
     max_gap: float = 0.1
     use_seq: bool = True
+    epoch_back: float = 1.0
 
     def __post_init__(self):
         if not self.tolerance >= 0:
@@ -64,18 +78,22 @@ class JoinParams:
             raise ValueError(f"max_pending must be an int >= 1, got {self.max_pending!r}")
         if not self.max_gap > 0:
             raise ValueError(f"max_gap must be > 0, got {self.max_gap!r}")
+        if not self.epoch_back > 0:
+            raise ValueError(f"epoch_back must be > 0, got {self.epoch_back!r}")
 
 
 @dataclass(frozen=True)
 class Segment:
     """Joined samples without a gap: ``t`` (k,), ``q``, ``tau`` (k, N), ``qd`` (k, N)
-    or None. ``reset`` is True when a gap larger than ``max_gap`` precedes it."""
+    or None. ``reset`` is True when a gap larger than ``max_gap`` precedes it; ``epoch``
+    when it is the first of a new stream epoch (its time starts over; ``reset`` too)."""
 
     t: np.ndarray
     q: np.ndarray
     tau: np.ndarray
     qd: np.ndarray | None
     reset: bool
+    epoch: bool = False
 
 
 class _Entry(NamedTuple):
@@ -102,6 +120,7 @@ class Joiner:
         self._last_segment: int | None = None
         self._rows: list[tuple] = []    # (t, q, tau, qd) rows, or blocks (+ True)
         self._rows_reset = False
+        self._rows_epoch = False
         self._rows_blocks = False
         self._done: list[Segment] = []
         self._dropped = {s: dict.fromkeys(DROP_REASONS, 0) for s in STREAMS}
@@ -109,11 +128,16 @@ class Joiner:
         self._direct = 0
         self._gaps = 0
         self._segments = 0
+        self._epochs = 0
+        self.last_epoch: dict | None = None
+        """The latest new epoch: ``stream``, ``cause`` ("time" or "seq"), ``from_t``,
+        ``to_t``, ``epoch`` (its number, from 1); None before any."""
 
     # ------------------------------------------------------------------ public
 
     def add_states(self, batch: StateBatch) -> list[Segment]:
         """Feed one decoded ``joint_states`` message."""
+        self._check_epoch("state", batch)
         self._arrived(batch.t)
         if batch.t.shape[0] > 1 and (self._pair_whole("state", batch, batch.q)
                                      or self._append_whole("state", batch)):
@@ -126,6 +150,7 @@ class Joiner:
 
     def add_torques(self, batch: TorqueBatch) -> list[Segment]:
         """Feed one decoded ``joint_torques`` message."""
+        self._check_epoch("torque", batch)
         self._arrived(batch.t)
         if batch.t.shape[0] > 1 and (self._pair_whole("torque", batch, batch.tau)
                                      or self._append_whole("torque", batch)):
@@ -137,6 +162,7 @@ class Joiner:
 
     def add_samples(self, batch: SampleBatch) -> list[Segment]:
         """Feed one ``joint_samples`` message (already joined by the producer)."""
+        self._check_epoch("sample", batch)
         self._arrived(batch.t)
         if self._samples_whole(batch):
             return self._collect()
@@ -210,6 +236,11 @@ class Joiner:
         self._latest_t = float(newest[-1])
         return self._collect()
 
+    @property
+    def epochs(self) -> int:
+        """New stream epochs started so far (restarted producers)."""
+        return self._epochs
+
     def flush(self) -> list[Segment]:
         """Give up on every pending sample (counted as ``timeout``), e.g. at shutdown."""
         for stream, dq in self._pending.items():
@@ -226,6 +257,8 @@ class Joiner:
             "direct": self._direct,
             "gaps": self._gaps,
             "segments": self._segments,
+            "epochs": self._epochs,
+            "last_epoch": None if self.last_epoch is None else dict(self.last_epoch),
             "pending": {s: len(dq) for s, dq in self._pending.items()},
             "dropped": {s: dict(r) for s, r in self._dropped.items()},
         }
@@ -240,6 +273,32 @@ class Joiner:
         return sum(sum(r.values()) for r in self._dropped.values())
 
     # ------------------------------------------------------------------ internals
+
+    def _check_epoch(self, stream: str, batch) -> None:
+        """The epoch rule, on a message's first sample (inside a message ``t`` and
+        ``seq`` strictly increase, so a restart can only fall between messages)."""
+        last = self._last[stream]
+        if last is None or batch.t.shape[0] == 0:
+            return
+        t0 = float(batch.t[0])
+        seq0 = None if batch.seq is None else int(batch.seq[0])
+        if last[0] - t0 > self.params.epoch_back:
+            cause = "time"
+        elif seq0 is not None and last[1] is not None and seq0 < last[1] and t0 > last[0]:
+            cause = "seq"
+        else:
+            return
+        for s, dq in self._pending.items():
+            self._dropped[s]["restart"] += len(dq)
+            dq.clear()
+        self._close_rows()                 # the old epoch's rows end their segment
+        self._rows_reset = self._rows_epoch = True  # the new epoch's first segment
+        self._last = dict.fromkeys(STREAMS)
+        self._latest_t = -np.inf
+        self._last_emit = self._last_segment = None
+        self._epochs += 1
+        self.last_epoch = {"stream": stream, "cause": cause, "from_t": last[0],
+                           "to_t": t0, "epoch": self._epochs}
 
     def _accepts_whole(self, stream: str, batch) -> bool:
         """Would :meth:`_accept` take every sample of this (validated, strictly
@@ -503,8 +562,11 @@ class Joiner:
                           tau=np.concatenate(tau),
                           qd=None if qd[0] is None else np.concatenate(qd),
                           reset=self._rows_reset)
+        if self._rows_epoch:
+            seg = dataclasses.replace(seg, epoch=True)
         self._done.append(seg)
         self._rows, self._rows_reset, self._rows_blocks = [], False, False
+        self._rows_epoch = False
 
     def _collect(self) -> list[Segment]:
         self._close_rows()

@@ -27,7 +27,8 @@ class _Section:
 class SampleStatus(_Section):
     """``status.samples``: every input message accounted for."""
 
-    received: dict[str, int]        # "in": by kind (state, torque, sample)
+    received: dict[str, int]        # "in": messages by kind (state, torque, sample)
+    in_samples: dict[str, int]      # samples in the messages the decoder accepted
     unknown_key: int
     unknown_robot: int
     joined: int
@@ -38,6 +39,8 @@ class SampleStatus(_Section):
     pending: dict
     gaps: int
     segments: int
+    epochs: int                     # restarted streams (agent/join.py's epoch rule)
+    last_epoch: dict | None
     queue_overflow: int
     out_of_domain: list[int | None]
     pipeline_errors: int
@@ -171,7 +174,8 @@ def robot_status(worker: AgentWorker, idx: int, bus: BusFigures) -> AgentStatus:
         robot=slot.cfg.name, model_id=str(slot.pipeline.model_id),
         uptime_s=bus.uptime_s,
         samples=sample_status(bus.robot_in, a, slot.input.joiner.counts,
-                              slot.input.rejected, slot.counters, slot.unmonitored),
+                              slot.input.rejected, slot.counters, slot.unmonitored,
+                              getattr(slot.input, "samples_in", {})),
         lag_last=slot.counters.lag_last, lag_max=slot.counters.lag_max,
         queue=bus.queue,
         output=OutputStatus(bus.output_depth, bus.output_capacity,
@@ -188,16 +192,18 @@ def robot_status(worker: AgentWorker, idx: int, bus: BusFigures) -> AgentStatus:
 
 def sample_status(robot_in: dict[str, int], agent_in: dict[str, int], joins: dict,
                   rejected: dict[str, int], counters: RobotCounters,
-                  unmonitored) -> SampleStatus:
+                  unmonitored, samples_in: dict[str, int] | None = None) -> SampleStatus:
     """``status.samples`` from the callbacks' counter snapshots (robot and agent), the
     joiner's counts and the decoder's rejections, and the worker's counters."""
     return SampleStatus(
         received={k: robot_in.get(f"in_{k}", 0) for k in INPUTS.values()},
+        in_samples={k: (samples_in or {}).get(k, 0) for k in INPUTS.values()},
         unknown_key=robot_in.get("in_unknown_key", 0),
         unknown_robot=agent_in.get("in_unknown_robot", 0),
         joined=joins["joined"], direct=joins["direct"], processed=counters.processed,
         rejected=dict(rejected), dropped=joins["dropped"], pending=joins["pending"],
-        gaps=joins["gaps"], segments=joins["segments"],
+        gaps=joins["gaps"], segments=joins["segments"], epochs=joins["epochs"],
+        last_epoch=joins["last_epoch"],
         queue_overflow=robot_in.get("queue_overflow", 0),
         out_of_domain=[None if a in unmonitored else int(n) for a, n
                        in enumerate(counters.out_of_domain, AXIS_BASE)],

@@ -288,11 +288,13 @@ class AgentWorker:
 
     def _update(self, idx: int, robot: RobotSlot, seg, out: list[Output]) -> None:
         c = robot.counters
-        if seg.reset or robot.force_reset:
+        if seg.epoch and hasattr(robot.pipeline, "new_epoch"):
+            robot.pipeline.new_epoch()      # time starts over (agent/join.py's rule)
+        elif seg.reset or robot.force_reset:
             robot.pipeline.reset()
-            if robot.force_reset:
-                c.link_resets += 1
-                robot.force_reset = False
+        if robot.force_reset:
+            c.link_resets += 1
+            robot.force_reset = False
         try:
             res = robot.pipeline.update(seg.t, seg.q, seg.tau, seg.qd)
         except Exception:

@@ -187,9 +187,10 @@ def test_status_keys_are_the_wire_contract(model_file):
                        "queue", "output", "link", "errors", "commands", "model",
                        "state_file", "axes"]
     assert list(s["samples"]) == [
-        "in", "unknown_key", "unknown_robot", "joined", "direct", "processed",
-        "rejected", "dropped", "pending", "gaps", "segments", "queue_overflow",
-        "out_of_domain", "pipeline_errors", "link_resets"]
+        "in", "in_samples", "unknown_key", "unknown_robot", "joined", "direct",
+        "processed", "rejected", "dropped", "pending", "gaps", "segments", "epochs",
+        "last_epoch", "queue_overflow", "out_of_domain", "pipeline_errors",
+        "link_resets"]
     assert list(s["samples"]["in"]) == ["state", "torque", "sample"]
     assert s["queue"] == {"depth": 0, "capacity": 8192, "max_depth": 0}
     assert list(s["output"]) == ["depth", "capacity", "sent", "residuals_shed",

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -423,6 +423,17 @@ class Detector:
         for m in self._metrics:
             if m is not None:
                 m.reset()
+
+    def new_epoch(self) -> None:
+        """The input's time starts over (a restarted stream, ``docs/wire.md``): metrics
+        back to warm-up as after a gap, and no delay measured across the two clocks —
+        an on-delay running (PENDING) goes back to NORMAL, an off-delay running
+        (CLEARING) back to ACTIVE. Alarm conditions, acks and latches are kept."""
+        self.reset_buffers()
+        back = {Condition.PENDING: Condition.NORMAL, Condition.CLEARING: Condition.ACTIVE}
+        self._states = [replace(s, condition=back[s.condition], since=None)
+                        if s.condition in back else s for s in self._states]
+        self._last_t = -math.inf
 
     def set_states(self, states: Sequence[AxisAlarmState]) -> None:
         """Put saved alarm states back (agent restart, model reload).

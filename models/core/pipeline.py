@@ -124,6 +124,12 @@ class RobotPipeline:
         self.features.reset()
         self.detector.reset_buffers()
 
+    def new_epoch(self) -> None:
+        """The input's time starts over (a restarted stream): :meth:`reset` and
+        :meth:`Detector.new_epoch`."""
+        self.features.reset()
+        self.detector.new_epoch()
+
     def ack(self, axis: int, t: float) -> list:
         """Operator acknowledgement of axis (1-based): :meth:`Detector.ack`."""
         return self.detector.ack(axis, t)

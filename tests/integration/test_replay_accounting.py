@@ -3,7 +3,8 @@
 ``pwmp replay --speed 0`` (single samples and bursts of 25) through a router into a
 ``pwmp agent`` process, with a slow subscriber on the same keys beside it: the replay's
 own balance line and the agent's status agree with what was sent, and a second replay of
-the same stream, which the agent refuses as out of order, exits 1 saying so.
+the same stream (its time goes back to the start) is a new stream epoch: processed in
+full, counted in the status and logged by the agent.
 """
 
 from __future__ import annotations
@@ -62,6 +63,7 @@ def test_replay_flat_out_balances_with_the_agent(router_endpoint, model_file, cs
                                                  batch):
     import zenoh
 
+    from pwmp.agent.delivery import query_status
     from pwmp.agent.replay import recording_messages
 
     path, rec = csv
@@ -84,14 +86,20 @@ def test_replay_flat_out_balances_with_the_agent(router_endpoint, model_file, cs
             assert int(m.group(7)) == 0
 
             again = _replay(path, router_endpoint, "--batch", batch)
-            assert again.returncode == 1, again.stdout + again.stderr
-            assert "processed none" in again.stderr
-            assert "out_of_order" in again.stdout
+            assert again.returncode == 0, again.stdout + again.stderr
+            m = BALANCE.search(again.stdout)
+            assert m, again.stdout
+            assert int(m.group(4)) == n and m.group(6) == "none", again.stdout + again.stderr
+            status = query_status(s, "robots/r1", 10.0)
+            assert status["samples"]["epochs"] == 1
+            assert status["samples"]["last_epoch"]["to_t"] == 0.0
+            assert status["samples"]["processed"] == 2 * n
             sub.undeclare()
     finally:
         rc, err = agent.interrupt() if agent.p.poll() is None else (0, "")
         agent.kill()
     assert rc == 0, err
+    assert "r1: stream restarted (time went back" in err and "epoch 1" in err
     assert slow.n > 0
 
 
