@@ -265,16 +265,19 @@ class AgentProcess:
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
             [str(self.code), os.environ.get("PYTHONPATH", "")]))
         # cwd too: ``python -m`` puts the working directory before PYTHONPATH
+        # stderr merged: the ready line is on stderr (stdout before 2026-12-17)
         self.p = subprocess.Popen([sys.executable, "-m", "pwmp.cli", "agent",
                                    "--config", str(cfg), "--log-level", "WARNING"],
-                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                   text=True, env=env, cwd=str(self.code))
         lines: queue.Queue = queue.Queue()
         threading.Thread(target=lambda: [lines.put(x) for x in self.p.stdout],
                          daemon=True).start()
-        line = lines.get(timeout=WAIT)
-        if "ready" not in line:
-            raise RuntimeError(f"agent did not start: {line} {self.p.stderr.read()}")
+        seen = []
+        while "ready" not in (line := lines.get(timeout=WAIT)):
+            seen.append(line)
+            if self.p.poll() is not None:
+                raise RuntimeError(f"agent did not start: {''.join(seen)}")
 
     def cpu_s(self) -> float:
         with open(f"/proc/{self.p.pid}/stat") as f:

@@ -56,6 +56,8 @@ def _available() -> dict[str, tuple[str, str]]:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from pwmp.cli._args import DefaultsFormatter
+
     parser = argparse.ArgumentParser(
         prog="pwmp",
         description="Implicit piece-wise sparse polynomial residual generators "
@@ -66,7 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"pwmp {__version__}")
     sub = parser.add_subparsers(dest="verb", metavar="VERB", required=True)
     for verb, (module, help_) in _available().items():
-        p = sub.add_parser(verb, help=help_, description=help_)
+        p = sub.add_parser(verb, help=help_, description=help_,
+                           formatter_class=DefaultsFormatter)
         mod = importlib.import_module(module)
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run, _parser=p)

@@ -5,6 +5,27 @@ from __future__ import annotations
 import argparse
 
 from pwmp.models.core.alarms import AlarmParams
+from pwmp.models.io.timeline import DT_TOLERANCE, GAP_STEPS
+
+
+class DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """``--help`` shows every option's default: appended as ``(default: X)``, or
+    ``(default: none)`` for an unset one, unless the help text already says it; flags
+    (options without a value: off unless given) and positionals are left as they are."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        default = action.default
+        if "default" in text or action.nargs == 0 or not action.option_strings \
+                or default is argparse.SUPPRESS:
+            return text
+        if default is None:
+            shown = "none"
+        elif isinstance(default, (list, tuple)):
+            shown = ",".join(str(v) for v in default)
+        else:
+            shown = str(default)
+        return f"{text} (default: {shown.replace('%', '%%')})"
 
 
 def positive_int(text: str) -> int:
@@ -85,7 +106,10 @@ def add_recording_arguments(parser) -> None:
                         "(docs/connecting.md)")
     g.add_argument("--resample", action="store_true",
                    help="interpolate irregular stamps linearly onto a uniform grid "
-                        "of the median step instead of refusing them")
+                        "of the median step instead of refusing them (without it, "
+                        f"every step must be within {DT_TOLERANCE:.0%} of the median "
+                        f"step; in a foreign log a step over {GAP_STEPS:g} median "
+                        "steps starts a new trajectory; docs/connecting.md)")
 
 
 def load_data(args, n_axes: int | None = None, path=None):

@@ -36,7 +36,8 @@ def add_bridge_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--metrics-port", type=int, metavar="PORT",
                    help="serve Prometheus metrics on 127.0.0.1:PORT")
     g.add_argument("--log-level", default="info",
-                   choices=("debug", "info", "warning", "error"))
+                   choices=("debug", "info", "warning", "error"),
+                   help="logging level of the stderr log")
     add_zenoh_arguments(parser)
 
 

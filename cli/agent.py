@@ -64,7 +64,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_arguments(parser)
     parser.add_argument("--pipeline-factory", metavar="MODULE:CALLABLE",
                         help="alternative pipeline factory (tests, experiments)")
-    parser.add_argument("--log-level", default="INFO")
+    parser.add_argument("--log-level", default="INFO",
+                        help="logging level of the agent's stderr log")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -85,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stop.set())
     signal.signal(signal.SIGHUP, lambda *_: reload.set())
     return run_agent(cfg, stop, factory,
-                     on_ready=lambda: print("pwmp-agent: ready", flush=True),
+                     on_ready=lambda: print("pwmp-agent: ready", file=sys.stderr,
+                                           flush=True),
                      reload=reload)
 
 

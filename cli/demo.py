@@ -33,7 +33,7 @@ def add_arguments(parser):
     parser.add_argument("--th", type=float, default=0.3, help="precision threshold")
     parser.add_argument("--degree", type=positive_int, default=3,
                         help="polynomial degree (default 3)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the simulation")
     bus = parser.add_argument_group("live part (zenoh on 127.0.0.1)")
     bus.add_argument("--offline", action="store_true",
                      help="skip the bus: simulate, fit, evaluate and detect only")

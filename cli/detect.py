@@ -18,6 +18,15 @@ def add_arguments(parser):
     add_alarm_arguments(parser)
 
 
+def with_seconds(report: dict, dt: float) -> dict:
+    """Beside each interval's ``start``/``end`` rows (0-based, inclusive), its
+    ``start_s``/``end_s`` on the concatenated timeline t = row · dt, and ``dt``."""
+    report["dt"] = float(dt)
+    for a in report["alarms"]:
+        a["start_s"], a["end_s"] = a["start"] * float(dt), a["end"] * float(dt)
+    return report
+
+
 def run(args) -> int:
     from pwmp.models.core.detector import AlarmParams
     from pwmp.models.core.pipeline import detect_recording
@@ -28,6 +37,7 @@ def run(args) -> int:
     params = AlarmParams(on_delay=args.on_delay, off_delay=args.off_delay,
                          clear_ratio=args.clear_ratio)
     report, *_ = detect_recording(model, rec, params)
+    with_seconds(report, model.features.dt)
     if args.json:
         print(json.dumps(report))
         return 0
@@ -36,11 +46,16 @@ def run(args) -> int:
     if report["unmonitored"]:
         print("not monitored (no polynomial): "
               + ", ".join(f"axis {a}" for a in report["unmonitored"]))
-    print(f"{'axis':>4} {'start':>8} {'end':>8} {'peak M/η':>9} {'localised':>9}")
+    print(f"{'axis':>4} {'start row':>9} {'end row':>9} {'start s':>9} {'end s':>9} "
+          f"{'peak M/η':>9} {'localised':>9}")
     for a in report["alarms"]:
         loc = "-" if a["localised_axis"] is None else a["localised_axis"]
-        print(f"{a['axis']:>4} {a['start']:>8} {a['end']:>8} {a['peak_ratio']:>9.2f} "
-              f"{loc:>9}")
+        print(f"{a['axis']:>4} {a['start']:>9} {a['end']:>9} {a['start_s']:>9.3f} "
+              f"{a['end_s']:>9.3f} {a['peak_ratio']:>9.2f} {loc:>9}")
+    if report["alarms"]:
+        print(f"(rows: 0-based sample index, end row inclusive; s: t = row x "
+              f"{report['dt']:g} s on the recording's concatenated timeline, the time "
+              "the agent reports when the file is replayed)")
     ood = ", ".join(f"axis {k}: {'-' if v is None else v}"
                     for k, v in report["out_of_domain"].items())
     print(f"out of domain: {ood}")

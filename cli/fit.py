@@ -50,9 +50,13 @@ def _th(text: str):
 def _list_of(convert, what: str):
     """argparse type: a comma-separated list of values accepted by ``convert``."""
     def parse(text: str) -> tuple:
+        parts = [v for v in text.split(",") if v.strip()]
         try:
-            vals = tuple(convert(v) for v in text.split(",") if v.strip())
-        except (ValueError, argparse.ArgumentTypeError):
+            vals = tuple(convert(v) for v in parts)
+        except argparse.ArgumentTypeError as err:     # a number, but out of range
+            raise argparse.ArgumentTypeError(
+                str(err) if len(parts) == 1 else f"in {text!r}: {err}") from None
+        except ValueError:
             raise argparse.ArgumentTypeError(
                 f"{text!r} is not a list of {what}") from None
         if not vals:

@@ -11,7 +11,7 @@ import argparse
 import math
 import sys
 
-from pwmp.cli._args import positive_int
+from pwmp.cli._args import add_recording_arguments, load_data, positive_int
 
 
 def _finite_float(text: str) -> float:
@@ -22,7 +22,9 @@ def _finite_float(text: str) -> float:
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("input", metavar="IN", help="input recording (CSV[.gz])")
+    parser.add_argument("input", metavar="IN",
+                        help="input recording (CSV[.gz], or a rosbag2/MCAP/vendor log "
+                             "with the recording options below)")
     parser.add_argument("out", metavar="OUT", help="output recording (CSV[.gz])")
     parser.add_argument("--kind", required=True, choices=("relative", "friction", "bias"),
                         help="relative (30), friction (31) or bias (32)")
@@ -34,6 +36,7 @@ def add_arguments(parser) -> None:
                         help="start (s, concatenated timeline)")
     parser.add_argument("--end", required=True, type=_finite_float, metavar="T1",
                         help="end (s, concatenated timeline, exclusive)")
+    add_recording_arguments(parser)
 
 
 def run(args) -> int:
@@ -43,10 +46,10 @@ def run(args) -> int:
         read_fault_sidecar,
         write_fault_sidecar,
     )
-    from pwmp.models.core.recording import load_recording, save_recording
+    from pwmp.models.core.recording import save_recording
 
     print(f"pwmp inject: reading {args.input} ...", file=sys.stderr)
-    rec = load_recording(args.input)
+    rec = load_data(args, path=args.input)
     spec = describe_fault(rec, args.kind, args.axis, args.size, args.start, args.end)
     out = inject_fault(rec, args.kind, args.axis, args.size, args.start, args.end)
     earlier = read_fault_sidecar(args.input)

@@ -43,7 +43,7 @@ def run(args) -> int:
             print(f"pwmp record: {rec.key} -> {args.out}"
                   + (f" for {args.duration:g} s" if args.duration else ""),
                   file=sys.stderr, flush=True)
-            print("pwmp-record: ready", flush=True)
+            print("pwmp-record: ready", file=sys.stderr, flush=True)
             stop.wait(args.duration)
             rec.stop()  # undeclared while the session is still open
     print(rec.stats.summary(args.out))

@@ -231,7 +231,7 @@ def _check_integer(path, values, column, lines, low=None, high=None):
         i = int(np.argmax(bad))
         rng = "" if low is None else f" in {low}..{high}"
         raise RecordingError(path, f"{column} must be an integer{rng}, got "
-                             f"{values[i]!r}", row=lines(i), column=column)
+                             f"{values[i].item()!r}", row=lines(i), column=column)
 
 
 def load_recording(path, *, n_axes=None, dt_tolerance=0.05, resample=False) -> Recording:
@@ -279,7 +279,7 @@ def load_recording(path, *, n_axes=None, dt_tolerance=0.05, resample=False) -> R
     finite = np.isfinite(data)
     if not finite.all():
         i, j = (int(v) for v in np.argwhere(~finite)[0])
-        raise RecordingError(path, f"non-finite value {data[i, j]!r}", row=lines(i),
+        raise RecordingError(path, f"non-finite value {float(data[i, j])!r}", row=lines(i),
                              column=columns[j])
     col = {c: j for j, c in enumerate(columns)}
 
@@ -341,8 +341,8 @@ def _check_timeline(path, rec: Recording, lines, dt_tolerance, resample) -> None
     if bad.any():
         i = int(np.argmax(bad)) + 1
         raise RecordingError(path, f"t is not increasing inside trajectory "
-                             f"{int(rec.trajectory[i])} ({rec.t[i - 1]!r} then "
-                             f"{rec.t[i]!r})", row=lines(i), column="t")
+                             f"{int(rec.trajectory[i])} ({float(rec.t[i - 1])!r} then "
+                             f"{float(rec.t[i])!r})", row=lines(i), column="t")
     if not inside.any():
         return
     med = float(np.median(dt[inside]))
@@ -351,8 +351,8 @@ def _check_timeline(path, rec: Recording, lines, dt_tolerance, resample) -> None
         i = int(np.argmax(off)) + 1
         raise RecordingError(
             path, f"irregular sampling: step {dt[i - 1]:.6g} s differs from the median "
-            f"step {med:.6g} s by more than {dt_tolerance:.0%} (load with "
-            "resample=True to interpolate onto a uniform grid)",
+            f"step {med:.6g} s by more than {dt_tolerance:.0%} (give --resample, or "
+            "resample=True in Python, to interpolate onto a uniform grid)",
             row=lines(i), column="t")
 
 

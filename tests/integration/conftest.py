@@ -239,15 +239,24 @@ class DetectorPipeline:
 
 
 class Proc:
-    """A ``pwmp`` subprocess whose stdout lines arrive on a queue."""
+    """A ``pwmp`` subprocess whose stdout and stderr lines arrive on one queue (its
+    "ready" line is on stderr, data on stdout); :meth:`interrupt` returns stderr."""
 
     def __init__(self, *argv):
         self.p = subprocess.Popen([sys.executable, "-m", "pwmp.cli", *argv],
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                   text=True)
         self.lines: queue.Queue = queue.Queue()
+        self.err: list[str] = []
         threading.Thread(target=lambda: [self.lines.put(x) for x in self.p.stdout],
                          daemon=True).start()
+        self._err_reader = threading.Thread(target=self._read_err, daemon=True)
+        self._err_reader.start()
+
+    def _read_err(self):
+        for line in self.p.stderr:
+            self.err.append(line)
+            self.lines.put(line)
 
     def expect(self, text):
         end = time.monotonic() + WAIT
@@ -259,7 +268,8 @@ class Proc:
     def interrupt(self):
         self.p.send_signal(signal.SIGINT)
         rc = self.p.wait(timeout=WAIT)
-        return rc, self.p.stderr.read()
+        self._err_reader.join(timeout=WAIT)     # stderr ends with the process
+        return rc, "".join(self.err)
 
     def kill(self):
         if self.p.poll() is None:

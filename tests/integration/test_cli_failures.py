@@ -101,7 +101,7 @@ def test_record_waits_for_a_router_started_after_it(tmp_path):
         ready = threading.Event()
 
         def watch():
-            for line in proc.stdout:
+            for line in proc.stderr:
                 if "pwmp-record: ready" in line:
                     ready.set()
                     return

@@ -278,17 +278,19 @@ def test_agent_process_stops_cleanly_on_sigint(router_endpoint, client, tmp_path
         [sys.executable, "-m", "pwmp.cli.agent", "-c", str(tmp_path / "agent.toml"),
          "--pipeline-factory", "conftest:make_threshold_pipeline"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    lines, alive = queue.Queue(), queue.Queue()
-    threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout],
+    lines, alive, err = queue.Queue(), queue.Queue(), []
+    threading.Thread(target=lambda: [(err.append(x), lines.put(x)) for x in proc.stderr],
                      daemon=True).start()
     token_sub = client.liveliness().declare_subscriber(
         "robots/rp/agent/alive", lambda s: alive.put(s.kind), history=True)
     try:
-        assert lines.get(timeout=WAIT).strip() == "pwmp-agent: ready"
+        while (line := lines.get(timeout=WAIT).strip()) != "pwmp-agent: ready":
+            assert line.startswith("20"), line      # only log lines before it
         assert alive.get(timeout=WAIT) == zenoh.SampleKind.PUT
         assert status(client, "rp")["robot"] == "rp"
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=WAIT) == 0, proc.stderr.read()
+        assert proc.wait(timeout=WAIT) == 0, "".join(err)
+        assert proc.stdout.read() == ""                 # stdout is for data only
         assert alive.get(timeout=WAIT) == zenoh.SampleKind.DELETE
     finally:
         token_sub.undeclare()
