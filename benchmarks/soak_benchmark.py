@@ -318,6 +318,42 @@ def rss_summary(rss: list[tuple[float, int]], wall: float) -> dict:
             "readings": len(m), "table": rows}
 
 
+def worker_rss(passes: int, seed: int, workdir: Path) -> list[dict]:
+    """The agent's worker path alone, in this process (decode, join, pipeline, encoded
+    outputs; no zenoh, no queues): RSS and the number of live Python objects after each
+    pass of the soak's recording, so that growth of the real agent can be told apart
+    from its own state."""
+    import gc
+
+    from pwmp.agent.config import parse_config
+    from pwmp.agent.replay import recording_messages
+    from pwmp.agent.runtime import default_pipeline_factory
+    from pwmp.agent.worker import AgentWorker
+
+    model = workdir / "soak.pwmp"
+    if not model.exists():
+        fit_soak_model(model, seed)
+    cfg = parse_config({"zenoh": {"mode": "client", "connect": ["tcp/127.0.0.1:9"]},
+                        "robots": [{"name": "w1", "model": str(model)}]})
+    worker = AgentWorker(cfg, [default_pipeline_factory(cfg.robots[0], cfg)])
+    rec = soak_recording(seed + 1)
+    kinds = {"joint_states": "state", "joint_torques": "torque"}
+    rows, now = [], 0.0
+    import os
+
+    for k in range(passes):
+        msgs = [(0, kinds[m.suffix], m.payload, m.encoding, now)
+                for m in recording_messages(rec, batch=10, loop_index=k)]
+        for a in range(0, len(msgs), 200):
+            now += 0.02
+            worker.step(msgs[a:a + 200], now)
+            worker.due_residuals(now)
+        gc.collect()
+        rows.append({"pass": k + 1, "rss_mib": rss_kib(os.getpid()) / 1024.0,
+                     "objects": len(gc.get_objects())})
+    return rows
+
+
 def report(res: dict) -> tuple[str, bool]:
     lines = [f"soak: {res['robots']} robot(s) x {res['minutes_per_robot']:.1f} min of "
              f"robot time ({res['passes']} passes of {res['pass_s']:.0f} s) at "
@@ -362,6 +398,14 @@ def report(res: dict) -> tuple[str, bool]:
                        [[r, a["events"], a["onsets"], a["fault_episodes"],
                          round(a["onsets_per_episode"], 2)]
                         for r, a in res["alarms"].items()]))
+    if res.get("worker"):
+        w = res["worker"]
+        lines.append("")
+        lines.append("the worker path alone, in this process (no zenoh, no queues):")
+        lines.append(table(["pass", "RSS MiB", "ratio to pass 2", "live objects"],
+                           [[x["pass"], round(x["rss_mib"], 1),
+                             round(x["rss_mib"] / w[min(1, len(w) - 1)]["rss_mib"], 3),
+                             x["objects"]] for x in w]))
     lines.append("")
     lines.append("PASS: nothing lost, balance closed, RSS bounded" if ok else
                  "FAIL: see the tables above")
@@ -379,11 +423,17 @@ def main(argv=None) -> int:
     p.add_argument("--speed", type=float, default=5.0, help="x real time")
     p.add_argument("--batch", type=int, default=10, help="samples per message")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--worker-passes", type=int, default=None,
+                   help="passes of the in-process worker-only run (default: 2 with "
+                        "--quick, else the soak's number of passes)")
     args = p.parse_args(argv)
     minutes = 3.0 if args.quick else args.minutes
     with tempfile.TemporaryDirectory() as tmp:
         res = run_soak(minutes, args.robots, args.speed, args.batch, args.seed,
                        Path(tmp))
+        n = args.worker_passes if args.worker_passes is not None else (
+            2 if args.quick else res["passes"])
+        res["worker"] = worker_rss(n, args.seed, Path(tmp)) if n > 0 else []
     res["command"] = "python benchmarks/soak_benchmark.py " + " ".join(
         argv if argv is not None else sys.argv[1:])
     text, ok = report(res)

@@ -107,7 +107,7 @@ def add_recording_arguments(parser) -> None:
     g.add_argument("--resample", action="store_true",
                    help="interpolate irregular stamps linearly onto a uniform grid "
                         "of the median step instead of refusing them (without it, "
-                        f"every step must be within {DT_TOLERANCE:.0%} of the median "
+                        f"every step must be within {100 * DT_TOLERANCE:g} %% of the median "
                         f"step; in a foreign log a step over {GAP_STEPS:g} median "
                         "steps starts a new trajectory; docs/connecting.md)")
 

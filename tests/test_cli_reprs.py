@@ -25,3 +25,23 @@ def test_bad_recordings_are_named_with_plain_numbers(tmp_path, capsys, rows, say
     assert "np." not in err and "float64" not in err and "int64" not in err
     last = err.splitlines()[-1]          # after the "reading …" progress line
     assert last.startswith("pwmp inject: ") and says in last
+
+
+def test_detect_gives_rows_and_seconds(tmp_path, capsys, model_file, faulty):
+    import json
+
+    from pwmp.models.core.modelfile import load_model
+    from pwmp.models.core.recording import save_recording
+
+    path = save_recording(faulty, tmp_path / "faulty.csv")
+    dt = load_model(model_file).features.dt
+    assert main(["detect", str(model_file), str(path), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["dt"] == dt and report["alarms"]
+    for a in report["alarms"]:
+        assert a["start_s"] == a["start"] * dt and a["end_s"] == a["end"] * dt
+    first = min(report["alarms"], key=lambda a: a["start"])
+    assert 10.0 <= first["start_s"] < 12.0          # the bias starts at 10 s
+    assert main(["detect", str(model_file), str(path)]) == 0
+    text = capsys.readouterr().out
+    assert "start row" in text and "start s" in text and "0-based" in text
