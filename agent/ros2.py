@@ -32,6 +32,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from pwmp.agent import wire
+from pwmp.agent.ingest import log_epoch
 from pwmp.agent.join import Joiner, JoinParams, Segment
 from pwmp.agent.wire import Limits, SampleBatch
 from pwmp.models.core.errors import PwmpError
@@ -262,6 +263,7 @@ class Ros2Input:
         (:meth:`Joiner.add_sample_run`), or one by one when it cannot vouch for the
         run: the same segments and counters either way."""
         out: list[Segment] = []
+        epochs = self.joiner.epochs
         rows = _Rows()
         for key, payload, _encoding in messages:
             try:
@@ -284,6 +286,8 @@ class Ros2Input:
             if qd is not None:
                 rows.qd.append(qd)
         out.extend(self._flush(rows))
+        if self.joiner.epochs != epochs:      # a restarted publisher (docs/wire.md)
+            log_epoch(self.name, self.joiner, self.joiner.epochs - epochs)
         return out
 
     def _flush(self, rows: _Rows) -> list[Segment]:

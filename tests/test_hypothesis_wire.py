@@ -183,12 +183,21 @@ def sample_batches(draw):
 @given(sample_batches())
 def test_join_accounts_for_every_sample(batches):
     j = Joiner(JoinParams())
-    emitted = []
+    segments = []
     for b in batches:
-        emitted += [s.t for s in j.add_samples(b)]
+        segments += j.add_samples(b)
+    emitted = [s.t for s in segments]
     times = np.concatenate(emitted) if emitted else np.empty(0)
-    assert (np.diff(times) > 0).all()                      # strictly increasing out
     c = j.counts
+    # strictly increasing out within a stream epoch; a new epoch (time went back by
+    # more than epoch_back) starts with a segment marked epoch (and reset)
+    starts = [i for i, s in enumerate(segments) if s.epoch]
+    assert len(starts) <= c["epochs"] and all(segments[i].reset for i in starts)
+    for a, b in zip([0, *starts], [*starts, len(segments)]):
+        part = np.concatenate([s.t for s in segments[a:b]]) if b > a else np.empty(0)
+        assert (np.diff(part) > 0).all()
+    if c["epochs"] == 0:
+        assert (np.diff(times) > 0).all()
     total = sum(b.t.shape[0] for b in batches)
     assert c["direct"] == times.shape[0]
     assert c["direct"] + sum(c["dropped"]["sample"].values()) == total
