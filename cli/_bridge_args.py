@@ -5,12 +5,16 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import signal
 import threading
 from dataclasses import replace
 
-from pwmp.cli._zenoh import add_zenoh_arguments, zenoh_settings
+from pwmp.cli._zenoh import (
+    add_wait_argument,
+    add_zenoh_arguments,
+    open_session,
+    zenoh_settings,
+)
 from pwmp.models.core.errors import PwmpError
 
 
@@ -39,6 +43,7 @@ def add_bridge_arguments(parser: argparse.ArgumentParser) -> None:
                    choices=("debug", "info", "warning", "error"),
                    help="logging level of the stderr log")
     add_zenoh_arguments(parser)
+    add_wait_argument(parser)
 
 
 def bridge_config(args):
@@ -68,24 +73,19 @@ def bridge_config(args):
 def run_bridge(args, cfg, body) -> int:
     """Logging, zenoh session, source, metrics; ``body(cfg, source, session, stop)``
     runs the bridge until SIGINT/SIGTERM sets ``stop``."""
-    import zenoh
-
+    from pwmp.agent.bridges.embedded import quiet_asyncua
     from pwmp.agent.bridges.source import AgentSource
-    from pwmp.agent.runtime import build_zenoh_config
 
     logging.basicConfig(level=args.log_level.upper(),
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    # asyncua logs every node of the standard address space at INFO (seconds of it)
-    logging.getLogger("asyncua").setLevel(max(logging.WARNING,
-                                              logging.getLogger().level))
-    # and warns of every optional attribute it does not copy when instantiating a type
-    logging.getLogger("asyncua.common.copy_node_util").setLevel(logging.ERROR)
+    quiet_asyncua()
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     source = AgentSource(cfg.robots, cfg.prefix, timeout=cfg.timeout)
-    # a zenoh.ZError here is exit 3 in one line (pwmp.cli.main), as for every verb
-    with zenoh.open(build_zenoh_config(cfg.zenoh)) as session:
+    # a router not up yet is waited for (--wait); past it, the zenoh.ZError is exit 3
+    # in one line (pwmp.cli.main), as for every verb
+    with open_session(args, args.verb, settings=cfg.zenoh) as session:
         metrics = None
         if cfg.metrics.port is not None:
             from pwmp.agent.bridges.metrics import BridgeCollector, serve
@@ -99,12 +99,3 @@ def run_bridge(args, cfg, body) -> int:
             if metrics is not None:
                 metrics.shutdown()
 
-
-def secret(path, env: str) -> str | None:
-    """A password from ``path`` (first line) or else the environment variable."""
-    if path is not None:
-        try:
-            return path.read_text().strip()
-        except OSError as exc:
-            raise PwmpError(f"{path}: cannot read the password ({exc.strerror})") from None
-    return os.environ.get(env)

@@ -41,7 +41,8 @@ def axis_payload(view: RobotView, axis: int) -> dict:
 
 def localisation_payload(view: RobotView) -> dict:
     return {"v": SCHEMA, "robot": view.name, "faulty_axis": view.faulty_axis,
-            "active": list(view.active), "agent_alive": view.alive}
+            "active": list(view.active), "several": view.several,
+            "agent_alive": view.alive}
 
 
 def agent_payload(view: RobotView) -> dict:
@@ -103,6 +104,7 @@ class MqttBridge:
         if self.connected.is_set():
             self._client.publish(self.bridge_topic, "offline", qos=self.settings.qos,
                                  retain=True).wait_for_publish(timeout=5.0)
+        self.connected.clear()           # a disconnection asked for, not a loss
         self._client.disconnect()
         self._client.loop_stop()
         self._client = None

@@ -20,6 +20,7 @@ Only numpy (and ``pwmp.models.core.errors``) is imported.
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -47,66 +48,13 @@ from pwmp.models.core.alarms import (  # noqa: F401 (the state machine is re-exp
 )
 
 from pwmp.models.core import alarms as _alarms
+from pwmp.models.core.domain import (MONITORED, NOT_MONITORED, WATCHED, DomainEvent,
+                                     DomainState, domain_rows, next_domain)
+from pwmp.models.core.localisation import Localisation, RatioBaseline, localise
 
 #: the alarm state machine's names (pwmp.models.core.alarms) are part of the detector's interface
 __all__ = [*(n for n in _alarms.__all__ if n not in _alarms.INTERNAL),
            "Detector", "DetectorOutput", "Localisation", "alarm_intervals", "localise"]
-
-
-@dataclass(frozen=True)
-class Localisation:
-    """Which axis is faulty, emitted whenever the set of axes in alarm changes.
-
-    ``ranking`` holds every monitored axis as (axis, ρ) by decreasing ρ (NaN last;
-    unmonitored axes are left out); ``faulty_axis`` is the axis in alarm with the
-    largest ρ (None when none is); ``several`` flags two or more axes in alarm at once —
-    a collision/contact or a common cause rather than one axis' drive.
-    """
-
-    t: float
-    faulty_axis: int | None
-    active: list[int]
-    ranking: list[tuple[int, float]]
-    several: bool
-    model_id: str = ""
-    sample: int = -1
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"type": "localisation", "t": float(self.t),
-                "faulty_axis": self.faulty_axis, "active": list(self.active),
-                "ranking": [[a, plain_float(r)] for a, r in self.ranking],
-                "several": self.several, "model_id": self.model_id,
-                "sample": self.sample}
-
-
-def localise(t: float, ratio: Sequence[float], states: Sequence[AxisAlarmState],
-             model_id: str = "", sample: int = -1) -> Localisation:
-    """Localisation rule (pure): one axis in alarm → it; several → the largest ρ, flagged.
-
-    ``ratio[a]`` is the current ρ of axis a+1; an axis in alarm with NaN ρ (warm-up after
-    a buffer reset) is ranked by its episode peak. Axes in UNMONITORED are not ranked.
-    """
-    def key(a: int) -> float:
-        r = ratio[a]
-        if not math.isnan(r):
-            return float(r)
-        p = states[a].peak_ratio
-        return float(p) if p is not None else -math.inf
-
-    n = len(states)
-    watched = [a for a in range(n) if states[a].condition is not Condition.UNMONITORED]
-    ranking = sorted(watched, key=lambda a: (math.isnan(ratio[a]), -_nan0(ratio[a]), a))
-    active = [a + 1 for a in range(n) if states[a].in_alarm]
-    faulty = None
-    if active:
-        faulty = max(active, key=lambda ax: (key(ax - 1), -ax))
-    return Localisation(float(t), faulty, active,
-                        [(a + 1, float(ratio[a])) for a in ranking],
-                        len(active) >= 2, model_id, sample)
-
-
-def _nan0(x: float) -> float:
-    return 0.0 if math.isnan(x) else float(x)
 
 
 @dataclass(frozen=True)
@@ -121,7 +69,8 @@ class DetectorOutput:
     ratio : ndarray, shape (k, n_axes)
         ``M / η``.
     in_domain : ndarray of bool, shape (k, n_axes)
-    events : list of AlarmEvent and Localisation, in time order
+    events : list of AlarmEvent, DomainEvent and Localisation, in time order (a
+        sample's domain events first)
     """
 
     t: np.ndarray
@@ -193,9 +142,13 @@ class Detector:
         self._last_M = np.full(self.n_axes, np.nan)
         self._last_ratio = np.full(self.n_axes, np.nan)
         self._eta_list = eta_arr.tolist()
+        # the not monitored flag of each watched axis (pwmp.models.core.domain)
+        self._domain: list[DomainState] = [WATCHED] * self.n_axes
+        self._not_monitored = np.zeros(self.n_axes, dtype=np.int64)
         # per axis, the metric's one-sample update returning Python scalars, when it
         # has one (pwmp.models.core.metrics) and ``update`` is not overridden around it
         self._update1 = [_scalar_update(m) for m in self._metrics]
+        self._baseline = RatioBaseline(self.n_axes)  # each axis' recent peak of ρ
 
     # -- read-only views ------------------------------------------------------------
     @property
@@ -224,6 +177,23 @@ class Detector:
     def n_out_of_domain(self) -> np.ndarray:
         """Out-of-domain samples per axis since construction."""
         return self._ood.copy()
+
+    @property
+    def domain_states(self) -> tuple[DomainState, ...]:
+        """Per axis, the not monitored flag (:mod:`pwmp.models.core.domain`); always
+        monitored on an UNMONITORED axis, which has no domain."""
+        return tuple(self._domain)
+
+    @property
+    def not_monitored_axes(self) -> list[int]:
+        """1-based axes out of their training domain now (not monitored)."""
+        return [a + 1 for a, d in enumerate(self._domain) if not d.monitored]
+
+    @property
+    def n_not_monitored(self) -> np.ndarray:
+        """Samples per axis after which the axis was not monitored, since
+        construction (0 on an UNMONITORED axis)."""
+        return self._not_monitored.copy()
 
     @property
     def last_t(self) -> float:
@@ -281,11 +251,13 @@ class Detector:
         with np.errstate(invalid="ignore"):
             high = r_sm >= 1.0
         high_rows = np.flatnonzero(high.any(axis=1))
+        self._baseline.observe(t, r_sm)
 
         events: list = []
         states = self._states
         params = self.params
         base = self._n_samples
+        domain_events = self._domain_rows(t, ind, base)
         NORMAL = Condition.NORMAL
         n_busy = sum(s.condition in BUSY for s in states)
         if n_busy or high_rows.size:
@@ -317,7 +289,7 @@ class Detector:
                     states[a] = ns
                 if changed:
                     events.append(localise(ti, ratio_l[i], states, self.model_id,
-                                           base + i))
+                                           base + i, self._baseline.peak(ti)))
                 i += 1
 
         self._last_t = float(t[-1])
@@ -325,7 +297,28 @@ class Detector:
         self._ood += k - ind.sum(axis=0)
         self._last_M = M[-1].copy()
         self._last_ratio = ratio[-1].copy()
+        if domain_events:   # in sample order, a sample's domain events first
+            events = list(heapq.merge(domain_events, events, key=_sample_of))
         return DetectorOutput(t, M, ratio, ind, events)
+
+    def _domain_rows(self, t: np.ndarray, ind: np.ndarray, base: int) -> list:
+        """The not monitored flags over k samples (:func:`domain_rows`); their events
+        by sample, then axis."""
+        delay = self.params.domain_delay
+        out = []
+        for a, mon in enumerate(self._monitored):
+            if not mon:
+                continue
+            col = ind[:, a]
+            d = self._domain[a]
+            if d.monitored and d.since is None and col.all():
+                continue                     # the common case: nothing changes
+            self._domain[a], flips, n_not = domain_rows(d, col, t, delay)
+            self._not_monitored[a] += n_not
+            out += [DomainEvent(a + 1, float(t[i]), MONITORED if m else NOT_MONITORED,
+                                self.model_id, base + i) for i, m in flips]
+        out.sort(key=lambda e: e.sample)     # stable: axes ascending within a sample
+        return out
 
     def _update_one(self, t: np.ndarray, cand: list[np.ndarray]) -> DetectorOutput:
         """Fast path of :meth:`_update_rows` for one sample (validated shapes), in
@@ -352,10 +345,23 @@ class Detector:
             Ms.append(m)
             inds.append(ok)
         ratios = [m / e for m, e in zip(Ms, self._eta_list)]   # M / η, elementwise
+        self._baseline.observe1(ti, [r if ok else math.nan for r, ok in zip(ratios, inds)])
         events: list = []
         states = self._states
         params = self.params
         base = self._n_samples
+        domain = self._domain
+        for a, ok in enumerate(inds):
+            d = domain[a]
+            if ok and d.monitored and d.since is None or not self._monitored[a]:
+                continue                     # the common case: nothing changes
+            nd = next_domain(d, ok, ti, params.domain_delay)
+            if nd.monitored != d.monitored:
+                events.append(DomainEvent(a + 1, ti, MONITORED if nd.monitored
+                                          else NOT_MONITORED, self.model_id, base))
+            if not nd.monitored:
+                self._not_monitored[a] += 1
+            domain[a] = nd
         changed = False
         for a in range(self.n_axes):
             s = states[a]
@@ -370,7 +376,8 @@ class Detector:
             changed |= ns.in_alarm != s.in_alarm
             states[a] = ns
         if changed:
-            events.append(localise(ti, ratios, states, self.model_id, base))
+            events.append(localise(ti, ratios, states, self.model_id, base,
+                                   self._baseline.peak(ti)))
         self._last_t = ti
         self._n_samples += 1
         for a, ok in enumerate(inds):
@@ -456,6 +463,10 @@ class Detector:
         self._states = new
 
 
+def _sample_of(event: Any) -> int:
+    return event.sample
+
+
 def _scalar_update(metric: Any) -> Callable | None:
     """``metric.update1`` (one sample → ``(M, in_domain)``) when its class has one and
     the ``update`` it uses is the one defined beside it; else None (generic path)."""
@@ -521,6 +532,8 @@ def alarm_intervals(events: Sequence[Any], n_rows: int,
         out.append(iv)
 
     for ev in events:
+        if isinstance(ev, DomainEvent):      # not an alarm: not_monitored_report's
+            continue
         if isinstance(ev, Localisation):
             for iv in awaiting:
                 iv["localised_axis"] = ev.faulty_axis

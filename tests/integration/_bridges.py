@@ -5,10 +5,8 @@ asyncua client settings."""
 
 from __future__ import annotations
 
-import asyncio
 import ipaddress
 import secrets
-import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -127,41 +125,11 @@ def make_pki(folder: Path) -> Pki:
     return Pki(folder, *server, *client, *rogue, trust, users, passwords)
 
 
-class BridgeThread:
+def BridgeThread(bridge, session):
     """``pwmp.agent.bridges.opcua.serve`` in a thread with its own event loop."""
+    from pwmp.agent.bridges.embedded import OpcUaThread
 
-    def __init__(self, bridge, session):
-        self.bridge, self.session = bridge, session
-        self._ready = threading.Event()
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self):
-        from pwmp.agent.bridges.opcua import serve
-
-        async def main():
-            self.loop = asyncio.get_running_loop()
-            self._stop = asyncio.Event()
-            await serve(self.bridge, self.session, self._stop, self._ready.set)
-        try:
-            asyncio.run(main())
-        except BaseException as exc:        # surfaced by start()
-            self._error = exc
-            self._ready.set()
-
-    def start(self, timeout: float = 30.0) -> BridgeThread:
-        self._thread.start()
-        if not self._ready.wait(timeout) or self._error is not None:
-            raise RuntimeError(f"bridge did not start: {self._error!r}")
-        return self
-
-    def settled(self, timeout: float = 10.0) -> None:
-        """Every change handed to the bridge so far is in its address space."""
-        asyncio.run_coroutine_threadsafe(self.bridge.settled(), self.loop).result(timeout)
-
-    def stop(self) -> None:
-        self.loop.call_soon_threadsafe(self._stop.set)
-        self._thread.join(timeout=30)
+    return OpcUaThread(bridge, session)
 
 
 async def secure_client(url: str, pki: Pki, user: str | None, password: str | None,
@@ -179,3 +147,39 @@ async def secure_client(url: str, pki: Pki, user: str | None, password: str | No
                               str(key or pki.client_key),
                               server_certificate=str(pki.server_cert))
     return client
+
+
+async def condition_refresh(client) -> list[dict]:
+    """The condition events of a ConditionRefresh on a new subscription to the Server
+    object, as ``{field: value}`` (LocalizedText as its text); bounded waits."""
+    import asyncio
+
+    from asyncua import ua
+    from conftest import WAIT
+
+    class Handler:
+        def __init__(self):
+            self.q: asyncio.Queue = asyncio.Queue()
+
+        def event_notification(self, event):
+            self.q.put_nowait(event.get_event_props_as_fields_dict())
+
+    def plain(v):
+        v = None if v is None else v.Value
+        return v.Text if isinstance(v, ua.LocalizedText) else v
+
+    h = Handler()
+    sub = await client.create_subscription(20, h)
+    await sub.subscribe_alarms_and_conditions(
+        client.nodes.server, [ua.ObjectIds.AlarmConditionType,
+                              ua.ObjectIds.RefreshEndEventType])
+    await client.get_node(ua.NodeId(ua.ObjectIds.ConditionType)).call_method(
+        ua.NodeId(ua.ObjectIds.ConditionType_ConditionRefresh),
+        ua.Variant(sub.subscription_id, ua.VariantType.UInt32))
+    got = []
+    while True:
+        ev = {k: plain(v) for k, v in (await asyncio.wait_for(h.q.get(), WAIT)).items()}
+        if ev.get("EventType") == ua.NodeId(ua.ObjectIds.RefreshEndEventType):
+            await sub.delete()
+            return got
+        got.append(ev)
