@@ -104,7 +104,7 @@ model = "{model_file}"
     mqtt = Subscriber(broker.port, "pwmp/#")
     verb = Verb("agent", "--config", str(cfg))
     try:
-        verb.wait_line("pwmp-agent: ready")
+        verb.wait_line("pwmp-agent: ready", stream="stderr")
         mqtt.wait_for(lambda t, p, r: t == "pwmp/bridge/agent-r1/status" and p == "online")
         mqtt.wait_for(lambda t, p, r: t == "pwmp/r1/agent" and json.loads(p)["alive"])
         with zenoh.open(client_config(router_endpoint)) as s:
