@@ -60,7 +60,7 @@ def fit_measured(rec, cfg, label):
 def precision(scored: Scored, rec):
     """Per axis M95 (eq. 22) and sensitivity (10 % relative error) on healthy ``rec``."""
     if scored.oracle_of is None:
-        ev = evaluate(scored.model, rec)["axes"]
+        ev = evaluate(scored.model, rec, baselines=False)["axes"]  # a peer/oracle too
         return ([ev[str(k)]["percentiles"]["95"] for k in sorted(map(int, ev))],
                 [ev[str(k)]["sensitivity"] for k in sorted(map(int, ev))])
     es, efs, ys = [], [], []

@@ -234,3 +234,16 @@ def test_an_axis_with_one_polynomial_still_has_a_comparison(report):
     for s in ones:
         assert s["trivial"]["99"] == float("inf")
         assert np.isfinite(s["baselines"]["single"]["95"])
+
+
+def test_evaluate_without_baselines_scores_any_candidate_model(fitted):
+    """baselines=False: no ``baselines`` key, the table still prints (nan columns); the
+    zoo benchmark scores its peers and oracles, which have no library, this way."""
+    from pwmp.models.fit.evaluate import evaluate, format_table
+
+    model, test = fitted
+    rep = evaluate(model, test, baselines=False)
+    assert all("baselines" not in s for s in rep["axes"].values())
+    assert "nan" in format_table(rep)
+    full = evaluate(model, test)
+    assert all("baselines" in s for s in full["axes"].values())

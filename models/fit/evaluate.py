@@ -137,23 +137,31 @@ def held_out_alarm_rate(axis_model, cand: np.ndarray, traj: np.ndarray) -> dict:
             "false_alarm_rate": false_alarm_rate(M, cal.eta.eta)}
 
 
-def evaluate(model: PwmpModel, rec: Recording, *, fault_size: float = 0.10) -> dict:
-    """Per-axis scores of ``model`` on ``rec``: ``{"axes": {"1": {...}, ...}}``."""
+def evaluate(model: PwmpModel, rec: Recording, *, fault_size: float = 0.10,
+             baselines: bool = True) -> dict:
+    """Per-axis scores of ``model`` on ``rec``: ``{"axes": {"1": {...}, ...}}``.
+
+    ``baselines``: add the zero predictor's and the single regressor's scores
+    (:func:`baseline_scores`; needs a :class:`PwmpModel`, not any object with
+    ``candidate_errors``, such as a benchmark's peer).
+    """
     X, tau, valid = model_inputs(model, rec)
     traj = rec.trajectory[valid]
     cand = model.candidate_errors(X, tau)
     faulty = model.candidate_errors(X, tau * (1.0 + fault_size))
     det = model.detection_errors(X, tau)
-    Xn = model.normalise(X)
-    domain = model.in_training_domain(Xn) & np.isfinite(Xn).all(axis=1)
+    if baselines:
+        Xn = model.normalise(X)
+        domain = model.in_training_domain(Xn) & np.isfinite(Xn).all(axis=1)
     out = {}
     for a, c, cf, d in zip(model.axes, cand, faulty, det):
         e = min_candidate(c)
         y = tau[:, a.axis - 1] / a.y_scale
         scores = axis_scores(e, y, a.n_models)
         # the rows the model is scored on; an axis without polynomial: the domain's
-        rows = np.isfinite(e) if np.isfinite(e).any() else domain
-        scores["baselines"] = baseline_scores(model, Xn, y, rows)
+        if baselines:
+            rows = np.isfinite(e) if np.isfinite(e).any() else domain
+            scores["baselines"] = baseline_scores(model, Xn, y, rows)
         ef = min_candidate(cf)
         both = np.isfinite(e) & np.isfinite(ef)
         base = float(np.mean(e[both])) if both.any() else float("nan")
@@ -180,12 +188,14 @@ def format_table(report: dict) -> str:
             + f" {'zero95':>7} {'sngl95':>7}"
             + f" {'MAE':>8} {'MSE':>9} {'sens':>5} {'cover':>6}")
     lines = [head, "-" * len(head)]
+    nan = float("nan")
     for axis, s in report["axes"].items():
         lines.append(
             f"{axis:>4} {s['n_models']:>4} {s['n_coeffs']:>6} {s['fit_seconds']:>6.2f} "
             + " ".join(f"{s['percentiles'][str(q)]:>6.3f}" for q in PERCENTILES) + " "
             + " ".join(f"{s['trivial'][str(q)]:>7.2f}" for q in TRIVIAL_PERCENTILES)
-            + "".join(f" {s['baselines'][b]['95']:>7.3f}" for b in BASELINES)
+            + "".join(f" {s['baselines'][b]['95'] if 'baselines' in s else nan:>7.3f}"
+                      for b in BASELINES)
             + f" {s['mae']:>8.4f} {s['mse']:>9.2e} {s['sensitivity']:>5.2f}"
             f" {s['coverage']:>6.3f}")
     return "\n".join(lines)
