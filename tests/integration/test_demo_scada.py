@@ -44,7 +44,12 @@ class Demo:
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.errors: queue.Queue = queue.Queue()
         self.stderr: list[str] = []
-        threading.Thread(target=self._read, daemon=True).start()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        self.stdout: list[str] = []     # read by its own thread: a full pipe never blocks
+        self._out_reader = threading.Thread(
+            target=lambda: self.stdout.extend(self.p.stdout), daemon=True)
+        self._out_reader.start()
 
     def _read(self):
         for line in self.p.stderr:
@@ -63,8 +68,16 @@ class Demo:
                 return line
 
     def finish(self, timeout=60.0) -> tuple[int, str]:
-        out, _ = self.p.communicate(timeout=timeout)
-        return self.p.returncode, out
+        """stdout and the exit code; stderr stays with its reader thread alone (a
+        second reader, as communicate() would be, splits and merges its lines)."""
+        try:
+            self.p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.p.kill()
+            raise
+        self._reader.join(timeout=timeout)     # the pipes end with the process
+        self._out_reader.join(timeout=timeout)
+        return self.p.returncode, "".join(self.stdout)
 
 
 async def conditions(url: str) -> tuple[dict, str]:

@@ -360,14 +360,19 @@ def test_add_comment_disable_and_enable(cell, faulty):
                 assert await call_status(node, method, *args) == "BadConditionDisabled"
             # the agent detects the fault while the condition is disabled
             await asyncio.to_thread(replay, cell, faulty, 1)
+            # the episode is over (returned, latched, unacknowledged) in the agent
             await asyncio.to_thread(
                 lambda: status_until(cell.client, "r1",
-                                     lambda s: s["axes"][0]["acked"] is False))
+                                     lambda s: s["axes"][0]["acked"] is False
+                                     and s["axes"][0]["latched"] is True))
             cell.thread.settled()
             assert not [e for e in await refreshed(client, sub, events) if of_axis(1)(e)]
             assert await call_status(cond, "0:Enable") == "Good"
+            # the bridge's view follows the agent's messages asynchronously: the state
+            # reached meanwhile is the last one it reports once enabled (bounded wait)
             ev = await events.wait_for(lambda e: of_axis(1)(e)
-                                       and val(e, "EnabledState/Id") is True)
+                                       and val(e, "EnabledState/Id") is True
+                                       and val(e, "LatchedState/Id") is True)
             assert val(ev, "AckedState/Id") is False and val(ev, "Retain") is True
             assert val(ev, "LatchedState/Id") is True
             (again,) = [e for e in await refreshed(client, sub, events) if of_axis(1)(e)]
