@@ -175,7 +175,16 @@ class RobotSlot:
         if not isinstance(pipeline, Pipeline):
             raise NotAPipeline(robot.name, pipeline)
         model = getattr(pipeline, "model", None)     # optional: not part of Pipeline
-        robot = with_model_joints(robot, getattr(model, "joint_names", None))
+        names = getattr(model, "joint_names", None)
+        if (robot.ros2 is not None and robot.ros2.joints and names
+                and tuple(names) != tuple(robot.ros2.joints)):
+            # the TOML maps JointState names to axes (a rename is legitimate), but an
+            # order that differs from the model's swaps axes: never silently
+            log.warning("%s: the configuration's joints [%s] are used in place of the "
+                        "model's [%s] (axis order): axis k takes joint k of the "
+                        "configuration", robot.name, ", ".join(robot.ros2.joints),
+                        ", ".join(names))
+        robot = with_model_joints(robot, names)
         self.cfg, self.pipeline = robot, pipeline
         self.n_axes = int(pipeline.n_axes)
         self.join = cfg.join

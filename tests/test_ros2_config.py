@@ -4,6 +4,7 @@ TOML gives none (the worker builds the robot's input from them)."""
 
 import argparse
 import dataclasses
+import logging
 
 import pytest
 
@@ -50,7 +51,7 @@ def test_bad_ros2_tables_name_the_key(robot, key):
     assert "\n" not in str(err.value)
 
 
-def test_joint_names_from_the_model(model_file):
+def test_joint_names_from_the_model(model_file, caplog):
     model = load_model(model_file)
     cfg = parse_config({"robots": [{"name": "r1", "model": str(model_file),
                                     "input": {"format": "ros2-jointstate"}}]})
@@ -65,12 +66,22 @@ def test_joint_names_from_the_model(model_file):
     slot = worker.robots[0]
     assert isinstance(slot.input, Ros2Input)
     assert slot.cfg.ros2.joints == names and slot.diagnostics is not None
-    # the TOML's joints win over the model's
+    # the TOML's joints win over the model's (a rename), and the agent says so
     cfg = parse_config({"robots": [{"name": "r1", "model": str(model_file),
                                     "joints": [n.upper() for n in names],
                                     "input": {"format": "ros2-jointstate"}}]})
-    assert AgentWorker(cfg, [RobotPipeline(named)]).robots[0].cfg.ros2.joints == \
-        tuple(n.upper() for n in names)
+    with caplog.at_level(logging.WARNING, logger="pwmp.agent"):
+        assert AgentWorker(cfg, [RobotPipeline(named)]).robots[0].cfg.ros2.joints == \
+            tuple(n.upper() for n in names)
+    (line,) = [r.getMessage() for r in caplog.records if "in place of" in r.getMessage()]
+    assert line.startswith("r1: the configuration's joints [J0, ") and "[j0, " in line
+    caplog.clear()
+    same = parse_config({"robots": [{"name": "r1", "model": str(model_file),
+                                     "joints": list(names),
+                                     "input": {"format": "ros2-jointstate"}}]})
+    with caplog.at_level(logging.WARNING, logger="pwmp.agent"):
+        AgentWorker(same, [RobotPipeline(named)])
+    assert not [r for r in caplog.records if "in place of" in r.getMessage()]
 
 
 def test_cli_flags_of_the_single_robot(tmp_path):
