@@ -105,8 +105,10 @@ def test_fit_model_raises_th_of_an_under_covered_axis_and_stores_it():
     rec = simulate(4, 6.0, seed=2)
     off = fit_model(rec, FitConfig(th=0.02, degree=2, axes=[1], jobs=1,
                                    coverage_target=0.0))
+    seen = []
     on = fit_model(rec, FitConfig(th=0.02, degree=2, axes=[1], jobs=1,
-                                  coverage_target=0.99))
+                                  coverage_target=0.99),
+                   progress=lambda axis, r: seen.append((axis, r is None)))
     before, after = off.axes[0].fit, on.axes[0].fit
     assert before.explained_share < 0.99 and before.th_steps == ()
     assert after.th_steps[0] == (0.02, before.explained_share)
@@ -115,6 +117,9 @@ def test_fit_model_raises_th_of_an_under_covered_axis_and_stores_it():
     assert th > 0.02 and th in [t for t, _ in after.th_steps]
     assert on.metadata["fit_config"]["th"][0] == th       # stored once, per axis
     assert on.metadata["fit_config"]["th"][1:] == [0.02, 0.02, 0.02]
+    # the refits show progress too: one "done" per fit of the axis (the first + steps)
+    assert [a for a, _ in seen] == [1] * len(seen)
+    assert sum(done for _, done in seen) == len(after.th_steps)
 
 
 def test_docs_quote_the_rule_defaults():

@@ -175,6 +175,18 @@ def _fit_axis(payload):
     return axis, fitter.polyset_, fitter.y_ref_, _fit_info(fitter, y.size)
 
 
+class _CallbackQueue:
+    """The worker's queue protocol (``put((axis, record_or_None))``) delivered to a
+    ``progress(axis, record)`` callback in this process; nothing when it is None."""
+
+    def __init__(self, progress):
+        self.progress = progress
+
+    def put(self, item):
+        if self.progress is not None:
+            self.progress(*item)
+
+
 def _fit_info(fitter, n_train: int) -> FitInfo:
     """What a fit leaves in the axis' record (Fig. 5 history included)."""
     return FitInfo(
@@ -345,16 +357,10 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
         Y = np.column_stack([tau[:, a - 1] / y_scale[a] for a in axes])
         results = _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress)
     elif ctx is None:
-        q = None
         for a in axes:
-            payload = (a, Xn, tau[:, a - 1] / y_scale[a], traj, library, cfg, None)
-            cb = None if progress is None else (lambda r, a=a: progress(a, r))
-            if cb is not None:
-                class _Q:  # adapt the worker's queue protocol to the callback
-                    def put(self, item, cb=cb):
-                        cb(item[1])
-                q = _Q()
-            ax, ps, y_ref, info = _fit_axis(payload[:-1] + (q,))
+            payload = (a, Xn, tau[:, a - 1] / y_scale[a], traj, library, cfg,
+                       _CallbackQueue(progress))
+            ax, ps, y_ref, info = _fit_axis(payload)
             results[ax] = (ps, y_ref, info)
     else:
         manager = ctx.Manager()
@@ -387,8 +393,9 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     for a in axes:
         def refit(th, a=a):
             ths = [th if b == a else cfg.th_of(b) for b in range(1, rec.n_axes + 1)]
+            # long on arms: the refit shows its progress like the first fit
             return _fit_axis((a, Xn, tau[:, a - 1] / y_scale[a], traj, library,
-                              replace(cfg, th=ths), None))[1:]
+                              replace(cfg, th=ths), _CallbackQueue(progress)))[1:]
         results[a], th_final[a] = settle_axis(results[a], a, Xn, tau[:, a - 1]
                                               / y_scale[a], traj, library, cfg, refit)
     if any(th_final[a] != cfg.th_of(a) for a in axes):  # the final th, stored once
