@@ -42,11 +42,32 @@ def positive_float(text: str) -> float:
     return value
 
 
-def fraction(text: str) -> float:
+def non_negative_float(text: str) -> float:
     value = float(text)
-    if not 0.0 < value < 1.0:
-        raise argparse.ArgumentTypeError(f"{text!r} is not in (0, 1)")
+    if not 0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a non-negative number")
     return value
+
+
+def interval(lo: float, hi: float, brackets: str = "[]"):
+    """An argparse type: a number in the interval from ``lo`` to ``hi``, each end
+    closed (``[``, ``]``) or open (``(``, ``)``) as ``brackets`` says."""
+    shown = f"{brackets[0]}{lo:g}, {hi:g}{brackets[1]}"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number in {shown}") \
+                from None
+        low = value >= lo if brackets[0] == "[" else value > lo
+        high = value <= hi if brackets[1] == "]" else value < hi
+        if not (low and high):
+            raise argparse.ArgumentTypeError(f"{text!r} is not in {shown}")
+        return value
+
+    parse.__name__ = f"number in {shown}"
+    return parse
 
 
 def axes_list(text: str) -> list[int]:

@@ -25,7 +25,7 @@ import threading
 import time
 from pathlib import Path
 
-from pwmp.cli._args import positive_float, positive_int
+from pwmp.cli._args import non_negative_float, positive_float, positive_int
 from pwmp.models.core.errors import PwmpError
 
 # the faults of the demo on a 180 s test timeline; other lengths scale them
@@ -74,13 +74,6 @@ def port_number(text: str) -> int:
     value = int(text)
     if not 0 <= value < 65536:
         raise argparse.ArgumentTypeError(f"{text}: a port is 0..65535")
-    return value
-
-
-def non_negative_float(text: str) -> float:
-    value = float(text)
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"{text}: must be >= 0")
     return value
 
 

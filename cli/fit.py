@@ -14,8 +14,8 @@ import time
 import warnings
 from pathlib import Path
 
-from pwmp.cli._args import (add_recording_arguments, axes_list, load_data,
-                            positive_float, positive_int)
+from pwmp.cli._args import (add_recording_arguments, axes_list, interval, load_data,
+                            non_negative_float, positive_float, positive_int)
 
 LIBRARIES = ("monomial", "manipulator")
 SOLVERS = ("omp", "lassolarscv", "lassolarsic")
@@ -30,23 +30,6 @@ def _non_negative_int(text: str) -> int:
     value = int(text)
     if value < 0:
         raise argparse.ArgumentTypeError(f"{text!r} is not a non-negative integer")
-    return value
-
-
-def _non_negative_float(text: str) -> float:
-    value = float(text)
-    if not 0 <= value < float("inf"):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a non-negative number")
-    return value
-
-
-def _share(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a share between 0 and 1")
     return value
 
 
@@ -115,7 +98,7 @@ def add_arguments(parser) -> None:
     g.add_argument("--merge-ratio", type=positive_float, metavar="R",
                    help="merged mode: a merge may raise M_q of eq. (22) to at most R "
                    "times that of its parts")
-    g.add_argument("--coverage-target", type=_share, metavar="S",
+    g.add_argument("--coverage-target", type=interval(0.0, 1.0, "[]"), metavar="S",
                    help="share of an axis' training rows its polynomials must explain; "
                    "below it th of that axis is raised stepwise "
                    "(pwmp.models.fit.coverage; 0: only warn)")
@@ -149,7 +132,7 @@ def add_arguments(parser) -> None:
                    help="candidate degrees (default 2,3)")
     from pwmp.models.fit.autochoice import MAX_FA_PER_HOUR  # numpy-free, light
 
-    a.add_argument("--auto-max-fa", type=_non_negative_float, metavar="F",
+    a.add_argument("--auto-max-fa", type=non_negative_float, metavar="F",
                    help="false-alarm constraint: alarm onsets per hour on the held-out "
                    f"healthy trajectories (default {MAX_FA_PER_HOUR:g})")
 
@@ -168,20 +151,6 @@ def _config(args):
 _CALIBRATION_FIELDS = {"fa": "fa", "r": "r", "window": "window", "metric": "metric",
                        "eta_method": "method", "quantile": "quantile",
                        "margin": "margin", "folds": "folds"}
-
-
-def _probability(text: str) -> float:
-    value = float(text)
-    if not 0.0 < value <= 1.0:
-        raise argparse.ArgumentTypeError(f"{text!r} is not in (0, 1]")
-    return value
-
-
-def _holdout(text: str) -> float:
-    value = float(text)
-    if not 0.0 <= value < 1.0:
-        raise argparse.ArgumentTypeError(f"{text!r} is not in [0, 1)")
-    return value
 
 
 def add_calibration_arguments(parser) -> None:
@@ -204,11 +173,11 @@ def add_calibration_arguments(parser) -> None:
                    help="rule for η: eq2 (eq. 2 with --fa, --r), quantile (--margin × "
                    "the --quantile of M) or trajmax (--margin × the --quantile of the "
                    f"per-trajectory maxima of M) (default {d.method})")
-    c.add_argument("--fa", type=_probability, metavar="FA",
+    c.add_argument("--fa", type=interval(0.0, 1.0, "(]"), metavar="FA",
                    help=f"false-alarm level FA of eq. (2) (default {d.fa:g})")
     c.add_argument("--r", type=positive_int, metavar="R",
                    help=f"moment order r of eq. (2) (default {d.r})")
-    c.add_argument("--quantile", type=_probability, metavar="Q",
+    c.add_argument("--quantile", type=interval(0.0, 1.0, "(]"), metavar="Q",
                    help=f"quantile of the quantile/trajmax rules (default {d.quantile:g})")
     c.add_argument("--margin", type=positive_float, metavar="X",
                    help=f"factor on that quantile (default {d.margin:g})")
@@ -216,7 +185,7 @@ def add_calibration_arguments(parser) -> None:
                    help="cross-fitting: K models fitted on K-1 folds of the trajectories "
                    "give every trajectory's out-of-fold residual for η; 0 or 1: one "
                    f"held-out share, --calibration-holdout (default {d.folds})")
-    c.add_argument("--calibration-holdout", type=_holdout, metavar="F",
+    c.add_argument("--calibration-holdout", type=interval(0.0, 1.0, "[)"), metavar="F",
                    help="without cross-fitting: share of the trajectories (every "
                    "1/F-th) held out of the fit for η; 0: η on the training rows "
                    "(default pwmp.models.fit.fitting.FitConfig.calibration_holdout)")
