@@ -17,6 +17,7 @@ from pwmp.models.core.modelfile import dumps, loads
 from pwmp.models.fit import autotune as at
 from pwmp.models.fit.evaluate import axis_scores, evaluate
 from pwmp.models.fit.fitting import FitConfig, fit_model
+from pwmp.models.fit.fitting import calibration_split as fitting_split
 from pwmp.models.sim.faults import velocity
 from zoo_scoring import Scored, count_onsets, measured
 
@@ -27,16 +28,11 @@ ALLOWANCE_S = 2.0
 
 
 def calibration_split(ids, cfg=None):
-    """(polynomial-fit ids, calibration ids) as ``fit_model`` splits them: every
-    ``1/calibration_holdout``-th trajectory held out when there are at least 4, else
-    all of them for both (the peer and the oracles are calibrated on the same rows)."""
-    cfg = cfg or FitConfig()
-    ids = np.asarray(ids)
-    if cfg.calibration_holdout > 0 and ids.size >= 4:
-        step = max(2, round(1.0 / cfg.calibration_holdout))
-        cal = ids[step - 1::step]
-        return np.setdiff1d(ids, cal), cal
-    return ids, ids
+    """(polynomial-fit ids, calibration ids) as ``fit_model`` splits them
+    (:func:`pwmp.models.fit.fitting.calibration_split`); without a holdout, the fit ids
+    for both (the peer and the oracles are calibrated on the same rows)."""
+    fit_ids, cal = fitting_split(ids, (cfg or FitConfig()).calibration_holdout)
+    return fit_ids, (fit_ids if cal is None else cal)
 
 
 def _fit(rec, cfg):

@@ -149,3 +149,17 @@ def test_cli_fit_exposes_and_stores_the_calibration(tmp_path, capsys):
         main(["fit", str(data), "-o", str(out), "--fa", "0"])
     err = capsys.readouterr().err
     assert info.value.code == 2 and "--fa: '0' is not in (0, 1]" in err
+
+
+def test_calibration_split_holds_out_every_kth_trajectory():
+    """fit_model's η holdout (one definition, also the zoo benchmark's): every
+    round(1/holdout)-th trajectory, none below 4 trajectories or at holdout 0."""
+    from pwmp.models.fit.fitting import calibration_split
+
+    fit, cal = calibration_split(np.arange(8), 0.25)
+    assert cal.tolist() == [3, 7] and fit.tolist() == [0, 1, 2, 4, 5, 6]
+    assert calibration_split(np.arange(8), 0.5)[1].tolist() == [1, 3, 5, 7]
+    assert calibration_split(np.arange(8), 0.9)[1].tolist() == [1, 3, 5, 7]  # every 2nd
+    for ids, holdout in ((np.arange(3), 0.25), (np.arange(8), 0.0)):
+        fit, cal = calibration_split(ids, holdout)
+        assert cal is None and fit.tolist() == ids.tolist()

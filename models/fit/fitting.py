@@ -297,6 +297,24 @@ class ProgressPrinter:
                   file=self.stream, flush=True)
 
 
+def calibration_split(ids: np.ndarray, holdout: float
+                      ) -> tuple[np.ndarray, np.ndarray | None]:
+    """(polynomial-fit ids, calibration ids) of :func:`fit_model`'s η holdout.
+
+    η is calibrated on healthy trajectories the polynomials were not fitted on:
+    every round(1/holdout)-th trajectory (at least every 2nd), interleaved so that a
+    recording whose conditions drift over its trajectories calibrates on the same
+    conditions it fits. With ``holdout`` 0 or fewer than 4 trajectories: ``(ids,
+    None)``, η on the training rows.
+    """
+    ids = np.asarray(ids)
+    if holdout <= 0 or ids.size < 4:
+        return ids, None
+    step = max(2, int(round(1.0 / holdout)))
+    cal_ids = ids[step - 1::step]
+    return np.setdiff1d(ids, cal_ids), cal_ids
+
+
 def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
               calibrate=None) -> PwmpModel:
     """Fit every requested axis of ``rec`` (Algorithm 1) and calibrate η.
@@ -312,15 +330,11 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     cal_rec = None
     ids = rec.trajectory_ids()
     folds = n_folds(cfg, ids.size) if calibrate is not None else 0
-    if calibrate is not None and not folds and cfg.calibration_holdout > 0 \
-            and ids.size >= 4:
-        # η is calibrated on healthy trajectories the polynomials were not fitted on.
-        # Interleaved (every k-th trajectory), so that a recording whose conditions
-        # drift over its trajectories calibrates on the same conditions it fits.
-        step = max(2, int(round(1.0 / cfg.calibration_holdout)))
-        cal_ids = ids[step - 1::step]
-        cal_rec = rec.select_trajectories(cal_ids)
-        rec = rec.select_trajectories(np.setdiff1d(ids, cal_ids))
+    if calibrate is not None and not folds:
+        fit_ids, cal_ids = calibration_split(ids, cfg.calibration_holdout)
+        if cal_ids is not None:
+            cal_rec = rec.select_trajectories(cal_ids)
+            rec = rec.select_trajectories(fit_ids)
     spec = FeatureSpec(n_axes=rec.n_axes, dt=median_dt(rec), method=cfg.derivative,
                        half_width=cfg.half_width, polyorder=cfg.polyorder,
                        use_measured_qd=True)
