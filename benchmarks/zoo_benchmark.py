@@ -19,6 +19,7 @@ stderr. See docs/zoo.md.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import sys
@@ -27,6 +28,7 @@ import time
 import numpy as np
 from _common import OUT, SCHUNK, log, machine, save_json
 from detection_common import RegressorPeer
+from pwmp.models.core.records import CalibrationConfig
 from pwmp.models.fit import autotune as at
 from pwmp.models.fit.fitting import FitConfig
 from pwmp.models.sim.zoo import robot
@@ -84,12 +86,64 @@ def parse():
     p.add_argument("--cache", default=str(OUT / "zoo_cache"), metavar="DIR",
                    help="cache of the simulated recordings (keyed by robot, sizes, seed, "
                    "motion and the simulator's source); '' for none")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a FitConfig default of the fitted model (repeatable; "
+                        "'calibration.KEY=VALUE' for its CalibrationConfig, which the "
+                        "peer and the oracles are calibrated with too), e.g. --set th=0.5 "
+                        "--set calibration.method=trajmax; for tuning on DEVELOPMENT robots")
     p.add_argument("--tag", default="")
     args = p.parse_args()
+    try:
+        args.fit_config = fit_config_of(args.set)
+    except ValueError as exc:
+        p.error(str(exc))
     args.cache = args.cache or None
     if args.jobs < 1:
         p.error("--jobs must be >= 1")
     return args
+
+
+def _coerce(name, text, default):
+    """``text`` as the type of ``default`` (bool, int, float, str, tuple/list of floats)."""
+    if isinstance(default, bool):
+        if text.lower() not in ("true", "false", "1", "0"):
+            raise ValueError(f"--set {name}: expected true/false, got {text!r}")
+        return text.lower() in ("true", "1")
+    if isinstance(default, (tuple, list)):
+        vals = [float(v) for v in text.split(",") if v]
+        return type(default)(int(v) if v.is_integer() and name == "axes" else v
+                             for v in vals)
+    return type(default)(text) if default is not None else text
+
+
+def fit_config_of(pairs) -> FitConfig:
+    """The default fit's FitConfig with ``KEY=VALUE`` overrides (``calibration.KEY`` into
+    its CalibrationConfig map); a ValueError names an unknown key or a bad value."""
+    base, cal = FitConfig(), {}
+    fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(FitConfig)}
+    cal_fields = {f.name: getattr(CalibrationConfig(), f.name)
+                  for f in dataclasses.fields(CalibrationConfig)}
+    over = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        if not sep:
+            raise ValueError(f"--set {pair!r}: expected KEY=VALUE")
+        try:
+            if key.startswith("calibration."):
+                sub = key.split(".", 1)[1]
+                if sub not in cal_fields:
+                    raise ValueError(f"--set: unknown CalibrationConfig key {sub!r}")
+                cal[sub] = _coerce(sub, text, cal_fields[sub])
+            elif key in fields and key != "calibration":
+                over[key] = _coerce(key, text, fields[key])
+            else:
+                raise ValueError(f"--set: unknown FitConfig key {key!r}")
+        except (TypeError, ValueError) as exc:
+            raise ValueError(str(exc) if str(exc).startswith("--set") else
+                             f"--set {pair!r}: {exc}") from None
+    if cal:
+        over["calibration"] = dict(base.calibration, **cal)
+    return dataclasses.replace(base, **over)
 
 
 def sizes(args):
@@ -191,13 +245,13 @@ def run_robot(name, motion, split, args):
     fit_rec = sim["fit"][0]
     res = {"robot": name, "split": split, "n_axes": bot.n_axes, "rate_hz": bot.rate_hz,
            "motion": motion, "trajectory_s": dur, "fit_rows": fit_rec.n_samples}
-    fitted, res["fitted"] = fit_measured(fit_rec, FitConfig(), f"{name} defaults")
+    fitted, res["fitted"] = fit_measured(fit_rec, args.fit_config, f"{name} defaults")
     literal, res["literal"] = fit_measured(fit_rec, FitConfig(mode="literal"),
                                            f"{name} literal")
     if fitted is None:
         return res
     ids = fit_rec.trajectory_ids()
-    poly_ids, cal_ids = calibration_split(ids)
+    poly_ids, cal_ids = calibration_split(ids, args.fit_config)
     cal_rec = fit_rec.select_trajectories(cal_ids)
     scale = [a.y_scale for a in fitted.axes]
     t0 = time.perf_counter()
@@ -214,7 +268,8 @@ def run_robot(name, motion, split, args):
     cals = {s.name: usable([a.calibration for a in s.model.axes])
             for s in models if s.name in ("fitted", "literal")}
     for s in models[-3:]:
-        cals[s.name] = calibrate(s, cal_rec)
+        cals[s.name] = calibrate(s, cal_rec, CalibrationConfig.from_dict(
+            args.fit_config.calibration))
     test_rec = sim["test"][0]
     res["zero_m95"] = zero_m95(fitted, test_rec)
     for s in models:
@@ -323,7 +378,7 @@ def main():
             results.append(s)
     meta = {"machine": machine(), "quick": args.quick, "split": args.split,
             "fa_hours": args.fa_hours, "jobs": args.jobs, "argv": sys.argv[1:], "wall_s": time.perf_counter() - t0,
-            "fit_config": vars(FitConfig()), "grid": FULL_GRID,
+            "fit_config": vars(args.fit_config), "set": args.set, "grid": FULL_GRID,
             "schunk": args.schunk}
     text = write_report(results, meta, args.tag)
     print(text)

@@ -19,6 +19,7 @@ import numpy as np
 import zoo_episodes as ze
 from _common import log
 from detection_common import RegressorPeer
+from pwmp.models.core.records import CalibrationConfig
 from pwmp.models.fit import autotune as at
 from pwmp.models.fit.fitting import FitConfig
 from zoo_scoring import Scored, calibrate, healthy_onsets, usable
@@ -77,7 +78,8 @@ def run_schunk(args):
     res = {"robot": "schunk-lwa4p", "split": "held-out", "n_axes": train.n_axes,
            "fit_rows": train.n_samples, "rate_hz": 1.0 / float(np.median(np.diff(train.t))),
            "noise_floor": noise_floor(rec)}
-    fitted, res["fitted"] = ze.fit_measured(train, FitConfig(), "schunk defaults")
+    cfg = getattr(args, "fit_config", None) or FitConfig()
+    fitted, res["fitted"] = ze.fit_measured(train, cfg, "schunk defaults")
     literal, res["literal"] = ze.fit_measured(train, FitConfig(mode="literal"),
                                            "schunk literal")
     if fitted is None:
@@ -87,14 +89,15 @@ def run_schunk(args):
     # the peer as on the simulated robots: fitted on the fit trajectories the
     # polynomials use, calibrated on every 4th (those calibrate_model holds out)
     tids = train.trajectory_ids()
-    poly_ids, cal_ids = ze.calibration_split(tids)
+    poly_ids, cal_ids = ze.calibration_split(tids, cfg)
     t0 = time.perf_counter()
     peer = RegressorPeer(fitted.features, [a.y_scale for a in fitted.axes]).fit(
         train.select_trajectories(poly_ids),
         max_iter=60 if args.quick else 200, max_rows=15000 if args.quick else 40000)
     res["hgb"] = {"fit_wall_s": time.perf_counter() - t0}
     models.append(Scored("hgb", peer))
-    cals["hgb"] = calibrate(models[-1], train.select_trajectories(cal_ids))
+    cals["hgb"] = calibrate(models[-1], train.select_trajectories(cal_ids),
+                            CalibrationConfig.from_dict(cfg.calibration))
     res["zero_m95"] = ze.zero_m95(fitted, test)
     for s in models:
         m95, sens = ze.precision(s, test)

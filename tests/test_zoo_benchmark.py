@@ -152,3 +152,20 @@ def test_docs_quote_the_scan_and_the_noise_bound():
     assert "i = −16 … 16" in doc
     assert zoo_schunk.SNR_NEEDED == 3.0 and "SNR ≥ 3 per sample" in doc
     assert zoo_schunk.FAULT == 0.10 and "0.1·median|τ|" in doc
+
+
+def test_set_overrides_the_fit_config_and_its_calibration():
+    cfg = zb.fit_config_of(["th=0.5", "half_width=7", "consolidate=false",
+                            "calibration.method=trajmax", "calibration.margin=1.5"])
+    assert (cfg.th, cfg.half_width, cfg.consolidate) == (0.5, 7, False)
+    assert cfg.calibration == {"method": "trajmax", "margin": 1.5}
+    assert zb.fit_config_of([]) == zb.FitConfig()
+
+
+@pytest.mark.parametrize("pair, word", [("th", "KEY=VALUE"), ("nope=1", "unknown FitConfig"),
+                                        ("calibration.nope=1", "CalibrationConfig"),
+                                        ("consolidate=maybe", "true/false"),
+                                        ("half_width=x", "half_width=x")])
+def test_set_refuses_unknown_keys_and_bad_values(pair, word):
+    with pytest.raises(ValueError, match=word):
+        zb.fit_config_of([pair])
