@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 from pwmp.models.core.alarms import AlarmParams
 from pwmp.models.io.timeline import DT_TOLERANCE, GAP_STEPS
@@ -28,25 +29,27 @@ class DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return f"{text} (default: {shown.replace('%', '%%')})"
 
 
-def positive_int(text: str) -> int:
-    value = int(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a positive integer")
+def _checked(text: str, convert, ok, what: str):
+    """``convert(text)`` when ``ok`` holds for it; else one argparse line naming ``what``."""
+    try:
+        value = convert(text)
+    except (TypeError, ValueError):
+        value = None
+    if value is None or not ok(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not {what}")
     return value
+
+
+def positive_int(text: str) -> int:
+    return _checked(text, int, lambda v: v > 0, "a positive integer")
 
 
 def positive_float(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a positive number")
-    return value
+    return _checked(text, float, lambda v: 0 < v < math.inf, "a positive finite number")
 
 
 def non_negative_float(text: str) -> float:
-    value = float(text)
-    if not 0 <= value < float("inf"):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a non-negative number")
-    return value
+    return _checked(text, float, lambda v: 0 <= v < math.inf, "a non-negative number")
 
 
 def interval(lo: float, hi: float, brackets: str = "[]"):

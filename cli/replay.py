@@ -6,20 +6,8 @@ import signal
 import sys
 import threading
 
+from pwmp.cli._args import add_recording_arguments, non_negative_float, positive_int
 from pwmp.cli._zenoh import add_wait_argument, add_zenoh_arguments, open_session
-from pwmp.cli._args import add_recording_arguments, positive_int
-
-
-def _speed(text: str) -> float:
-    import argparse
-
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not v >= 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
-    return v
 
 
 def add_arguments(parser) -> None:
@@ -31,7 +19,7 @@ def add_arguments(parser) -> None:
     g.add_argument("--robot", "-r", default=None,
                    help="robot name (default r1 for CSV; the recorded one for MCAP)")
     g.add_argument("--prefix", default=None, help="key prefix (default robots)")
-    g.add_argument("--speed", type=_speed, default=1.0,
+    g.add_argument("--speed", type=non_negative_float, default=1.0,
                    help="real time x SPEED; 0 = as fast as possible (default 1)")
     g.add_argument("--loop", action="store_true",
                    help="repeat until interrupted (times, seq and segment keep "
