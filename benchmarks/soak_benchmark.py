@@ -44,7 +44,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from _common import log, machine, save_json, table  # noqa: E402
+from _common import OUT, log, machine, save_json, table  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -426,6 +426,9 @@ def main(argv=None) -> int:
     p.add_argument("--worker-passes", type=int, default=None,
                    help="passes of the in-process worker-only run (default: 2 with "
                         "--quick, else the soak's number of passes)")
+    p.add_argument("--tag", default="",
+                   help="suffix of the output files (benchmarks/out/soak_benchmark{_quick}"
+                        "{TAG}.json and .txt)")
     args = p.parse_args(argv)
     minutes = 3.0 if args.quick else args.minutes
     with tempfile.TemporaryDirectory() as tmp:
@@ -439,7 +442,9 @@ def main(argv=None) -> int:
     text, ok = report(res)
     print(text)
     res["passed"] = ok
-    save_json("soak_benchmark_quick.json" if args.quick else "soak_benchmark.json", res)
+    stem = ("soak_benchmark_quick" if args.quick else "soak_benchmark") + args.tag
+    save_json(f"{stem}.json", res)
+    (OUT / f"{stem}.txt").write_text(text + "\n")
     return 0 if ok else 1
 
 
