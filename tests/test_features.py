@@ -176,26 +176,31 @@ def _stream(spec, rec, sizes_rng=None, single=False):
 @pytest.mark.parametrize("method, half_width", [("central", 1), ("savgol", 3),
                                                 ("savgol", 5)])
 @pytest.mark.parametrize("single", [True, False])
-def test_stream_equals_batch_bit_for_bit(with_qd, method, half_width, single):
+@pytest.mark.parametrize("tau_filter", [False, True])
+def test_stream_equals_batch_bit_for_bit(with_qd, method, half_width, single, tau_filter):
     rec = _recording(lengths=(60, 45, 70), n_axes=3, with_qd=with_qd, seed=3)
-    spec = FeatureSpec(n_axes=3, dt=DT, method=method, half_width=half_width)
+    spec = FeatureSpec(n_axes=3, dt=DT, method=method, half_width=half_width,
+                       tau_filter=tau_filter)
     X, valid = spec.transform(rec)
     t_s, x_s, tau_s = _stream(spec, rec, np.random.default_rng(7), single=single)
     assert_array_equal(t_s, rec.t[valid])
     assert_array_equal(x_s, X[valid])
-    assert_array_equal(tau_s, rec.tau[valid])
+    assert_array_equal(tau_s, spec.torque(rec)[valid])
+    if tau_filter and half_width > 1:  # the smoother did act on this noisy τ
+        assert not np.allclose(tau_s, rec.tau[valid])
 
 
 @pytest.mark.parametrize("seed", range(5))
 def test_stream_random_batches_bit_for_bit(seed):
     rec = _recording(lengths=(33, 80, 9, 51), n_axes=2, with_qd=bool(seed % 2),
                      seed=seed)
-    spec = FeatureSpec(n_axes=2, dt=DT, half_width=3, polyorder=3)
+    spec = FeatureSpec(n_axes=2, dt=DT, half_width=3 + seed, polyorder=3,
+                       tau_filter=bool(seed % 3))
     X, valid = spec.transform(rec)
     t_s, x_s, tau_s = _stream(spec, rec, np.random.default_rng(100 + seed))
     assert_array_equal(t_s, rec.t[valid])
     assert_array_equal(x_s, X[valid])
-    assert_array_equal(tau_s, rec.tau[valid])
+    assert_array_equal(tau_s, spec.torque(rec)[valid])
 
 
 def test_stream_needs_qd_when_opened_with_it():

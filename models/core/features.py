@@ -6,6 +6,12 @@ features of sample ``k`` are known once sample ``k + h`` has arrived. The batch 
 both call :func:`apply_stencil`, so they perform the same floating-point operations in
 the same order and give bit-identical features. Derivatives never cross a trajectory
 boundary: the first and last ``h`` samples of each trajectory have no features.
+
+With ``tau_filter`` the torque goes through the same window's zero-phase
+Savitzky–Golay smoother ("parallel filtering" of robot identification: τ and x see the
+same low-pass), :meth:`FeatureSpec.torque` in batch and the same stencil in the stream,
+so the lag stays ``h``. The window is set in seconds by :func:`half_width_for`
+(``FitConfig.derivative_window_s``), so it spans the same time at every sample rate.
 """
 
 from __future__ import annotations
@@ -19,14 +25,14 @@ from pwmp.models.core.errors import PwmpError, check_is_fitted
 
 DERIVATIVE_METHODS = ("central", "savgol")
 
+#: default span 2h·dt of the derivative stencil (s): ``FitConfig.derivative_window_s``,
+#: chosen on the zoo's development robots (docs/modelling.md, features)
+DERIVATIVE_WINDOW_S = 0.064
 
-def savgol_stencils(half_width: int, polyorder: int) -> tuple[np.ndarray, np.ndarray]:
-    """Centred Savitzky–Golay first- and second-derivative taps for unit spacing.
 
-    Returns ``(c1, c2)`` of length ``2h + 1``, oldest sample first, such that
-    ``q̇_k ≈ Σ c1[j] q[k − h + j] / dt`` and ``q̈_k ≈ Σ c2[j] q[k − h + j] / dt²``.
-    ``half_width=1, polyorder=2`` is the plain central difference.
-    """
+def _savgol_pinv(half_width: int, polyorder: int) -> np.ndarray:
+    """Rows p = 0..polyorder: the coefficient of s^p of the local least-squares
+    polynomial over s = −h..h, as a filter on the samples (oldest first)."""
     if half_width < 1:
         raise PwmpError("derivative half_width must be >= 1")
     if not 2 <= polyorder <= 2 * half_width:
@@ -35,8 +41,35 @@ def savgol_stencils(half_width: int, polyorder: int) -> tuple[np.ndarray, np.nda
         )
     s = np.arange(-half_width, half_width + 1, dtype=float)
     vander = s[:, None] ** np.arange(polyorder + 1)[None, :]
-    pinv = np.linalg.pinv(vander)  # rows: coefficient of s^p as a filter on samples
+    return np.linalg.pinv(vander)
+
+
+def savgol_stencils(half_width: int, polyorder: int) -> tuple[np.ndarray, np.ndarray]:
+    """Centred Savitzky–Golay first- and second-derivative taps for unit spacing.
+
+    Returns ``(c1, c2)`` of length ``2h + 1``, oldest sample first, such that
+    ``q̇_k ≈ Σ c1[j] q[k − h + j] / dt`` and ``q̈_k ≈ Σ c2[j] q[k − h + j] / dt²``.
+    ``half_width=1, polyorder=2`` is the plain central difference.
+    """
+    pinv = _savgol_pinv(half_width, polyorder)
     return pinv[1].copy(), 2.0 * pinv[2].copy()
+
+
+def savgol_smoother(half_width: int, polyorder: int) -> np.ndarray:
+    """Centred Savitzky–Golay smoothing taps (order 0: the local polynomial's value at
+    the centre), length ``2h + 1``, summing to 1; the identity when polyorder ≥ 2h."""
+    return _savgol_pinv(half_width, polyorder)[0].copy()
+
+
+def half_width_for(window_s: float, dt: float, polyorder: int) -> int:
+    """Half width h (samples) of a stencil spanning ``window_s`` seconds (2h·dt ≈
+    window_s), at least 1 and at least ⌈polyorder / 2⌉ so the fit is determined."""
+    if not (window_s > 0 and np.isfinite(window_s)):
+        raise PwmpError(f"derivative window must be a positive number of seconds, "
+                        f"got {window_s}")
+    if not (dt > 0 and np.isfinite(dt)):
+        raise PwmpError(f"sample period must be positive, got {dt}")
+    return max(1, -(-int(polyorder) // 2), int(round(window_s / (2.0 * dt))))
 
 
 def apply_stencil(buf: np.ndarray, taps: np.ndarray) -> np.ndarray:
@@ -67,6 +100,10 @@ class FeatureSpec:
         ``polyorder``).
     use_measured_qd : take q̇ from measured ``qd`` when the recording has it, and q̈ as
         the first-derivative stencil of ``qd``; else both from ``q``.
+    tau_filter : smooth τ with the same window's Savitzky–Golay smoother
+        (:func:`savgol_smoother`, zero phase, lag ``h`` like the derivatives) so that
+        the residual compares a low-passed τ with the dynamics of low-passed x. False in
+        model files written before the field (raw τ).
     """
 
     n_axes: int
@@ -75,6 +112,18 @@ class FeatureSpec:
     half_width: int = 3
     polyorder: int = 3
     use_measured_qd: bool = True
+    tau_filter: bool = False
+
+    @classmethod
+    def from_window(cls, n_axes: int, dt: float, window_s: float = DERIVATIVE_WINDOW_S,
+                    half_width: int = 0, polyorder: int = 3, **kw) -> FeatureSpec:
+        """The spec whose stencil spans ``window_s`` seconds at ``dt``
+        (:func:`half_width_for`); ``half_width`` > 0 overrides it in samples."""
+        if half_width < 0:
+            raise PwmpError(f"derivative half_width must be >= 1 (0: from the window), "
+                            f"got {half_width}")
+        h = int(half_width) or half_width_for(window_s, dt, polyorder)
+        return cls(n_axes=n_axes, dt=dt, half_width=h, polyorder=polyorder, **kw)
 
     def __post_init__(self):
         if self.method not in DERIVATIVE_METHODS:
@@ -96,6 +145,11 @@ class FeatureSpec:
         return 2 * self.half_width + 1
 
     @property
+    def window_s(self) -> float:
+        """Time spanned by the stencil, 2h·dt (s)."""
+        return 2 * self.half_width * self.dt
+
+    @property
     def n_features(self) -> int:
         return 3 * self.n_axes
 
@@ -110,6 +164,33 @@ class FeatureSpec:
         c1.setflags(write=False)
         c2.setflags(write=False)
         return c1, c2
+
+    @cached_property
+    def _smoother(self) -> np.ndarray:
+        c0 = savgol_smoother(self.half_width, self.polyorder)
+        c0.setflags(write=False)
+        return c0
+
+    def torque_of_block(self, tau: np.ndarray) -> np.ndarray:
+        """τ of the centre rows of one contiguous block (as :meth:`features_of_block`):
+        rows h .. m−h−1, smoothed by :func:`savgol_smoother` when ``tau_filter``."""
+        if self.tau_filter:
+            return apply_stencil(tau, self._smoother)
+        h = self.half_width
+        return tau[h:tau.shape[0] - h]
+
+    def torque(self, rec) -> np.ndarray:
+        """τ (n, N) that goes with :meth:`transform`'s rows: ``rec.tau`` itself without
+        ``tau_filter``; else smoothed inside each trajectory, NaN where features are
+        incomplete."""
+        if not self.tau_filter:
+            return rec.tau
+        out = np.full(rec.tau.shape, np.nan)
+        h = self.half_width
+        for seg in rec.segments():
+            if seg.stop - seg.start >= self.width:
+                out[seg.start + h:seg.stop - h] = self.torque_of_block(rec.tau[seg])
+        return out
 
     def names(self) -> list[str]:
         n = self.n_axes
@@ -175,15 +256,17 @@ class FeatureSpec:
 
     @classmethod
     def from_dict(cls, d: dict) -> FeatureSpec:
-        return cls(**d)
+        """From :meth:`to_dict`; a dict written before ``tau_filter`` gets raw τ."""
+        return cls(**{"tau_filter": False, **d})
 
 
 class StreamingFeatures:
     """Sample-by-sample (or batch) features with a ring of the last ``2h + 1`` samples.
 
     ``update`` takes new rows of (t, q, τ[, qd]) and returns the rows whose features are
-    now complete: their time stamps, features and torques, delayed by ``spec.lag``
-    samples. Memory is O(2h + 1) rows. ``reset`` forgets the ring (after a gap).
+    now complete: their time stamps, features and torques (smoothed as
+    :meth:`FeatureSpec.torque` with ``tau_filter``), delayed by ``spec.lag`` samples.
+    Memory is O(2h + 1) rows. ``reset`` forgets the ring (after a gap).
     """
 
     def __init__(self, spec: FeatureSpec, *, has_qd: bool = False):
@@ -235,7 +318,7 @@ class StreamingFeatures:
                 x = np.concatenate(
                     [buf[sl, 1:1 + n],
                      apply_stencil(buf[:, 1:1 + 2 * n], spec._taps_pair)], axis=1)
-            out = (buf[sl, 0], x, buf[sl, 1 + 2 * n:1 + 3 * n])
+            out = (buf[sl, 0], x, spec.torque_of_block(buf[:, 1 + 2 * n:1 + 3 * n]))
         else:
             out = (np.empty(0), np.empty((0, 3 * n)), np.empty((0, n)))
         self._buf = buf[-self._keep:].copy()

@@ -176,7 +176,7 @@ def detect_recording(model: PwmpModel, rec, alarm_params: AlarmParams | None = N
     rows = np.flatnonzero(valid)
     dt = model.features.dt
     events, Ms, Rs = [], [], []
-    cand_all = model.detection_errors(X[valid], rec.tau[valid])
+    cand_all = model.detection_errors(X[valid], model.features.torque(rec)[valid])
     traj = rec.trajectory[valid]
     for s in trajectory_slices(traj):
         det.reset_buffers()

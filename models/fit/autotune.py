@@ -80,13 +80,14 @@ def trajectories(model, rec: Recording, *, with_pred: bool = True) -> Iterator[T
     if rec.n_axes != model.n_axes:
         raise PwmpError(f"recording has {rec.n_axes} axes, model expects {model.n_axes}")
     X_all, valid = model.features.transform(rec)
+    tau_all = model.features.torque(rec)
     dt = model.features.dt
     scale = _y_scale(model)
     for seg in rec.segments():
         ok = np.flatnonzero(valid[seg]) + seg.start
         if ok.size == 0:
             continue
-        X, tau = X_all[ok], rec.tau[ok]
+        X, tau = X_all[ok], tau_all[ok]
         cand = model.detection_errors(X, tau)
         pred = None
         if with_pred:
@@ -110,7 +111,7 @@ def calibrate_metrics(model, rec: Recording, metrics: Sequence[str],
                       cfg: CalibrationConfig) -> dict[str, list[AxisCalibration]]:
     """Per metric, each axis' calibration (``calibrate_axis``) on healthy ``rec``."""
     X, valid = model.features.transform(rec)
-    cands = model.detection_errors(X[valid], rec.tau[valid])
+    cands = model.detection_errors(X[valid], model.features.torque(rec)[valid])
     traj = rec.trajectory[valid]
     return {name: [calibrate_axis(c, traj, replace(cfg, metric=name)) for c in cands]
             for name in metrics}

@@ -96,7 +96,7 @@ def model_inputs(model: PwmpModel, rec: Recording):
         raise PwmpError(f"recording has {rec.n_axes} axes, model expects "
                         f"{model.n_axes}")
     X, valid = model.features.transform(rec)
-    return X[valid], rec.tau[valid], valid
+    return X[valid], model.features.torque(rec)[valid], valid
 
 
 def axis_scores(e: np.ndarray, y: np.ndarray, n_m: int) -> dict:

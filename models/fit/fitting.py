@@ -27,7 +27,7 @@ from pwmp.models.fit.algorithm import DOMAIN_MARGIN, PiecewisePolynomialFitter
 from pwmp.models.fit.algorithm import MODES as _CUBE_MODES
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.records import CalibrationConfig
-from pwmp.models.core.features import FeatureSpec, Normalizer
+from pwmp.models.core.features import DERIVATIVE_WINDOW_S, FeatureSpec, Normalizer
 from pwmp.models.core.library import make_library
 from pwmp.models.fit.crossfit import n_folds, out_of_fold
 from pwmp.models.fit.merging import SegmentMergingFitter
@@ -57,7 +57,10 @@ class FitConfig:
     Gram matrices (one p × p matrix per trajectory, shared by all axes, plus those of the
     clusters being merged); beyond it the fits run on subsampled rows (slower).
     ``domains``: give each polynomial a validity box (grown mode, margin
-    :data:`~pwmp.models.fit.algorithm.DOMAIN_MARGIN`). The remaining fields are those
+    :data:`~pwmp.models.fit.algorithm.DOMAIN_MARGIN`). ``derivative_window_s``: span
+    2h·dt of the derivative stencil in seconds, converted per recording's dt
+    (:meth:`feature_spec`); ``half_width`` > 0 sets h in samples instead (0: from the
+    window). The remaining fields are those
     of :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`,
     :class:`~pwmp.models.fit.merging.SegmentMergingFitter` and
     :class:`~pwmp.models.core.features.FeatureSpec`; the fitters' fields take their
@@ -95,8 +98,10 @@ class FitConfig:
     n_seed: int = _cube("n_seed")
     n_refine: int = _cube("n_refine")
     derivative: str = "savgol"
-    half_width: int = 3
+    derivative_window_s: float = DERIVATIVE_WINDOW_S
+    half_width: int = 0
     polyorder: int = 3
+    tau_filter: bool = False
     axes: list[int] = field(default_factory=list)
     seed: int = 0
     jobs: int = 0
@@ -104,6 +109,15 @@ class FitConfig:
     calibration_holdout: float = 0.25
     coverage_target: float = COVERAGE_TARGET
     consolidate: bool = True
+
+    def feature_spec(self, n_axes: int, dt: float) -> FeatureSpec:
+        """The features of this fit at sample period ``dt``: a stencil spanning
+        ``derivative_window_s`` (``half_width`` > 0: that many samples instead),
+        τ smoothed alike when ``tau_filter`` (:class:`FeatureSpec`)."""
+        return FeatureSpec.from_window(
+            n_axes, dt, self.derivative_window_s, half_width=self.half_width,
+            polyorder=self.polyorder, method=self.derivative,
+            tau_filter=self.tau_filter, use_measured_qd=True)
 
     def th_of(self, axis: int) -> float:
         """th of a 1-based axis (:func:`axis_th`)."""
@@ -152,7 +166,7 @@ def recording_digest(rec: Recording) -> str:
 def training_matrix(rec: Recording, spec: FeatureSpec):
     """Features, torques and trajectory ids of the rows with complete features."""
     X, valid = spec.transform(rec)
-    return X[valid], rec.tau[valid], rec.trajectory[valid]
+    return X[valid], spec.torque(rec)[valid], rec.trajectory[valid]
 
 
 def _fit_axis(payload):
@@ -335,9 +349,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
         if cal_ids is not None:
             cal_rec = rec.select_trajectories(cal_ids)
             rec = rec.select_trajectories(fit_ids)
-    spec = FeatureSpec(n_axes=rec.n_axes, dt=median_dt(rec), method=cfg.derivative,
-                       half_width=cfg.half_width, polyorder=cfg.polyorder,
-                       use_measured_qd=True)
+    spec = cfg.feature_spec(rec.n_axes, median_dt(rec))
     X, tau, traj = training_matrix(rec, spec)
     if X.shape[0] <= cfg.n_min:
         raise PwmpError(f"only {X.shape[0]} samples with complete features")
