@@ -70,7 +70,7 @@ def run_robot(name, motion, windows, polyorders):
     dt = median_dt(rec)
     s = np.percentile(np.abs(rec.tau), 99, axis=0)
     y_scale = np.where(s > 0, s, 1.0)
-    w = int(round(1.0 / dt))
+    w = round(1.0 / dt)
     subs = [(k, rec.select_trajectories([k]), truth.trajectory == k)
             for k in rec.trajectory_ids()]
     rows = []
@@ -135,6 +135,43 @@ def table(rows) -> str:
     return "\n".join(out)
 
 
+def nominal(rows, windows):
+    """(robot, nominal window, polyorder) -> row (a window rounds to one h per rate)."""
+    out = {}
+    for r in rows:
+        for w in windows:
+            if half_width_for(w, 1.0 / r["rate_hz"], r["polyorder"]) == r["half_width"]:
+                out[(r["robot"], w, r["polyorder"])] = r
+    return out
+
+
+def summary(rows, windows) -> str:
+    """Per (window, polyorder, τ filter): each robot's median-axis M95 and 1 s floor as
+    a ratio to that robot's best over every configuration; geometric mean [worst]."""
+    robots = list(dict.fromkeys(r["robot"] for r in rows))
+    by = nominal(rows, windows)
+    kinds = ("oracle", "oracle+tau")
+    best = {(rb, m): min(med(r[k][m]) for (b, _, _), r in by.items() if b == rb
+                         for k in kinds) for rb in robots for m in ("m95", "floor")}
+    out = [("| window ms | p | τ filter | M95 / best: geo-mean [worst] | "
+            "floor / best: geo-mean [worst] | snr5 median over robots |"), "|---" * 6 + "|"]
+    for w in windows:
+        for p in POLYORDERS:
+            for k in kinds:
+                rs = [by.get((rb, w, p)) for rb in robots]
+                if None in rs:
+                    continue
+                cells = []
+                for m in ("m95", "floor"):
+                    rat = np.array([med(r[k][m]) / best[(rb, m)]
+                                    for rb, r in zip(robots, rs)])
+                    cells.append(f"{np.exp(np.log(rat).mean()):.2f} [{rat.max():.2f}]")
+                snr = np.median([med(r[k]["snr5"]) for r in rs])
+                out.append(f"| {1e3 * w:.0f} | {p} | {'on' if k != 'oracle' else 'off'} | "
+                           f"{cells[0]} | {cells[1]} | {snr:.2f} |")
+    return "\n".join(out)
+
+
 def plot(rows, path):
     import matplotlib.pyplot as plt
 
@@ -168,7 +205,15 @@ def main():
     p.add_argument("--windows", default=",".join(f"{w:g}" for w in WINDOWS_S),
                    help="stencil spans 2h·dt in seconds")
     p.add_argument("--tag", default="")
+    p.add_argument("--report-only", action="store_true",
+                   help="rewrite the .md and .png from the existing .json")
     args = p.parse_args()
+    stem = f"derivative_window{args.tag}"
+    if args.report_only:
+        import json
+
+        data = json.loads((OUT / f"{stem}.json").read_text())
+        return report(data["rows"], data["windows_s"], stem)
     motions = dict(DEVELOPMENT)
     names = [n for n in args.robots.split(",") if n]
     bad = [n for n in names if n not in motions]
@@ -179,15 +224,19 @@ def main():
     for name in names:
         log(f"== {name}")
         rows += run_robot(name, motions[name], windows, POLYORDERS)
-    md = table(rows)
+    save_json(f"{stem}.json", {"machine": machine(), "windows_s": windows,
+                               "polyorders": list(POLYORDERS), "rows": rows})
+    report(rows, windows, stem)
+
+
+def report(rows, windows, stem):
+    md = (table(rows) + "\n\nAcross the robots (ratio to each robot's best "
+          "configuration):\n\n" + summary(rows, windows))
     print(md)
-    stem = f"derivative_window{args.tag}"
     (OUT / f"{stem}.md").write_text(
         "# Derivative window against the exact dynamics (oracle, no fit)\n\n"
         "`python benchmarks/derivative_window_benchmark.py` — medians over axes; "
         "brackets: the τ-filtered value\n\n" + md + "\n")
-    save_json(f"{stem}.json", {"machine": machine(), "windows_s": windows,
-                               "polyorders": list(POLYORDERS), "rows": rows})
     plot(rows, OUT / f"{stem}.png")
     log(f"wrote {OUT / stem}.{{md,json,png}}")
 

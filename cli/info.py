@@ -71,7 +71,8 @@ def describe(model, schema=None) -> dict:
         "n_axes": model.n_axes,
         "features": {"derivative": spec.method, "half_width": spec.half_width,
                      "polyorder": spec.polyorder, "lag_samples": spec.lag,
-                     "lag_seconds": spec.lag * spec.dt, "dt": spec.dt,
+                     "lag_seconds": spec.lag * spec.dt, "window_s": spec.window_s,
+                     "tau_filter": spec.tau_filter, "dt": spec.dt,
                      "use_measured_qd": spec.use_measured_qd,
                      "n_features": spec.n_features},
         "library": library,
@@ -120,10 +121,12 @@ def format_info(info: dict) -> str:
         (f"schema     {_fmt(info['schema'])}    pwmp {_fmt(info['pwmp_version'])}"
          f"    python {_fmt(info['python'])}"),
         (f"features   x = (q, q̇, q̈) of {info['n_axes']} axes, {f['n_features']} "
-         f"columns; derivative {f['derivative']} (half width {f['half_width']}, "
-         f"polyorder {f['polyorder']}), lag {f['lag_samples']} samples = "
+         f"columns; derivative {f['derivative']} (half width {f['half_width']} "
+         f"samples = window {f['window_s'] * 1e3:.1f} ms, polyorder {f['polyorder']}), "
+         f"lag {f['lag_samples']} samples = "
          f"{f['lag_seconds'] * 1e3:.1f} ms, dt {f['dt']:.6g} s, measured q̇ "
-         f"{'used' if f['use_measured_qd'] else 'not used'}"),
+         f"{'used' if f['use_measured_qd'] else 'not used'}, τ "
+         f"{'smoothed by the same window' if f['tau_filter'] else 'raw'}"),
         f"library    {lib['kind']}, degree {lib['degree']}, {lib['n_terms']} terms over "
         f"{lib['n_base_features']} base features"
         + (f", axis kinds {lib['axis_kinds']}" if "axis_kinds" in lib else ""),

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
-
 from pwmp.models.core.calibration import calibrate_model
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.features import (
@@ -14,7 +13,7 @@ from pwmp.models.core.features import (
     half_width_for,
     savgol_smoother,
 )
-from pwmp.models.core.modelfile import loads, dumps, model_to_dict
+from pwmp.models.core.modelfile import dumps, loads, model_to_dict
 from pwmp.models.core.pipeline import RobotPipeline, detect_recording
 from pwmp.models.core.recording import Recording
 from pwmp.models.fit.fitting import FitConfig, fit_model
@@ -61,8 +60,9 @@ def test_explicit_half_width_overrides_the_window():
 
 
 def test_fit_config_builds_the_window_per_sample_period():
-    cfg = FitConfig()
-    assert (cfg.derivative_window_s, cfg.half_width) == (DERIVATIVE_WINDOW_S, 0)
+    assert FitConfig().derivative_window_s == DERIVATIVE_WINDOW_S
+    assert FitConfig().feature_spec(3, DT).half_width == FitConfig().half_width
+    cfg = FitConfig(half_width=0)  # from the window
     for rate in (125.0, 250.0, 1000.0):
         spec = cfg.feature_spec(3, 1.0 / rate)
         assert spec.half_width == half_width_for(DERIVATIVE_WINDOW_S, 1.0 / rate, 3)
@@ -120,7 +120,7 @@ def test_old_feature_dicts_load_with_raw_torque():
 @pytest.fixture(scope="module")
 def filtered_model():
     rec = simulate(4, 8.0, seed=5)
-    cfg = FitConfig(th=0.3, degree=2, jobs=1, max_iter=100, tau_filter=True,
+    cfg = FitConfig(th=0.3, degree=2, jobs=1, max_iter=100, tau_filter=True, half_width=0,
                     derivative_window_s=0.04)
     return fit_model(rec, cfg, calibrate=calibrate_model), simulate(2, 6.0, seed=6)
 
@@ -155,3 +155,46 @@ def test_pipeline_stream_equals_detect_recording_with_the_filter(filtered_model)
     assert_array_equal(np.concatenate(ts), rows * model.features.dt)
     assert_allclose(M_stream, M_batch, rtol=1e-12, atol=1e-12, equal_nan=True)
     assert np.isfinite(M_batch).any()
+
+
+def test_info_and_fit_summary_show_the_window_in_samples_and_seconds(filtered_model):
+    from pwmp.cli.fit import format_summary
+    from pwmp.cli.info import describe, format_info
+
+    model, _ = filtered_model
+    h, ms = model.features.half_width, model.features.window_s * 1e3
+    info = describe(model)
+    assert info["features"]["window_s"] == pytest.approx(model.features.window_s)
+    assert info["features"]["tau_filter"] is True
+    text = format_info(info)
+    assert f"half width {h} samples = window {ms:.1f} ms" in text
+    assert "τ smoothed by the same window" in text
+    summary = format_summary(model)
+    assert f"features: savgol, half width {h} samples = window {ms:.1f} ms" in summary
+    assert "τ raw" in FeatureSpec(n_axes=1, dt=DT).describe()
+
+
+def test_docs_quote_the_code_defaults():
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = FitConfig()
+    text = (root / "docs" / "modelling.md").read_text().replace("\n", " ")
+    found = re.search(r"\*\*Default: h = (\d+) samples, polyorder (\d+), τ filter (on|off); "
+                      r"`derivative_window_s` (\d+) ms with `half_width=0`\*\*", text)
+    assert found, "docs/modelling.md no longer states the derivative defaults"
+    assert (int(found.group(1)), int(found.group(2)), found.group(3) == "on",
+            int(found.group(4))) == (cfg.half_width, cfg.polyorder, cfg.tau_filter,
+                                     round(cfg.derivative_window_s * 1e3))
+
+
+def test_exact_features_oracle_keeps_the_logged_torque():
+    from pwmp.models.sim.oracle import ExactFeatures
+
+    rec = _rec()
+    spec = FeatureSpec(n_axes=2, dt=DT, half_width=5, tau_filter=True)
+    n = rec.n_samples
+    ex = ExactFeatures(spec, rec.q, np.zeros((n, 2)), np.zeros((n, 2)))
+    assert ex.torque(rec) is rec.tau
+    assert not np.array_equal(spec.torque(rec), rec.tau, equal_nan=True)

@@ -20,13 +20,13 @@ from dataclasses import asdict, dataclass
 from functools import cached_property
 
 import numpy as np
-
 from pwmp.models.core.errors import PwmpError, check_is_fitted
 
 DERIVATIVE_METHODS = ("central", "savgol")
 
-#: default span 2h·dt of the derivative stencil (s): ``FitConfig.derivative_window_s``,
-#: chosen on the zoo's development robots (docs/modelling.md, features)
+#: span 2h·dt of the derivative stencil (s) of ``FitConfig.derivative_window_s`` (used
+#: with ``half_width=0``): the best worst case on the zoo's development robots
+#: (docs/modelling.md §3)
 DERIVATIVE_WINDOW_S = 0.064
 
 
@@ -69,7 +69,7 @@ def half_width_for(window_s: float, dt: float, polyorder: int) -> int:
                         f"got {window_s}")
     if not (dt > 0 and np.isfinite(dt)):
         raise PwmpError(f"sample period must be positive, got {dt}")
-    return max(1, -(-int(polyorder) // 2), int(round(window_s / (2.0 * dt))))
+    return max(1, -(-int(polyorder) // 2), round(window_s / (2.0 * dt)))
 
 
 def apply_stencil(buf: np.ndarray, taps: np.ndarray) -> np.ndarray:
@@ -191,6 +191,13 @@ class FeatureSpec:
             if seg.stop - seg.start >= self.width:
                 out[seg.start + h:seg.stop - h] = self.torque_of_block(rec.tau[seg])
         return out
+
+    def describe(self) -> str:
+        """One line: method, window in samples and seconds, lag, polyorder, τ filter."""
+        return (f"{self.method}, half width {self.half_width} samples = window "
+                f"{self.window_s * 1e3:.1f} ms (lag {self.lag * self.dt * 1e3:.1f} ms), "
+                f"polyorder {self.polyorder}, τ "
+                + ("smoothed by the same window" if self.tau_filter else "raw"))
 
     def names(self) -> list[str]:
         n = self.n_axes

@@ -19,22 +19,20 @@ from dataclasses import dataclass, field, replace
 from functools import partial
 
 import numpy as np
-
 from pwmp.models import __version__
-from pwmp.models.fit.adequacy import data_warnings, warn_data
-from pwmp.models.fit.coverage import COVERAGE_TARGET, settle_axis
-from pwmp.models.fit.algorithm import DOMAIN_MARGIN, PiecewisePolynomialFitter
-from pwmp.models.fit.algorithm import MODES as _CUBE_MODES
+from pwmp.models.core.domain import axis_domain_features
 from pwmp.models.core.errors import PwmpError
-from pwmp.models.core.records import CalibrationConfig
 from pwmp.models.core.features import DERIVATIVE_WINDOW_S, FeatureSpec, Normalizer
 from pwmp.models.core.library import make_library
+from pwmp.models.core.model import AxisModel, PwmpModel
+from pwmp.models.core.recording import Recording, median_dt
+from pwmp.models.core.records import CalibrationConfig, FitInfo, axis_th
+from pwmp.models.fit.adequacy import data_warnings, warn_data
+from pwmp.models.fit.algorithm import DOMAIN_MARGIN, PiecewisePolynomialFitter
+from pwmp.models.fit.algorithm import MODES as _CUBE_MODES
+from pwmp.models.fit.coverage import COVERAGE_TARGET, settle_axis
 from pwmp.models.fit.crossfit import n_folds, out_of_fold
 from pwmp.models.fit.merging import SegmentMergingFitter
-from pwmp.models.core.model import AxisModel, PwmpModel
-from pwmp.models.core.domain import axis_domain_features
-from pwmp.models.core.records import FitInfo, axis_th
-from pwmp.models.core.recording import Recording, median_dt
 from pwmp.models.fit.solvers import make_solver
 
 
@@ -59,8 +57,8 @@ class FitConfig:
     ``domains``: give each polynomial a validity box (grown mode, margin
     :data:`~pwmp.models.fit.algorithm.DOMAIN_MARGIN`). ``derivative_window_s``: span
     2h·dt of the derivative stencil in seconds, converted per recording's dt
-    (:meth:`feature_spec`); ``half_width`` > 0 sets h in samples instead (0: from the
-    window). The remaining fields are those
+    (:meth:`feature_spec`) when ``half_width`` is 0; ``half_width`` > 0 (the default, 3)
+    sets h in samples. ``tau_filter``: τ smoothed by the same window. The remaining fields are those
     of :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`,
     :class:`~pwmp.models.fit.merging.SegmentMergingFitter` and
     :class:`~pwmp.models.core.features.FeatureSpec`; the fitters' fields take their
@@ -99,7 +97,7 @@ class FitConfig:
     n_refine: int = _cube("n_refine")
     derivative: str = "savgol"
     derivative_window_s: float = DERIVATIVE_WINDOW_S
-    half_width: int = 0
+    half_width: int = 3
     polyorder: int = 3
     tau_filter: bool = False
     axes: list[int] = field(default_factory=list)
@@ -220,9 +218,8 @@ def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress):
     (copy-on-write: only the fitted terms and coefficients come back). The axes' OMP
     loops are Python-bound, so threads would share one core under the GIL. Without
     ``fork`` or with one job, the axes run in this process; the models are the same."""
-    from threadpoolctl import threadpool_limits
-
     from pwmp.models.core.polyset import PolynomialSet
+    from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1):  # jobs-independent results (see _fit_axis)
         # the rows are split by cfg.seed alone: every axis sees the same split

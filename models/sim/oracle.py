@@ -31,7 +31,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.features import FeatureSpec
 from pwmp.models.core.polyset import min_candidate
@@ -80,6 +79,11 @@ class ExactFeatures:
                             f"{self.X.shape[0]}")
         _, valid = self.base.transform(rec)
         return self.X, valid
+
+    def torque(self, rec: Recording) -> np.ndarray:
+        """The logged torque, never the stencil's τ filter: exact x against what the
+        sensor gave (a filtered τ would need the dynamics of the filtered motion)."""
+        return rec.tau
 
 
 @dataclass
