@@ -109,6 +109,16 @@ def add_arguments(parser) -> None:
                    help="share of an axis' training rows its polynomials must explain; "
                    "below it th of that axis is raised stepwise "
                    "(pwmp.models.fit.coverage; 0: only warn)")
+    g.add_argument("--derivative-window", type=positive_float, metavar="SECONDS",
+                   dest="derivative_window_s",
+                   help="span 2h·dt of the derivative stencil in seconds, the same at "
+                   "every sample rate (docs/modelling.md §3; default: h = 3 samples)")
+    g.add_argument("--half-width", type=positive_int, metavar="H",
+                   help="half width h of the derivative stencil in samples (overrides "
+                   "--derivative-window)")
+    g.add_argument("--tau-filter", action="store_true", default=None,
+                   help="smooth τ with the derivative window's zero-phase "
+                   "Savitzky–Golay taps (parallel filtering)")
     g.add_argument("--n-min", type=positive_int, metavar="N",
                    help="samples per hypercube N_min (Step 2)")
     g.add_argument("--max-iter", type=positive_int, metavar="N",
@@ -150,7 +160,18 @@ def _config(args):
     given = {k: getattr(args, k) for k in _CONFIG_FIELDS
              if getattr(args, k, None) is not None}
     given.update(_calibration_given(args))
+    given.update(_features_given(args))
     return FitConfig(**given)
+
+
+def _features_given(args) -> dict:
+    """FitConfig derivative fields of the options given: a window without --half-width
+    sets half_width 0 (h from the window)."""
+    out = {k: getattr(args, k) for k in ("derivative_window_s", "half_width", "tau_filter")
+           if getattr(args, k, None) is not None}
+    if "derivative_window_s" in out:
+        out.setdefault("half_width", 0)
+    return out
 
 
 # ------------------------------------------------------------------ calibration of η

@@ -198,3 +198,23 @@ def test_exact_features_oracle_keeps_the_logged_torque():
     ex = ExactFeatures(spec, rec.q, np.zeros((n, 2)), np.zeros((n, 2)))
     assert ex.torque(rec) is rec.tau
     assert not np.array_equal(spec.torque(rec), rec.tau, equal_nan=True)
+
+
+def test_cli_fit_options_set_the_window_and_the_filter():
+    import argparse
+
+    from pwmp.cli import fit as cli_fit
+
+    parser = argparse.ArgumentParser()
+    cli_fit.add_arguments(parser)
+    base = ["data.csv", "-o", "m.pwmp"]
+    cfg = cli_fit._config(parser.parse_args(base))
+    assert (cfg.half_width, cfg.tau_filter) == (FitConfig().half_width,
+                                                FitConfig().tau_filter)
+    cfg = cli_fit._config(parser.parse_args(base + ["--derivative-window", "0.08",
+                                                    "--tau-filter"]))
+    assert (cfg.derivative_window_s, cfg.half_width, cfg.tau_filter) == (0.08, 0, True)
+    assert cfg.feature_spec(2, DT).half_width == 10
+    cfg = cli_fit._config(parser.parse_args(base + ["--derivative-window", "0.08",
+                                                    "--half-width", "5"]))
+    assert cfg.feature_spec(2, DT).half_width == 5
