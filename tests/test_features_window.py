@@ -111,6 +111,7 @@ def test_old_feature_dicts_load_with_raw_torque():
            "use_measured_qd": True}
     spec = FeatureSpec.from_dict(old)
     assert (spec.half_width, spec.tau_filter) == (3, False)
+    assert FeatureSpec.from_dict(old).to_dict() == old  # written as before: same id
     new = FeatureSpec(n_axes=2, dt=DT, half_width=9, tau_filter=True)
     assert FeatureSpec.from_dict(new.to_dict()) == new
 

@@ -259,7 +259,12 @@ class FeatureSpec:
         return X, valid
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """Plain fields; ``tau_filter`` only when on, so a model without it is written
+        (and identified) exactly as before the field existed."""
+        d = asdict(self)
+        if not self.tau_filter:
+            del d["tau_filter"]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> FeatureSpec:
