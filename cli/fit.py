@@ -14,15 +14,8 @@ import time
 import warnings
 from pathlib import Path
 
-from pwmp.cli._args import (
-    add_recording_arguments,
-    axes_list,
-    interval,
-    load_data,
-    non_negative_float,
-    positive_float,
-    positive_int,
-)
+from pwmp.cli._args import (add_recording_arguments, axes_list, interval, load_data,
+                            non_negative_float, positive_float, positive_int)
 
 LIBRARIES = ("monomial", "manipulator")
 SOLVERS = ("omp", "lassolarscv", "lassolarsic")
@@ -341,9 +334,9 @@ def _auto_fit(args, rec, cfg):
 def run(args) -> int:
     from pwmp.models.core.calibration import calibrate_model
     from pwmp.models.core.errors import PwmpError
-    from pwmp.models.core.modelfile import save_model
     from pwmp.models.fit.adequacy import InsufficientDataWarning
     from pwmp.models.fit.fitting import ProgressPrinter, fit_model
+    from pwmp.models.core.modelfile import save_model
     from pwmp.models.io.load import joint_names
 
     out = Path(args.output)

@@ -19,20 +19,22 @@ from dataclasses import dataclass, field, replace
 from functools import partial
 
 import numpy as np
+
 from pwmp.models import __version__
-from pwmp.models.core.domain import axis_domain_features
-from pwmp.models.core.errors import PwmpError
-from pwmp.models.core.features import DERIVATIVE_WINDOW_S, FeatureSpec, Normalizer
-from pwmp.models.core.library import make_library
-from pwmp.models.core.model import AxisModel, PwmpModel
-from pwmp.models.core.recording import Recording, median_dt
-from pwmp.models.core.records import CalibrationConfig, FitInfo, axis_th
 from pwmp.models.fit.adequacy import data_warnings, warn_data
+from pwmp.models.fit.coverage import COVERAGE_TARGET, settle_axis
 from pwmp.models.fit.algorithm import DOMAIN_MARGIN, PiecewisePolynomialFitter
 from pwmp.models.fit.algorithm import MODES as _CUBE_MODES
-from pwmp.models.fit.coverage import COVERAGE_TARGET, settle_axis
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.records import CalibrationConfig
+from pwmp.models.core.features import DERIVATIVE_WINDOW_S, FeatureSpec, Normalizer
+from pwmp.models.core.library import make_library
 from pwmp.models.fit.crossfit import n_folds, out_of_fold
 from pwmp.models.fit.merging import SegmentMergingFitter
+from pwmp.models.core.model import AxisModel, PwmpModel
+from pwmp.models.core.domain import axis_domain_features
+from pwmp.models.core.records import FitInfo, axis_th
+from pwmp.models.core.recording import Recording, median_dt
 from pwmp.models.fit.solvers import make_solver
 
 
@@ -58,8 +60,8 @@ class FitConfig:
     :data:`~pwmp.models.fit.algorithm.DOMAIN_MARGIN`). ``derivative_window_s``: span
     2h·dt of the derivative stencil in seconds, converted per recording's dt
     (:meth:`feature_spec`) when ``half_width`` is 0; ``half_width`` > 0 (the default, 3)
-    sets h in samples. ``tau_filter``: τ smoothed by the same window. The remaining fields are those
-    of :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`,
+    sets h in samples. ``tau_filter``: τ smoothed by the same window. The remaining
+    fields are those of :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`,
     :class:`~pwmp.models.fit.merging.SegmentMergingFitter` and
     :class:`~pwmp.models.core.features.FeatureSpec`; the fitters' fields take their
     defaults from the fitters' signatures, so a fitter built with its own defaults and

@@ -31,6 +31,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.features import FeatureSpec
 from pwmp.models.core.polyset import min_candidate
