@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
+
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.features import (
     FeatureSpec,
