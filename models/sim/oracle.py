@@ -81,6 +81,11 @@ class ExactFeatures:
         _, valid = self.base.transform(rec)
         return self.X, valid
 
+    def torque(self, rec: Recording) -> np.ndarray:
+        """The logged torque, never the stencil's τ filter: exact x against what the
+        sensor gave (a filtered τ would need the dynamics of the filtered motion)."""
+        return rec.tau
+
 
 @dataclass
 class OracleAxis:
