@@ -22,6 +22,7 @@ import argparse
 import dataclasses
 import math
 import os
+import resource
 import sys
 import time
 
@@ -48,7 +49,7 @@ from zoo_scoring import (
     ETA_FACTORS,
     Scored,
     calibrate,
-    healthy_onsets,
+    healthy_onsets_all,
     matched_factors,
     oracle_factory,
     scaled,
@@ -86,6 +87,9 @@ def parse():
     p.add_argument("--cache", default=str(OUT / "zoo_cache"), metavar="DIR",
                    help="cache of the simulated recordings (keyed by robot, sizes, seed, "
                    "motion and the simulator's source); '' for none")
+    p.add_argument("--fa-cache", action="store_true",
+                   help="cache the false-alarm chunks too (about 350 bytes a row on disk: "
+                   "10 h at 1 kHz is 12 GB); off: they are simulated again")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a FitConfig default of the fitted model (repeatable; "
                         "'calibration.KEY=VALUE' for its CalibrationConfig, which the "
@@ -157,34 +161,44 @@ def sizes(args):
 
 
 def false_alarm_hours(bot, motion, models, cals, hours, dur, fit_model_, scan=(),
-                      cache=None):
-    """Alarm onsets per hour of each model on ``hours`` of healthy data (chunks of 20
-    trajectories over the shift); for the models in ``scan`` also the onsets per axis
-    at every η factor of ``ETA_FACTORS`` (``onsets_at``, the same M)."""
+                      cache=None, chunk=20):
+    """Alarm onsets per hour of each model on ``hours`` of healthy data, streamed in
+    chunks of ``chunk`` trajectories over the shift (memory O(chunk)); for the models
+    in ``scan`` also the onsets per axis at every η factor of ``ETA_FACTORS``
+    (``onsets_at``, the same M). One feature build per chunk serves every model
+    (``zoo_scoring.healthy_onsets_all``). Progress on stderr: chunk i/n, elapsed, ETA."""
     n_traj = max(1, math.ceil(hours * 3600.0 / dur))
-    chunk = 20
+    n_chunks = math.ceil(n_traj / chunk)
     tot = {s.name: np.zeros(fit_model_.n_axes, dtype=int) for s in models}
     at_f = {s.name: np.zeros((len(ETA_FACTORS), fit_model_.n_axes), dtype=int)
             for s in models if s.name in scan}
     rows = dict.fromkeys(tot, 0)
-    t0 = time.perf_counter()
-    for c0 in range(0, n_traj, chunk):
+    t0 = last = time.perf_counter()
+    spent = dict.fromkeys(("simulation", "scoring"), 0.0)
+    for i, c0 in enumerate(range(0, n_traj, chunk)):
         n = min(chunk, n_traj - c0)
+        ts = time.perf_counter()
         rec, truth = simulated(bot, n, dur, SEEDS["false_alarms"] * 1000 + c0 // chunk,
                                motion, c0 * dur if hasattr(bot, "effects") else None,
                                cache)
+        spent["simulation"] += time.perf_counter() - ts
+        ts = time.perf_counter()
         TRUTHS[rec.source] = truth
-        for s in models:
-            r = healthy_onsets(s, cals[s.name], rec,
-                               factors=ETA_FACTORS if s.name in at_f else None)
-            tot[s.name] += r["onsets"]
-            rows[s.name] += r["rows"]
-            if s.name in at_f:
-                at_f[s.name] += r["onsets_at"]
+        for name, r in healthy_onsets_all(models, cals, rec, scan=set(at_f)).items():
+            tot[name] += r["onsets"]
+            rows[name] += r["rows"]
+            if name in at_f:
+                at_f[name] += r["onsets_at"]
         TRUTHS.pop(rec.source)
-        if (c0 // chunk) % 10 == 0:
-            log(f"  false alarms {bot.name}: {c0 + n}/{n_traj} trajectories "
-                f"({time.perf_counter() - t0:.0f} s)")
+        spent["scoring"] += time.perf_counter() - ts
+        now = time.perf_counter()
+        if now - last >= 30.0 or i + 1 == n_chunks or i == 0:
+            last = now
+            el = now - t0
+            log(f"  false alarms {bot.name}: chunk {i + 1}/{n_chunks} "
+                f"({c0 + n}/{n_traj} trajectories), {el:.0f} s, "
+                f"ETA {el / (i + 1) * (n_chunks - i - 1):.0f} s "
+                f"(simulation {spent['simulation']:.0f} s, scoring {spent['scoring']:.0f} s)")
     dt = fit_model_.features.dt
     out = {n: {"onsets": int(v.sum()), "per_axis": v.tolist(),
                "hours": rows[n] * dt / 3600.0,
@@ -192,7 +206,7 @@ def false_alarm_hours(bot, motion, models, cals, hours, dur, fit_model_, scan=()
            for n, v in tot.items()}
     for n, v in at_f.items():
         out[n]["onsets_at"] = v
-    return out
+    return out, spent
 
 
 def _sim_key() -> str:
@@ -238,11 +252,13 @@ def run_robot(name, motion, split, args):
     dur = dur_of(bot.rate_hz)
     log(f"== {name} ({split}): {bot.n_axes} axes, {bot.rate_hz:g} Hz, motion "
         f"{motion or getattr(bot, 'default_motion', 'ptp')}, {n_fit} x {dur:g} s fit")
-    sim = {}
+    sim, clock = {}, {}
+    t_sim = time.perf_counter()
     for role, n in (("fit", n_fit), ("test", n_test), ("episodes", n_ep)):
         sim[role] = simulated(bot, n, dur, SEEDS[role], motion, cache=args.cache)
         TRUTHS[sim[role][0].source] = sim[role][1]
     fit_rec = sim["fit"][0]
+    clock["simulation (fit, test, episodes)"] = time.perf_counter() - t_sim
     res = {"robot": name, "split": split, "n_axes": bot.n_axes, "rate_hz": bot.rate_hz,
            "motion": motion, "trajectory_s": dur, "fit_rows": fit_rec.n_samples}
     fitted, res["fitted"] = fit_measured(fit_rec, args.fit_config, f"{name} defaults")
@@ -275,13 +291,19 @@ def run_robot(name, motion, split, args):
     for s in models:
         m95, sens = precision(s, test_rec)
         res.setdefault(s.name, {}).update(m95=m95, sensitivity=sens)
+    clock["peer fit, calibration, precision"] = time.perf_counter() - t0
+    t_ep = time.perf_counter()
     excitation = at.Excitation(fit_rec)
     ep = episodes(models, cals, sim["episodes"][0], FULL_GRID, excitation)
     hours = args.fa_hours if args.fa_hours is not None else (0.25 if args.quick else 10.0)
     if args.fa_max_rows:
         hours = min(hours, args.fa_max_rows / bot.rate_hz / 3600.0)
-    fa = false_alarm_hours(bot, motion, models, cals, hours, dur, fitted,
-                           scan=set(ORACLES), cache=args.cache)
+    clock["episodes"] = time.perf_counter() - t_ep
+    fa, spent = false_alarm_hours(bot, motion, models, cals, hours, dur, fitted,
+                                  scan=set(ORACLES),
+                                  cache=args.cache if args.fa_cache else None)
+    clock.update({f"false alarms {k}": v for k, v in spent.items()})
+    t_ep = time.perf_counter()
     # the oracles at the fitted model's false-alarm rate: per axis, the smallest η
     # factor with no more healthy onsets than the fitted model on the same data
     matched = []
@@ -299,6 +321,9 @@ def run_robot(name, motion, split, args):
     res["episodes"] = {f"{n}|{k}|{s:g}": v for (n, k, s), v in
                        summarise_episodes(ep, [s.name for s in models + matched]).items()}
     res["false_alarms"] = fa
+    clock["matched episodes"] = time.perf_counter() - t_ep
+    res["timing_s"] = {k: round(v, 2) for k, v in clock.items()}
+    res["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     for r in sim.values():
         TRUTHS.pop(r[0].source, None)
     return res
@@ -325,12 +350,22 @@ def merge(tags, out_tag):
     save_json(f"zoo{out_tag}.json", {"meta": meta, "robots": results})
 
 
+def _cpu_s() -> float:
+    """User + system CPU seconds of this process and its waited-for children."""
+    me, kids = (resource.getrusage(w) for w in (resource.RUSAGE_SELF,
+                                                 resource.RUSAGE_CHILDREN))
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def timed_robot(item, args):
     name, motion, split = item
-    r0 = time.perf_counter()
+    r0, c0 = time.perf_counter(), _cpu_s()
     res = run_robot(name, motion, split, args)
     res["wall_s"] = time.perf_counter() - r0
-    log(f"   {name} done in {res['wall_s']:.0f} s")
+    res["cpu_s"] = _cpu_s() - c0   # this process and its finished fit children
+    log(f"   {name} done in {res['wall_s']:.0f} s ({res['cpu_s']:.0f} CPU s), peak RSS "
+        f"{res.get('peak_rss_gb', math.nan):.2f} GB; "
+        + ", ".join(f"{k} {v:.0f} s" for k, v in res.get("timing_s", {}).items()))
     return res
 
 

@@ -46,15 +46,55 @@ def oracle_factory(bot, truths, features, y_scale, exact=False):
     """(rec, k) -> the oracle of trajectory k of ``rec`` (``truths[rec.source]`` its
     truth: a faulty copy or a selection of trajectories keeps the source). ``exact``:
     on the simulator's exact (q, q̇, q̈) of the trajectory (``ExactFeatures``) instead
-    of the stencil's derivatives of the quantised positions."""
+    of the stencil's derivatives of the quantised positions; its dynamics reuse the
+    simulator's clean torque on the rows of each context (:class:`KnownTorque`)."""
     def make(rec, k):
         truth = truths[rec.source]
-        feats = features
+        feats, dyn = features, bot
         if exact:
             sel = truth.trajectory == k
             feats = ExactFeatures(features, truth.q[sel], truth.qd[sel], truth.qdd[sel])
-        return OracleModel(feats, y_scale, robot=bot, payloads=bot.contexts(truth, k))
+            dyn = KnownTorque(bot, truth, sel)
+        return OracleModel(feats, y_scale, robot=dyn, payloads=bot.contexts(truth, k))
     return make
+
+
+class KnownTorque:
+    """``bot`` on the exact motion of one trajectory (rows ``sel`` of ``truth``):
+    ``inverse_dynamics`` of a context takes the simulator's clean torque on the rows
+    that ran in that context (the same rnea and friction of the same row: bit-identical,
+    ``tests/test_zoo_speed.py``) and computes only the other rows. Motion that is not a
+    contiguous run of the trajectory's exact rows is computed in full."""
+
+    def __init__(self, bot, truth, sel):
+        self.bot, self.n_axes = bot, bot.n_axes
+        self.q, self.tau = truth.q[sel], truth.tau_clean[sel]
+        self.pay, self.tool = truth.payload_kg[sel], truth.tool[sel]
+
+    def _offset(self, q) -> int | None:
+        n = q.shape[0]
+        if n == 0 or n > self.q.shape[0]:
+            return None
+        for off in np.flatnonzero((self.q[:self.q.shape[0] - n + 1] == q[0]).all(axis=1)):
+            if np.array_equal(self.q[off:off + n], q):
+                return int(off)
+        return None
+
+    def inverse_dynamics(self, q, qd, qdd, context):
+        off = self._offset(q)
+        if off is None:
+            return self.bot.inverse_dynamics(q, qd, qdd, context)
+        sl = slice(off, off + q.shape[0])
+        if isinstance(context, tuple):
+            own = (self.pay[sl] == context[0]) & (self.tool[sl] == context[1])
+        else:
+            own = self.pay[sl] == float(context)
+        out = np.empty_like(self.tau[sl])
+        out[own] = self.tau[sl][own]
+        rest = ~own
+        if rest.any():
+            out[rest] = self.bot.inverse_dynamics(q[rest], qd[rest], qdd[rest], context)
+        return out
 
 
 def scaled(cals: list[AxisCalibration], factors) -> list[AxisCalibration]:
@@ -196,6 +236,78 @@ def healthy_onsets(scored: Scored, cals, rec, params=None, only=None,
                         events.append(ev)
     return {"onsets": onsets[0], "rows": rows, "events": events,
             "onsets_at": onsets[1:]}
+
+
+def shared_views(models, rec):
+    """Per trajectory of ``rec``: ``{name: Trajectory}`` (no predictions) of every model
+    in ``models``, as :meth:`Scored.view` gives them, but from one feature build of
+    ``rec`` per distinct stencil and without a copy of each trajectory (the stencil
+    never crosses a trajectory, so the rows, X and the model calls are the same:
+    ``tests/test_zoo_speed.py`` checks the counts equal)."""
+    built: list = []
+
+    def feats(spec):
+        for s, out in built:
+            if s == spec:
+                return out
+        out = spec.transform(rec)
+        built.append((spec, out))
+        return out
+
+    dt = None
+    for seg in rec.segments():
+        k = int(rec.trajectory[seg.start])
+        views = {}
+        for s in models:
+            m = s.oracle_of(rec, k) if s.oracle_of else s.model
+            spec = m.features.base if isinstance(m.features, ExactFeatures) else m.features
+            X_all, valid = feats(spec)
+            ok = np.flatnonzero(valid[seg])
+            if ok.size == 0:
+                continue
+            X = (m.features.X[ok] if isinstance(m.features, ExactFeatures)
+                 else X_all[ok + seg.start])
+            tau = rec.tau[ok + seg.start]
+            dt = m.features.dt
+            views[s.name] = at.Trajectory(k, ok, ok * dt, X, tau,
+                                          m.detection_errors(X, tau), None)
+        yield k, views
+
+
+def healthy_onsets_all(models, cals, rec, scan=(), params=None) -> dict:
+    """:func:`healthy_onsets` of every model at once (``{name: result}``), from
+    :func:`shared_views`; the models named in ``scan`` also at every factor of
+    :data:`ETA_FACTORS`. Under on/off delays each model runs through
+    :func:`healthy_onsets` (one Detector per factor)."""
+    params = params or AlarmParams()
+    if params.on_delay > 0.0 or params.off_delay > 0.0 or params.latching:
+        return {s.name: healthy_onsets(s, cals[s.name], rec, params,
+                                       factors=ETA_FACTORS if s.name in scan else None)
+                for s in models}
+    out = {}
+    for s in models:
+        nf = 1 + (len(ETA_FACTORS) if s.name in scan else 0)
+        out[s.name] = {"onsets": np.zeros((nf, len(cals[s.name])), dtype=int),
+                       "active": np.zeros((nf, len(cals[s.name])), dtype=bool),
+                       "rows": 0, "events": []}
+    for _, views in shared_views(models, rec):
+        for name, tr in views.items():
+            o, c = out[name], cals[name]
+            fs = [1.0, *(ETA_FACTORS if name in scan else ())]
+            o["rows"] += tr.rows.size
+            M, ind = at.healthy_metric(c, tr)  # fresh metrics: buffers reset
+            eta = at.etas(c)
+            r_sm = np.where(ind, M, np.nan)
+            for a in np.flatnonzero(np.isfinite(eta)):
+                for i, f in enumerate(fs):
+                    n_on, o["active"][i, a] = hysteresis_onsets(
+                        r_sm[:, a] / (eta[a] * f), params.clear_ratio, o["active"][i, a])
+                    o["onsets"][i, a] += n_on
+    for o in out.values():
+        on = o.pop("onsets")
+        o.pop("active")
+        o["onsets"], o["onsets_at"] = on[0], on[1:]
+    return out
 
 
 def count_onsets(scored: Scored, cals, rec, k, axis, tau_f, tr_rows, t0, t1,

@@ -4,7 +4,8 @@ The URDFs are those shipped by ``example-robot-data`` (optional extra ``[zoo]``)
 6.x wheels install them under the cmeel prefix
 (``site-packages/cmeel.prefix/share/example-robot-data/robots``) and may have no Python
 module, so :func:`robots_dir` looks in the distribution's files, then the module, then
-the prefix. Rigid-body torques come from ``pinocchio.rnea`` (one call per row, a few µs);
+the prefix. Rigid-body torques come from ``pinocchio.rnea`` (every row, batched by
+``rneaInParallel`` on one thread, a few µs a row);
 no dynamics is written here. Per robot the link masses and inertias are perturbed (the
 model the robot *is*, not the URDF's nominal one) and a tool and payload are added to
 the last link as point-like spheres; see ``docs/zoo.md``.
@@ -116,6 +117,10 @@ class ArmDynamics:
         Distance (m) of the payload's centre beyond the tool's.
     """
 
+    #: batch the rows through ``rneaInParallel`` (False: one ``rnea`` call per row, the
+    #: baseline of ``benchmarks/zoo_speed.py``; the same torques)
+    batched = True
+
     def __init__(self, kind: str, mass_scale, tools=(Tool(0.0, 0.0),),
                  payload_offset: float = 0.05):
         pin = _pin()
@@ -133,6 +138,7 @@ class ArmDynamics:
         self.tools = tuple(tools)
         self.payload_offset = float(payload_offset)
         self._models: dict = {}
+        self._pools: dict = {}
         self.lower = np.asarray(self._base.lowerPositionLimit, dtype=float)
         self.upper = np.asarray(self._base.upperPositionLimit, dtype=float)
         self.v_limit = np.asarray(self._base.velocityLimit, dtype=float)
@@ -158,18 +164,46 @@ class ArmDynamics:
         """τ = M(q)q̈ + C(q, q̇)q̇ + g(q) of the arm with that tool and payload (n, n_axes).
 
         ``payload_kg`` and ``tool`` are scalars or one value per row; rows are grouped by
-        (payload, tool) and each group runs ``pinocchio.rnea`` row by row.
+        (payload, tool) and each group runs ``pinocchio.rnea`` on every row, batched by
+        ``rneaInParallel`` (one thread: the same rnea per column, bit-identical to the
+        row loop, tested) where the install has it.
         """
         q, qd, qdd = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (q, qd, qdd))
         n = q.shape[0]
         pay = np.broadcast_to(np.asarray(payload_kg, dtype=float), (n,))
         tl = np.broadcast_to(np.asarray(tool, dtype=np.int64), (n,))
         out = np.empty_like(q)
-        rnea = self._pin.rnea
-        keys = np.column_stack([pay, tl])
-        uniq, inv = np.unique(keys, axis=0, return_inverse=True)
-        for g, (p, t) in enumerate(uniq):
-            m, d = self._model(p, int(t))
-            for i in np.flatnonzero(inv.reshape(-1) == g):
-                out[i] = rnea(m, d, q[i], qd[i], qdd[i])
+        for p, t, rows in _groups(pay, tl):
+            model, data = self._model(p, t)
+            out[rows] = self._rnea_rows(model, data, q[rows], qd[rows], qdd[rows])
         return out
+
+    def _rnea_rows(self, model, data, q, qd, qdd) -> np.ndarray:
+        """``rnea`` of every row of (q, q̇, q̈) of one model: (k, n_axes)."""
+        pin = self._pin
+        if self.batched and hasattr(pin, "rneaInParallel") and q.shape[0] > 1:
+            pool = self._pools.get(id(model))
+            if pool is None:
+                pool = self._pools[id(model)] = pin.ModelPool(model, 1)
+            tau = np.zeros((q.shape[1], q.shape[0]), order="F")
+            # (nq, batch) column-major: the transposes of C-ordered row blocks
+            pin.rneaInParallel(1, pool, np.asfortranarray(q.T), np.asfortranarray(qd.T),
+                               np.asfortranarray(qdd.T), tau)
+            return tau.T
+        rnea = pin.rnea
+        return np.array([rnea(model, data, a, b, c) for a, b, c in zip(q, qd, qdd)]
+                        ).reshape(q.shape)
+
+
+def _groups(pay: np.ndarray, tool: np.ndarray):
+    """(payload, tool, row indices) of each distinct pair, in sorted order (a 1-D
+    unique per column: ``np.unique(axis=0)`` sorts the rows as bytes, slowly)."""
+    if pay.size and (pay == pay[0]).all() and (tool == tool[0]).all():
+        return [(float(pay[0]), int(tool[0]), slice(None))]
+    up, ip = np.unique(pay, return_inverse=True)
+    ut, it = np.unique(tool, return_inverse=True)
+    code = ip.reshape(-1) * ut.size + it.reshape(-1)
+    order = np.argsort(code, kind="stable")
+    cuts = np.flatnonzero(np.diff(code[order])) + 1
+    return [(float(up[code[g[0]] // ut.size]), int(ut[code[g[0]] % ut.size]), g)
+            for g in np.split(order, cuts)]

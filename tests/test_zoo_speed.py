@@ -1,0 +1,158 @@
+"""The zoo benchmark's fast paths give the figures of the slow ones: the false-alarm
+pass from one feature build per chunk (``zoo_scoring.healthy_onsets_all``) against
+each model through :meth:`Scored.view` alone, the arms' batched Pinocchio RNEA
+against the row-by-row loop, and the exact-x oracle's reuse of the clean torque
+(``zoo_scoring.KnownTorque``) against the dynamics on every row."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pwmp.models.core.modelfile import load_model
+from pwmp.models.sim.zoo import robot
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+sys.path.insert(0, str(BENCH))
+
+import zoo_scoring as zs  # noqa: E402
+from detection_common import RegressorPeer  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def scored(model_file):
+    """The built-in SCARA: a fitted model, the HGB peer and both oracles, calibrated,
+    with η lowered ×0.5 so that the healthy data raise onsets to count."""
+    bot = robot("scara")
+    rec, truth = bot.simulate(5, 8.0, seed=3)
+    truths = {rec.source: truth}
+    model = load_model(model_file)
+    scale = [a.y_scale for a in model.axes]
+    cal_rec = rec.select_trajectories([0, 1])
+    peer = RegressorPeer(model.features, scale).fit(cal_rec, max_iter=15, max_rows=3000)
+    models = [zs.Scored("fitted", model), zs.Scored("hgb", peer)] + [
+        zs.Scored(o, None, zs.oracle_factory(bot, truths, model.features, scale,
+                                             exact=o == "oracle-x"))
+        for o in ("oracle", "oracle-x")]
+    cals = {"fitted": zs.usable([a.calibration for a in model.axes])}
+    for s in models[1:]:
+        cals[s.name] = zs.calibrate(s, cal_rec)
+    cals = {n: zs.scaled(c, [0.5] * len(c)) for n, c in cals.items()}
+    return models, cals, rec
+
+
+def test_shared_views_are_each_models_own_view(scored):
+    models, _, rec = scored
+    n = 0
+    for k, views in zs.shared_views(models, rec):
+        for s in models:
+            _, alone = s.view(rec, k, with_pred=False)
+            tr = views[s.name]
+            np.testing.assert_array_equal(tr.rows, alone.rows)
+            np.testing.assert_array_equal(tr.X, alone.X)
+            for c, c0 in zip(tr.cand, alone.cand):
+                np.testing.assert_array_equal(c, c0)
+            n += 1
+    assert n == len(models) * len(rec.trajectory_ids())
+
+
+def test_false_alarm_pass_counts_what_each_model_counts_alone(scored):
+    models, cals, rec = scored
+    scan = {"oracle", "oracle-x"}
+    together = zs.healthy_onsets_all(models, cals, rec, scan=scan)
+    total = 0
+    for s in models:
+        alone = zs.healthy_onsets(s, cals[s.name], rec,
+                                  factors=zs.ETA_FACTORS if s.name in scan else None)
+        got = together[s.name]
+        assert got["rows"] == alone["rows"] > 0
+        np.testing.assert_array_equal(got["onsets"], alone["onsets"])
+        np.testing.assert_array_equal(got["onsets_at"], alone["onsets_at"])
+        total += int(got["onsets"].sum()) + int(got["onsets_at"].sum())
+    assert total > 0                      # there was something to count
+    assert together["oracle"]["onsets_at"].shape == (len(zs.ETA_FACTORS), 4)
+
+
+def test_batched_rnea_equals_the_row_loop():
+    pin = pytest.importorskip("pinocchio")
+    from pwmp.models.sim.arms import ZooUnavailable
+
+    try:
+        bot = robot("ur10-3")
+    except ZooUnavailable as exc:
+        pytest.skip(str(exc))
+    rec, truth = bot.simulate(3, 2.0, seed=4, motion="pick-place")
+    dyn = bot.dynamics
+    pay, tool = truth.payload_kg, truth.tool
+    assert np.unique(pay).size > 1        # several groups of rows
+    got = dyn.rigid_torque(truth.q, truth.qd, truth.qdd, pay, tool)
+    want = np.empty_like(got)
+    for i in range(got.shape[0]):
+        m, d = dyn._model(pay[i], tool[i])
+        want[i] = pin.rnea(m, d, truth.q[i], truth.qd[i], truth.qdd[i])
+    np.testing.assert_array_equal(got, want)
+    dyn.batched = False                    # the row loop of the baseline
+    try:
+        np.testing.assert_array_equal(
+            dyn.rigid_torque(truth.q, truth.qd, truth.qdd, pay, tool), want)
+    finally:
+        dyn.batched = True
+    # one context, as the oracle asks, and a single row
+    one = dyn.rigid_torque(truth.q[:50], truth.qd[:50], truth.qdd[:50], 1.5, 0)
+    m, d = dyn._model(1.5, 0)
+    np.testing.assert_array_equal(one[7], pin.rnea(m, d, truth.q[7], truth.qd[7],
+                                                   truth.qdd[7]))
+    np.testing.assert_array_equal(
+        dyn.rigid_torque(truth.q[7], truth.qd[7], truth.qdd[7], 1.5, 0)[0], one[7])
+
+
+def test_row_groups_cover_every_row_once_by_payload_and_tool():
+    from pwmp.models.sim.arms import _groups
+
+    pay = np.array([0.5, 0.0, 0.5, 0.5, 2.0, 0.0])
+    tool = np.array([1, 0, 0, 1, 1, 0])
+    groups = _groups(pay, tool)
+    assert [(p, t) for p, t, _ in groups] == [(0.0, 0), (0.5, 0), (0.5, 1), (2.0, 1)]
+    rows = np.concatenate([g for *_, g in groups])
+    np.testing.assert_array_equal(np.sort(rows), np.arange(6))
+    for p, t, g in groups:
+        assert (pay[g] == p).all() and (tool[g] == t).all()
+    assert _groups(np.full(4, 1.0), np.zeros(4, dtype=int))[0][:2] == (1.0, 0)
+
+
+@pytest.mark.parametrize("name", ["scara-1", "ur10-3"])
+def test_exact_oracle_reuses_the_clean_torque_bit_for_bit(name):
+    from pwmp.models.core.features import FeatureSpec
+    from pwmp.models.fit import autotune as at
+    from pwmp.models.sim.arms import ZooUnavailable
+
+    try:
+        bot = robot(name)
+    except ZooUnavailable as exc:
+        pytest.skip(str(exc))
+    rec, truth = bot.simulate(3, 4.0, seed=5, motion=None if name.startswith("scara")
+                              else "pick-place")
+    spec = FeatureSpec(n_axes=bot.n_axes, dt=1.0 / bot.rate_hz)
+    make = zs.oracle_factory(bot, {rec.source: truth}, spec, np.ones(bot.n_axes),
+                             exact=True)
+    n_ctx = 0
+    for k in rec.trajectory_ids():
+        m = make(rec, k)
+        assert isinstance(m.robot, zs.KnownTorque)
+        sub = rec.select_trajectories([k])
+        fast = next(at.trajectories(m, sub, with_pred=False))
+        m.robot = bot                                 # every row through the dynamics
+        slow = next(at.trajectories(m, sub, with_pred=False))
+        for c, c0 in zip(fast.cand, slow.cand):
+            np.testing.assert_array_equal(c, c0)
+        n_ctx += len(m.payloads)
+    # a motion that is not the trajectory's own rows is computed in full
+    kt = zs.KnownTorque(bot, truth, truth.trajectory == 0)
+    ctx = bot.contexts(truth, 0)[0]
+    q = truth.q[:10] + 0.01
+    np.testing.assert_array_equal(kt.inverse_dynamics(q, truth.qd[:10], truth.qdd[:10], ctx),
+                                  bot.inverse_dynamics(q, truth.qd[:10], truth.qdd[:10], ctx))
+    assert n_ctx >= 3
