@@ -170,20 +170,29 @@ class _Feed:
         pass
 
 
-def hysteresis_onsets(ratio: np.ndarray, clear_ratio: float,
-                      active: bool) -> tuple[int, bool]:
-    """Alarm onsets of one axis under zero on/off delays (``alarms.next_state``:
-    NORMAL -> ACTIVE at ρ ≥ 1, ACTIVE -> NORMAL at ρ < clear_ratio, NaN and the
-    deadband hold), from state ``active``: (onsets, active at the end). Vectorised:
-    the state after each row that moves it is the sign of that move."""
+def onset_rows(ratio: np.ndarray, clear_ratio: float,
+               active: bool) -> tuple[np.ndarray, bool]:
+    """Rows where one axis' alarm turns on under zero on/off delays
+    (``alarms.next_state``: NORMAL -> ACTIVE at ρ ≥ 1, ACTIVE -> NORMAL at
+    ρ < clear_ratio, NaN and the deadband hold), from state ``active``: (rows, active at
+    the end). Vectorised: the state after each row that moves it is the sign of that
+    move."""
     with np.errstate(invalid="ignore"):
         move = np.where(ratio >= 1.0, 1, np.where(ratio < clear_ratio, -1, 0))
     idx = np.flatnonzero(move)
     if not idx.size:
-        return 0, active
+        return idx, active
     on = move[idx] > 0
     before = np.concatenate([[active], on[:-1]])
-    return int(np.count_nonzero(on & ~before)), bool(on[-1])
+    return idx[on & ~before], bool(on[-1])
+
+
+def hysteresis_onsets(ratio: np.ndarray, clear_ratio: float,
+                      active: bool) -> tuple[int, bool]:
+    """The number of :func:`onset_rows` and the state at the end (tested equal to the
+    ``Detector``'s onsets)."""
+    rows, active = onset_rows(ratio, clear_ratio, active)
+    return int(rows.size), active
 
 
 def healthy_onsets(scored: Scored, cals, rec, params=None, only=None,
@@ -314,13 +323,26 @@ def count_onsets(scored: Scored, cals, rec, k, axis, tau_f, tr_rows, t0, t1,
                  params=None) -> int:
     """Onsets of the faulty axis within ``[t0, t1]`` s of trajectory ``k`` (chattering):
     the detector runs over the whole trajectory with ``tau_f``, the τ of ``axis`` on its
-    rows ``tr_rows`` (positions inside the trajectory, as ``Trajectory.rows``)."""
+    rows ``tr_rows`` (positions inside the trajectory, as ``Trajectory.rows``). Under
+    zero on/off delays the onsets are :func:`onset_rows` of that axis (the detector's
+    transitions, tested equal); otherwise a :class:`Detector` replays M."""
+    params = params or AlarmParams()
     rows = np.flatnonzero(rec.trajectory == k)[tr_rows]
     tau = rec.tau.copy()
     tau[rows, axis - 1] = tau_f
     faulty = replace(rec, tau=tau)
-    events = healthy_onsets(scored, cals, faulty, params, only=[k])["events"]
-    return sum(1 for ev in events if ev.axis == axis and t0 <= ev.t <= t1)
+    if params.on_delay > 0.0 or params.off_delay > 0.0 or params.latching:
+        events = healthy_onsets(scored, cals, faulty, params, only=[k])["events"]
+        return sum(1 for ev in events if ev.axis == axis and t0 <= ev.t <= t1)
+    eta = at.etas(cals)[axis - 1]
+    _, tr = scored.view(faulty, k, with_pred=False)
+    if tr is None or not np.isfinite(eta):
+        return 0
+    M, ind = at.healthy_metric(cals, tr)
+    on, _ = onset_rows(np.where(ind[:, axis - 1], M[:, axis - 1], np.nan) / eta,
+                       params.clear_ratio, False)
+    t = tr.t[on]
+    return int(np.count_nonzero((t0 <= t) & (t <= t1)))
 
 
 def _child(conn, fn, args):

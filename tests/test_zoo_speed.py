@@ -156,3 +156,26 @@ def test_exact_oracle_reuses_the_clean_torque_bit_for_bit(name):
     np.testing.assert_array_equal(kt.inverse_dynamics(q, truth.qd[:10], truth.qdd[:10], ctx),
                                   bot.inverse_dynamics(q, truth.qd[:10], truth.qdd[:10], ctx))
     assert n_ctx >= 3
+
+
+def test_chattering_count_equals_the_detectors_onsets(scored):
+    from dataclasses import replace
+
+    models, cals, rec = scored
+    k = int(rec.trajectory_ids()[2])
+    n_on = 0
+    for s in models:
+        _, tr = s.view(rec, k, with_pred=False)
+        for axis in (1, 2):
+            tau_f = tr.tau[:, axis - 1] * 1.08 + 0.02 * np.max(np.abs(tr.tau[:, axis - 1]))
+            t0, t1 = tr.t[tr.rows.size // 3], tr.t[2 * tr.rows.size // 3]
+            got = zs.count_onsets(s, cals[s.name], rec, k, axis, tau_f, tr.rows, t0, t1)
+            rows = np.flatnonzero(rec.trajectory == k)[tr.rows]
+            tau = rec.tau.copy()
+            tau[rows, axis - 1] = tau_f
+            events = zs.healthy_onsets(s, cals[s.name], replace(rec, tau=tau),
+                                       only=[k])["events"]       # the Detector
+            want = sum(1 for ev in events if ev.axis == axis and t0 <= ev.t <= t1)
+            assert got == want
+            n_on += want
+    assert n_on > 0
