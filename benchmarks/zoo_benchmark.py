@@ -69,6 +69,9 @@ def parse():
     p.add_argument("--robots", default="", help="only these robots (comma list)")
     p.add_argument("--fa-hours", type=float, default=None,
                    help="healthy hours per robot for false alarms (default 10; quick 0.25)")
+    p.add_argument("--peer-fa-hours", type=float, default=None,
+                   help="score the HGB peer's false alarms on the first H hours only "
+                   "(default: all of --fa-hours; its predict is most of the pass)")
     p.add_argument("--fa-max-rows", type=int, default=None,
                    help="cap the healthy false-alarm rows per robot (hours = rows/rate)")
     p.add_argument("--fit-trajectories", type=int, default=None,
@@ -161,12 +164,14 @@ def sizes(args):
 
 
 def false_alarm_hours(bot, motion, models, cals, hours, dur, fit_model_, scan=(),
-                      cache=None, chunk=20):
+                      cache=None, chunk=20, hours_of=None):
     """Alarm onsets per hour of each model on ``hours`` of healthy data, streamed in
     chunks of ``chunk`` trajectories over the shift (memory O(chunk)); for the models
     in ``scan`` also the onsets per axis at every η factor of ``ETA_FACTORS``
     (``onsets_at``, the same M). One feature build per chunk serves every model
-    (``zoo_scoring.healthy_onsets_all``). Progress on stderr: chunk i/n, elapsed, ETA."""
+    (``zoo_scoring.healthy_onsets_all``). ``hours_of``: fewer hours for some models
+    ({name: hours}, whole chunks from the first; their hours are reported). Progress on
+    stderr: chunk i/n, elapsed, ETA."""
     n_traj = max(1, math.ceil(hours * 3600.0 / dur))
     n_chunks = math.ceil(n_traj / chunk)
     tot = {s.name: np.zeros(fit_model_.n_axes, dtype=int) for s in models}
@@ -184,7 +189,9 @@ def false_alarm_hours(bot, motion, models, cals, hours, dur, fit_model_, scan=()
         spent["simulation"] += time.perf_counter() - ts
         ts = time.perf_counter()
         TRUTHS[rec.source] = truth
-        for name, r in healthy_onsets_all(models, cals, rec, scan=set(at_f)).items():
+        use = [s for s in models if i < math.ceil(
+            max(1, math.ceil((hours_of or {}).get(s.name, hours) * 3600.0 / dur)) / chunk)]
+        for name, r in healthy_onsets_all(use, cals, rec, scan=set(at_f)).items():
             tot[name] += r["onsets"]
             rows[name] += r["rows"]
             if name in at_f:
@@ -246,19 +253,34 @@ def simulated(bot, n, dur, seed, motion, shift_start_s=None, cache=None):
 TRUTHS: dict = {}
 
 
+class Phases:
+    """Wall and CPU seconds (this process) of consecutive phases: ``done(name)``."""
+
+    def __init__(self):
+        self.t: dict = {}
+        self._mark()
+
+    def _mark(self):
+        self._w, self._c = time.perf_counter(), time.process_time()
+
+    def done(self, name):
+        self.t[name] = [round(time.perf_counter() - self._w, 2),
+                        round(time.process_time() - self._c, 2)]
+        self._mark()
+
+
 def run_robot(name, motion, split, args):
     n_fit, n_test, n_ep, dur_of = sizes(args)
     bot = robot(name)
     dur = dur_of(bot.rate_hz)
     log(f"== {name} ({split}): {bot.n_axes} axes, {bot.rate_hz:g} Hz, motion "
         f"{motion or getattr(bot, 'default_motion', 'ptp')}, {n_fit} x {dur:g} s fit")
-    sim, clock = {}, {}
-    t_sim = time.perf_counter()
+    sim, clock = {}, Phases()
     for role, n in (("fit", n_fit), ("test", n_test), ("episodes", n_ep)):
         sim[role] = simulated(bot, n, dur, SEEDS[role], motion, cache=args.cache)
         TRUTHS[sim[role][0].source] = sim[role][1]
     fit_rec = sim["fit"][0]
-    clock["simulation (fit, test, episodes)"] = time.perf_counter() - t_sim
+    clock.done("simulation (fit, test, episodes)")
     res = {"robot": name, "split": split, "n_axes": bot.n_axes, "rate_hz": bot.rate_hz,
            "motion": motion, "trajectory_s": dur, "fit_rows": fit_rec.n_samples}
     fitted, res["fitted"] = fit_measured(fit_rec, args.fit_config, f"{name} defaults")
@@ -266,6 +288,7 @@ def run_robot(name, motion, split, args):
                                            f"{name} literal")
     if fitted is None:
         return res
+    clock.done("fits (forked children)")
     ids = fit_rec.trajectory_ids()
     poly_ids, cal_ids = calibration_split(ids, args.fit_config)
     cal_rec = fit_rec.select_trajectories(cal_ids)
@@ -291,19 +314,21 @@ def run_robot(name, motion, split, args):
     for s in models:
         m95, sens = precision(s, test_rec)
         res.setdefault(s.name, {}).update(m95=m95, sensitivity=sens)
-    clock["peer fit, calibration, precision"] = time.perf_counter() - t0
-    t_ep = time.perf_counter()
+    clock.done("peer fit, calibration, precision")
     excitation = at.Excitation(fit_rec)
     ep = episodes(models, cals, sim["episodes"][0], FULL_GRID, excitation)
     hours = args.fa_hours if args.fa_hours is not None else (0.25 if args.quick else 10.0)
     if args.fa_max_rows:
         hours = min(hours, args.fa_max_rows / bot.rate_hz / 3600.0)
-    clock["episodes"] = time.perf_counter() - t_ep
+    clock.done("episodes")
     fa, spent = false_alarm_hours(bot, motion, models, cals, hours, dur, fitted,
                                   scan=set(ORACLES),
-                                  cache=args.cache if args.fa_cache else None)
-    clock.update({f"false alarms {k}": v for k, v in spent.items()})
-    t_ep = time.perf_counter()
+                                  cache=args.cache if args.fa_cache else None,
+                                  hours_of=None if args.peer_fa_hours is None else
+                                  {"hgb": min(hours, args.peer_fa_hours)})
+    clock.done("false alarms")
+    clock.t.update({f"  false alarms {k} (wall)": [round(v, 2)] * 2
+                    for k, v in spent.items()})
     # the oracles at the fitted model's false-alarm rate: per axis, the smallest η
     # factor with no more healthy onsets than the fitted model on the same data
     matched = []
@@ -321,8 +346,8 @@ def run_robot(name, motion, split, args):
     res["episodes"] = {f"{n}|{k}|{s:g}": v for (n, k, s), v in
                        summarise_episodes(ep, [s.name for s in models + matched]).items()}
     res["false_alarms"] = fa
-    clock["matched episodes"] = time.perf_counter() - t_ep
-    res["timing_s"] = {k: round(v, 2) for k, v in clock.items()}
+    clock.done("matched episodes")
+    res["timing_s"] = clock.t   # phase -> [wall s, CPU s of this process]
     res["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     for r in sim.values():
         TRUTHS.pop(r[0].source, None)
@@ -365,7 +390,7 @@ def timed_robot(item, args):
     res["cpu_s"] = _cpu_s() - c0   # this process and its finished fit children
     log(f"   {name} done in {res['wall_s']:.0f} s ({res['cpu_s']:.0f} CPU s), peak RSS "
         f"{res.get('peak_rss_gb', math.nan):.2f} GB; "
-        + ", ".join(f"{k} {v:.0f} s" for k, v in res.get("timing_s", {}).items()))
+        + ", ".join(f"{k} {v[0]:.0f} s" for k, v in res.get("timing_s", {}).items()))
     return res
 
 

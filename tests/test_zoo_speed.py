@@ -179,3 +179,26 @@ def test_chattering_count_equals_the_detectors_onsets(scored):
             assert got == want
             n_on += want
     assert n_on > 0
+
+
+def test_false_alarm_pass_can_give_the_peer_fewer_hours(scored):
+    import zoo_benchmark as zb
+
+    models, cals, _ = scored
+    bot = robot("scara")
+    use = [models[0], models[1],
+           zs.Scored("oracle", None, zs.oracle_factory(bot, zb.TRUTHS, models[0].model.features,
+                                                       [a.y_scale for a in models[0].model.axes]))]
+    hours, dur = 4 * 4.0 / 3600.0, 4.0          # 4 trajectories, 2 chunks of 2
+    full, spent = zb.false_alarm_hours(bot, None, use, cals, hours, dur, models[0].model,
+                                       scan={"oracle"}, chunk=2)
+    part, _ = zb.false_alarm_hours(bot, None, use, cals, hours, dur, models[0].model,
+                                   scan={"oracle"}, chunk=2,
+                                   hours_of={"hgb": 2 * 4.0 / 3600.0})
+    assert full["hgb"]["hours"] == full["fitted"]["hours"] > 0
+    assert 0 < part["hgb"]["hours"] < full["hgb"]["hours"]
+    for name in ("fitted", "oracle"):
+        assert part[name]["per_axis"] == full[name]["per_axis"]
+        assert part[name]["hours"] == full[name]["hours"]
+    np.testing.assert_array_equal(part["oracle"]["onsets_at"], full["oracle"]["onsets_at"])
+    assert set(spent) == {"simulation", "scoring"} and not zb.TRUTHS
