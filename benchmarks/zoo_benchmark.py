@@ -1,7 +1,7 @@
 """Zoo benchmark: today's defaults judged on robots nobody tuned on (issue 11).
 
     python benchmarks/zoo_benchmark.py [--quick] [--split development|held-out|both]
-        [--robots NAME,...] [--fa-hours 10] [--no-schunk] [--tag T]
+        [--robots NAME,...] [--fa-hours 10] [--peer-fa-hours H] [--no-schunk] [--tag T]
 
 Per robot of ``benchmarks/zoo_robots.py``: fit with the defaults
 (``fit_model(rec, FitConfig(), calibrate=calibrate_model)``, in a forked child: wall

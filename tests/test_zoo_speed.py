@@ -84,7 +84,7 @@ def test_batched_rnea_equals_the_row_loop():
         bot = robot("ur10-3")
     except ZooUnavailable as exc:
         pytest.skip(str(exc))
-    rec, truth = bot.simulate(3, 2.0, seed=4, motion="pick-place")
+    _, truth = bot.simulate(3, 2.0, seed=4, motion="pick-place")
     dyn = bot.dynamics
     pay, tool = truth.payload_kg, truth.tool
     assert np.unique(pay).size > 1        # several groups of rows
