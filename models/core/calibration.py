@@ -88,14 +88,16 @@ def calibrate_axis_or_error(cand: np.ndarray, traj: np.ndarray,
 
 
 def fit_noise_scales(model: PwmpModel, X: np.ndarray, tau: np.ndarray,
-                     candidates: list[np.ndarray] | None = None) -> None:
+                     candidates: list[np.ndarray] | None = None,
+                     floor: float = CalibrationConfig.noise_floor) -> None:
     """Learn each axis' noise scale σ_a(x) (:mod:`pwmp.models.core.noise`) from healthy
-    rows: the model's own candidate errors, or ``candidates`` (one (n, ·) per axis)."""
+    rows: the model's own candidate errors, or ``candidates`` (one (n, ·) per axis);
+    σ never below ``floor`` × the axis' global scale."""
     Xn = model.normalise(X)
     cands = model.candidate_errors(X, tau) if candidates is None else candidates
     for a, cand in zip(model.axes, cands):
         try:
-            a.noise = NoiseScale().fit(NoiseScale.state(Xn, a.axis, model.n_axes),
+            a.noise = NoiseScale(floor=floor).fit(NoiseScale.state(Xn, a.axis, model.n_axes),
                                        min_candidate(cand))
         except PwmpError:
             a.noise = None
@@ -131,7 +133,8 @@ def calibrate_model(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.n
         first = np.isin(traj, ids[:max(1, ids.size // 2)])
         rest = ~first if ids.size > 1 else first
         fit_noise_scales(model, X[first], tau[first],
-                         None if candidates is None else [c[first] for c in candidates])
+                         None if candidates is None else [c[first] for c in candidates],
+                         cfg.noise_floor)
         X, tau, traj = X[rest], tau[rest], traj[rest]
         if candidates is not None:
             candidates = [c[rest] for c in candidates]

@@ -50,7 +50,9 @@ class CalibrationConfig:
     per-trajectory maxima of M); see :mod:`pwmp.models.core.threshold`. ``folds``: K of
     the cross-fitting (:mod:`pwmp.models.fit.crossfit`: η from the out-of-fold M of
     every trajectory); below 2, one held-out share of the trajectories
-    (``FitConfig.calibration_holdout``). The one source of these defaults.
+    (``FitConfig.calibration_holdout``). ``noise_scale``: divide e by the healthy scale
+    σ_a(x) (:class:`~pwmp.models.core.noise.NoiseScale`), never below ``noise_floor`` ×
+    its global scale. The one source of these defaults.
     """
 
     metric: str = "mean"
@@ -62,6 +64,7 @@ class CalibrationConfig:
     noise_scale: bool = True
     margin: float = 1.0
     folds: int = 0
+    noise_floor: float = 0.25
 
     def to_dict(self) -> dict:
         """The file's map. ``margin`` only when it is not 1 (a file older than the key
@@ -71,6 +74,8 @@ class CalibrationConfig:
         del d["folds"]
         if d["margin"] == 1.0:
             del d["margin"]
+        if d["noise_floor"] == 0.25:   # what a file older than the key used
+            del d["noise_floor"]
         return d
 
     @classmethod
