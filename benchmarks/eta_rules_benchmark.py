@@ -25,15 +25,14 @@ import time
 
 import numpy as np
 from _common import log, save_json
-from zoo_benchmark import TRUTHS, episodes, false_alarm_hours
-from zoo_robots import DEVELOPMENT, SEEDS
-from zoo_scoring import Scored, calibrate, oracle_factory, usable
-
 from pwmp.models.core.calibration import CalibrationConfig, calibrate_model
 from pwmp.models.fit import autotune as at
 from pwmp.models.fit.crossfit import out_of_fold
 from pwmp.models.fit.fitting import FitConfig, fit_model, training_matrix
 from pwmp.models.sim.zoo import robot
+from zoo_benchmark import TRUTHS, episodes, false_alarm_hours
+from zoo_robots import DEVELOPMENT, SEEDS
+from zoo_scoring import Scored, calibrate, oracle_factory, usable
 
 #: name -> CalibrationConfig overrides
 RULES = {
@@ -145,16 +144,22 @@ def table(rows):
     return "\n".join(out)
 
 
-def main():
-    args = parse()
+def development_robots(text: str, prog: str) -> list[tuple[str, str | None]]:
+    """(name, motion) of the comma list ``text``; exits naming any robot that is not a
+    DEVELOPMENT one (the zoo protocol: nothing is chosen on held-out robots)."""
     dev = dict(DEVELOPMENT)
-    names = [n for n in args.robots.split(",") if n]
+    names = [n for n in text.split(",") if n]
     bad = [n for n in names if n not in dev]
     if bad:
-        sys.exit(f"eta_rules_benchmark: {bad} are not DEVELOPMENT robots")
+        sys.exit(f"{prog}: {bad} are not DEVELOPMENT robots")
+    return [(n, dev[n]) for n in names]
+
+
+def main():
+    args = parse()
     rows, costs = [], []
-    for n in names:
-        r, c = run_robot(n, dev[n], args)
+    for n, motion in development_robots(args.robots, "eta_rules_benchmark"):
+        r, c = run_robot(n, motion, args)
         rows += r
         costs.append(c)
         print(table(r), flush=True)

@@ -38,11 +38,7 @@ from collections import Counter
 
 import numpy as np
 from _common import OUT, log, save_json
-from zoo_benchmark import TRUTHS, fit_config_of, simulated
-from zoo_episodes import calibration_split, fit_measured
-from zoo_robots import DEVELOPMENT, SEEDS
-from zoo_scoring import Scored, calibrate, oracle_factory, usable
-
+from eta_rules_benchmark import development_robots
 from pwmp.models.core.alarms import AlarmParams
 from pwmp.models.core.calibration import CalibrationConfig, calibrate_model
 from pwmp.models.core.noise import NoiseScale
@@ -50,6 +46,10 @@ from pwmp.models.core.polyset import min_candidate
 from pwmp.models.fit import autotune as at
 from pwmp.models.fit.fitting import training_matrix
 from pwmp.models.sim.zoo import robot
+from zoo_benchmark import TRUTHS, fit_config_of, simulated
+from zoo_episodes import calibration_split, fit_measured
+from zoo_robots import SEEDS
+from zoo_scoring import Scored, calibrate, oracle_factory, usable
 
 #: primary causes in the order they are tested (the first that applies)
 CAUSES = (
@@ -84,6 +84,8 @@ def parse():
     p.add_argument("--fit-cover", type=int, default=0, metavar="CHUNKS",
                    help="fit on a recording covering the contexts (covering_fit): a "
                    "SCARA's payloads, an arm's shift (warmth); 0: the zoo's fit recording")
+    p.add_argument("--recalibrate", action="store_true",
+                   help="calibrate a cached model again with today's code")
     p.add_argument("--refit", action="store_true",
                    help="fit again even if the model is in the cache")
     p.add_argument("--tag", default="")
@@ -131,7 +133,7 @@ class Reference:
 
     def __init__(self, model, fit_rec, truth, poly_ids, cal_ids):
         spec = model.features
-        X, _, traj = training_matrix(fit_rec.select_trajectories(poly_ids), spec)
+        X, _, _ = training_matrix(fit_rec.select_trajectories(poly_ids), spec)
         self.Xn = model.normalise(X)
         self.lo, self.hi = self.Xn.min(axis=0), self.Xn.max(axis=0)
         self.q_lo = np.quantile(self.Xn, 0.001, axis=0)
@@ -305,7 +307,7 @@ def fitted(fit_rec, args, name):
         lo, hi = model.x_lo + 0.05 * span, model.x_hi - 0.05 * span
         model.x_lo, model.x_hi = lo - args.domain_pad * span, hi + args.domain_pad * span
     if cal.folds < 2 and (cal != model.axes[0].calibration.config
-                          or args.domain_pad is not None):
+                          or args.domain_pad is not None or args.recalibrate):
         _, cal_ids = calibration_split(fit_rec.trajectory_ids(), args.fit_config)
         X, tau, traj = training_matrix(fit_rec.select_trajectories(cal_ids),
                                        model.features)
@@ -341,7 +343,7 @@ def run_robot(name, motion, args):
     chunk, records, rows, rows_trained = 20, [], 0, 0
     n_ood = np.zeros(model.n_axes)
     active = np.zeros(model.n_axes, dtype=bool)
-    M_new, M_cal_max = [], [float(np.nan)] * model.n_axes
+    M_new = []
     t0 = time.perf_counter()
     for c0 in range(0, n_traj, chunk):
         n = min(chunk, n_traj - c0)
@@ -388,7 +390,6 @@ def run_robot(name, motion, args):
         "calibration_trajectories": np.asarray(cal_ids).tolist(),
         "causes": dict(Counter(r["cause"] for r in records)),
     }
-    del M_cal_max
     TRUTHS.pop(fit_rec.source, None)
     return summary, records
 
@@ -489,14 +490,9 @@ def plot(summaries, tag):
 
 def main():
     args = parse()
-    dev = dict(DEVELOPMENT)
-    names = [n for n in args.robots.split(",") if n]
-    bad = [n for n in names if n not in dev]
-    if bad:
-        sys.exit(f"fa_attribution_benchmark: {bad} are not DEVELOPMENT robots")
     summaries, records = [], {}
-    for n in names:
-        s, r = run_robot(n, dev[n], args)
+    for n, motion in development_robots(args.robots, "fa_attribution_benchmark"):
+        s, r = run_robot(n, motion, args)
         summaries.append(s)
         records[n] = r
     text = report(summaries, records, sys.argv[1:])

@@ -19,13 +19,12 @@ from dataclasses import replace
 from functools import partial
 
 import numpy as np
-
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.metrics import calibrate_metric_params, make_metric
 from pwmp.models.core.model import PwmpModel
 from pwmp.models.core.noise import NoiseScale
-from pwmp.models.core.recording import trajectory_slices
 from pwmp.models.core.polyset import min_candidate
+from pwmp.models.core.recording import trajectory_slices
 from pwmp.models.core.records import (
     ETA_METHODS,
     NO_POLYNOMIAL,
@@ -42,9 +41,23 @@ from pwmp.models.core.threshold import (
     windowed_metric_over_segments,
 )
 
-__all__ = ["NO_POLYNOMIAL", "AxisCalibration", "CalibrationConfig", "axis_eta",
-           "axis_metric", "calibrate_axis", "calibrate_axis_or_error",
-           "calibrate_model", "eta_of", "eta_rule", "fit_noise_scales", "metric_of", "monitored"]
+__all__ = [
+    "NOISE_MIN_WINDOWS",
+    "NO_POLYNOMIAL",
+    "AxisCalibration",
+    "CalibrationConfig",
+    "axis_eta",
+    "axis_metric",
+    "calibrate_axis",
+    "calibrate_axis_or_error",
+    "calibrate_model",
+    "eta_of",
+    "eta_rule",
+    "fit_noise_scales",
+    "metric_of",
+    "monitored",
+    "noise_split",
+]
 
 
 def _segments(cand: np.ndarray, traj: np.ndarray) -> list[np.ndarray]:
@@ -114,6 +127,34 @@ def _scaled(model: PwmpModel, X: np.ndarray, candidates: list[np.ndarray]):
             for a, c in zip(model.axes, candidates)]
 
 
+#: complete metric windows (of ``window`` rows, per trajectory) that each half of the
+#: calibration data must hold for σ(x) to be learned on one half and η on the other:
+#: the bar below which ``pwmp.models.fit.adequacy`` calls η unreliable. Below it,
+#: halving leaves η on one short trajectory: on the zoo's development robots (8 fit
+#: trajectories of 6-12 s, 2 held out) that raised 80-560 false alarms per hour against
+#: 0-72 with η on e of both (``benchmarks/fa_attribution_benchmark.py``,
+#: docs/detection.md "Where the false alarms come from").
+NOISE_MIN_WINDOWS = 20
+
+
+def noise_split(traj: np.ndarray, window: int):
+    """(rows that learn σ(x), rows that calibrate η) of calibration rows with
+    trajectory ids ``traj``: the first half of the trajectories and the rest (one
+    trajectory: all rows for both), or None when either part holds fewer than
+    :data:`NOISE_MIN_WINDOWS` complete windows of ``window`` rows (then no σ(x): η
+    on e itself, from every row)."""
+    ids, counts = np.unique(traj, return_counts=True)
+    half = max(1, ids.size // 2)
+    first = np.isin(traj, ids[:half])
+    rest = ~first if ids.size > 1 else first
+    windows = counts // max(int(window), 1)
+    need = NOISE_MIN_WINDOWS
+    if windows[:half].sum() < need or (windows[half:].sum() if ids.size > 1
+                                       else windows.sum()) < need:
+        return None
+    return first, rest
+
+
 def calibrate_model(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.ndarray,
                     cfg: CalibrationConfig | None = None, *,
                     candidates: list[np.ndarray] | None = None) -> PwmpModel:
@@ -123,15 +164,22 @@ def calibrate_model(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.n
     candidate errors to calibrate on instead of the model's own on these rows — the
     out-of-fold residuals of :func:`pwmp.models.fit.crossfit.out_of_fold`. With
     ``cfg.noise_scale`` the first half of the trajectories learns the noise scale
-    σ_a(x) and the other half calibrates η on e/σ (one trajectory: both on it).
+    σ_a(x) and the other half calibrates η on e/σ (one trajectory: both on it), when
+    each half holds enough windows (:func:`noise_split`); otherwise every row
+    calibrates η on e itself. ``model.metadata["noise_scale"]`` says which.
     """
     cfg = cfg or CalibrationConfig.from_dict(model.metadata.get("fit_config", {}).get(
         "calibration", {}))
     learns_noise = isinstance(model, PwmpModel)  # an oracle or a peer has no σ(x)
+    split = noise_split(traj, cfg.window) if cfg.noise_scale and learns_noise else None
     if cfg.noise_scale and learns_noise:
-        ids = np.unique(traj)
-        first = np.isin(traj, ids[:max(1, ids.size // 2)])
-        rest = ~first if ids.size > 1 else first
+        model.metadata["noise_scale"] = (
+            "learned on the first half of the calibration trajectories" if split
+            is not None else f"not learned: half of the calibration trajectories hold "
+            f"fewer than {NOISE_MIN_WINDOWS} complete metric windows (η on e itself, "
+            "every row)")
+    if split is not None:
+        first, rest = split
         fit_noise_scales(model, X[first], tau[first],
                          None if candidates is None else [c[first] for c in candidates],
                          cfg.noise_floor)
