@@ -51,7 +51,9 @@ def test_model_detection_errors_are_scaled_candidates():
     from pwmp.models.sim.simulate import simulate
 
     rec = simulate(4, 10.0, seed=5)
-    model = fit_model(rec, FitConfig(th=0.3, degree=2, jobs=1, max_iter=150),
+    # windows of 50 rows: the held-out trajectory holds enough of them for σ(x)
+    model = fit_model(rec, FitConfig(th=0.3, degree=2, jobs=1, max_iter=150,
+                                     calibration={"window": 50}),
                       calibrate=calibrate_model)
     assert all(a.noise is not None for a in model.axes if a.n_models)
     X, tau, _ = model_inputs(model, rec)
