@@ -2,7 +2,8 @@
 
     python benchmarks/fa_attribution_benchmark.py [--robots scara-1,scara-2,ur5-1,ur3-2]
         [--fit-trajectories 8] [--rows-per-trajectory 1500] [--fa-hours 0.25]
-        [--set calibration.KEY=VALUE ...] [--tag T]
+        [--set [calibration.]KEY=VALUE ...] [--fit-cover CHUNKS] [--domain-pad F]
+        [--recalibrate] [--refit] [--tag T]
 
 Per DEVELOPMENT robot (the zoo protocol: never a held-out one): fit with the defaults as
 the zoo benchmark does (``zoo_episodes.fit_measured``, the zoo's recording seeds), the
@@ -25,7 +26,12 @@ rows of the metric window (the last T in-domain rows):
   trajectories) and the model's mean raw |e| over the oracle's on the window.
 
 Each onset then gets one primary cause (first that applies, :data:`CAUSES`); the shares
-per robot are printed. Output: benchmarks/out/fa_attribution{tag}.json, .md, .png.
+per robot are printed, with the false alarms per hour on the trajectories whose payload
+and warmth lie inside the fit trajectories' ranges and the rows out of each axis'
+domain. The fitted model is cached under ``--cache``; ``calibration.*`` overrides (not
+``folds``), ``--domain-pad`` and ``--recalibrate`` only recalibrate it on the same
+held-out trajectories. ``--fit-cover`` fits on a recording that spans the contexts
+(:func:`covering_fit`). Output: benchmarks/out/fa_attribution{tag}.json, .md, .png.
 """
 
 from __future__ import annotations
