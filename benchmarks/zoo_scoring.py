@@ -16,7 +16,7 @@ import time
 from dataclasses import dataclass, replace
 
 import numpy as np
-from pwmp.models.core.alarms import AlarmParams
+from pwmp.models.core.alarms import TIME_TOLERANCE, AlarmParams
 from pwmp.models.core.calibration import (
     AxisCalibration,
     CalibrationConfig,
@@ -195,25 +195,97 @@ def hysteresis_onsets(ratio: np.ndarray, clear_ratio: float,
     return int(rows.size), active
 
 
+#: state of :func:`off_delay_onsets` between calls: (0 NORMAL | 1 ACTIVE | 2 CLEARING,
+#: the CLEARING's start time)
+NORMAL_STATE = (0, math.nan)
+
+
+def off_delay_onsets(ratio: np.ndarray, t: np.ndarray, clear_ratio: float,
+                     off_delay: float, state=NORMAL_STATE) -> tuple[int, tuple]:
+    """Onsets of one axis under on-delay 0 and an off-delay (``alarms.next_state``:
+    NORMAL -> ACTIVE at ρ ≥ 1; ACTIVE -> CLEARING at ρ < clear_ratio; CLEARING -> ACTIVE
+    at ρ ≥ clear_ratio, -> NORMAL once ρ has stayed below it for ``off_delay`` s; NaN
+    holds everything, the CLEARING clock included), from ``state``: (onsets, state at
+    the end). Vectorised over the runs of low ρ, one search per onset (tested equal to
+    the ``Detector``'s onsets)."""
+    with np.errstate(invalid="ignore"):
+        valid = ~np.isnan(ratio)
+        idx = np.flatnonzero(valid)
+        high, low = ratio[idx] >= 1.0, ratio[idx] < clear_ratio
+    if not idx.size:
+        return 0, state
+    tt = np.asarray(t, dtype=float)[idx]
+    n = idx.size
+    starts = low & ~np.concatenate([[False], low[:-1]])
+    run0 = np.maximum.accumulate(np.where(starts, np.arange(n), 0))
+    since = tt[run0]
+    mode, carried = state
+    if mode == 2 and low[0]:          # the CLEARING of the last call goes on
+        since = np.where(run0 == 0, carried, since)
+    ok = low & (tt - since >= off_delay - TIME_TOLERANCE)
+    highs, oks = np.flatnonzero(high), np.flatnonzero(ok)
+    pos, onsets, last_on = 0, 0, -1
+    active = mode != 0
+    while True:
+        if not active:
+            k = np.searchsorted(highs, pos)
+            if k == highs.size:
+                break
+            last_on = int(highs[k])
+            onsets, active, pos = onsets + 1, True, last_on + 1
+        else:
+            k = np.searchsorted(oks, pos)
+            if k == oks.size:
+                break
+            active, pos = False, int(oks[k]) + 1
+    if not active:
+        return onsets, NORMAL_STATE
+    if low[-1] and run0[-1] > last_on:  # still below the clear ratio: CLEARING
+        return onsets, (2, float(since[-1]))
+    return onsets, (1, math.nan)
+
+
+def _vectorised(params: AlarmParams) -> bool:
+    """Can the onsets be counted without a Detector? (on-delay 0, not latching)"""
+    return params.on_delay <= 0.0 and not params.latching
+
+
+def _states(n_factors: int, n_axes: int, params: AlarmParams) -> np.ndarray:
+    """Initial per (factor, axis) alarm states of the vectorised counts."""
+    if params.off_delay <= 0.0:
+        return np.zeros((n_factors, n_axes), dtype=bool)
+    st = np.empty((n_factors, n_axes), dtype=object)
+    st.fill(NORMAL_STATE)
+    return st
+
+
+def _onsets(ratio, t, params: AlarmParams, state):
+    """(onsets, state) of one axis: :func:`hysteresis_onsets` without off-delay, else
+    :func:`off_delay_onsets` (``state`` of the kind :func:`_states` made)."""
+    if params.off_delay <= 0.0:
+        return hysteresis_onsets(ratio, params.clear_ratio, state)
+    return off_delay_onsets(ratio, t, params.clear_ratio, params.off_delay, state)
+
+
 def healthy_onsets(scored: Scored, cals, rec, params=None, only=None,
                    factors=None) -> dict:
     """Alarm onsets on ``rec`` (buffers reset per trajectory): counts per axis, rows
     scored and the onset events (for a single trajectory ``only=[k]``: times on its own
     timeline). ``factors``: also the onsets per axis with η scaled by each factor
-    (``onsets_at``, one row per factor, from the same M). Under zero on/off delays and
-    without events to report (``only`` None) the counts are the vectorised
-    :func:`hysteresis_onsets` (the detector's transitions, tested equal); otherwise one
-    :class:`Detector` per factor replays M."""
+    (``onsets_at``, one row per factor, from the same M). Under on-delay 0, without
+    latching and without events to report (``only`` None) the counts are vectorised
+    (:func:`hysteresis_onsets`, or :func:`off_delay_onsets` under an off-delay: the
+    detector's transitions, tested equal); otherwise one :class:`Detector` per factor
+    replays M."""
     params = params or AlarmParams()
     eta = at.etas(cals)
     fs = [1.0, *(factors or ())]
-    fast = (only is None and params.on_delay <= 0.0 and params.off_delay <= 0.0
-            and not params.latching)
+    fast = only is None and _vectorised(params)
     feeds = [] if fast else [[None if metric_of(c) is None else _Feed() for c in cals]
                              for _ in fs]
     dets = [Detector(len(cals), fd, eta * f, params) for fd, f in zip(feeds, fs)]
     onsets = np.zeros((len(fs), len(cals)), dtype=int)
-    active = np.zeros((len(fs), len(cals)), dtype=bool)
+    active = _states(len(fs), len(cals), params)
     rows, clock = 0, 0.0
     events = []
     for k in (rec.trajectory_ids() if only is None else only):
@@ -222,17 +294,17 @@ def healthy_onsets(scored: Scored, cals, rec, params=None, only=None,
             continue
         rows += tr.rows.size
         M, ind = at.healthy_metric(cals, tr)  # fresh metrics: buffers reset
+        # one timeline: each trajectory after the last (a sub-recording restarts at 0)
+        t = tr.t + clock
+        clock = float(t[-1]) + 1.0
         if fast:
             r_sm = np.where(ind, M, np.nan)
             for a in np.flatnonzero(np.isfinite(eta)):
                 for i, f in enumerate(fs):
-                    n_on, active[i, a] = hysteresis_onsets(
-                        r_sm[:, a] / (eta[a] * f), params.clear_ratio, active[i, a])
+                    n_on, active[i, a] = _onsets(r_sm[:, a] / (eta[a] * f), t, params,
+                                                 active[i, a])
                     onsets[i, a] += n_on
             continue
-        # one timeline: each trajectory after the last (a sub-recording restarts at 0)
-        t = tr.t + clock
-        clock = float(t[-1]) + 1.0
         dummy = [np.zeros((t.size, 1))] * len(cals)
         for i, (det, fd) in enumerate(zip(dets, feeds)):
             for a, f in enumerate(fd):
@@ -286,10 +358,10 @@ def shared_views(models, rec):
 def healthy_onsets_all(models, cals, rec, scan=(), params=None) -> dict:
     """:func:`healthy_onsets` of every model at once (``{name: result}``), from
     :func:`shared_views`; the models named in ``scan`` also at every factor of
-    :data:`ETA_FACTORS`. Under on/off delays each model runs through
+    :data:`ETA_FACTORS`. Under an on-delay or latching each model runs through
     :func:`healthy_onsets` (one Detector per factor)."""
     params = params or AlarmParams()
-    if params.on_delay > 0.0 or params.off_delay > 0.0 or params.latching:
+    if not _vectorised(params):
         return {s.name: healthy_onsets(s, cals[s.name], rec, params,
                                        factors=ETA_FACTORS if s.name in scan else None)
                 for s in models}
@@ -297,24 +369,27 @@ def healthy_onsets_all(models, cals, rec, scan=(), params=None) -> dict:
     for s in models:
         nf = 1 + (len(ETA_FACTORS) if s.name in scan else 0)
         out[s.name] = {"onsets": np.zeros((nf, len(cals[s.name])), dtype=int),
-                       "active": np.zeros((nf, len(cals[s.name])), dtype=bool),
-                       "rows": 0, "events": []}
+                       "active": _states(nf, len(cals[s.name]), params),
+                       "rows": 0, "events": [], "clock": 0.0}
     for _, views in shared_views(models, rec):
         for name, tr in views.items():
             o, c = out[name], cals[name]
             fs = [1.0, *(ETA_FACTORS if name in scan else ())]
             o["rows"] += tr.rows.size
             M, ind = at.healthy_metric(c, tr)  # fresh metrics: buffers reset
+            t = tr.t + o["clock"]            # the timeline of healthy_onsets
+            o["clock"] = float(t[-1]) + 1.0
             eta = at.etas(c)
             r_sm = np.where(ind, M, np.nan)
             for a in np.flatnonzero(np.isfinite(eta)):
                 for i, f in enumerate(fs):
-                    n_on, o["active"][i, a] = hysteresis_onsets(
-                        r_sm[:, a] / (eta[a] * f), params.clear_ratio, o["active"][i, a])
+                    n_on, o["active"][i, a] = _onsets(r_sm[:, a] / (eta[a] * f), t,
+                                                      params, o["active"][i, a])
                     o["onsets"][i, a] += n_on
     for o in out.values():
         on = o.pop("onsets")
         o.pop("active")
+        o.pop("clock")
         o["onsets"], o["onsets_at"] = on[0], on[1:]
     return out
 

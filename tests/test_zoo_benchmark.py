@@ -169,3 +169,56 @@ def test_set_overrides_the_fit_config_and_its_calibration():
 def test_set_refuses_unknown_keys_and_bad_values(pair, word):
     with pytest.raises(ValueError, match=word):
         zb.fit_config_of([pair])
+
+
+def _onsets_by_next_state(ratio, t, clear, off):
+    from pwmp.models.core.alarms import AlarmParams, AxisAlarmState, Condition, next_state
+
+    params = AlarmParams(off_delay=off, clear_ratio=clear)
+    st, n = AxisAlarmState(), 0
+    for r, ti in zip(ratio, t):
+        new = next_state(st, float(r), float(ti), params)
+        n += new.condition is Condition.ACTIVE and st.condition in (
+            Condition.NORMAL, Condition.PENDING)
+        st = new
+    return n
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_off_delay_onsets_follow_the_alarm_transition_table(seed):
+    rng = np.random.default_rng(seed)
+    # ρ wandering across 1 and the clear ratio, with NaN gaps (warm-up, out of domain)
+    ratio = np.abs(np.cumsum(rng.normal(0, 0.15, 3000))) % 1.6
+    ratio[rng.random(ratio.size) < 0.05] = np.nan
+    t = np.arange(ratio.size) * 0.004
+    for clear, off in ((0.95, 0.1), (0.8, 0.5), (0.95, 3.0)):
+        want = _onsets_by_next_state(ratio, t, clear, off)
+        # in one call, and in pieces with the state carried across them
+        n, _ = zs.off_delay_onsets(ratio, t, clear, off)
+        state, total = zs.NORMAL_STATE, 0
+        for part in np.array_split(np.arange(ratio.size), 7):
+            k, state = zs.off_delay_onsets(ratio[part], t[part], clear, off, state)
+            total += k
+        assert want > 0 and n == want and total == want
+
+
+def test_false_alarm_counts_under_an_off_delay_equal_the_detectors(scara):
+    from pwmp.models.core.alarms import AlarmParams
+
+    bot, rec, truth = scara
+    spec = FeatureSpec(n_axes=4, dt=1.0 / bot.rate_hz)
+    scale = np.percentile(np.abs(rec.tau), 99, axis=0)
+    s = zs.Scored("oracle", None, zs.oracle_factory(bot, {rec.source: truth}, spec, scale))
+    cals = zs.calibrate(s, rec.select_trajectories([0, 1]))
+    params = AlarmParams(off_delay=0.5, clear_ratio=0.95)
+    fast = zs.healthy_onsets(s, cals, rec, params, factors=(0.2, 0.5))
+    for f, row in zip((0.2, 0.5), fast["onsets_at"]):
+        alone = zs.healthy_onsets(s, zs.scaled(cals, [f] * 4), rec, params,
+                                  only=list(rec.trajectory_ids()))   # the Detector
+        np.testing.assert_array_equal(row, alone["onsets"])
+    assert fast["onsets_at"].sum() > 0
+    shared = zs.healthy_onsets_all([s], {"oracle": cals}, rec, scan={"oracle"},
+                                   params=params)["oracle"]
+    scan = zs.healthy_onsets(s, cals, rec, params, factors=zs.ETA_FACTORS)
+    np.testing.assert_array_equal(shared["onsets"], fast["onsets"])
+    np.testing.assert_array_equal(shared["onsets_at"], scan["onsets_at"])
