@@ -110,9 +110,7 @@ class Prepared:
 def prepare(train: Recording, test: Recording):
     """Feature spec, normaliser and torque scales fitted on the training recording."""
     cfg = FitConfig()
-    spec = FeatureSpec(n_axes=train.n_axes, dt=median_dt(train), method=cfg.derivative,
-                       half_width=cfg.half_width, polyorder=cfg.polyorder,
-                       use_measured_qd=True)
+    spec = cfg.feature_spec(train.n_axes, median_dt(train), train)
     X, valid = spec.transform(train)
     norm = Normalizer().fit(X[valid])
     s = np.percentile(np.abs(train.tau[valid]), 99, axis=0)

@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 
 from _common import OUT, load_schunk, log, machine, save_json, table
 
-from pwmp.models.core.features import FeatureSpec, Normalizer
+from pwmp.models.core.features import Normalizer
 from pwmp.models.fit.fitting import FitConfig, training_matrix
 from pwmp.models.core.library import make_library
 from pwmp.models.core.recording import median_dt
@@ -40,9 +40,7 @@ TH = 0.3
 def problem(rec):
     """Normalised features and per-axis normalised torques, as fit_model builds them."""
     cfg = FitConfig()
-    spec = FeatureSpec(n_axes=rec.n_axes, dt=median_dt(rec), method=cfg.derivative,
-                       half_width=cfg.half_width, polyorder=cfg.polyorder,
-                       use_measured_qd=True)
+    spec = cfg.feature_spec(rec.n_axes, median_dt(rec), rec)
     X, tau, _ = training_matrix(rec, spec)
     Xn = Normalizer().fit(X).transform(X)
     Y = tau / np.percentile(np.abs(tau), 99, axis=0)

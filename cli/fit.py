@@ -102,10 +102,12 @@ def add_arguments(parser) -> None:
                    help="share of an axis' training rows its polynomials must explain; "
                    "below it th of that axis is raised stepwise "
                    "(pwmp.models.fit.coverage; 0: only warn)")
-    g.add_argument("--derivative-window", type=positive_float, metavar="SECONDS",
+    g.add_argument("--derivative-window", type=_window, metavar="SECONDS|auto",
                    dest="derivative_window_s",
                    help="span 2h·dt of the derivative stencil in seconds, the same at "
-                   "every sample rate (docs/modelling.md §3; default: h = 3 samples)")
+                   "every sample rate, or 'auto': h of the least q̈ error on this "
+                   "recording's own noise and motion (docs/modelling.md §3; default: "
+                   "h = 3 samples)")
     g.add_argument("--half-width", type=positive_int, metavar="H",
                    help="half width h of the derivative stencil in samples (overrides "
                    "--derivative-window)")
@@ -159,12 +161,22 @@ def _config(args):
 
 def _features_given(args) -> dict:
     """FitConfig derivative fields of the options given: a window without --half-width
-    sets half_width 0 (h from the window)."""
+    sets half_width 0 (h from the window, or from the data with ``auto``)."""
     out = {k: getattr(args, k) for k in ("derivative_window_s", "half_width", "tau_filter")
            if getattr(args, k, None) is not None}
     if "derivative_window_s" in out:
         out.setdefault("half_width", 0)
+        if out["derivative_window_s"] == "auto":
+            del out["derivative_window_s"]
+            out["derivative_auto"] = True
+        else:                                       # a span in seconds, not the rule
+            out["derivative_auto"] = False
     return out
+
+
+def _window(text: str):
+    """``--derivative-window``: seconds, or ``auto``."""
+    return "auto" if text.strip().lower() == "auto" else positive_float(text)
 
 
 # ------------------------------------------------------------------ calibration of η

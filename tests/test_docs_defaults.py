@@ -30,7 +30,9 @@ CAL = CalibrationConfig()
 
 #: README phrase (a regex with one group per value) -> the code's values
 QUOTED = [
-    (r"default h = (\d+), polyorder (\d+)", (FIT.half_width, FIT.polyorder)),
+    (r"Savitzky–Golay stencils, polyorder (\d+), whose half width h is by\s+default "
+     r"chosen per recording \(`(derivative_auto)`\)",
+     (FIT.polyorder, "derivative_auto" if FIT.derivative_auto else None)),
     (r"default moving mean over (\d+) samples, FA = ([\d.]+), r = (\d+)",
      (CAL.window, CAL.fa, CAL.r)),
     (r"cross-fitting, default (\d+) folds by trajectory", (CAL.folds,)),

@@ -62,8 +62,8 @@ def test_explicit_half_width_overrides_the_window():
 
 def test_fit_config_builds_the_window_per_sample_period():
     assert FitConfig().derivative_window_s == DERIVATIVE_WINDOW_S
-    assert FitConfig().feature_spec(3, DT).half_width == FitConfig().half_width
-    cfg = FitConfig(half_width=0)  # from the window
+    assert FitConfig(half_width=3).feature_spec(3, DT).half_width == 3
+    cfg = FitConfig(half_width=0, derivative_auto=False)  # from the window
     for rate in (125.0, 250.0, 1000.0):
         spec = cfg.feature_spec(3, 1.0 / rate)
         assert spec.half_width == half_width_for(DERIVATIVE_WINDOW_S, 1.0 / rate, 3)
@@ -123,7 +123,7 @@ def test_old_feature_dicts_load_with_raw_torque():
 def filtered_model():
     rec = simulate(4, 8.0, seed=5)
     cfg = FitConfig(th=0.3, degree=2, jobs=1, max_iter=100, tau_filter=True, half_width=0,
-                    derivative_window_s=0.04)
+                    derivative_auto=False, derivative_window_s=0.04)
     return fit_model(rec, cfg, calibrate=calibrate_model), simulate(2, 6.0, seed=6)
 
 
@@ -183,12 +183,12 @@ def test_docs_quote_the_code_defaults():
     root = Path(__file__).resolve().parents[1]
     cfg = FitConfig()
     text = (root / "docs" / "modelling.md").read_text().replace("\n", " ")
-    found = re.search(r"\*\*Default: h = (\d+) samples, polyorder (\d+), τ filter (on|off); "
-                      r"`derivative_window_s` (\d+) ms with `half_width=0`\*\*", text)
+    found = re.search(r"\*\*Default: h chosen per recording \(`FitConfig.derivative_auto`, "
+                      r"`half_width=(\d+)`\), polyorder (\d+), τ (raw|filtered)\.\*\*", text)
     assert found, "docs/modelling.md no longer states the derivative defaults"
-    assert (int(found.group(1)), int(found.group(2)), found.group(3) == "on",
-            int(found.group(4))) == (cfg.half_width, cfg.polyorder, cfg.tau_filter,
-                                     round(cfg.derivative_window_s * 1e3))
+    assert cfg.derivative_auto
+    assert (int(found.group(1)), int(found.group(2)), found.group(3) == "filtered") == (
+        cfg.half_width, cfg.polyorder, cfg.tau_filter)
 
 
 def test_exact_features_oracle_keeps_the_logged_torque():

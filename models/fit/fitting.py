@@ -27,6 +27,7 @@ from pwmp.models.fit.algorithm import DOMAIN_MARGIN, PiecewisePolynomialFitter
 from pwmp.models.fit.algorithm import MODES as _CUBE_MODES
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.records import CalibrationConfig
+from pwmp.models.core.derivative_window import auto_half_width
 from pwmp.models.core.features import DERIVATIVE_WINDOW_S, FeatureSpec, Normalizer
 from pwmp.models.core.library import make_library
 from pwmp.models.fit.crossfit import n_folds, out_of_fold
@@ -59,8 +60,10 @@ class FitConfig:
     ``domains``: give each polynomial a validity box (grown mode, margin
     :data:`~pwmp.models.fit.algorithm.DOMAIN_MARGIN`). ``derivative_window_s``: span
     2h·dt of the derivative stencil in seconds, converted per recording's dt
-    (:meth:`feature_spec`) when ``half_width`` is 0; ``half_width`` > 0 (the default, 3)
-    sets h in samples. ``tau_filter``: τ smoothed by the same window. The remaining
+    (:meth:`feature_spec`) when ``half_width`` is 0 and ``derivative_auto`` off;
+    ``half_width`` > 0 sets h in samples. ``derivative_auto`` (the default, with
+    ``half_width`` 0): h chosen from the recording's own position noise and motion
+    (:func:`~pwmp.models.core.derivative_window.auto_half_width`, the least q̈ error). ``tau_filter``: τ smoothed by the same window. The remaining
     fields are those of :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`,
     :class:`~pwmp.models.fit.merging.SegmentMergingFitter` and
     :class:`~pwmp.models.core.features.FeatureSpec`; the fitters' fields take their
@@ -99,7 +102,8 @@ class FitConfig:
     n_refine: int = _cube("n_refine")
     derivative: str = "savgol"
     derivative_window_s: float = DERIVATIVE_WINDOW_S
-    half_width: int = 3
+    derivative_auto: bool = True
+    half_width: int = 0
     polyorder: int = 3
     tau_filter: bool = False
     axes: list[int] = field(default_factory=list)
@@ -110,12 +114,18 @@ class FitConfig:
     coverage_target: float = COVERAGE_TARGET
     consolidate: bool = True
 
-    def feature_spec(self, n_axes: int, dt: float) -> FeatureSpec:
+    def feature_spec(self, n_axes: int, dt: float, rec=None) -> FeatureSpec:
         """The features of this fit at sample period ``dt``: a stencil spanning
-        ``derivative_window_s`` (``half_width`` > 0: that many samples instead),
-        τ smoothed alike when ``tau_filter`` (:class:`FeatureSpec`)."""
+        ``derivative_window_s`` (``half_width`` > 0: that many samples instead;
+        ``derivative_auto``: h from the positions of ``rec``), τ smoothed alike when
+        ``tau_filter`` (:class:`FeatureSpec`)."""
+        h = self.half_width
+        if not h and self.derivative_auto:
+            if rec is None:
+                raise PwmpError("derivative_auto needs the recording to choose h from")
+            h = auto_half_width(rec.q, rec.trajectory, dt, self.polyorder)
         return FeatureSpec.from_window(
-            n_axes, dt, self.derivative_window_s, half_width=self.half_width,
+            n_axes, dt, self.derivative_window_s, half_width=h,
             polyorder=self.polyorder, method=self.derivative,
             tau_filter=self.tau_filter, use_measured_qd=True)
 
@@ -348,7 +358,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
         if cal_ids is not None:
             cal_rec = rec.select_trajectories(cal_ids)
             rec = rec.select_trajectories(fit_ids)
-    spec = cfg.feature_spec(rec.n_axes, median_dt(rec))
+    spec = cfg.feature_spec(rec.n_axes, median_dt(rec), rec)
     X, tau, traj = training_matrix(rec, spec)
     if X.shape[0] <= cfg.n_min:
         raise PwmpError(f"only {X.shape[0]} samples with complete features")

@@ -1,0 +1,105 @@
+"""The derivative stencil's half width h chosen from the recording itself.
+
+The Savitzky–Golay second derivative of order p = 3 over s = −h..h (taps c, unit
+sample period) has, on a position q sampled every dt with white noise of std σ_q
+(encoder quantisation, sensor noise),
+
+    noise variance   σ_q² · Σ c_s² / dt⁴,
+    bias             q⁗ · dt² · Σ c_s s⁴ / 24    (exact up to cubics; odd terms cancel),
+
+so the mean squared error of q̈ is ``MSE(h) = σ_q² Σc²/dt⁴ + E[q⁗²] (dt² Σc s⁴/24)²``:
+a short stencil lets the quantisation through, a long one smooths the motion away.
+Both unknowns come from q:
+
+- σ_q from the fourth difference, whose noise variance is 70 σ_q² and whose signal
+  (q⁗ dt⁴) is negligible at robot sample rates: σ_q² = mean (Δ⁴q)² / 70;
+- E[q⁗²] from a wide order-4 least-squares stencil (half width ``WIDE_HALF_S``), its
+  own noise variance subtracted.
+
+Each axis has its MSE curve; the recording's h minimises the sum over axes of
+MSE_a(h) / min_h MSE_a(h) (every axis' loss relative to its own best), over
+h = ⌈p/2⌉ … ``max_half_s``/dt. Derivatives never cross a trajectory. The rule and its
+check against the simulators' exact q̈ are in docs/modelling.md §3.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pwmp.models.core.errors import PwmpError
+
+#: half width (s) of the order-4 stencil that estimates q⁗
+WIDE_HALF_S = 0.08
+#: longest half width (s) the rule may choose (the features' lag is h samples)
+MAX_HALF_S = 0.1
+
+
+def _per_trajectory(q: np.ndarray, trajectory: np.ndarray):
+    for k in np.unique(trajectory):
+        yield q[trajectory == k]
+
+
+def _fir(q: np.ndarray, taps: np.ndarray) -> np.ndarray:
+    n, w = q.shape[0], taps.size
+    out = np.zeros((n - w + 1, q.shape[1]))
+    for i, c in enumerate(taps):
+        out += c * q[i:n - w + 1 + i]
+    return out
+
+
+def _poly_taps(half: int, order: int, degree: int) -> np.ndarray:
+    """Taps (unit dt) of the ``degree``-th derivative at s = 0 of the order-``order``
+    least-squares polynomial over s = −half..half."""
+    s = np.arange(-half, half + 1, dtype=float)
+    pinv = np.linalg.pinv(s[:, None] ** np.arange(order + 1)[None, :])
+    return pinv[degree] * float(np.prod(np.arange(1, degree + 1)))
+
+
+def noise_std(q: np.ndarray, trajectory: np.ndarray) -> np.ndarray:
+    """σ_q per axis from the fourth difference (variance 70 σ_q² for white noise)."""
+    d4 = [np.diff(part, 4, axis=0) for part in _per_trajectory(q, trajectory)
+          if part.shape[0] > 4]
+    if not d4:
+        raise PwmpError("too few samples per trajectory to estimate the position noise")
+    d4 = np.vstack(d4)
+    return np.sqrt(np.mean(d4 * d4, axis=0) / 70.0)
+
+
+def mse_curves(q: np.ndarray, trajectory: np.ndarray, dt: float, polyorder: int = 3,
+               max_half_s: float = MAX_HALF_S) -> tuple[np.ndarray, np.ndarray]:
+    """(half widths h, MSE of q̈ per h and axis (len(h), n_axes)) of the rule above."""
+    from pwmp.models.core.features import savgol_stencils
+
+    if not (dt > 0 and np.isfinite(dt)):
+        raise PwmpError(f"sample period must be positive, got {dt}")
+    q = np.asarray(q, dtype=float)
+    trajectory = np.asarray(trajectory)
+    sigma = noise_std(q, trajectory)
+    wide = max(3, round(WIDE_HALF_S / dt))
+    c4 = _poly_taps(wide, 4, 4)
+    parts = [_fir(p, c4) for p in _per_trajectory(q, trajectory) if p.shape[0] > 2 * wide]
+    if not parts:
+        raise PwmpError(f"trajectories shorter than {2 * wide + 1} samples: cannot "
+                        "estimate the motion's fourth derivative")
+    q4 = np.vstack(parts) / dt ** 4
+    q4_ms = np.maximum(np.mean(q4 * q4, axis=0) - sigma ** 2 * np.sum(c4 ** 2) / dt ** 8,
+                       0.0)
+    lo = max(1, -(-int(polyorder) // 2))
+    hs = np.arange(lo, max(lo, round(max_half_s / dt)) + 1)
+    out = np.empty((hs.size, q.shape[1]))
+    for i, h in enumerate(hs):
+        c2 = savgol_stencils(int(h), polyorder)[1]
+        s = np.arange(-h, h + 1, dtype=float)
+        bias = dt ** 2 * float(np.sum(c2 * s ** 4)) / 24.0
+        out[i] = sigma ** 2 * float(np.sum(c2 * c2)) / dt ** 4 + q4_ms * bias ** 2
+    return hs, out
+
+
+def auto_half_width(q: np.ndarray, trajectory: np.ndarray, dt: float,
+                    polyorder: int = 3, max_half_s: float = MAX_HALF_S) -> int:
+    """h minimising Σ_axes MSE_a(h) / min MSE_a (:func:`mse_curves`)."""
+    hs, mse = mse_curves(q, trajectory, dt, polyorder, max_half_s)
+    best = mse.min(axis=0)
+    rel = mse[:, best > 0] / best[best > 0]
+    if rel.shape[1] == 0:       # noise-free and cubic: any stencil is exact
+        return int(hs[0])
+    return int(hs[np.argmin(rel.sum(axis=1))])
