@@ -81,9 +81,26 @@ def zero_m95(model, rec):
             for a in range(y.shape[1])]
 
 
-def episodes(models, cals, ep_rec, grid, excitation):
+def faulty_tau(tau_axis, direction, size, start, stop):
+    """τ of the faulty axis: the healthy ``tau_axis`` with ``size`` times the unit fault
+    ``direction`` (:func:`pwmp.models.fit.autotune.fault_directions`, every row) added on
+    rows ``[start, stop)`` only; before and after the fault the axis is healthy (as in
+    ``autotune`` and the detection benchmark)."""
+    tau_f = np.array(tau_axis, dtype=float, copy=True)
+    tau_f[start:stop] += size * np.asarray(direction)[start:stop]
+    return tau_f
+
+
+def episodes(models, cals, ep_rec, grid, excitation, params=None):
     """(model, kind, size, axis, traj) -> (excited, detected, delay, localised ok,
-    onsets in the window or None)."""
+    onsets in the window or None, window s).
+
+    One episode per trajectory, axis, kind and size, the fault over the middle third of
+    the trajectory (rows ``[L/3, 2L/3)``), healthy before and after. Detected: an onset
+    of the faulty axis in the window ``[fault start, fault end + ALLOWANCE_S)`` (an
+    alarm already active at fault start is not one); the onsets are counted in the same
+    window. ``params``: the :class:`~pwmp.models.core.alarms.AlarmParams` of every
+    detector (default ``AlarmParams()``)."""
     dirs = at.fault_directions(ep_rec, list(grid))
     qd = velocity(ep_rec)
     starts = {k: int(np.flatnonzero(ep_rec.trajectory == k)[0])
@@ -99,6 +116,8 @@ def episodes(models, cals, ep_rec, grid, excitation):
             L = tr.rows.size
             a0, a1 = L // 3, 2 * L // 3
             allowance = round(ALLOWANCE_S / m.features.dt)
+            end = min(L, a1 + allowance)
+            window_s = float(tr.t[end - 1] - tr.t[a0]) + m.features.dt
             Mh, indh = at.healthy_metric(c, tr)
             g = starts[k] + tr.rows
             for axis in range(1, m.n_axes + 1):
@@ -108,24 +127,42 @@ def episodes(models, cals, ep_rec, grid, excitation):
                     for size in szs:
                         key = (s.name, kind, size, axis, int(k))
                         if not exc or not c[axis - 1].calibrated:
-                            out[key] = (exc, None if exc else False, math.nan, None, None)
+                            out[key] = (exc, None if exc else False, math.nan, None, None,
+                                        window_s)
                             continue
-                        tau_f = tr.tau[:, axis - 1] + size * dirs[(kind, axis)][g]
+                        tau_f = faulty_tau(tr.tau[:, axis - 1], dirs[(kind, axis)][g],
+                                           size, a0, a1)
                         r = at.run_episode(m, c, Mh, indh, tr, axis, tau_f, a0, a1,
-                                           allowance, chunk=125)
+                                           allowance, params=params, chunk=125)
                         ons = (count_onsets(s, c, ep_rec, k, axis, tau_f, tr.rows,
-                                            tr.t[a0], tr.t[a1 - 1])
+                                            tr.t[a0], tr.t[end - 1], params)
                                if PAPER.get(kind) == size else None)
                         out[key] = (True, r.detected, r.delay,
                                     None if r.localised is None else r.localised == axis,
-                                    ons)
+                                    ons, window_s)
         log(f"  episodes {s.name}: {time.perf_counter() - t0:.1f} s")
     return out
 
 
+def chattering(excited) -> dict:
+    """Onsets of the faulty axis in the episode window (the entries of
+    :func:`episodes` with counted onsets): mean per detected episode, the share of
+    detected episodes with exactly one, the most, and per minute of window over every
+    excited episode (NaN without counted onsets)."""
+    counted = [v for v in excited if v[4] is not None]
+    det = [v[4] for v in counted if v[1]]
+    minutes = sum(v[5] for v in counted) / 60.0
+    return {"onsets_per_episode": float(np.mean(det)) if det else math.nan,
+            "one_onset_share": float(np.mean([n == 1 for n in det])) if det else math.nan,
+            "onsets_max": int(max(det, default=0)),
+            "onsets_per_minute": (sum(v[4] for v in counted) / minutes if minutes
+                                  else math.nan)}
+
+
 def summarise_episodes(ep, names, oracle="oracle"):
     """(model, kind, size) -> excited, detected, detectable, rate, rel. rate, delay,
-    localisation, chattering; ``detected`` None (unmonitored) counts as missed."""
+    localisation, chattering (:func:`chattering`); ``detected`` None (unmonitored)
+    counts as missed."""
     g = defaultdict(list)
     for (n, kind, size, axis, k), v in ep.items():
         g[(n, kind, size)].append(((axis, k), v))
@@ -143,8 +180,7 @@ def summarise_episodes(ep, names, oracle="oracle"):
             "median_delay": median([v[2] for v in det]),
             "loc_ok": sum(1 for v in det if v[3]), "loc_n": sum(1 for v in det
                                                                if v[3] is not None),
-            "onsets_per_episode": (float(np.mean([v[4] for v in det if v[4] is not None]))
-                                   if any(v[4] is not None for v in det) else math.nan)}
+            **chattering([v for _, v in exc])}
     return out
 
 
