@@ -215,18 +215,26 @@ def score(params, eta, runs, healthy, hours, qs):
             "_qs_alarms": qs_iv}
 
 
-def choose(rows, baseline):
-    """The defaults by measurement: every setting with one onset in >= ONE_ONSET of the
-    detected episodes, a detection rate not below the baseline's, a median delay at most
-    DELAY_SLACK above it and no more false alarms; of those the shortest off-delay (the
+def qualifies(r, baseline) -> bool:
+    """One setting's figures ``r`` against the baseline's: one onset in >= ONE_ONSET of
+    the detected episodes, a detection rate not below the baseline's, a median delay at
+    most DELAY_SLACK above it and no more false alarms (NaN delays, no detection at
+    all, compare equal)."""
+    def no_later(a, b):
+        return (math.isnan(a) and math.isnan(b)) or a <= b + DELAY_SLACK + 1e-12
+    return ((math.isnan(r["one_onset"]) or r["one_onset"] >= ONE_ONSET)
+            and r["detection_rate"] >= baseline["detection_rate"] - 1e-12
+            and no_later(r["median_delay"], baseline["median_delay"])
+            and r["fa_onsets"] <= baseline["fa_onsets"])
+
+
+def choose(rows, baseline, also=lambda r: True):
+    """The defaults by measurement: every setting that :func:`qualifies` (and passes
+    ``also``, e.g. the zoo's development robots); of those the shortest off-delay (the
     least hold that does the job), then the most single-onset episodes, the shortest
     median overrun (alarm time after the fault ends), the shortest on-delay and the
     lowest clear ratio. None if no setting passes."""
-    ok = [r for r in rows
-          if r["one_onset"] >= ONE_ONSET
-          and r["detection_rate"] >= baseline["detection_rate"] - 1e-12
-          and r["median_delay"] <= baseline["median_delay"] + DELAY_SLACK + 1e-12
-          and r["fa_onsets"] <= baseline["fa_onsets"]]
+    ok = [r for r in rows if qualifies(r, baseline) and also(r)]
     return min(ok, key=lambda r: (r["off_delay"], -round(r["one_onset"], 9),
                                   round(r["overrun_median"], 6), r["on_delay"],
                                   r["clear_ratio"]), default=None)
