@@ -82,7 +82,8 @@ def axes_list(text: str) -> list[int]:
 
 
 #: Alarm timing of ``pwmp detect``, ``pwmp plot`` and the agent (AlarmParams): one alarm interval per fault
-#: episode, chosen by ``benchmarks/alarm_timing_benchmark.py`` (docs/alarm_timing.md,
+#: episode, chosen by ``benchmarks/alarm_timing_benchmark.py`` and
+#: ``benchmarks/alarm_timing_zoo.py`` (docs/alarm_timing.md,
 #: which quotes these values; tests/test_alarm_defaults.py compares them).
 ALARM_DEFAULTS = AlarmParams()
 

@@ -100,9 +100,12 @@ class AlarmParams:
         it is published not monitored (monitored again): :mod:`pwmp.models.core.domain`.
     """
 
+    #: on 0 s, off 3 s, clear 0.95: one alarm interval per fault episode, chosen by
+    #: measurement on the built-in SCARA and the zoo's development robots
+    #: (docs/alarm_timing.md)
     on_delay: float = 0.0
-    off_delay: float = 0.0      # 3 s measured, not adopted: docs/alarm_timing.md
-    clear_ratio: float = 0.8
+    off_delay: float = 3.0
+    clear_ratio: float = 0.95
     severity_bands: tuple[float, float] = (1.5, 3.0)
     latching: bool = False
     domain_delay: float = 0.5   # not measured: bounds the events of a grazing motion
