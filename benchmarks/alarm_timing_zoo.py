@@ -85,6 +85,21 @@ def cached_fit(bot, rec, n_fit, rows):
     return load_model(path)
 
 
+def fitted_and_oracle(bot, fit_rec, n_fit, rows):
+    """(fitted model, [Scored fitted, Scored oracle], their calibrations): the fit of
+    :func:`cached_fit`, the oracle calibrated on the fit's calibration trajectories (as
+    ``zoo_benchmark.py``); the truths of ``fit_rec`` must be in ``TRUTHS``."""
+    fitted = cached_fit(bot, fit_rec, n_fit, rows)
+    _, cal_ids = calibration_split(fit_rec.trajectory_ids())
+    scale = [a.y_scale for a in fitted.axes]
+    models = [Scored("fitted", fitted),
+              Scored("oracle", None, oracle_factory(bot, TRUTHS, fitted.features, scale))]
+    cals = {"fitted": usable([a.calibration for a in fitted.axes]),
+            "oracle": calibrate(models[1], fit_rec.select_trajectories(cal_ids),
+                                CalibrationConfig.from_dict(FitConfig().calibration))}
+    return fitted, models, cals
+
+
 def setting_row(robot_name, name, params, ep, fa):
     """The figures of one model and setting: paper faults and λ_r 5 % together."""
     exc = [v for (n, *_), v in ep.items() if n == name and v[0]]
@@ -127,16 +142,10 @@ def run_robot(name, grid, args):
         TRUTHS[rec.source] = truth
     fit_rec, ep_rec = sim["fit"][0], sim["episodes"][0]
     t0 = time.perf_counter()
-    fitted = cached_fit(bot, fit_rec, args.fit_trajectories, args.rows_per_trajectory)
+    fitted, models, cals = fitted_and_oracle(bot, fit_rec, args.fit_trajectories,
+                                             args.rows_per_trajectory)
     log(f"== {name}: {bot.rate_hz:g} Hz, {dur:g} s trajectories, fit "
         f"{time.perf_counter() - t0:.0f} s")
-    _, cal_ids = calibration_split(fit_rec.trajectory_ids())
-    scale = [a.y_scale for a in fitted.axes]
-    models = [Scored("fitted", fitted),
-              Scored("oracle", None, oracle_factory(bot, TRUTHS, fitted.features, scale))]
-    cals = {"fitted": usable([a.calibration for a in fitted.axes]),
-            "oracle": calibrate(models[1], fit_rec.select_trajectories(cal_ids),
-                                CalibrationConfig.from_dict(FitConfig().calibration))}
     n_fa = max(1, math.ceil(args.fa_hours * 3600.0 / dur))
     fa_rec, fa_truth = simulated(bot, n_fa, dur, SEEDS["false_alarms"] * 1000,
                                  motion, None, cache)

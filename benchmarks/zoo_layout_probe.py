@@ -19,17 +19,14 @@ import argparse
 
 import numpy as np
 from _common import OUT, log
-from alarm_timing_zoo import cached_fit
+from alarm_timing_zoo import fitted_and_oracle
 from zoo_benchmark import TRUTHS, simulated
-from zoo_episodes import ALLOWANCE_S, PAPER, calibration_split, faulty_tau
+from zoo_episodes import ALLOWANCE_S, PAPER, faulty_tau
 from zoo_robots import DEVELOPMENT, SEEDS
-from zoo_scoring import Scored, calibrate, oracle_factory, usable
 
 from pwmp.models.core.alarms import AlarmParams
 from pwmp.models.core.detector import Detector
-from pwmp.models.core.records import CalibrationConfig
 from pwmp.models.fit import autotune as at
-from pwmp.models.fit.fitting import FitConfig
 from pwmp.models.sim.faults import velocity
 from pwmp.models.sim.zoo import robot
 
@@ -61,14 +58,7 @@ def main():
     for rec, truth in sims:
         TRUTHS[rec.source] = truth
     (fit_rec, _), (ep_rec, _) = sims
-    fitted = cached_fit(bot, fit_rec, 6, args.rows)
-    _, cal_ids = calibration_split(fit_rec.trajectory_ids())
-    scale = [a.y_scale for a in fitted.axes]
-    models = [Scored("fitted", fitted),
-              Scored("oracle", None, oracle_factory(bot, TRUTHS, fitted.features, scale))]
-    cals = {"fitted": usable([a.calibration for a in fitted.axes]),
-            "oracle": calibrate(models[1], fit_rec.select_trajectories(cal_ids),
-                                CalibrationConfig.from_dict(FitConfig().calibration))}
+    _, models, cals = fitted_and_oracle(bot, fit_rec, 6, args.rows)
     dirs = at.fault_directions(ep_rec, list(PAPER))
     qd = velocity(ep_rec)
     exc = at.Excitation(fit_rec)
