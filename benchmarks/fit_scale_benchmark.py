@@ -11,15 +11,19 @@ holds it) and, apart, the largest of its axis processes (RUSAGE_CHILDREN; they s
 the child's design pages copy-on-write, so the two do not add up). Pieces (segments) are trajectories: a cell with
 ``pieces`` P of R rows simulates P trajectories of R / P rows.
 
-Baseline, in the same process: the whole-library fit of before the screening
-(``SegmentMergingFitter(screen_terms=0)``, as the code was) on the smallest cell of
-each baseline axis count; every cell of that axis count gets its wall time divided by
-that baseline's. Targets (issue 12): 6 axes, 160 k rows ≤ 30 s wall and ≤ 2 GB; 7 axes,
+Baselines, in the same process (:data:`BASELINES`): the whole-library fit of before
+the screening (``SegmentMergingFitter(screen_terms=0)``) or the fit whose coverage
+refits build designs of their own (``reuse_design=False``) on a small cell of each
+baseline axis count; every cell of that axis count gets its wall and CPU time divided
+by that baseline's. Targets (issue 12): 6 axes, 160 k rows ≤ 30 s wall and ≤ 2 GB; 7 axes,
 160 k rows ≤ 45 s.
 
 Full grid: axes 4/6/7 × rows 20k/80k/160k at 2 500 rows a piece, pieces 8/32/64 at
-80 k rows on 6 axes, baselines on 4 and 6 axes at 20 k rows. ``--quick``: axes 4/6/7
-at 20 k rows and 6 axes at 160 k, baseline on 4 axes. Writes
+80 k rows on 6 axes, whole-library baselines on 4 and 6 axes at 20 k rows.
+``--quick``: axes 4/6/7 at 20 k rows and 6 and 7 axes at 160 k; baselines: the whole
+library on 4 axes, the coverage refits on designs of their own
+(``reuse_design=False``, as before they reused the first fit's) on 6 axes at 20 k.
+``--cells 6x160000x64,...`` replaces the grid's cells. Writes
 ``benchmarks/out/fit_scale_benchmark{tag}.json``, ``.md`` and ``.png``.
 
 ``--quality ROBOTS`` (comma list; ``builtin`` is the built-in SCARA): instead of the
@@ -46,14 +50,36 @@ TARGETS = {6: (30.0, 2.0), 7: (45.0, 2.0)}   # at 160 k rows: wall s, peak RSS G
 TARGET_ROWS = 160_000
 
 
+#: the baselines: whole library (as before the screening) and the coverage refits as
+#: before they reused the first fit's design (FitConfig(reuse_design=False))
+BASELINES = {"whole library": {"screen_terms": 0},
+             "own refit designs": {"reuse_design": False}}
+
+
 def grid(quick: bool):
-    """(cells, baselines): cells (axes, rows, pieces); baselines (axes, rows, pieces)."""
+    """(cells, baselines): cells (axes, rows, pieces); baselines (axes, rows, pieces,
+    name in :data:`BASELINES`)."""
     if quick:
-        cells = [(a, 20_000, 8) for a in (4, 6, 7)] + [(6, 160_000, 64)]
-        return cells, [(4, 20_000, 8)]
+        cells = [(a, 20_000, 8) for a in (4, 6, 7)] + [(6, 160_000, 64),
+                                                       (7, 160_000, 64)]
+        return cells, [(4, 20_000, 8, "whole library"),
+                       (6, 20_000, 8, "own refit designs")]
     cells = [(a, r, r // 2500) for a in (4, 6, 7) for r in (20_000, 80_000, 160_000)]
     cells += [(6, 80_000, p) for p in (8, 64) if (6, 80_000, p) not in cells]
-    return cells, [(4, 20_000, 8), (6, 20_000, 8)]
+    return cells, [(4, 20_000, 8, "whole library"), (6, 20_000, 8, "whole library")]
+
+
+def parse_cells(text: str) -> list[tuple[int, int, int]]:
+    """``AxR xP`` cells, comma-separated: "6x160000x64,7x160000x64"."""
+    try:
+        cells = [tuple(int(v) for v in c.split("x")) for c in text.split(",")]
+    except ValueError:
+        cells = []
+    if not cells or any(len(c) != 3 or c[0] not in ROBOTS or min(c) < 1
+                        for c in cells):
+        raise SystemExit(f"fit_scale_benchmark: bad --cells {text!r} (AXESxROWSxPIECES,"
+                         f" axes in {sorted(ROBOTS)})")
+    return cells
 
 
 def _cpu() -> float:
@@ -63,7 +89,7 @@ def _cpu() -> float:
                for f in ("ru_utime", "ru_stime"))
 
 
-def _child(conn, axes, rows, pieces, screen_terms):
+def _child(conn, axes, rows, pieces, overrides):
     from pwmp.models.fit import merging
     from pwmp.models.fit.fitting import FitConfig, fit_model
     from pwmp.models.sim.zoo import robot
@@ -72,7 +98,9 @@ def _child(conn, axes, rows, pieces, screen_terms):
         name, motion = ROBOTS[axes]
         bot = robot(name)
         rec = bot.simulate(pieces, rows / pieces / bot.rate_hz, 11, motion=motion)[0]
-        if screen_terms is not None:  # the baseline: the fitter as it was
+        overrides = dict(overrides or {})
+        if "screen_terms" in overrides:  # the baseline: the fitter as it was
+            screen_terms = overrides.pop("screen_terms")
             own = merging.SegmentMergingFitter.__init__
 
             def init(self, *a, **k):
@@ -87,7 +115,7 @@ def _child(conn, axes, rows, pieces, screen_terms):
             return d
         merging.SegmentDesign.build = classmethod(spy)
         t0, c0 = time.perf_counter(), _cpu()
-        model = fit_model(rec, FitConfig())
+        model = fit_model(rec, FitConfig(**overrides))
         out = {"wall_s": time.perf_counter() - t0, "cpu_s": _cpu() - c0,
                "rows": int(rec.n_samples), "library_terms": model.library.n_terms,
                "screened_terms": terms[0] if terms else None,
@@ -180,9 +208,9 @@ def quality(names, tag):
     save_json(f"fit_scale_quality{tag}.json", {"machine": machine(), "runs": out})
 
 
-def run_cell(axes, rows, pieces, screen_terms=None) -> dict:
+def run_cell(axes, rows, pieces, overrides=None) -> dict:
     """One fit in a forked child: its measurements (or ``error``)."""
-    res = forked(_child, axes, rows, pieces, screen_terms)
+    res = forked(_child, axes, rows, pieces, overrides)
     res.update(axes=axes, pieces=pieces, robot=ROBOTS[axes][0],
                target_rows=rows, load=os.getloadavg()[0])
     return res
@@ -247,15 +275,19 @@ def main():
     p.add_argument("--quality", default="", metavar="ROBOTS",
                    help="held-out M95 / sensitivity, whole library vs screened, on "
                    "these robots (comma list, 'builtin' = built-in SCARA) instead")
+    p.add_argument("--cells", default="", metavar="AxRxP,...",
+                   help="run these cells (axes x rows x pieces) instead of the grid's")
     args = p.parse_args()
     if args.quality:
         quality(args.quality.split(","), args.tag)
         return
     cells, baselines = grid(args.quick)
+    if args.cells:
+        cells = parse_cells(args.cells)
     base = {}
-    for axes, rows, pieces in baselines:
-        log(f"baseline (whole library): {axes} axes, {rows} rows, {pieces} pieces")
-        base[axes] = run_cell(axes, rows, pieces, screen_terms=0)
+    for axes, rows, pieces, name in baselines:
+        log(f"baseline ({name}): {axes} axes, {rows} rows, {pieces} pieces")
+        base[axes] = run_cell(axes, rows, pieces, BASELINES[name]) | {"baseline": name}
         log(f"  {base[axes]}")
     results = []
     for axes, rows, pieces in cells:
@@ -264,10 +296,11 @@ def main():
         log(f"  {results[-1]}")
     head, rows = report(results, base)
     bhead, brows = report(list(base.values()), base)
-    text = (f"fit cost, default FitConfig() (wall / base: against the whole-library fit "
+    names = "; ".join(f"{a} axes: {b['baseline']} ({BASELINES[b['baseline']]})"
+                      for a, b in base.items())
+    text = (f"fit cost, default FitConfig() (wall / base: against the baseline fit "
             f"of the same axis count in this process)\n\n{table(head, rows)}\n\n"
-            f"baselines (screen_terms=0, as before the screening)\n\n"
-            f"{table(bhead, brows)}\n")
+            f"baselines ({names})\n\n{table(bhead, brows)}\n")
     print(text)
     OUT.mkdir(parents=True, exist_ok=True)
     md = OUT / f"fit_scale_benchmark{args.tag}.md"

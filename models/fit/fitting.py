@@ -57,7 +57,10 @@ class FitConfig:
     Gram matrices (one p × p matrix per trajectory, shared by all axes, plus those of the
     clusters being merged); beyond it the fits run on subsampled rows (slower).
     ``domains``: give each polynomial a validity box (grown mode, margin
-    :data:`~pwmp.models.fit.algorithm.DOMAIN_MARGIN`). The remaining fields are those
+    :data:`~pwmp.models.fit.algorithm.DOMAIN_MARGIN`). ``reuse_design`` (merged mode):
+    the coverage rule's refits of an axis reuse the first fit's design and run in the
+    axis' process; False: each refit builds a design of its own (split by the axis'
+    seed, library screened again), in this process, as before issue 12's speed-up. The remaining fields are those
     of :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`,
     :class:`~pwmp.models.fit.merging.SegmentMergingFitter` and
     :class:`~pwmp.models.core.features.FeatureSpec`; the fitters' fields take their
@@ -104,6 +107,7 @@ class FitConfig:
     calibration_holdout: float = 0.25
     coverage_target: float = COVERAGE_TARGET
     consolidate: bool = True
+    reuse_design: bool = True
 
     def th_of(self, axis: int) -> float:
         """th of a 1-based axis (:func:`axis_th`)."""
@@ -199,13 +203,18 @@ def _fit_info(fitter, n_train: int) -> FitInfo:
                       for h in fitter.history_ if h["accepted"]))
 
 
-def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress):
+def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress, settle=True):
     """Merged mode: one :class:`~pwmp.models.fit.merging.SegmentDesign` for every axis
     (the library screened, evaluated and the Gram matrices computed once, ``jobs``
     threads), then the axes in ``jobs`` forked processes that inherit the design
     (copy-on-write: only the fitted terms and coefficients come back). The axes' OMP
     loops are Python-bound, so threads would share one core under the GIL. Without
-    ``fork`` or with one job, the axes run in this process; the models are the same."""
+    ``fork`` or with one job, the axes run in this process; the models are the same.
+
+    With ``settle`` each axis process also consolidates its set and applies the
+    coverage rule (:func:`~pwmp.models.fit.coverage.settle_axis`), its refits on the
+    same design (segments, row split, screened columns and Gram matrices of the first
+    fit; only th changes). Returns ``{axis: ((polyset, y_ref, FitInfo), th)}``."""
     from threadpoolctl import threadpool_limits
 
     from pwmp.models.core.polyset import PolynomialSet
@@ -217,19 +226,31 @@ def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress):
 
     def one(k, report):
         a = axes[k]
-        fitter = make_fitter(cfg, library, a,
-                             lambda r: report(a, r) if r["accepted"] else None)
-        with threadpool_limits(limits=1):
+
+        def fit_at(th):
+            fitter = make_fitter(replace(cfg, th=th), library, a,
+                                 lambda r: report(a, r) if r["accepted"] else None)
             fitter.fit_design(design, k)
-        ps = fitter.polyset_
+            return fitter.polyset_, fitter.y_ref_, _fit_info(fitter, Y.shape[0])
+
+        def refit(th):  # the coverage rule's refit: the same design, another th
+            res = fit_at(th)
+            report(a, None)  # a refit shows its end like the first fit
+            return res
+
+        with threadpool_limits(limits=1):
+            first = fit_at(cfg.th_of(a))
+            (ps, y_ref, info), th = (settle_axis(first, a, Xn, Y[:, k], traj, library,
+                                                 cfg, refit) if settle else
+                                     (first, cfg.th_of(a)))
         return k, ([t.copy() for t in ps.terms], [c.copy() for c in ps.coefs],
-                   fitter.y_ref_, _fit_info(fitter, Y.shape[0]))
+                   y_ref, info, th)
 
     def done(k, res):
         if progress is not None:
             progress(axes[k], None)
-        terms, coefs, y_ref, info = res
-        return axes[k], (PolynomialSet(library, terms, coefs), y_ref, info)
+        terms, coefs, y_ref, info, th = res
+        return axes[k], ((PolynomialSet(library, terms, coefs), y_ref, info), th)
 
     n_workers = min(max(1, jobs), len(axes))
     if n_workers == 1 or not hasattr(os, "fork"):
@@ -237,10 +258,16 @@ def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress):
         return dict(done(*one(k, rep)) for k in range(len(axes)))
     ctx = mp.get_context("fork")
     queue = ctx.Queue()
+    # each process takes the next axis when it is free: axes differ in cost (refits)
+    tasks = ctx.Queue()
+    for k in range(len(axes)):
+        tasks.put(k)
+    for _ in range(n_workers):
+        tasks.put(None)
 
     def worker(w):
         try:
-            for k in range(w, len(axes), n_workers):
+            while (k := tasks.get()) is not None:
                 queue.put(("result",) + one(k, lambda a, r: queue.put(("progress", a, r))))
         except Exception as exc:  # re-raised by the parent
             queue.put(("error", w, f"{type(exc).__name__}: {exc}"))
@@ -367,9 +394,14 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     t0 = time.perf_counter()
     ctx = mp.get_context("fork") if jobs > 1 and hasattr(os, "fork") else None
     results = {}
-    if cfg.mode == "merged":
+    th_final = {}  # issue 12: consolidation and the coverage rule, axis by axis
+    in_workers = cfg.mode == "merged" and cfg.reuse_design
+    if cfg.mode == "merged":  # with reuse_design settled in the axis processes
         Y = np.column_stack([tau[:, a - 1] / y_scale[a] for a in axes])
-        results = _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress)
+        settled = _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress,
+                              settle=in_workers)
+        results = {a: r for a, (r, _) in settled.items()}
+        th_final = {a: t for a, (_, t) in settled.items()} if in_workers else {}
     elif ctx is None:
         for a in axes:
             payload = (a, Xn, tau[:, a - 1] / y_scale[a], traj, library, cfg,
@@ -403,8 +435,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
             if th is not None:
                 th.join(timeout=5)
             manager.shutdown()
-    th_final = {}  # issue 12: consolidation and the coverage rule, axis by axis
-    for a in axes:
+    for a in ([] if in_workers else axes):  # here each refit builds its own design
         def refit(th, a=a):
             ths = [th if b == a else cfg.th_of(b) for b in range(1, rec.n_axes + 1)]
             # long on arms: the refit shows its progress like the first fit

@@ -328,8 +328,8 @@ class GramStats:
         n = sum(b.n for b in blocks)
         mean = sum(b.n * b.mean for b in blocks) / n
         y_mean = sum(b.n * b.y_mean for b in blocks) / n
-        G = blocks[0].G.copy()
-        for b in blocks[1:]:
+        G = np.add(blocks[0].G, blocks[1].G)  # as copy + add, without the copy
+        for b in blocks[2:]:
             G += b.G
         w = np.sqrt([float(b.n) for b in blocks])
         D = np.stack([b.mean - mean for b in blocks]) * w[:, None]   # (k, p)
