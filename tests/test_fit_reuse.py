@@ -1,6 +1,6 @@
 """Speed-ups of the merged fit (issue 12, "scale to real arms") against the slow paths
-they replace: the coverage rule's refits on the first fit's design, in the axis
-processes."""
+they replace: consolidation and the coverage rule's refits in the axis processes, and
+(``reuse_design``) the refits on the first fit's design."""
 
 from __future__ import annotations
 
@@ -36,7 +36,8 @@ def test_coverage_refits_reuse_the_first_design(rec, monkeypatch):
     """th 0.02 leaves rows of axis 1 unexplained: the rule refits it; with
     reuse_design the refits run on the one design of the first fit, without it each
     builds its own (split by the axis' seed), as before."""
-    cfg = FitConfig(th=0.02, degree=2, axes=[1], jobs=1, coverage_target=0.99)
+    cfg = FitConfig(th=0.02, degree=2, axes=[1], jobs=1, coverage_target=0.99,
+                    reuse_design=True)
     calls = _count_builds(monkeypatch)
     reused = fit_model(rec, cfg)
     steps = reused.axes[0].fit.th_steps
@@ -57,7 +58,7 @@ def test_refit_on_the_first_design_is_a_fit_of_that_design_at_the_final_th(rec):
     from pwmp.models.core.records import fitted_th
 
     ruled = fit_model(rec, FitConfig(th=0.02, degree=2, axes=[1], jobs=1,
-                                     coverage_target=0.99))
+                                     coverage_target=0.99, reuse_design=True))
     th = fitted_th(ruled, 1)
     assert th > 0.02
     direct = fit_model(rec, FitConfig(th=th, degree=2, axes=[1], jobs=1,
@@ -66,11 +67,14 @@ def test_refit_on_the_first_design_is_a_fit_of_that_design_at_the_final_th(rec):
 
 
 def test_settling_in_the_axis_processes_does_not_depend_on_jobs(rec):
-    """Consolidation and the coverage rule run in the forked axis processes: the
-    models are those of the serial path."""
-    cfg = dict(th=0.05, degree=2, coverage_target=0.99)
-    one = fit_model(rec, FitConfig(jobs=1, **cfg))
-    two = fit_model(rec, FitConfig(jobs=2, **cfg))
-    assert _polys(one) == _polys(two)
-    assert [a.fit.th_steps for a in one.axes] == [a.fit.th_steps for a in two.axes]
-    assert one.metadata["fit_config"]["th"] == two.metadata["fit_config"]["th"]
+    """Consolidation and the coverage rule run in the forked axis processes (refits
+    on designs of their own, the default, or on the first one): the models are those
+    of the serial path."""
+    for reuse in (False, True):
+        cfg = dict(th=0.05, degree=2, coverage_target=0.99, reuse_design=reuse)
+        one = fit_model(rec, FitConfig(jobs=1, **cfg))
+        two = fit_model(rec, FitConfig(jobs=2, **cfg))
+        assert any(a.fit.th_steps for a in one.axes)   # the rule refitted
+        assert _polys(one) == _polys(two)
+        assert [a.fit.th_steps for a in one.axes] == [a.fit.th_steps for a in two.axes]
+        assert one.metadata["fit_config"]["th"] == two.metadata["fit_config"]["th"]

@@ -58,9 +58,10 @@ class FitConfig:
     clusters being merged); beyond it the fits run on subsampled rows (slower).
     ``domains``: give each polynomial a validity box (grown mode, margin
     :data:`~pwmp.models.fit.algorithm.DOMAIN_MARGIN`). ``reuse_design`` (merged mode):
-    the coverage rule's refits of an axis reuse the first fit's design and run in the
-    axis' process; False: each refit builds a design of its own (split by the axis'
-    seed, library screened again), in this process, as before issue 12's speed-up. The remaining fields are those
+    the coverage rule's refits of an axis run on the first fit's design (faster; not
+    the default: on ``ur5-1`` it kept 4 polynomials on axis 1 where the own design
+    kept 1, held-out M95 0.86 -> 1.55, docs/benchmarks.md); False: each refit builds
+    a design of its own (split by the axis' seed, the library screened again). The remaining fields are those
     of :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`,
     :class:`~pwmp.models.fit.merging.SegmentMergingFitter` and
     :class:`~pwmp.models.core.features.FeatureSpec`; the fitters' fields take their
@@ -107,7 +108,7 @@ class FitConfig:
     calibration_holdout: float = 0.25
     coverage_target: float = COVERAGE_TARGET
     consolidate: bool = True
-    reuse_design: bool = True
+    reuse_design: bool = False
 
     def th_of(self, axis: int) -> float:
         """th of a 1-based axis (:func:`axis_th`)."""
@@ -203,7 +204,7 @@ def _fit_info(fitter, n_train: int) -> FitInfo:
                       for h in fitter.history_ if h["accepted"]))
 
 
-def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress, settle=True):
+def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress):
     """Merged mode: one :class:`~pwmp.models.fit.merging.SegmentDesign` for every axis
     (the library screened, evaluated and the Gram matrices computed once, ``jobs``
     threads), then the axes in ``jobs`` forked processes that inherit the design
@@ -211,10 +212,12 @@ def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress, settle=True):
     loops are Python-bound, so threads would share one core under the GIL. Without
     ``fork`` or with one job, the axes run in this process; the models are the same.
 
-    With ``settle`` each axis process also consolidates its set and applies the
-    coverage rule (:func:`~pwmp.models.fit.coverage.settle_axis`), its refits on the
-    same design (segments, row split, screened columns and Gram matrices of the first
-    fit; only th changes). Returns ``{axis: ((polyset, y_ref, FitInfo), th)}``."""
+    Each axis process also consolidates its set and applies the
+    coverage rule (:func:`~pwmp.models.fit.coverage.settle_axis`), so that the refits
+    of different axes run in parallel too; each refit builds a design of its own, or,
+    with ``cfg.reuse_design``, runs on the first fit's (segments, row split, screened
+    columns and Gram matrices; only th changes). Returns ``{axis: ((polyset, y_ref,
+    FitInfo), th)}``."""
     from threadpoolctl import threadpool_limits
 
     from pwmp.models.core.polyset import PolynomialSet
@@ -227,22 +230,24 @@ def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress, settle=True):
     def one(k, report):
         a = axes[k]
 
-        def fit_at(th):
+        def fit_at(th, own_design=False):
             fitter = make_fitter(replace(cfg, th=th), library, a,
                                  lambda r: report(a, r) if r["accepted"] else None)
-            fitter.fit_design(design, k)
+            if own_design:  # split by the axis' seed, screened for this axis alone
+                fitter.fit(Xn, Y[:, k], groups=traj)
+            else:
+                fitter.fit_design(design, k)
             return fitter.polyset_, fitter.y_ref_, _fit_info(fitter, Y.shape[0])
 
-        def refit(th):  # the coverage rule's refit: the same design, another th
-            res = fit_at(th)
+        def refit(th):  # the coverage rule's refit at another th
+            res = fit_at(th, own_design=not cfg.reuse_design)
             report(a, None)  # a refit shows its end like the first fit
             return res
 
         with threadpool_limits(limits=1):
             first = fit_at(cfg.th_of(a))
-            (ps, y_ref, info), th = (settle_axis(first, a, Xn, Y[:, k], traj, library,
-                                                 cfg, refit) if settle else
-                                     (first, cfg.th_of(a)))
+            (ps, y_ref, info), th = settle_axis(first, a, Xn, Y[:, k], traj, library,
+                                                cfg, refit)
         return k, ([t.copy() for t in ps.terms], [c.copy() for c in ps.coefs],
                    y_ref, info, th)
 
@@ -395,13 +400,11 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     ctx = mp.get_context("fork") if jobs > 1 and hasattr(os, "fork") else None
     results = {}
     th_final = {}  # issue 12: consolidation and the coverage rule, axis by axis
-    in_workers = cfg.mode == "merged" and cfg.reuse_design
-    if cfg.mode == "merged":  # with reuse_design settled in the axis processes
+    if cfg.mode == "merged":  # settled in the axis processes
         Y = np.column_stack([tau[:, a - 1] / y_scale[a] for a in axes])
-        settled = _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress,
-                              settle=in_workers)
+        settled = _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress)
         results = {a: r for a, (r, _) in settled.items()}
-        th_final = {a: t for a, (_, t) in settled.items()} if in_workers else {}
+        th_final = {a: t for a, (_, t) in settled.items()}
     elif ctx is None:
         for a in axes:
             payload = (a, Xn, tau[:, a - 1] / y_scale[a], traj, library, cfg,
@@ -435,7 +438,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
             if th is not None:
                 th.join(timeout=5)
             manager.shutdown()
-    for a in ([] if in_workers else axes):  # here each refit builds its own design
+    for a in ([] if cfg.mode == "merged" else axes):  # grown, literal: here
         def refit(th, a=a):
             ths = [th if b == a else cfg.th_of(b) for b in range(1, rec.n_axes + 1)]
             # long on arms: the refit shows its progress like the first fit
