@@ -12,18 +12,18 @@ the child's design pages copy-on-write, so the two do not add up). Pieces (segme
 ``pieces`` P of R rows simulates P trajectories of R / P rows.
 
 Baselines, in the same process (:data:`BASELINES`): the whole-library fit of before
-the screening (``SegmentMergingFitter(screen_terms=0)``) or the fit whose coverage
-refits build designs of their own (``reuse_design=False``) on a small cell of each
-baseline axis count; every cell of that axis count gets its wall and CPU time divided
+the screening (``SegmentMergingFitter(screen_terms=0)``) or the default fit on a small
+cell of each baseline axis count; every cell of that axis count gets its wall and CPU time divided
 by that baseline's. Targets (issue 12): 6 axes, 160 k rows ≤ 30 s wall and ≤ 2 GB; 7 axes,
 160 k rows ≤ 45 s.
 
 Full grid: axes 4/6/7 × rows 20k/80k/160k at 2 500 rows a piece, pieces 8/32/64 at
 80 k rows on 6 axes, whole-library baselines on 4 and 6 axes at 20 k rows.
 ``--quick``: axes 4/6/7 at 20 k rows and 6 and 7 axes at 160 k; baselines: the whole
-library on 4 axes, the coverage refits on designs of their own
-(``reuse_design=False``, as before they reused the first fit's) on 6 axes at 20 k.
-``--cells 6x160000x64,...`` replaces the grid's cells. Writes
+library on 4 axes, the default fit on 6 axes at 20 k (the 160 k cell's ratio is then the growth with the
+rows). ``--cells 6x160000x64,...`` replaces the grid's cells (and keeps the baselines
+of their axis counts); ``--first-design`` runs each cell also with
+``FitConfig(reuse_design=True)`` (coverage refits on the first fit's design). Writes
 ``benchmarks/out/fit_scale_benchmark{tag}.json``, ``.md`` and ``.png``.
 
 ``--quality ROBOTS`` (comma list; ``builtin`` is the built-in SCARA): instead of the
@@ -50,10 +50,10 @@ TARGETS = {6: (30.0, 2.0), 7: (45.0, 2.0)}   # at 160 k rows: wall s, peak RSS G
 TARGET_ROWS = 160_000
 
 
-#: the baselines: whole library (as before the screening) and the coverage refits as
-#: before they reused the first fit's design (FitConfig(reuse_design=False))
-BASELINES = {"whole library": {"screen_terms": 0},
-             "own refit designs": {"reuse_design": False}}
+#: the baselines: the whole library (as before the screening), the default fit (on a
+#: smaller cell: the growth), the coverage refits on the first fit's design
+BASELINES = {"whole library": {"screen_terms": 0}, "default": {},
+             "first design": {"reuse_design": True}}
 
 
 def grid(quick: bool):
@@ -62,8 +62,7 @@ def grid(quick: bool):
     if quick:
         cells = [(a, 20_000, 8) for a in (4, 6, 7)] + [(6, 160_000, 64),
                                                        (7, 160_000, 64)]
-        return cells, [(4, 20_000, 8, "whole library"),
-                       (6, 20_000, 8, "own refit designs")]
+        return cells, [(4, 20_000, 8, "whole library"), (6, 20_000, 8, "default")]
     cells = [(a, r, r // 2500) for a in (4, 6, 7) for r in (20_000, 80_000, 160_000)]
     cells += [(6, 80_000, p) for p in (8, 64) if (6, 80_000, p) not in cells]
     return cells, [(4, 20_000, 8, "whole library"), (6, 20_000, 8, "whole library")]
@@ -225,19 +224,20 @@ def verdict(r) -> str:
 
 
 def report(cells, base) -> tuple[list, list]:
-    head = ["axes", "robot", "rows", "pieces", "terms", "screened", "wall s", "CPU s",
+    head = ["axes", "robot", "fit", "rows", "pieces", "terms", "screened", "wall s", "CPU s",
             "RSS GB", "axis RSS GB", "wall / base", "CPU / base", "load", "n_m", "target"]
     rows = []
     for r in cells:
         if "error" in r:
-            rows.append([r["axes"], r["robot"], r["target_rows"], r["pieces"]]
-                        + ["-"] * 10 + [r["error"]])
+            rows.append([r["axes"], r["robot"], r.get("fit", r.get("baseline")),
+                         r["target_rows"], r["pieces"]] + ["-"] * 10 + [r["error"]])
             continue
         b = base.get(r["axes"])
         ok = b is not None and "error" not in b
         ratio = r["wall_s"] / b["wall_s"] if ok else math.nan
         cratio = r["cpu_s"] / b["cpu_s"] if ok else math.nan
-        rows.append([r["axes"], r["robot"], r["rows"], r["pieces"], r["library_terms"],
+        rows.append([r["axes"], r["robot"], r.get("fit", r.get("baseline")), r["rows"],
+                     r["pieces"], r["library_terms"],
                      r["screened_terms"], round(r["wall_s"], 1), round(r["cpu_s"], 1),
                      round(r["peak_rss_gb"], 2), round(r["axis_process_rss_gb"], 2),
                      round(ratio, 3), round(cratio, 3), round(r["load"], 1),
@@ -252,6 +252,7 @@ def plot(cells, path):
     for axes in sorted({r["axes"] for r in cells}):
         pts = sorted((r["rows"], r["wall_s"], r["peak_rss_gb"]) for r in cells
                      if r["axes"] == axes and "error" not in r
+                     and r.get("fit", "default") == "default"
                      and r["pieces"] == r["target_rows"] // 2500)
         if pts:
             n, w, m = zip(*pts)
@@ -277,22 +278,28 @@ def main():
                    "these robots (comma list, 'builtin' = built-in SCARA) instead")
     p.add_argument("--cells", default="", metavar="AxRxP,...",
                    help="run these cells (axes x rows x pieces) instead of the grid's")
+    p.add_argument("--first-design", action="store_true",
+                   help="also run every cell with FitConfig(reuse_design=True)")
     args = p.parse_args()
     if args.quality:
         quality(args.quality.split(","), args.tag)
         return
     cells, baselines = grid(args.quick)
-    if args.cells:
+    if args.cells:  # the grid's baselines of the axis counts these cells have
         cells = parse_cells(args.cells)
+        baselines = [b for b in baselines if b[0] in {c[0] for c in cells}]
+    if args.first_design:
+        cells += [c + ("first design",) for c in cells]
     base = {}
     for axes, rows, pieces, name in baselines:
         log(f"baseline ({name}): {axes} axes, {rows} rows, {pieces} pieces")
         base[axes] = run_cell(axes, rows, pieces, BASELINES[name]) | {"baseline": name}
         log(f"  {base[axes]}")
     results = []
-    for axes, rows, pieces in cells:
-        log(f"cell: {axes} axes, {rows} rows, {pieces} pieces")
-        results.append(run_cell(axes, rows, pieces))
+    for axes, rows, pieces, *variant in cells:
+        log(f"cell: {axes} axes, {rows} rows, {pieces} pieces {variant}")
+        name = variant[0] if variant else "default"
+        results.append(run_cell(axes, rows, pieces, BASELINES[name]) | {"fit": name})
         log(f"  {results[-1]}")
     head, rows = report(results, base)
     bhead, brows = report(list(base.values()), base)
