@@ -63,8 +63,13 @@ class FitConfig:
     (:meth:`feature_spec`) when ``half_width`` is 0 and ``derivative_auto`` off;
     ``half_width`` > 0 sets h in samples. ``derivative_auto`` (the default, with
     ``half_width`` 0): h chosen from the recording's own position noise and motion
-    (:func:`~pwmp.models.core.derivative_window.auto_half_width`, the least q̈ error). ``tau_filter``: τ smoothed by the same window. The remaining
-    fields are those of :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`,
+    (:func:`~pwmp.models.core.derivative_window.auto_half_width`, the least q̈
+    error). ``tau_filter``: τ smoothed by the same window. ``reuse_design`` (merged
+    mode): the coverage rule's refits of an axis run on the first fit's design (faster; not
+    the default: on ``ur5-1`` it kept 4 polynomials on axis 1 where the own design
+    kept 1, held-out M95 0.86 -> 1.55, docs/benchmarks.md); False: each refit builds
+    a design of its own (split by the axis' seed, the library screened again). The remaining fields are those
+    of :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`,
     :class:`~pwmp.models.fit.merging.SegmentMergingFitter` and
     :class:`~pwmp.models.core.features.FeatureSpec`; the fitters' fields take their
     defaults from the fitters' signatures, so a fitter built with its own defaults and
@@ -113,6 +118,7 @@ class FitConfig:
     calibration_holdout: float = 0.25
     coverage_target: float = COVERAGE_TARGET
     consolidate: bool = True
+    reuse_design: bool = False
 
     def feature_spec(self, n_axes: int, dt: float, rec=None) -> FeatureSpec:
         """The features of this fit at sample period ``dt``: a stencil spanning
@@ -229,9 +235,17 @@ def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress):
     threads), then the axes in ``jobs`` forked processes that inherit the design
     (copy-on-write: only the fitted terms and coefficients come back). The axes' OMP
     loops are Python-bound, so threads would share one core under the GIL. Without
-    ``fork`` or with one job, the axes run in this process; the models are the same."""
-    from pwmp.models.core.polyset import PolynomialSet
+    ``fork`` or with one job, the axes run in this process; the models are the same.
+
+    Each axis process also consolidates its set and applies the
+    coverage rule (:func:`~pwmp.models.fit.coverage.settle_axis`), so that the refits
+    of different axes run in parallel too; each refit builds a design of its own, or,
+    with ``cfg.reuse_design``, runs on the first fit's (segments, row split, screened
+    columns and Gram matrices; only th changes). Returns ``{axis: ((polyset, y_ref,
+    FitInfo), th)}``."""
     from threadpoolctl import threadpool_limits
+
+    from pwmp.models.core.polyset import PolynomialSet
 
     with threadpool_limits(limits=1):  # jobs-independent results (see _fit_axis)
         # the rows are split by cfg.seed alone: every axis sees the same split
@@ -240,19 +254,33 @@ def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress):
 
     def one(k, report):
         a = axes[k]
-        fitter = make_fitter(cfg, library, a,
-                             lambda r: report(a, r) if r["accepted"] else None)
+
+        def fit_at(th, own_design=False):
+            fitter = make_fitter(replace(cfg, th=th), library, a,
+                                 lambda r: report(a, r) if r["accepted"] else None)
+            if own_design:  # split by the axis' seed, screened for this axis alone
+                fitter.fit(Xn, Y[:, k], groups=traj)
+            else:
+                fitter.fit_design(design, k)
+            return fitter.polyset_, fitter.y_ref_, _fit_info(fitter, Y.shape[0])
+
+        def refit(th):  # the coverage rule's refit at another th
+            res = fit_at(th, own_design=not cfg.reuse_design)
+            report(a, None)  # a refit shows its end like the first fit
+            return res
+
         with threadpool_limits(limits=1):
-            fitter.fit_design(design, k)
-        ps = fitter.polyset_
+            first = fit_at(cfg.th_of(a))
+            (ps, y_ref, info), th = settle_axis(first, a, Xn, Y[:, k], traj, library,
+                                                cfg, refit)
         return k, ([t.copy() for t in ps.terms], [c.copy() for c in ps.coefs],
-                   fitter.y_ref_, _fit_info(fitter, Y.shape[0]))
+                   y_ref, info, th)
 
     def done(k, res):
         if progress is not None:
             progress(axes[k], None)
-        terms, coefs, y_ref, info = res
-        return axes[k], (PolynomialSet(library, terms, coefs), y_ref, info)
+        terms, coefs, y_ref, info, th = res
+        return axes[k], ((PolynomialSet(library, terms, coefs), y_ref, info), th)
 
     n_workers = min(max(1, jobs), len(axes))
     if n_workers == 1 or not hasattr(os, "fork"):
@@ -260,10 +288,16 @@ def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress):
         return dict(done(*one(k, rep)) for k in range(len(axes)))
     ctx = mp.get_context("fork")
     queue = ctx.Queue()
+    # each process takes the next axis when it is free: axes differ in cost (refits)
+    tasks = ctx.Queue()
+    for k in range(len(axes)):
+        tasks.put(k)
+    for _ in range(n_workers):
+        tasks.put(None)
 
     def worker(w):
         try:
-            for k in range(w, len(axes), n_workers):
+            while (k := tasks.get()) is not None:
                 queue.put(("result",) + one(k, lambda a, r: queue.put(("progress", a, r))))
         except Exception as exc:  # re-raised by the parent
             queue.put(("error", w, f"{type(exc).__name__}: {exc}"))
@@ -388,9 +422,12 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     t0 = time.perf_counter()
     ctx = mp.get_context("fork") if jobs > 1 and hasattr(os, "fork") else None
     results = {}
-    if cfg.mode == "merged":
+    th_final = {}  # issue 12: consolidation and the coverage rule, axis by axis
+    if cfg.mode == "merged":  # settled in the axis processes
         Y = np.column_stack([tau[:, a - 1] / y_scale[a] for a in axes])
-        results = _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress)
+        settled = _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress)
+        results = {a: r for a, (r, _) in settled.items()}
+        th_final = {a: t for a, (_, t) in settled.items()}
     elif ctx is None:
         for a in axes:
             payload = (a, Xn, tau[:, a - 1] / y_scale[a], traj, library, cfg,
@@ -424,8 +461,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
             if th is not None:
                 th.join(timeout=5)
             manager.shutdown()
-    th_final = {}  # issue 12: consolidation and the coverage rule, axis by axis
-    for a in axes:
+    for a in ([] if cfg.mode == "merged" else axes):  # grown, literal: here
         def refit(th, a=a):
             ths = [th if b == a else cfg.th_of(b) for b in range(1, rec.n_axes + 1)]
             # long on arms: the refit shows its progress like the first fit
