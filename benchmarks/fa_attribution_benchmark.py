@@ -52,7 +52,7 @@ from pwmp.models.core.polyset import min_candidate
 from pwmp.models.fit import autotune as at
 from pwmp.models.fit.fitting import training_matrix
 from pwmp.models.sim.zoo import robot
-from zoo_benchmark import TRUTHS, fit_config_of, simulated
+from zoo_benchmark import TRUTHS, fit_config_or_exit, simulated
 from zoo_episodes import calibration_split, fit_measured
 from zoo_robots import SEEDS
 from zoo_scoring import Scored, calibrate, oracle_factory, usable
@@ -96,10 +96,7 @@ def parse():
                    help="fit again even if the model is in the cache")
     p.add_argument("--tag", default="")
     args = p.parse_args()
-    try:
-        args.fit_config = fit_config_of(args.set)
-    except ValueError as exc:
-        p.error(str(exc))
+    args.fit_config = fit_config_or_exit(p, args.set)
     return args
 
 

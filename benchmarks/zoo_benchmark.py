@@ -100,10 +100,7 @@ def parse():
                         "--set calibration.method=trajmax; for tuning on DEVELOPMENT robots")
     p.add_argument("--tag", default="")
     args = p.parse_args()
-    try:
-        args.fit_config = fit_config_of(args.set)
-    except ValueError as exc:
-        p.error(str(exc))
+    args.fit_config = fit_config_or_exit(p, args.set)
     args.cache = args.cache or None
     if args.jobs < 1:
         p.error("--jobs must be >= 1")
@@ -151,6 +148,14 @@ def fit_config_of(pairs) -> FitConfig:
     if cal:
         over["calibration"] = dict(base.calibration, **cal)
     return dataclasses.replace(base, **over)
+
+
+def fit_config_or_exit(parser, pairs) -> FitConfig:
+    """:func:`fit_config_of`, a bad ``--set`` ending the parser in one line (exit 2)."""
+    try:
+        return fit_config_of(pairs)
+    except ValueError as exc:
+        parser.error(str(exc))
 
 
 def sizes(args):

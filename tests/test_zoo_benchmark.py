@@ -126,14 +126,20 @@ def test_noise_floor_finds_the_sensor_noise():
     assert fl[1]["allowed_window"] and fl[1]["window_rows"] == 250
 
 
-def test_onsets_at_eta_factors_through_detectors_when_delays_are_set(scara):
-    from pwmp.models.core.alarms import AlarmParams
-
+@pytest.fixture(scope="module")
+def calibrated_oracle(scara):
+    """The scara's oracle on its model-free features, calibrated on trajectories 0-1."""
     bot, rec, truth = scara
     spec = FeatureSpec(n_axes=4, dt=1.0 / bot.rate_hz)
     scale = np.percentile(np.abs(rec.tau), 99, axis=0)
     s = zs.Scored("oracle", None, zs.oracle_factory(bot, {rec.source: truth}, spec, scale))
-    cals = zs.calibrate(s, rec.select_trajectories([0, 1]))
+    return s, zs.calibrate(s, rec.select_trajectories([0, 1])), rec
+
+
+def test_onsets_at_eta_factors_through_detectors_when_delays_are_set(calibrated_oracle):
+    from pwmp.models.core.alarms import AlarmParams
+
+    s, cals, rec = calibrated_oracle
     params = AlarmParams(on_delay=0.1)
     r = zs.healthy_onsets(s, cals, rec, params, factors=(0.2,))
     alone = zs.healthy_onsets(s, zs.scaled(cals, [0.2] * 4), rec, params,
@@ -202,14 +208,10 @@ def test_off_delay_onsets_follow_the_alarm_transition_table(seed):
         assert want > 0 and n == want and total == want
 
 
-def test_false_alarm_counts_under_an_off_delay_equal_the_detectors(scara):
+def test_false_alarm_counts_under_an_off_delay_equal_the_detectors(calibrated_oracle):
     from pwmp.models.core.alarms import AlarmParams
 
-    bot, rec, truth = scara
-    spec = FeatureSpec(n_axes=4, dt=1.0 / bot.rate_hz)
-    scale = np.percentile(np.abs(rec.tau), 99, axis=0)
-    s = zs.Scored("oracle", None, zs.oracle_factory(bot, {rec.source: truth}, spec, scale))
-    cals = zs.calibrate(s, rec.select_trajectories([0, 1]))
+    s, cals, rec = calibrated_oracle
     params = AlarmParams(off_delay=0.5, clear_ratio=0.95)
     fast = zs.healthy_onsets(s, cals, rec, params, factors=(0.2, 0.5))
     for f, row in zip((0.2, 0.5), fast["onsets_at"]):
