@@ -25,6 +25,8 @@ Example (``deploy/agent.toml`` carries a commented one)::
     [detector]                 # the metric window and η are the model's (pwmp fit)
     publish_period = 0.1       # seconds between residual telemetry messages
     latching = false           # a cleared alarm stays latched until reset
+    # on_delay, off_delay, clear_ratio, domain_delay: the alarm timing (seconds, ratio;
+    # omitted: AlarmParams' defaults, docs/alarm_timing.md)
 
     [join]
     tolerance = 0.0005
@@ -55,6 +57,7 @@ from typing import TYPE_CHECKING, Any
 from pwmp.agent.join import JoinParams
 from pwmp.agent.ros2 import Ros2ConfigError, Ros2Settings, parse_input
 from pwmp.agent.wire import FORMATS, Limits
+from pwmp.models.core.alarms import AlarmParams
 from pwmp.models.core.errors import PwmpError
 
 if TYPE_CHECKING:       # the bridges' config module imports this one
@@ -178,7 +181,19 @@ class DetectorSettings:
     """Publish every row's M on ``residuals`` (batch form, BLOCK): tests, diagnosis."""
     latching: bool = False
     """Alarms latch on return to normal (``AlarmParams.latching``)."""
+    alarms: AlarmParams = field(default_factory=AlarmParams)
+    """Alarm timing: ``on_delay``, ``off_delay``, ``clear_ratio``, ``domain_delay``
+    (defaults :class:`~pwmp.models.core.alarms.AlarmParams`; ``latching`` above)."""
 
+    def __post_init__(self):
+        if self.alarms.latching != self.latching:   # ``latching`` is the one knob
+            object.__setattr__(self, "alarms",
+                               dataclasses.replace(self.alarms, latching=self.latching))
+
+
+#: ``[detector]`` alarm timing keys (``AlarmParams`` fields; its defaults)
+_ALARM_TIMING = ("on_delay", "off_delay", "clear_ratio", "domain_delay")
+_ALARMS = AlarmParams()
 
 #: ``[detector]`` keys of earlier versions that nothing read: refused with the reason
 _CALIBRATED = ("window", "fa", "r")
@@ -430,10 +445,16 @@ def parse_config(data: dict, source: str | Path = "<config>",
             raise d._err(key, "is not an agent setting: the metric window and η "
                          "(FA, r of eq. 2) are the model's calibration, chosen when "
                          "fitting (pwmp fit)")
+    latching = d.get("latching", (bool,), False)
+    timing = {k: d.number(k, getattr(_ALARMS, k), lo=0.0) for k in _ALARM_TIMING}
+    try:
+        alarms = AlarmParams(latching=latching, **timing)
+    except PwmpError as exc:
+        raise ConfigError(source, "detector", str(exc)) from None
     detector = DetectorSettings(
         publish_period=d.number("publish_period", 0.1, lo=0.0, lo_open=True),
         full_rate_residuals=d.get("full_rate_residuals", (bool,), False),
-        latching=d.get("latching", (bool,), False),
+        latching=latching, alarms=alarms,
     )
     d.finish()
 

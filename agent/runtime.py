@@ -77,14 +77,12 @@ def build_zenoh_config(settings: ZenohSettings) -> zenoh.Config:
 
 
 def default_pipeline_factory(robot: RobotConfig, cfg: AgentConfig):
-    """``RobotPipeline(load_model(robot.model))``, latching alarms when
-    ``detector.latching`` (the pipeline reads nothing else of ``cfg.detector``)."""
-    from pwmp.models.core.detector import AlarmParams
+    """``RobotPipeline(load_model(robot.model))`` with the alarm timing and latching of
+    ``[detector]`` (``cfg.detector.alarms``; the pipeline reads nothing else of it)."""
     from pwmp.models.core.modelfile import load_model
     from pwmp.models.core.pipeline import RobotPipeline
 
-    return RobotPipeline(load_model(robot.model),
-                         alarm_params=AlarmParams(latching=cfg.detector.latching))
+    return RobotPipeline(load_model(robot.model), alarm_params=cfg.detector.alarms)
 
 
 def shared_prefixes(cfg: AgentConfig) -> set[str]:

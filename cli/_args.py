@@ -104,6 +104,17 @@ def add_alarm_arguments(parser) -> None:
     parser.add_argument("--clear-ratio", type=float, default=d.clear_ratio,
                         help="M/η below which an active alarm clears (deadband; "
                         f"default {d.clear_ratio:g})")
+    parser.add_argument("--domain-delay", type=float, default=d.domain_delay,
+                        help="seconds an axis must stay out of (back in) its training "
+                        f"domain before it is not monitored (monitored again; default "
+                        f"{d.domain_delay:g})")
+
+
+def alarm_params(args) -> AlarmParams:
+    """The :class:`AlarmParams` of :func:`add_alarm_arguments`' options; a bad value is
+    one :class:`~pwmp.models.core.errors.PwmpError` line."""
+    return AlarmParams(on_delay=args.on_delay, off_delay=args.off_delay,
+                       clear_ratio=args.clear_ratio, domain_delay=args.domain_delay)
 
 
 def joint_names(text: str) -> list[str]:

@@ -12,7 +12,8 @@ from __future__ import annotations
 import json
 import sys
 
-from pwmp.cli._args import add_alarm_arguments, add_recording_arguments, load_data
+from pwmp.cli._args import (add_alarm_arguments, add_recording_arguments, alarm_params,
+                            load_data)
 
 #: exit code when most rows of a monitored axis are out of its training domain
 EXIT_MOSTLY_OUT = 1
@@ -52,14 +53,12 @@ def mostly_out_line(report: dict) -> str | None:
 
 
 def run(args) -> int:
-    from pwmp.models.core.detector import AlarmParams
     from pwmp.models.core.pipeline import detect_recording
     from pwmp.models.core.modelfile import load_model
 
     model = load_model(args.model)
     rec = load_data(args, n_axes=model.n_axes)
-    params = AlarmParams(on_delay=args.on_delay, off_delay=args.off_delay,
-                         clear_ratio=args.clear_ratio)
+    params = alarm_params(args)
     report, *_ = detect_recording(model, rec, params)
     with_seconds(report, model.features.dt)
     loud = mostly_out_line(report)

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pwmp.cli._args import (add_alarm_arguments, add_recording_arguments, load_data,
-                            positive_int)
+from pwmp.cli._args import (add_alarm_arguments, add_recording_arguments, alarm_params,
+                            load_data, positive_int)
 
 
 def add_arguments(parser) -> None:
@@ -94,7 +94,6 @@ def render(model, rec, report, M, rows, path, *, max_points=20000, title=None):
 
 
 def run(args) -> int:
-    from pwmp.models.core.detector import AlarmParams
     from pwmp.models.core.pipeline import detect_recording
     from pwmp.models.core.errors import PwmpError
     from pwmp.models.core.modelfile import load_model
@@ -106,11 +105,7 @@ def run(args) -> int:
         raise PwmpError(f"cannot write {out}: directory {out.parent} does not exist")
     model = load_model(args.model)
     rec = load_data(args, n_axes=model.n_axes)
-    try:
-        params = AlarmParams(on_delay=args.on_delay, off_delay=args.off_delay,
-                             clear_ratio=args.clear_ratio)
-    except ValueError as exc:
-        raise PwmpError(str(exc)) from None
+    params = alarm_params(args)
     report, M, _ratio, rows = detect_recording(model, rec, params)
     title = args.title or f"{Path(args.data).name} — model {model.model_id}"
     try:

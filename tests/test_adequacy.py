@@ -38,7 +38,7 @@ def test_each_shortfall_is_one_line_naming_what_to_add():
                           dt=DT, window=WINDOW)
     assert len(lines) == 3
     assert f"at least {MIN_TRAJECTORIES_HOLDOUT} healthy trajectories" in lines[0]
-    assert "8.0 s of calibration data" in lines[1] and "at least 20 s" in lines[1]
+    assert "(8.00 s) of calibration data" in lines[1] and "at least 12 s more" in lines[1]
     assert "fitted on 8.0 s" in lines[2]
     assert all("\n" not in line for line in lines)
     short_cal = data_warnings({"n_trajectories": 12, "n_samples": _rows(120)},
@@ -80,3 +80,12 @@ def test_fit_summary_and_info_say_it(tmp_path):
     assert summary.count("warning: ") == 3
     info = _run(["info", str(tmp_path / "m.pwmp")])
     assert info.count("warning: ") == 3 and "η from     the training rows" in info
+
+
+def test_short_calibration_names_what_is_missing_never_a_target_already_reached():
+    # 20 s at 250 Hz minus the stencil's edges: 4 994 rows, 19 windows of 250
+    lines = data_warnings({"n_trajectories": 6, "n_samples": 20000},
+                          {"n_trajectories": 1, "n_samples": 4994}, dt=0.004, window=250)
+    assert len(lines) == 1
+    assert "4994 rows (19.98 s)" in lines[0] and "19 complete metric windows" in lines[0]
+    assert "record at least 0.1 s more" in lines[0]

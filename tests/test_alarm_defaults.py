@@ -59,3 +59,43 @@ def test_the_cli_defaults_are_the_detectors():
     from pwmp.models.core.alarms import AlarmParams
 
     assert ALARM_DEFAULTS == AlarmParams()
+
+
+def test_agent_detector_section_sets_the_alarm_timing(tmp_path):
+    from pwmp.agent.config import ConfigError, DetectorSettings, load_config
+    from pwmp.models.core.alarms import AlarmParams
+
+    model = tmp_path / "m.pwmp"
+    model.write_bytes(b"")
+    base = f'[[robots]]\nname = "r1"\nmodel = "{model.name}"\n'
+    path = tmp_path / "a.toml"
+    path.write_text(base)
+    assert load_config(path).detector.alarms == AlarmParams()        # the one default
+    path.write_text("[detector]\noff_delay = 1.5\nclear_ratio = 0.9\ndomain_delay = 2\n"
+                    "latching = true\n" + base)
+    a = load_config(path).detector.alarms
+    assert (a.off_delay, a.clear_ratio, a.domain_delay, a.latching) == (1.5, 0.9, 2.0, True)
+    for bad in ("off_delay = -1", "clear_ratio = 1.5", 'on_delay = "x"'):
+        path.write_text(f"[detector]\n{bad}\n" + base)
+        with pytest.raises(ConfigError, match=r"\[detector"):
+            load_config(path)
+    assert DetectorSettings(latching=True).alarms.latching
+
+
+def test_detect_and_plot_take_the_domain_delay(capsys):
+    from pwmp.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["detect", "--help"])
+    assert exc.value.code == 0
+    assert f"default {ALARM_DEFAULTS.domain_delay:g})" in capsys.readouterr().out
+
+
+def test_agent_docs_quote_the_agent_alarm_defaults():
+    text = (Path(__file__).resolve().parents[1] / "docs" / "agent.md").read_text()
+    row = re.search(r"`detector.on_delay`, `off_delay`, `clear_ratio`, `domain_delay` \| "
+                    r"`AlarmParams\(\)`: ([\d.]+) s, ([\d.]+) s, ([\d.]+), ([\d.]+) s \|", text)
+    assert row, "docs/agent.md no longer quotes the agent's alarm timing"
+    d = ALARM_DEFAULTS
+    assert tuple(map(float, row.groups())) == (d.on_delay, d.off_delay, d.clear_ratio,
+                                               d.domain_delay)

@@ -12,6 +12,7 @@ carries its calibration error.
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Mapping
 
@@ -51,11 +52,13 @@ def data_warnings(training: Mapping, calibration: Mapping | None, *, dt: float,
         cal_rows = int(calibration["n_samples"])
     windows = cal_rows // max(window, 1)   # complete, non-overlapping windows
     if windows < MIN_CALIBRATION_WINDOWS:
-        need_s = MIN_CALIBRATION_WINDOWS * window * dt
-        out.append(f"η rests on {cal_rows * dt:.1f} s of calibration data, "
-                   f"{windows} complete metric windows of {window} samples (fewer than "
-                   f"{MIN_CALIBRATION_WINDOWS}): record at least {need_s:.0f} s of "
-                   "healthy motion for calibration")
+        # rows with complete features (the stencil's edges of each trajectory excluded):
+        # say how much more is missing, rounded up, never a target already "reached"
+        more_s = math.ceil((MIN_CALIBRATION_WINDOWS * window - cal_rows) * dt * 10) / 10
+        out.append(f"η rests on {cal_rows} rows ({cal_rows * dt:.2f} s) of calibration "
+                   f"data with complete features, {windows} complete metric windows of "
+                   f"{window} samples (fewer than {MIN_CALIBRATION_WINDOWS}): record at "
+                   f"least {more_s:g} s more healthy motion for calibration")
     if fit_s < MIN_FIT_SECONDS:
         out.append(f"the polynomials were fitted on {fit_s:.1f} s of motion (less than "
                    f"{MIN_FIT_SECONDS:g} s): they may not cover the motions the robot "
