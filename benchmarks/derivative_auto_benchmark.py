@@ -19,7 +19,7 @@ import sys
 import numpy as np
 from _common import OUT, log, save_json
 from pwmp.models.core.derivative_window import MAX_HALF_S, auto_half_width
-from pwmp.models.core.features import savgol_stencils
+from pwmp.models.core.features import apply_stencil, savgol_stencils
 from pwmp.models.sim.simulate import simulate_with_truth
 from pwmp.models.sim.zoo import robot
 from zoo_robots import DEVELOPMENT, SEEDS
@@ -33,13 +33,11 @@ def true_mse(q, traj, qdd, dt, hs, polyorder=3):
         err, n = 0.0, 0
         for k in np.unique(traj):
             m = traj == k
-            qq, m_qdd = q[m], qdd[m]
-            L = qq.shape[0] - 2 * h
-            if L <= 0:
+            est = apply_stencil(q[m], c2)
+            if not est.shape[0]:
                 continue
-            est = sum(c * qq[j:j + L] for j, c in enumerate(c2))
-            err = err + np.sum((est - m_qdd[h:h + L]) ** 2, axis=0)
-            n += L
+            err = err + np.sum((est - qdd[m][h:h + est.shape[0]]) ** 2, axis=0)
+            n += est.shape[0]
         out[i] = err / max(n, 1)
     return out
 

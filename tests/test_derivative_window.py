@@ -8,7 +8,7 @@ import pytest
 
 from pwmp.models.core.derivative_window import auto_half_width, mse_curves, noise_std
 from pwmp.models.core.errors import PwmpError
-from pwmp.models.core.features import savgol_stencils
+from pwmp.models.core.features import apply_stencil, savgol_stencils
 from pwmp.models.fit.fitting import FitConfig
 
 DT = 0.004
@@ -39,9 +39,8 @@ def _true_best(q, traj, qdd, hs):
         err = []
         for k in np.unique(traj):
             m = traj == k
-            L = m.sum() - 2 * h
-            est = sum(c * q[m][j:j + L] for j, c in enumerate(c2))
-            err.append((est - qdd[m][h:h + L]) ** 2)
+            est = apply_stencil(q[m], c2)
+            err.append((est - qdd[m][h:h + est.shape[0]]) ** 2)
         rel.append(np.mean(np.vstack(err), axis=0))
     rel = np.array(rel)
     return int(hs[np.argmin((rel / rel.min(axis=0)).sum(axis=1))])

@@ -26,6 +26,12 @@ from __future__ import annotations
 
 import numpy as np
 from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.features import (
+    apply_stencil,
+    min_half_width,
+    savgol_stencils,
+    savgol_taps,
+)
 
 #: half width (s) of the order-4 stencil that estimates q⁗
 WIDE_HALF_S = 0.08
@@ -36,22 +42,6 @@ MAX_HALF_S = 0.1
 def _per_trajectory(q: np.ndarray, trajectory: np.ndarray):
     for k in np.unique(trajectory):
         yield q[trajectory == k]
-
-
-def _fir(q: np.ndarray, taps: np.ndarray) -> np.ndarray:
-    n, w = q.shape[0], taps.size
-    out = np.zeros((n - w + 1, q.shape[1]))
-    for i, c in enumerate(taps):
-        out += c * q[i:n - w + 1 + i]
-    return out
-
-
-def _poly_taps(half: int, order: int, degree: int) -> np.ndarray:
-    """Taps (unit dt) of the ``degree``-th derivative at s = 0 of the order-``order``
-    least-squares polynomial over s = −half..half."""
-    s = np.arange(-half, half + 1, dtype=float)
-    pinv = np.linalg.pinv(s[:, None] ** np.arange(order + 1)[None, :])
-    return pinv[degree] * float(np.prod(np.arange(1, degree + 1)))
 
 
 def noise_std(q: np.ndarray, trajectory: np.ndarray) -> np.ndarray:
@@ -67,23 +57,22 @@ def noise_std(q: np.ndarray, trajectory: np.ndarray) -> np.ndarray:
 def mse_curves(q: np.ndarray, trajectory: np.ndarray, dt: float, polyorder: int = 3,
                max_half_s: float = MAX_HALF_S) -> tuple[np.ndarray, np.ndarray]:
     """(half widths h, MSE of q̈ per h and axis (len(h), n_axes)) of the rule above."""
-    from pwmp.models.core.features import savgol_stencils
-
     if not (dt > 0 and np.isfinite(dt)):
         raise PwmpError(f"sample period must be positive, got {dt}")
     q = np.asarray(q, dtype=float)
     trajectory = np.asarray(trajectory)
     sigma = noise_std(q, trajectory)
     wide = max(3, round(WIDE_HALF_S / dt))
-    c4 = _poly_taps(wide, 4, 4)
-    parts = [_fir(p, c4) for p in _per_trajectory(q, trajectory) if p.shape[0] > 2 * wide]
+    c4 = savgol_taps(wide, 4, 4)
+    parts = [apply_stencil(p, c4) for p in _per_trajectory(q, trajectory)
+             if p.shape[0] > 2 * wide]
     if not parts:
         raise PwmpError(f"trajectories shorter than {2 * wide + 1} samples: cannot "
                         "estimate the motion's fourth derivative")
     q4 = np.vstack(parts) / dt ** 4
     q4_ms = np.maximum(np.mean(q4 * q4, axis=0) - sigma ** 2 * np.sum(c4 ** 2) / dt ** 8,
                        0.0)
-    lo = max(1, -(-int(polyorder) // 2))
+    lo = min_half_width(polyorder)
     hs = np.arange(lo, max(lo, round(max_half_s / dt)) + 1)
     out = np.empty((hs.size, q.shape[1]))
     for i, h in enumerate(hs):

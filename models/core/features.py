@@ -16,6 +16,7 @@ so the lag stays ``h``. The window is set in seconds by :func:`half_width_for`
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from functools import cached_property
 
@@ -55,21 +56,35 @@ def savgol_stencils(half_width: int, polyorder: int) -> tuple[np.ndarray, np.nda
     return pinv[1].copy(), 2.0 * pinv[2].copy()
 
 
+def savgol_taps(half_width: int, polyorder: int, derivative: int) -> np.ndarray:
+    """Centred Savitzky–Golay taps of the ``derivative``-th derivative at the centre
+    (unit spacing, oldest sample first): k! times the local polynomial's s^k row."""
+    if not 0 <= derivative <= polyorder:
+        raise PwmpError(f"derivative must be in [0, {polyorder}], got {derivative}")
+    return math.factorial(derivative) * _savgol_pinv(half_width, polyorder)[derivative]
+
+
 def savgol_smoother(half_width: int, polyorder: int) -> np.ndarray:
     """Centred Savitzky–Golay smoothing taps (order 0: the local polynomial's value at
     the centre), length ``2h + 1``, summing to 1; the identity when polyorder ≥ 2h."""
-    return _savgol_pinv(half_width, polyorder)[0].copy()
+    return savgol_taps(half_width, polyorder, 0)
+
+
+def min_half_width(polyorder: int) -> int:
+    """The shortest half width whose stencil determines a polynomial of ``polyorder``:
+    at least 1 and ⌈polyorder / 2⌉."""
+    return max(1, -(-int(polyorder) // 2))
 
 
 def half_width_for(window_s: float, dt: float, polyorder: int) -> int:
     """Half width h (samples) of a stencil spanning ``window_s`` seconds (2h·dt ≈
-    window_s), at least 1 and at least ⌈polyorder / 2⌉ so the fit is determined."""
+    window_s), at least :func:`min_half_width` so the fit is determined."""
     if not (window_s > 0 and np.isfinite(window_s)):
         raise PwmpError(f"derivative window must be a positive number of seconds, "
                         f"got {window_s}")
     if not (dt > 0 and np.isfinite(dt)):
         raise PwmpError(f"sample period must be positive, got {dt}")
-    return max(1, -(-int(polyorder) // 2), round(window_s / (2.0 * dt)))
+    return max(min_half_width(polyorder), round(window_s / (2.0 * dt)))
 
 
 def apply_stencil(buf: np.ndarray, taps: np.ndarray) -> np.ndarray:
