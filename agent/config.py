@@ -179,16 +179,14 @@ class DetectorSettings:
     publish_period: float = 0.1
     full_rate_residuals: bool = False
     """Publish every row's M on ``residuals`` (batch form, BLOCK): tests, diagnosis."""
-    latching: bool = False
-    """Alarms latch on return to normal (``AlarmParams.latching``)."""
     alarms: AlarmParams = field(default_factory=AlarmParams)
-    """Alarm timing: ``on_delay``, ``off_delay``, ``clear_ratio``, ``domain_delay``
-    (defaults :class:`~pwmp.models.core.alarms.AlarmParams`; ``latching`` above)."""
+    """Alarm timing and latching: ``on_delay``, ``off_delay``, ``clear_ratio``,
+    ``domain_delay``, ``latching`` (defaults :class:`~pwmp.models.core.alarms.AlarmParams`)."""
 
-    def __post_init__(self):
-        if self.alarms.latching != self.latching:   # ``latching`` is the one knob
-            object.__setattr__(self, "alarms",
-                               dataclasses.replace(self.alarms, latching=self.latching))
+    @property
+    def latching(self) -> bool:
+        """Alarms latch on return to normal (``AlarmParams.latching``)."""
+        return self.alarms.latching
 
 
 #: ``[detector]`` alarm timing keys (``AlarmParams`` fields; its defaults)
@@ -454,7 +452,7 @@ def parse_config(data: dict, source: str | Path = "<config>",
     detector = DetectorSettings(
         publish_period=d.number("publish_period", 0.1, lo=0.0, lo_open=True),
         full_rate_residuals=d.get("full_rate_residuals", (bool,), False),
-        latching=latching, alarms=alarms,
+        alarms=alarms,
     )
     d.finish()
 

@@ -79,7 +79,7 @@ def test_agent_detector_section_sets_the_alarm_timing(tmp_path):
         path.write_text(f"[detector]\n{bad}\n" + base)
         with pytest.raises(ConfigError, match=r"\[detector"):
             load_config(path)
-    assert DetectorSettings(latching=True).alarms.latching
+    assert DetectorSettings(alarms=AlarmParams(latching=True)).latching
 
 
 def test_detect_and_plot_take_the_domain_delay(capsys):
