@@ -116,17 +116,6 @@ def fit_noise_scales(model: PwmpModel, X: np.ndarray, tau: np.ndarray,
             a.noise = None
 
 
-def _scaled(model: PwmpModel, X: np.ndarray, candidates: list[np.ndarray]):
-    """``candidates`` as the detector sees them: divided by each axis' σ_a(x) (as
-    :meth:`PwmpModel.detection_errors` does for the model's own)."""
-    if all(getattr(a, "noise", None) is None for a in model.axes):
-        return candidates
-    Xn = model.normalise(X)
-    return [c if getattr(a, "noise", None) is None else
-            c / a.noise.scale(NoiseScale.state(Xn, a.axis, model.n_axes))[:, None]
-            for a, c in zip(model.axes, candidates)]
-
-
 #: complete metric windows (of ``window`` rows, per trajectory) that each half of the
 #: calibration data must hold for σ(x) to be learned on one half and η on the other:
 #: the bar below which ``pwmp.models.fit.adequacy`` calls η unreliable. Below it,
@@ -189,8 +178,10 @@ def calibrate_model(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.n
     elif learns_noise:
         for a in model.axes:
             a.noise = None
-    errors = (model.detection_errors(X, tau) if candidates is None
-              else _scaled(model, X, candidates))
+    if candidates is None:
+        errors = model.detection_errors(X, tau)
+    else:  # as the detector sees them (an oracle or a peer has no σ(x))
+        errors = model.noise_scaled(X, candidates) if learns_noise else candidates
     for a, cand in zip(model.axes, errors):
         if candidates is not None and a.n_models == 0:
             cand = cand[:, :0]  # no polynomial in the model: unmonitored, whatever the folds

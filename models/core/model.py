@@ -182,7 +182,11 @@ class PwmpModel:
         return out
 
     def _detection_errors_generic(self, X, tau) -> list[np.ndarray]:
-        cands = self._candidate_errors_generic(X, tau)
+        return self.noise_scaled(X, self._candidate_errors_generic(X, tau))
+
+    def noise_scaled(self, X: np.ndarray, cands: list[np.ndarray]) -> list[np.ndarray]:
+        """Candidate errors ``cands`` (one (n, ·) per axis, rows of ``X``) divided by
+        each axis' noise scale σ_a(x) where it has one, as the detector sees them."""
         if all(a.noise is None for a in self.axes):
             return cands
         Xn = self.normalise(np.asarray(X, dtype=float))
