@@ -267,6 +267,33 @@ def _onsets(ratio, t, params: AlarmParams, state):
     return off_delay_onsets(ratio, t, params.clear_ratio, params.off_delay, state)
 
 
+class _OnsetCounter:
+    """Vectorised onsets per (η factor, axis) over trajectories laid on one timeline
+    (each after the last plus 1 s, as the ``Detector`` path lays them), the alarm
+    states carried from one trajectory to the next (:func:`_onsets`)."""
+
+    def __init__(self, cals, factors, params: AlarmParams):
+        self.eta, self.fs, self.params = at.etas(cals), [1.0, *factors], params
+        self.onsets = np.zeros((len(self.fs), len(cals)), dtype=int)
+        self.active = _states(len(self.fs), len(cals), params)
+        self.clock = 0.0
+
+    def timeline(self, t_local: np.ndarray) -> np.ndarray:
+        """``t_local`` (a trajectory's own times) on the shared timeline."""
+        t = t_local + self.clock
+        self.clock = float(t[-1]) + 1.0
+        return t
+
+    def add(self, M: np.ndarray, ind: np.ndarray, t: np.ndarray) -> None:
+        """One trajectory's M (out-of-domain rows ``~ind`` hold) at times ``t``."""
+        r_sm = np.where(ind, M, np.nan)
+        for a in np.flatnonzero(np.isfinite(self.eta)):
+            for i, f in enumerate(self.fs):
+                n_on, self.active[i, a] = _onsets(r_sm[:, a] / (self.eta[a] * f), t,
+                                                  self.params, self.active[i, a])
+                self.onsets[i, a] += n_on
+
+
 def healthy_onsets(scored: Scored, cals, rec, params=None, only=None,
                    factors=None) -> dict:
     """Alarm onsets on ``rec`` (buffers reset per trajectory): counts per axis, rows
@@ -284,9 +311,9 @@ def healthy_onsets(scored: Scored, cals, rec, params=None, only=None,
     feeds = [] if fast else [[None if metric_of(c) is None else _Feed() for c in cals]
                              for _ in fs]
     dets = [Detector(len(cals), fd, eta * f, params) for fd, f in zip(feeds, fs)]
-    onsets = np.zeros((len(fs), len(cals)), dtype=int)
-    active = _states(len(fs), len(cals), params)
-    rows, clock = 0, 0.0
+    counter = _OnsetCounter(cals, fs[1:], params)
+    onsets = counter.onsets   # the Detector path counts into the same array
+    rows = 0
     events = []
     for k in (rec.trajectory_ids() if only is None else only):
         _, tr = scored.view(rec, k, with_pred=False)
@@ -295,15 +322,9 @@ def healthy_onsets(scored: Scored, cals, rec, params=None, only=None,
         rows += tr.rows.size
         M, ind = at.healthy_metric(cals, tr)  # fresh metrics: buffers reset
         # one timeline: each trajectory after the last (a sub-recording restarts at 0)
-        t = tr.t + clock
-        clock = float(t[-1]) + 1.0
+        t = counter.timeline(tr.t)
         if fast:
-            r_sm = np.where(ind, M, np.nan)
-            for a in np.flatnonzero(np.isfinite(eta)):
-                for i, f in enumerate(fs):
-                    n_on, active[i, a] = _onsets(r_sm[:, a] / (eta[a] * f), t, params,
-                                                 active[i, a])
-                    onsets[i, a] += n_on
+            counter.add(M, ind, t)
             continue
         dummy = [np.zeros((t.size, 1))] * len(cals)
         for i, (det, fd) in enumerate(zip(dets, feeds)):
@@ -365,33 +386,17 @@ def healthy_onsets_all(models, cals, rec, scan=(), params=None) -> dict:
         return {s.name: healthy_onsets(s, cals[s.name], rec, params,
                                        factors=ETA_FACTORS if s.name in scan else None)
                 for s in models}
-    out = {}
-    for s in models:
-        nf = 1 + (len(ETA_FACTORS) if s.name in scan else 0)
-        out[s.name] = {"onsets": np.zeros((nf, len(cals[s.name])), dtype=int),
-                       "active": _states(nf, len(cals[s.name]), params),
-                       "rows": 0, "events": [], "clock": 0.0}
+    counters = {s.name: _OnsetCounter(cals[s.name], ETA_FACTORS if s.name in scan else (),
+                                      params) for s in models}
+    rows = dict.fromkeys(counters, 0)
     for _, views in shared_views(models, rec):
         for name, tr in views.items():
-            o, c = out[name], cals[name]
-            fs = [1.0, *(ETA_FACTORS if name in scan else ())]
-            o["rows"] += tr.rows.size
-            M, ind = at.healthy_metric(c, tr)  # fresh metrics: buffers reset
-            t = tr.t + o["clock"]            # the timeline of healthy_onsets
-            o["clock"] = float(t[-1]) + 1.0
-            eta = at.etas(c)
-            r_sm = np.where(ind, M, np.nan)
-            for a in np.flatnonzero(np.isfinite(eta)):
-                for i, f in enumerate(fs):
-                    n_on, o["active"][i, a] = _onsets(r_sm[:, a] / (eta[a] * f), t,
-                                                      params, o["active"][i, a])
-                    o["onsets"][i, a] += n_on
-    for o in out.values():
-        on = o.pop("onsets")
-        o.pop("active")
-        o.pop("clock")
-        o["onsets"], o["onsets_at"] = on[0], on[1:]
-    return out
+            rows[name] += tr.rows.size
+            M, ind = at.healthy_metric(cals[name], tr)  # fresh metrics: buffers reset
+            c = counters[name]
+            c.add(M, ind, c.timeline(tr.t))
+    return {name: {"onsets": c.onsets[0], "onsets_at": c.onsets[1:], "rows": rows[name],
+                   "events": []} for name, c in counters.items()}
 
 
 def count_onsets(scored: Scored, cals, rec, k, axis, tau_f, tr_rows, t0, t1,
