@@ -32,6 +32,7 @@ from pwmp.models.core.features import (
     savgol_stencils,
     savgol_taps,
 )
+from pwmp.models.core.recording import trajectory_slices
 
 #: half width (s) of the order-4 stencil that estimates q⁗
 WIDE_HALF_S = 0.08
@@ -40,8 +41,9 @@ MAX_HALF_S = 0.1
 
 
 def _per_trajectory(q: np.ndarray, trajectory: np.ndarray):
-    for k in np.unique(trajectory):
-        yield q[trajectory == k]
+    """The rows of each run of one trajectory id (derivatives never cross a change)."""
+    for sl in trajectory_slices(trajectory):
+        yield q[sl]
 
 
 def noise_std(q: np.ndarray, trajectory: np.ndarray) -> np.ndarray:
