@@ -78,6 +78,21 @@ def test_every_row_is_scored_by_a_model_not_fitted_on_its_trajectory(rec, crossf
     assert (meta["folds"], meta["n_trajectories"], meta["n_samples"]) == (3, 6, X.shape[0])
 
 
+def test_fold_models_are_fitted_on_the_kept_models_stencil(rec, crossfitted):
+    # the fold models are evaluated on the kept model's X: whatever h the derivative
+    # rule would pick on a fold's rows, they get the kept model's
+    model, (X, tau, traj), _, _ = crossfitted
+    asked = []
+
+    def fit(r, c):
+        asked.append(c)
+        return model
+
+    out_of_fold(model, rec, X, tau, traj, FitConfig(**FIT), 3, fit)
+    assert FitConfig().half_width == 0 and FitConfig().derivative_auto
+    assert [c.half_width for c in asked] == [model.features.half_width] * 3
+
+
 def test_fit_model_calibrates_on_the_out_of_fold_residuals(rec, crossfitted):
     """fit_model with folds: the kept model sees every trajectory, and its η is
     calibrate_model on the out-of-fold candidates (the same records, bit for bit)."""

@@ -17,6 +17,7 @@ leaves them out of M and counts them. Cost: K extra fits on (K − 1)/K of the d
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from collections.abc import Callable
 
 import numpy as np
@@ -55,7 +56,8 @@ def out_of_fold(model, rec, X: np.ndarray, tau: np.ndarray, traj: np.ndarray, cf
         ``model``'s feature rows of ``rec`` (``training_matrix``), torques and trajectory
         ids; the result is row-aligned with them.
     cfg : FitConfig
-        The fit configuration; each fold model is fitted with it.
+        The fit configuration; each fold model is fitted with it, on ``model``'s
+        derivative stencil (its half width).
     k : int
         Number of folds (:func:`n_folds`).
     fit : callable
@@ -74,6 +76,9 @@ def out_of_fold(model, rec, X: np.ndarray, tau: np.ndarray, traj: np.ndarray, cf
     fold = fold_of(ids, k)
     parts = []
     t0 = time.perf_counter()
+    # the fold models are evaluated on ``model``'s features X: they must be fitted on the
+    # same stencil, not on one the derivative rule would choose from their own rows
+    cfg = replace(cfg, half_width=model.features.half_width)
     for f in range(k):
         held = ids[fold == f]
         fm = fit(rec.select_trajectories(ids[fold != f]), cfg)
