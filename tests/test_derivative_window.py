@@ -3,6 +3,8 @@ estimate, the MSE rule against the exact q̈, and its use by fit_model and pwmp 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -14,8 +16,9 @@ from pwmp.models.fit.fitting import FitConfig
 DT = 0.004
 
 
-def _motion(n_traj=4, seconds=8.0, amp=1.0, freq=0.4, quantum=0.0, seed=0):
-    """Smooth multi-sine positions (2 axes), optionally quantised, with the exact q̈."""
+def _motion(n_traj=4, seconds=8.0, amp=1.0, freq=0.4, quantum=0.0, seed=0, velocity=False):
+    """Smooth multi-sine positions (2 axes; ``velocity``: their q̇ instead), optionally
+    quantised, with the exact q̈."""
     rng = np.random.default_rng(seed)
     t = np.arange(round(seconds / DT)) * DT
     w = 2 * np.pi * freq * np.array([1.0, 1.7, 2.9])          # rad/s of three sines
@@ -24,7 +27,8 @@ def _motion(n_traj=4, seconds=8.0, amp=1.0, freq=0.4, quantum=0.0, seed=0):
     for k in range(n_traj):
         ph = rng.uniform(0, 2 * np.pi, (3, 2))                 # per sine and axis
         arg = w[None, :, None] * t[:, None, None] + ph[None]   # (T, 3, 2)
-        q = amp * np.einsum("j,tja->ta", gain, np.sin(arg))
+        q = (amp * np.einsum("j,tja->ta", gain * w, np.cos(arg)) if velocity
+             else amp * np.einsum("j,tja->ta", gain, np.sin(arg)))
         qdd = -amp * np.einsum("j,tja->ta", gain * w ** 2, np.sin(arg))
         qs.append(np.round(q / quantum) * quantum if quantum else q)
         qdds.append(qdd)
@@ -32,10 +36,10 @@ def _motion(n_traj=4, seconds=8.0, amp=1.0, freq=0.4, quantum=0.0, seed=0):
     return np.vstack(qs), np.concatenate(traj), np.vstack(qdds)
 
 
-def _true_best(q, traj, qdd, hs):
+def _true_best(q, traj, qdd, hs, derivative=2):
     rel = []
     for h in hs:
-        c2 = savgol_stencils(int(h), 3)[1] / DT ** 2
+        c2 = savgol_stencils(int(h), 3)[derivative - 1] / DT ** derivative
         err = []
         for k in np.unique(traj):
             m = traj == k
@@ -69,6 +73,16 @@ def test_auto_half_width_is_near_the_exact_optimum(quantum):
     assert abs(h - best) <= max(1, round(0.25 * best))
 
 
+@pytest.mark.parametrize("noise", [1e-4, 1e-3])
+def test_auto_half_width_from_measured_velocities_is_near_the_exact_optimum(noise):
+    qd, traj, qdd = _motion(velocity=True)
+    qd = qd + np.random.default_rng(2).normal(0, noise, qd.shape)
+    hs, _ = mse_curves(qd, traj, DT, derivative=1)
+    h = auto_half_width(qd, traj, DT, derivative=1)
+    best = _true_best(qd, traj, qdd, hs, derivative=1)
+    assert abs(h - best) <= max(1, round(0.25 * best))
+
+
 def test_auto_half_width_stays_inside_its_bounds():
     q, traj, _ = _motion(quantum=5e-3)      # very coarse: the longest stencil allowed
     assert auto_half_width(q, traj, DT, max_half_s=0.05) <= round(0.05 / DT)
@@ -89,6 +103,9 @@ def test_fit_config_chooses_h_from_the_recording_by_default():
     rec = simulate(3, 10.0, seed=0)
     spec = cfg.feature_spec(rec.n_axes, 0.004, rec)
     assert spec.half_width == auto_half_width(rec.q, rec.trajectory, 0.004)
+    with_qd = replace(rec, qd=np.gradient(rec.q, 0.004, axis=0))   # a measured q̇
+    assert cfg.feature_spec(rec.n_axes, 0.004, with_qd).half_width == auto_half_width(
+        with_qd.qd, rec.trajectory, 0.004, derivative=1)
     with pytest.raises(PwmpError, match="needs the recording"):
         cfg.feature_spec(rec.n_axes, 0.004)
     assert FitConfig(half_width=5).feature_spec(4, 0.004).half_width == 5   # samples win

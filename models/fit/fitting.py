@@ -129,7 +129,9 @@ class FitConfig:
         if not h and self.derivative_auto:
             if rec is None:
                 raise PwmpError("derivative_auto needs the recording to choose h from")
-            h = auto_half_width(rec.q, rec.trajectory, dt, self.polyorder)
+            # q̈ is differentiated from measured q̇ when the recording has it
+            x, d = (rec.q, 2) if rec.qd is None else (rec.qd, 1)
+            h = auto_half_width(x, rec.trajectory, dt, self.polyorder, derivative=d)
         return FeatureSpec.from_window(
             n_axes, dt, self.derivative_window_s, half_width=h,
             polyorder=self.polyorder, method=self.derivative,
