@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import threading
 from dataclasses import replace
 
+from pwmp.cli._signals import stop_on_signals
 from pwmp.cli._zenoh import (
     add_wait_argument,
     add_zenoh_arguments,
@@ -80,8 +80,7 @@ def run_bridge(args, cfg, body) -> int:
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     quiet_asyncua()
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop_on_signals(stop)
     source = AgentSource(cfg.robots, cfg.prefix, timeout=cfg.timeout)
     # a router not up yet is waited for (--wait); past it, the zenoh.ZError is exit 3
     # in one line (pwmp.cli.main), as for every verb

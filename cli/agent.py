@@ -19,6 +19,7 @@ import zenoh
 
 from pwmp.agent.config import AgentConfig
 from pwmp.agent.runtime import AgentRuntime, build_zenoh_config
+from pwmp.cli._signals import stop_on_signals
 
 log = logging.getLogger("pwmp.agent")
 
@@ -94,8 +95,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     factory = _factory_from_spec(args.pipeline_factory) if args.pipeline_factory else None
     stop, reload = threading.Event(), threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop_on_signals(stop)
     signal.signal(signal.SIGHUP, lambda *_: reload.set())
     return run_agent(cfg, stop, factory,
                      on_ready=lambda: print("pwmp-agent: ready", file=sys.stderr,

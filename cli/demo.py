@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
-import signal
 import sys
 import tempfile
 import threading
@@ -236,12 +235,12 @@ def _how_to_connect(opcua, mqtt) -> list[str]:
 def _hold(seconds: float | None) -> None:
     """Serve until ``seconds`` pass (None: until SIGINT/SIGTERM)."""
     stop = threading.Event()
-    old = {sig: signal.signal(sig, lambda *_: stop.set())
-           for sig in (signal.SIGINT, signal.SIGTERM)}
+    from pwmp.cli._signals import restore, stop_on_signals, wait_stop
+
+    old = stop_on_signals(stop)
     try:
         _say("SCADA bridges serving the retained alarm states "
              + ("until Ctrl-C" if seconds is None else f"for {seconds:g} s"))
-        stop.wait(seconds)
+        wait_stop(stop, seconds)
     finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
+        restore(old)

@@ -33,6 +33,7 @@ def run(args) -> int:
     from pwmp.agent.bridges.config import mqtt_password, parse_mqtt
     from pwmp.agent.bridges.mqtt import MqttBridge
     from pwmp.cli._bridge_args import bridge_config
+    from pwmp.cli._signals import wait_stop
 
     cfg = bridge_config(args)
     overrides = {k: v for k, v in (
@@ -52,7 +53,7 @@ def run(args) -> int:
         print(f"pwmp mqtt: bridging {', '.join(cfg.robots)} to {settings.broker}",
               flush=True)
         try:
-            stop.wait()
+            wait_stop(stop)
         finally:
             bridge.stop()
             source.stop()

@@ -74,14 +74,22 @@ def run(args) -> int:
             def ready():
                 print(f"pwmp opcua: serving {', '.join(cfg.robots)} on "
                       f"{settings.endpoint}", flush=True)
-                loop.run_in_executor(None, lambda: (stop.wait(),
-                                                    loop.call_soon_threadsafe(done.set)))
+                loop.create_task(_until(stop, done))
                 if args.dump is not None:
                     loop.create_task(_dump(bridge, source, args.dump))
             await serve(bridge, session, done, ready)
 
         asyncio.run(main())
         return 0
+
+    async def _until(stop, done):
+        import asyncio
+
+        from pwmp.cli._signals import SLICE_S
+
+        while not stop.is_set():        # the loop wakes: a signal's handler runs (_signals)
+            await asyncio.sleep(SLICE_S)
+        done.set()
 
     async def _dump(bridge, source, path):
         import asyncio

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import signal
 import sys
 import threading
 
 from pwmp.cli._zenoh import add_wait_argument, add_zenoh_arguments, open_session
 from pwmp.cli._args import joint_names, positive_float
+from pwmp.cli._signals import stop_on_signals, wait_stop
 
 
 def add_arguments(parser) -> None:
@@ -32,8 +32,7 @@ def run(args) -> int:
     from pwmp.agent.record import Recorder
 
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop_on_signals(stop)
     # the file first: a missing folder is bad input (exit 2) before any network wait
     rec = Recorder(args.out, args.robot, args.prefix, transcode_json=args.json,
                    ros2=args.ros2, joints=args.joints).open()
@@ -44,7 +43,7 @@ def run(args) -> int:
                   + (f" for {args.duration:g} s" if args.duration else ""),
                   file=sys.stderr, flush=True)
             print("pwmp-record: ready", file=sys.stderr, flush=True)
-            stop.wait(args.duration)
+            wait_stop(stop, args.duration)
             rec.stop()  # undeclared while the session is still open
     print(rec.stats.summary(args.out))
     return 0

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import signal
 import sys
 import threading
 
 from pwmp.cli._args import add_recording_arguments, non_negative_float, positive_int
+from pwmp.cli._signals import stop_on_signals
 from pwmp.cli._zenoh import add_wait_argument, add_zenoh_arguments, open_session
 
 
@@ -48,8 +48,7 @@ def run(args) -> int:
                                  recording=load_data(args) if foreign else None)
     robot = args.robot or ("r1" if kind == "csv" else None)
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop_on_signals(stop)
     with open_session(args, "replay") as session:
         replayer = Replayer(session, robot, args.prefix, speed=args.speed,
                             wait_subscribers=args.wait, stop=stop,
