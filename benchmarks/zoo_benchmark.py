@@ -32,6 +32,7 @@ from detection_common import RegressorPeer
 from pwmp.models.core.records import CalibrationConfig
 from pwmp.models.fit import autotune as at
 from pwmp.models.fit.fitting import FitConfig
+from pwmp.models.sim.arms import ARMS, urdf_path
 from pwmp.models.sim.zoo import robot
 from zoo_episodes import (
     FULL_GRID,
@@ -98,6 +99,11 @@ def parse():
                         "'calibration.KEY=VALUE' for its CalibrationConfig, which the "
                         "peer and the oracles are calibrated with too), e.g. --set th=0.5 "
                         "--set calibration.method=trajmax; for tuning on DEVELOPMENT robots")
+    p.add_argument("--kinematics", action="store_true",
+                   help="fit each simulated arm with its URDF's kinematics (library "
+                   "rigid_body, FitConfig.urdf): what a user who knows the arm's geometry "
+                   "but not its masses, tools, payloads or friction gives; SCARAs and "
+                   "recordings without a URDF keep the configured library")
     p.add_argument("--tag", default="")
     args = p.parse_args()
     args.fit_config = fit_config_or_exit(p, args.set)
@@ -274,6 +280,16 @@ class Phases:
         self._mark()
 
 
+def robot_fit_config(bot, args) -> FitConfig:
+    """The fitted model's FitConfig for ``bot``: ``args.fit_config``, with the arm's
+    URDF (library rigid_body) under ``--kinematics``."""
+    kind = getattr(bot, "kind", None)
+    if not getattr(args, "kinematics", False) or kind not in ARMS:
+        return args.fit_config
+    return dataclasses.replace(args.fit_config, library="rigid_body",
+                               urdf=str(urdf_path(kind)))
+
+
 def run_robot(name, motion, split, args):
     n_fit, n_test, n_ep, dur_of = sizes(args)
     bot = robot(name)
@@ -288,14 +304,16 @@ def run_robot(name, motion, split, args):
     clock.done("simulation (fit, test, episodes)")
     res = {"robot": name, "split": split, "n_axes": bot.n_axes, "rate_hz": bot.rate_hz,
            "motion": motion, "trajectory_s": dur, "fit_rows": fit_rec.n_samples}
-    fitted, res["fitted"] = fit_measured(fit_rec, args.fit_config, f"{name} defaults")
+    cfg = robot_fit_config(bot, args)
+    res["library"] = cfg.library
+    fitted, res["fitted"] = fit_measured(fit_rec, cfg, f"{name} defaults")
     literal, res["literal"] = fit_measured(fit_rec, FitConfig(mode="literal"),
                                            f"{name} literal")
     if fitted is None:
         return res
     clock.done("fits (forked children)")
     ids = fit_rec.trajectory_ids()
-    poly_ids, cal_ids = calibration_split(ids, args.fit_config)
+    poly_ids, cal_ids = calibration_split(ids, cfg)
     cal_rec = fit_rec.select_trajectories(cal_ids)
     scale = [a.y_scale for a in fitted.axes]
     t0 = time.perf_counter()
@@ -313,7 +331,7 @@ def run_robot(name, motion, split, args):
             for s in models if s.name in ("fitted", "literal")}
     for s in models[-3:]:
         cals[s.name] = calibrate(s, cal_rec, CalibrationConfig.from_dict(
-            args.fit_config.calibration))
+            cfg.calibration))
     test_rec = sim["test"][0]
     res["zero_m95"] = zero_m95(fitted, test_rec)
     for s in models:
@@ -443,7 +461,8 @@ def main():
             results.append(s)
     meta = {"machine": machine(), "quick": args.quick, "split": args.split,
             "fa_hours": args.fa_hours, "jobs": args.jobs, "argv": sys.argv[1:], "wall_s": time.perf_counter() - t0,
-            "fit_config": vars(args.fit_config), "set": args.set, "grid": FULL_GRID,
+            "fit_config": vars(args.fit_config), "set": args.set,
+            "kinematics": args.kinematics, "grid": FULL_GRID,
             "schunk": args.schunk}
     text = write_report(results, meta, args.tag)
     print(text)

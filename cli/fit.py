@@ -14,15 +14,16 @@ import time
 import warnings
 from pathlib import Path
 
-from pwmp.cli._args import (add_recording_arguments, axes_list, interval, load_data,
-                            non_negative_float, positive_float, positive_int)
+from pwmp.cli._args import (add_recording_arguments, axes_list, interval, joint_names,
+                            load_data, non_negative_float, positive_float, positive_int)
 
-LIBRARIES = ("monomial", "manipulator")
+LIBRARIES = ("monomial", "manipulator", "rigid_body")
 SOLVERS = ("omp", "lassolarscv", "lassolarsic")
 MODES = ("merged", "grown", "literal")  # pwmp.models.fit.fitting.MODES (tested equal)
 
 #: command-line destination -> FitConfig field (only those the user gave are passed)
-_CONFIG_FIELDS = ("th", "degree", "library", "axis_kinds", "solver", "mode", "axes",
+_CONFIG_FIELDS = ("th", "degree", "library", "urdf", "urdf_joints", "axis_kinds",
+                  "solver", "mode", "axes",
                   "seed", "jobs", "max_iter", "n_min", "merge_ratio", "coverage_target")
 
 
@@ -31,6 +32,13 @@ def _non_negative_int(text: str) -> int:
     if value < 0:
         raise argparse.ArgumentTypeError(f"{text!r} is not a non-negative integer")
     return value
+
+
+def _urdf(text: str) -> str:
+    path = Path(text)
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"{text!r}: no such URDF file")
+    return str(path.resolve())
 
 
 def _axis_kinds(text: str) -> str:
@@ -84,8 +92,16 @@ def add_arguments(parser) -> None:
     g.add_argument("--degree", type=positive_int, metavar="D",
                    help="maximum total degree d of the monomials (eq. 9)")
     g.add_argument("--library", choices=LIBRARIES,
-                   help="candidate terms: monomials of x (eq. 8) or manipulator "
-                   "base functions (sin/cos q, q̇, q̈, tanh q̇)")
+                   help="candidate terms: monomials of x (eq. 8), manipulator "
+                   "base functions (sin/cos q, q̇, q̈, tanh q̇) or rigid_body (the "
+                   "joint-torque regressor of the URDF's kinematics and friction; the "
+                   "default when --urdf is given)")
+    g.add_argument("--urdf", type=_urdf, metavar="FILE",
+                   help="the robot's URDF: its kinematics (masses, tools, payloads "
+                   "and friction are learned) for the rigid_body library")
+    g.add_argument("--urdf-joints", type=joint_names, metavar="A,B,…",
+                   help="the URDF joints that are the recording's axes, in order "
+                   "(default: the movable joints from the root)")
     g.add_argument("--axis-kinds", type=_axis_kinds, metavar="KINDS",
                    help="R or P per axis, e.g. RRPR (manipulator library; all R "
                    "when left out)")
@@ -154,6 +170,10 @@ def _config(args):
 
     given = {k: getattr(args, k) for k in _CONFIG_FIELDS
              if getattr(args, k, None) is not None}
+    if "urdf_joints" in given:
+        given["urdf_joints"] = tuple(given["urdf_joints"])
+    if "urdf" in given and "library" not in given:
+        given["library"] = "rigid_body"   # the kinematics given: the regressor library
     given.update(_calibration_given(args))
     given.update(_features_given(args))
     return FitConfig(**given)

@@ -224,3 +224,20 @@ def test_false_alarm_counts_under_an_off_delay_equal_the_detectors(calibrated_or
     scan = zs.healthy_onsets(s, cals, rec, params, factors=zs.ETA_FACTORS)
     np.testing.assert_array_equal(shared["onsets"], fast["onsets"])
     np.testing.assert_array_equal(shared["onsets_at"], scan["onsets_at"])
+
+
+def test_kinematics_gives_arms_their_urdf_and_leaves_scaras_alone():
+    import argparse
+
+    from pwmp.models.fit.fitting import FitConfig
+
+    pytest.importorskip("pinocchio")
+    robot_fit_config = zb.robot_fit_config
+    base = FitConfig()
+    on = argparse.Namespace(fit_config=base, kinematics=True)
+    arm, scara = robot("ur5-1"), robot("scara-1")
+    cfg = robot_fit_config(arm, on)
+    assert cfg.library == "rigid_body" and Path(cfg.urdf).is_file()
+    assert cfg.th == base.th and cfg.calibration == base.calibration
+    assert robot_fit_config(scara, on) is base
+    assert robot_fit_config(arm, argparse.Namespace(fit_config=base, kinematics=False)) is base

@@ -84,6 +84,13 @@ def validate_training(library: FeatureLibrary, Xn, y, n_min: int):
     return Xn, y
 
 
+def candidate_terms(library: FeatureLibrary, axis: int) -> np.ndarray | None:
+    """The library terms axis ``axis`` (1-based) may use: its own regressor row and
+    friction for a rigid-body library (``library.axis_terms``); None: every term."""
+    own = getattr(library, "axis_terms", None)
+    return None if own is None else own(axis)
+
+
 def solve_rows(solver: SparseSolver, Phi: np.ndarray, y: np.ndarray, tol):
     """Sparse fit S of eq. (16) on the rows of Φ: (active terms, their coefficients).
 
@@ -171,6 +178,7 @@ class PiecewisePolynomialFitter:
         polynomial is refitted on the training samples where it is the closest.
     random_state : seed of the centre choices and subsamples.
     progress : optional callable receiving one dict per iteration.
+    terms : the library terms this axis may use (``library.axis_terms``); None: all.
 
     The defaults are those of ``pwmp fit``: :class:`~pwmp.models.fit.fitting.FitConfig`
     reads its own from this signature (the paper's literal setting is
@@ -195,8 +203,9 @@ class PiecewisePolynomialFitter:
                  max_fit_rows: int = 2000,
                  domain_margin: float | None = None, neighbourhood: str = "window",
                  n_seed: int = 500, n_refine: int = 1, random_state: int = 0,
-                 progress=None):
+                 progress=None, terms=None):
         self.library = library
+        self.terms = terms
         self.solver = solver
         self.th = th
         self.n_min = n_min
@@ -227,7 +236,11 @@ class PiecewisePolynomialFitter:
 
     # -- the pieces --------------------------------------------------------------
     def _fit_rows(self, Xn, y, rows, tol):
-        return solve_rows(self.solver, self.library.evaluate(Xn[rows]), y[rows], tol)
+        if self.terms is None:
+            return solve_rows(self.solver, self.library.evaluate(Xn[rows]), y[rows], tol)
+        cand = np.asarray(self.terms)
+        t, c = solve_rows(self.solver, self.library.evaluate(Xn[rows], cand), y[rows], tol)
+        return cand[t], c
 
     def _errors(self, Xn, y, rows, terms, coefs):
         if terms.size == 0:

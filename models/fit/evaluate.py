@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from pwmp.models.fit.algorithm import reference_scale
+from pwmp.models.fit.algorithm import candidate_terms, reference_scale
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.model import PwmpModel
 from pwmp.models.core.polyset import min_candidate
@@ -46,15 +46,20 @@ def trivial_percentile(q: float, y: np.ndarray, n_m: int) -> float:
 def single_regressor_residual(library, Xn: np.ndarray, y: np.ndarray,
                               degree: int = SINGLE_DEGREE,
                               max_rows: int = SINGLE_MAX_ROWS,
-                              ridge: float = SINGLE_RIDGE) -> np.ndarray:
+                              ridge: float = SINGLE_RIDGE,
+                              axis: int | None = None) -> np.ndarray:
     """|y − Φ w| of one explicit regressor: a single ridge least-squares fit.
 
     Φ holds the terms of ``library`` (fitted) of total degree ≤ ``degree``; w minimises
     ‖y − Φw‖² + λ‖w‖² on an even stride of at most ``max_rows`` of the given rows, λ =
     ``ridge`` × mean diag(ΦᵀΦ). Returns e (n,) on every given row. One polynomial
-    for all the data: what the piece-wise set of eq. (5) has to beat.
+    for all the data: what the piece-wise set of eq. (5) has to beat. ``axis``
+    (1-based): only the terms the library offers that axis (``axis_terms``).
     """
     terms = np.flatnonzero(library.exponents_.sum(axis=1) <= degree)
+    own = None if axis is None else candidate_terms(library, axis)
+    if own is not None:
+        terms = np.intersect1d(terms, own)
     n = y.shape[0]
     if n == 0:
         return np.empty(0)
@@ -74,7 +79,7 @@ def single_regressor_residual(library, Xn: np.ndarray, y: np.ndarray,
 
 
 def baseline_scores(model: PwmpModel, Xn: np.ndarray, y: np.ndarray,
-                    rows: np.ndarray) -> dict:
+                    rows: np.ndarray, axis: int | None = None) -> dict:
     """``{"zero": {q: ...}, "single": {q: ...}, "n_samples"}``: percentiles of |e| of
     the zero predictor and of the single regressor on ``rows`` (bool mask), divided
     by median |y| of those rows like M_q of eq. (22); NaN when no row."""
@@ -85,7 +90,8 @@ def baseline_scores(model: PwmpModel, Xn: np.ndarray, y: np.ndarray,
         return {**out, "n_samples": 0}
     y_med = reference_scale(y_r)
     errs = {"zero": np.abs(y_r),
-            "single": single_regressor_residual(model.library, Xn[rows], y_r)}
+            "single": single_regressor_residual(model.library, Xn[rows], y_r,
+                                                axis=axis)}
     return {**{b: {str(q): float(np.percentile(e, q)) / y_med for q in PERCENTILES}
                for b, e in errs.items()}, "n_samples": int(y_r.size)}
 
@@ -161,7 +167,7 @@ def evaluate(model: PwmpModel, rec: Recording, *, fault_size: float = 0.10,
         # the rows the model is scored on; an axis without polynomial: the domain's
         if baselines:
             rows = np.isfinite(e) if np.isfinite(e).any() else domain
-            scores["baselines"] = baseline_scores(model, Xn, y, rows)
+            scores["baselines"] = baseline_scores(model, Xn, y, rows, a.axis)
         ef = min_candidate(cf)
         both = np.isfinite(e) & np.isfinite(ef)
         base = float(np.mean(e[both])) if both.any() else float("nan")

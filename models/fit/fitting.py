@@ -23,7 +23,7 @@ import numpy as np
 from pwmp.models import __version__
 from pwmp.models.fit.adequacy import data_warnings, warn_data
 from pwmp.models.fit.coverage import COVERAGE_TARGET, settle_axis
-from pwmp.models.fit.algorithm import DOMAIN_MARGIN, PiecewisePolynomialFitter
+from pwmp.models.fit.algorithm import DOMAIN_MARGIN, PiecewisePolynomialFitter, candidate_terms
 from pwmp.models.fit.algorithm import MODES as _CUBE_MODES
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.records import CalibrationConfig
@@ -52,8 +52,12 @@ _merged = partial(_default, SegmentMergingFitter)
 class FitConfig:
     """Every choice of a fit; stored in the model's metadata.
 
-    ``library`` "manipulator" or "monomial"; ``axis_kinds`` a string such as "RRPR"
-    (manipulator library; all rotary when empty); ``axes`` 1-based axes to fit (all
+    ``library`` "manipulator", "monomial" or "rigid_body" (the joint-torque regressor
+    of the arm's kinematics read from the URDF ``urdf``, its axes the movable joints
+    from the root or ``urdf_joints``, plus friction: :mod:`pwmp.models.core.rigid_body`;
+    a polynomial of degree 1 in those columns, each axis on its own regressor row);
+    ``axis_kinds`` a string such as "RRPR" (manipulator library; all rotary when empty;
+    the rigid-body library takes them from the URDF); ``axes`` 1-based axes to fit (all
     when empty). ``gram_gib``: memory the merged mode may give to the per-trajectory
     Gram matrices (one p × p matrix per trajectory, shared by all axes, plus those of the
     clusters being merged); beyond it the fits run on subsampled rows (slower).
@@ -79,6 +83,8 @@ class FitConfig:
     th: float = _cube("th")
     degree: int = 3
     library: str = "manipulator"
+    urdf: str = ""
+    urdf_joints: tuple = ()
     axis_kinds: str = ""
     friction_eps: tuple = (0.003, 0.01, 0.03, 0.1)
     stribeck: bool = True
@@ -156,7 +162,8 @@ def make_fitter(cfg: FitConfig, library, axis: int, progress=None):
         raise PwmpError(f"unknown mode {cfg.mode!r} (choose from {MODES})")
     solver = make_solver(cfg.solver, **cfg.solver_params())
     common = dict(th=cfg.th_of(axis), q=cfg.q, n_min=cfg.n_min,
-                  random_state=cfg.seed * 1009 + axis, progress=progress)
+                  random_state=cfg.seed * 1009 + axis, progress=progress,
+                  terms=candidate_terms(library, axis))
     if cfg.mode == "merged":
         return SegmentMergingFitter(library, solver, merge_ratio=cfg.merge_ratio,
                                     n_candidates=cfg.n_candidates,
@@ -249,10 +256,14 @@ def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress):
 
     from pwmp.models.core.polyset import PolynomialSet
 
-    with threadpool_limits(limits=1):  # jobs-independent results (see _fit_axis)
-        # the rows are split by cfg.seed alone: every axis sees the same split
-        design = make_fitter(cfg, library, axes[0]).build_design(
-            Xn, Y, traj, random_state=cfg.seed, jobs=jobs)
+    # a library that gives each axis terms of its own (rigid body): a design per axis
+    shared = candidate_terms(library, axes[0]) is None
+    design = None
+    if shared:
+        with threadpool_limits(limits=1):  # jobs-independent results (see _fit_axis)
+            # the rows are split by cfg.seed alone: every axis sees the same split
+            design = make_fitter(cfg, library, axes[0]).build_design(
+                Xn, Y, traj, random_state=cfg.seed, jobs=jobs)
 
     def one(k, report):
         a = axes[k]
@@ -260,14 +271,14 @@ def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress):
         def fit_at(th, own_design=False):
             fitter = make_fitter(replace(cfg, th=th), library, a,
                                  lambda r: report(a, r) if r["accepted"] else None)
-            if own_design:  # split by the axis' seed, screened for this axis alone
+            if own_design or design is None:  # split by the axis' seed, own terms
                 fitter.fit(Xn, Y[:, k], groups=traj)
             else:
                 fitter.fit_design(design, k)
             return fitter.polyset_, fitter.y_ref_, _fit_info(fitter, Y.shape[0])
 
         def refit(th):  # the coverage rule's refit at another th
-            res = fit_at(th, own_design=not cfg.reuse_design)
+            res = fit_at(th, own_design=not (cfg.reuse_design and shared))
             report(a, None)  # a refit shows its end like the first fit
             return res
 
@@ -374,6 +385,39 @@ def calibration_split(ids: np.ndarray, holdout: float
     return np.setdiff1d(ids, cal_ids), cal_ids
 
 
+def fit_library(cfg: FitConfig, n_axes: int, norm: Normalizer):
+    """The feature library of ``cfg`` for ``n_axes`` axes on features normalised by
+    ``norm`` (the rigid-body library reads its kinematic chain from ``cfg.urdf``)."""
+    params = {}
+    if cfg.library in ("manipulator", "rigid_body"):
+        params = {"friction_eps": tuple(cfg.friction_eps), "stribeck": cfg.stribeck}
+    if cfg.library == "manipulator":
+        params["friction_degree"] = cfg.friction_degree
+    degree = cfg.degree
+    kinds = cfg.axis_kinds
+    if cfg.library == "rigid_body":
+        if not cfg.urdf:
+            raise PwmpError("the rigid_body library needs the robot's URDF (--urdf FILE)")
+        from pwmp.models.core.kinematics import SerialChain
+
+        chain = SerialChain.from_urdf(cfg.urdf, joints=list(cfg.urdf_joints) or None,
+                                      n_axes=n_axes)
+        chain_kinds = "".join(chain.kinds)
+        if kinds and kinds != chain_kinds:
+            raise PwmpError(f"axis kinds {kinds!r} differ from the URDF's {chain_kinds!r}")
+        kinds, degree = chain_kinds, 1   # τ is linear in the regressor's columns
+        params.update(chain=chain, x_scale=norm.scale_)
+    elif cfg.urdf:
+        raise PwmpError(f"a URDF is used by the rigid_body library only, not by "
+                        f"{cfg.library!r}")
+    kinds = kinds or "R" * n_axes
+    if len(kinds) != n_axes:
+        raise PwmpError(f"axis kinds {kinds!r} do not give one letter per each of "
+                        f"the {n_axes} axes")
+    return make_library(cfg.library, degree=degree, n_features=norm.scale_.size,
+                        q_scale=norm.scale_[:n_axes], axis_kinds=kinds, **params)
+
+
 def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
               calibrate=None) -> PwmpModel:
     """Fit every requested axis of ``rec`` (Algorithm 1) and calibrate η.
@@ -402,16 +446,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     Xn = norm.transform(X)
     lo, hi = Xn.min(axis=0), Xn.max(axis=0)
     pad = 0.05 * (hi - lo)
-    kinds = cfg.axis_kinds or "R" * rec.n_axes
-    if len(kinds) != rec.n_axes:
-        raise PwmpError(f"axis kinds {kinds!r} do not give one letter per each of "
-                        f"the {rec.n_axes} axes")
-    library = make_library(cfg.library, degree=cfg.degree, n_features=X.shape[1],
-                           q_scale=norm.scale_[:rec.n_axes], axis_kinds=kinds,
-                           **({"friction_eps": tuple(cfg.friction_eps),
-                               "stribeck": cfg.stribeck,
-                               "friction_degree": cfg.friction_degree}
-                              if cfg.library == "manipulator" else {}))
+    library = fit_library(cfg, rec.n_axes, norm)
     axes = cfg.axes or list(range(1, rec.n_axes + 1))
     bad = [a for a in axes if not 1 <= a <= rec.n_axes]
     if bad:

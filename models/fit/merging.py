@@ -101,7 +101,8 @@ class SegmentDesign:
     def build(cls, library: FeatureLibrary, Xn: np.ndarray, Y: np.ndarray,
               groups, *, n_min: int, segment_rows: int, holdout: float, fit_rows: int,
               check_rows: int, gram: bool, gram_bytes: int, random_state: int,
-              jobs: int = 1, screen: int = 0, screen_rows: int = 0) -> SegmentDesign:
+              jobs: int = 1, screen: int = 0, screen_rows: int = 0,
+              terms: np.ndarray | None = None) -> SegmentDesign:
         """Cut (Xn, Y) into segments and evaluate what the fits need.
 
         ``Y`` (n, T): the targets (one per axis). ``gram``: whether the solver can fit
@@ -110,7 +111,9 @@ class SegmentDesign:
         so the result does not depend on ``jobs``). ``screen`` > 0: the columns are
         the terms :func:`~pwmp.models.fit.screening.screen_terms` keeps with
         ``screen`` terms per target on ``screen_rows`` fit rows drawn evenly over the
-        segments (seeded by ``random_state``). The other parameters are those of
+        segments (seeded by ``random_state``). ``terms``: the candidate library terms
+        (the columns, no screening; None: the whole library or the screened terms).
+        The other parameters are those of
         :class:`SegmentMergingFitter`, whose :meth:`~SegmentMergingFitter.build_design`
         passes them.
         """
@@ -130,8 +133,9 @@ class SegmentDesign:
             n_chk = max(1, int(round(holdout * rows.size)))
             chk_idx.append(np.sort(perm[:min(n_chk, check_rows)]))
             fit_idx.append(np.sort(perm[n_chk:][:fit_rows]))
-        terms = None
-        if screen > 0:
+        if terms is not None:
+            terms = np.asarray(terms, dtype=np.int64)
+        elif screen > 0:
             pick, piece = subsample_rows(fit_idx, screen_rows, np.random.default_rng(
                 [random_state, 1]))
             terms = screen_terms(library, Xn[pick], Y[pick], screen, groups=piece)
@@ -195,6 +199,8 @@ class SegmentMergingFitter:
         solver's term cap; the tolerance stops exact data early, Definition 1).
     random_state : seed of every subsample.
     progress : optional callable receiving one dict per merge (Fig. 5 analogue).
+    terms : the library terms this target may use (e.g. an axis' own regressor row,
+        ``library.axis_terms``); None: every term (screened above ``screen_above``).
 
     Attributes
     ----------
@@ -215,12 +221,13 @@ class SegmentMergingFitter:
                  screen_terms: int = 150, screen_rows: int = 6000,
                  screen_above: int = 1500, gram_bytes: int = 2 ** 30, offset_terms: int = 10,
                  fit_tol: float = 0.05,
-                 random_state: int = 0, progress=None):
+                 random_state: int = 0, progress=None, terms=None):
         self.library = library
         self.solver = solver
         self.th = th
         self.q = q
         self.n_min = n_min
+        self.terms = terms
         self.merge_ratio = merge_ratio
         self.n_candidates = n_candidates
         self.segment_rows = segment_rows
@@ -341,7 +348,7 @@ class SegmentMergingFitter:
             random_state=self.random_state if random_state is None else random_state,
             jobs=jobs, screen=(self.screen_terms
                                if self.library.n_terms > self.screen_above else 0),
-            screen_rows=self.screen_rows)
+            screen_rows=self.screen_rows, terms=self.terms)
 
     def fit_design(self, design: SegmentDesign, target: int = 0) -> SegmentMergingFitter:
         """Fit target column ``target`` of a :class:`SegmentDesign` (shared by axes)."""

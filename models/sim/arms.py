@@ -72,15 +72,22 @@ def _pin():
     return pinocchio
 
 
-def load_arm(kind: str):
-    """Pinocchio model of an arm kind, reduced to its first ``ARMS[kind][1]`` joints."""
+def urdf_path(kind: str) -> Path:
+    """The URDF of an arm kind in example-robot-data (its first ``ARMS[kind][1]``
+    movable joints are the arm's axes)."""
     if kind not in ARMS:
         raise PwmpError(f"unknown arm {kind!r}; expected one of {', '.join(ARMS)}")
-    pin = _pin()
-    rel, n_keep = ARMS[kind]
-    path = robots_dir() / rel
+    path = robots_dir() / ARMS[kind][0]
     if not path.is_file():
         raise ZooUnavailable(f"{path}: URDF of {kind} not found in example-robot-data")
+    return path
+
+
+def load_arm(kind: str):
+    """Pinocchio model of an arm kind, reduced to its first ``ARMS[kind][1]`` joints."""
+    path = urdf_path(kind)
+    pin = _pin()
+    n_keep = ARMS[kind][1]
     model = pin.buildModelFromUrdf(str(path))
     lock = list(range(n_keep + 1, model.njoints))
     if lock:
