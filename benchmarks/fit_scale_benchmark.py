@@ -23,7 +23,9 @@ Full grid: axes 4/6/7 × rows 20k/80k/160k at 2 500 rows a piece, pieces 8/32/64
 library on 4 axes, the default fit on 6 axes at 20 k (the 160 k cell's ratio is then the growth with the
 rows). ``--cells 6x160000x64,...`` replaces the grid's cells (and keeps the baselines
 of their axis counts); ``--first-design`` runs each cell also with
-``FitConfig(reuse_design=True)`` (coverage refits on the first fit's design). Writes
+``FitConfig(reuse_design=True)`` (coverage refits on the first fit's design);
+``--kinematics`` runs each arm cell also with the rigid-body library on the arm's URDF
+(``FitConfig(library="rigid_body", urdf=...)``). Writes
 ``benchmarks/out/fit_scale_benchmark{tag}.json``, ``.md`` and ``.png``.
 
 ``--quality ROBOTS`` (comma list; ``builtin`` is the built-in SCARA): instead of the
@@ -52,8 +54,11 @@ TARGET_ROWS = 160_000
 
 #: the baselines: the whole library (as before the screening), the default fit (on a
 #: smaller cell: the growth), the coverage refits on the first fit's design
+#: "kinematics": the rigid-body library on the arm's own URDF (ARM_URDF: resolved per robot)
+ARM_URDF = "<the arm's URDF>"
 BASELINES = {"whole library": {"screen_terms": 0}, "default": {},
-             "first design": {"reuse_design": True}}
+             "first design": {"reuse_design": True},
+             "kinematics": {"library": "rigid_body", "urdf": ARM_URDF}}
 
 
 def grid(quick: bool):
@@ -98,6 +103,10 @@ def _child(conn, axes, rows, pieces, overrides):
         bot = robot(name)
         rec = bot.simulate(pieces, rows / pieces / bot.rate_hz, 11, motion=motion)[0]
         overrides = dict(overrides or {})
+        if overrides.get("urdf") == ARM_URDF:
+            from pwmp.models.sim.arms import urdf_path
+
+            overrides["urdf"] = str(urdf_path(bot.kind))
         if "screen_terms" in overrides:  # the baseline: the fitter as it was
             screen_terms = overrides.pop("screen_terms")
             own = merging.SegmentMergingFitter.__init__
@@ -280,6 +289,9 @@ def main():
                    help="run these cells (axes x rows x pieces) instead of the grid's")
     p.add_argument("--first-design", action="store_true",
                    help="also run every cell with FitConfig(reuse_design=True)")
+    p.add_argument("--kinematics", action="store_true",
+                   help="also run every arm cell with the rigid-body library on the "
+                   "arm's URDF (FitConfig(library='rigid_body', urdf=...))")
     args = p.parse_args()
     if args.quality:
         quality(args.quality.split(","), args.tag)
@@ -288,8 +300,11 @@ def main():
     if args.cells:  # the grid's baselines of the axis counts these cells have
         cells = parse_cells(args.cells)
         baselines = [b for b in baselines if b[0] in {c[0] for c in cells}]
+    plain = list(cells)
     if args.first_design:
-        cells += [c + ("first design",) for c in cells]
+        cells += [c + ("first design",) for c in plain]
+    if args.kinematics:   # arms only: the SCARAs have no URDF
+        cells += [c + ("kinematics",) for c in plain if c[0] != 4]
     base = {}
     for axes, rows, pieces, name in baselines:
         log(f"baseline ({name}): {axes} axes, {rows} rows, {pieces} pieces")

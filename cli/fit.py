@@ -165,6 +165,13 @@ def add_arguments(parser) -> None:
                    f"healthy trajectories (default {MAX_FA_PER_HOUR:g})")
 
 
+def _library_text(cfg) -> str:
+    """The library as the summary names it (the rigid-body one: its URDF)."""
+    if cfg.library == "rigid_body":
+        return f"rigid_body of {Path(cfg.urdf).name}"
+    return f"degree {cfg.degree}, {cfg.library}"
+
+
 def _config(args):
     from pwmp.models.fit.fitting import FitConfig
 
@@ -382,7 +389,7 @@ def run(args) -> int:
     axes = cfg.axes or list(range(1, rec.n_axes + 1))
     print(f"pwmp fit: {rec.n_samples} rows, {rec.trajectory_ids().size} trajectories, "
           f"{rec.n_axes} axes; fitting axes {','.join(map(str, axes))} (th "
-          f"{cfg.th}, degree {cfg.degree}, {cfg.library}, {cfg.solver}, {cfg.mode}) "
+          f"{cfg.th}, {_library_text(cfg)}, {cfg.solver}, {cfg.mode}) "
           "and calibrating η", file=sys.stderr)
     t0 = time.perf_counter()
     with warnings.catch_warnings():  # said once, in the summary below
