@@ -184,7 +184,12 @@ def base_dependence(library: Any) -> np.ndarray:
     """(n_g, n_x) bool: the input features each base feature g_l of ``library`` is a
     function of, read from its base names (``q3``, ``sin(q3)``, ``tanh(qd3/0.01)``,
     ``x3``: :mod:`pwmp.models.core.library`). A name without such a variable depends on
-    every feature (a library of another kind is never under-checked)."""
+    every feature (a library of another kind is never under-checked). A library with
+    an explicit ``dependence_`` matrix (:class:`~pwmp.models.core.rigid_body.
+    RigidBodyLibrary`) gives it instead."""
+    explicit = getattr(library, "dependence_", None)
+    if explicit is not None:
+        return np.asarray(explicit, dtype=bool)
     n_x = int(library.n_features_in_)
     names = list(library.base_names_)
     n = n_x // 3
@@ -221,7 +226,10 @@ def term_features(library: Any, polyset: Any) -> np.ndarray:
 def periodic_features(library: Any) -> dict[int, float]:
     """Feature column → radians per normalised unit, for the rotary joints that enter
     ``library`` through sin and cos only (:class:`~pwmp.models.core.library.
-    ManipulatorLibrary`); empty for other libraries."""
+    ManipulatorLibrary`, and a library's own ``periodic_columns()``: :class:`~pwmp.
+    models.core.rigid_body.RigidBodyLibrary`); empty for other libraries."""
+    if hasattr(library, "periodic_columns"):
+        return library.periodic_columns()
     if getattr(library, "kind", None) != "manipulator":
         return {}
     return {i: float(library.q_scale[i]) for i, k in enumerate(library.axis_kinds)

@@ -127,6 +127,11 @@ class FeatureLibrary:
         terms = np.asarray(terms)
         return evaluate_monomials(G, self.exponents_[terms], self.slots_[terms])
 
+    def axis_terms(self, axis: int) -> np.ndarray | None:
+        """Indices into ``exponents_`` of the terms axis ``axis`` (1-based) may use;
+        None: every term."""
+        return None
+
     def term_names(self, terms=None) -> list[str]:
         check_is_fitted(self, "exponents_")
         ex = self.exponents_ if terms is None else self.exponents_[np.asarray(terms)]
@@ -154,6 +159,9 @@ class FeatureLibrary:
                                      stribeck=bool(d.get("stribeck", False)),
                                      friction_degree=int(d.get("friction_degree", 1)),
                                      q_scale=tuple(d["q_scale"]))
+        elif kind == "rigid_body":
+            from pwmp.models.core.rigid_body import rigid_body_from_dict
+            return rigid_body_from_dict(d)
         else:
             raise PwmpError(f"unknown feature library {kind!r}")
         return lib.fit(d["n_features_in"])
@@ -237,14 +245,7 @@ class ManipulatorLibrary(FeatureLibrary):
             names += [f"sin(q{i})", f"cos(q{i})"] if k == "R" else [f"q{i}"]
         names += [f"qd{i}" for i in range(1, n + 1)]
         names += [f"qdd{i}" for i in range(1, n + 1)]
-        for k, eps in enumerate(self._eps(), start=1):
-            names += [f"tanh(qd{i}/{eps:g})" for i in range(1, n + 1)]
-        if self.stribeck:
-            e0 = self._eps()[0]
-            for eps in self._eps():
-                names += [f"tanh(qd{i}/{e0:g})*exp(-(qd{i}/{eps:g})^2)"
-                          for i in range(1, n + 1)]
-        return names
+        return names + friction_names(n, self._eps(), self.stribeck)
 
     def _keep_terms(self, table):
         keep = np.ones(table.shape[0], dtype=bool)
@@ -305,7 +306,7 @@ class ManipulatorLibrary(FeatureLibrary):
         result does not depend on how many rows are evaluated at once.
         """
         L = self._layout()
-        n, rows = L["n"], X.shape[0]
+        n = L["n"]
         if L["q_scale"].size:
             ang = X[:, L["rot"]] * L["q_scale"]
             out[:, L["sin"]] = np.sin(ang)
@@ -315,15 +316,7 @@ class ManipulatorLibrary(FeatureLibrary):
         c = L["kin"]
         out[:, c:c + 2 * n] = X[:, n:3 * n]             # q̇ then q̈
         c += 2 * n
-        vel = X[:, n:2 * n]
-        m = L["n_eps"] * n
-        ratio = vel[:, None, :] / L["eps"]              # (rows, n_eps, n): q̇_i / ε_k
-        sign = np.tanh(ratio)
-        out[:, c:c + m] = sign.reshape(rows, m)
-        c += m
-        if self.stribeck:
-            hump = sign[:, :1, :] * np.exp(-(ratio ** 2))  # tanh(q̇/ε₁)·exp(−(q̇/ε_k)²)
-            out[:, c:c + m] = hump.reshape(rows, m)
+        friction_into(X[:, n:2 * n], L["eps"], self.stribeck, out[:, c:])
 
     def to_dict(self):
         d = super().to_dict()
@@ -331,6 +324,33 @@ class ManipulatorLibrary(FeatureLibrary):
                  stribeck=self.stribeck, friction_degree=self.friction_degree,
                  q_scale=list(self.q_scale))
         return d
+
+
+def friction_names(n: int, eps, stribeck: bool) -> list[str]:
+    """Names of :func:`friction_into`'s columns for joints 1..n: tanh(qd_i/ε_k) for
+    each scale (scale-major), then with ``stribeck`` the humps
+    tanh(qd_i/ε_1)·exp(−(qd_i/ε_k)²)."""
+    names = [f"tanh(qd{i}/{e:g})" for e in eps for i in range(1, n + 1)]
+    if stribeck:
+        names += [f"tanh(qd{i}/{eps[0]:g})*exp(-(qd{i}/{e:g})^2)"
+                  for e in eps for i in range(1, n + 1)]
+    return names
+
+
+def friction_into(vel: np.ndarray, eps: np.ndarray, stribeck: bool,
+                  out: np.ndarray) -> None:
+    """The friction dictionary of normalised velocities ``vel`` (rows, n) written
+    into the first columns of ``out``, in :func:`friction_names` order: the smooth sign
+    tanh(q̇_i/ε_k) and the Stribeck hump tanh(q̇_i/ε_1)·exp(−(q̇_i/ε_k)²); ``eps`` is
+    the (n_eps, 1) column of scales."""
+    rows, n = vel.shape
+    m = eps.shape[0] * n
+    ratio = vel[:, None, :] / eps                   # (rows, n_eps, n): q̇_i / ε_k
+    sign = np.tanh(ratio)
+    out[:, :m] = sign.reshape(rows, m)
+    if stribeck:
+        hump = sign[:, :1, :] * np.exp(-(ratio ** 2))  # tanh(q̇/ε₁)·exp(−(q̇/ε_k)²)
+        out[:, m:2 * m] = hump.reshape(rows, m)
 
 
 def _index(cols: list[int]):
@@ -346,10 +366,19 @@ def _index(cols: list[int]):
 
 def make_library(name: str, *, degree: int, n_features: int, q_scale=None,
                  axis_kinds=None, **params) -> FeatureLibrary:
-    """Library by name (``"monomial"`` or ``"manipulator"``), fitted to n_features.
+    """Library by name (``"monomial"``, ``"manipulator"`` or ``"rigid_body"``), fitted
+    to n_features.
 
-    ``params`` go to the manipulator library (friction_eps, stribeck, friction_degree).
+    ``params`` go to the manipulator library (friction_eps, stribeck, friction_degree)
+    or to :class:`~pwmp.models.core.rigid_body.RigidBodyLibrary` (chain, a
+    SerialChain or its dict, required; x_scale, friction_eps, stribeck, armature,
+    viscous). The rigid-body library ignores ``degree`` and ``q_scale`` (its terms are
+    its base features, exact at degree 1; x_scale carries the scales of q).
     """
+    if name == "rigid_body":
+        from pwmp.models.core.rigid_body import make_rigid_body_library
+        return make_rigid_body_library(n_features=n_features, axis_kinds=axis_kinds,
+                                       **params)
     if name == "monomial":
         return MonomialLibrary(degree=degree).fit(n_features)
     if name == "manipulator":
@@ -357,4 +386,5 @@ def make_library(name: str, *, degree: int, n_features: int, q_scale=None,
         kinds = tuple(axis_kinds) if axis_kinds else ("R",) * n
         return ManipulatorLibrary(axis_kinds=kinds, degree=degree, q_scale=q_scale,
                                   **params).fit(n_features)
-    raise PwmpError(f"unknown feature library {name!r} (monomial, manipulator)")
+    raise PwmpError(f"unknown feature library {name!r} (monomial, manipulator, "
+                    "rigid_body)")

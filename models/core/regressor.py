@@ -7,12 +7,13 @@ order of Pinocchio's ``Inertia.toDynamicParameters`` and
 *Rigid Body Dynamics Algorithms*, §5.3), with a_0 = −g so gravity enters through the
 accelerations:
 
-- forward:  v_i = X_i v_{i−1} + S_i q̇_i,  a_i = X_i a_{i−1} + S_i q̈_i + v_i ×ₘ S_i q̇_i;
-- per link: f_i = A_i(v_i, a_i) θ_i, A_i the 6×10 body-force regressor of
-  f = I a + v ×* I v;
-- backward: Y[i, block j] = S_iᵀ X*_{i←j} A_j for j ≥ i.
+- forward: body-frame angular velocity ω_i, acceleration α_i and origin acceleration
+  β_i (a_0 = −g), world axes z_i and origins o_i;
+- per link: the wrench f_j = I_j a_j + v_j ×* I_j v_j, linear in θ_j;
+- projection: Y[i, block j] = S_iᵀ X*_{i←j} A_j for j ≥ i, written as the moment
+  of f_j about o_i along z_i (no chained 6×6 transforms).
 
-O(n²) 6×10 products per row, vectorised over rows (evaluated in row chunks).
+O(n²) products of 3-vectors per row, vectorised over rows (evaluated in row chunks).
 """
 
 from __future__ import annotations
@@ -31,90 +32,81 @@ CHUNK_ROWS = 4096
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise a × b of (N, 3) arrays (np.cross is slow on small last axes)."""
-    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
-                     a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+    """a × b over the last axis (broadcast; np.cross is slow on small last axes)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
-def _skew_apply(a: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """a × B column by column: a (N, 3), B (N, 3, k) → (N, 3, k)."""
-    a0, a1, a2 = (a[:, i, None] for i in range(3))
-    return np.stack([a1 * B[:, 2] - a2 * B[:, 1], a2 * B[:, 0] - a0 * B[:, 2],
-                     a0 * B[:, 1] - a1 * B[:, 0]], axis=1)
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
-def body_regressor(w: np.ndarray, v: np.ndarray, dw: np.ndarray,
-                   dv: np.ndarray) -> np.ndarray:
-    """A(v, a) (N, 6, 10) with f = I a + v ×* I v = A θ (angular rows first).
-
-    With β = dv + ω × v: the m column is (0, β); the m c columns are (−[β]×, [α]× +
-    [ω]×²); the inertia columns are (L(α) + ω × L(ω), 0), L(w) p = Ī w for
-    p = (I_xx, I_xy, I_yy, I_xz, I_yz, I_zz).
-    """
-    N = w.shape[0]
-    A = np.zeros((N, 6, 10))
-    beta = dv + _cross(w, v)
-    A[:, 3:, 0] = beta
-    eye = np.broadcast_to(np.eye(3), (N, 3, 3))
-    A[:, :3, 1:4] = -_skew_apply(beta, eye)
-    A[:, 3:, 1:4] = _skew_apply(dw, eye) + _skew_apply(w, _skew_apply(w, eye))
-    for x, cols in ((dw, A[:, :3, 4:]), (w, None)):
-        L = np.zeros((N, 3, 6))
-        L[:, 0, 0], L[:, 0, 1], L[:, 0, 3] = x[:, 0], x[:, 1], x[:, 2]
-        L[:, 1, 1], L[:, 1, 2], L[:, 1, 4] = x[:, 0], x[:, 1], x[:, 2]
-        L[:, 2, 3], L[:, 2, 4], L[:, 2, 5] = x[:, 0], x[:, 1], x[:, 2]
-        if cols is not None:
-            cols += L
-        else:
-            A[:, :3, 4:] += _skew_apply(w, L)
-    return A
+def _apply(R: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """R x for rotations R (N, 3, 3) or (3, 3) and vectors x (N, 3)."""
+    return np.einsum("...ab,...b->...a", R, x)
 
 
-def _chunk(chain: SerialChain, q, qd, qdd) -> np.ndarray:
+def _forward(chain: SerialChain, q, qd, qdd):
+    """Body-frame ω, α and β (origin acceleration minus gravity) of each link, and
+    world axis z_i and origin o_i of each joint (Featherstone §5.3, classical form)."""
     N, n = q.shape
-    w, v = np.zeros((N, 3)), np.zeros((N, 3))
-    dw = np.zeros((N, 3))
-    dv = np.broadcast_to(-chain.gravity, (N, 3)).copy()
-    Rs, ps, A = [], [], []
+    w, dw = np.zeros((N, 3)), np.zeros((N, 3))
+    beta = np.broadcast_to(-chain.gravity, (N, 3))
+    W, o = np.broadcast_to(np.eye(3), (N, 3, 3)), np.zeros((N, 3))
+    body, Z, O = [], np.empty((N, n, 3)), np.empty((N, n, 3))
     for i in range(n):
-        a, kind = chain.axes[i], chain.kinds[i]
-        R0, p = chain.rotations[i], chain.translations[i]
-        if kind == "R":
-            R = R0 @ axis_rotation(a, q[:, i])          # frame i in frame i−1
-            pos = np.broadcast_to(p, (N, 3))
+        a, R0, p0 = chain.axes[i], chain.rotations[i], chain.translations[i]
+        if chain.kinds[i] == "R":
+            R, pos = R0 @ axis_rotation(a, q[:, i]), np.broadcast_to(p0, (N, 3))
         else:
-            R = np.broadcast_to(R0, (N, 3, 3))
-            pos = p + (R0 @ a)[None, :] * q[:, i, None]
-        E = np.swapaxes(R, 1, 2)                          # coordinates i−1 → i
-        # X_i: (ω, v) → (E ω, E (v + ω × p))
-        w_new = np.einsum("nab,nb->na", E, w)
-        v_new = np.einsum("nab,nb->na", E, v + _cross(w, pos))
-        dw_new = np.einsum("nab,nb->na", E, dw)
-        dv_new = np.einsum("nab,nb->na", E, dv + _cross(dw, pos))
-        s_qd, s_qdd = a[None, :] * qd[:, i, None], a[None, :] * qdd[:, i, None]
-        if kind == "R":     # S = (a, 0); v ×ₘ S q̇ = (ω × a q̇, v × a q̇)
-            w_new = w_new + s_qd
-            dw_new = dw_new + s_qdd + _cross(w_new, s_qd)
-            dv_new = dv_new + _cross(v_new, s_qd)
-        else:               # S = (0, a); v ×ₘ S q̇ = (0, ω × a q̇)
-            v_new = v_new + s_qd
-            dv_new = dv_new + s_qdd + _cross(w_new, s_qd)
-        w, v, dw, dv = w_new, v_new, dw_new, dv_new
-        Rs.append(R)
-        ps.append(pos)
-        A.append(body_regressor(w, v, dw, dv))
-    Y = np.zeros((N, n, 10 * n))
-    for j in range(n):
-        F = A[j]                                          # (N, 6, 10) in frame j
-        for i in range(j, -1, -1):
-            sel = slice(0, 3) if chain.kinds[i] == "R" else slice(3, 6)
-            Y[:, i, 10 * j:10 * j + 10] = np.einsum("b,nbk->nk", chain.axes[i], F[:, sel])
-            if i:           # to frame i−1: (R n + p × R f, R f)
-                lin = np.einsum("nab,nbk->nak", Rs[i], F[:, 3:])
-                ang = np.einsum("nab,nbk->nak", Rs[i], F[:, :3]) + _skew_apply(ps[i], lin)
-                F = np.concatenate([ang, lin], axis=1)
-    return Y
+            R, pos = R0, p0 + (R0 @ a)[None, :] * q[:, i, None]
+        acc = beta + _cross(dw, pos) + _cross(w, _cross(w, pos))   # in frame i−1
+        E = np.swapaxes(R, -1, -2)                                   # i−1 → i
+        w, dw, beta = _apply(E, w), _apply(E, dw), _apply(E, acc)
+        s = a[None, :] * qd[:, i, None]
+        if chain.kinds[i] == "R":
+            w = w + s
+            dw = dw + a[None, :] * qdd[:, i, None] + _cross(w, s)
+        else:
+            beta = beta + a[None, :] * qdd[:, i, None] + 2.0 * _cross(w, s)
+        o = o + _apply(W, pos)
+        W = W @ R
+        Z[:, i], O[:, i] = _apply(W, np.broadcast_to(a, (N, 3))), o
+        body.append((W, w, dw, beta))
+    return body, Z, O
+
+
+def _chunk(chain: SerialChain, q, qd, qdd, Y: np.ndarray) -> None:
+    """Y of one chunk of rows, written into ``Y`` (rows, n, 10 n). Joint i's torque from link j's wrench (n_j, f_j) about
+    o_j in frame j is u·n_j + w·f_j with u = W_jᵀ z_i, w = W_jᵀ (z_i × (o_j − o_i))
+    (revolute i) or u = 0, w = W_jᵀ z_i (prismatic i); with n_j, f_j linear in θ_j
+    (f = I a + v ×* I v), the 10 columns are: m: w·β; m c: −u × β − α × w +
+    ω × (ω × w); inertia: L(α)ᵀu + L(ω)ᵀ(u × ω), L(x) p = Ī x."""
+    N, n = q.shape
+    body, Z, O = _forward(chain, q, qd, qdd)
+    rot = np.array([k == "R" for k in chain.kinds])
+    Y[...] = 0.0
+    for j, (W, w, dw, beta) in enumerate(body):
+        zi = Z[:, :j + 1]
+        arm = _cross(zi, O[:, j, None, :] - O[:, :j + 1])
+        uv = np.concatenate([zi, arm], axis=1) @ W      # rows z W = (Wᵀ z)ᵀ
+        u, v = uv[:, :j + 1], uv[:, j + 1:]
+        pri = ~rot[:j + 1]
+        if pri.any():
+            v[:, pri], u[:, pri] = u[:, pri], 0.0
+        w1, a1, b1 = w[:, None], dw[:, None], beta[:, None]
+        blk = Y[:, :j + 1, 10 * j:10 * j + 10]
+        blk[..., 0] = _dot(v, b1)
+        blk[..., 1:4] = -_cross(u, b1) - _cross(a1, v) + _cross(w1, _cross(w1, v))
+        y = _cross(u, w1)
+        for x, t in ((a1, u), (w1, y)):
+            blk[..., 4] += x[..., 0] * t[..., 0]
+            blk[..., 5] += x[..., 1] * t[..., 0] + x[..., 0] * t[..., 1]
+            blk[..., 6] += x[..., 1] * t[..., 1]
+            blk[..., 7] += x[..., 2] * t[..., 0] + x[..., 0] * t[..., 2]
+            blk[..., 8] += x[..., 2] * t[..., 1] + x[..., 1] * t[..., 2]
+            blk[..., 9] += x[..., 2] * t[..., 2]
 
 
 def joint_torque_regressor(chain: SerialChain, q, qd, qdd,
@@ -128,5 +120,5 @@ def joint_torque_regressor(chain: SerialChain, q, qd, qdd,
     out = np.empty((N, n, 10 * n))
     for s in range(0, N, chunk_rows):
         e = min(N, s + chunk_rows)
-        out[s:e] = _chunk(chain, q[s:e], qd[s:e], qdd[s:e])
+        _chunk(chain, q[s:e], qd[s:e], qdd[s:e], out[s:e])
     return out
