@@ -21,7 +21,7 @@ import numpy as np
 
 from pwmp.models.core.errors import PwmpError
 
-__all__ = ["SerialChain", "rpy_matrix", "axis_rotation"]
+__all__ = ["SerialChain", "rpy_matrix"]
 
 _MOVABLE = {"revolute": "R", "continuous": "R", "prismatic": "P"}
 _REFUSED = {"floating", "planar"}
@@ -34,14 +34,6 @@ def rpy_matrix(rpy) -> np.ndarray:
     return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
                      [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
                      [-sp, cp * sr, cp * cr]])
-
-
-def axis_rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Rotations about the unit ``axis`` by ``angle`` (N,) (Rodrigues): (N, 3, 3)."""
-    a = np.asarray(axis, dtype=float)
-    K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
-    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
 
 
 def _floats(text: str | None, n: int, what: str) -> np.ndarray:

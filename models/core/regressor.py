@@ -20,105 +20,139 @@ from __future__ import annotations
 
 import numpy as np
 
-from pwmp.models.core.kinematics import SerialChain, axis_rotation
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.kinematics import SerialChain
 
-__all__ = ["joint_torque_regressor", "PARAMETER_NAMES", "CHUNK_ROWS"]
+__all__ = ["joint_torque_regressor", "regressor_columns", "PARAMETER_NAMES", "CHUNK_ROWS"]
 
 #: inertial parameter names of one link, in θ_j order
 PARAMETER_NAMES = ("m", "m*c_x", "m*c_y", "m*c_z", "I_xx", "I_xy", "I_yy", "I_xz",
                    "I_yz", "I_zz")
-#: rows evaluated at once (bounds the temporaries to O(CHUNK_ROWS · n · 60) floats)
-CHUNK_ROWS = 4096
+#: rows evaluated at once (bounds the temporaries to O(CHUNK_ROWS · n · 10 n) floats)
+CHUNK_ROWS = 8192
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b over the last axis (broadcast; np.cross is slow on small last axes)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+    """a × b of component-major vectors (3, ...) (contiguous rows, broadcast)."""
+    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
 
 
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+def _rotate(R: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """R x, R (3, 3, ...) and x (3, ...) component-major."""
+    return np.stack([R[a, 0] * x[0] + R[a, 1] * x[1] + R[a, 2] * x[2] for a in range(3)])
 
 
-def _apply(R: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """R x for rotations R (N, 3, 3) or (3, 3) and vectors x (N, 3)."""
-    return np.einsum("...ab,...b->...a", R, x)
+def _rotate_t(R: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Rᵀ x, R (3, 3, ...) and x (3, ...) component-major."""
+    return np.stack([R[0, a] * x[0] + R[1, a] * x[1] + R[2, a] * x[2] for a in range(3)])
+
+
+def _rotations(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rotations about the unit ``axis`` by ``angle`` (N,), component-major (3, 3, N):
+    I + sin θ K + (1 − cos θ) K² (Rodrigues)."""
+    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]],
+                  [-axis[1], axis[0], 0.0]])
+    return (np.eye(3)[:, :, None] + K[:, :, None] * np.sin(angle)
+            + (K @ K)[:, :, None] * (1.0 - np.cos(angle)))
 
 
 def _forward(chain: SerialChain, q, qd, qdd):
     """Body-frame ω, α and β (origin acceleration minus gravity) of each link, and
-    world axis z_i and origin o_i of each joint (Featherstone §5.3, classical form)."""
-    N, n = q.shape
-    w, dw = np.zeros((N, 3)), np.zeros((N, 3))
-    beta = np.broadcast_to(-chain.gravity, (N, 3))
-    W, o = np.broadcast_to(np.eye(3), (N, 3, 3)), np.zeros((N, 3))
-    body, Z, O = [], np.empty((N, n, 3)), np.empty((N, n, 3))
+    world axis z_i and origin o_i of each joint (Featherstone §5.3, classical form);
+    q, q̇, q̈ joint-major (n, N), the results component-major (3, N)."""
+    n, N = q.shape
+    w, dw = np.zeros((3, N)), np.zeros((3, N))
+    beta = np.broadcast_to(-chain.gravity[:, None], (3, N))
+    W, o = np.broadcast_to(np.eye(3)[:, :, None], (3, 3, N)), np.zeros((3, N))
+    body, Z, O = [], np.empty((3, n, N)), np.empty((3, n, N))
     for i in range(n):
-        a, R0, p0 = chain.axes[i], chain.rotations[i], chain.translations[i]
+        a, R0, p0 = chain.axes[i][:, None], chain.rotations[i], chain.translations[i]
         if chain.kinds[i] == "R":
-            R, pos = R0 @ axis_rotation(a, q[:, i]), np.broadcast_to(p0, (N, 3))
+            R = np.einsum("ab,bcn->acn", R0, _rotations(chain.axes[i], q[i]))
+            pos = np.broadcast_to(p0[:, None], (3, N))
         else:
-            R, pos = R0, p0 + (R0 @ a)[None, :] * q[:, i, None]
+            R = np.broadcast_to(R0[:, :, None], (3, 3, N))
+            pos = p0[:, None] + (R0 @ chain.axes[i])[:, None] * q[i]
         acc = beta + _cross(dw, pos) + _cross(w, _cross(w, pos))   # in frame i−1
-        E = np.swapaxes(R, -1, -2)                                   # i−1 → i
-        w, dw, beta = _apply(E, w), _apply(E, dw), _apply(E, acc)
-        s = a[None, :] * qd[:, i, None]
+        w, dw, beta = _rotate_t(R, w), _rotate_t(R, dw), _rotate_t(R, acc)
+        s = a * qd[i]
         if chain.kinds[i] == "R":
             w = w + s
-            dw = dw + a[None, :] * qdd[:, i, None] + _cross(w, s)
+            dw = dw + a * qdd[i] + _cross(w, s)
         else:
-            beta = beta + a[None, :] * qdd[:, i, None] + 2.0 * _cross(w, s)
-        o = o + _apply(W, pos)
-        W = W @ R
-        Z[:, i], O[:, i] = _apply(W, np.broadcast_to(a, (N, 3))), o
+            beta = beta + a * qdd[i] + 2.0 * _cross(w, s)
+        o = o + _rotate(W, pos)
+        W = np.einsum("abn,bcn->acn", W, R)
+        Z[:, i], O[:, i] = _rotate(W, np.broadcast_to(a, (3, N))), o
         body.append((W, w, dw, beta))
     return body, Z, O
 
 
-def _chunk(chain: SerialChain, q, qd, qdd, Y: np.ndarray) -> None:
-    """Y of one chunk of rows, written into ``Y`` (rows, n, 10 n). Joint i's torque from link j's wrench (n_j, f_j) about
-    o_j in frame j is u·n_j + w·f_j with u = W_jᵀ z_i, w = W_jᵀ (z_i × (o_j − o_i))
-    (revolute i) or u = 0, w = W_jᵀ z_i (prismatic i); with n_j, f_j linear in θ_j
+def _chunk(chain: SerialChain, q, qd, qdd) -> np.ndarray:
+    """Y of one chunk of rows, parameter-major (n, 10 n, N), from q, q̇, q̈ (n, N).
+
+    Joint i's torque from link j's wrench (n_j, f_j) about o_j in frame j is
+    u·n_j + w·f_j with u = W_jᵀ z_i, w = W_jᵀ (z_i × (o_j − o_i)) (revolute i) or
+    u = 0, w = W_jᵀ z_i (prismatic i); with n_j, f_j linear in θ_j
     (f = I a + v ×* I v), the 10 columns are: m: w·β; m c: −u × β − α × w +
-    ω × (ω × w); inertia: L(α)ᵀu + L(ω)ᵀ(u × ω), L(x) p = Ī x."""
-    N, n = q.shape
+    ω × (ω × w); inertia: L(α)ᵀu + L(ω)ᵀ(u × ω), L(x) p = Ī x.
+    """
+    n, N = q.shape
     body, Z, O = _forward(chain, q, qd, qdd)
     rot = np.array([k == "R" for k in chain.kinds])
-    Y[...] = 0.0
+    Y = np.zeros((n, 10 * n, N))
     for j, (W, w, dw, beta) in enumerate(body):
         zi = Z[:, :j + 1]
         arm = _cross(zi, O[:, j, None, :] - O[:, :j + 1])
-        uv = np.concatenate([zi, arm], axis=1) @ W      # rows z W = (Wᵀ z)ᵀ
-        u, v = uv[:, :j + 1], uv[:, j + 1:]
+        u, v = _rotate_t(W[:, :, None], zi), _rotate_t(W[:, :, None], arm)
         pri = ~rot[:j + 1]
         if pri.any():
             v[:, pri], u[:, pri] = u[:, pri], 0.0
         w1, a1, b1 = w[:, None], dw[:, None], beta[:, None]
-        blk = Y[:, :j + 1, 10 * j:10 * j + 10]
-        blk[..., 0] = _dot(v, b1)
-        blk[..., 1:4] = -_cross(u, b1) - _cross(a1, v) + _cross(w1, _cross(w1, v))
+        blk = Y[:j + 1, 10 * j:10 * j + 10]                # (j+1, 10, N)
+        blk[:, 0] = v[0] * b1[0] + v[1] * b1[1] + v[2] * b1[2]
+        blk[:, 1:4] = np.moveaxis(-_cross(u, b1) - _cross(a1, v)
+                                  + _cross(w1, _cross(w1, v)), 0, 1)
         y = _cross(u, w1)
         for x, t in ((a1, u), (w1, y)):
-            blk[..., 4] += x[..., 0] * t[..., 0]
-            blk[..., 5] += x[..., 1] * t[..., 0] + x[..., 0] * t[..., 1]
-            blk[..., 6] += x[..., 1] * t[..., 1]
-            blk[..., 7] += x[..., 2] * t[..., 0] + x[..., 0] * t[..., 2]
-            blk[..., 8] += x[..., 2] * t[..., 1] + x[..., 1] * t[..., 2]
-            blk[..., 9] += x[..., 2] * t[..., 2]
+            blk[:, 4] += x[0] * t[0]
+            blk[:, 5] += x[1] * t[0] + x[0] * t[1]
+            blk[:, 6] += x[1] * t[1]
+            blk[:, 7] += x[2] * t[0] + x[0] * t[2]
+            blk[:, 8] += x[2] * t[1] + x[1] * t[2]
+            blk[:, 9] += x[2] * t[2]
+    return Y
+
+
+def _checked(chain: SerialChain, q, qd, qdd):
+    q, qd, qdd = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (q, qd, qdd))
+    if q.shape[1] != chain.n or qd.shape != q.shape or qdd.shape != q.shape:
+        raise PwmpError(f"q, qd, qdd must be (rows, {chain.n}) alike, got "
+                        f"{q.shape}, {qd.shape}, {qdd.shape}")
+    return q, qd, qdd
+
+
+def regressor_columns(chain: SerialChain, q, qd, qdd, axis: np.ndarray,
+                      column: np.ndarray, chunk_rows: int = CHUNK_ROWS) -> np.ndarray:
+    """Y[:, axis[k], column[k]] (N, K) without the whole (N, n, 10 n) array."""
+    q, qd, qdd = _checked(chain, q, qd, qdd)
+    out = np.empty((q.shape[0], len(axis)))
+    for s in range(0, q.shape[0], chunk_rows):
+        e = min(q.shape[0], s + chunk_rows)
+        Y = _chunk(chain, q[s:e].T, qd[s:e].T, qdd[s:e].T)
+        out[s:e] = Y[axis, column].T
+    return out
 
 
 def joint_torque_regressor(chain: SerialChain, q, qd, qdd,
                            chunk_rows: int = CHUNK_ROWS) -> np.ndarray:
     """Y (N, n, 10 n) with τ = Y θ for rows of (q, q̇, q̈) (N, n) in SI units (rad,
     rad/s, rad/s² or m, m/s, m/s²); see the module docstring for θ's order."""
-    q, qd, qdd = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (q, qd, qdd))
+    q, qd, qdd = _checked(chain, q, qd, qdd)
     N, n = q.shape
-    if n != chain.n or qd.shape != q.shape or qdd.shape != q.shape:
-        raise ValueError(f"q, qd, qdd must be (N, {chain.n}) alike")
     out = np.empty((N, n, 10 * n))
     for s in range(0, N, chunk_rows):
         e = min(N, s + chunk_rows)
-        _chunk(chain, q[s:e], qd[s:e], qdd[s:e], out[s:e])
+        out[s:e] = np.moveaxis(_chunk(chain, q[s:e].T, qd[s:e].T, qdd[s:e].T), 2, 0)
     return out

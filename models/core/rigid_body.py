@@ -19,7 +19,12 @@ import numpy as np
 from pwmp.models.core.errors import PwmpError, check_is_fitted
 from pwmp.models.core.kinematics import SerialChain
 from pwmp.models.core.library import FeatureLibrary, friction_into, friction_names
-from pwmp.models.core.regressor import CHUNK_ROWS, PARAMETER_NAMES, joint_torque_regressor
+from pwmp.models.core.regressor import (
+    CHUNK_ROWS,
+    PARAMETER_NAMES,
+    joint_torque_regressor,
+    regressor_columns,
+)
 
 __all__ = ["RigidBodyLibrary", "independent_columns", "make_rigid_body_library",
            "rigid_body_from_dict"]
@@ -170,9 +175,8 @@ class RigidBodyLibrary(FeatureLibrary):
         return dep
 
     def _regressor_columns(self, q, qd, qdd) -> np.ndarray:
-        Y = joint_torque_regressor(self.chain_, q, qd, qdd)
         c = self.columns_
-        return Y[:, c[:, 0], 10 * c[:, 1] + c[:, 2]]
+        return regressor_columns(self.chain_, q, qd, qdd, c[:, 0], 10 * c[:, 1] + c[:, 2])
 
     # -- names, terms ----------------------------------------------------------------
     def _base_names(self, n_features):
