@@ -121,8 +121,8 @@ def test_prismatic_by_hand(tmp_path):
     """One prismatic joint along the base z axis: τ = m (q̈ + g) (m column only)."""
     path = tmp_path / "slide.urdf"
     path.write_text('<robot name="s"><link name="a"/><link name="b"/>'
-                    '<joint name="z" type="prismatic"><parent link="a"/><child link="b"/>'
-                    '<axis xyz="0 0 1"/></joint></robot>')
+                    '<joint name="z" type="prismatic"><parent link="a"/>'
+                    '<child link="b"/><axis xyz="0 0 1"/></joint></robot>')
     chain = SerialChain.from_urdf(path)
     q, qd, qdd = np.array([[0.3]]), np.array([[1.5]]), np.array([[-2.0]])
     Y = joint_torque_regressor(chain, q, qd, qdd)[0, 0]

@@ -30,7 +30,8 @@ _REFUSED = {"floating", "planar"}
 def rpy_matrix(rpy) -> np.ndarray:
     """URDF roll-pitch-yaw rotation R = Rz(yaw) · Ry(pitch) · Rx(roll)."""
     r, p, y = (float(v) for v in rpy)
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    cr, sr, cp, sp = np.cos(r), np.sin(r), np.cos(p), np.sin(p)
+    cy, sy = np.cos(y), np.sin(y)
     return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
                      [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
                      [-sp, cp * sr, cp * cr]])
@@ -74,7 +75,8 @@ def _parse(path: Path) -> tuple[dict[str, _Joint], list[str]]:
         name, kind = e.get("name"), e.get("type")
         par, chi = e.find("parent"), e.find("child")
         if name is None or kind is None or par is None or chi is None:
-            raise PwmpError(f"{path}: joint {name!r} lacks a name, type, parent or child")
+            raise PwmpError(f"{path}: joint {name!r} lacks a name, type, parent or "
+                            "child")
         org = e.find("origin")
         xyz = _floats(org.get("xyz", "0 0 0") if org is not None else "0 0 0", 3,
                       f"{path}: joint {name} origin xyz")
@@ -87,7 +89,8 @@ def _parse(path: Path) -> tuple[dict[str, _Joint], list[str]]:
         lo = float(lim.get("lower", "nan")) if lim is not None else np.nan
         hi = float(lim.get("upper", "nan")) if lim is not None else np.nan
         joints[name] = _Joint(name, kind, par.get("link"), chi.get("link"),
-                              rpy_matrix(rpy), xyz, axis, lo, hi, e.find("mimic") is not None)
+                              rpy_matrix(rpy), xyz, axis, lo, hi,
+                              e.find("mimic") is not None)
     return joints, links
 
 
@@ -125,14 +128,15 @@ def _path_joints(path: Path, joints: dict[str, _Joint], links: list[str],
 
     chain, link, n_mov = [], roots[0], 0
     while n_axes is None or n_mov < n_axes:
-        nxt = [j for j in by_parent.get(link, ()) if j.type != "fixed" or movable_below(j.child)]
+        nxt = [j for j in by_parent.get(link, ())
+               if j.type != "fixed" or movable_below(j.child)]
         if not nxt:
             break
         if len(nxt) > 1:
             if n_axes is None:
                 break
-            raise PwmpError(f"{path}: the chain branches at link {link!r} after {n_mov} "
-                            f"movable joints; name the axes with joints=[...]")
+            raise PwmpError(f"{path}: the chain branches at link {link!r} after "
+                            f"{n_mov} movable joints; name the axes with joints=[...]")
         chain.append(nxt[0])
         link = nxt[0].child
         n_mov += nxt[0].type != "fixed"
@@ -184,7 +188,8 @@ class SerialChain:
         out = {k: [] for k in ("names", "kinds", "R", "p", "axes", "lower", "upper")}
         for j in chain:
             if j.type in _REFUSED or j.type not in (*_MOVABLE, "fixed"):
-                raise PwmpError(f"{path}: joint {j.name} of type {j.type!r} in the chain")
+                raise PwmpError(f"{path}: joint {j.name} of type {j.type!r} in the "
+                                "chain")
             if j.mimic and (wanted is None or j.name in wanted):
                 raise PwmpError(f"{path}: joint {j.name} is a mimic joint")
             p, R = p + R @ j.p, R @ j.R     # compose the fixed placement
@@ -231,5 +236,6 @@ class SerialChain:
         except (KeyError, TypeError, ValueError) as exc:
             raise PwmpError(f"not a serial chain ({exc})") from None
         if len(chain.kinds) != n or set(chain.kinds) - {"R", "P"}:
-            raise PwmpError(f"serial chain kinds {chain.kinds!r} do not match {n} joints")
+            raise PwmpError(f"serial chain kinds {chain.kinds!r} do not match {n} "
+                            "joints")
         return chain

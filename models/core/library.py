@@ -183,7 +183,25 @@ class MonomialLibrary(FeatureLibrary):
                 + [f"qdd{i}" for i in range(1, n + 1)])
 
 
-class ManipulatorLibrary(FeatureLibrary):
+class WrittenInPlace:
+    """``base``/``base_ones`` of a library that writes g(X) into a preallocated array
+    (``_base_into(X, out)``), so that ``base_ones`` needs no concatenation copy."""
+
+    def base(self, X):
+        X = np.asarray(X, dtype=float)
+        out = np.empty((X.shape[0], len(self.base_names_)))
+        self._base_into(X, out)
+        return out
+
+    def base_ones(self, X):
+        X = np.asarray(X, dtype=float)
+        out = np.empty((X.shape[0], len(self.base_names_) + 1))
+        self._base_into(X, out)
+        out[:, -1] = 1.0
+        return out
+
+
+class ManipulatorLibrary(WrittenInPlace, FeatureLibrary):
     """Base functions of manipulator dynamics, then monomials of degree ≤ d over them.
 
     Kinematic base features: for rotary joint i, sin q_i and cos q_i (q in rad,
@@ -232,8 +250,7 @@ class ManipulatorLibrary(FeatureLibrary):
         return super().fit(n_features)
 
     def _eps(self) -> tuple[float, ...]:
-        e = self.friction_eps
-        return tuple(float(v) for v in e) if isinstance(e, (tuple, list)) else (float(e),)
+        return friction_scales(self.friction_eps)
 
     def _n_kinematic(self, n: int) -> int:
         return sum(2 if k == "R" else 1 for k in self.axis_kinds) + 2 * n
@@ -256,19 +273,6 @@ class ManipulatorLibrary(FeatureLibrary):
         has_friction = table[:, n_kin:].sum(axis=1) > 0
         keep &= ~has_friction | (table.sum(axis=1) <= self.friction_degree)
         return keep
-
-    def base(self, X):
-        X = np.asarray(X, dtype=float)
-        out = np.empty((X.shape[0], len(self.base_names_)))
-        self._base_into(X, out)
-        return out
-
-    def base_ones(self, X):
-        X = np.asarray(X, dtype=float)
-        out = np.empty((X.shape[0], len(self.base_names_) + 1))
-        self._base_into(X, out)
-        out[:, -1] = 1.0
-        return out
 
     def _layout(self) -> dict:
         """Where each block of base features goes (built once per configuration)."""
@@ -324,6 +328,13 @@ class ManipulatorLibrary(FeatureLibrary):
                  stribeck=self.stribeck, friction_degree=self.friction_degree,
                  q_scale=list(self.q_scale))
         return d
+
+
+def friction_scales(eps) -> tuple[float, ...]:
+    """The scales ε_k of a ``friction_eps`` setting (a number or a sequence)."""
+    if isinstance(eps, (tuple, list)):
+        return tuple(float(v) for v in eps)
+    return (float(eps),)
 
 
 def friction_names(n: int, eps, stribeck: bool) -> list[str]:

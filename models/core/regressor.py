@@ -23,7 +23,8 @@ import numpy as np
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.kinematics import SerialChain
 
-__all__ = ["joint_torque_regressor", "regressor_columns", "PARAMETER_NAMES", "CHUNK_ROWS"]
+__all__ = ["CHUNK_ROWS", "PARAMETER_NAMES", "joint_torque_regressor",
+           "regressor_columns"]
 
 #: inertial parameter names of one link, in θ_j order
 PARAMETER_NAMES = ("m", "m*c_x", "m*c_y", "m*c_z", "I_xx", "I_xy", "I_yy", "I_xz",
@@ -40,12 +41,14 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _rotate(R: np.ndarray, x: np.ndarray) -> np.ndarray:
     """R x, R (3, 3, ...) and x (3, ...) component-major."""
-    return np.stack([R[a, 0] * x[0] + R[a, 1] * x[1] + R[a, 2] * x[2] for a in range(3)])
+    return np.stack([R[a, 0] * x[0] + R[a, 1] * x[1] + R[a, 2] * x[2]
+                     for a in range(3)])
 
 
 def _rotate_t(R: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Rᵀ x, R (3, 3, ...) and x (3, ...) component-major."""
-    return np.stack([R[0, a] * x[0] + R[1, a] * x[1] + R[2, a] * x[2] for a in range(3)])
+    return np.stack([R[0, a] * x[0] + R[1, a] * x[1] + R[2, a] * x[2]
+                     for a in range(3)])
 
 
 def _rotations(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:

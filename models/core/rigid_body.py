@@ -18,7 +18,13 @@ import numpy as np
 
 from pwmp.models.core.errors import PwmpError, check_is_fitted
 from pwmp.models.core.kinematics import SerialChain
-from pwmp.models.core.library import FeatureLibrary, friction_into, friction_names
+from pwmp.models.core.library import (
+    FeatureLibrary,
+    WrittenInPlace,
+    friction_into,
+    friction_names,
+    friction_scales,
+)
 from pwmp.models.core.regressor import (
     CHUNK_ROWS,
     PARAMETER_NAMES,
@@ -59,7 +65,7 @@ def independent_columns(M: np.ndarray, tol: float = RANK_TOL) -> list[int]:
     return sorted(int(live[j]) for j in chosen)
 
 
-class RigidBodyLibrary(FeatureLibrary):
+class RigidBodyLibrary(WrittenInPlace, FeatureLibrary):
     """Joint-torque regressor columns and joint friction of a serial chain (degree 1).
 
     Parameters
@@ -135,8 +141,7 @@ class RigidBodyLibrary(FeatureLibrary):
         return super().fit(n_features)
 
     def _eps(self) -> tuple[float, ...]:
-        e = self.friction_eps
-        return tuple(float(v) for v in e) if isinstance(e, (tuple, list)) else (float(e),)
+        return friction_scales(self.friction_eps)
 
     def _probe_states(self, chain: SerialChain, k: int) -> tuple[np.ndarray, ...]:
         """k seeded random (q, q̇, q̈) rows: q within the limits (and ±π), q̇, q̈ in ±1."""
@@ -176,7 +181,8 @@ class RigidBodyLibrary(FeatureLibrary):
 
     def _regressor_columns(self, q, qd, qdd) -> np.ndarray:
         c = self.columns_
-        return regressor_columns(self.chain_, q, qd, qdd, c[:, 0], 10 * c[:, 1] + c[:, 2])
+        return regressor_columns(self.chain_, q, qd, qdd, c[:, 0],
+                                 10 * c[:, 1] + c[:, 2])
 
     # -- names, terms ----------------------------------------------------------------
     def _base_names(self, n_features):
@@ -205,19 +211,6 @@ class RigidBodyLibrary(FeatureLibrary):
                 if k == "R"}
 
     # -- evaluation ------------------------------------------------------------------
-    def base(self, X):
-        X = np.asarray(X, dtype=float)
-        out = np.empty((X.shape[0], len(self.base_names_)))
-        self._base_into(X, out)
-        return out
-
-    def base_ones(self, X):
-        X = np.asarray(X, dtype=float)
-        out = np.empty((X.shape[0], len(self.base_names_) + 1))
-        self._base_into(X, out)
-        out[:, -1] = 1.0
-        return out
-
     def _base_into(self, X: np.ndarray, out: np.ndarray) -> None:
         """g(X) into the first columns of ``out``, in row chunks of
         :data:`~pwmp.models.core.regressor.CHUNK_ROWS` (each row's values do not
@@ -225,7 +218,8 @@ class RigidBodyLibrary(FeatureLibrary):
         check_is_fitted(self, "exponents_")
         n = self.chain_.n
         if X.ndim != 2 or X.shape[1] != 3 * n:
-            raise PwmpError(f"expected features of shape (rows, {3 * n}), got {X.shape}")
+            raise PwmpError(f"expected features of shape (rows, {3 * n}), got "
+                            f"{X.shape}")
         n_reg = self.columns_.shape[0]
         for s in range(0, X.shape[0], CHUNK_ROWS):
             P = X[s:s + CHUNK_ROWS] * self.x_scale_
