@@ -2,11 +2,12 @@
 
     python benchmarks/fa_attribution_benchmark.py [--robots scara-1,scara-2,ur5-1,ur3-2]
         [--fit-trajectories 8] [--rows-per-trajectory 1500] [--fa-hours 0.25]
-        [--set [calibration.]KEY=VALUE ...] [--fit-cover CHUNKS] [--domain-pad F]
+        [--set [calibration.]KEY=VALUE ...] [--uncovered-fit] [--domain-pad F]
         [--recalibrate] [--refit] [--tag T]
 
 Per DEVELOPMENT robot (the zoo protocol: never a held-out one): fit with the defaults as
-the zoo benchmark does (``zoo_episodes.fit_measured``, the zoo's recording seeds), the
+the zoo benchmark does (``zoo_episodes.fit_measured``, the zoo's recording seeds and its
+fit recording covering the robot's contexts, ``zoo_robots.fit_contexts``), the
 oracle calibrated by the same code on the same calibration trajectories, then healthy
 recordings of the false-alarm role (``zoo_benchmark.false_alarm_hours``' seeds and shift
 times). For every alarm onset of the fitted model (the detector's transitions under the
@@ -30,8 +31,9 @@ per robot are printed, with the false alarms per hour on the trajectories whose 
 and warmth lie inside the fit trajectories' ranges and the rows out of each axis'
 domain. The fitted model is cached under ``--cache``; ``calibration.*`` overrides (not
 ``folds``), ``--domain-pad`` and ``--recalibrate`` only recalibrate it on the same
-held-out trajectories. ``--fit-cover`` fits on a recording that spans the contexts
-(:func:`covering_fit`). Output: benchmarks/out/fa_attribution{tag}.json, .md, .png.
+held-out trajectories. ``--uncovered-fit`` fits on the zoo's fit recording of before
+2026-12-17 (seed 11's drawn contexts). Output: benchmarks/out/fa_attribution{tag}.json,
+.md, .png.
 """
 
 from __future__ import annotations
@@ -54,7 +56,7 @@ from pwmp.models.fit.fitting import training_matrix
 from pwmp.models.sim.zoo import robot
 from zoo_benchmark import TRUTHS, fit_config_or_exit, simulated
 from zoo_episodes import calibration_split, fit_measured
-from zoo_robots import SEEDS
+from zoo_robots import SEEDS, TrainedRange, fit_contexts
 from zoo_scoring import Scored, calibrate, oracle_factory, usable
 
 #: primary causes in the order they are tested (the first that applies)
@@ -87,9 +89,9 @@ def parse():
     p.add_argument("--domain-pad", type=float, default=None,
                    help="domain bounds = training min/max ± this share of the range "
                    "(the fit's is 0.05), then recalibrated")
-    p.add_argument("--fit-cover", type=int, default=0, metavar="CHUNKS",
-                   help="fit on a recording covering the contexts (covering_fit): a "
-                   "SCARA's payloads, an arm's shift (warmth); 0: the zoo's fit recording")
+    p.add_argument("--uncovered-fit", action="store_true",
+                   help="fit on the zoo's fit recording of before 2026-12-17 (seed 11's "
+                   "drawn contexts) instead of the covering one (zoo_robots.fit_contexts)")
     p.add_argument("--recalibrate", action="store_true",
                    help="calibrate a cached model again with today's code")
     p.add_argument("--refit", action="store_true",
@@ -153,20 +155,16 @@ class Reference:
         fit_ids = np.concatenate([poly_ids, cal_ids])
         sel = np.isin(truth.trajectory, fit_ids)
         self.payloads = set(np.round(truth.payload_kg[sel], 9).tolist())
-        self.pay_range = (truth.payload_kg[sel].min(), truth.payload_kg[sel].max())
-        self.tools = set(truth.tool[sel].tolist())
-        w = np.asarray(truth.warmth)[np.asarray(fit_ids, dtype=int)]
-        self.warm = (float(w.min()), float(w.max()))
+        self.trained = TrainedRange(truth, fit_ids)
+        self.pay_range, self.warm = self.trained.payload, self.trained.warmth
+        self.tools = set(self.trained.tools)
         self.continuous = len(self.payloads) > 6
 
     def in_range(self, truth, tr) -> bool:
-        """Trajectory ``tr``'s payloads and warmth inside the fit trajectories' ranges
-        (the contexts "within the trained range" of issue 12's target)."""
-        pay = truth.payload_kg[tr.rows]
-        h = float(np.asarray(truth.warmth)[tr.traj_id])
-        return bool(np.all((pay >= self.pay_range[0] - 1e-9)
-                           & (pay <= self.pay_range[1] + 1e-9))
-                    and self.warm[0] - 1e-9 <= h <= self.warm[1] + 1e-9)
+        """Trajectory ``tr``'s payloads, tools and warmth inside the fit trajectories'
+        ranges (the contexts "within the trained range" of issue 12's target,
+        :class:`zoo_robots.TrainedRange`)."""
+        return self.trained.holds(truth, tr.traj_id)
 
 
 def attribute(model, cals, ref, tr, raw_all, truth, rec, o_M, o_eta, o_raw, onset,
@@ -219,7 +217,7 @@ def attribute(model, cals, ref, tr, raw_all, truth, rec, o_M, o_eta, o_raw, onse
         "kmin": int(kc[0]), "kmin_share": kc[1] / w.size, "n_m": a.n_models,
         "payload": sorted(set(pay.tolist())), "tool": sorted(set(tool.tolist())),
         "warmth": h, "payload_trained": pay_ok, "payload_in_range": pay_in, "tool_trained": tool_ok,
-        "warmth_trained": warm_ok,
+        "warmth_trained": warm_ok, "context_in_range": ref.in_range(truth, tr),
         "sigma_beyond": s_beyond, "sigma_over_global": sig,
         "oracle_rho": o_rho,
         "e_over_oracle": float(np.nanmean(raw[w]) / max(np.nanmean(o_e), 1e-12)),
@@ -247,42 +245,6 @@ def primary(r, window_s):
     return CAUSES[7][0]
 
 
-def covering_fit(bot, n_fit, dur, motion, chunks, cache):
-    """A fit recording that covers the hidden contexts the healthy data visit: ``chunks``
-    sub-recordings of ``n_fit // chunks`` trajectories (seeds fit·1000 + c), a SCARA's
-    chunk c with payload ``payloads[c mod len]`` only, an arm's at shift starts spread
-    over [0, 3 h] (the warmth h of the friction drift), concatenated in that order."""
-    from pwmp.models.core.recording import Recording
-    from pwmp.models.sim.zoo import ZooTruth
-
-    per = max(1, n_fit // chunks)
-    recs, truths = [], []
-    for c in range(chunks):
-        seed = SEEDS["fit"] * 1000 + c
-        if hasattr(bot, "effects"):
-            start = c * 3 * 3600.0 / max(1, chunks - 1)
-            recs_truth = simulated(bot, per, dur, seed, motion, start, cache)
-        else:
-            keep = bot.payloads
-            bot.payloads = (keep[c % len(keep)],)
-            try:
-                recs_truth = bot.simulate(per, dur, seed, motion=motion)
-            finally:
-                bot.payloads = keep
-        recs.append(recs_truth[0])
-        truths.append(recs_truth[1])
-    off = np.cumsum([0] + [per] * (chunks - 1))
-    cat = np.concatenate
-    rec = Recording(t=cat([r.t for r in recs]), q=cat([r.q for r in recs]),
-                    tau=cat([r.tau for r in recs]),
-                    trajectory=cat([r.trajectory + o for r, o in zip(recs, off)]),
-                    source=f"zoo {bot.name}: covering fit, {chunks} chunks x {per}")
-    truth = ZooTruth(*(cat([getattr(t, f) for t in truths]) for f in (
-        "q", "qd", "qdd", "tau_clean", "payload_kg", "tool", "warmth")),
-        trajectory=cat([t.trajectory + o for t, o in zip(truths, off)]))
-    return rec, truth
-
-
 def fitted(fit_rec, args, name):
     """``zoo_episodes.fit_measured``, its model kept under ``--cache`` (keyed by robot,
     sizes and ``--set``) unless ``--refit``."""
@@ -296,7 +258,7 @@ def fitted(fit_rec, args, name):
     refit_keys = sorted(k for k in args.set if not k.startswith("calibration.")
                         or k.startswith("calibration.folds"))
     key = hashlib.sha1(repr((name, args.fit_trajectories, args.rows_per_trajectory,
-                             refit_keys) + ((args.fit_cover,) if args.fit_cover else ())
+                             refit_keys) + (("uncovered",) if args.uncovered_fit else ("cover",))
                             ).encode()).hexdigest()[:12]
     path = Path(args.cache) / f"fa_model_{name}_{key}.pwmp" if args.cache else None
     if path is not None and path.exists() and not args.refit:
@@ -324,12 +286,10 @@ def run_robot(name, motion, args):
     dur = float(np.clip(args.rows_per_trajectory / bot.rate_hz, 6.0, 30.0))
     log(f"== {name}: {bot.n_axes} axes, {bot.rate_hz:g} Hz, {args.fit_trajectories} x "
         f"{dur:g} s fit")
-    if args.fit_cover:
-        fit_rec, truth = covering_fit(bot, args.fit_trajectories, dur, motion,
-                                      args.fit_cover, args.cache)
-    else:
-        fit_rec, truth = simulated(bot, args.fit_trajectories, dur, SEEDS["fit"], motion,
-                                   cache=args.cache)
+    cover = None if args.uncovered_fit else fit_contexts(
+        bot, args.fit_trajectories, args.fit_config.calibration_holdout)
+    fit_rec, truth = simulated(bot, args.fit_trajectories, dur, SEEDS["fit"], motion,
+                               cache=args.cache, contexts=cover)
     TRUTHS[fit_rec.source] = truth
     model, info = fitted(fit_rec, args, name)
     poly_ids, cal_ids = calibration_split(fit_rec.trajectory_ids(), args.fit_config)
@@ -383,8 +343,7 @@ def run_robot(name, motion, args):
         "fa_per_h": len(records) / hours if hours else math.nan,
         "per_axis": [sum(1 for r in records if r["axis"] == a.axis) for a in model.axes],
         "hours_context_in_range": rows_trained * model.features.dt / 3600.0,
-        "onsets_context_in_range": sum(1 for r in records if r["payload_in_range"]
-                                       and r["warmth_trained"]),
+        "onsets_context_in_range": sum(1 for r in records if r["context_in_range"]),
         "fit_warmth": list(ref.warm), "fit_payload_range": list(ref.pay_range),
         "out_of_domain_share": (n_ood / max(rows, 1)).tolist(),
         "eta": eta.tolist(), "oracle_eta": o_eta.tolist(),
@@ -434,7 +393,7 @@ def report(summaries, all_records, argv):
            "Primary cause of each alarm onset of the fitted model on healthy data "
            "(share of onsets; first that applies, in this order):", ""]
     out += [f"- **{c}**: {d}" for c, d in CAUSES]
-    out += ["", "| robot | h | onsets | FA/h | onsets per axis | FA/h, payload and warmth "
+    out += ["", "| robot | h | onsets | FA/h | onsets per axis | FA/h, context "
             "in trained range (h) | rows out of domain per axis | " + " | ".join(names)
             + " |", "|" + "---|" * (7 + len(names))]
     for s in summaries:

@@ -43,7 +43,7 @@ from zoo_episodes import (
     zero_m95,
 )
 from zoo_report import write_report
-from zoo_robots import DEVELOPMENT, HELD_OUT, SEEDS
+from zoo_robots import DEVELOPMENT, HELD_OUT, SEEDS, TrainedRange, fit_contexts
 from zoo_schunk import run_schunk
 from zoo_scoring import (
     ETA_FACTORS,
@@ -98,6 +98,9 @@ def parse():
                         "'calibration.KEY=VALUE' for its CalibrationConfig, which the "
                         "peer and the oracles are calibrated with too), e.g. --set th=0.5 "
                         "--set calibration.method=trajmax; for tuning on DEVELOPMENT robots")
+    p.add_argument("--uncovered-fit", action="store_true",
+                   help="the fit recording of before 2026-12-17: seed 11's drawn contexts, "
+                   "not covering the robot's (zoo_robots.fit_contexts); for comparison")
     p.add_argument("--tag", default="")
     args = p.parse_args()
     args.fit_config = fit_config_or_exit(p, args.set)
@@ -169,13 +172,15 @@ def sizes(args):
 
 
 def false_alarm_hours(bot, motion, models, cals, hours, dur, fit_model_, scan=(),
-                      cache=None, chunk=20, hours_of=None):
+                      cache=None, chunk=20, hours_of=None, trained=None):
     """Alarm onsets per hour of each model on ``hours`` of healthy data, streamed in
     chunks of ``chunk`` trajectories over the shift (memory O(chunk)); for the models
     in ``scan`` also the onsets per axis at every η factor of ``ETA_FACTORS``
     (``onsets_at``, the same M). One feature build per chunk serves every model
     (``zoo_scoring.healthy_onsets_all``). ``hours_of``: fewer hours for some models
-    ({name: hours}, whole chunks from the first; their hours are reported). Progress on
+    ({name: hours}, whole chunks from the first; their hours are reported).
+    ``trained``: the fit's :class:`zoo_robots.TrainedRange`; the onsets and hours of
+    the trajectories within it are reported apart (``*_inside``). Progress on
     stderr: chunk i/n, elapsed, ETA."""
     n_traj = max(1, math.ceil(hours * 3600.0 / dur))
     n_chunks = math.ceil(n_traj / chunk)
@@ -183,6 +188,8 @@ def false_alarm_hours(bot, motion, models, cals, hours, dur, fit_model_, scan=()
     at_f = {s.name: np.zeros((len(ETA_FACTORS), fit_model_.n_axes), dtype=int)
             for s in models if s.name in scan}
     rows = dict.fromkeys(tot, 0)
+    tot_in = {n: np.zeros_like(v) for n, v in tot.items()}
+    rows_in = dict.fromkeys(tot, 0)
     t0 = last = time.perf_counter()
     spent = dict.fromkeys(("simulation", "scoring"), 0.0)
     for i, c0 in enumerate(range(0, n_traj, chunk)):
@@ -196,9 +203,14 @@ def false_alarm_hours(bot, motion, models, cals, hours, dur, fit_model_, scan=()
         TRUTHS[rec.source] = truth
         use = [s for s in models if i < math.ceil(
             max(1, math.ceil((hours_of or {}).get(s.name, hours) * 3600.0 / dur)) / chunk)]
-        for name, r in healthy_onsets_all(use, cals, rec, scan=set(at_f)).items():
+        inside = None if trained is None else [
+            k for k in rec.trajectory_ids() if trained.holds(truth, int(k))]
+        for name, r in healthy_onsets_all(use, cals, rec, scan=set(at_f),
+                                          inside=inside).items():
             tot[name] += r["onsets"]
             rows[name] += r["rows"]
+            tot_in[name] += r.get("onsets_inside", 0)
+            rows_in[name] += r.get("rows_inside", 0)
             if name in at_f:
                 at_f[name] += r["onsets_at"]
         TRUTHS.pop(rec.source)
@@ -216,6 +228,11 @@ def false_alarm_hours(bot, motion, models, cals, hours, dur, fit_model_, scan=()
                "hours": rows[n] * dt / 3600.0,
                "per_hour": v.sum() / (rows[n] * dt / 3600.0) if rows[n] else math.nan}
            for n, v in tot.items()}
+    if trained is not None:   # within the fit's trained range of contexts
+        for n, v in tot_in.items():
+            h = rows_in[n] * dt / 3600.0
+            out[n].update(onsets_inside=int(v.sum()), hours_inside=h,
+                          per_hour_inside=v.sum() / h if h else math.nan)
     for n, v in at_f.items():
         out[n]["onsets_at"] = v
     return out, spent
@@ -234,17 +251,23 @@ def _sim_key() -> str:
     return h.hexdigest()[:12]
 
 
-def simulated(bot, n, dur, seed, motion, shift_start_s=None, cache=None):
+def simulated(bot, n, dur, seed, motion, shift_start_s=None, cache=None, contexts=None):
     """``bot.simulate(...)``, cached as a pickle under ``cache`` (a folder; None: no
-    cache) keyed by robot, sizes, seed, motion, shift start and the simulator's source."""
+    cache) keyed by robot, sizes, seed, motion, shift start, the per-trajectory
+    ``contexts`` (``zoo_robots.fit_contexts``) and the simulator's source."""
+    import hashlib
     import pickle
     from pathlib import Path
 
     kw = {} if shift_start_s is None else {"shift_start_s": shift_start_s}
+    if contexts is not None:
+        kw["contexts"] = contexts
     if cache is None:
         return bot.simulate(n, dur, seed, motion=motion, **kw)
+    ctx = ("" if contexts is None else
+           "_c" + hashlib.sha1(repr(contexts).encode()).hexdigest()[:8])
     path = Path(cache) / (f"{bot.name}_{n}x{dur:g}_s{seed}_{motion or 'own'}_"
-                          f"{shift_start_s}_{_sim_key()}.pkl").replace(",", "+")
+                          f"{shift_start_s}{ctx}_{_sim_key()}.pkl").replace(",", "+")
     if path.exists():
         return pickle.loads(path.read_bytes())
     out = bot.simulate(n, dur, seed, motion=motion, **kw)
@@ -281,13 +304,20 @@ def run_robot(name, motion, split, args):
     log(f"== {name} ({split}): {bot.n_axes} axes, {bot.rate_hz:g} Hz, motion "
         f"{motion or getattr(bot, 'default_motion', 'ptp')}, {n_fit} x {dur:g} s fit")
     sim, clock = {}, Phases()
+    cover = None if args.uncovered_fit else fit_contexts(
+        bot, n_fit, args.fit_config.calibration_holdout)
     for role, n in (("fit", n_fit), ("test", n_test), ("episodes", n_ep)):
-        sim[role] = simulated(bot, n, dur, SEEDS[role], motion, cache=args.cache)
+        sim[role] = simulated(bot, n, dur, SEEDS[role], motion, cache=args.cache,
+                              contexts=cover if role == "fit" else None)
         TRUTHS[sim[role][0].source] = sim[role][1]
     fit_rec = sim["fit"][0]
+    trained = TrainedRange(sim["fit"][1])
     clock.done("simulation (fit, test, episodes)")
     res = {"robot": name, "split": split, "n_axes": bot.n_axes, "rate_hz": bot.rate_hz,
-           "motion": motion, "trajectory_s": dur, "fit_rows": fit_rec.n_samples}
+           "motion": motion, "trajectory_s": dur, "fit_rows": fit_rec.n_samples,
+           "fit_covers": cover is not None, "trained_range": trained.to_dict(),
+           "outside_trained_range": {r: trained.outside_share(sim[r][1])
+                                     for r in ("test", "episodes")}}
     fitted, res["fitted"] = fit_measured(fit_rec, args.fit_config, f"{name} defaults")
     literal, res["literal"] = fit_measured(fit_rec, FitConfig(mode="literal"),
                                            f"{name} literal")
@@ -330,7 +360,11 @@ def run_robot(name, motion, split, args):
                                   scan=set(ORACLES),
                                   cache=args.cache if args.fa_cache else None,
                                   hours_of=None if args.peer_fa_hours is None else
-                                  {"hgb": min(hours, args.peer_fa_hours)})
+                                  {"hgb": min(hours, args.peer_fa_hours)},
+                                  trained=trained)
+    f = fa["fitted"]
+    res["outside_trained_range"]["false_alarm_hours"] = (
+        1.0 - f["hours_inside"] / f["hours"] if f["hours"] else math.nan)
     clock.done("false alarms")
     clock.t.update({f"  false alarms {k} (wall)": [round(v, 2)] * 2
                     for k, v in spent.items()})

@@ -61,6 +61,28 @@ def _fa_cell(rs, model):
     return "-" if not h else f"{on / h:.2f} ({h:.1f} h)"
 
 
+def _fa_inside_cell(rs, model):
+    """False alarms per hour on the trajectories within the fit's trained range."""
+    fa = [r.get("false_alarms", {}).get(model, {}) for r in rs]
+    h = sum(f.get("hours_inside", 0.0) for f in fa)
+    if not any("hours_inside" in f for f in fa):
+        return "-"
+    on = sum(f.get("onsets_inside", 0) for f in fa)
+    return f"{on / h:.2f} ({h:.1f} h)" if h else "- (0 h)"
+
+
+def _context_cells(r):
+    t, o = r.get("trained_range"), r.get("outside_trained_range", {})
+    if not t:
+        return "-", "-"
+    fit = (f"{t['payload_kg'][0]:g}–{t['payload_kg'][1]:g} kg / tools "
+           f"{','.join(map(str, t['tools']))} / h {t['warmth'][0]:.2f}–{t['warmth'][1]:.2f}"
+           + ("" if r.get("fit_covers") else " (uncovered)"))
+    out = " / ".join(_pct(100 * o.get(k, math.nan), 100) if np.isfinite(o.get(k, math.nan))
+                     else "-" for k in ("false_alarm_hours", "test", "episodes"))
+    return fit, out
+
+
 def _factor_cell(r, m):
     f = r.get("false_alarms", {}).get(m, {}).get("eta_factors", [])
     return f"{_f(_med(f))} [{_f(_worst(f))}]" if f else "-"
@@ -112,6 +134,12 @@ def summary(results):
     for m in DETECTORS:
         row(f"{m} false alarms / h", lambda r, m=m: _fa_cell([r], m),
             lambda g, m=m: _fa_cell(g, m))
+    for m in ("fitted", "oracle"):
+        row(f"{m} false alarms / h within trained range", lambda r, m=m: _fa_inside_cell(
+            [r], m), lambda g, m=m: _fa_inside_cell(g, m))
+    row("fit contexts: payload / tools / warmth h", lambda r: _context_cells(r)[0])
+    row("% outside trained range: FA hours / test / episode trajectories",
+        lambda r: _context_cells(r)[1])
     for m in ("oracle@fa", "oracle-x@fa"):
         row(f"{m} eta factor median [max]", lambda r, m=m: _factor_cell(r, m))
     return table(head, rows)

@@ -376,11 +376,13 @@ def shared_views(models, rec):
         yield k, views
 
 
-def healthy_onsets_all(models, cals, rec, scan=(), params=None) -> dict:
+def healthy_onsets_all(models, cals, rec, scan=(), params=None, inside=None) -> dict:
     """:func:`healthy_onsets` of every model at once (``{name: result}``), from
     :func:`shared_views`; the models named in ``scan`` also at every factor of
-    :data:`ETA_FACTORS`. Under an on-delay or latching each model runs through
-    :func:`healthy_onsets` (one Detector per factor)."""
+    :data:`ETA_FACTORS`. ``inside``: trajectory ids (those within the fit's trained
+    range of contexts), whose onsets per axis and rows are also counted apart
+    (``onsets_inside``, ``rows_inside``). Under an on-delay or latching each model runs
+    through :func:`healthy_onsets` (one Detector per factor; no ``inside`` counts)."""
     params = params or AlarmParams()
     if not _vectorised(params):
         return {s.name: healthy_onsets(s, cals[s.name], rec, params,
@@ -389,13 +391,21 @@ def healthy_onsets_all(models, cals, rec, scan=(), params=None) -> dict:
     counters = {s.name: _OnsetCounter(cals[s.name], ETA_FACTORS if s.name in scan else (),
                                       params) for s in models}
     rows = dict.fromkeys(counters, 0)
-    for _, views in shared_views(models, rec):
+    rows_in = dict.fromkeys(counters, 0)
+    on_in = {n: np.zeros_like(c.onsets[0]) for n, c in counters.items()}
+    inside = set() if inside is None else {int(k) for k in inside}
+    for k, views in shared_views(models, rec):
         for name, tr in views.items():
             rows[name] += tr.rows.size
             M, ind = at.healthy_metric(cals[name], tr)  # fresh metrics: buffers reset
             c = counters[name]
+            before = c.onsets[0].copy()
             c.add(M, ind, c.timeline(tr.t))
+            if k in inside:
+                rows_in[name] += tr.rows.size
+                on_in[name] += c.onsets[0] - before
     return {name: {"onsets": c.onsets[0], "onsets_at": c.onsets[1:], "rows": rows[name],
+                   "onsets_inside": on_in[name], "rows_inside": rows_in[name],
                    "events": []} for name, c in counters.items()}
 
 

@@ -6,7 +6,8 @@ continuous range up to the rated payload), the drives and sensors of
 :func:`pwmp.models.sim.effects.draw_effects` (sample rate, encoder, current or torque
 sensor), the motion limits and the pick-and-place cycle. A recording
 (:meth:`ArmZooRobot.simulate`) lays trajectories end to end over a shift: trajectory k
-starts ``shift_start_s + k·duration`` seconds into it, which sets its warmth h.
+starts ``shift_start_s + k·duration`` seconds into it, which sets its warmth h, unless
+``contexts`` gives it a payload, a tool or a shift time of its own.
 """
 
 from __future__ import annotations
@@ -20,7 +21,13 @@ from pwmp.models.core.recording import Recording
 from pwmp.models.sim.arms import ArmDynamics, Tool
 from pwmp.models.sim.effects import draw_effects
 from pwmp.models.sim.motions import STYLES, Limits, motion, pick_place_path
-from pwmp.models.sim.zoo import ARM_PAYLOAD_KG, ARM_RANGES, TOOL_CHANGE_PROBABILITY, ZooTruth
+from pwmp.models.sim.zoo import (
+    ARM_PAYLOAD_KG,
+    ARM_RANGES,
+    TOOL_CHANGE_PROBABILITY,
+    ZooTruth,
+    check_contexts,
+)
 
 
 class ArmZooRobot:
@@ -41,6 +48,8 @@ class ArmZooRobot:
         tools = [Tool(float(u("tool_mass")), float(u("tool_offset")))
                  for _ in range(n_tools)]
         self.dynamics = ArmDynamics(kind, u("mass_scale", n), tools)
+        self.n_tools = n_tools
+        self.has_warmth = True
         self.n_axes = n
         self.axis_kinds = "R" * n
         rated = ARM_PAYLOAD_KG[kind]
@@ -83,11 +92,15 @@ class ArmZooRobot:
             return self.payloads[int(rng.integers(len(self.payloads)))]
         return float(rng.uniform(*self.payloads))
 
-    def simulate(self, n_trajectories, duration, seed, motion=None, shift_start_s=None):
+    def simulate(self, n_trajectories, duration, seed, motion=None, shift_start_s=None,
+                 contexts=None):
         """``n_trajectories`` of ``duration`` s: (Recording, ZooTruth).
 
         ``motion``: a style of :data:`~pwmp.models.sim.motions.STYLES` or a comma list
         (trajectory k runs style k mod len); the robot's drawn style when None.
+        ``contexts``: one :class:`~pwmp.models.sim.zoo.Context` per trajectory; its
+        payload, tool (no change inside the trajectory) and shift time replace the
+        drawn ones, every random draw staying the same (same motion, same noise).
         """
         styles = (motion or self.default_motion).split(",")
         bad = [s for s in styles if s not in STYLES]
@@ -96,6 +109,8 @@ class ArmZooRobot:
         n_traj = int(n_trajectories)
         if n_traj <= 0 or not duration > 0:
             raise PwmpError("n_trajectories and duration must be positive")
+        ctx = (check_contexts(self, contexts, n_traj) if contexts is not None
+               else None)
         eff = self.effects
         n = max(round(float(duration) * self.rate_hz), 2)
         root = np.random.default_rng([int(seed), 0xA2])
@@ -105,7 +120,11 @@ class ArmZooRobot:
         n_tools = len(self.dynamics.tools)
         tool = 0
         parts = []
-        warmth = eff.warmth(start + np.arange(n_traj) * float(duration))
+        shift = start + np.arange(n_traj) * float(duration)
+        if ctx is not None:
+            shift = np.array([s if c.shift_s is None else c.shift_s
+                              for s, c in zip(shift, ctx)])
+        warmth = eff.warmth(shift)
         for k, child in enumerate(children):
             rng = np.random.default_rng(child)
             t = np.arange(n) / self.rate_hz + eff.jitter_s * rng.standard_normal(n)
@@ -114,12 +133,17 @@ class ArmZooRobot:
             style = styles[k % len(styles)]
             q, qd, qdd, held = motion_of(style, rng, t, self)
             mass = self._payload(rng)
+            c = ctx[k] if ctx is not None else None
+            if c is not None and c.payload_kg is not None:
+                mass = c.payload_kg
             pay = np.where(held, mass, 0.0) if style == "pick-place" else np.full(n, mass)
             tl = np.full(n, tool, dtype=np.int64)
             if n_tools > 1 and rng.uniform() < TOOL_CHANGE_PROBABILITY:
                 at = int(rng.integers(n // 4, 3 * n // 4))
                 tool = 1 - tool
                 tl[at:] = tool
+            if c is not None and c.tool is not None:
+                tl[:] = c.tool
             parts.append((t, q, qd, qdd, pay, tl, rng))
         cat = [np.concatenate([p[i] for p in parts]) for i in range(6)]
         t, q, qd, qdd, pay, tl = cat
@@ -130,7 +154,8 @@ class ArmZooRobot:
                                for k, p in enumerate(parts)])
         rec = Recording(t=t, q=eff.encode(q), tau=meas, trajectory=traj,
                         source=f"zoo {self.name}: {n_traj} x {duration:g} s, seed {seed}, "
-                               f"motion {','.join(styles)}")
+                               f"motion {','.join(styles)}"
+                               + ("" if ctx is None else ", covering contexts"))
         return rec, ZooTruth(q, qd, qdd, tau, pay, tl, warmth, traj)
 
 
