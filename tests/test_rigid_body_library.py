@@ -123,6 +123,10 @@ def test_round_trip_keeps_columns_and_values():
     assert not any(nm.startswith("qdd") for nm in back.base_names_)
     with pytest.raises(PwmpError, match="not a rigid-body library"):
         FeatureLibrary.from_dict({"kind": "rigid_body", "degree": 1})
+    bad = lib.to_dict()
+    bad["columns"] = [[2, 1, 0]]                    # link 2 does not move joint 3
+    with pytest.raises(PwmpError, match="axis <= link"):
+        FeatureLibrary.from_dict(bad)
 
 
 def test_columns_are_a_basis_of_each_regressor_row():

@@ -13,7 +13,8 @@ accelerations:
 - projection: Y[i, block j] = S_iᵀ X*_{i←j} A_j for j ≥ i, written as the moment
   of f_j about o_i along z_i (no chained 6×6 transforms).
 
-O(n²) products of 3-vectors per row, vectorised over rows (evaluated in row chunks).
+O(n²) products of 3-vectors per row, vectorised over rows and over the n(n+1)/2
+joint-link pairs (evaluated in row chunks).
 """
 
 from __future__ import annotations
@@ -23,14 +24,14 @@ import numpy as np
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.kinematics import SerialChain
 
-__all__ = ["CHUNK_ROWS", "PARAMETER_NAMES", "joint_torque_regressor",
+__all__ = ["CHUNK_ROWS", "PARAMETER_NAMES", "joint_torque_regressor", "pairs",
            "regressor_columns"]
 
 #: inertial parameter names of one link, in θ_j order
 PARAMETER_NAMES = ("m", "m*c_x", "m*c_y", "m*c_z", "I_xx", "I_xy", "I_yy", "I_xz",
                    "I_yz", "I_zz")
-#: rows evaluated at once (bounds the temporaries to O(CHUNK_ROWS · n · 10 n) floats)
-CHUNK_ROWS = 8192
+#: rows evaluated at once (temporaries O(CHUNK_ROWS · n² · 30) floats, a few MB)
+CHUNK_ROWS = 2048
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -61,14 +62,16 @@ def _rotations(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
 
 
 def _forward(chain: SerialChain, q, qd, qdd):
-    """Body-frame ω, α and β (origin acceleration minus gravity) of each link, and
-    world axis z_i and origin o_i of each joint (Featherstone §5.3, classical form);
-    q, q̇, q̈ joint-major (n, N), the results component-major (3, N)."""
+    """Body-frame ω, α and β (origin acceleration minus gravity) of each link, its
+    world rotation W_j, and world axis z_i and origin o_i of each joint (Featherstone
+    §5.3, classical form); q, q̇, q̈ joint-major (n, N); returns component-major
+    arrays W (3, 3, n, N) and ω, α, β, z, o (3, n, N)."""
     n, N = q.shape
     w, dw = np.zeros((3, N)), np.zeros((3, N))
     beta = np.broadcast_to(-chain.gravity[:, None], (3, N))
     W, o = np.broadcast_to(np.eye(3)[:, :, None], (3, 3, N)), np.zeros((3, N))
-    body, Z, O = [], np.empty((3, n, N)), np.empty((3, n, N))
+    Ws = np.empty((3, 3, n, N))
+    out = {k: np.empty((3, n, N)) for k in ("w", "dw", "beta", "z", "o")}
     for i in range(n):
         a, R0, p0 = chain.axes[i][:, None], chain.rotations[i], chain.translations[i]
         if chain.kinds[i] == "R":
@@ -87,13 +90,21 @@ def _forward(chain: SerialChain, q, qd, qdd):
             beta = beta + a * qdd[i] + 2.0 * _cross(w, s)
         o = o + _rotate(W, pos)
         W = np.einsum("abn,bcn->acn", W, R)
-        Z[:, i], O[:, i] = _rotate(W, np.broadcast_to(a, (3, N))), o
-        body.append((W, w, dw, beta))
-    return body, Z, O
+        Ws[:, :, i] = W
+        out["w"][:, i], out["dw"][:, i], out["beta"][:, i] = w, dw, beta
+        out["z"][:, i], out["o"][:, i] = _rotate(W, a), o
+    return Ws, out
 
 
-def _chunk(chain: SerialChain, q, qd, qdd) -> np.ndarray:
-    """Y of one chunk of rows, parameter-major (n, 10 n, N), from q, q̇, q̈ (n, N).
+def pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j) of the joint-link pairs with j ≥ i (the regressor's non-zero blocks),
+    in :func:`numpy.triu_indices` order."""
+    return np.triu_indices(n)
+
+
+def _blocks(chain: SerialChain, q, qd, qdd) -> np.ndarray:
+    """The non-zero blocks Y[i, 10 j : 10 j + 10] of one chunk of rows, (P, 10, N)
+    for the :func:`pairs` (i, j), from q, q̇, q̈ (n, N); all pairs at once.
 
     Joint i's torque from link j's wrench (n_j, f_j) about o_j in frame j is
     u·n_j + w·f_j with u = W_jᵀ z_i, w = W_jᵀ (z_i × (o_j − o_i)) (revolute i) or
@@ -102,30 +113,28 @@ def _chunk(chain: SerialChain, q, qd, qdd) -> np.ndarray:
     ω × (ω × w); inertia: L(α)ᵀu + L(ω)ᵀ(u × ω), L(x) p = Ī x.
     """
     n, N = q.shape
-    body, Z, O = _forward(chain, q, qd, qdd)
-    rot = np.array([k == "R" for k in chain.kinds])
-    Y = np.zeros((n, 10 * n, N))
-    for j, (W, w, dw, beta) in enumerate(body):
-        zi = Z[:, :j + 1]
-        arm = _cross(zi, O[:, j, None, :] - O[:, :j + 1])
-        u, v = _rotate_t(W[:, :, None], zi), _rotate_t(W[:, :, None], arm)
-        pri = ~rot[:j + 1]
-        if pri.any():
-            v[:, pri], u[:, pri] = u[:, pri], 0.0
-        w1, a1, b1 = w[:, None], dw[:, None], beta[:, None]
-        blk = Y[:j + 1, 10 * j:10 * j + 10]                # (j+1, 10, N)
-        blk[:, 0] = v[0] * b1[0] + v[1] * b1[1] + v[2] * b1[2]
-        blk[:, 1:4] = np.moveaxis(-_cross(u, b1) - _cross(a1, v)
-                                  + _cross(w1, _cross(w1, v)), 0, 1)
-        y = _cross(u, w1)
-        for x, t in ((a1, u), (w1, y)):
-            blk[:, 4] += x[0] * t[0]
-            blk[:, 5] += x[1] * t[0] + x[0] * t[1]
-            blk[:, 6] += x[1] * t[1]
-            blk[:, 7] += x[2] * t[0] + x[0] * t[2]
-            blk[:, 8] += x[2] * t[1] + x[1] * t[2]
-            blk[:, 9] += x[2] * t[2]
-    return Y
+    Ws, f = _forward(chain, q, qd, qdd)
+    I, J = pairs(n)
+    zi = f["z"][:, I]
+    arm = _cross(zi, f["o"][:, J] - f["o"][:, I])
+    WJ = Ws[:, :, J]
+    u, v = _rotate_t(WJ, zi), _rotate_t(WJ, arm)
+    pri = np.array([chain.kinds[i] == "P" for i in I], dtype=bool)
+    if pri.any():
+        v[:, pri], u[:, pri] = u[:, pri], 0.0
+    w1, a1, b1 = f["w"][:, J], f["dw"][:, J], f["beta"][:, J]
+    B = np.empty((I.size, 10, N))
+    B[:, 0] = v[0] * b1[0] + v[1] * b1[1] + v[2] * b1[2]
+    B[:, 1:4] = np.moveaxis(-_cross(u, b1) - _cross(a1, v)
+                            + _cross(w1, _cross(w1, v)), 0, 1)
+    y = _cross(u, w1)
+    B[:, 4] = a1[0] * u[0] + w1[0] * y[0]
+    B[:, 5] = a1[1] * u[0] + a1[0] * u[1] + w1[1] * y[0] + w1[0] * y[1]
+    B[:, 6] = a1[1] * u[1] + w1[1] * y[1]
+    B[:, 7] = a1[2] * u[0] + a1[0] * u[2] + w1[2] * y[0] + w1[0] * y[2]
+    B[:, 8] = a1[2] * u[1] + a1[1] * u[2] + w1[2] * y[1] + w1[1] * y[2]
+    B[:, 9] = a1[2] * u[2] + w1[2] * y[2]
+    return B
 
 
 def _checked(chain: SerialChain, q, qd, qdd):
@@ -138,13 +147,20 @@ def _checked(chain: SerialChain, q, qd, qdd):
 
 def regressor_columns(chain: SerialChain, q, qd, qdd, axis: np.ndarray,
                       column: np.ndarray, chunk_rows: int = CHUNK_ROWS) -> np.ndarray:
-    """Y[:, axis[k], column[k]] (N, K) without the whole (N, n, 10 n) array."""
+    """Y[:, axis[k], column[k]] (N, K) without the whole (N, n, 10 n) array; every
+    column must be of a link at or after its axis (column // 10 ≥ axis)."""
     q, qd, qdd = _checked(chain, q, qd, qdd)
-    out = np.empty((q.shape[0], len(axis)))
+    axis, column = np.asarray(axis, dtype=np.intp), np.asarray(column, dtype=np.intp)
+    if np.any(column // 10 < axis):
+        raise PwmpError("a regressor column of a link before its axis is zero")
+    pair = np.full((chain.n, chain.n), -1, dtype=np.intp)
+    I, J = pairs(chain.n)
+    pair[I, J] = np.arange(I.size)
+    pid, k = pair[axis, column // 10], column % 10
+    out = np.empty((q.shape[0], axis.size))
     for s in range(0, q.shape[0], chunk_rows):
         e = min(q.shape[0], s + chunk_rows)
-        Y = _chunk(chain, q[s:e].T, qd[s:e].T, qdd[s:e].T)
-        out[s:e] = Y[axis, column].T
+        out[s:e] = _blocks(chain, q[s:e].T, qd[s:e].T, qdd[s:e].T)[pid, k].T
     return out
 
 
@@ -154,8 +170,11 @@ def joint_torque_regressor(chain: SerialChain, q, qd, qdd,
     rad/s, rad/s² or m, m/s, m/s²); see the module docstring for θ's order."""
     q, qd, qdd = _checked(chain, q, qd, qdd)
     N, n = q.shape
-    out = np.empty((N, n, 10 * n))
+    I, J = pairs(n)
+    cols = 10 * J[:, None] + np.arange(10)
+    out = np.zeros((N, n, 10 * n))
     for s in range(0, N, chunk_rows):
         e = min(N, s + chunk_rows)
-        out[s:e] = np.moveaxis(_chunk(chain, q[s:e].T, qd[s:e].T, qdd[s:e].T), 2, 0)
+        B = _blocks(chain, q[s:e].T, qd[s:e].T, qdd[s:e].T)
+        out[s:e, I[:, None], cols] = np.moveaxis(B, 2, 0)
     return out

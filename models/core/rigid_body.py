@@ -126,10 +126,10 @@ class RigidBodyLibrary(WrittenInPlace, FeatureLibrary):
                     for c in independent_columns(Y[:, i, :])]
         else:
             cols = [tuple(int(v) for v in c) for c in self.columns]
-            if any(len(c) != 3 or not (0 <= c[0] < n and 0 <= c[1] < n
-                                       and 0 <= c[2] < 10) for c in cols):
+            if any(len(c) != 3 or not (0 <= c[0] <= c[1] < n and 0 <= c[2] < 10)
+                   for c in cols):
                 raise PwmpError(f"regressor columns must be (axis, link, parameter) "
-                                f"below ({n}, {n}, 10)")
+                                f"with axis <= link < {n}, parameter < 10")
         self.columns_ = np.array(cols, dtype=np.int64).reshape(-1, 3)
         n_fric = len(friction_names(n, eps, self.stribeck))
         per_joint = np.arange(1, n + 1)
