@@ -8,8 +8,9 @@ and the :class:`~pwmp.models.core.library.ManipulatorLibrary` (degree 3, the fit
 library) on the same ``--rows`` normalised rows (q̇, q̈ and q within the
 normalisation), in the same process: best wall time of ``--rounds`` calls of
 ``base()``, the peak of memory numpy allocated during one call (tracemalloc) beside
-the output array's size, and the kept regressor columns per axis. ``ratio`` is
-rigid-body time over manipulator time. The process' peak RSS is printed last.
+the output array's size, the kept regressor columns per axis, and the best time of
+``base_ones`` on one row (the agent's one-sample path, µs). ``ratio`` is rigid-body
+time over manipulator time. The process' peak RSS is printed last.
 
 Writes ``benchmarks/out/rigid_body_benchmark.json``.
 """
@@ -48,6 +49,17 @@ def _measure(fn, X, rounds: int) -> tuple[float, float, float]:
     return best, peak, out.nbytes / 2 ** 20
 
 
+def _one_row_us(fn, X, calls: int = 50) -> float:
+    """Best µs of ``fn`` on one row over ``calls`` calls."""
+    best = float("inf")
+    for k in range(calls):
+        row = X[k:k + 1]
+        t0 = time.perf_counter()
+        fn(row)
+        best = min(best, time.perf_counter() - t0)
+    return best * 1e6
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=int, default=160_000)
@@ -74,18 +86,22 @@ def main(argv=None) -> int:
         t_rb, m_rb, o_rb = _measure(rb.base, X, args.rounds)
         t_man, m_man, o_man = _measure(man.base, X, args.rounds)
         kept = np.bincount(rb.columns_[:, 0], minlength=n).tolist()
+        one_rb, one_man = _one_row_us(rb.base_ones, X), _one_row_us(man.base_ones, X)
         rows.append((kind, n, args.rows, len(rb.base_names_), t_rb, m_rb, o_rb,
                      len(man.base_names_), t_man, m_man, t_rb / t_man, t_fit,
-                     "/".join(map(str, kept))))
+                     one_rb, one_man, "/".join(map(str, kept))))
         results.append({"arm": kind, "n_axes": n, "rows": args.rows,
                         "rigid_body": {"n_base": len(rb.base_names_), "s": t_rb,
                                        "peak_mb": m_rb, "output_mb": o_rb,
-                                       "fit_s": t_fit, "kept_per_axis": kept},
+                                       "fit_s": t_fit, "kept_per_axis": kept,
+                                       "one_row_us": one_rb},
                         "manipulator": {"n_base": len(man.base_names_), "s": t_man,
-                                        "peak_mb": m_man, "output_mb": o_man},
+                                        "peak_mb": m_man, "output_mb": o_man,
+                                        "one_row_us": one_man},
                         "ratio": t_rb / t_man})
     print(table(["arm", "axes", "rows", "rb n_g", "rb s", "rb peak MB", "rb out MB",
-                 "man n_g", "man s", "man peak MB", "ratio", "rb fit s", "kept/axis"],
+                 "man n_g", "man s", "man peak MB", "ratio", "rb fit s", "rb 1-row us",
+                 "man 1-row us", "kept/axis"],
                 rows))
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"process peak RSS: {rss:.0f} MB")
