@@ -42,21 +42,28 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _rotate(R: np.ndarray, x: np.ndarray) -> np.ndarray:
     """R x, R (3, 3, ...) and x (3, ...) component-major."""
-    return np.stack([R[a, 0] * x[0] + R[a, 1] * x[1] + R[a, 2] * x[2]
-                     for a in range(3)])
+    return (R * x[None]).sum(axis=1)
 
 
 def _rotate_t(R: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Rᵀ x, R (3, 3, ...) and x (3, ...) component-major."""
-    return np.stack([R[0, a] * x[0] + R[1, a] * x[1] + R[2, a] * x[2]
-                     for a in range(3)])
+    return (R * x[:, None]).sum(axis=0)
+
+
+def _skew(p: np.ndarray) -> np.ndarray:
+    """[p]×, the matrix of p × ·."""
+    return np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+
+
+def _cross_const(p: np.ndarray, w: np.ndarray, dw: np.ndarray) -> np.ndarray:
+    """dw × p + w × (w × p) for a constant p (3,): −[p]× dw + w (w·p) − p |w|²."""
+    return -(_skew(p) @ dw) + w * (p @ w) - p[:, None] * (w * w).sum(axis=0)
 
 
 def _rotations(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """Rotations about the unit ``axis`` by ``angle`` (N,), component-major (3, 3, N):
     I + sin θ K + (1 − cos θ) K² (Rodrigues)."""
-    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]],
-                  [-axis[1], axis[0], 0.0]])
+    K = _skew(axis)
     return (np.eye(3)[:, :, None] + K[:, :, None] * np.sin(angle)
             + (K @ K)[:, :, None] * (1.0 - np.cos(angle)))
 
@@ -77,17 +84,18 @@ def _forward(chain: SerialChain, q, qd, qdd):
         if chain.kinds[i] == "R":
             R = np.einsum("ab,bcn->acn", R0, _rotations(chain.axes[i], q[i]))
             pos = np.broadcast_to(p0[:, None], (3, N))
+            acc = beta + _cross_const(p0, w, dw)                   # in frame i−1
         else:
             R = np.broadcast_to(R0[:, :, None], (3, 3, N))
             pos = p0[:, None] + (R0 @ chain.axes[i])[:, None] * q[i]
-        acc = beta + _cross(dw, pos) + _cross(w, _cross(w, pos))   # in frame i−1
+            acc = beta + _cross(dw, pos) + _cross(w, _cross(w, pos))
         w, dw, beta = _rotate_t(R, w), _rotate_t(R, dw), _rotate_t(R, acc)
-        s = a * qd[i]
-        if chain.kinds[i] == "R":
-            w = w + s
-            dw = dw + a * qdd[i] + _cross(w, s)
+        ax = _skew(chain.axes[i])
+        if chain.kinds[i] == "R":       # ω × a q̇ = −q̇ [a]× ω
+            w = w + a * qd[i]
+            dw = dw + a * qdd[i] - (ax @ w) * qd[i]
         else:
-            beta = beta + a * qdd[i] + 2.0 * _cross(w, s)
+            beta = beta + a * qdd[i] - 2.0 * (ax @ w) * qd[i]
         o = o + _rotate(W, pos)
         W = np.einsum("abn,bcn->acn", W, R)
         Ws[:, :, i] = W
