@@ -156,6 +156,9 @@ def test_from_urdf_selection_errors(tmp_path):
     path = _tiny_urdf(tmp_path)
     with pytest.raises(PwmpError, match="no joint named 'nope'"):
         SerialChain.from_urdf(path, joints=["j1", "nope"])
+    with pytest.raises(PwmpError, match="2 joints named for 3 axes"):
+        SerialChain.from_urdf(path, joints=["j1", "j2"], n_axes=3)
+    assert SerialChain.from_urdf(path, joints=["j1", "j3"], n_axes=2).kinds == "RR"
     with pytest.raises(PwmpError, match="not in order"):
         SerialChain.from_urdf(path, joints=["j3", "j1"])
     with pytest.raises(PwmpError, match="only 3 movable joints"):

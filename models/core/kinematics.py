@@ -106,6 +106,8 @@ def _path_joints(path: Path, joints: dict[str, _Joint], links: list[str],
         by_parent.setdefault(j.parent, []).append(j)
     if names is not None:
         names = list(names)
+        if n_axes is not None and len(names) != n_axes:
+            raise PwmpError(f"{path}: {len(names)} joints named for {n_axes} axes")
         missing = [n for n in names if n not in joints]
         if missing:
             raise PwmpError(f"{path}: no joint named {missing[0]!r}")
