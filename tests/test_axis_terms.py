@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from pwmp.models.core.library import MonomialLibrary
-from pwmp.models.fit.algorithm import candidate_terms
 from pwmp.models.fit.evaluate import single_regressor_residual
 from pwmp.models.fit.fitting import FitConfig, _fit_merged, make_fitter
 
@@ -35,7 +34,7 @@ def _used(lib, polyset):
 
 
 def test_the_plain_libraries_offer_every_term():
-    assert candidate_terms(MonomialLibrary(degree=2).fit(3), 1) is None
+    assert MonomialLibrary(degree=2).fit(3).axis_terms(1) is None
 
 
 @pytest.mark.parametrize("mode", ["merged", "literal"])

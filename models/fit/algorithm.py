@@ -84,13 +84,6 @@ def validate_training(library: FeatureLibrary, Xn, y, n_min: int):
     return Xn, y
 
 
-def candidate_terms(library: FeatureLibrary, axis: int) -> np.ndarray | None:
-    """The library terms axis ``axis`` (1-based) may use: its own regressor row and
-    friction for a rigid-body library (``library.axis_terms``); None: every term."""
-    own = getattr(library, "axis_terms", None)
-    return None if own is None else own(axis)
-
-
 def solve_rows(solver: SparseSolver, Phi: np.ndarray, y: np.ndarray, tol):
     """Sparse fit S of eq. (16) on the rows of Φ: (active terms, their coefficients).
 

@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from pwmp.models.fit.algorithm import candidate_terms, reference_scale
+from pwmp.models.fit.algorithm import reference_scale
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.model import PwmpModel
 from pwmp.models.core.polyset import min_candidate
@@ -57,7 +57,7 @@ def single_regressor_residual(library, Xn: np.ndarray, y: np.ndarray,
     (1-based): only the terms the library offers that axis (``axis_terms``).
     """
     terms = np.flatnonzero(library.exponents_.sum(axis=1) <= degree)
-    own = None if axis is None else candidate_terms(library, axis)
+    own = None if axis is None else library.axis_terms(axis)
     if own is not None:
         terms = np.intersect1d(terms, own)
     n = y.shape[0]

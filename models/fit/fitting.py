@@ -23,7 +23,7 @@ import numpy as np
 from pwmp.models import __version__
 from pwmp.models.fit.adequacy import data_warnings, warn_data
 from pwmp.models.fit.coverage import COVERAGE_TARGET, settle_axis
-from pwmp.models.fit.algorithm import DOMAIN_MARGIN, PiecewisePolynomialFitter, candidate_terms
+from pwmp.models.fit.algorithm import DOMAIN_MARGIN, PiecewisePolynomialFitter
 from pwmp.models.fit.algorithm import MODES as _CUBE_MODES
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.records import CalibrationConfig
@@ -163,7 +163,7 @@ def make_fitter(cfg: FitConfig, library, axis: int, progress=None):
     solver = make_solver(cfg.solver, **cfg.solver_params())
     common = dict(th=cfg.th_of(axis), q=cfg.q, n_min=cfg.n_min,
                   random_state=cfg.seed * 1009 + axis, progress=progress,
-                  terms=candidate_terms(library, axis))
+                  terms=library.axis_terms(axis))
     if cfg.mode == "merged":
         return SegmentMergingFitter(library, solver, merge_ratio=cfg.merge_ratio,
                                     n_candidates=cfg.n_candidates,
@@ -257,7 +257,7 @@ def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress):
     from pwmp.models.core.polyset import PolynomialSet
 
     # a library that gives each axis terms of its own (rigid body): a design per axis
-    shared = candidate_terms(library, axes[0]) is None
+    shared = library.axis_terms(axes[0]) is None
     design = None
     if shared:
         with threadpool_limits(limits=1):  # jobs-independent results (see _fit_axis)
