@@ -99,6 +99,7 @@ def parse():
     p.add_argument("--tag", default="")
     args = p.parse_args()
     args.fit_config = fit_config_or_exit(p, args.set)
+    args.cache = args.cache or None   # "": no cache (not the working folder)
     return args
 
 
