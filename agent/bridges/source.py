@@ -102,18 +102,27 @@ class AgentSource:
 
     def start(self, session) -> AgentSource:
         """Declare the subscriptions on ``session``; the worker starts at once."""
+        import zenoh
+
         self._session = session
         self._worker = threading.Thread(target=self._run, name="pwmp-bridge-source",
                                         daemon=True)
         self._worker.start()
+
+        def direct(callback):
+            # run in zenoh's receiving thread (it only enqueues): by default each
+            # callback subscriber gets its own Python thread, and an alarm and the
+            # localisation after it (two keys) would reach the queue in a racy order
+            return zenoh.handlers.Callback(callback, indirect=False)
         for robot in self.robots:
             for suffix, kind in (("alarms/**", "alarm"), ("localisation", "localisation"),
                                  ("residuals", "residuals")):
                 self._entities.append(session.declare_subscriber(
-                    self.key(robot, suffix), self._on_sample(robot, kind)))
+                    self.key(robot, suffix), direct(self._on_sample(robot, kind))))
         for robot in self.robots:
             self._entities.append(session.liveliness().declare_subscriber(
-                self.key(robot, "agent/alive"), self._on_token(robot), history=True))
+                self.key(robot, "agent/alive"), direct(self._on_token(robot)),
+                history=True))
             # absence is not announced, and a liveliness get may miss a token (zenoh
             # 1.10, a fresh session): the status query decides until a token is seen
             self._put(("probe", robot, None, None))
