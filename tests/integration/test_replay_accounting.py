@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from conftest import Proc, client_config  # noqa: E402
+from conftest import WAIT, Proc, client_config  # noqa: E402
 
 pytestmark = pytest.mark.network
 
@@ -90,7 +90,11 @@ def test_replay_flat_out_balances_with_the_agent(router_endpoint, model_file, cs
             m = BALANCE.search(again.stdout)
             assert m, again.stdout
             assert int(m.group(4)) == n and m.group(6) == "none", again.stdout + again.stderr
-            status = query_status(s, "robots/r1", 10.0)
+            # on a session of its own: a reply to ``s`` queues behind the samples its
+            # slow subscriber has yet to take (seconds of them on a loaded machine)
+            with zenoh.open(client_config(router_endpoint)) as q:
+                status = query_status(q, "robots/r1", WAIT)
+            assert status is not None, "the agent did not answer its status query"
             assert status["samples"]["epochs"] == 1
             assert status["samples"]["last_epoch"]["to_t"] == 0.0
             assert status["samples"]["processed"] == 2 * n
