@@ -245,7 +245,7 @@ class Proc:
     def __init__(self, *argv):
         self.p = subprocess.Popen([sys.executable, "-m", "pwmp.cli", *argv],
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                  text=True)
+                                  stdin=subprocess.DEVNULL, text=True)
         self.lines: queue.Queue = queue.Queue()
         self.err: list[str] = []
         threading.Thread(target=lambda: [self.lines.put(x) for x in self.p.stdout],

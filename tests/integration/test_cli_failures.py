@@ -7,17 +7,15 @@ started before its router waits for it (bounded ``--wait``) instead of failing.
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import pytest
 import zenoh
 
 sys.path.insert(0, str(Path(__file__).parent))
-from conftest import WAIT, free_port, router_config  # noqa: E402
+from conftest import WAIT, Proc, free_port, router_config  # noqa: E402
 
 pytestmark = pytest.mark.network
 
@@ -91,28 +89,14 @@ def test_record_waits_for_a_router_started_after_it(tmp_path):
     """``record &`` before the router: it waits (one progress line), then records."""
     endpoint = _nothing_at()
     out = tmp_path / "late.mcap"
-    proc = subprocess.Popen([*PWMP, "record", str(out), "--robot", "r1",
-                             "--wait", str(WAIT), "--connect", endpoint],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            stdin=subprocess.DEVNULL)
+    proc = Proc("record", str(out), "--robot", "r1", "--wait", str(WAIT),
+                "--connect", endpoint)
     try:
-        waiting = proc.stderr.readline()  # blocks until record says it waits
-        assert "waiting up to" in waiting, waiting
-        ready = threading.Event()
-
-        def watch():
-            for line in proc.stderr:
-                if "pwmp-record: ready" in line:
-                    ready.set()
-                    return
-
-        threading.Thread(target=watch, daemon=True).start()
+        proc.expect("waiting up to")      # bounded: a silent record fails, never hangs
         with zenoh.open(router_config(endpoint)):
-            assert ready.wait(WAIT), "record did not connect to the late router"
-            proc.send_signal(signal.SIGINT)
-            assert proc.wait(WAIT) == 0
+            proc.expect("pwmp-record: ready")
+            rc, err = proc.interrupt()
+            assert rc == 0, err
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        proc.kill()
     assert out.exists() and os.path.getsize(out) > 0
