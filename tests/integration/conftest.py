@@ -13,6 +13,7 @@ agent as ``conftest:make_threshold_pipeline`` with this folder on ``PYTHONPATH``
 from __future__ import annotations
 
 import json
+import os
 import queue
 import signal
 import socket
@@ -31,11 +32,55 @@ from pwmp.agent.replay import wait_matching as _wait_matching
 WAIT = 10.0
 """Upper bound of every wait in these tests (seconds); the happy path takes ms."""
 
+STARTUP = 60.0
+"""Upper bound for a ``pwmp`` subprocess to say it is ready (seconds): an interpreter,
+numpy, zenoh and a model to load take a second or two alone, over ten on a loaded 2-core
+machine, and the OPC UA server's standard address space more (asyncua)."""
+
+
+def _ephemeral_low() -> int:
+    try:
+        with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
+            return int(f.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768                     # Linux's default
+
+
+_EPHEMERAL_LOW = _ephemeral_low()
+_PORT_LOW = 20000
+_handed_out: set[int] = set()
+
+
+def _bindable(port: int) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
 
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A TCP port of 127.0.0.1 that is free now, below the kernel's ephemeral range and
+    never handed out twice by this process.
+
+    ``bind(0)`` gives an ephemeral port: released again, the next outgoing connection
+    (any zenoh, MQTT or OPC UA client of the machine) may take it as its source port
+    before the server under test binds it. The scan starts at an offset of the pid, so
+    test sessions running side by side do not walk the same ports.
+    """
+    span = _EPHEMERAL_LOW - _PORT_LOW
+    if span < 1000:                      # an unusual range: the kernel's choice
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+    start = (os.getpid() * 7919) % span
+    for k in range(span):
+        port = _PORT_LOW + (start + len(_handed_out) + k) % span
+        if port not in _handed_out and _bindable(port):
+            _handed_out.add(port)
+            return port
+    raise RuntimeError(f"no free port in {_PORT_LOW}..{_EPHEMERAL_LOW - 1}")
 
 
 def router_config(endpoint: str) -> zenoh.Config:
@@ -248,21 +293,31 @@ class Proc:
                                   stdin=subprocess.DEVNULL, text=True)
         self.lines: queue.Queue = queue.Queue()
         self.err: list[str] = []
-        threading.Thread(target=lambda: [self.lines.put(x) for x in self.p.stdout],
-                         daemon=True).start()
-        self._err_reader = threading.Thread(target=self._read_err, daemon=True)
+        self._ended = 0                  # streams at their end (None on the queue)
+        threading.Thread(target=self._read, args=(self.p.stdout,), daemon=True).start()
+        self._err_reader = threading.Thread(target=self._read, args=(self.p.stderr,),
+                                            daemon=True)
         self._err_reader.start()
 
-    def _read_err(self):
-        for line in self.p.stderr:
-            self.err.append(line)
+    def _read(self, stream):
+        for line in stream:
+            if stream is self.p.stderr:
+                self.err.append(line)
             self.lines.put(line)
+        self.lines.put(None)
 
-    def expect(self, text):
-        end = time.monotonic() + WAIT
+    def expect(self, text, timeout=WAIT):
+        """The first line containing ``text`` within ``timeout`` s (``queue.Empty``
+        after it); fails at once when the process ends without it."""
+        end = time.monotonic() + timeout
         while True:
             line = self.lines.get(timeout=max(end - time.monotonic(), 1e-3))
-            if text in line:
+            if line is None:
+                self._ended += 1
+                if self._ended == 2:
+                    pytest.fail(f"no line with {text!r}: exit code {self.p.wait(WAIT)}; "
+                                f"stderr: {''.join(self.err)[-2000:]}")
+            elif text in line:
                 return line
 
     def interrupt(self):

@@ -15,7 +15,7 @@ import pytest
 import zenoh
 
 sys.path.insert(0, str(Path(__file__).parent))
-from conftest import WAIT, Proc, free_port, router_config  # noqa: E402
+from conftest import STARTUP, WAIT, Proc, free_port, router_config  # noqa: E402
 
 pytestmark = pytest.mark.network
 
@@ -92,7 +92,7 @@ def test_record_waits_for_a_router_started_after_it(tmp_path):
     proc = Proc("record", str(out), "--robot", "r1", "--wait", str(WAIT),
                 "--connect", endpoint)
     try:
-        proc.expect("waiting up to")      # bounded: a silent record fails, never hangs
+        proc.expect("waiting up to", STARTUP)      # bounded: a silent record fails, never hangs
         with zenoh.open(router_config(endpoint)):
             proc.expect("pwmp-record: ready")
             rc, err = proc.interrupt()

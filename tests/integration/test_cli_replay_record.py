@@ -25,7 +25,7 @@ from pwmp.agent.replay import Replayer, recording_dt, source_passes
 from pwmp.agent.runtime import AgentRuntime
 
 sys.path.insert(0, str(Path(__file__).parent))
-from conftest import WAIT, Proc, client_config
+from conftest import STARTUP, WAIT, Proc, client_config
 
 pytestmark = pytest.mark.network
 
@@ -71,11 +71,11 @@ def test_agent_record_replay_processes_then_mcap_replay(router_endpoint, client,
                  "--connect", router_endpoint)
     recorder = None
     try:
-        agent.expect("pwmp-agent: ready")
+        agent.expect("pwmp-agent: ready", STARTUP)
         assert wait_alive(client)
         recorder = Proc("record", str(mcap), "--robot", "r1", "--connect",
                         router_endpoint)
-        recorder.expect("pwmp-record: ready")
+        recorder.expect("pwmp-record: ready", STARTUP)
         replay = subprocess.run(
             [sys.executable, "-m", "pwmp.cli", "replay", str(csv), "--robot", "r1",
              "--speed", "0", "--batch", "50", "--connect", router_endpoint],

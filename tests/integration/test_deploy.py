@@ -190,7 +190,7 @@ def test_loopback_agent_config_runs_without_tls(tmp_path, model_file):
     127.0.0.1) starts, answers its status on loopback, and stops on SIGINT."""
     import zenoh
 
-    from conftest import Proc, client_config
+    from conftest import STARTUP, Proc, client_config
 
     port = free_port()
     text = (DEPLOY / "agent-loopback.toml").read_text()
@@ -201,7 +201,7 @@ def test_loopback_agent_config_runs_without_tls(tmp_path, model_file):
     (tmp_path / "robot.pwmp").write_bytes(model_file.read_bytes())
     agent = Proc("agent", "--config", str(cfg))
     try:
-        agent.expect("pwmp-agent: ready")
+        agent.expect("pwmp-agent: ready", STARTUP)
         with zenoh.open(client_config(f"tcp/127.0.0.1:{port}")) as s:
             replies = list(s.get("robots/r1/agent/status", timeout=WAIT))
         assert replies and replies[0].ok is not None

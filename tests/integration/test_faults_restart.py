@@ -30,7 +30,7 @@ import pytest
 import zenoh
 
 sys.path.insert(0, str(Path(__file__).parent))
-from conftest import WAIT, Collector, wait_matching
+from conftest import STARTUP, WAIT, Collector, wait_matching
 
 from pwmp.agent import wire
 from pwmp.models.core.errors import ModelFileError
@@ -213,7 +213,7 @@ class AgentProcess:
             self.lines.put(line)
 
     def wait_ready(self):
-        deadline = time.monotonic() + 3 * WAIT
+        deadline = time.monotonic() + STARTUP
         while True:
             line = self.lines.get(timeout=max(deadline - time.monotonic(), 1e-3))
             if "pwmp-agent: ready" in line:

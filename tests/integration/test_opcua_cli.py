@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 import urllib.request
 from pathlib import Path
 
@@ -27,7 +28,7 @@ from asyncua import Client, ua  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _bridges import detector_agent, put_axis2, status_until  # noqa: E402
-from conftest import WAIT, free_port, router_config  # noqa: E402
+from conftest import STARTUP, WAIT, free_port, router_config  # noqa: E402
 
 pytestmark = pytest.mark.network
 
@@ -62,15 +63,22 @@ class Verb:
             lines.put(line.rstrip("\n"))
             if stream is self.p.stderr:
                 self.stderr.append(line)
+        lines.put(None)                  # the stream ended: the process is gone
 
-    def wait_line(self, text, timeout=60.0, stream="stdout"):
+    def wait_line(self, text, timeout=STARTUP, stream="stdout"):
+        """The first line containing ``text`` within ``timeout`` s; fails at once when
+        the process ends without it (its stderr in the message)."""
         lines = self.lines if stream == "stdout" else self.errors
+        end = time.monotonic() + timeout
         while True:
             try:
-                line = lines.get(timeout=timeout)
+                line = lines.get(timeout=max(end - time.monotonic(), 1e-3))
             except queue.Empty:
+                line = None
+            if line is None:
                 self.p.kill()
-                pytest.fail(f"no line with {text!r}; stderr: {''.join(self.stderr)[-2000:]}")
+                pytest.fail(f"no line with {text!r} (exit code {self.p.poll()}); "
+                            f"stderr: {''.join(self.stderr)[-2000:]}")
             if text in line:
                 return line
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from conftest import WAIT, Proc, client_config  # noqa: E402
+from conftest import STARTUP, WAIT, Proc, client_config  # noqa: E402
 
 pytestmark = pytest.mark.network
 
@@ -73,7 +73,7 @@ def test_replay_flat_out_balances_with_the_agent(router_endpoint, model_file, cs
                  "--connect", router_endpoint)
     slow = SlowSubscriber()
     try:
-        agent.expect("pwmp-agent: ready")
+        agent.expect("pwmp-agent: ready", STARTUP)
         with zenoh.open(client_config(router_endpoint)) as s:
             sub = s.declare_subscriber("robots/r1/joint_$*", slow)
             first = _replay(path, router_endpoint, "--batch", batch)
