@@ -54,9 +54,9 @@ def test_alarms_and_localisations_keep_the_published_order(router_endpoint, clie
             got = [changes.get(timeout=WAIT) for _ in range(2 * N)]
         finally:
             source.stop()
-    order = [c.what for c in got]
-    swapped = sum(a != "alarm" for a in order[0::2])
-    assert order == ["alarm", "localisation"] * N, f"{swapped} of {N} pairs reordered"
+    order, want = [c.what for c in got], ["alarm", "localisation"] * N
+    wrong = sum(a != b for a, b in zip(order, want))
+    assert order == want, f"{wrong} of {2 * N} changes out of the published order"
     # each localisation's view holds the alarm it follows
     assert all(c.view.axis(1).active == (c.view.faulty_axis == 1)
                for c in got if c.what == "localisation")
