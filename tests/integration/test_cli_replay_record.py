@@ -132,7 +132,7 @@ def test_agent_record_replay_processes_then_mcap_replay(router_endpoint, client,
 
 def test_agent_cli_needs_config_or_model_and_robot():
     p = subprocess.run([sys.executable, "-m", "pwmp.cli", "agent", "--robot", "r1"],
-                       capture_output=True, text=True, timeout=WAIT, check=False)
+                       capture_output=True, text=True, timeout=STARTUP, check=False)
     assert p.returncode == 2 and "--model MODEL and --robot NAME" in p.stderr
 
 

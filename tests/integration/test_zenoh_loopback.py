@@ -28,6 +28,7 @@ from pwmp.agent.runtime import AgentRuntime
 # pipeline too; --import-mode=importlib does not put this folder on sys.path
 sys.path.insert(0, str(Path(__file__).parent))
 from conftest import (
+    STARTUP,
     WAIT,
     Collector,
     ThresholdPipeline,
@@ -284,7 +285,9 @@ def test_agent_process_stops_cleanly_on_sigint(router_endpoint, client, tmp_path
     token_sub = client.liveliness().declare_subscriber(
         "robots/rp/agent/alive", lambda s: alive.put(s.kind), history=True)
     try:
-        while (line := lines.get(timeout=WAIT).strip()) != "pwmp-agent: ready":
+        end = time.monotonic() + STARTUP
+        while (line := lines.get(timeout=max(end - time.monotonic(), 1e-3)).strip()) \
+                != "pwmp-agent: ready":
             assert line.startswith("20"), line      # only log lines before it
         assert alive.get(timeout=WAIT) == zenoh.SampleKind.PUT
         assert status(client, "rp")["robot"] == "rp"
