@@ -102,8 +102,12 @@ class MqttBridge:
         if self._client is None:
             return
         if self.connected.is_set():
-            self._client.publish(self.bridge_topic, "offline", qos=self.settings.qos,
-                                 retain=True).wait_for_publish(timeout=5.0)
+            info = self._client.publish(self.bridge_topic, "offline", qos=self.settings.qos,
+                                        retain=True)
+            # the connection may have dropped since paho last ran its network loop:
+            # then nothing waits, and the broker publishes the last will instead
+            if info.rc == 0:
+                info.wait_for_publish(timeout=5.0)
         self.connected.clear()           # a disconnection asked for, not a loss
         self._client.disconnect()
         self._client.loop_stop()

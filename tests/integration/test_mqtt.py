@@ -236,6 +236,27 @@ def test_last_will_and_reconnect_republishes_after_a_broker_restart(
         close(*parts)
 
 
+def test_stop_just_after_the_connection_dropped(router_endpoint, broker, agent):
+    """``stop()`` when the connection is gone but paho has not noticed yet (its network
+    thread held still: under load it may not have run): no exception, and the broker
+    publishes the last will."""
+    cid = f"bridge-{secrets.token_hex(3)}"
+    bridge, source, session = bridge_for(router_endpoint, broker, client_id=cid)
+    r = Reader(broker, f"pwmp/bridge/{cid}/status")
+    try:
+        assert bridge.connected.wait(WAIT)
+        r.wait_for(lambda t, b, rt: b == "online")
+        bridge._client.loop_stop()           # nothing notices the loss below
+        bridge._client._sock_close()         # the connection lost without DISCONNECT
+        assert bridge.connected.is_set()
+        bridge.stop()
+        r.wait_for(lambda t, b, rt: b == "offline")
+    finally:
+        r.close()
+        source.stop()
+        session.close()
+
+
 def source_counter(source, name):
     return source.counters.get(name)
 
