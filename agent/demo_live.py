@@ -38,6 +38,22 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def open_loopback_router(attempts: int = 5) -> tuple[zenoh.Session, int]:
+    """An in-process router on a free loopback port: ``(session, port)``.
+
+    :func:`free_port` releases the port it found before zenoh binds it, so another
+    process may take it in between; the router then fails to listen and is opened on
+    a new port, up to ``attempts`` times (the last ``zenoh.ZError`` propagates)."""
+    for attempt in range(attempts):
+        port = free_port()
+        try:
+            return zenoh.open(loopback_router_config(port)), port
+        except zenoh.ZError:
+            if attempt == attempts - 1:
+                raise
+    raise ValueError("attempts must be >= 1")
+
+
 def loopback_router_config(port: int) -> zenoh.Config:
     """A router listening on tcp/127.0.0.1:<port> only, with scouting off."""
     return zenoh.Config.from_json5(json.dumps({
@@ -110,9 +126,9 @@ def live_demo(model_path: str | Path, rec, faults: list[Fault], *, speed: float 
     """
     say = say or (lambda s: print(s, file=sys.stderr, flush=True))
     dt = recording_dt(rec)
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
     cfg = single_robot_config(model_path, "demo")
+    router, port = open_loopback_router()   # closed by the `with router` below
+    endpoint = f"tcp/127.0.0.1:{port}"
     cfg = dataclasses.replace(
         cfg, queue_size=max(cfg.queue_size, 4 * rec.n_samples // batch + 16),
         zenoh=dataclasses.replace(cfg.zenoh, connect=(endpoint,)))
@@ -124,7 +140,7 @@ def live_demo(model_path: str | Path, rec, faults: list[Fault], *, speed: float 
 
     say(f"  zenoh router on {endpoint} (in-process); agent, watcher and replay "
         "connect to it")
-    with zenoh.open(loopback_router_config(port)), \
+    with router, \
             zenoh.open(build_zenoh_config(cfg.zenoh)) as agent_s, \
             zenoh.open(client_config(endpoint)) as client:
         runtime = AgentRuntime(cfg).start(agent_s)

@@ -63,3 +63,28 @@ def test_live_demo_with_an_unmonitored_axis():
     assert summary["status"]["processed"] == rec.n_samples
     assert summary["intervals"] and all(iv["axis"] != 4 for iv in summary["intervals"])
     assert summary["faults"][0]["seen"] and summary["faults"][0]["alarm_axis"] == 1
+
+
+def test_the_demo_router_moves_to_another_port_when_its_port_is_taken(monkeypatch):
+    """free_port releases the port before zenoh binds it: a port another process took
+    in between is retried on a new one, not a failed demo."""
+    import socket
+
+    import zenoh
+
+    from pwmp.agent import demo_live
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        busy = taken.getsockname()[1]
+        ports = iter([busy, demo_live.free_port()])
+        monkeypatch.setattr(demo_live, "free_port", lambda: next(ports))
+        router, port = demo_live.open_loopback_router()
+        with router:
+            assert port != busy
+            with socket.create_connection(("127.0.0.1", port), timeout=5):
+                pass                       # the router listens on the new port
+        monkeypatch.setattr(demo_live, "free_port", lambda: busy)
+        with pytest.raises(zenoh.ZError):  # every attempt on a taken port: the error
+            demo_live.open_loopback_router(attempts=2)
