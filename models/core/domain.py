@@ -225,15 +225,11 @@ def term_features(library: Any, polyset: Any) -> np.ndarray:
 
 def periodic_features(library: Any) -> dict[int, float]:
     """Feature column → radians per normalised unit, for the rotary joints that enter
-    ``library`` through sin and cos only (:class:`~pwmp.models.core.library.
-    ManipulatorLibrary`, and a library's own ``periodic_columns()``: :class:`~pwmp.
-    models.core.rigid_body.RigidBodyLibrary`); empty for other libraries."""
-    if hasattr(library, "periodic_columns"):
-        return library.periodic_columns()
-    if getattr(library, "kind", None) != "manipulator":
-        return {}
-    return {i: float(library.q_scale[i]) for i, k in enumerate(library.axis_kinds)
-            if k == "R"}
+    ``library`` through sin and cos only: the library's own ``periodic_columns()``
+    (:class:`~pwmp.models.core.library.ManipulatorLibrary`, :class:`~pwmp.models.core.
+    rigid_body.RigidBodyLibrary`); empty for other libraries."""
+    own = getattr(library, "periodic_columns", None)
+    return {} if own is None else own()
 
 
 def axis_domain_features(model: Any, Xn: np.ndarray, tau: np.ndarray,

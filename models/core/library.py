@@ -252,6 +252,12 @@ class ManipulatorLibrary(WrittenInPlace, FeatureLibrary):
     def _eps(self) -> tuple[float, ...]:
         return friction_scales(self.friction_eps)
 
+    def periodic_columns(self) -> dict[int, float]:
+        """Feature column → radians per normalised unit of each rotary joint (it
+        enters through sin and cos only)."""
+        return {i: float(self.q_scale[i]) for i, k in enumerate(self.axis_kinds)
+                if k == "R"}
+
     def _n_kinematic(self, n: int) -> int:
         return sum(2 if k == "R" else 1 for k in self.axis_kinds) + 2 * n
 
