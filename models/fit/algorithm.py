@@ -229,11 +229,9 @@ class PiecewisePolynomialFitter:
 
     # -- the pieces --------------------------------------------------------------
     def _fit_rows(self, Xn, y, rows, tol):
-        if self.terms is None:
-            return solve_rows(self.solver, self.library.evaluate(Xn[rows]), y[rows], tol)
-        cand = np.asarray(self.terms)
-        t, c = solve_rows(self.solver, self.library.evaluate(Xn[rows], cand), y[rows], tol)
-        return cand[t], c
+        t, c = solve_rows(self.solver, self.library.evaluate(Xn[rows], self.terms),
+                          y[rows], tol)
+        return (t, c) if self.terms is None else (np.asarray(self.terms)[t], c)
 
     def _errors(self, Xn, y, rows, terms, coefs):
         if terms.size == 0:

@@ -257,9 +257,8 @@ def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress):
     from pwmp.models.core.polyset import PolynomialSet
 
     # a library that gives each axis terms of its own (rigid body): a design per axis
-    shared = library.axis_terms(axes[0]) is None
     design = None
-    if shared:
+    if library.axis_terms(axes[0]) is None:
         with threadpool_limits(limits=1):  # jobs-independent results (see _fit_axis)
             # the rows are split by cfg.seed alone: every axis sees the same split
             design = make_fitter(cfg, library, axes[0]).build_design(
@@ -278,7 +277,7 @@ def _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress):
             return fitter.polyset_, fitter.y_ref_, _fit_info(fitter, Y.shape[0])
 
         def refit(th):  # the coverage rule's refit at another th
-            res = fit_at(th, own_design=not (cfg.reuse_design and shared))
+            res = fit_at(th, own_design=not cfg.reuse_design)
             report(a, None)  # a refit shows its end like the first fit
             return res
 
