@@ -46,6 +46,7 @@ import resource
 import time
 
 from _common import OUT, log, machine, save_json, table
+from zoo_robots import with_kinematics
 
 ROBOTS = {4: ("scara-1", None), 6: ("ur5-1", "pick-place"), 7: ("panda-1", "mixed")}
 TARGETS = {6: (30.0, 2.0), 7: (45.0, 2.0)}   # at 160 k rows: wall s, peak RSS GB
@@ -54,11 +55,10 @@ TARGET_ROWS = 160_000
 
 #: the baselines: the whole library (as before the screening), the default fit (on a
 #: smaller cell: the growth), the coverage refits on the first fit's design
-#: "kinematics": the rigid-body library on the arm's own URDF (ARM_URDF: resolved per robot)
-ARM_URDF = "<the arm's URDF>"
+#: "kinematics": the rigid-body library on the arm's own URDF (zoo_robots.with_kinematics)
 BASELINES = {"whole library": {"screen_terms": 0}, "default": {},
              "first design": {"reuse_design": True},
-             "kinematics": {"library": "rigid_body", "urdf": ARM_URDF}}
+             "kinematics": {"kinematics": True}}
 
 
 def grid(quick: bool):
@@ -103,10 +103,7 @@ def _child(conn, axes, rows, pieces, overrides):
         bot = robot(name)
         rec = bot.simulate(pieces, rows / pieces / bot.rate_hz, 11, motion=motion)[0]
         overrides = dict(overrides or {})
-        if overrides.get("urdf") == ARM_URDF:
-            from pwmp.models.sim.arms import urdf_path
-
-            overrides["urdf"] = str(urdf_path(bot.kind))
+        kinematics = overrides.pop("kinematics", False)
         if "screen_terms" in overrides:  # the baseline: the fitter as it was
             screen_terms = overrides.pop("screen_terms")
             own = merging.SegmentMergingFitter.__init__
@@ -123,7 +120,8 @@ def _child(conn, axes, rows, pieces, overrides):
             return d
         merging.SegmentDesign.build = classmethod(spy)
         t0, c0 = time.perf_counter(), _cpu()
-        model = fit_model(rec, FitConfig(**overrides))
+        cfg = FitConfig(**overrides)
+        model = fit_model(rec, with_kinematics(cfg, bot) if kinematics else cfg)
         out = {"wall_s": time.perf_counter() - t0, "cpu_s": _cpu() - c0,
                "rows": int(rec.n_samples), "library_terms": model.library.n_terms,
                "screened_terms": terms[0] if terms else None,

@@ -67,12 +67,12 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
-    from pwmp.models.sim.arms import ARMS, robots_dir
+    from pwmp.models.sim.arms import ARMS, urdf_path
 
     rows, results = [], []
     for kind in args.arms.split(","):
-        rel, n = ARMS[kind]
-        chain = SerialChain.from_urdf(robots_dir() / rel, n_axes=n)
+        n = ARMS[kind][1]
+        chain = SerialChain.from_urdf(urdf_path(kind), n_axes=n)
         scale = np.concatenate([np.full(n, np.pi), np.full(n, 2.0), np.full(n, 8.0)])
         t0 = time.perf_counter()
         rb = make_library("rigid_body", degree=1, n_features=3 * n, chain=chain,

@@ -23,7 +23,7 @@ import warnings
 
 import numpy as np
 from _common import OUT, log, machine, save_json, table
-from zoo_robots import DEVELOPMENT, SEEDS, fit_contexts
+from zoo_robots import DEVELOPMENT, SEEDS, fit_contexts, with_kinematics
 
 SIZES = ((8, 3000), (16, 6000))
 N_TEST = 3
@@ -32,10 +32,8 @@ N_TEST = 3
 def _fit(bot, rec, library):
     from pwmp.models.core.calibration import calibrate_model
     from pwmp.models.fit.fitting import FitConfig, fit_model
-    from pwmp.models.sim.arms import urdf_path
 
-    cfg = (FitConfig() if library == "manipulator" else
-           FitConfig(library="rigid_body", urdf=str(urdf_path(bot.kind))))
+    cfg = FitConfig() if library == "manipulator" else with_kinematics(FitConfig(), bot)
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")   # thin-data warnings: the sizes are the point

@@ -32,7 +32,6 @@ from detection_common import RegressorPeer
 from pwmp.models.core.records import CalibrationConfig
 from pwmp.models.fit import autotune as at
 from pwmp.models.fit.fitting import FitConfig
-from pwmp.models.sim.arms import ARMS, urdf_path
 from pwmp.models.sim.zoo import robot
 from zoo_episodes import (
     FULL_GRID,
@@ -44,7 +43,8 @@ from zoo_episodes import (
     zero_m95,
 )
 from zoo_report import write_report
-from zoo_robots import DEVELOPMENT, HELD_OUT, SEEDS, TrainedRange, fit_contexts
+from zoo_robots import (DEVELOPMENT, HELD_OUT, SEEDS, TrainedRange, fit_contexts,
+                        with_kinematics)
 from zoo_schunk import run_schunk
 from zoo_scoring import (
     ETA_FACTORS,
@@ -306,11 +306,9 @@ class Phases:
 def robot_fit_config(bot, args) -> FitConfig:
     """The fitted model's FitConfig for ``bot``: ``args.fit_config``, with the arm's
     URDF (library rigid_body) under ``--kinematics``."""
-    kind = getattr(bot, "kind", None)
-    if not getattr(args, "kinematics", False) or kind not in ARMS:
+    if not getattr(args, "kinematics", False):
         return args.fit_config
-    return dataclasses.replace(args.fit_config, library="rigid_body",
-                               urdf=str(urdf_path(kind)))
+    return with_kinematics(args.fit_config, bot)
 
 
 def run_robot(name, motion, split, args):

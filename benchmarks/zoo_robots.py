@@ -31,6 +31,20 @@ HELD_OUT: tuple[tuple[str, str | None], ...] = (
 #: Recording seeds per role (never the same set twice).
 SEEDS = {"fit": 11, "test": 12, "episodes": 13, "false_alarms": 14}
 
+
+def with_kinematics(cfg, bot):
+    """``cfg`` (a FitConfig) with the arm's URDF (library ``rigid_body``): what a user
+    who knows the arm's geometry gives; ``cfg`` itself for a robot without a URDF (the
+    SCARAs)."""
+    import dataclasses
+
+    from pwmp.models.sim.arms import ARMS, urdf_path
+
+    kind = getattr(bot, "kind", None)
+    if kind not in ARMS:
+        return cfg
+    return dataclasses.replace(cfg, library="rigid_body", urdf=str(urdf_path(kind)))
+
 # ---------------------------------------------------------------- the fit recording
 # Declared 2026-12-17, before any held-out run with it: the fit recording (seed 11)
 # covers the contexts the robot runs, as a user records each payload and tool over a
