@@ -14,6 +14,8 @@ combination θ' of eq. (16) that a payload, tool or warmth gives.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from pwmp.models.core.errors import PwmpError, check_is_fitted
@@ -84,7 +86,8 @@ class RigidBodyLibrary(WrittenInPlace, FeatureLibrary):
     ----------
     columns_ : ndarray (n_reg, 3) of the kept regressor columns
     feature_axis_ : ndarray (n_g,), the 1-based axis each base feature belongs to
-    dependence_ : ndarray (n_g, n_x) bool, the features each base feature reads
+    dependence_ : ndarray (n_g, n_x) bool, the features each base feature reads (measured
+        on first use)
     """
 
     kind = "rigid_body"
@@ -119,9 +122,9 @@ class RigidBodyLibrary(WrittenInPlace, FeatureLibrary):
             raise PwmpError("friction_eps must hold positive scales")
         self.chain_, self.x_scale_ = chain, scale
         self._eps_col = np.array(eps, dtype=float)[:, None]
-        states = self._probe_states(chain, 4 * max(60, 10 * n))
+        self.__dict__.pop("dependence_", None)   # a refit measures it again
         if self.columns is None:
-            Y = joint_torque_regressor(chain, *states)
+            Y = joint_torque_regressor(chain, *self._probe_states())
             cols = [(i, c // 10, c % 10) for i in range(n)
                     for c in independent_columns(Y[:, i, :])]
         else:
@@ -137,14 +140,24 @@ class RigidBodyLibrary(WrittenInPlace, FeatureLibrary):
             [self.columns_[:, 0] + 1, *([per_joint] * (bool(self.viscous)
                                                       + bool(self.armature))),
              np.tile(per_joint, n_fric // n)]).astype(np.int64)
-        self.dependence_ = self._dependence(states)
         return super().fit(n_features)
+
+    @functools.cached_property
+    def dependence_(self) -> np.ndarray:
+        """(n_g, n_x) bool, measured on first use (:meth:`_dependence`): only the
+        domain rule of a fit and model files without domain features read it, so a
+        loaded model does not pay for it at start-up."""
+        check_is_fitted(self, "columns_")
+        return self._dependence(self._probe_states())
 
     def _eps(self) -> tuple[float, ...]:
         return friction_scales(self.friction_eps)
 
-    def _probe_states(self, chain: SerialChain, k: int) -> tuple[np.ndarray, ...]:
-        """k seeded random (q, q̇, q̈) rows: q within the limits (and ±π), q̇, q̈ in ±1."""
+    def _probe_states(self) -> tuple[np.ndarray, ...]:
+        """4·max(60, 10 n) seeded random (q, q̇, q̈) rows of the chain: q within the
+        limits (and ±π), q̇, q̈ in ±1."""
+        chain = self.chain_
+        k = 4 * max(60, 10 * chain.n)
         rng = np.random.default_rng(self.random_state)
         lo, hi = chain.lower.copy(), chain.upper.copy()
         rot = np.array([c == "R" for c in chain.kinds])
