@@ -234,6 +234,9 @@ class RigidBodyLibrary(WrittenInPlace, FeatureLibrary):
             raise PwmpError(f"expected features of shape (rows, {3 * n}), got "
                             f"{X.shape}")
         n_reg = self.columns_.shape[0]
+        # chunked here too, not only in regressor_columns: its result is a new array,
+        # and on all rows at once that is a second output-sized copy (+90–140 MB peak
+        # on 160 k rows, benchmarks/rigid_body_benchmark.py)
         for s in range(0, X.shape[0], CHUNK_ROWS):
             P = X[s:s + CHUNK_ROWS] * self.x_scale_
             out[s:s + CHUNK_ROWS, :n_reg] = self._regressor_columns(
