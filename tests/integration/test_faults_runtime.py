@@ -126,22 +126,31 @@ def test_stuck_scada_subscriber_does_not_stall_input(stuck, router_endpoint, cli
     finally:
         release.set()
         if stuck == "channel":     # unblock zenoh's thread before undeclaring
-            drained = threading.Event()
+            # the receivers are taken here, on this thread: ``sb.handler`` borrows the
+            # subscriber, which ``undeclare`` below borrows mutably ("Already mutably
+            # borrowed" if the drain thread read it at that moment). The drain runs
+            # until every channel reports "empty and closed": stopping earlier leaves
+            # zenoh's thread blocked on a full channel that this test still holds,
+            # and the session's close then times out.
+            open_channels = [sb.handler for sb in subs]
 
             def drain():
-                while not drained.is_set():
-                    for h in (sb.handler for sb in subs):
-                        while h.try_recv() is not None:
-                            pass
-                    drained.wait(0.01)
+                while open_channels:
+                    for h in list(open_channels):
+                        try:
+                            while h.try_recv() is not None:
+                                pass
+                        except zenoh.ZError:        # empty and closed: undeclared
+                            open_channels.remove(h)
+                    time.sleep(0.01)                # a poll period, not a wait
             th = threading.Thread(target=drain, daemon=True)
             th.start()
         agent.close()
         for sb in subs:
             sb.undeclare()
         if stuck == "channel":
-            drained.set()
             th.join(WAIT)
+            assert not open_channels, "a SCADA channel stayed open after undeclare"
         scada_s.close()
 
 
