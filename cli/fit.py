@@ -19,12 +19,13 @@ from pwmp.cli._args import (add_recording_arguments, axes_list, interval, joint_
 
 LIBRARIES = ("monomial", "manipulator", "rigid_body")
 SOLVERS = ("omp", "lassolarscv", "lassolarsic")
-MODES = ("merged", "grown", "literal")  # pwmp.models.fit.fitting.MODES (tested equal)
+MODES = ("merged", "grown", "literal", "clustered")  # pwmp.models.fit.fitting.MODES (tested equal)
 
 #: command-line destination -> FitConfig field (only those the user gave are passed)
 _CONFIG_FIELDS = ("th", "degree", "library", "urdf", "urdf_joints", "axis_kinds",
                   "solver", "mode", "axes",
-                  "seed", "jobs", "max_iter", "n_min", "merge_ratio", "coverage_target")
+                  "seed", "jobs", "max_iter", "n_min", "merge_ratio", "block_s",
+                  "coverage_target")
 
 
 def _non_negative_int(text: str) -> int:
@@ -109,8 +110,12 @@ def add_arguments(parser) -> None:
     g.add_argument("--mode", choices=MODES,
                    help="merged (polynomials grown by merging whole trajectories "
                    "of one hidden context, pwmp.models.fit.merging), grown (refit on the "
-                   "samples explained from time windows) or literal (the paper's "
-                   "Algorithm 1)")
+                   "samples explained from time windows), literal (the paper's "
+                   "Algorithm 1) or clustered (hidden contexts found on every axis "
+                   "at once over short time blocks, pwmp.models.fit.contexts)")
+    g.add_argument("--block-s", type=positive_float, metavar="S",
+                   help="clustered mode: seconds of a block, the span one context "
+                   "label holds")
     g.add_argument("--merge-ratio", type=positive_float, metavar="R",
                    help="merged mode: a merge may raise M_q of eq. (22) to at most R "
                    "times that of its parts")

@@ -31,6 +31,7 @@ from pwmp.models.core.derivative_window import auto_half_width
 from pwmp.models.core.features import DERIVATIVE_WINDOW_S, FeatureSpec, Normalizer
 from pwmp.models.core.library import make_library
 from pwmp.models.fit.crossfit import n_folds, out_of_fold
+from pwmp.models.fit.contexts import BLOCK_S, ContextClusterFitter
 from pwmp.models.fit.merging import SegmentMergingFitter
 from pwmp.models.core.model import AxisModel, PwmpModel
 from pwmp.models.core.domain import axis_domain_features
@@ -46,6 +47,7 @@ def _default(estimator, name: str):
 
 _cube = partial(_default, PiecewisePolynomialFitter)
 _merged = partial(_default, SegmentMergingFitter)
+_clustered = partial(_default, ContextClusterFitter)
 
 
 @dataclass
@@ -72,7 +74,10 @@ class FitConfig:
     mode): the coverage rule's refits of an axis run on the first fit's design (faster; not
     the default: on ``ur5-1`` it kept 4 polynomials on axis 1 where the own design
     kept 1, held-out M95 0.86 -> 1.55, docs/benchmarks.md); False: each refit builds
-    a design of its own (split by the axis' seed, the library screened again). The remaining fields are those
+    a design of its own (split by the axis' seed, the library screened again).
+    ``block_s``, ``max_contexts``, ``min_gain``, ``min_share``, ``shrink`` (mode
+    ``"clustered"``): :class:`~pwmp.models.fit.contexts.ContextClusterFitter`, its
+    blocks ``block_s`` seconds long. The remaining fields are those
     of :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`,
     :class:`~pwmp.models.fit.merging.SegmentMergingFitter` and
     :class:`~pwmp.models.core.features.FeatureSpec`; the fitters' fields take their
@@ -125,6 +130,11 @@ class FitConfig:
     coverage_target: float = COVERAGE_TARGET
     consolidate: bool = True
     reuse_design: bool = False
+    block_s: float = BLOCK_S
+    max_contexts: int = _clustered("max_contexts")
+    min_gain: float = _clustered("min_gain")
+    min_share: float = _clustered("min_share")
+    shrink: float = _clustered("shrink")
 
     def feature_spec(self, n_axes: int, dt: float, rec=None) -> FeatureSpec:
         """The features of this fit at sample period ``dt``: a stencil spanning
@@ -152,14 +162,17 @@ class FitConfig:
 
 
 #: ``"merged"``: :class:`~pwmp.models.fit.merging.SegmentMergingFitter`; ``"grown"`` and
-#: ``"literal"``: :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`.
-MODES = ("merged",) + _CUBE_MODES
+#: ``"literal"``: :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`;
+#: ``"clustered"``: :class:`~pwmp.models.fit.contexts.ContextClusterFitter` (all axes).
+MODES = ("merged",) + _CUBE_MODES + ("clustered",)
 
 
 def make_fitter(cfg: FitConfig, library, axis: int, progress=None):
-    """The fitter of one axis for ``cfg.mode`` (seeded by ``cfg.seed`` and the axis)."""
-    if cfg.mode not in MODES:
-        raise PwmpError(f"unknown mode {cfg.mode!r} (choose from {MODES})")
+    """The fitter of one axis for ``cfg.mode`` (seeded by ``cfg.seed`` and the axis);
+    mode ``"clustered"`` fits every axis at once (:func:`make_context_fitter`)."""
+    if cfg.mode not in MODES or cfg.mode == "clustered":
+        raise PwmpError(f"unknown per-axis mode {cfg.mode!r} (choose from "
+                        f"{MODES[:-1]})")
     solver = make_solver(cfg.solver, **cfg.solver_params())
     common = dict(th=cfg.th_of(axis), q=cfg.q, n_min=cfg.n_min,
                   random_state=cfg.seed * 1009 + axis, progress=progress,
@@ -178,6 +191,48 @@ def make_fitter(cfg: FitConfig, library, axis: int, progress=None):
         domain_margin=DOMAIN_MARGIN if cfg.domains else None,
         neighbourhood=cfg.neighbourhood,
         n_seed=cfg.n_seed, n_refine=cfg.n_refine, **common)
+
+
+def make_context_fitter(cfg: FitConfig, library, dt: float, progress=None):
+    """The fitter of mode ``"clustered"``: every axis at once, blocks of ``cfg.block_s``
+    seconds at sample period ``dt``."""
+    if not cfg.block_s > 0:
+        raise PwmpError(f"block_s must be positive (got {cfg.block_s})")
+    return ContextClusterFitter(
+        library, th=cfg.th, q=cfg.q, block_rows=max(1, int(round(cfg.block_s / dt))),
+        max_contexts=cfg.max_contexts, min_gain=cfg.min_gain, min_share=cfg.min_share,
+        shrink=cfg.shrink, n_terms=cfg.max_terms, random_state=cfg.seed,
+        progress=progress)
+
+
+def _fit_clustered(Xn, Y, traj, library, cfg, axes, dt, progress):
+    """Mode ``"clustered"``: the contexts of every axis at once, then per axis the
+    post-fit consolidation (:func:`~pwmp.models.fit.consolidate.consolidate_result`,
+    when ``cfg.consolidate``: a context that does not change an axis' torque gives that
+    axis one polynomial, not two). th does not shape the contexts, so the coverage rule
+    does not refit: an under-covered axis is reported. Returns ``{axis: (polyset,
+    y_ref, FitInfo)}``."""
+    from dataclasses import replace as _replace
+
+    from pwmp.models.fit.consolidate import consolidate_result
+
+    f = make_context_fitter(cfg, library, dt, progress).fit(Xn, Y, traj, axes=axes)
+    out = {}
+    for k, a in enumerate(axes):
+        info = FitInfo(n_iter=f.n_iter_, fit_seconds=f.fit_seconds_,
+                       remaining=f.remaining_[a], n_train=int(Y.shape[0]),
+                       n_segments=f.n_blocks_,
+                       history=((f.n_contexts_,
+                                 round(100.0 * f.remaining_[a] / max(1, Y.shape[0]), 4),
+                                 f.polysets_[a].n_coeffs),),
+                       coverage_target=cfg.coverage_target)
+        res = (f.polysets_[a], f.y_ref_[a], info)
+        if cfg.consolidate:
+            res = consolidate_result(res, Xn, Y[:, k], traj, library, cfg, cfg.th_of(a))
+        out[a] = res
+        if progress is not None:
+            progress(a, None)
+    return out
 
 
 def recording_digest(rec: Recording) -> str:
@@ -464,6 +519,10 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
         settled = _fit_merged(Xn, Y, traj, library, cfg, axes, jobs, progress)
         results = {a: r for a, (r, _) in settled.items()}
         th_final = {a: t for a, (_, t) in settled.items()}
+    elif cfg.mode == "clustered":  # every axis at once
+        Y = np.column_stack([tau[:, a - 1] / y_scale[a] for a in axes])
+        results = _fit_clustered(Xn, Y, traj, library, cfg, axes, spec.dt, progress)
+        th_final = {a: cfg.th_of(a) for a in axes}
     elif ctx is None:
         for a in axes:
             payload = (a, Xn, tau[:, a - 1] / y_scale[a], traj, library, cfg,
@@ -497,7 +556,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
             if th is not None:
                 th.join(timeout=5)
             manager.shutdown()
-    for a in ([] if cfg.mode == "merged" else axes):  # grown, literal: here
+    for a in ([] if cfg.mode in ("merged", "clustered") else axes):  # grown, literal
         def refit(th, a=a):
             ths = [th if b == a else cfg.th_of(b) for b in range(1, rec.n_axes + 1)]
             # long on arms: the refit shows its progress like the first fit

@@ -1,0 +1,389 @@
+"""Hidden contexts found on every axis at once: mode ``"clustered"``.
+
+Eq. (5) takes one sub-model per hidden context (section 2). A payload or a tool is one
+context for *every* axis at the same instant: it changes the inertial parameters of the
+last link, which enter each τ_i. The merged mode (:mod:`~pwmp.models.fit.merging`)
+looks for contexts axis by axis, between pieces of whole trajectories; where a
+pick-and-place cycle grasps and releases inside a piece, every piece mixes contexts,
+the merge rule stops at one polynomial that fits none of them (measured on ``ur5-1``,
+rigid-body library: n_m 1 on five of six axes, held-out M95 0.19–3.4), while one
+least-squares fit per true context gives 0.015–0.16, the exact dynamics' 0.005–0.36.
+
+:class:`ContextClusterFitter` fits a mixture of linear regressions by hard EM
+(k-planes) over short time *blocks*, one label per block shared by all axes:
+
+1. each trajectory is cut into blocks of ``block_rows`` rows (a grasp or a tool change
+   lands inside one block, whose rows the label then mostly fits);
+2. each axis a gets its terms: ``library.axis_terms(a)`` (rigid body) or the first
+   ``n_terms`` terms of a greedy path (eq. 16) on the pooled rows (a context changes
+   the coefficients of the rigid-body terms, not which terms there are);
+3. per block and axis the sufficient statistics G = ΦᵀΦ, h = Φᵀy, yᵀy: the squared
+   error of a polynomial w on a block is yᵀy − 2wᵀh + wᵀGw, so no row is revisited;
+4. the joint cost of a block under context k is Σ_a SSE_a(w_ka) / s_a², s_a² the mean
+   squared error of axis a with one polynomial (every axis weighs alike); EM assigns
+   each block to its least-cost context and refits each context's ridge least squares
+   per axis, until no block moves;
+5. K grows from 1: context K+1 is seeded by the worst-explained blocks (the worst half,
+   quarter and tenth are tried; the lowest cost after EM is kept), and kept when it
+   lowers the joint cost of held-out blocks (every ``check_every``-th block, not fitted,
+   each assigned to its least-cost context, as eq. (5) takes the minimum) by at least
+   ``min_gain``; at most ``max_contexts``;
+6. the chosen K is refitted on every block; context k gives polynomial k of every axis.
+
+Eq. (22) is reported, not used to stop: a row is explained when min_k |e| / median|y|
+≤ th (``FitInfo.remaining``), so a context set that explains too little of an axis is
+said (:mod:`~pwmp.models.fit.coverage`). Cost: one pass over the rows to build the block
+statistics (evaluating the library once), then O(n_blocks · Σ_a p_a² · K) per EM step.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.library import FeatureLibrary
+from pwmp.models.core.polyset import PolynomialSet
+from pwmp.models.core.records import axis_th
+from pwmp.models.fit.algorithm import reference_scale
+from pwmp.models.fit.screening import _paths, subsample_rows
+
+__all__ = ["ContextClusterFitter", "blocks_of"]
+
+#: default span of a block, in seconds (FitConfig.block_s; the fitter takes rows)
+BLOCK_S = 0.25
+#: rows evaluated at once when building the block statistics
+CHUNK_ROWS = 20000
+#: EM steps of each seed of a new context before the best seed runs on
+SEED_ITER = 6
+
+
+def blocks_of(groups: np.ndarray, block_rows: int) -> np.ndarray:
+    """Block id of every row: consecutive runs of ``block_rows`` rows of one group
+    (trajectory); a group's last run keeps its remainder when that is at least half a
+    block, else joins the run before."""
+    groups = np.asarray(groups)
+    n = groups.size
+    out = np.empty(n, dtype=np.int64)
+    if n == 0:
+        return out
+    edges = np.flatnonzero(np.diff(groups) != 0) + 1
+    starts = np.concatenate([[0], edges])
+    stops = np.concatenate([edges, [n]])
+    nxt = 0
+    for lo, hi in zip(starts, stops):
+        m = hi - lo
+        k = max(1, int(round(m / block_rows)))
+        out[lo:hi] = nxt + np.minimum(np.arange(m) // block_rows, k - 1)
+        nxt += k
+    return out
+
+
+class ContextClusterFitter:
+    """Mixture of per-context polynomials, one label per time block on every axis.
+
+    Parameters
+    ----------
+    library : fitted FeatureLibrary (all axes)
+    th : precision threshold of eq. (22), one or one per axis (reported: the rows
+        explained within it)
+    q : percentile of eq. (22)
+    block_rows : rows of a block (one context label; :data:`BLOCK_S` seconds in a fit)
+    max_contexts : largest K
+    min_gain : least relative drop of the held-out joint cost that adds a context
+    check_every : every this-th block is held out to choose K (≥ 2)
+    n_terms : terms per axis when the library does not give each axis its own
+    ridge : ridge of each least-squares fit, relative to diag(ΦᵀΦ)
+    min_share : least share of the blocks a context keeps (a smaller one is dropped:
+        it holds the blocks a grasp cuts in two, not a context)
+    shrink : weight of the pull of each context's polynomial towards the pooled one
+    n_seeds : time-window seeds tried for each new context (beside three cost seeds)
+    seed_blocks : blocks either side of a seed window's centre
+    max_iter : most EM steps per K
+    screen_rows : rows of the pooled greedy path that chooses the terms
+    random_state : seed of the row subsample of the term path
+    progress : ``progress(axis, record)`` (Fig.-5 records, as the other fitters)
+    """
+
+    def __init__(self, library: FeatureLibrary, *, th: float = 0.3, q: float = 95.0,
+                 block_rows: int = 125, max_contexts: int = 8, min_gain: float = 0.1,
+                 check_every: int = 4, n_terms: int = 60, ridge: float = 1e-6,
+                 min_share: float = 0.03, shrink: float = 0.01, n_seeds: int = 6, seed_blocks: int = 4,
+                 max_iter: int = 30, screen_rows: int = 6000,
+                 random_state: int = 0, progress=None):
+        self.library = library
+        self.th = th
+        self.q = q
+        self.block_rows = block_rows
+        self.max_contexts = max_contexts
+        self.min_gain = min_gain
+        self.check_every = check_every
+        self.n_terms = n_terms
+        self.ridge = ridge
+        self.min_share = min_share
+        self.shrink = shrink
+        self.n_seeds = n_seeds
+        self.seed_blocks = seed_blocks
+        self.max_iter = max_iter
+        self.screen_rows = screen_rows
+        self.random_state = random_state
+        self.progress = progress
+
+    # -- set-up -------------------------------------------------------------------
+    def _validate(self, Xn, Y, groups):
+        Xn = np.asarray(Xn, dtype=float)
+        Y = np.asarray(Y, dtype=float)
+        Y = Y.reshape(Y.shape[0], -1)
+        if Xn.ndim != 2 or Xn.shape[0] != Y.shape[0]:
+            raise PwmpError(f"clustered fit got X {Xn.shape} and Y {Y.shape}")
+        if not (np.isfinite(Xn).all() and np.isfinite(Y).all()):
+            raise PwmpError("clustered fit: X and y must be finite")
+        if self.block_rows < 1 or self.max_contexts < 1 or self.check_every < 2:
+            raise PwmpError("clustered fit needs block_rows >= 1, max_contexts >= 1 and "
+                            "check_every >= 2")
+        if not 0 <= self.min_gain < 1:
+            raise PwmpError(f"min_gain must be in [0, 1) (got {self.min_gain})")
+        groups = (np.zeros(Y.shape[0], np.int64) if groups is None
+                  else np.asarray(groups))
+        if groups.shape != (Y.shape[0],):
+            raise PwmpError("groups must give one id per row")
+        return Xn, Y, groups
+
+    def _axis_terms(self, Xn, Y, axes, blocks):
+        """Terms of each axis (step 2)."""
+        own = [self.library.axis_terms(a) for a in axes]
+        if all(t is not None for t in own):
+            return [np.asarray(t, dtype=np.int64) for t in own]
+        rng = np.random.default_rng(self.random_state)
+        segs = [np.flatnonzero(blocks == b) for b in np.unique(blocks)]
+        rows, _ = subsample_rows(segs, self.screen_rows, rng)
+        Phi = self.library.evaluate(Xn[rows])
+        const = np.flatnonzero(np.ptp(Phi, axis=0) == 0)
+        out = []
+        for k in range(Y.shape[1]):
+            path = list(dict.fromkeys(_paths(Phi, Y[rows, k:k + 1], self.n_terms, 10)))
+            out.append(np.unique(np.concatenate([const[:1], path[:self.n_terms]])
+                                 .astype(np.int64)))
+        return out
+
+    def _block_stats(self, Xn, Y, blocks, terms):
+        """Per axis (G (B, p, p), h (B, p)), yy (B, T) and rows per block (step 3);
+        ``blocks`` ascending in row order (:func:`blocks_of`)."""
+        counts = np.bincount(blocks)
+        n_b = counts.size
+        stops = np.cumsum(counts)
+        union = np.unique(np.concatenate(terms))
+        pos = [np.searchsorted(union, t) for t in terms]
+        G = [np.empty((n_b, t.size, t.size)) for t in terms]
+        h = [np.empty((n_b, t.size)) for t in terms]
+        yy = np.empty((n_b, Y.shape[1]))
+        b0 = 0
+        while b0 < n_b:  # whole blocks, about CHUNK_ROWS rows at a time
+            lo = stops[b0] - counts[b0]
+            b1 = max(b0 + 1, int(np.searchsorted(stops, lo + CHUNK_ROWS, "right")))
+            hi = stops[b1 - 1]
+            Phi_u = self.library.evaluate(Xn[lo:hi], union)
+            for b in range(b0, b1):
+                r = slice(stops[b] - counts[b] - lo, stops[b] - lo)
+                yb = Y[lo:hi][r]
+                yy[b] = (yb ** 2).sum(axis=0)
+                for k, p in enumerate(pos):
+                    Phi = Phi_u[r][:, p]
+                    G[k][b] = Phi.T @ Phi
+                    h[k][b] = Phi.T @ yb[:, k]
+            b0 = b1
+        return G, h, yy, counts
+
+    # -- EM -----------------------------------------------------------------------
+    def _solve(self, G, h, members, counts=None, pull=False):
+        """Least squares of each axis on the blocks ``members`` (:meth:`_solve_all`)."""
+        Z = np.zeros((G[0].shape[0], 1))
+        Z[members, 0] = 1.0
+        return self._solve_all(G, h, Z, counts, pull)[0]
+
+    def _solve_all(self, G, h, Z, counts=None, pull=False):
+        """Per context k (column of the block weights Z (B, K)), least squares of each
+        axis on its blocks, shrunk towards the pooled fit w₀ (once that exists): +
+        ``shrink``·n_k·(w − w₀)ᵀ(G₀/n₀)(w − w₀), the mean squared difference of the two
+        polynomials over the pooled rows, so a direction the context's blocks do not
+        excite keeps the pooled value instead of extrapolating (``pull``: a seed of a
+        few blocks, pulled with weight 1); plus a ridge ``ridge``·diag(ΦᵀΦ). Returns
+        ``[[w_k,axis, ...], ...]``."""
+        K = Z.shape[1]
+        n_k = None if counts is None else Z.T @ counts
+        shrink = max(self.shrink, 1.0 if pull else 0.0)
+        out = [[] for _ in range(K)]
+        for a, (Ga, ha) in enumerate(zip(G, h)):
+            A = np.tensordot(Z.T, Ga, axes=1)                 # (K, p, p)
+            b = Z.T @ ha                                       # (K, p)
+            if n_k is not None and shrink > 0:
+                A = A + (shrink * n_k)[:, None, None] * self._G0[a]
+                b = b + (shrink * n_k)[:, None] * (self._G0[a] @ self._w0[a])
+            for k in range(K):
+                Ak = A[k]
+                d = np.diag(Ak).copy()
+                scale = max(float(d.max(initial=0.0)), 1e-300)
+                Ak[np.diag_indices_from(Ak)] += self.ridge * np.maximum(d, 1e-12 * scale)
+                try:
+                    out[k].append(np.linalg.solve(Ak, b[k]))
+                except np.linalg.LinAlgError:
+                    out[k].append(np.linalg.lstsq(Ak, b[k], rcond=None)[0])
+        return out
+
+    def _costs(self, W_all, G, h, yy, s2):
+        """Joint cost (B, K) of every block under every context (step 4)."""
+        C = np.zeros((yy.shape[0], len(W_all)))
+        for a, (Ga, ha) in enumerate(zip(G, h)):
+            W = np.stack([Wk[a] for Wk in W_all])             # (K, p)
+            # wᵀG_b w = vec(G_b)·vec(w wᵀ): one matrix product for all blocks
+            outer = np.einsum("ki,kj->ijk", W, W).reshape(-1, W.shape[0])
+            sse = (yy[:, a:a + 1] - 2.0 * ha @ W.T
+                   + Ga.reshape(Ga.shape[0], -1) @ outer)
+            C += np.maximum(sse, 0.0) / s2[a]
+        return C
+
+    def _em(self, W_all, G, h, yy, s2, fit_b, min_blocks, max_iter=None):
+        """Hard EM from ``W_all`` on the blocks ``fit_b``: (contexts, labels, cost)."""
+        labels = None
+        steps = 0
+        for steps in range(1, (max_iter or self.max_iter) + 1):
+            C = self._costs(W_all, G, h, yy, s2)[fit_b]
+            new = np.argmin(C, axis=1)
+            # a context that keeps too few blocks to fit its terms is dropped
+            sizes = np.bincount(new, minlength=len(W_all))
+            live = np.flatnonzero(sizes >= min_blocks)
+            if live.size < len(W_all):
+                W_all = [W_all[k] for k in live]
+                labels = None
+                continue
+            if labels is not None and np.array_equal(new, labels):
+                break
+            labels = new
+            Z = np.zeros((G[0].shape[0], len(W_all)))
+            Z[fit_b, labels] = 1.0
+            W_all = self._solve_all(G, h, Z, self._counts)
+        C = self._costs(W_all, G, h, yy, s2)[fit_b]
+        labels = np.argmin(C, axis=1)
+        self.n_iter_ += steps
+        return W_all, labels, float(C[np.arange(labels.size), labels].sum())
+
+    def _grow(self, W_all, G, h, yy, s2, fit_b, min_blocks, block_traj, rng):
+        """Context K+1 (step 5): seeded by the worst half, quarter and tenth of the
+        blocks and by ``n_seeds`` time windows (``seed_blocks`` blocks either side in
+        one trajectory) centred on blocks drawn with probability ∝ their cost (as
+        k-means++ seeds); each seed runs EM, the lowest cost is kept. None when no
+        seed keeps K+1 contexts."""
+        C = self._costs(W_all, G, h, yy, s2)[fit_b]
+        best_cost = C.min(axis=1)
+        worst = np.argsort(-best_cost, kind="stable")
+        seeds = [fit_b[worst[:max(min_blocks, int(round(share * worst.size)))]]
+                 for share in (0.5, 0.25, 0.1)]
+        p = best_cost / best_cost.sum() if best_cost.sum() > 0 else None
+        for c in rng.choice(fit_b.size, size=self.n_seeds, replace=True, p=p):
+            centre = fit_b[c]
+            near = fit_b[(np.abs(fit_b - centre) <= self.seed_blocks)
+                         & (block_traj[fit_b] == block_traj[centre])]
+            if near.size >= 1:
+                seeds.append(near)
+        best = None
+        for seed in seeds:  # a short EM each, the best one run to convergence
+            start = W_all + [self._solve(G, h, seed, self._counts, pull=True)]
+            res = self._em(start, G, h, yy, s2, fit_b, min_blocks, SEED_ITER)
+            if len(res[0]) == len(start) and (best is None or res[2] < best[2]):
+                best = res
+        if best is None:
+            return None
+        best = self._em(best[0], G, h, yy, s2, fit_b, min_blocks)
+        return best if len(best[0]) == len(W_all) + 1 else None
+
+    def _held_out(self, W_all, G, h, yy, s2, chk_b) -> float:
+        """Joint cost of the held-out blocks, each under its least-cost context."""
+        return float(self._costs(W_all, G, h, yy, s2)[chk_b].min(axis=1).sum())
+
+    # -- fit ----------------------------------------------------------------------
+    def fit(self, Xn: np.ndarray, Y: np.ndarray, groups: np.ndarray | None = None,
+            axes=None) -> ContextClusterFitter:
+        """Fit the contexts of every column of ``Y`` (n, T), ``axes`` their 1-based
+        axis numbers (default 1..T), ``groups`` a trajectory id per row."""
+        t0 = time.perf_counter()
+        Xn, Y, groups = self._validate(Xn, Y, groups)
+        axes = list(range(1, Y.shape[1] + 1)) if axes is None else list(axes)
+        if len(axes) != Y.shape[1]:
+            raise PwmpError("axes must give one axis number per column of Y")
+        blocks = blocks_of(groups, self.block_rows)
+        terms = self._axis_terms(Xn, Y, axes, blocks)
+        G, h, yy, counts = self._block_stats(Xn, Y, blocks, terms)
+        n_b = counts.size
+        block_traj = groups[np.cumsum(counts) - 1]
+        rng = np.random.default_rng(self.random_state)
+        p_max = max(t.size for t in terms)
+        min_blocks = max(2, int(np.ceil(2 * p_max / max(1, self.block_rows))),
+                         int(np.ceil(self.min_share * n_b)))
+        ids = np.arange(n_b)
+        chk_b = ids[self.check_every - 1::self.check_every]
+        fit_b = np.setdiff1d(ids, chk_b)
+        if fit_b.size < min_blocks:
+            raise PwmpError(f"clustered fit: {n_b} blocks of {self.block_rows} rows are "
+                            f"too few for {p_max} terms; record more data")
+        self.n_iter_ = 0
+        one = [self._solve(G, h, fit_b)]
+        n0 = float(counts[fit_b].sum())
+        self._G0 = [Ga[fit_b].sum(axis=0) / n0 for Ga in G]
+        self._w0, self._counts = one[0], counts
+        # s_a²: mean squared error of axis a with one polynomial (step 4)
+        s2 = np.array([max(float(self._costs([[one[0][a]]], [G[a]], [h[a]],
+                                             yy[:, a:a + 1], [1.0])[fit_b].sum())
+                           / counts[fit_b].sum(), 1e-300) for a in range(Y.shape[1])])
+        W_all, held = one, self._held_out(one, G, h, yy, s2, chk_b)
+        self.held_out_costs_ = [held]
+        self._report(axes, W_all, terms)
+        while len(W_all) < self.max_contexts:
+            grown = self._grow(W_all, G, h, yy, s2, fit_b, min_blocks, block_traj, rng)
+            if grown is None:
+                break
+            cost = self._held_out(grown[0], G, h, yy, s2, chk_b)
+            self.held_out_costs_.append(cost)
+            if not cost <= (1.0 - self.min_gain) * held:
+                break
+            W_all, held = grown[0], cost
+            self._report(axes, W_all, terms)
+        # step 6: the chosen K on every block
+        W_all, labels, _ = self._em(W_all, G, h, yy, s2, ids, min_blocks)
+        self.labels_ = labels[blocks]
+        self.n_contexts_ = len(W_all)
+        self.terms_ = terms
+        self.n_blocks_ = n_b
+        self.axes_ = axes
+        self.polysets_ = {a: PolynomialSet(self.library, [terms[k]] * len(W_all),
+                                           [W[k] for W in W_all])
+                          for k, a in enumerate(axes)}
+        self.y_ref_ = {a: reference_scale(Y[:, k]) for k, a in enumerate(axes)}
+        self.remaining_ = dict(zip(axes, self._unexplained(Xn, Y, terms, W_all)))
+        self.fit_seconds_ = time.perf_counter() - t0
+        return self
+
+    def _unexplained(self, Xn, Y, terms, W_all) -> list[int]:
+        """Rows of each axis no context predicts within th (eq. 22 row by row); the
+        library evaluated once per chunk of rows for all axes."""
+        union = np.unique(np.concatenate(terms))
+        pos = [np.searchsorted(union, t) for t in terms]
+        y_ref = [self.y_ref_[a] for a in self.axes_]
+        th = [axis_th(self.th, a) for a in self.axes_]
+        bad = [0] * len(terms)
+        for lo in range(0, Xn.shape[0], CHUNK_ROWS):
+            sl = slice(lo, min(Xn.shape[0], lo + CHUNK_ROWS))
+            Phi_u = self.library.evaluate(Xn[sl], union)
+            for a, p in enumerate(pos):
+                W = np.stack([Wk[a] for Wk in W_all])
+                e = np.abs(Y[sl, a:a + 1] - Phi_u[:, p] @ W.T).min(axis=1)
+                bad[a] += int((e / y_ref[a] > th[a]).sum())
+        return bad
+
+    def _report(self, axes, W_all, terms):
+        if self.progress is None:
+            return
+        for k, a in enumerate(axes):
+            self.progress(a, {"accepted": True, "iteration": len(W_all),
+                              "n_models": len(W_all), "remaining_pct": float("nan"),
+                              "n_coeffs": int(terms[k].size * len(W_all))})
