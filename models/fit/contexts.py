@@ -74,7 +74,7 @@ def blocks_of(groups: np.ndarray, block_rows: int) -> np.ndarray:
     nxt = 0
     for lo, hi in zip(starts, stops):
         m = hi - lo
-        k = max(1, int(round(m / block_rows)))
+        k = max(1, m // block_rows + int(2 * (m % block_rows) >= block_rows))
         out[lo:hi] = nxt + np.minimum(np.arange(m) // block_rows, k - 1)
         nxt += k
     return out
@@ -253,6 +253,8 @@ class ContextClusterFitter:
             # a context that keeps too few blocks to fit its terms is dropped
             sizes = np.bincount(new, minlength=len(W_all))
             live = np.flatnonzero(sizes >= min_blocks)
+            if live.size == 0:   # every context too small: the largest stays
+                live = np.array([int(np.argmax(sizes))])
             if live.size < len(W_all):
                 W_all = [W_all[k] for k in live]
                 labels = None
@@ -323,7 +325,7 @@ class ContextClusterFitter:
         ids = np.arange(n_b)
         chk_b = ids[self.check_every - 1::self.check_every]
         fit_b = np.setdiff1d(ids, chk_b)
-        if fit_b.size < min_blocks:
+        if fit_b.size < 2 * min_blocks or chk_b.size == 0:
             raise PwmpError(f"clustered fit: {n_b} blocks of {self.block_rows} rows are "
                             f"too few for {p_max} terms; record more data")
         self.n_iter_ = 0

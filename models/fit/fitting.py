@@ -206,19 +206,16 @@ def make_context_fitter(cfg: FitConfig, library, dt: float, progress=None):
 
 
 def _fit_clustered(Xn, Y, traj, library, cfg, axes, dt, progress):
-    """Mode ``"clustered"``: the contexts of every axis at once, then per axis the
-    post-fit consolidation (:func:`~pwmp.models.fit.consolidate.consolidate_result`,
-    when ``cfg.consolidate``: a context that does not change an axis' torque gives that
-    axis one polynomial, not two). th does not shape the contexts, so the coverage rule
-    does not refit: an under-covered axis is reported. Returns ``{axis: (polyset,
-    y_ref, FitInfo)}``."""
-    from dataclasses import replace as _replace
-
-    from pwmp.models.fit.consolidate import consolidate_result
-
+    """Mode ``"clustered"``: the contexts of every axis at once. Neither the post-fit
+    consolidation nor the coverage rule runs: the contexts were kept on held-out
+    evidence from all axes together, and consolidating them axis by axis merged real
+    payloads (``ur5-1``, pick-and-place, 6 × 10 s: shoulder M95 0.021 -> 0.187,
+    sensitivity 5.0 -> 1.8, ``tests/test_contexts.py``); th does not shape the
+    contexts, so an under-covered axis is reported, not refitted. Returns ``{axis:
+    (polyset, y_ref, FitInfo)}``."""
     f = make_context_fitter(cfg, library, dt, progress).fit(Xn, Y, traj, axes=axes)
     out = {}
-    for k, a in enumerate(axes):
+    for a in axes:
         info = FitInfo(n_iter=f.n_iter_, fit_seconds=f.fit_seconds_,
                        remaining=f.remaining_[a], n_train=int(Y.shape[0]),
                        n_segments=f.n_blocks_,
@@ -226,10 +223,7 @@ def _fit_clustered(Xn, Y, traj, library, cfg, axes, dt, progress):
                                  round(100.0 * f.remaining_[a] / max(1, Y.shape[0]), 4),
                                  f.polysets_[a].n_coeffs),),
                        coverage_target=cfg.coverage_target)
-        res = (f.polysets_[a], f.y_ref_[a], info)
-        if cfg.consolidate:
-            res = consolidate_result(res, Xn, Y[:, k], traj, library, cfg, cfg.th_of(a))
-        out[a] = res
+        out[a] = (f.polysets_[a], f.y_ref_[a], info)
         if progress is not None:
             progress(a, None)
     return out

@@ -1,0 +1,151 @@
+"""Mode "clustered" (pwmp.models.fit.contexts): hidden contexts labelled per time block,
+one label on every axis, on synthetic data where the contexts are known, on the
+built-in simulator through fit_model, and on a zoo arm with its URDF."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.library import make_library
+from pwmp.models.fit.contexts import ContextClusterFitter, blocks_of
+from pwmp.models.fit.fitting import FitConfig, fit_model, make_fitter
+
+
+def test_blocks_of_cuts_each_trajectory_and_keeps_the_order():
+    groups = np.repeat([0, 1, 2], [10, 7, 2])
+    b = blocks_of(groups, 4)
+    # trajectory 0: 4 + 4 + 2 (a remainder of half a block keeps its own block);
+    # trajectory 1: 4 + 3; trajectory 2: 2 rows, one block
+    assert b.tolist() == [0] * 4 + [1] * 4 + [2] * 2 + [3] * 4 + [4] * 3 + [5] * 2
+    assert (np.diff(b) >= 0).all()
+    # a short remainder joins the block before it
+    assert blocks_of(np.zeros(9, int), 4).tolist() == [0] * 4 + [1] * 5
+
+
+def _two_context_data(n_traj=8, n=800, seed=0, shift=1.0):
+    """Three targets linear in x; every other 200-row stretch runs context 1, whose
+    coefficients differ on targets 1 and 2 and not on target 3."""
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-1, 1, (n_traj * n, 3))
+    groups = np.repeat(np.arange(n_traj), n)
+    ctx = (np.arange(n_traj * n) // 200) % 2
+    w0 = np.array([[1.0, -0.5, 0.3], [0.2, 0.8, -0.4], [0.5, 0.5, 0.5]])
+    w1 = w0 + shift * np.array([[0.6, 0.0, 0.0], [0.0, -0.5, 0.0], [0.0, 0.0, 0.0]])
+    Y = np.where(ctx[:, None] == 0, X @ w0.T, X @ w1.T)
+    Y += 0.01 * rng.standard_normal(Y.shape)
+    lib = make_library("monomial", degree=1, n_features=3)
+    return lib, X, Y, groups, ctx
+
+
+def test_the_fitter_finds_the_two_contexts_on_every_axis():
+    lib, X, Y, groups, ctx = _two_context_data()
+    f = ContextClusterFitter(lib, block_rows=50).fit(X, Y, groups)
+    assert f.n_contexts_ == 2
+    # the labels are the contexts (up to the naming of the two)
+    agree = np.mean(f.labels_ == ctx)
+    assert max(agree, 1 - agree) > 0.97
+    for a in (1, 2, 3):
+        e = f.polysets_[a].residual(X, Y[:, a - 1])
+        assert np.percentile(e, 95) < 0.05           # the noise is 0.01
+        assert f.remaining_[a] < 0.01 * Y.shape[0]
+    # the held-out cost fell by more than min_gain for K = 2 and not for K = 3
+    c = f.held_out_costs_
+    assert c[1] < (1 - f.min_gain) * c[0]
+    assert len(c) == 2 or not c[2] < (1 - f.min_gain) * c[1]
+
+
+def test_one_context_stays_one_polynomial():
+    lib, X, Y, groups, _ = _two_context_data(shift=0.0)
+    f = ContextClusterFitter(lib, block_rows=50).fit(X, Y, groups)
+    assert f.n_contexts_ == 1
+    assert all(ps.n_models == 1 for ps in f.polysets_.values())
+
+
+def test_same_seed_same_fit():
+    lib, X, Y, groups, _ = _two_context_data(seed=3)
+    a = ContextClusterFitter(lib, block_rows=50, random_state=4).fit(X, Y, groups)
+    b = ContextClusterFitter(lib, block_rows=50, random_state=4).fit(X, Y, groups)
+    for k in a.polysets_:
+        assert all(np.array_equal(x, y) for x, y in
+                   zip(a.polysets_[k].coefs, b.polysets_[k].coefs))
+
+
+@pytest.mark.parametrize("kw, msg", [(dict(block_rows=0), "block_rows"),
+                                     (dict(check_every=1), "check_every"),
+                                     (dict(min_gain=1.0), "min_gain")])
+def test_bad_parameters_fail_in_one_line(kw, msg):
+    lib, X, Y, groups, _ = _two_context_data(n_traj=2)
+    with pytest.raises(PwmpError, match=msg) as e:
+        ContextClusterFitter(lib, **kw).fit(X, Y, groups)
+    assert "\n" not in str(e.value)
+
+
+def test_too_little_data_is_refused():
+    lib, X, Y, groups, _ = _two_context_data(n_traj=1, n=40)
+    with pytest.raises(PwmpError, match="too few"):
+        ContextClusterFitter(lib, block_rows=20).fit(X, Y, groups)
+
+
+def test_the_per_axis_factory_refuses_the_joint_mode():
+    lib = make_library("monomial", degree=1, n_features=3)
+    with pytest.raises(PwmpError, match="per-axis"):
+        make_fitter(FitConfig(mode="clustered"), lib, 1)
+
+
+def test_fit_model_on_the_simulator_gives_one_polynomial_per_payload():
+    from pwmp.models.fit.evaluate import evaluate
+    from pwmp.models.sim.simulate import simulate, simulate_with_truth
+
+    train, truth = simulate_with_truth(12, 20.0, seed=0)
+    test = simulate(3, 20.0, seed=5)
+    model = fit_model(train, FitConfig(mode="clustered", jobs=1))
+    payloads = np.unique(truth.payload_kg).size
+    assert payloads >= 2
+    # one polynomial per payload; consolidation may merge two on an axis they barely
+    # change, never more than one per payload
+    assert all(1 <= a.n_models <= payloads for a in model.axes)
+    assert max(a.n_models for a in model.axes) == payloads
+    ev = evaluate(model, test)["axes"]
+    for k, s in ev.items():   # beats one regressor fitted on the test rows themselves
+        assert s["percentiles"]["95"] < 0.6 * s["baselines"]["single"]["95"], k
+        assert s["sensitivity"] > 1.5, k
+    assert model.metadata["fit_config"]["mode"] == "clustered"
+    assert model.metadata["fit_config"]["block_s"] == FitConfig().block_s
+
+
+def test_block_s_must_be_positive():
+    from pwmp.models.sim.simulate import simulate
+
+    with pytest.raises(PwmpError, match="block_s"):
+        fit_model(simulate(2, 4.0, seed=0), FitConfig(mode="clustered", block_s=0.0))
+
+
+def test_an_arm_with_its_urdf_finds_the_payloads_of_pick_and_place():
+    pytest.importorskip("pinocchio")
+    import warnings
+
+    from pwmp.models.fit.evaluate import evaluate
+    from pwmp.models.sim.arms import urdf_path
+    from pwmp.models.sim.zoo import Context, robot
+
+    bot = robot("ur5-1")
+    pays = sorted(bot.payloads)
+    ctx = [Context(pays[k % len(pays)], 0, None) for k in range(6)]
+    fit, _ = bot.simulate(6, 10.0, seed=11, motion="pick-place", contexts=ctx)
+    test, _ = bot.simulate(2, 10.0, seed=12, motion="pick-place")
+    urdf = str(urdf_path("ur5"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        merged = fit_model(fit, FitConfig(library="rigid_body", urdf=urdf, jobs=1))
+        clustered = fit_model(fit, FitConfig(library="rigid_body", urdf=urdf, jobs=1,
+                                             mode="clustered"))
+    em = evaluate(merged, test, baselines=False)["axes"]
+    ec = evaluate(clustered, test, baselines=False)["axes"]
+    m95 = {k: (em[k]["percentiles"]["95"], ec[k]["percentiles"]["95"]) for k in em}
+    # the contexts change inside each trajectory (grasp, release): the clustered fit
+    # is the more precise on most axes, with a polynomial per payload where the
+    # payload weighs (shoulder and elbow)
+    assert sum(c < m for m, c in m95.values()) >= 4, m95
+    assert min(clustered.axes[k].n_models for k in (1, 2)) >= 2
