@@ -2,8 +2,9 @@
 
     python benchmarks/rigid_body_fit_benchmark.py [--robot ur5-1] [--tag T]
 
-Fits ``fit_model(rec, FitConfig())`` (manipulator library) and
-``FitConfig(library="rigid_body", urdf=<the arm's URDF>)`` on the zoo robot's covering
+Fits ``fit_model(rec, FitConfig())`` (manipulator library),
+``FitConfig(library="rigid_body", urdf=<the arm's URDF>)`` and the same in mode
+``"clustered"`` (:mod:`pwmp.models.fit.contexts`) on the zoo robot's covering
 fit recording (``zoo_robots.fit_contexts``, seed 11) at two sizes, 8 trajectories of
 3 000 rows and 16 of 6 000 (the protocol's cut-down and full fit sizes), and scores
 each on 3 held-out healthy trajectories (seed 12): held-out M95 of eq. (22) and the
@@ -29,11 +30,19 @@ SIZES = ((8, 3000), (16, 6000))
 N_TEST = 3
 
 
-def _fit(bot, rec, library):
+#: the fits compared: (row name, library, mode)
+CONFIGS = (("manipulator", "manipulator", "merged"), ("rigid_body", "rigid_body", "merged"),
+           ("rigid_body clustered", "rigid_body", "clustered"))
+
+
+def _fit(bot, rec, library, mode):
+    import dataclasses
+
     from pwmp.models.core.calibration import calibrate_model
     from pwmp.models.fit.fitting import FitConfig, fit_model
 
     cfg = FitConfig() if library == "manipulator" else with_kinematics(FitConfig(), bot)
+    cfg = dataclasses.replace(cfg, mode=mode)
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")   # thin-data warnings: the sizes are the point
@@ -82,9 +91,9 @@ def main():
         fit = bot.simulate(n_fit, dur, SEEDS["fit"], motion=motion,
                            contexts=fit_contexts(bot, n_fit))[0]
         test = bot.simulate(N_TEST, dur, SEEDS["test"], motion=motion)[0]
-        for library in ("manipulator", "rigid_body"):
+        for library, lib, mode in CONFIGS:
             log(f"{args.robot}: {n_fit} x {dur:g} s, {library}")
-            model, wall = _fit(bot, fit, library)
+            model, wall = _fit(bot, fit, lib, mode)
             m95, sens = _scores(model, test)
             models[library] = (model, test)
             r = {"fit": f"{n_fit} x {dur:g} s", "library": library, "wall_s": wall,
