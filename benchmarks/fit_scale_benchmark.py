@@ -25,7 +25,8 @@ rows). ``--cells 6x160000x64,...`` replaces the grid's cells (and keeps the base
 of their axis counts); ``--first-design`` runs each cell also with
 ``FitConfig(reuse_design=True)`` (coverage refits on the first fit's design);
 ``--kinematics`` runs each arm cell also with the rigid-body library on the arm's URDF
-(``FitConfig(library="rigid_body", urdf=...)``). Writes
+(``FitConfig(library="rigid_body", urdf=...)``), ``--clustered`` the same in mode
+``"clustered"``. Writes
 ``benchmarks/out/fit_scale_benchmark{tag}.json``, ``.md`` and ``.png``.
 
 ``--quality ROBOTS`` (comma list; ``builtin`` is the built-in SCARA): instead of the
@@ -55,10 +56,12 @@ TARGET_ROWS = 160_000
 
 #: the baselines: the whole library (as before the screening), the default fit (on a
 #: smaller cell: the growth), the coverage refits on the first fit's design
-#: "kinematics": the rigid-body library on the arm's own URDF (zoo_robots.with_kinematics)
+#: "kinematics": the rigid-body library on the arm's own URDF (zoo_robots.with_kinematics);
+#: "kinematics clustered": the same in mode "clustered" (pwmp.models.fit.contexts)
 BASELINES = {"whole library": {"screen_terms": 0}, "default": {},
              "first design": {"reuse_design": True},
-             "kinematics": {"kinematics": True}}
+             "kinematics": {"kinematics": True},
+             "kinematics clustered": {"kinematics": True, "mode": "clustered"}}
 
 
 def grid(quick: bool):
@@ -287,6 +290,8 @@ def main():
                    help="run these cells (axes x rows x pieces) instead of the grid's")
     p.add_argument("--first-design", action="store_true",
                    help="also run every cell with FitConfig(reuse_design=True)")
+    p.add_argument("--clustered", action="store_true",
+                   help="also each arm cell with the URDF in mode clustered")
     p.add_argument("--kinematics", action="store_true",
                    help="also run every arm cell with the rigid-body library on the "
                    "arm's URDF (FitConfig(library='rigid_body', urdf=...))")
@@ -303,6 +308,8 @@ def main():
         cells += [c + ("first design",) for c in plain]
     if args.kinematics:   # arms only: the SCARAs have no URDF
         cells += [c + ("kinematics",) for c in plain if c[0] != 4]
+    if args.clustered:
+        cells += [c + ("kinematics clustered",) for c in plain if c[0] != 4]
     base = {}
     for axes, rows, pieces, name in baselines:
         log(f"baseline ({name}): {axes} axes, {rows} rows, {pieces} pieces")

@@ -149,3 +149,28 @@ def test_an_arm_with_its_urdf_finds_the_payloads_of_pick_and_place():
     # payload weighs (shoulder and elbow)
     assert sum(c < m for m, c in m95.values()) >= 4, m95
     assert min(clustered.axes[k].n_models for k in (1, 2)) >= 2
+
+
+def test_cli_fits_clustered_with_block_s_and_info_reports_it(tmp_path, capsys):
+    from pwmp.cli import main
+    from pwmp.models.core.modelfile import load_model
+    from pwmp.models.core.recording import save_recording
+    from pwmp.models.sim.simulate import simulate
+
+    data = tmp_path / "healthy.csv"
+    save_recording(simulate(4, 10.0, seed=2), data)
+    out = tmp_path / "m.pwmp"
+    rc = main(["fit", str(data), "-o", str(out), "--mode", "clustered", "--block-s",
+               "0.5", "--jobs", "1"])
+    assert rc == 0, capsys.readouterr().err
+    model = load_model(out)
+    cfg = model.metadata["fit_config"]
+    assert cfg["mode"] == "clustered" and cfg["block_s"] == 0.5
+    assert all(a.fit.n_segments and a.fit.n_segments >= 4 for a in model.axes)
+    capsys.readouterr()
+    assert main(["info", str(out)]) == 0
+    assert "clustered" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as e:   # argparse: usage and a one-line reason
+        main(["fit", str(data), "-o", str(out), "--mode", "clustered", "--block-s", "-1"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "Traceback" not in err and "--block-s" in err
