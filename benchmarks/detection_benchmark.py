@@ -93,7 +93,7 @@ def fit(rec, cfg, label, calibrate=calibrate_model):
     model = fit_model(rec, cfg, progress=ProgressPrinter(list(range(1, rec.n_axes + 1))),
                       calibrate=calibrate)
     th = cfg.th if isinstance(cfg.th, (list, tuple)) else f"{cfg.th:g}"
-    log(f"fitted {label}: th {th} degree {cfg.degree} {cfg.library} {cfg.mode}: "
+    log(f"fitted {label}: th {th} degree {cfg.degree} {cfg.library} {cfg.fit_mode}: "
         f"n_m {[a.n_models for a in model.axes]}, {time.perf_counter() - t0:.1f} s")
     return model
 
@@ -570,7 +570,7 @@ def main():
         exc = at.Excitation(cal)
         allowance_s = args.window * fitted.features.dt
         say(f"detection benchmark{' (quick)' if quick else ''}: fitted th {cfg.th:g} "
-            f"degree {cfg.degree} {cfg.library} {cfg.mode}, n_m "
+            f"degree {cfg.degree} {cfg.library} {cfg.fit_mode}, n_m "
             f"{[a.n_models for a in fitted.axes]}, #coeffs "
             f"{[a.n_coeffs for a in fitted.axes]}")
         if empty:

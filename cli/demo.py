@@ -106,7 +106,7 @@ def run(args) -> int:
     save_recording(train, out / "train.csv.gz")
     cfg = FitConfig(th=args.th, degree=args.degree, seed=args.seed)
     _say(f"[2/{steps}] fitting th={args.th}, degree {args.degree} (Algorithm 1, "
-         f"{cfg.mode} mode)")
+         f"{cfg.fit_mode} mode)")
     t0 = time.perf_counter()
     model = fit_model(train, cfg, progress=ProgressPrinter(range(1, train.n_axes + 1)),
                       calibrate=calibrate_model)

@@ -394,7 +394,7 @@ def run(args) -> int:
     axes = cfg.axes or list(range(1, rec.n_axes + 1))
     print(f"pwmp fit: {rec.n_samples} rows, {rec.trajectory_ids().size} trajectories, "
           f"{rec.n_axes} axes; fitting axes {','.join(map(str, axes))} (th "
-          f"{cfg.th}, {_library_text(cfg)}, {cfg.solver}, {cfg.mode}) "
+          f"{cfg.th}, {_library_text(cfg)}, {cfg.solver}, {cfg.fit_mode}) "
           "and calibrating η", file=sys.stderr)
     t0 = time.perf_counter()
     with warnings.catch_warnings():  # said once, in the summary below

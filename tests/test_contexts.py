@@ -138,9 +138,10 @@ def test_an_arm_with_its_urdf_finds_the_payloads_of_pick_and_place():
     urdf = str(urdf_path("ur5"))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        merged = fit_model(fit, FitConfig(library="rigid_body", urdf=urdf, jobs=1))
-        clustered = fit_model(fit, FitConfig(library="rigid_body", urdf=urdf, jobs=1,
-                                             mode="clustered"))
+        merged = fit_model(fit, FitConfig(library="rigid_body", urdf=urdf, jobs=1,
+                                          mode="merged"))
+        clustered = fit_model(fit, FitConfig(library="rigid_body", urdf=urdf, jobs=1))
+    assert clustered.metadata["fit_config"]["mode"] == "clustered"   # the default
     em = evaluate(merged, test, baselines=False)["axes"]
     ec = evaluate(clustered, test, baselines=False)["axes"]
     m95 = {k: (em[k]["percentiles"]["95"], ec[k]["percentiles"]["95"]) for k in em}

@@ -44,6 +44,8 @@ QUOTED = [
      r"less than (\d+) s of motion",
      (adequacy.MIN_TRAJECTORIES_HOLDOUT, adequacy.MIN_CALIBRATION_WINDOWS,
       int(adequacy.MIN_FIT_SECONDS))),
+    (r"labelled per ([\d.]+) s block", (FIT.block_s,)),
+    (r"lowers the error of held-out blocks by ≥ (\d+) %", (round(100 * FIT.min_gain),)),
     (r"off-delay of ([\d.]+) s below ([\d.]+)·η, on-delay ([\d.]+) s",
      (ALARM_DEFAULTS.off_delay, ALARM_DEFAULTS.clear_ratio, ALARM_DEFAULTS.on_delay)),
 ]
@@ -58,5 +60,10 @@ def test_readme_default_is_the_code_default(phrase, values):
 
 
 def test_the_check_reads_the_right_mode():
-    """The fit's default mode is the one README describes as the default."""
-    assert f"The default `{FIT.mode}` mode" in README
+    """The fit's default mode is the one README describes as the default, and the
+    rigid-body library's the one README names for ``--urdf``."""
+    from pwmp.models.fit.fitting import LIBRARY_MODES
+
+    assert f"The default `{FIT.fit_mode}` mode" in README
+    assert (f"with a URDF the default mode is `{LIBRARY_MODES['rigid_body']}`"
+            in README.replace("\n  ", " "))

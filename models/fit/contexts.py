@@ -28,7 +28,11 @@ least-squares fit per true context gives 0.015–0.16, the exact dynamics' 0.005
    lowers the joint cost of held-out blocks (every ``check_every``-th block, not fitted,
    each assigned to its least-cost context, as eq. (5) takes the minimum) by at least
    ``min_gain``; at most ``max_contexts``;
-6. the chosen K is refitted on every block; context k gives polynomial k of every axis.
+6. the chosen K is refitted on every block; context k gives polynomial k of every axis;
+7. ``per_axis``: each axis alone may then add contexts by steps 4–5 on its own cost (a
+   wrist's friction drifts with warmth, which the payloads that rule the joint cost do
+   not show), each kept on the same held-out gain; an axis that adds one refits its
+   contexts alone.
 
 Eq. (22) is reported, not used to stop: a row is explained when min_k |e| / median|y|
 ≤ th (``FitInfo.remaining``), so a context set that explains too little of an axis is
@@ -98,6 +102,7 @@ class ContextClusterFitter:
     min_share : least share of the blocks a context keeps (a smaller one is dropped:
         it holds the blocks a grasp cuts in two, not a context)
     shrink : weight of the pull of each context's polynomial towards the pooled one
+    per_axis : after the joint contexts, let each axis add contexts of its own (step 7)
     n_seeds : time-window seeds tried for each new context (beside three cost seeds)
     seed_blocks : blocks either side of a seed window's centre
     max_iter : most EM steps per K
@@ -109,7 +114,8 @@ class ContextClusterFitter:
     def __init__(self, library: FeatureLibrary, *, th: float = 0.3, q: float = 95.0,
                  block_rows: int = 125, max_contexts: int = 8, min_gain: float = 0.1,
                  check_every: int = 4, n_terms: int = 60, ridge: float = 1e-6,
-                 min_share: float = 0.03, shrink: float = 0.01, n_seeds: int = 6, seed_blocks: int = 4,
+                 min_share: float = 0.03, shrink: float = 0.01, per_axis: bool = True,
+                 n_seeds: int = 6, seed_blocks: int = 4,
                  max_iter: int = 30, screen_rows: int = 6000,
                  random_state: int = 0, progress=None):
         self.library = library
@@ -124,6 +130,7 @@ class ContextClusterFitter:
         self.min_share = min_share
         self.shrink = shrink
         self.n_seeds = n_seeds
+        self.per_axis = per_axis
         self.seed_blocks = seed_blocks
         self.max_iter = max_iter
         self.screen_rows = screen_rows
@@ -299,6 +306,27 @@ class ContextClusterFitter:
         best = self._em(best[0], G, h, yy, s2, fit_b, min_blocks)
         return best if len(best[0]) == len(W_all) + 1 else None
 
+    def _select(self, W_all, G, h, yy, s2, fit_b, chk_b, min_blocks, block_traj, rng,
+                report=None):
+        """Contexts grown from ``W_all`` while the held-out cost falls by
+        ``min_gain`` (step 5): (contexts, held-out cost of each K tried)."""
+        held = self._held_out(W_all, G, h, yy, s2, chk_b)
+        costs = [held]
+        if report is not None:
+            report(W_all)
+        while len(W_all) < self.max_contexts:
+            grown = self._grow(W_all, G, h, yy, s2, fit_b, min_blocks, block_traj, rng)
+            if grown is None:
+                break
+            cost = self._held_out(grown[0], G, h, yy, s2, chk_b)
+            costs.append(cost)
+            if not cost <= (1.0 - self.min_gain) * held:
+                break
+            W_all, held = grown[0], cost
+            if report is not None:
+                report(W_all)
+        return W_all, costs
+
     def _held_out(self, W_all, G, h, yy, s2, chk_b) -> float:
         """Joint cost of the held-out blocks, each under its least-cost context."""
         return float(self._costs(W_all, G, h, yy, s2)[chk_b].min(axis=1).sum())
@@ -337,36 +365,40 @@ class ContextClusterFitter:
         s2 = np.array([max(float(self._costs([[one[0][a]]], [G[a]], [h[a]],
                                              yy[:, a:a + 1], [1.0])[fit_b].sum())
                            / counts[fit_b].sum(), 1e-300) for a in range(Y.shape[1])])
-        W_all, held = one, self._held_out(one, G, h, yy, s2, chk_b)
-        self.held_out_costs_ = [held]
-        self._report(axes, W_all, terms)
-        while len(W_all) < self.max_contexts:
-            grown = self._grow(W_all, G, h, yy, s2, fit_b, min_blocks, block_traj, rng)
-            if grown is None:
-                break
-            cost = self._held_out(grown[0], G, h, yy, s2, chk_b)
-            self.held_out_costs_.append(cost)
-            if not cost <= (1.0 - self.min_gain) * held:
-                break
-            W_all, held = grown[0], cost
-            self._report(axes, W_all, terms)
+        W_all, self.held_out_costs_ = self._select(
+            one, G, h, yy, s2, fit_b, chk_b, min_blocks, block_traj, rng,
+            lambda W: self._report(axes, W, terms))
         # step 6: the chosen K on every block
         W_all, labels, _ = self._em(W_all, G, h, yy, s2, ids, min_blocks)
+        # step 7: contexts of one axis alone (a wrist's friction), added on held-out gain
+        self.axis_contexts_ = {}
+        per_axis = [[W[k] for W in W_all] for k in range(Y.shape[1])]
+        G0, w0 = self._G0, self._w0
+        for k, a in enumerate(axes if self.per_axis else ()):
+            self._G0, self._w0 = [G0[k]], [w0[k]]
+            one_axis = ([G[k]], [h[k]], yy[:, k:k + 1], s2[k:k + 1])
+            Wa, costs = self._select([[w] for w in per_axis[k]], *one_axis, fit_b,
+                                     chk_b, min_blocks, block_traj, rng)
+            if len(Wa) > len(W_all):
+                Wa = self._em(Wa, *one_axis, ids, min_blocks)[0]
+                per_axis[k] = [W[0] for W in Wa]
+            self.axis_contexts_[a] = len(per_axis[k])
+        self._G0, self._w0 = G0, w0
         self.labels_ = labels[blocks]
         self.n_contexts_ = len(W_all)
         self.terms_ = terms
         self.n_blocks_ = n_b
         self.axes_ = axes
-        self.polysets_ = {a: PolynomialSet(self.library, [terms[k]] * len(W_all),
-                                           [W[k] for W in W_all])
+        self.polysets_ = {a: PolynomialSet(self.library, [terms[k]] * len(per_axis[k]),
+                                           per_axis[k])
                           for k, a in enumerate(axes)}
         self.y_ref_ = {a: reference_scale(Y[:, k]) for k, a in enumerate(axes)}
-        self.remaining_ = dict(zip(axes, self._unexplained(Xn, Y, terms, W_all)))
+        self.remaining_ = dict(zip(axes, self._unexplained(Xn, Y, terms, per_axis)))
         self.fit_seconds_ = time.perf_counter() - t0
         return self
 
-    def _unexplained(self, Xn, Y, terms, W_all) -> list[int]:
-        """Rows of each axis no context predicts within th (eq. 22 row by row); the
+    def _unexplained(self, Xn, Y, terms, per_axis) -> list[int]:
+        """Rows of each axis no polynomial predicts within th (eq. 22 row by row); the
         library evaluated once per chunk of rows for all axes."""
         union = np.unique(np.concatenate(terms))
         pos = [np.searchsorted(union, t) for t in terms]
@@ -377,7 +409,7 @@ class ContextClusterFitter:
             sl = slice(lo, min(Xn.shape[0], lo + CHUNK_ROWS))
             Phi_u = self.library.evaluate(Xn[sl], union)
             for a, p in enumerate(pos):
-                W = np.stack([Wk[a] for Wk in W_all])
+                W = np.stack(per_axis[a])
                 e = np.abs(Y[sl, a:a + 1] - Phi_u[:, p] @ W.T).min(axis=1)
                 bad[a] += int((e / y_ref[a] > th[a]).sum())
         return bad

@@ -49,6 +49,13 @@ _cube = partial(_default, PiecewisePolynomialFitter)
 _merged = partial(_default, SegmentMergingFitter)
 _clustered = partial(_default, ContextClusterFitter)
 
+#: the default mode of a library (others: "merged"). The rigid-body library's contexts
+#: (payload, tool) change inside a pick-and-place trajectory, which the merged mode's
+#: whole-trajectory pieces mix: on the development arm ur5-1 (pick-place, 16 × 24 s)
+#: held-out M95 0.48 0.18 0.27 3.61 1.34 1.96 merged, 0.16 0.04 0.07 0.28 0.32 0.32
+#: clustered (``benchmarks/rigid_body_fit_benchmark.py``, docs/modelling.md §2d)
+LIBRARY_MODES = {"rigid_body": "clustered"}
+
 
 @dataclass
 class FitConfig:
@@ -75,7 +82,9 @@ class FitConfig:
     the default: on ``ur5-1`` it kept 4 polynomials on axis 1 where the own design
     kept 1, held-out M95 0.86 -> 1.55, docs/benchmarks.md); False: each refit builds
     a design of its own (split by the axis' seed, the library screened again).
-    ``block_s``, ``max_contexts``, ``min_gain``, ``min_share``, ``shrink`` (mode
+    ``mode`` empty: the library's (:data:`LIBRARY_MODES`, :attr:`fit_mode`; a fitted
+    model stores the mode it ran). ``block_s``, ``max_contexts``, ``min_gain``,
+    ``min_share``, ``shrink`` (mode
     ``"clustered"``): :class:`~pwmp.models.fit.contexts.ContextClusterFitter`, its
     blocks ``block_s`` seconds long. The remaining fields are those
     of :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`,
@@ -96,7 +105,7 @@ class FitConfig:
     friction_degree: int = 1
     solver: str = "omp"
     max_terms: int = 60
-    mode: str = "merged"
+    mode: str = ""
     merge_ratio: float = _merged("merge_ratio")
     n_candidates: int = _merged("n_candidates")
     screen_terms: int = _merged("screen_terms")
@@ -153,6 +162,12 @@ class FitConfig:
             polyorder=self.polyorder, method=self.derivative,
             tau_filter=self.tau_filter, use_measured_qd=True)
 
+    @property
+    def fit_mode(self) -> str:
+        """``mode``, or when it is empty the default of ``library``
+        (:data:`LIBRARY_MODES`, else ``"merged"``)."""
+        return self.mode or LIBRARY_MODES.get(self.library, "merged")
+
     def th_of(self, axis: int) -> float:
         """th of a 1-based axis (:func:`axis_th`)."""
         return axis_th(self.th, axis)
@@ -170,14 +185,14 @@ MODES = ("merged",) + _CUBE_MODES + ("clustered",)
 def make_fitter(cfg: FitConfig, library, axis: int, progress=None):
     """The fitter of one axis for ``cfg.mode`` (seeded by ``cfg.seed`` and the axis);
     mode ``"clustered"`` fits every axis at once (:func:`make_context_fitter`)."""
-    if cfg.mode not in MODES or cfg.mode == "clustered":
-        raise PwmpError(f"unknown per-axis mode {cfg.mode!r} (choose from "
-                        f"{MODES[:-1]})")
+    mode = cfg.fit_mode
+    if mode not in MODES or mode == "clustered":
+        raise PwmpError(f"unknown per-axis mode {mode!r} (choose from {MODES[:-1]})")
     solver = make_solver(cfg.solver, **cfg.solver_params())
     common = dict(th=cfg.th_of(axis), q=cfg.q, n_min=cfg.n_min,
                   random_state=cfg.seed * 1009 + axis, progress=progress,
                   terms=library.axis_terms(axis))
-    if cfg.mode == "merged":
+    if mode == "merged":
         return SegmentMergingFitter(library, solver, merge_ratio=cfg.merge_ratio,
                                     n_candidates=cfg.n_candidates,
                                     screen_terms=cfg.screen_terms,
@@ -186,7 +201,7 @@ def make_fitter(cfg: FitConfig, library, axis: int, progress=None):
                                     gram_bytes=int(cfg.gram_gib * 2 ** 30), **common)
     return PiecewisePolynomialFitter(
         library, solver, rho0=cfg.rho0, growth=cfg.growth,
-        max_iter=cfg.max_iter, max_failures=cfg.max_failures, mode=cfg.mode,
+        max_iter=cfg.max_iter, max_failures=cfg.max_failures, mode=mode,
         holdout=cfg.holdout, n_grow=cfg.n_grow, max_fit_rows=cfg.max_fit_rows,
         domain_margin=DOMAIN_MARGIN if cfg.domains else None,
         neighbourhood=cfg.neighbourhood,
@@ -478,6 +493,9 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     are at least 4), else on the training rows.
     """
     cfg = cfg or FitConfig()
+    if cfg.fit_mode not in MODES:
+        raise PwmpError(f"unknown mode {cfg.fit_mode!r} (choose from {MODES})")
+    cfg = replace(cfg, mode=cfg.fit_mode)   # the model stores the mode it ran
     cal_rec = None
     ids = rec.trajectory_ids()
     folds = n_folds(cfg, ids.size) if calibrate is not None else 0
