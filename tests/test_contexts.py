@@ -72,9 +72,9 @@ def test_same_seed_same_fit():
                    zip(a.polysets_[k].coefs, b.polysets_[k].coefs))
 
 
-@pytest.mark.parametrize("kw, msg", [(dict(block_rows=0), "block_rows"),
-                                     (dict(check_every=1), "check_every"),
-                                     (dict(min_gain=1.0), "min_gain")])
+@pytest.mark.parametrize("kw, msg", [({"block_rows": 0}, "block_rows"),
+                                     ({"check_every": 1}, "check_every"),
+                                     ({"min_gain": 1.0}, "min_gain")])
 def test_bad_parameters_fail_in_one_line(kw, msg):
     lib, X, Y, groups, _ = _two_context_data(n_traj=2)
     with pytest.raises(PwmpError, match=msg) as e:

@@ -286,7 +286,7 @@ class ContextClusterFitter:
         C = self._costs(W_all, G, h, yy, s2)[fit_b]
         best_cost = C.min(axis=1)
         worst = np.argsort(-best_cost, kind="stable")
-        seeds = [fit_b[worst[:max(min_blocks, int(round(share * worst.size)))]]
+        seeds = [fit_b[worst[:max(min_blocks, round(share * worst.size))]]
                  for share in (0.5, 0.25, 0.1)]
         p = best_cost / best_cost.sum() if best_cost.sum() > 0 else None
         for c in rng.choice(fit_b.size, size=self.n_seeds, replace=True, p=p):
@@ -377,7 +377,7 @@ class ContextClusterFitter:
         for k, a in enumerate(axes if self.per_axis else ()):
             self._G0, self._w0 = [G0[k]], [w0[k]]
             one_axis = ([G[k]], [h[k]], yy[:, k:k + 1], s2[k:k + 1])
-            Wa, costs = self._select([[w] for w in per_axis[k]], *one_axis, fit_b,
+            Wa, _ = self._select([[w] for w in per_axis[k]], *one_axis, fit_b,
                                      chk_b, min_blocks, block_traj, rng)
             if len(Wa) > len(W_all):
                 Wa = self._em(Wa, *one_axis, ids, min_blocks)[0]

@@ -214,7 +214,7 @@ def make_context_fitter(cfg: FitConfig, library, dt: float, progress=None):
     if not cfg.block_s > 0:
         raise PwmpError(f"block_s must be positive (got {cfg.block_s})")
     return ContextClusterFitter(
-        library, th=cfg.th, q=cfg.q, block_rows=max(1, int(round(cfg.block_s / dt))),
+        library, th=cfg.th, q=cfg.q, block_rows=max(1, round(cfg.block_s / dt)),
         max_contexts=cfg.max_contexts, min_gain=cfg.min_gain, min_share=cfg.min_share,
         shrink=cfg.shrink, n_terms=cfg.max_terms, random_state=cfg.seed,
         progress=progress)
@@ -234,7 +234,7 @@ def _fit_clustered(Xn, Y, traj, library, cfg, axes, dt, progress):
         info = FitInfo(n_iter=f.n_iter_, fit_seconds=f.fit_seconds_,
                        remaining=f.remaining_[a], n_train=int(Y.shape[0]),
                        n_segments=f.n_blocks_,
-                       history=((f.n_contexts_,
+                       history=((f.polysets_[a].n_models,
                                  round(100.0 * f.remaining_[a] / max(1, Y.shape[0]), 4),
                                  f.polysets_[a].n_coeffs),),
                        coverage_target=cfg.coverage_target)
