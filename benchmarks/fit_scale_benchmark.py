@@ -26,7 +26,7 @@ of their axis counts); ``--first-design`` runs each cell also with
 ``FitConfig(reuse_design=True)`` (coverage refits on the first fit's design);
 ``--kinematics`` runs each arm cell also with the rigid-body library on the arm's URDF
 (``FitConfig(library="rigid_body", urdf=...)``), ``--clustered`` the same in mode
-``"clustered"``. Writes
+``"clustered"``; ``--variants-only`` runs those variants without the plain cells. Writes
 ``benchmarks/out/fit_scale_benchmark{tag}.json``, ``.md`` and ``.png``.
 
 ``--quality ROBOTS`` (comma list; ``builtin`` is the built-in SCARA): instead of the
@@ -290,6 +290,8 @@ def main():
                    help="run these cells (axes x rows x pieces) instead of the grid's")
     p.add_argument("--first-design", action="store_true",
                    help="also run every cell with FitConfig(reuse_design=True)")
+    p.add_argument("--variants-only", action="store_true",
+                   help="run only the --first-design/--kinematics/--clustered variants")
     p.add_argument("--clustered", action="store_true",
                    help="also each arm cell with the URDF in mode clustered")
     p.add_argument("--kinematics", action="store_true",
@@ -310,6 +312,8 @@ def main():
         cells += [c + ("kinematics",) for c in plain if c[0] != 4]
     if args.clustered:
         cells += [c + ("kinematics clustered",) for c in plain if c[0] != 4]
+    if args.variants_only:   # the variants of the cells, not the cells themselves
+        cells = [c for c in cells if len(c) > 3]
     base = {}
     for axes, rows, pieces, name in baselines:
         log(f"baseline ({name}): {axes} axes, {rows} rows, {pieces} pieces")
