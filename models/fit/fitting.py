@@ -144,6 +144,7 @@ class FitConfig:
     min_gain: float = _clustered("min_gain")
     min_share: float = _clustered("min_share")
     shrink: float = _clustered("shrink")
+    per_axis_contexts: bool = _clustered("per_axis")
 
     def feature_spec(self, n_axes: int, dt: float, rec=None) -> FeatureSpec:
         """The features of this fit at sample period ``dt``: a stencil spanning
@@ -216,8 +217,8 @@ def make_context_fitter(cfg: FitConfig, library, dt: float, progress=None):
     return ContextClusterFitter(
         library, th=cfg.th, q=cfg.q, block_rows=max(1, round(cfg.block_s / dt)),
         max_contexts=cfg.max_contexts, min_gain=cfg.min_gain, min_share=cfg.min_share,
-        shrink=cfg.shrink, n_terms=cfg.max_terms, random_state=cfg.seed,
-        progress=progress)
+        shrink=cfg.shrink, per_axis=cfg.per_axis_contexts, n_terms=cfg.max_terms,
+        random_state=cfg.seed, progress=progress)
 
 
 def _fit_clustered(Xn, Y, traj, library, cfg, axes, dt, progress):
