@@ -175,3 +175,27 @@ def test_cli_fits_clustered_with_block_s_and_info_reports_it(tmp_path, capsys):
         main(["fit", str(data), "-o", str(out), "--mode", "clustered", "--block-s", "-1"])
     err = capsys.readouterr().err
     assert e.value.code == 2 and "Traceback" not in err and "--block-s" in err
+
+
+def test_without_the_per_axis_step_every_axis_has_the_joint_contexts():
+    lib, X, Y, groups, _ = _two_context_data(seed=1)
+    Y = Y.copy()
+    # axis 3 alone gets a context of its own: an offset on every third 300-row stretch
+    Y[(np.arange(Y.shape[0]) // 300) % 3 == 0, 2] += 0.5
+    joint = ContextClusterFitter(lib, block_rows=50, per_axis=False).fit(X, Y, groups)
+    assert {ps.n_models for ps in joint.polysets_.values()} == {joint.n_contexts_}
+    own = ContextClusterFitter(lib, block_rows=50).fit(X, Y, groups)
+    assert own.polysets_[3].n_models >= joint.polysets_[3].n_models
+    e_joint = joint.polysets_[3].residual(X, Y[:, 2])
+    e_own = own.polysets_[3].residual(X, Y[:, 2])
+    assert np.percentile(e_own, 95) <= np.percentile(e_joint, 95) + 1e-9
+    assert own.axis_contexts_[3] == own.polysets_[3].n_models
+
+
+def test_fit_config_passes_the_per_axis_switch():
+    from pwmp.models.fit.fitting import make_context_fitter
+
+    lib = make_library("monomial", degree=1, n_features=3)
+    f = make_context_fitter(FitConfig(per_axis_contexts=False, block_s=0.5), lib, 0.01)
+    assert f.per_axis is False and f.block_rows == 50
+    assert make_context_fitter(FitConfig(), lib, 0.004).per_axis is True
