@@ -43,6 +43,7 @@ statistics (evaluating the library once), then O(n_blocks · Σ_a p_a² · K) pe
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -52,6 +53,7 @@ from pwmp.models.core.polyset import PolynomialSet
 from pwmp.models.core.records import axis_th
 from pwmp.models.fit.algorithm import reference_scale
 from pwmp.models.fit.screening import _paths, subsample_rows
+from pwmp.models.fit.solvers import _constant_column
 
 __all__ = ["ContextClusterFitter", "blocks_of"]
 
@@ -61,6 +63,46 @@ BLOCK_S = 0.25
 CHUNK_ROWS = 20000
 #: EM steps of each seed of a new context before the best seed runs on
 SEED_ITER = 6
+
+
+@dataclass(frozen=True)
+class _BlockStats:
+    """Sufficient statistics of the axes being fitted, per block (step 3): per axis
+    ``G`` (B, p, p) = ΦᵀΦ and ``h`` (B, p) = Φᵀy; ``yy`` (B, T) = yᵀy; ``counts`` (B,)
+    rows per block; ``s2`` (T,) the axes' weights of step 4; ``G0``, ``w0`` per axis the
+    pooled ΦᵀΦ / n and the pooled fit (the pull of :meth:`ContextClusterFitter._solve_all`;
+    None before it exists)."""
+
+    G: list
+    h: list
+    yy: np.ndarray
+    counts: np.ndarray
+    s2: np.ndarray
+    G0: list | None = None
+    w0: list | None = None
+
+    def axis(self, k: int) -> _BlockStats:
+        """The statistics of the k-th axis alone."""
+        pooled = self.G0 is not None
+        return _BlockStats([self.G[k]], [self.h[k]], self.yy[:, k:k + 1], self.counts,
+                           self.s2[k:k + 1], [self.G0[k]] if pooled else None,
+                           [self.w0[k]] if pooled else None)
+
+
+def _union_columns(terms):
+    """The union of the axes' terms (what the library evaluates once per chunk of rows)
+    and each axis' positions in it."""
+    union = np.unique(np.concatenate(terms))
+    return union, [np.searchsorted(union, t) for t in terms]
+
+
+def _sse(Ga, ha, yy_a, W) -> np.ndarray:
+    """Squared error (B, K) of the polynomials W (K, p) of one axis on every block:
+    yᵀy − 2wᵀh + wᵀGw, with wᵀG_b w = vec(G_b)·vec(w wᵀ) one matrix product for all
+    blocks."""
+    outer = np.einsum("ki,kj->ijk", W, W).reshape(-1, W.shape[0])
+    sse = yy_a[:, None] - 2.0 * ha @ W.T + Ga.reshape(Ga.shape[0], -1) @ outer
+    return np.maximum(sse, 0.0)
 
 
 def blocks_of(groups: np.ndarray, block_rows: int) -> np.ndarray:
@@ -163,15 +205,18 @@ class ContextClusterFitter:
         if all(t is not None for t in own):
             return [np.asarray(t, dtype=np.int64) for t in own]
         rng = np.random.default_rng(self.random_state)
-        segs = [np.flatnonzero(blocks == b) for b in np.unique(blocks)]
+        # blocks are ascending runs of rows (blocks_of): split at their starts
+        segs = np.split(np.arange(blocks.size), np.flatnonzero(np.diff(blocks)) + 1)
         rows, _ = subsample_rows(segs, self.screen_rows, rng)
         Phi = self.library.evaluate(Xn[rows])
-        const = np.flatnonzero(np.ptp(Phi, axis=0) == 0)
+        const = _constant_column(Phi)
         out = []
         for k in range(Y.shape[1]):
-            path = list(dict.fromkeys(_paths(Phi, Y[rows, k:k + 1], self.n_terms, 10)))
-            out.append(np.unique(np.concatenate([const[:1], path[:self.n_terms]])
-                                 .astype(np.int64)))
+            path = list(dict.fromkeys(_paths(Phi, Y[rows, k:k + 1], self.n_terms,
+                                             10)))[:self.n_terms]
+            if const is not None:   # the intercept of every context's fit
+                path.append(const)
+            out.append(np.unique(np.asarray(path, dtype=np.int64)))
         return out
 
     def _block_stats(self, Xn, Y, blocks, terms):
@@ -180,8 +225,7 @@ class ContextClusterFitter:
         counts = np.bincount(blocks)
         n_b = counts.size
         stops = np.cumsum(counts)
-        union = np.unique(np.concatenate(terms))
-        pos = [np.searchsorted(union, t) for t in terms]
+        union, pos = _union_columns(terms)
         G = [np.empty((n_b, t.size, t.size)) for t in terms]
         h = [np.empty((n_b, t.size)) for t in terms]
         yy = np.empty((n_b, Y.shape[1]))
@@ -203,30 +247,30 @@ class ContextClusterFitter:
         return G, h, yy, counts
 
     # -- EM -----------------------------------------------------------------------
-    def _solve(self, G, h, members, counts=None, pull=False):
+    def _solve(self, st, members, pull=False):
         """Least squares of each axis on the blocks ``members`` (:meth:`_solve_all`)."""
-        Z = np.zeros((G[0].shape[0], 1))
+        Z = np.zeros((st.counts.size, 1))
         Z[members, 0] = 1.0
-        return self._solve_all(G, h, Z, counts, pull)[0]
+        return self._solve_all(st, Z, pull)[0]
 
-    def _solve_all(self, G, h, Z, counts=None, pull=False):
+    def _solve_all(self, st, Z, pull=False):
         """Per context k (column of the block weights Z (B, K)), least squares of each
-        axis on its blocks, shrunk towards the pooled fit w₀ (once that exists): +
+        axis on its blocks, shrunk towards the pooled fit w₀ once ``st`` has it: +
         ``shrink``·n_k·(w − w₀)ᵀ(G₀/n₀)(w − w₀), the mean squared difference of the two
         polynomials over the pooled rows, so a direction the context's blocks do not
         excite keeps the pooled value instead of extrapolating (``pull``: a seed of a
         few blocks, pulled with weight 1); plus a ridge ``ridge``·diag(ΦᵀΦ). Returns
         ``[[w_k,axis, ...], ...]``."""
         K = Z.shape[1]
-        n_k = None if counts is None else Z.T @ counts
+        n_k = None if st.G0 is None else Z.T @ st.counts
         shrink = max(self.shrink, 1.0 if pull else 0.0)
         out = [[] for _ in range(K)]
-        for a, (Ga, ha) in enumerate(zip(G, h)):
+        for a, (Ga, ha) in enumerate(zip(st.G, st.h)):
             A = np.tensordot(Z.T, Ga, axes=1)                 # (K, p, p)
             b = Z.T @ ha                                       # (K, p)
             if n_k is not None and shrink > 0:
-                A = A + (shrink * n_k)[:, None, None] * self._G0[a]
-                b = b + (shrink * n_k)[:, None] * (self._G0[a] @ self._w0[a])
+                A = A + (shrink * n_k)[:, None, None] * st.G0[a]
+                b = b + (shrink * n_k)[:, None] * (st.G0[a] @ st.w0[a])
             for k in range(K):
                 Ak = A[k]
                 d = np.diag(Ak).copy()
@@ -238,24 +282,21 @@ class ContextClusterFitter:
                     out[k].append(np.linalg.lstsq(Ak, b[k], rcond=None)[0])
         return out
 
-    def _costs(self, W_all, G, h, yy, s2):
+    @staticmethod
+    def _costs(W_all, st):
         """Joint cost (B, K) of every block under every context (step 4)."""
-        C = np.zeros((yy.shape[0], len(W_all)))
-        for a, (Ga, ha) in enumerate(zip(G, h)):
+        C = np.zeros((st.yy.shape[0], len(W_all)))
+        for a, (Ga, ha) in enumerate(zip(st.G, st.h)):
             W = np.stack([Wk[a] for Wk in W_all])             # (K, p)
-            # wᵀG_b w = vec(G_b)·vec(w wᵀ): one matrix product for all blocks
-            outer = np.einsum("ki,kj->ijk", W, W).reshape(-1, W.shape[0])
-            sse = (yy[:, a:a + 1] - 2.0 * ha @ W.T
-                   + Ga.reshape(Ga.shape[0], -1) @ outer)
-            C += np.maximum(sse, 0.0) / s2[a]
+            C += _sse(Ga, ha, st.yy[:, a], W) / st.s2[a]
         return C
 
-    def _em(self, W_all, G, h, yy, s2, fit_b, min_blocks, max_iter=None):
+    def _em(self, W_all, st, fit_b, min_blocks, max_iter=None):
         """Hard EM from ``W_all`` on the blocks ``fit_b``: (contexts, labels, cost)."""
         labels = None
         steps = 0
         for steps in range(1, (max_iter or self.max_iter) + 1):
-            C = self._costs(W_all, G, h, yy, s2)[fit_b]
+            C = self._costs(W_all, st)[fit_b]
             new = np.argmin(C, axis=1)
             # a context that keeps too few blocks to fit its terms is dropped
             sizes = np.bincount(new, minlength=len(W_all))
@@ -269,21 +310,21 @@ class ContextClusterFitter:
             if labels is not None and np.array_equal(new, labels):
                 break
             labels = new
-            Z = np.zeros((G[0].shape[0], len(W_all)))
+            Z = np.zeros((st.counts.size, len(W_all)))
             Z[fit_b, labels] = 1.0
-            W_all = self._solve_all(G, h, Z, self._counts)
-        C = self._costs(W_all, G, h, yy, s2)[fit_b]
+            W_all = self._solve_all(st, Z)
+        C = self._costs(W_all, st)[fit_b]
         labels = np.argmin(C, axis=1)
         self.n_iter_ += steps
         return W_all, labels, float(C[np.arange(labels.size), labels].sum())
 
-    def _grow(self, W_all, G, h, yy, s2, fit_b, min_blocks, block_traj, rng):
+    def _grow(self, W_all, st, fit_b, min_blocks, block_traj, rng):
         """Context K+1 (step 5): seeded by the worst half, quarter and tenth of the
         blocks and by ``n_seeds`` time windows (``seed_blocks`` blocks either side in
         one trajectory) centred on blocks drawn with probability ∝ their cost (as
         k-means++ seeds); each seed runs EM, the lowest cost is kept. None when no
         seed keeps K+1 contexts."""
-        C = self._costs(W_all, G, h, yy, s2)[fit_b]
+        C = self._costs(W_all, st)[fit_b]
         best_cost = C.min(axis=1)
         worst = np.argsort(-best_cost, kind="stable")
         seeds = [fit_b[worst[:max(min_blocks, round(share * worst.size))]]
@@ -297,28 +338,28 @@ class ContextClusterFitter:
                 seeds.append(near)
         best = None
         for seed in seeds:  # a short EM each, the best one run to convergence
-            start = W_all + [self._solve(G, h, seed, self._counts, pull=True)]
-            res = self._em(start, G, h, yy, s2, fit_b, min_blocks, SEED_ITER)
+            start = W_all + [self._solve(st, seed, pull=True)]
+            res = self._em(start, st, fit_b, min_blocks, SEED_ITER)
             if len(res[0]) == len(start) and (best is None or res[2] < best[2]):
                 best = res
         if best is None:
             return None
-        best = self._em(best[0], G, h, yy, s2, fit_b, min_blocks)
+        best = self._em(best[0], st, fit_b, min_blocks)
         return best if len(best[0]) == len(W_all) + 1 else None
 
-    def _select(self, W_all, G, h, yy, s2, fit_b, chk_b, min_blocks, block_traj, rng,
+    def _select(self, W_all, st, fit_b, chk_b, min_blocks, block_traj, rng,
                 report=None):
         """Contexts grown from ``W_all`` while the held-out cost falls by
         ``min_gain`` (step 5): (contexts, held-out cost of each K tried)."""
-        held = self._held_out(W_all, G, h, yy, s2, chk_b)
+        held = self._held_out(W_all, st, chk_b)
         costs = [held]
         if report is not None:
             report(W_all)
         while len(W_all) < self.max_contexts:
-            grown = self._grow(W_all, G, h, yy, s2, fit_b, min_blocks, block_traj, rng)
+            grown = self._grow(W_all, st, fit_b, min_blocks, block_traj, rng)
             if grown is None:
                 break
-            cost = self._held_out(grown[0], G, h, yy, s2, chk_b)
+            cost = self._held_out(grown[0], st, chk_b)
             costs.append(cost)
             if not cost <= (1.0 - self.min_gain) * held:
                 break
@@ -327,9 +368,9 @@ class ContextClusterFitter:
                 report(W_all)
         return W_all, costs
 
-    def _held_out(self, W_all, G, h, yy, s2, chk_b) -> float:
+    def _held_out(self, W_all, st, chk_b) -> float:
         """Joint cost of the held-out blocks, each under its least-cost context."""
-        return float(self._costs(W_all, G, h, yy, s2)[chk_b].min(axis=1).sum())
+        return float(self._costs(W_all, st)[chk_b].min(axis=1).sum())
 
     # -- fit ----------------------------------------------------------------------
     def fit(self, Xn: np.ndarray, Y: np.ndarray, groups: np.ndarray | None = None,
@@ -357,33 +398,29 @@ class ContextClusterFitter:
             raise PwmpError(f"clustered fit: {n_b} blocks of {self.block_rows} rows are "
                             f"too few for {p_max} terms; record more data")
         self.n_iter_ = 0
-        one = [self._solve(G, h, fit_b)]
+        st = _BlockStats(G, h, yy, counts, np.ones(Y.shape[1]))
+        one = self._solve(st, fit_b)
         n0 = float(counts[fit_b].sum())
-        self._G0 = [Ga[fit_b].sum(axis=0) / n0 for Ga in G]
-        self._w0, self._counts = one[0], counts
         # s_a²: mean squared error of axis a with one polynomial (step 4)
-        s2 = np.array([max(float(self._costs([[one[0][a]]], [G[a]], [h[a]],
-                                             yy[:, a:a + 1], [1.0])[fit_b].sum())
-                           / counts[fit_b].sum(), 1e-300) for a in range(Y.shape[1])])
+        s2 = np.array([max(float(_sse(G[a], h[a], yy[:, a], one[a][None])[fit_b].sum())
+                           / n0, 1e-300) for a in range(Y.shape[1])])
+        st = _BlockStats(G, h, yy, counts, s2, [Ga[fit_b].sum(axis=0) / n0 for Ga in G],
+                         one)
         W_all, self.held_out_costs_ = self._select(
-            one, G, h, yy, s2, fit_b, chk_b, min_blocks, block_traj, rng,
+            [one], st, fit_b, chk_b, min_blocks, block_traj, rng,
             lambda W: self._report(axes, W, terms))
         # step 6: the chosen K on every block
-        W_all, labels, _ = self._em(W_all, G, h, yy, s2, ids, min_blocks)
+        W_all, labels, _ = self._em(W_all, st, ids, min_blocks)
         # step 7: contexts of one axis alone (a wrist's friction), added on held-out gain
         self.axis_contexts_ = {}
         per_axis = [[W[k] for W in W_all] for k in range(Y.shape[1])]
-        G0, w0 = self._G0, self._w0
         for k, a in enumerate(axes if self.per_axis else ()):
-            self._G0, self._w0 = [G0[k]], [w0[k]]
-            one_axis = ([G[k]], [h[k]], yy[:, k:k + 1], s2[k:k + 1])
-            Wa, _ = self._select([[w] for w in per_axis[k]], *one_axis, fit_b,
-                                     chk_b, min_blocks, block_traj, rng)
-            if len(Wa) > len(W_all):
-                Wa = self._em(Wa, *one_axis, ids, min_blocks)[0]
-                per_axis[k] = [W[0] for W in Wa]
+            st_k = st.axis(k)
+            Wa, _ = self._select([[w] for w in per_axis[k]], st_k, fit_b, chk_b,
+                                 min_blocks, block_traj, rng)
+            if len(Wa) > len(per_axis[k]):
+                per_axis[k] = [W[0] for W in self._em(Wa, st_k, ids, min_blocks)[0]]
             self.axis_contexts_[a] = len(per_axis[k])
-        self._G0, self._w0 = G0, w0
         self.labels_ = labels[blocks]
         self.n_contexts_ = len(W_all)
         self.terms_ = terms
@@ -400,8 +437,7 @@ class ContextClusterFitter:
     def _unexplained(self, Xn, Y, terms, per_axis) -> list[int]:
         """Rows of each axis no polynomial predicts within th (eq. 22 row by row); the
         library evaluated once per chunk of rows for all axes."""
-        union = np.unique(np.concatenate(terms))
-        pos = [np.searchsorted(union, t) for t in terms]
+        union, pos = _union_columns(terms)
         y_ref = [self.y_ref_[a] for a in self.axes_]
         th = [axis_th(self.th, a) for a in self.axes_]
         bad = [0] * len(terms)
