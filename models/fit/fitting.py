@@ -52,8 +52,9 @@ _clustered = partial(_default, ContextClusterFitter)
 #: the default mode of a library (others: "merged"). The rigid-body library's contexts
 #: (payload, tool) change inside a pick-and-place trajectory, which the merged mode's
 #: whole-trajectory pieces mix: on the development arm ur5-1 (pick-place, 16 × 24 s)
-#: held-out M95 0.48 0.18 0.27 3.61 1.34 1.96 merged, 0.16 0.04 0.07 0.28 0.32 0.32
-#: clustered (``benchmarks/rigid_body_fit_benchmark.py``, docs/modelling.md §2d)
+#: held-out M95 0.48 0.18 0.27 3.61 1.34 1.96 merged, 0.16 0.04 0.06 0.28 0.22 0.32
+#: clustered (``benchmarks/rigid_body_fit_benchmark.py --tag _cl2_ur5-1`` →
+#: ``benchmarks/out/rigid_body_fit_cl2_ur5-1.md``, docs/modelling.md §2d)
 LIBRARY_MODES = {"rigid_body": "clustered"}
 
 
@@ -84,9 +85,9 @@ class FitConfig:
     a design of its own (split by the axis' seed, the library screened again).
     ``mode`` empty: the library's (:data:`LIBRARY_MODES`, :attr:`fit_mode`; a fitted
     model stores the mode it ran). ``block_s``, ``max_contexts``, ``min_gain``,
-    ``min_share``, ``shrink`` (mode
-    ``"clustered"``): :class:`~pwmp.models.fit.contexts.ContextClusterFitter`, its
-    blocks ``block_s`` seconds long. The remaining fields are those
+    ``min_share``, ``shrink``, ``per_axis_contexts`` (mode ``"clustered"``):
+    :class:`~pwmp.models.fit.contexts.ContextClusterFitter` (``per_axis_contexts`` its
+    ``per_axis``), its blocks ``block_s`` seconds long. The remaining fields are those
     of :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`,
     :class:`~pwmp.models.fit.merging.SegmentMergingFitter` and
     :class:`~pwmp.models.core.features.FeatureSpec`; the fitters' fields take their
