@@ -3,8 +3,9 @@
     python benchmarks/rigid_body_fit_benchmark.py [--robot ur5-1] [--tag T]
 
 Fits ``fit_model(rec, FitConfig())`` (manipulator library),
-``FitConfig(library="rigid_body", urdf=<the arm's URDF>)`` and the same in mode
-``"clustered"`` (:mod:`pwmp.models.fit.contexts`) on the zoo robot's covering
+``FitConfig(library="rigid_body", urdf=<the arm's URDF>)`` in mode ``"merged"`` and in
+mode ``"clustered"`` (:mod:`pwmp.models.fit.contexts`) with ``context_terms`` ``"all"``
+and ``"payload"`` (the default) on the zoo robot's covering
 fit recording (``zoo_robots.fit_contexts``, seed 11) at two sizes, 8 trajectories of
 3 000 rows and 16 of 6 000 (the protocol's cut-down and full fit sizes), and scores
 each on 3 held-out healthy trajectories (seed 12): held-out M95 of eq. (22) and the
@@ -32,7 +33,8 @@ N_TEST = 3
 
 #: the fits compared: (row name, library, mode)
 CONFIGS = (("manipulator", "manipulator", "merged"), ("rigid_body", "rigid_body", "merged"),
-           ("rigid_body clustered", "rigid_body", "clustered"))
+           ("rigid_body clustered all", "rigid_body", "clustered all"),
+           ("rigid_body clustered payload", "rigid_body", "clustered payload"))
 
 
 def _fit(bot, rec, library, mode):
@@ -42,7 +44,8 @@ def _fit(bot, rec, library, mode):
     from pwmp.models.fit.fitting import FitConfig, fit_model
 
     cfg = FitConfig() if library == "manipulator" else with_kinematics(FitConfig(), bot)
-    cfg = dataclasses.replace(cfg, mode=mode)
+    mode, _, terms = mode.partition(" ")
+    cfg = dataclasses.replace(cfg, mode=mode, **({"context_terms": terms} if terms else {}))
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")   # thin-data warnings: the sizes are the point
@@ -77,7 +80,17 @@ def main():
     ap.add_argument("--motion", default=None,
                     help="motion style(s) (default: the DEVELOPMENT list's for the robot)")
     ap.add_argument("--tag", default="")
+    ap.add_argument("--configs", default=",".join(c[0] for c in CONFIGS),
+                    help="comma list of the fits to run (default: all; the first is the "
+                         "cost baseline)")
+    ap.add_argument("--sizes", default="all", choices=("all", "full"),
+                    help="both fit sizes, or the full one only")
     args = ap.parse_args()
+    chosen = args.configs.split(",")
+    configs = [c for name in chosen for c in CONFIGS if c[0] == name]
+    if len(configs) != len(chosen):
+        raise SystemExit(f"rigid_body_fit_benchmark: --configs takes "
+                         f"{', '.join(c[0] for c in CONFIGS)}")
     motions = dict(DEVELOPMENT)
     names = list(motions)
     if args.robot not in names or args.robot.startswith("scara"):
@@ -85,13 +98,13 @@ def main():
                          f"arm ({', '.join(n for n in names if not n.startswith('scara'))})")
     bot = robot(args.robot)
     runs, rows, models = [], [], {}
-    for n_fit, n_rows in SIZES:
+    for n_fit, n_rows in SIZES if args.sizes == "all" else SIZES[-1:]:
         dur = float(np.clip(n_rows / bot.rate_hz, 6, 30))
         motion = args.motion or motions[args.robot]
         fit = bot.simulate(n_fit, dur, SEEDS["fit"], motion=motion,
                            contexts=fit_contexts(bot, n_fit))[0]
         test = bot.simulate(N_TEST, dur, SEEDS["test"], motion=motion)[0]
-        for library, lib, mode in CONFIGS:
+        for library, lib, mode in configs:
             log(f"{args.robot}: {n_fit} x {dur:g} s, {library}")
             model, wall = _fit(bot, fit, lib, mode)
             m95, sens = _scores(model, test)
@@ -106,13 +119,13 @@ def main():
     for library, (model, test) in models.items():
         cost[library] = {b: _row_cost(model, test, b, n)
                          for b, n in ((1, 1000), (25, 2500))}
-    base = cost["manipulator"]
+    base = cost[configs[0][0]]
     crow = [[lib, *(f"{c[b]:.0f} ({c[b] / base[b]:.2f})" for b in (1, 25))]
             for lib, c in cost.items()]
     text = (f"{args.robot} ({args.motion or motions[args.robot]}): held-out M95 (eq. 22) and sensitivity per axis\n\n"
             + table(["fit", "library", "n_m", "held-out M95 per axis",
                      "sensitivity per axis", "fit wall s"], rows)
-            + "\n\nRobotPipeline.update CPU µs per sample (ratio to manipulator), larger fit\n\n"
+            + f"\n\nRobotPipeline.update CPU µs per sample (ratio to {configs[0][0]}), larger fit\n\n"
             + table(["library", "1 sample a call", "25 samples a call"], crow) + "\n")
     print(text)
     OUT.mkdir(parents=True, exist_ok=True)

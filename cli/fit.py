@@ -20,12 +20,20 @@ from pwmp.cli._args import (add_recording_arguments, axes_list, interval, joint_
 LIBRARIES = ("monomial", "manipulator", "rigid_body")
 SOLVERS = ("omp", "lassolarscv", "lassolarsic")
 MODES = ("merged", "grown", "literal", "clustered")  # pwmp.models.fit.fitting.MODES (tested equal)
+CONTEXT_TERMS = ("all", "payload")  # pwmp.models.fit.contexts.CONTEXT_TERMS (tested equal)
 
 #: command-line destination -> FitConfig field (only those the user gave are passed)
 _CONFIG_FIELDS = ("th", "degree", "library", "urdf", "urdf_joints", "axis_kinds",
                   "solver", "mode", "axes",
                   "seed", "jobs", "max_iter", "n_min", "merge_ratio", "block_s",
-                  "coverage_target")
+                  "context_terms", "coverage_target")
+
+
+def _mode_text(cfg) -> str:
+    """The mode that will run, with what a context may change in mode clustered."""
+    if cfg.fit_mode != "clustered":
+        return cfg.fit_mode
+    return f"clustered, {cfg.fit_context_terms} contexts"
 
 
 def _non_negative_int(text: str) -> int:
@@ -116,6 +124,11 @@ def add_arguments(parser) -> None:
     g.add_argument("--block-s", type=positive_float, metavar="S",
                    help="clustered mode: seconds of a block, the span one context "
                    "label holds")
+    g.add_argument("--context-terms", choices=CONTEXT_TERMS,
+                   help="clustered mode: what a hidden context may change: all "
+                   "(every coefficient of every axis) or payload (the last link's "
+                   "inertial parameters, shared by all axes, and each joint's friction; "
+                   "rigid_body library)")
     g.add_argument("--merge-ratio", type=positive_float, metavar="R",
                    help="merged mode: a merge may raise M_q of eq. (22) to at most R "
                    "times that of its parts")
@@ -394,7 +407,7 @@ def run(args) -> int:
     axes = cfg.axes or list(range(1, rec.n_axes + 1))
     print(f"pwmp fit: {rec.n_samples} rows, {rec.trajectory_ids().size} trajectories, "
           f"{rec.n_axes} axes; fitting axes {','.join(map(str, axes))} (th "
-          f"{cfg.th}, {_library_text(cfg)}, {cfg.solver}, {cfg.fit_mode}) "
+          f"{cfg.th}, {_library_text(cfg)}, {cfg.solver}, {_mode_text(cfg)}) "
           "and calibrating η", file=sys.stderr)
     t0 = time.perf_counter()
     with warnings.catch_warnings():  # said once, in the summary below

@@ -77,7 +77,10 @@ def describe(model, schema=None) -> dict:
                      "n_features": spec.n_features},
         "library": library,
         "fit": {k: cfg.get(k) for k in ("solver", "mode", "seed", "n_min", "max_iter")
-                if k in cfg} | ({"wall_seconds": meta["fit_wall_seconds"]}
+                if k in cfg}
+               | ({"context_terms": cfg["context_terms"]}
+                  if cfg.get("mode") == "clustered" and cfg.get("context_terms") else {})
+               | ({"wall_seconds": meta["fit_wall_seconds"]}
                                 if "fit_wall_seconds" in meta else {}),
         "axes": axes,
         "training": meta.get("training"),

@@ -333,9 +333,11 @@ def test_info_newer_schema_and_bad_files(capsys, fitted, tmp_path):
 
 
 def test_cli_mode_choices_are_the_fit_modes():
+    from pwmp.models.fit import contexts
     from pwmp.models.fit import fitting as fit
 
     assert cli_fit.MODES == fit.MODES
+    assert cli_fit.CONTEXT_TERMS == contexts.CONTEXT_TERMS
 
 
 def test_readme_exit_code_table_is_the_codes():

@@ -141,7 +141,8 @@ def test_an_arm_with_its_urdf_finds_the_payloads_of_pick_and_place():
         merged = fit_model(fit, FitConfig(library="rigid_body", urdf=urdf, jobs=1,
                                           mode="merged"))
         clustered = fit_model(fit, FitConfig(library="rigid_body", urdf=urdf, jobs=1))
-    assert clustered.metadata["fit_config"]["mode"] == "clustered"   # the default
+    cfg = clustered.metadata["fit_config"]    # the defaults with a URDF
+    assert cfg["mode"] == "clustered" and cfg["context_terms"] == "payload"
     em = evaluate(merged, test, baselines=False)["axes"]
     ec = evaluate(clustered, test, baselines=False)["axes"]
     m95 = {k: (em[k]["percentiles"]["95"], ec[k]["percentiles"]["95"]) for k in em}
@@ -170,11 +171,18 @@ def test_cli_fits_clustered_with_block_s_and_info_reports_it(tmp_path, capsys):
     assert all(a.fit.n_segments and a.fit.n_segments >= 4 for a in model.axes)
     capsys.readouterr()
     assert main(["info", str(out)]) == 0
-    assert "clustered" in capsys.readouterr().out
+    shown = capsys.readouterr().out
+    assert "clustered" in shown and "context_terms" in shown and "all" in shown
     with pytest.raises(SystemExit) as e:   # argparse: usage and a one-line reason
         main(["fit", str(data), "-o", str(out), "--mode", "clustered", "--block-s", "-1"])
     err = capsys.readouterr().err
     assert e.value.code == 2 and "Traceback" not in err and "--block-s" in err
+    # payload contexts without a URDF: one line naming what is missing
+    rc = main(["fit", str(data), "-o", str(out), "--mode", "clustered",
+               "--context-terms", "payload", "--jobs", "1"])
+    err = capsys.readouterr().err
+    assert rc != 0 and "Traceback" not in err
+    assert "rigid_body library" in err.strip().splitlines()[-1], err
 
 
 def test_without_the_per_axis_step_every_axis_has_the_joint_contexts():
@@ -199,3 +207,53 @@ def test_fit_config_passes_the_per_axis_switch():
     f = make_context_fitter(FitConfig(per_axis_contexts=False, block_s=0.5), lib, 0.01)
     assert f.per_axis is False and f.block_rows == 50
     assert make_context_fitter(FitConfig(), lib, 0.004).per_axis is True
+
+
+def _ur5_payload_fit(n_traj=6):
+    pytest.importorskip("pinocchio")
+    from pwmp.models.sim.arms import urdf_path
+    from pwmp.models.sim.zoo import Context, robot
+
+    bot = robot("ur5-1")
+    pays = sorted(bot.payloads)
+    ctx = [Context(pays[k % len(pays)], 0, None) for k in range(n_traj)]
+    fit, truth = bot.simulate(n_traj, 10.0, seed=11, motion="pick-place", contexts=ctx)
+    cfg = FitConfig(library="rigid_body", urdf=str(urdf_path("ur5")), jobs=1,
+                    context_terms="payload")
+    return bot, fit, truth, cfg
+
+
+def test_payload_contexts_recover_the_payload_masses():
+    import warnings
+
+    from pwmp.models.fit.fitting import make_context_fitter
+
+    bot, fit, truth, cfg = _ur5_payload_fit()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = fit_model(fit, cfg)
+    X, valid = model.features.transform(fit)
+    Y = model.features.torque(fit)[valid]
+    f = make_context_fitter(cfg, model.library, model.features.dt).fit(
+        model.normalise(X[valid]), Y, truth.trajectory[valid])
+    pays = sorted(bot.payloads)
+    assert f.n_contexts_ == len(pays)
+    assert {ps.n_models for ps in f.polysets_.values()} == {len(pays)}
+    mass = np.sort(f.payload_changes_[:, 0])
+    # Δθ_n's first entry is the mass the context adds to the last link
+    np.testing.assert_allclose(mass - mass[0], np.array(pays) - pays[0],
+                               atol=0.1 * pays[-1])
+    # one label per block, and the blocks of each context hold one payload
+    held = np.asarray(truth.payload_kg)[valid]
+    for k in range(f.n_contexts_):
+        share = np.bincount(np.searchsorted(pays, held[f.labels_ == k]),
+                            minlength=len(pays))
+        assert share.max() >= 0.95 * share.sum(), share
+
+
+def test_payload_contexts_need_the_rigid_body_library_and_a_known_name():
+    lib, X, Y, groups, _ = _two_context_data()
+    with pytest.raises(PwmpError, match="rigid_body library"):
+        ContextClusterFitter(lib, context_terms="payload").fit(X, Y, groups)
+    with pytest.raises(PwmpError, match="context_terms must be one of all, payload"):
+        ContextClusterFitter(lib, context_terms="tool").fit(X, Y, groups)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import msgpack
 import numpy as np
 import pytest
@@ -201,3 +203,26 @@ def test_make_library_rejects_bad_settings():
     lib = make_library("rigid_body", degree=1, n_features=18, chain=chain.to_dict(),
                        axis_kinds="RRRRRR")
     assert lib.degree == 1 and lib.n_terms == len(lib.base_names_) + 1
+
+
+@pytest.mark.parametrize("kind", ["ur5", "panda"])
+def test_context_directions_write_a_last_link_change_in_each_axis_terms(kind):
+    lib = _library(kind)
+    n = lib.chain_.n
+    q, qd, qdd = _states(n, 300, 3)
+    X = np.hstack([q, qd, qdd]) / _scale(n)
+    dtheta = np.random.default_rng(4).normal(size=10)   # any change of θ_n
+    Y = joint_torque_regressor(lib.chain_, q, qd, qdd)
+    for axis in range(1, n + 1):
+        terms = lib.axis_terms(axis)
+        T, fric = lib.context_directions(axis, terms)
+        assert T.shape == (terms.size, 10)
+        want = Y[:, axis - 1, 10 * (n - 1):] @ dtheta   # the torque change of axis
+        assert_allclose(lib.evaluate(X, terms) @ (T @ dtheta), want,
+                        atol=1e-8 * max(1.0, np.abs(want).max()))
+        names = [lib.term_names(terms)[i] for i in fric]
+        # the joint's own viscous and friction features, neither its rotor inertia
+        # nor another joint's
+        assert f"qd{axis}" in names and f"qdd{axis}" not in names
+        assert len(names) > 1 and all(
+            set(re.findall(r"qd(\d+)", nm)) == {str(axis)} for nm in names), names

@@ -216,6 +216,39 @@ class RigidBodyLibrary(WrittenInPlace, FeatureLibrary):
         own = self.feature_axis_ == int(axis)
         return np.flatnonzero(~(used & ~own[None, :]).any(axis=1))
 
+    def context_directions(self, axis: int, terms) -> tuple[np.ndarray, np.ndarray]:
+        """What a hidden context may change in axis ``axis``'s coefficients on ``terms``
+        (mode ``"clustered"``, ``context_terms="payload"``).
+
+        A payload or a tool changes the last link's inertial parameters θ_n alone, the
+        same Δθ_n in every τ_i = Y_i θ (eq. 16's θ' of a context); warmth changes each
+        joint's own friction. Returns ``T`` (p, 10), the coefficient change per unit Δθ_n
+        (a last-link column the library dropped as dependent is written in the kept
+        columns of that row, by least squares on the probe states), and the positions in
+        ``terms`` of the joint's viscous and friction features.
+        """
+        check_is_fitted(self, "exponents_")
+        terms = np.asarray(terms, dtype=np.int64)
+        n, a0 = self.chain_.n, int(axis) - 1
+        n_reg = self.columns_.shape[0]
+        base = np.where(self.exponents_[terms].sum(axis=1) == 1,
+                        np.argmax(self.exponents_[terms], axis=1), -1)
+        own = (base >= 0) & (self.feature_axis_[np.maximum(base, 0)] == int(axis))
+        reg = np.flatnonzero(own & (base < n_reg))
+        Y = joint_torque_regressor(self.chain_, *self._probe_states())[:, a0, :]
+        c = self.columns_[base[reg]]
+        kept = Y[:, 10 * c[:, 1] + c[:, 2]]
+        last = Y[:, 10 * (n - 1):]
+        T = np.zeros((terms.size, 10))
+        T[reg] = np.linalg.lstsq(kept, last, rcond=None)[0]
+        miss = np.linalg.norm(last - kept @ T[reg]) / max(np.linalg.norm(last), 1e-300)
+        if miss > 1e-6:
+            raise PwmpError(f"axis {axis}: its terms do not span the last link's "
+                            f"regressor columns (relative miss {miss:.1e})")
+        arm = n_reg + n * bool(self.viscous)           # armature features, if any
+        rotor = (base >= arm) & (base < arm + n * bool(self.armature))
+        return T, np.flatnonzero(own & (base >= n_reg) & ~rotor)
+
     def periodic_columns(self) -> dict[int, float]:
         """Feature column → radians per normalised unit of each rotary joint (its
         angle enters through rotations, i.e. sin and cos, only)."""

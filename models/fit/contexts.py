@@ -63,6 +63,8 @@ BLOCK_S = 0.25
 CHUNK_ROWS = 20000
 #: EM steps of each seed of a new context before the best seed runs on
 SEED_ITER = 6
+#: what a context may change (ContextClusterFitter's ``context_terms``)
+CONTEXT_TERMS = ("all", "payload")
 
 
 @dataclass(frozen=True)
@@ -80,13 +82,18 @@ class _BlockStats:
     s2: np.ndarray
     G0: list | None = None
     w0: list | None = None
+    maps: list | None = None
 
     def axis(self, k: int) -> _BlockStats:
-        """The statistics of the k-th axis alone."""
+        """The statistics of the k-th axis alone (free contexts: step 7)."""
         pooled = self.G0 is not None
         return _BlockStats([self.G[k]], [self.h[k]], self.yy[:, k:k + 1], self.counts,
                            self.s2[k:k + 1], [self.G0[k]] if pooled else None,
                            [self.w0[k]] if pooled else None)
+
+    def pooled(self, s2, G0, w0) -> _BlockStats:
+        """These statistics with the axes' weights and the pooled fit."""
+        return _BlockStats(self.G, self.h, self.yy, self.counts, s2, G0, w0, self.maps)
 
 
 def _union_columns(terms):
@@ -144,7 +151,13 @@ class ContextClusterFitter:
     min_share : least share of the blocks a context keeps (a smaller one is dropped:
         it holds the blocks a grasp cuts in two, not a context)
     shrink : weight of the pull of each context's polynomial towards the pooled one
-    per_axis : after the joint contexts, let each axis add contexts of its own (step 7)
+    per_axis : after the joint contexts, let each axis add contexts of its own (step 7;
+        ``context_terms="all"`` only)
+    context_terms : what a context may change: ``"all"``, every coefficient of every
+        axis; ``"payload"``, the last link's inertial parameters (one change Δθ_n shared
+        by all axes) and each joint's friction, all else common
+        (:meth:`~pwmp.models.core.rigid_body.RigidBodyLibrary.context_directions`; the
+        rigid-body library)
     n_seeds : time-window seeds tried for each new context (beside three cost seeds)
     seed_blocks : blocks either side of a seed window's centre
     max_iter : most EM steps per K
@@ -157,6 +170,7 @@ class ContextClusterFitter:
                  block_rows: int = 125, max_contexts: int = 8, min_gain: float = 0.1,
                  check_every: int = 4, n_terms: int = 60, ridge: float = 1e-6,
                  min_share: float = 0.03, shrink: float = 0.01, per_axis: bool = True,
+                 context_terms: str = "all",
                  n_seeds: int = 6, seed_blocks: int = 4,
                  max_iter: int = 30, screen_rows: int = 6000,
                  random_state: int = 0, progress=None):
@@ -173,6 +187,7 @@ class ContextClusterFitter:
         self.shrink = shrink
         self.n_seeds = n_seeds
         self.per_axis = per_axis
+        self.context_terms = context_terms
         self.seed_blocks = seed_blocks
         self.max_iter = max_iter
         self.screen_rows = screen_rows
@@ -193,6 +208,13 @@ class ContextClusterFitter:
                             "check_every >= 2")
         if not 0 <= self.min_gain < 1:
             raise PwmpError(f"min_gain must be in [0, 1) (got {self.min_gain})")
+        if self.context_terms not in CONTEXT_TERMS:
+            raise PwmpError(f"context_terms must be one of {', '.join(CONTEXT_TERMS)} "
+                            f"(got {self.context_terms!r})")
+        if (self.context_terms == "payload"
+                and not hasattr(self.library, "context_directions")):
+            raise PwmpError("context_terms 'payload' needs the rigid_body library (a "
+                            "URDF): only it knows the last link's parameters")
         groups = (np.zeros(Y.shape[0], np.int64) if groups is None
                   else np.asarray(groups))
         if groups.shape != (Y.shape[0],):
@@ -264,6 +286,9 @@ class ContextClusterFitter:
         K = Z.shape[1]
         n_k = None if st.G0 is None else Z.T @ st.counts
         shrink = max(self.shrink, 1.0 if pull else 0.0)
+        if st.maps is not None:
+            return ([self._solve_change(st, Z[:, 0], shrink)] if pull and st.w0
+                    is not None else self._solve_shared(st, Z, n_k, shrink))
         out = [[] for _ in range(K)]
         for a, (Ga, ha) in enumerate(zip(st.G, st.h)):
             A = np.tensordot(Z.T, Ga, axes=1)                 # (K, p, p)
@@ -272,15 +297,75 @@ class ContextClusterFitter:
                 A = A + (shrink * n_k)[:, None, None] * st.G0[a]
                 b = b + (shrink * n_k)[:, None] * (st.G0[a] @ st.w0[a])
             for k in range(K):
-                Ak = A[k]
-                d = np.diag(Ak).copy()
-                scale = max(float(d.max(initial=0.0)), 1e-300)
-                Ak[np.diag_indices_from(Ak)] += self.ridge * np.maximum(d, 1e-12 * scale)
-                try:
-                    out[k].append(np.linalg.solve(Ak, b[k]))
-                except np.linalg.LinAlgError:
-                    out[k].append(np.linalg.lstsq(Ak, b[k], rcond=None)[0])
+                out[k].append(self._ridge_solve(A[k], b[k]))
         return out
+
+    def _solve_shared(self, st, Z, n_k, shrink):
+        """``context_terms="payload"``: one least squares of the common polynomial
+        w_a of every axis and, per context k ≥ 1, its change v_k = (Δθ_n, φ_k1, …)
+        (w_ka = w_a + D_a v_ka, D_a = [T_a, friction] of
+        :meth:`~pwmp.models.core.rigid_body.RigidBodyLibrary.context_directions`),
+        every axis' squared error weighed by 1/s_a² (the joint cost of step 4); the pull
+        of a context is ``shrink``·n_k·(D_a v)ᵀG₀(D_a v)."""
+        K = Z.shape[1]
+        p = [G.shape[1] for G in st.G]
+        f = [D.shape[1] - 10 for D in st.maps]
+        w_at = np.concatenate([[0], np.cumsum(p)])
+        per_k = 10 + sum(f)
+        f_at = np.concatenate([[10], 10 + np.cumsum(f)])
+        dim = int(w_at[-1]) + (K - 1) * per_k
+        N, r = np.zeros((dim, dim)), np.zeros(dim)
+        v_idx = [[None] * len(p) for _ in range(K)]
+        for a, (Ga, ha, D) in enumerate(zip(st.G, st.h, st.maps)):
+            Gk = np.tensordot(Z.T, Ga, axes=1)
+            hk = Z.T @ ha
+            wa = np.arange(w_at[a], w_at[a + 1])
+            N[np.ix_(wa, wa)] += Gk.sum(axis=0) / st.s2[a]
+            r[wa] += hk.sum(axis=0) / st.s2[a]
+            for k in range(1, K):
+                at = int(w_at[-1]) + (k - 1) * per_k
+                v = np.concatenate([np.arange(at, at + 10),
+                                    np.arange(at + f_at[a], at + f_at[a + 1])])
+                v_idx[k][a] = v
+                GD = Gk[k] @ D
+                A = D.T @ GD
+                if st.G0 is not None and shrink > 0:
+                    A = A + shrink * n_k[k] * (D.T @ st.G0[a] @ D)
+                N[np.ix_(wa, v)] += GD / st.s2[a]
+                N[np.ix_(v, wa)] += GD.T / st.s2[a]
+                N[np.ix_(v, v)] += A / st.s2[a]
+                r[v] += D.T @ hk[k] / st.s2[a]
+        u = self._ridge_solve(N, r)
+        return [[u[w_at[a]:w_at[a + 1]] + (0.0 if k == 0 else D @ u[v_idx[k][a]])
+                 for a, D in enumerate(st.maps)] for k in range(K)]
+
+    def _solve_change(self, st, z, shrink):
+        """A seed's context (``context_terms="payload"``): the change v of the pooled
+        polynomials w₀ that fits the blocks of weight ``z``, pulled towards w₀ with
+        weight ``shrink`` (:meth:`_solve_shared`'s terms, w fixed)."""
+        f = [D.shape[1] - 10 for D in st.maps]
+        f_at = np.concatenate([[10], 10 + np.cumsum(f)])
+        n_s = float(z @ st.counts)
+        N, r = np.zeros((int(f_at[-1]),) * 2), np.zeros(int(f_at[-1]))
+        idx = []
+        for a, (Ga, ha, D) in enumerate(zip(st.G, st.h, st.maps)):
+            Gs = np.tensordot(z, Ga, axes=1)
+            v = np.concatenate([np.arange(10), np.arange(f_at[a], f_at[a + 1])])
+            idx.append(v)
+            N[np.ix_(v, v)] += D.T @ (Gs + shrink * n_s * st.G0[a]) @ D / st.s2[a]
+            r[v] += D.T @ (z @ ha - Gs @ st.w0[a]) / st.s2[a]
+        u = self._ridge_solve(N, r)
+        return [w0 + D @ u[v] for w0, D, v in zip(st.w0, st.maps, idx)]
+
+    def _ridge_solve(self, A, b):
+        """(A + ``ridge``·diag(A)) x = b (the ridge of every least squares)."""
+        d = np.diag(A).copy()
+        scale = max(float(d.max(initial=0.0)), 1e-300)
+        A[np.diag_indices_from(A)] += self.ridge * np.maximum(d, 1e-12 * scale)
+        try:
+            return np.linalg.solve(A, b)
+        except np.linalg.LinAlgError:
+            return np.linalg.lstsq(A, b, rcond=None)[0]
 
     @staticmethod
     def _costs(W_all, st):
@@ -374,14 +459,20 @@ class ContextClusterFitter:
 
     # -- fit ----------------------------------------------------------------------
     def fit(self, Xn: np.ndarray, Y: np.ndarray, groups: np.ndarray | None = None,
-            axes=None) -> ContextClusterFitter:
+            axes=None, y_scale=None) -> ContextClusterFitter:
         """Fit the contexts of every column of ``Y`` (n, T), ``axes`` their 1-based
-        axis numbers (default 1..T), ``groups`` a trajectory id per row."""
+        axis numbers (default 1..T), ``groups`` a trajectory id per row; ``y_scale``
+        the torque each column's unit stands for (default 1: ``Y`` is the torque; a
+        payload changes the torques, so ``context_terms="payload"`` needs them)."""
         t0 = time.perf_counter()
         Xn, Y, groups = self._validate(Xn, Y, groups)
         axes = list(range(1, Y.shape[1] + 1)) if axes is None else list(axes)
         if len(axes) != Y.shape[1]:
             raise PwmpError("axes must give one axis number per column of Y")
+        y_scale = (np.ones(Y.shape[1]) if y_scale is None
+                   else np.asarray(y_scale, dtype=float).reshape(-1))
+        if y_scale.shape != (Y.shape[1],) or not np.all(y_scale > 0):
+            raise PwmpError("y_scale must give one positive scale per column of Y")
         blocks = blocks_of(groups, self.block_rows)
         terms = self._axis_terms(Xn, Y, axes, blocks)
         G, h, yy, counts = self._block_stats(Xn, Y, blocks, terms)
@@ -398,14 +489,22 @@ class ContextClusterFitter:
             raise PwmpError(f"clustered fit: {n_b} blocks of {self.block_rows} rows are "
                             f"too few for {p_max} terms; record more data")
         self.n_iter_ = 0
-        st = _BlockStats(G, h, yy, counts, np.ones(Y.shape[1]))
+        maps = None
+        if self.context_terms == "payload":
+            maps = []
+            for t, a, s_a in zip(terms, axes, y_scale):
+                T, fric = self.library.context_directions(a, t)
+                T = T / s_a   # Δθ_n in physical units, column a in units of s_a
+                F = np.zeros((t.size, fric.size))
+                F[fric, np.arange(fric.size)] = 1.0
+                maps.append(np.hstack([T, F]))
+        st = _BlockStats(G, h, yy, counts, np.ones(Y.shape[1]), maps=maps)
         one = self._solve(st, fit_b)
         n0 = float(counts[fit_b].sum())
         # s_a²: mean squared error of axis a with one polynomial (step 4)
         s2 = np.array([max(float(_sse(G[a], h[a], yy[:, a], one[a][None])[fit_b].sum())
                            / n0, 1e-300) for a in range(Y.shape[1])])
-        st = _BlockStats(G, h, yy, counts, s2, [Ga[fit_b].sum(axis=0) / n0 for Ga in G],
-                         one)
+        st = st.pooled(s2, [Ga[fit_b].sum(axis=0) / n0 for Ga in G], one)
         W_all, self.held_out_costs_ = self._select(
             [one], st, fit_b, chk_b, min_blocks, block_traj, rng,
             lambda W: self._report(axes, W, terms))
@@ -414,13 +513,15 @@ class ContextClusterFitter:
         # step 7: contexts of one axis alone (a wrist's friction), added on held-out gain
         self.axis_contexts_ = {}
         per_axis = [[W[k] for W in W_all] for k in range(Y.shape[1])]
-        for k, a in enumerate(axes if self.per_axis else ()):
+        for k, a in enumerate(axes if self.per_axis and maps is None else ()):
             st_k = st.axis(k)
             Wa, _ = self._select([[w] for w in per_axis[k]], st_k, fit_b, chk_b,
                                  min_blocks, block_traj, rng)
             if len(Wa) > len(per_axis[k]):
                 per_axis[k] = [W[0] for W in self._em(Wa, st_k, ids, min_blocks)[0]]
             self.axis_contexts_[a] = len(per_axis[k])
+        self.payload_changes_ = (None if maps is None
+                                 else self._payload_changes(W_all, maps))
         self.labels_ = labels[blocks]
         self.n_contexts_ = len(W_all)
         self.terms_ = terms
@@ -433,6 +534,23 @@ class ContextClusterFitter:
         self.remaining_ = dict(zip(axes, self._unexplained(Xn, Y, terms, per_axis)))
         self.fit_seconds_ = time.perf_counter() - t0
         return self
+
+    @staticmethod
+    def _payload_changes(W_all, maps) -> np.ndarray:
+        """(K, 10): each context's Δθ_n from context 0's polynomials, the shared part
+        of w_ka − w_0a = T_a Δθ_n + friction (one least squares over all axes)."""
+        f = [D.shape[1] - 10 for D in maps]
+        A = np.zeros((sum(D.shape[0] for D in maps), 10 + sum(f)))
+        r0, c0 = 0, 10
+        for D, fa in zip(maps, f):
+            A[r0:r0 + D.shape[0], :10] = D[:, :10]
+            A[r0:r0 + D.shape[0], c0:c0 + fa] = D[:, 10:]
+            r0, c0 = r0 + D.shape[0], c0 + fa
+        out = np.zeros((len(W_all), 10))
+        for k in range(1, len(W_all)):
+            d = np.concatenate([w - w0 for w, w0 in zip(W_all[k], W_all[0])])
+            out[k] = np.linalg.lstsq(A, d, rcond=None)[0][:10]
+        return out
 
     def _unexplained(self, Xn, Y, terms, per_axis) -> list[int]:
         """Rows of each axis no polynomial predicts within th (eq. 22 row by row); the

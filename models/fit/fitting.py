@@ -56,6 +56,12 @@ _clustered = partial(_default, ContextClusterFitter)
 #: clustered (``benchmarks/rigid_body_fit_benchmark.py --tag _cl2_ur5-1`` →
 #: ``benchmarks/out/rigid_body_fit_cl2_ur5-1.md``, docs/modelling.md §2d)
 LIBRARY_MODES = {"rigid_body": "clustered"}
+#: what a context may change by default in mode "clustered" (others: "all"). With the
+#: rigid-body library a context is a change of the last link's inertial parameters,
+#: shared by every axis, plus each joint's friction: on ur5-1 (16 × 24 s, 12 to the fit)
+#: held-out M95 0.16 0.04 0.06 0.28 0.22 0.32 (all, per-axis contexts) -> 0.16 0.02
+#: 0.06 0.17 0.22 0.15, sensitivity median 2.4 -> 3.0 (docs/modelling.md §2e)
+LIBRARY_CONTEXT_TERMS = {"rigid_body": "payload"}
 
 
 @dataclass
@@ -85,9 +91,10 @@ class FitConfig:
     a design of its own (split by the axis' seed, the library screened again).
     ``mode`` empty: the library's (:data:`LIBRARY_MODES`, :attr:`fit_mode`; a fitted
     model stores the mode it ran). ``block_s``, ``max_contexts``, ``min_gain``,
-    ``min_share``, ``shrink``, ``per_axis_contexts`` (mode ``"clustered"``):
-    :class:`~pwmp.models.fit.contexts.ContextClusterFitter` (``per_axis_contexts`` its
-    ``per_axis``), its blocks ``block_s`` seconds long. The remaining fields are those
+    ``min_share``, ``shrink``, ``per_axis_contexts``, ``context_terms`` (mode
+    ``"clustered"``): :class:`~pwmp.models.fit.contexts.ContextClusterFitter`
+    (``per_axis_contexts`` its ``per_axis``), its blocks ``block_s`` seconds long;
+    ``context_terms`` empty: the library's (:data:`LIBRARY_CONTEXT_TERMS`). The remaining fields are those
     of :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`,
     :class:`~pwmp.models.fit.merging.SegmentMergingFitter` and
     :class:`~pwmp.models.core.features.FeatureSpec`; the fitters' fields take their
@@ -146,6 +153,7 @@ class FitConfig:
     min_share: float = _clustered("min_share")
     shrink: float = _clustered("shrink")
     per_axis_contexts: bool = _clustered("per_axis")
+    context_terms: str = ""
 
     def feature_spec(self, n_axes: int, dt: float, rec=None) -> FeatureSpec:
         """The features of this fit at sample period ``dt``: a stencil spanning
@@ -169,6 +177,12 @@ class FitConfig:
         """``mode``, or when it is empty the default of ``library``
         (:data:`LIBRARY_MODES`, else ``"merged"``)."""
         return self.mode or LIBRARY_MODES.get(self.library, "merged")
+
+    @property
+    def fit_context_terms(self) -> str:
+        """``context_terms``, or when it is empty the default of ``library``
+        (:data:`LIBRARY_CONTEXT_TERMS`, else ``"all"``)."""
+        return self.context_terms or LIBRARY_CONTEXT_TERMS.get(self.library, "all")
 
     def th_of(self, axis: int) -> float:
         """th of a 1-based axis (:func:`axis_th`)."""
@@ -218,11 +232,12 @@ def make_context_fitter(cfg: FitConfig, library, dt: float, progress=None):
     return ContextClusterFitter(
         library, th=cfg.th, q=cfg.q, block_rows=max(1, round(cfg.block_s / dt)),
         max_contexts=cfg.max_contexts, min_gain=cfg.min_gain, min_share=cfg.min_share,
-        shrink=cfg.shrink, per_axis=cfg.per_axis_contexts, n_terms=cfg.max_terms,
+        shrink=cfg.shrink, per_axis=cfg.per_axis_contexts,
+        context_terms=cfg.fit_context_terms, n_terms=cfg.max_terms,
         random_state=cfg.seed, progress=progress)
 
 
-def _fit_clustered(Xn, Y, traj, library, cfg, axes, dt, progress):
+def _fit_clustered(Xn, Y, traj, library, cfg, axes, dt, progress, y_scale):
     """Mode ``"clustered"``: the contexts of every axis at once. Neither the post-fit
     consolidation nor the coverage rule runs: the contexts were kept on held-out
     evidence from all axes together, and consolidating them axis by axis merged real
@@ -230,7 +245,8 @@ def _fit_clustered(Xn, Y, traj, library, cfg, axes, dt, progress):
     sensitivity 5.0 -> 1.8, ``tests/test_contexts.py``); th does not shape the
     contexts, so an under-covered axis is reported, not refitted. Returns ``{axis:
     (polyset, y_ref, FitInfo)}``."""
-    f = make_context_fitter(cfg, library, dt, progress).fit(Xn, Y, traj, axes=axes)
+    f = make_context_fitter(cfg, library, dt, progress).fit(Xn, Y, traj, axes=axes,
+                                                            y_scale=y_scale)
     out = {}
     for a in axes:
         info = FitInfo(n_iter=f.n_iter_, fit_seconds=f.fit_seconds_,
@@ -497,7 +513,8 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     cfg = cfg or FitConfig()
     if cfg.fit_mode not in MODES:
         raise PwmpError(f"unknown mode {cfg.fit_mode!r} (choose from {MODES})")
-    cfg = replace(cfg, mode=cfg.fit_mode)   # the model stores the mode it ran
+    # the model stores the mode it ran
+    cfg = replace(cfg, mode=cfg.fit_mode, context_terms=cfg.fit_context_terms)
     cal_rec = None
     ids = rec.trajectory_ids()
     folds = n_folds(cfg, ids.size) if calibrate is not None else 0
@@ -535,7 +552,8 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
         th_final = {a: t for a, (_, t) in settled.items()}
     elif cfg.mode == "clustered":  # every axis at once
         Y = np.column_stack([tau[:, a - 1] / y_scale[a] for a in axes])
-        results = _fit_clustered(Xn, Y, traj, library, cfg, axes, spec.dt, progress)
+        results = _fit_clustered(Xn, Y, traj, library, cfg, axes, spec.dt, progress,
+                                 [y_scale[a] for a in axes])
         th_final = {a: cfg.th_of(a) for a in axes}
     elif ctx is None:
         for a in axes:
