@@ -62,8 +62,10 @@ def test_readme_default_is_the_code_default(phrase, values):
 def test_the_check_reads_the_right_mode():
     """The fit's default mode is the one README describes as the default, and the
     rigid-body library's the one README names for ``--urdf``."""
-    from pwmp.models.fit.fitting import LIBRARY_MODES
+    from pwmp.models.fit.fitting import LIBRARY_CONTEXT_TERMS, LIBRARY_MODES
 
+    flat = README.replace("\n  ", " ")
     assert f"The default `{FIT.fit_mode}` mode" in README
-    assert (f"with a URDF the default mode is `{LIBRARY_MODES['rigid_body']}`"
-            in README.replace("\n  ", " "))
+    assert f"with a URDF the default mode is `{LIBRARY_MODES['rigid_body']}`" in flat
+    assert (f"(`--context-terms {LIBRARY_CONTEXT_TERMS['rigid_body']}`, the default "
+            f"with a URDF; `{FIT.fit_context_terms}` refits every coefficient)") in flat
