@@ -60,7 +60,9 @@ LIBRARY_MODES = {"rigid_body": "clustered"}
 #: rigid-body library a context is a change of the last link's inertial parameters,
 #: shared by every axis, plus each joint's friction: on ur5-1 (16 × 24 s, 12 to the fit)
 #: held-out M95 0.16 0.04 0.06 0.28 0.22 0.32 (all, per-axis contexts) -> 0.16 0.02
-#: 0.06 0.17 0.22 0.15, sensitivity median 2.4 -> 3.0 (docs/modelling.md §2e)
+#: 0.06 0.17 0.22 0.15 (``benchmarks/out/rigid_body_fit_pl_ur5-1.md``); paper faults
+#: detected on ur5-1 and panda-1, pooled, 23 -> 42 %, false alarms 107 -> 14 per hour
+#: (``benchmarks/out/zoo_kin_dev_payload2.md``, docs/modelling.md §2e)
 LIBRARY_CONTEXT_TERMS = {"rigid_body": "payload"}
 
 
