@@ -249,6 +249,14 @@ def test_payload_contexts_recover_the_payload_masses():
         share = np.bincount(np.searchsorted(pays, held[f.labels_ == k]),
                             minlength=len(pays))
         assert share.max() >= 0.95 * share.sum(), share
+    # torques in per-axis units (as fit_model passes them) with their scales: the same
+    # contexts and the same Δθ_n in physical units
+    s = np.array([2.0, 30.0, 10.0, 1.5, 0.7, 0.3])
+    g = make_context_fitter(cfg, model.library, model.features.dt).fit(
+        model.normalise(X[valid]), Y / s, truth.trajectory[valid], y_scale=s)
+    assert np.array_equal(g.labels_, f.labels_)
+    np.testing.assert_allclose(g.payload_changes_, f.payload_changes_, rtol=1e-5,
+                               atol=1e-6 * np.abs(f.payload_changes_).max())
 
 
 def test_payload_contexts_need_the_rigid_body_library_and_a_known_name():
