@@ -34,6 +34,12 @@ least-squares fit per true context gives 0.015–0.16, the exact dynamics' 0.005
    not show), each kept on the same held-out gain; an axis that adds one refits its
    contexts alone.
 
+``context_terms="payload"`` (the rigid-body library) restricts what a context changes
+to what a payload and warmth change: context k's polynomial of axis a is
+w_a + T_a Δθ_k + F_a φ_ka, one Δθ_k of the last link's inertial parameters shared by
+every axis and φ_ka the joint's friction, fitted by one least squares over all axes
+(step 4's refit); step 7 does not run (an axis alone cannot change a payload).
+
 Eq. (22) is reported, not used to stop: a row is explained when min_k |e| / median|y|
 ≤ th (``FitInfo.remaining``), so a context set that explains too little of an axis is
 said (:mod:`~pwmp.models.fit.coverage`). Cost: one pass over the rows to build the block
@@ -51,6 +57,7 @@ from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.library import FeatureLibrary
 from pwmp.models.core.polyset import PolynomialSet
 from pwmp.models.core.records import axis_th
+from pwmp.models.core.regressor import PARAMETER_NAMES
 from pwmp.models.fit.algorithm import reference_scale
 from pwmp.models.fit.screening import _paths, subsample_rows
 from pwmp.models.fit.solvers import _constant_column
@@ -65,6 +72,8 @@ CHUNK_ROWS = 20000
 SEED_ITER = 6
 #: what a context may change (ContextClusterFitter's ``context_terms``)
 CONTEXT_TERMS = ("all", "payload")
+#: inertial parameters of a link, Δθ_n's length (regressor.PARAMETER_NAMES)
+N_THETA = len(PARAMETER_NAMES)
 
 
 @dataclass(frozen=True)
@@ -73,7 +82,8 @@ class _BlockStats:
     ``G`` (B, p, p) = ΦᵀΦ and ``h`` (B, p) = Φᵀy; ``yy`` (B, T) = yᵀy; ``counts`` (B,)
     rows per block; ``s2`` (T,) the axes' weights of step 4; ``G0``, ``w0`` per axis the
     pooled ΦᵀΦ / n and the pooled fit (the pull of :meth:`ContextClusterFitter._solve_all`;
-    None before it exists)."""
+    None before it exists); ``maps`` per axis D_a = [T_a, friction], what a context may
+    change (``context_terms="payload"``; None: every coefficient)."""
 
     G: list
     h: list
@@ -101,6 +111,18 @@ def _union_columns(terms):
     and each axis' positions in it."""
     union = np.unique(np.concatenate(terms))
     return union, [np.searchsorted(union, t) for t in terms]
+
+
+def _change_layout(maps) -> tuple[int, list]:
+    """Where a context's change v = (Δθ_n, φ_1, …, φ_T) keeps each axis' part
+    (``context_terms="payload"``): its length and, per axis a, the positions of
+    (Δθ_n, φ_a) in v, the columns of D_a = ``maps[a]`` in order."""
+    idx, at = [], N_THETA
+    for D in maps:
+        f = D.shape[1] - N_THETA
+        idx.append(np.concatenate([np.arange(N_THETA), np.arange(at, at + f)]))
+        at += f
+    return at, idx
 
 
 def _sse(Ga, ha, yy_a, W) -> np.ndarray:
@@ -308,14 +330,12 @@ class ContextClusterFitter:
         every axis' squared error weighed by 1/s_a² (the joint cost of step 4); the pull
         of a context is ``shrink``·n_k·(D_a v)ᵀG₀(D_a v)."""
         K = Z.shape[1]
-        p = [G.shape[1] for G in st.G]
-        f = [D.shape[1] - 10 for D in st.maps]
-        w_at = np.concatenate([[0], np.cumsum(p)])
-        per_k = 10 + sum(f)
-        f_at = np.concatenate([[10], 10 + np.cumsum(f)])
+        w_at = np.concatenate([[0], np.cumsum([G.shape[1] for G in st.G])])
+        per_k, parts = _change_layout(st.maps)
+        # context k >= 1 keeps its change after the common polynomials
+        v_at = [int(w_at[-1]) + (k - 1) * per_k for k in range(K)]
         dim = int(w_at[-1]) + (K - 1) * per_k
         N, r = np.zeros((dim, dim)), np.zeros(dim)
-        v_idx = [[None] * len(p) for _ in range(K)]
         for a, (Ga, ha, D) in enumerate(zip(st.G, st.h, st.maps)):
             Gk = np.tensordot(Z.T, Ga, axes=1)
             hk = Z.T @ ha
@@ -323,10 +343,7 @@ class ContextClusterFitter:
             N[np.ix_(wa, wa)] += Gk.sum(axis=0) / st.s2[a]
             r[wa] += hk.sum(axis=0) / st.s2[a]
             for k in range(1, K):
-                at = int(w_at[-1]) + (k - 1) * per_k
-                v = np.concatenate([np.arange(at, at + 10),
-                                    np.arange(at + f_at[a], at + f_at[a + 1])])
-                v_idx[k][a] = v
+                v = v_at[k] + parts[a]
                 GD = Gk[k] @ D
                 A = D.T @ GD
                 if st.G0 is not None and shrink > 0:
@@ -336,26 +353,22 @@ class ContextClusterFitter:
                 N[np.ix_(v, v)] += A / st.s2[a]
                 r[v] += D.T @ hk[k] / st.s2[a]
         u = self._ridge_solve(N, r)
-        return [[u[w_at[a]:w_at[a + 1]] + (0.0 if k == 0 else D @ u[v_idx[k][a]])
+        return [[u[w_at[a]:w_at[a + 1]] + (0.0 if k == 0 else D @ u[v_at[k] + parts[a]])
                  for a, D in enumerate(st.maps)] for k in range(K)]
 
     def _solve_change(self, st, z, shrink):
         """A seed's context (``context_terms="payload"``): the change v of the pooled
         polynomials w₀ that fits the blocks of weight ``z``, pulled towards w₀ with
         weight ``shrink`` (:meth:`_solve_shared`'s terms, w fixed)."""
-        f = [D.shape[1] - 10 for D in st.maps]
-        f_at = np.concatenate([[10], 10 + np.cumsum(f)])
+        size, parts = _change_layout(st.maps)
         n_s = float(z @ st.counts)
-        N, r = np.zeros((int(f_at[-1]),) * 2), np.zeros(int(f_at[-1]))
-        idx = []
-        for a, (Ga, ha, D) in enumerate(zip(st.G, st.h, st.maps)):
+        N, r = np.zeros((size, size)), np.zeros(size)
+        for a, (Ga, ha, D, v) in enumerate(zip(st.G, st.h, st.maps, parts)):
             Gs = np.tensordot(z, Ga, axes=1)
-            v = np.concatenate([np.arange(10), np.arange(f_at[a], f_at[a + 1])])
-            idx.append(v)
             N[np.ix_(v, v)] += D.T @ (Gs + shrink * n_s * st.G0[a]) @ D / st.s2[a]
             r[v] += D.T @ (z @ ha - Gs @ st.w0[a]) / st.s2[a]
         u = self._ridge_solve(N, r)
-        return [w0 + D @ u[v] for w0, D, v in zip(st.w0, st.maps, idx)]
+        return [w0 + D @ u[v] for w0, D, v in zip(st.w0, st.maps, parts)]
 
     def _ridge_solve(self, A, b):
         """(A + ``ridge``·diag(A)) x = b (the ridge of every least squares)."""
@@ -537,19 +550,17 @@ class ContextClusterFitter:
 
     @staticmethod
     def _payload_changes(W_all, maps) -> np.ndarray:
-        """(K, 10): each context's Δθ_n from context 0's polynomials, the shared part
+        """(K, N_THETA): each context's Δθ_n from context 0's polynomials, the shared part
         of w_ka − w_0a = T_a Δθ_n + friction (one least squares over all axes)."""
-        f = [D.shape[1] - 10 for D in maps]
-        A = np.zeros((sum(D.shape[0] for D in maps), 10 + sum(f)))
-        r0, c0 = 0, 10
-        for D, fa in zip(maps, f):
-            A[r0:r0 + D.shape[0], :10] = D[:, :10]
-            A[r0:r0 + D.shape[0], c0:c0 + fa] = D[:, 10:]
-            r0, c0 = r0 + D.shape[0], c0 + fa
-        out = np.zeros((len(W_all), 10))
+        size, parts = _change_layout(maps)
+        rows = np.concatenate([[0], np.cumsum([D.shape[0] for D in maps])])
+        A = np.zeros((int(rows[-1]), size))
+        for a, (D, v) in enumerate(zip(maps, parts)):
+            A[rows[a]:rows[a + 1], v] = D
+        out = np.zeros((len(W_all), N_THETA))
         for k in range(1, len(W_all)):
             d = np.concatenate([w - w0 for w, w0 in zip(W_all[k], W_all[0])])
-            out[k] = np.linalg.lstsq(A, d, rcond=None)[0][:10]
+            out[k] = np.linalg.lstsq(A, d, rcond=None)[0][:N_THETA]
         return out
 
     def _unexplained(self, Xn, Y, terms, per_axis) -> list[int]:
