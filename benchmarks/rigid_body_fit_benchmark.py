@@ -31,21 +31,23 @@ SIZES = ((8, 3000), (16, 6000))
 N_TEST = 3
 
 
-#: the fits compared: (row name, library, mode)
-CONFIGS = (("manipulator", "manipulator", "merged"), ("rigid_body", "rigid_body", "merged"),
-           ("rigid_body clustered all", "rigid_body", "clustered all"),
-           ("rigid_body clustered payload", "rigid_body", "clustered payload"))
+#: the fits compared: (row name, library, FitConfig fields)
+CONFIGS = (("manipulator", "manipulator", {"mode": "merged"}),
+           ("rigid_body", "rigid_body", {"mode": "merged"}),
+           ("rigid_body clustered all", "rigid_body",
+            {"mode": "clustered", "context_terms": "all"}),
+           ("rigid_body clustered payload", "rigid_body",
+            {"mode": "clustered", "context_terms": "payload"}))
 
 
-def _fit(bot, rec, library, mode):
+def _fit(bot, rec, library, fields):
     import dataclasses
 
     from pwmp.models.core.calibration import calibrate_model
     from pwmp.models.fit.fitting import FitConfig, fit_model
 
     cfg = FitConfig() if library == "manipulator" else with_kinematics(FitConfig(), bot)
-    mode, _, terms = mode.partition(" ")
-    cfg = dataclasses.replace(cfg, mode=mode, **({"context_terms": terms} if terms else {}))
+    cfg = dataclasses.replace(cfg, **fields)
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")   # thin-data warnings: the sizes are the point
@@ -104,9 +106,9 @@ def main():
         fit = bot.simulate(n_fit, dur, SEEDS["fit"], motion=motion,
                            contexts=fit_contexts(bot, n_fit))[0]
         test = bot.simulate(N_TEST, dur, SEEDS["test"], motion=motion)[0]
-        for library, lib, mode in configs:
+        for library, lib, fields in configs:
             log(f"{args.robot}: {n_fit} x {dur:g} s, {library}")
-            model, wall = _fit(bot, fit, lib, mode)
+            model, wall = _fit(bot, fit, lib, fields)
             m95, sens = _scores(model, test)
             models[library] = (model, test)
             r = {"fit": f"{n_fit} x {dur:g} s", "library": library, "wall_s": wall,
