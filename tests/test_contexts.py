@@ -4,6 +4,8 @@ built-in simulator through fit_model, and on a zoo arm with its URDF."""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -122,25 +124,39 @@ def test_block_s_must_be_positive():
         fit_model(simulate(2, 4.0, seed=0), FitConfig(mode="clustered", block_s=0.0))
 
 
-def test_an_arm_with_its_urdf_finds_the_payloads_of_pick_and_place():
+@pytest.fixture(scope="module")
+def ur5_pick_place():
+    """ur5-1 pick-and-place, 6 × 10 s whose trajectories take each payload in turn, its
+    contexts, and the default fit with the arm's URDF."""
     pytest.importorskip("pinocchio")
     import warnings
 
-    from pwmp.models.fit.evaluate import evaluate
     from pwmp.models.sim.arms import urdf_path
     from pwmp.models.sim.zoo import Context, robot
 
     bot = robot("ur5-1")
     pays = sorted(bot.payloads)
     ctx = [Context(pays[k % len(pays)], 0, None) for k in range(6)]
-    fit, _ = bot.simulate(6, 10.0, seed=11, motion="pick-place", contexts=ctx)
-    test, _ = bot.simulate(2, 10.0, seed=12, motion="pick-place")
-    urdf = str(urdf_path("ur5"))
+    fit, truth = bot.simulate(6, 10.0, seed=11, motion="pick-place", contexts=ctx)
+    cfg = FitConfig(library="rigid_body", urdf=str(urdf_path("ur5")), jobs=1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        merged = fit_model(fit, FitConfig(library="rigid_body", urdf=urdf, jobs=1,
-                                          mode="merged"))
-        clustered = fit_model(fit, FitConfig(library="rigid_body", urdf=urdf, jobs=1))
+        model = fit_model(fit, cfg)
+    return SimpleNamespace(bot=bot, fit=fit, truth=truth, cfg=cfg, model=model)
+
+
+def test_an_arm_with_its_urdf_finds_the_payloads_of_pick_and_place(ur5_pick_place):
+    import dataclasses
+    import warnings
+
+    from pwmp.models.fit.evaluate import evaluate
+
+    u = ur5_pick_place
+    test, _ = u.bot.simulate(2, 10.0, seed=12, motion="pick-place")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        merged = fit_model(u.fit, dataclasses.replace(u.cfg, mode="merged"))
+    clustered = u.model
     cfg = clustered.metadata["fit_config"]    # the defaults with a URDF
     assert cfg["mode"] == "clustered" and cfg["context_terms"] == "payload"
     em = evaluate(merged, test, baselines=False)["axes"]
@@ -209,29 +225,12 @@ def test_fit_config_passes_the_per_axis_switch():
     assert make_context_fitter(FitConfig(), lib, 0.004).per_axis is True
 
 
-def _ur5_payload_fit(n_traj=6):
-    pytest.importorskip("pinocchio")
-    from pwmp.models.sim.arms import urdf_path
-    from pwmp.models.sim.zoo import Context, robot
-
-    bot = robot("ur5-1")
-    pays = sorted(bot.payloads)
-    ctx = [Context(pays[k % len(pays)], 0, None) for k in range(n_traj)]
-    fit, truth = bot.simulate(n_traj, 10.0, seed=11, motion="pick-place", contexts=ctx)
-    cfg = FitConfig(library="rigid_body", urdf=str(urdf_path("ur5")), jobs=1,
-                    context_terms="payload")
-    return bot, fit, truth, cfg
-
-
-def test_payload_contexts_recover_the_payload_masses():
-    import warnings
-
+def test_payload_contexts_recover_the_payload_masses(ur5_pick_place):
     from pwmp.models.fit.fitting import make_context_fitter
 
-    bot, fit, truth, cfg = _ur5_payload_fit()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        model = fit_model(fit, cfg)
+    u = ur5_pick_place
+    bot, fit, truth, cfg, model = u.bot, u.fit, u.truth, u.cfg, u.model
+    assert cfg.fit_context_terms == "payload"      # the default with a URDF
     X, valid = model.features.transform(fit)
     Y = model.features.torque(fit)[valid]
     f = make_context_fitter(cfg, model.library, model.features.dt).fit(
