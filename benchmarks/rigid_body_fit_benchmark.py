@@ -1,6 +1,6 @@
 """The rigid-body library against the manipulator library on a development arm.
 
-    python benchmarks/rigid_body_fit_benchmark.py [--robot ur5-1] [--tag T]
+    python benchmarks/rigid_body_fit_benchmark.py [--robot ur5-1] [--configs A,B] [--sizes all|full] [--tag T]
 
 Fits ``fit_model(rec, FitConfig())`` (manipulator library),
 ``FitConfig(library="rigid_body", urdf=<the arm's URDF>)`` in mode ``"merged"`` and in
