@@ -46,13 +46,12 @@ def _inputs(model, rec, truth):
 
 
 def _oracle_residual(bot, X, tau, ctx):
+    """|τ − ID(x, context of the row)|: the arm's inverse dynamics takes a context per
+    row (payload, tool, warmth)."""
     n = bot.n_axes
-    out = np.empty_like(tau)
-    for key in {tuple(r) for r in ctx.tolist()}:
-        s = (ctx == key).all(axis=1)
-        out[s] = bot.inverse_dynamics(X[s, :n], X[s, n:2 * n], X[s, 2 * n:],
-                                      (key[0], int(key[1]), key[2]))
-    return np.abs(tau - out)
+    return np.abs(tau - bot.inverse_dynamics(
+        X[:, :n], X[:, n:2 * n], X[:, 2 * n:],
+        (ctx[:, 0], ctx[:, 1].astype(np.int64), ctx[:, 2])))
 
 
 def main():
