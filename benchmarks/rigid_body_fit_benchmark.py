@@ -4,8 +4,9 @@
 
 Fits ``fit_model(rec, FitConfig())`` (manipulator library),
 ``FitConfig(library="rigid_body", urdf=<the arm's URDF>)`` in mode ``"merged"`` and in
-mode ``"clustered"`` (:mod:`pwmp.models.fit.contexts`) with ``context_terms`` ``"all"``
-and ``"payload"`` (the default) on the zoo robot's covering
+mode ``"clustered"`` (:mod:`pwmp.models.fit.contexts`) with ``context_terms`` ``"all"``,
+``"payload"`` and ``"continuous"`` (the default, :mod:`pwmp.models.fit.payload_range`)
+on the zoo robot's covering
 fit recording (``zoo_robots.fit_contexts``, seed 11) at two sizes, 8 trajectories of
 3 000 rows and 16 of 6 000 (the protocol's cut-down and full fit sizes), and scores
 each on 3 held-out healthy trajectories (seed 12): held-out M95 of eq. (22) and the
@@ -37,7 +38,9 @@ CONFIGS = (("manipulator", "manipulator", {"mode": "merged"}),
            ("rigid_body clustered all", "rigid_body",
             {"mode": "clustered", "context_terms": "all"}),
            ("rigid_body clustered payload", "rigid_body",
-            {"mode": "clustered", "context_terms": "payload"}))
+            {"mode": "clustered", "context_terms": "payload"}),
+           ("rigid_body clustered continuous", "rigid_body",
+            {"mode": "clustered", "context_terms": "continuous"}))
 
 
 def _fit(bot, rec, library, fields):

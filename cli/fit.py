@@ -20,7 +20,7 @@ from pwmp.cli._args import (add_recording_arguments, axes_list, interval, joint_
 LIBRARIES = ("monomial", "manipulator", "rigid_body")
 SOLVERS = ("omp", "lassolarscv", "lassolarsic")
 MODES = ("merged", "grown", "literal", "clustered")  # pwmp.models.fit.fitting.MODES (tested equal)
-CONTEXT_TERMS = ("all", "payload")  # pwmp.models.fit.contexts.CONTEXT_TERMS (tested equal)
+CONTEXT_TERMS = ("all", "payload", "continuous")  # pwmp.models.fit.contexts.CONTEXT_TERMS (tested equal)
 
 #: command-line destination -> FitConfig field (only those the user gave are passed)
 _CONFIG_FIELDS = ("th", "degree", "library", "urdf", "urdf_joints", "axis_kinds",
@@ -33,6 +33,8 @@ def _mode_text(cfg) -> str:
     """The mode that will run, with what a context may change in mode clustered."""
     if cfg.fit_mode != "clustered":
         return cfg.fit_mode
+    if cfg.fit_context_terms == "continuous":
+        return "clustered, a continuous payload range"
     return f"clustered, {cfg.fit_context_terms} contexts"
 
 
@@ -126,9 +128,11 @@ def add_arguments(parser) -> None:
                    "label holds")
     g.add_argument("--context-terms", choices=CONTEXT_TERMS,
                    help="clustered mode: what a hidden context may change: all "
-                   "(every coefficient of every axis) or payload (the last link's "
+                   "(every coefficient of every axis), payload (the last link's "
                    "inertial parameters, shared by all axes, and each joint's friction; "
-                   "rigid_body library)")
+                   "rigid_body library) or continuous (one payload mass over a "
+                   "continuous range, estimated per sample from all axes; rigid_body "
+                   "library)")
     g.add_argument("--merge-ratio", type=positive_float, metavar="R",
                    help="merged mode: a merge may raise M_q of eq. (22) to at most R "
                    "times that of its parts")

@@ -85,6 +85,7 @@ def describe(model, schema=None) -> dict:
         "axes": axes,
         "training": meta.get("training"),
         "calibration_data": meta.get("calibration_data"),
+        "payload": None if model.payload is None else model.payload.to_dict(),
         "data_warnings": list(meta.get("data_warnings", [])),
     }
 
@@ -150,6 +151,11 @@ def format_info(info: dict) -> str:
     lines.append(f"η from     {cal['n_trajectories']} held-out trajectories, "
                  f"{cal['n_samples']} samples" if cal else
                  "η from     the training rows (no held-out trajectories)")
+    pay = info.get("payload")
+    if pay:
+        lines.append(f"payload    a continuous range {pay['lo']:.2f} .. {pay['hi']:.2f} kg "
+                     "beyond the lightest trained (one mass per sample, from every axis; "
+                     "P_0 and P_1 per axis)")
     head = (f"{'axis':>4} {'n_m':>5} {'#coeffs':>8} {'th':>5} {'expl %':>7} "
             f"{'y_scale':>10} {'y_ref':>7} {'fit s':>7}  calibration")
     lines += ["", head, "-" * len(head)]

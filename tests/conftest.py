@@ -1,7 +1,8 @@
 """Session fixtures shared by ``tests/`` and ``tests/integration/``.
 
 A real model fitted once per session (``model_file``, the fit of issue 4: 6 × 20 s
-simulated trajectories, th 0.3, degree 2) and a faulty recording (``faulty``).
+simulated trajectories, th 0.3, degree 2), a faulty recording (``faulty``) and a zoo
+arm's pick-and-place recording with its URDF (``ur5_pick_place_data``).
 """
 
 from __future__ import annotations
@@ -33,3 +34,22 @@ def faulty():
     return inject_fault(simulate(2, 20.0, seed=5), "bias", 1, 2.0, 10.0, 22.0)
 
 
+
+
+@pytest.fixture(scope="session")
+def ur5_pick_place_data():
+    """ur5-1 pick-and-place, 6 × 10 s whose trajectories take each payload in turn:
+    the robot, the recording, its truth and the FitConfig with the arm's URDF."""
+    from types import SimpleNamespace
+
+    pytest.importorskip("pinocchio")
+    from pwmp.models.fit.fitting import FitConfig
+    from pwmp.models.sim.arms import urdf_path
+    from pwmp.models.sim.zoo import Context, robot
+
+    bot = robot("ur5-1")
+    pays = sorted(bot.payloads)
+    ctx = [Context(pays[k % len(pays)], 0, None) for k in range(6)]
+    fit, truth = bot.simulate(6, 10.0, seed=11, motion="pick-place", contexts=ctx)
+    cfg = FitConfig(library="rigid_body", urdf=str(urdf_path("ur5")), jobs=1)
+    return SimpleNamespace(bot=bot, fit=fit, truth=truth, cfg=cfg)

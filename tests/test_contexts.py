@@ -125,24 +125,20 @@ def test_block_s_must_be_positive():
 
 
 @pytest.fixture(scope="module")
-def ur5_pick_place():
-    """ur5-1 pick-and-place, 6 × 10 s whose trajectories take each payload in turn, its
-    contexts, and the default fit with the arm's URDF."""
-    pytest.importorskip("pinocchio")
+def ur5_pick_place(ur5_pick_place_data):
+    """``ur5_pick_place_data`` (conftest) and its fit with the arm's URDF and discrete
+    payload contexts (``context_terms="payload"``; the default is ``"continuous"``,
+    tests/test_payload_range.py)."""
     import warnings
 
-    from pwmp.models.sim.arms import urdf_path
-    from pwmp.models.sim.zoo import Context, robot
+    import dataclasses
 
-    bot = robot("ur5-1")
-    pays = sorted(bot.payloads)
-    ctx = [Context(pays[k % len(pays)], 0, None) for k in range(6)]
-    fit, truth = bot.simulate(6, 10.0, seed=11, motion="pick-place", contexts=ctx)
-    cfg = FitConfig(library="rigid_body", urdf=str(urdf_path("ur5")), jobs=1)
+    u = ur5_pick_place_data
+    cfg = dataclasses.replace(u.cfg, context_terms="payload")   # discrete contexts
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        model = fit_model(fit, cfg)
-    return SimpleNamespace(bot=bot, fit=fit, truth=truth, cfg=cfg, model=model)
+        model = fit_model(u.fit, cfg)
+    return SimpleNamespace(bot=u.bot, fit=u.fit, truth=u.truth, cfg=cfg, model=model)
 
 
 def test_an_arm_with_its_urdf_finds_the_payloads_of_pick_and_place(ur5_pick_place):
@@ -157,7 +153,7 @@ def test_an_arm_with_its_urdf_finds_the_payloads_of_pick_and_place(ur5_pick_plac
         warnings.simplefilter("ignore")
         merged = fit_model(u.fit, dataclasses.replace(u.cfg, mode="merged"))
     clustered = u.model
-    cfg = clustered.metadata["fit_config"]    # the defaults with a URDF
+    cfg = clustered.metadata["fit_config"]    # the default mode with a URDF
     assert cfg["mode"] == "clustered" and cfg["context_terms"] == "payload"
     em = evaluate(merged, test, baselines=False)["axes"]
     ec = evaluate(clustered, test, baselines=False)["axes"]
@@ -230,7 +226,7 @@ def test_payload_contexts_recover_the_payload_masses(ur5_pick_place):
 
     u = ur5_pick_place
     bot, fit, truth, cfg, model = u.bot, u.fit, u.truth, u.cfg, u.model
-    assert cfg.fit_context_terms == "payload"      # the default with a URDF
+    assert cfg.fit_context_terms == "payload"
     X, valid = model.features.transform(fit)
     Y = model.features.torque(fit)[valid]
     f = make_context_fitter(cfg, model.library, model.features.dt).fit(

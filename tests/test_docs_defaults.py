@@ -68,4 +68,5 @@ def test_the_check_reads_the_right_mode():
     assert f"The default `{FIT.fit_mode}` mode" in README
     assert f"with a URDF the default mode is `{LIBRARY_MODES['rigid_body']}`" in flat
     assert (f"(`--context-terms {LIBRARY_CONTEXT_TERMS['rigid_body']}`, the default "
-            f"with a URDF; `{FIT.fit_context_terms}` refits every coefficient)") in flat
+            "with a URDF; `payload`: discrete contexts") in flat
+    assert f"`{FIT.fit_context_terms}` refits every coefficient)" in flat

@@ -14,7 +14,7 @@ from pwmp.models.core.errors import ModelFileError, PwmpError
 from pwmp.models.fit.fitting import FitConfig, fit_model
 from pwmp.models.core.library import MonomialLibrary
 from pwmp.models.core.modelfile import (
-    SCHEMA_VERSION,
+    SCHEMA_PLAIN,
     dumps,
     load_model,
     loads,
@@ -133,7 +133,7 @@ def test_msgpack_map_without_marker(tmp_path):
 def test_newer_schema_version(saved):
     path, _ = saved
     outer = msgpack.unpackb(path.read_bytes(), raw=False)
-    assert outer["schema"] == SCHEMA_VERSION
+    assert outer["schema"] == SCHEMA_PLAIN   # no payload range: what schema-1 readers read
     outer["schema"] = 99
     path.write_bytes(msgpack.packb(outer, use_bin_type=True))
     _raises(path, "schema 99", "upgrade pwmp")

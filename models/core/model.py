@@ -17,6 +17,7 @@ from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.features import FeatureSpec, Normalizer
 from pwmp.models.core.library import FeatureLibrary
 from pwmp.models.core.noise import NoiseScale
+from pwmp.models.core.payload import PayloadRange
 from pwmp.models.core.polyset import PolynomialSet, min_candidate
 from pwmp.models.core.records import AxisCalibration, FitInfo
 
@@ -62,6 +63,11 @@ class PwmpModel:
     Axis a's sample is *out of its training domain* when one of the axis' domain
     features (:meth:`axis_domain_mask`) is outside them, or when a feature its terms
     use is not finite: the other features do not enter its polynomials, or barely.
+
+    ``payload``: a continuous payload range (:mod:`pwmp.models.core.payload`); every
+    axis then holds the two polynomials P_a0, P_a1 and has one candidate error, with
+    the payload mass estimated per row from all axes. None: eq. (5), the min over each
+    axis' polynomials.
     """
 
     features: FeatureSpec
@@ -72,6 +78,11 @@ class PwmpModel:
     x_hi: np.ndarray
     metadata: dict = field(default_factory=dict)
     model_id: str = ""
+    payload: PayloadRange | None = None
+
+    def __post_init__(self):
+        if self.payload is not None:
+            check_payload_axes(self.payload, self.axes)
 
     @property
     def n_axes(self) -> int:
@@ -176,9 +187,18 @@ class PwmpModel:
         out = []
         for a in self.axes:
             with np.errstate(over="ignore", invalid="ignore"):
-                err = a.polyset.candidate_errors(Xs, tau[:, a.axis - 1] / a.y_scale, G)
+                if self.payload is None:
+                    err = a.polyset.candidate_errors(Xs, tau[:, a.axis - 1] / a.y_scale,
+                                                     G)
+                else:   # signed: y − P_0, y − P_1 (PayloadRange.errors)
+                    err = (tau[:, a.axis - 1] / a.y_scale)[:, None] - a.polyset.predict_all(
+                        Xs, G)
             err[~self.in_axis_domain(Xn, a)] = np.nan
             out.append(err)
+        if self.payload is not None:
+            e = self.payload.errors(np.column_stack([d[:, 0] for d in out]),
+                                    np.column_stack([d[:, 1] for d in out]))
+            out = [e[:, k:k + 1] for k in range(len(out))]
         return out
 
     def _detection_errors_generic(self, X, tau) -> list[np.ndarray]:
@@ -204,6 +224,19 @@ class PwmpModel:
         return np.stack([min_candidate(c) for c in cands], axis=1)
 
 
+def check_payload_axes(payload: PayloadRange, axes) -> None:
+    """A payload range needs one weight per axis and the two polynomials P_0, P_1 on
+    every axis (:mod:`pwmp.models.core.payload`); a one-line error otherwise."""
+    if len(payload.weights) != len(axes):
+        raise PwmpError(f"payload range has {len(payload.weights)} weights for "
+                        f"{len(axes)} axes")
+    bad = [a.axis for a in axes if a.n_models != 2]
+    if bad:
+        raise PwmpError(f"payload range: axis {bad[0]} holds "
+                        f"{axes[[a.axis for a in axes].index(bad[0])].n_models} "
+                        "polynomials, not the two P_0, P_1")
+
+
 class _ResidualPlan:
     """Constants of :meth:`PwmpModel.candidate_errors` / ``detection_errors``, built
     once per model state instead of on every call (the streaming agent calls them for
@@ -222,7 +255,7 @@ class _ResidualPlan:
         norm = model.normalizer
         # what the plan was built from (checked by identity on every call)
         self.parts = (lib, norm, getattr(norm, "scale_", None), model.x_lo, model.x_hi,
-                      axes)
+                      axes, model.payload)
         self.axis_parts = [(a, a.axis, a.polyset, getattr(a.polyset, "_C", None),
                             a.y_scale, a.noise, a.domain_features) for a in axes]
         self.usable = (
@@ -269,14 +302,19 @@ class _ResidualPlan:
         self.noise_cols = np.array([c for _, c1, c2, *_ in self.noise for c in (c1, c2)],
                                    dtype=np.intp)
         self.n_axes_model = len(axes)
-        self.repeat = np.array(self.n_models, dtype=np.intp)
+        self.payload = model.payload
+        # the columns given out per axis: n_m (eq. 5's candidates) or one (payload range)
+        out = [1] * len(axes) if self.payload is not None else self.n_models
+        self.repeat = np.array(out, dtype=np.intp)
+        self.out_bounds = np.concatenate([[0], np.cumsum(out)]).astype(int).tolist()
 
     def built_for(self, model: PwmpModel) -> bool:
         """Is ``model`` still made of the parts this plan was built from?"""
-        lib, norm, scale, lo, hi, axes = self.parts
+        lib, norm, scale, lo, hi, axes, payload = self.parts
         if model.library is not lib or model.normalizer is not norm \
                 or getattr(norm, "scale_", None) is not scale or model.x_lo is not lo \
                 or model.x_hi is not hi or model.axes is not axes \
+                or model.payload is not payload \
                 or len(axes) != len(self.axis_parts):
             return False
         for a, (a0, axis, ps, C, y_scale, noise, dom) in zip(axes, self.axis_parts):
@@ -306,7 +344,9 @@ class _ResidualPlan:
         else:   # an excluded feature far out of range may overflow a term
             with np.errstate(over="ignore", invalid="ignore"):
                 P = self._predict(Xs, n)
-        err = np.abs(tau[:, self.col_tau] / self.col_scale - P)
+        err = tau[:, self.col_tau] / self.col_scale - P
+        if self.payload is None:
+            err = np.abs(err)
         for k, ps in self.domain_axes:
             block = err[:, self.bounds[k]:self.bounds[k + 1]]
             block[~ps.covers(Xs)] = np.nan
@@ -314,6 +354,9 @@ class _ResidualPlan:
             for k, (dom, uses) in enumerate(self.masks):
                 ok = inside[:, dom].all(axis=1) & finite[:, uses].all(axis=1)
                 err[~ok, self.bounds[k]:self.bounds[k + 1]] = np.nan
+        if self.payload is not None:   # signed y − P_0, y − P_1 of every axis
+            err = self.payload.errors(np.ascontiguousarray(err[:, 0::2]),
+                                      np.ascontiguousarray(err[:, 1::2]))
         return err, Xn
 
     def _predict(self, Xs: np.ndarray, n: int) -> np.ndarray:
@@ -358,8 +401,8 @@ class _ResidualPlan:
         return np.repeat(sig, self.repeat, axis=1)
 
     def split(self, err: np.ndarray) -> list[np.ndarray]:
-        b = self.bounds
+        b = self.out_bounds
         if err.shape[0] == 1:          # one row: every slice is contiguous already
-            return [err[:, b[k]:b[k + 1]] for k in range(len(self.n_models))]
+            return [err[:, b[k]:b[k + 1]] for k in range(len(self.repeat))]
         return [np.ascontiguousarray(err[:, b[k]:b[k + 1]])
-                for k in range(len(self.n_models))]
+                for k in range(len(self.repeat))]

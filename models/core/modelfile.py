@@ -14,6 +14,11 @@ record there; both load and are watched alike). ``domain_features`` lists the fe
 columns bounding the axis' training domain; files without it (written before) bound it
 by every feature the axis' terms use.
 
+A model with a continuous payload range (:mod:`pwmp.models.core.payload`) stores it as
+``payload`` ({lo, hi, weights}) and is written as schema 2: its two polynomials per
+axis are P_0 and P_1 of one estimated mass, not eq. (5)'s candidates, so a reader of
+schema 1 (which would take their min) must refuse it. Every other model is schema 1.
+
 th is stored once, in ``metadata.fit_config``. Files written before that also repeat
 it in each axis' ``fit`` map; it is read and dropped (the file is still schema 1:
 every key a schema-1 reader needs is written, with the same meaning, and ``fit`` is
@@ -34,12 +39,15 @@ from pwmp.models.core.features import FeatureSpec, Normalizer
 from pwmp.models.core.library import FeatureLibrary
 from pwmp.models.core.model import AxisModel, PwmpModel
 from pwmp.models.core.noise import NoiseScale
+from pwmp.models.core.payload import PayloadRange
 from pwmp.models.core.plaindata import plain
 from pwmp.models.core.polyset import PolynomialSet
 from pwmp.models.core.records import AxisCalibration, FitInfo
 
 FORMAT = "pwmp-model"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+#: the schema of a model without a payload range (what every reader of schema 1 reads)
+SCHEMA_PLAIN = 1
 MAX_FILE_BYTES = 256 * 1024 * 1024
 
 
@@ -56,6 +64,7 @@ def model_to_dict(model: PwmpModel) -> dict:
                   **({} if a.domain_features is None
                      else {"domain_features": list(a.domain_features)})}
                  for a in model.axes],
+        **({} if model.payload is None else {"payload": model.payload.to_dict()}),
         "metadata": model.metadata,
     }, keep_nonfinite=True)  # msgpack stores inf/nan exactly
 
@@ -75,7 +84,9 @@ def model_from_dict(d: dict, model_id: str = "") -> PwmpModel:
                      normalizer=Normalizer.from_dict(d["normalizer"]), library=library,
                      axes=axes, x_lo=np.asarray(d["x_lo"], dtype=float),
                      x_hi=np.asarray(d["x_hi"], dtype=float),
-                     metadata=d.get("metadata", {}), model_id=model_id)
+                     metadata=d.get("metadata", {}), model_id=model_id,
+                     payload=(PayloadRange.from_dict(d["payload"]) if d.get("payload")
+                              else None))
 
 
 def _domain_features(a: dict, library: FeatureLibrary) -> tuple[int, ...] | None:
@@ -107,7 +118,8 @@ def dumps(model: PwmpModel) -> tuple[bytes, str]:
     d = model_to_dict(model)
     body = msgpack.packb(d, use_bin_type=True)
     digest = hashlib.sha256(body).hexdigest()
-    outer = msgpack.packb({"format": FORMAT, "schema": SCHEMA_VERSION,
+    schema = SCHEMA_PLAIN if model.payload is None else SCHEMA_VERSION
+    outer = msgpack.packb({"format": FORMAT, "schema": schema,
                            "sha256": digest, "body": body}, use_bin_type=True)
     return outer, model_id_of(d)
 

@@ -62,7 +62,7 @@ from pwmp.models.fit.algorithm import reference_scale
 from pwmp.models.fit.screening import _paths, subsample_rows
 from pwmp.models.fit.solvers import _constant_column
 
-__all__ = ["ContextClusterFitter", "blocks_of"]
+__all__ = ["ContextClusterFitter", "block_statistics", "blocks_of", "fit_inputs"]
 
 #: default span of a block, in seconds (FitConfig.block_s; the fitter takes rows)
 BLOCK_S = 0.25
@@ -70,8 +70,13 @@ BLOCK_S = 0.25
 CHUNK_ROWS = 20000
 #: EM steps of each seed of a new context before the best seed runs on
 SEED_ITER = 6
-#: what a context may change (ContextClusterFitter's ``context_terms``)
-CONTEXT_TERMS = ("all", "payload")
+#: what a context may change (FitConfig.context_terms): every coefficient, or the last
+#: link's inertial parameters and the joints' friction (ContextClusterFitter's
+#: ``context_terms``, discrete contexts), or one payload mass over a continuous range
+#: (:class:`~pwmp.models.fit.payload_range.PayloadRangeFitter`)
+CONTEXT_TERMS = ("all", "payload", "continuous")
+#: the choices of ContextClusterFitter (discrete contexts)
+DISCRETE_TERMS = CONTEXT_TERMS[:2]
 #: inertial parameters of a link, Δθ_n's length (regressor.PARAMETER_NAMES)
 N_THETA = len(PARAMETER_NAMES)
 
@@ -155,6 +160,62 @@ def blocks_of(groups: np.ndarray, block_rows: int) -> np.ndarray:
     return out
 
 
+def fit_inputs(Xn, Y, groups, axes, y_scale, what: str):
+    """The inputs of a fitter of every axis at once, checked (one-line errors naming
+    ``what``): Xn (n, n_x) and Y (n, T) finite, ``groups`` one id per row (default one
+    group), ``axes`` one 1-based number per column (default 1..T), ``y_scale`` one
+    positive torque scale per column (default 1)."""
+    Xn = np.asarray(Xn, dtype=float)
+    Y = np.asarray(Y, dtype=float)
+    Y = Y.reshape(Y.shape[0], -1)
+    if Xn.ndim != 2 or Xn.shape[0] != Y.shape[0]:
+        raise PwmpError(f"{what} got X {Xn.shape} and Y {Y.shape}")
+    if not (np.isfinite(Xn).all() and np.isfinite(Y).all()):
+        raise PwmpError(f"{what}: X and y must be finite")
+    groups = (np.zeros(Y.shape[0], np.int64) if groups is None
+              else np.asarray(groups))
+    if groups.shape != (Y.shape[0],):
+        raise PwmpError("groups must give one id per row")
+    axes = list(range(1, Y.shape[1] + 1)) if axes is None else list(axes)
+    if len(axes) != Y.shape[1]:
+        raise PwmpError("axes must give one axis number per column of Y")
+    y_scale = (np.ones(Y.shape[1]) if y_scale is None
+               else np.asarray(y_scale, dtype=float).reshape(-1))
+    if y_scale.shape != (Y.shape[1],) or not np.all(y_scale > 0):
+        raise PwmpError("y_scale must give one positive scale per column of Y")
+    return Xn, Y, groups, axes, y_scale
+
+
+def block_statistics(library, Xn, Y, blocks, terms):
+    """Per axis (G (B, p, p), h (B, p)), yy (B, T) and rows per block (step 3) of the
+    columns of ``Y`` on their ``terms`` of ``library``; ``blocks`` ascending in row
+    order (:func:`blocks_of`). The library is evaluated once per chunk of about
+    :data:`CHUNK_ROWS` rows, on the union of the axes' terms."""
+    counts = np.bincount(blocks)
+    n_b = counts.size
+    stops = np.cumsum(counts)
+    union, pos = _union_columns(terms)
+    G = [np.empty((n_b, t.size, t.size)) for t in terms]
+    h = [np.empty((n_b, t.size)) for t in terms]
+    yy = np.empty((n_b, Y.shape[1]))
+    b0 = 0
+    while b0 < n_b:  # whole blocks, about CHUNK_ROWS rows at a time
+        lo = stops[b0] - counts[b0]
+        b1 = max(b0 + 1, int(np.searchsorted(stops, lo + CHUNK_ROWS, "right")))
+        hi = stops[b1 - 1]
+        Phi_u = library.evaluate(Xn[lo:hi], union)
+        for b in range(b0, b1):
+            r = slice(stops[b] - counts[b] - lo, stops[b] - lo)
+            yb = Y[lo:hi][r]
+            yy[b] = (yb ** 2).sum(axis=0)
+            for k, p in enumerate(pos):
+                Phi = Phi_u[r][:, p]
+                G[k][b] = Phi.T @ Phi
+                h[k][b] = Phi.T @ yb[:, k]
+        b0 = b1
+    return G, h, yy, counts
+
+
 class ContextClusterFitter:
     """Mixture of per-context polynomials, one label per time block on every axis.
 
@@ -217,31 +278,20 @@ class ContextClusterFitter:
         self.progress = progress
 
     # -- set-up -------------------------------------------------------------------
-    def _validate(self, Xn, Y, groups):
-        Xn = np.asarray(Xn, dtype=float)
-        Y = np.asarray(Y, dtype=float)
-        Y = Y.reshape(Y.shape[0], -1)
-        if Xn.ndim != 2 or Xn.shape[0] != Y.shape[0]:
-            raise PwmpError(f"clustered fit got X {Xn.shape} and Y {Y.shape}")
-        if not (np.isfinite(Xn).all() and np.isfinite(Y).all()):
-            raise PwmpError("clustered fit: X and y must be finite")
+    def _validate(self, Xn, Y, groups, axes, y_scale):
         if self.block_rows < 1 or self.max_contexts < 1 or self.check_every < 2:
             raise PwmpError("clustered fit needs block_rows >= 1, max_contexts >= 1 and "
                             "check_every >= 2")
         if not 0 <= self.min_gain < 1:
             raise PwmpError(f"min_gain must be in [0, 1) (got {self.min_gain})")
-        if self.context_terms not in CONTEXT_TERMS:
-            raise PwmpError(f"context_terms must be one of {', '.join(CONTEXT_TERMS)} "
+        if self.context_terms not in DISCRETE_TERMS:
+            raise PwmpError(f"context_terms must be one of {', '.join(DISCRETE_TERMS)} "
                             f"(got {self.context_terms!r})")
         if (self.context_terms == "payload"
                 and not hasattr(self.library, "context_directions")):
             raise PwmpError("context_terms 'payload' needs the rigid_body library (a "
                             "URDF): only it knows the last link's parameters")
-        groups = (np.zeros(Y.shape[0], np.int64) if groups is None
-                  else np.asarray(groups))
-        if groups.shape != (Y.shape[0],):
-            raise PwmpError("groups must give one id per row")
-        return Xn, Y, groups
+        return fit_inputs(Xn, Y, groups, axes, y_scale, "clustered fit")
 
     def _axis_terms(self, Xn, Y, axes, blocks):
         """Terms of each axis (step 2)."""
@@ -264,31 +314,8 @@ class ContextClusterFitter:
         return out
 
     def _block_stats(self, Xn, Y, blocks, terms):
-        """Per axis (G (B, p, p), h (B, p)), yy (B, T) and rows per block (step 3);
-        ``blocks`` ascending in row order (:func:`blocks_of`)."""
-        counts = np.bincount(blocks)
-        n_b = counts.size
-        stops = np.cumsum(counts)
-        union, pos = _union_columns(terms)
-        G = [np.empty((n_b, t.size, t.size)) for t in terms]
-        h = [np.empty((n_b, t.size)) for t in terms]
-        yy = np.empty((n_b, Y.shape[1]))
-        b0 = 0
-        while b0 < n_b:  # whole blocks, about CHUNK_ROWS rows at a time
-            lo = stops[b0] - counts[b0]
-            b1 = max(b0 + 1, int(np.searchsorted(stops, lo + CHUNK_ROWS, "right")))
-            hi = stops[b1 - 1]
-            Phi_u = self.library.evaluate(Xn[lo:hi], union)
-            for b in range(b0, b1):
-                r = slice(stops[b] - counts[b] - lo, stops[b] - lo)
-                yb = Y[lo:hi][r]
-                yy[b] = (yb ** 2).sum(axis=0)
-                for k, p in enumerate(pos):
-                    Phi = Phi_u[r][:, p]
-                    G[k][b] = Phi.T @ Phi
-                    h[k][b] = Phi.T @ yb[:, k]
-            b0 = b1
-        return G, h, yy, counts
+        """:func:`block_statistics` of this fitter's library (step 3)."""
+        return block_statistics(self.library, Xn, Y, blocks, terms)
 
     # -- EM -----------------------------------------------------------------------
     def _solve(self, st, members, pull=False):
@@ -478,14 +505,7 @@ class ContextClusterFitter:
         the torque each column's unit stands for (default 1: ``Y`` is the torque; a
         payload changes the torques, so ``context_terms="payload"`` needs them)."""
         t0 = time.perf_counter()
-        Xn, Y, groups = self._validate(Xn, Y, groups)
-        axes = list(range(1, Y.shape[1] + 1)) if axes is None else list(axes)
-        if len(axes) != Y.shape[1]:
-            raise PwmpError("axes must give one axis number per column of Y")
-        y_scale = (np.ones(Y.shape[1]) if y_scale is None
-                   else np.asarray(y_scale, dtype=float).reshape(-1))
-        if y_scale.shape != (Y.shape[1],) or not np.all(y_scale > 0):
-            raise PwmpError("y_scale must give one positive scale per column of Y")
+        Xn, Y, groups, axes, y_scale = self._validate(Xn, Y, groups, axes, y_scale)
         blocks = blocks_of(groups, self.block_rows)
         terms = self._axis_terms(Xn, Y, axes, blocks)
         G, h, yy, counts = self._block_stats(Xn, Y, blocks, terms)
@@ -536,6 +556,7 @@ class ContextClusterFitter:
         self.payload_changes_ = (None if maps is None
                                  else self._payload_changes(W_all, maps))
         self.labels_ = labels[blocks]
+        self.payload_ = None   # discrete contexts: eq. (5)'s min over them
         self.n_contexts_ = len(W_all)
         self.terms_ = terms
         self.n_blocks_ = n_b

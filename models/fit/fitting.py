@@ -32,6 +32,7 @@ from pwmp.models.core.features import DERIVATIVE_WINDOW_S, FeatureSpec, Normaliz
 from pwmp.models.core.library import make_library
 from pwmp.models.fit.crossfit import n_folds, out_of_fold
 from pwmp.models.fit.contexts import BLOCK_S, ContextClusterFitter
+from pwmp.models.fit.payload_range import PayloadRangeFitter
 from pwmp.models.fit.merging import SegmentMergingFitter
 from pwmp.models.core.model import AxisModel, PwmpModel
 from pwmp.models.core.domain import axis_domain_features
@@ -57,13 +58,13 @@ _clustered = partial(_default, ContextClusterFitter)
 #: ``benchmarks/out/rigid_body_fit_cl2_ur5-1.md``, docs/modelling.md §2d)
 LIBRARY_MODES = {"rigid_body": "clustered"}
 #: what a context may change by default in mode "clustered" (others: "all"). With the
-#: rigid-body library a context is a change of the last link's inertial parameters,
-#: shared by every axis, plus each joint's friction: on ur5-1 (16 × 24 s, 12 to the fit)
-#: held-out M95 0.16 0.04 0.06 0.28 0.22 0.32 (all, per-axis contexts) -> 0.16 0.02
-#: 0.06 0.17 0.22 0.15 (``benchmarks/out/rigid_body_fit_pl_ur5-1.md``); paper faults
-#: detected on ur5-1 and panda-1, pooled, 23 -> 42 %, false alarms 107 -> 14 per hour
-#: (``benchmarks/out/zoo_kin_dev_payload2.md``, docs/modelling.md §2e)
-LIBRARY_CONTEXT_TERMS = {"rigid_body": "payload"}
+#: rigid-body library the hidden context is one payload mass over a continuous range,
+#: estimated per sample from every axis (pwmp.models.core.payload): on the development
+#: arms ur5-1 and panda-1 (16 × 24 s) against discrete payload contexts, median
+#: held-out M95 0.15 -> 0.09 and 0.13 -> 0.06, paper faults detected (pooled) 42 -> 73
+#: %, false alarms 14 -> 35 per hour (``benchmarks/out/zoo_kin_dev_cont.md`` against
+#: ``zoo_kin_dev_payload2.md``, docs/modelling.md §2f)
+LIBRARY_CONTEXT_TERMS = {"rigid_body": "continuous"}
 
 
 @dataclass
@@ -231,6 +232,10 @@ def make_context_fitter(cfg: FitConfig, library, dt: float, progress=None):
     seconds at sample period ``dt``."""
     if not cfg.block_s > 0:
         raise PwmpError(f"block_s must be positive (got {cfg.block_s})")
+    if cfg.fit_context_terms == "continuous":
+        return PayloadRangeFitter(library, th=cfg.th,
+                                  block_rows=max(1, round(cfg.block_s / dt)),
+                                  progress=progress)
     return ContextClusterFitter(
         library, th=cfg.th, q=cfg.q, block_rows=max(1, round(cfg.block_s / dt)),
         max_contexts=cfg.max_contexts, min_gain=cfg.min_gain, min_share=cfg.min_share,
@@ -245,8 +250,9 @@ def _fit_clustered(Xn, Y, traj, library, cfg, axes, dt, progress, y_scale):
     evidence from all axes together, and consolidating them axis by axis merged real
     payloads (``ur5-1``, pick-and-place, 6 × 10 s: shoulder M95 0.021 -> 0.187,
     sensitivity 5.0 -> 1.8, ``tests/test_contexts.py``); th does not shape the
-    contexts, so an under-covered axis is reported, not refitted. Returns ``{axis:
-    (polyset, y_ref, FitInfo)}``."""
+    contexts, so an under-covered axis is reported, not refitted. Returns ``({axis:
+    (polyset, y_ref, FitInfo)}, PayloadRange or None)`` (``context_terms="continuous"``:
+    the model's payload range, :mod:`pwmp.models.core.payload`)."""
     f = make_context_fitter(cfg, library, dt, progress).fit(Xn, Y, traj, axes=axes,
                                                             y_scale=y_scale)
     out = {}
@@ -261,7 +267,7 @@ def _fit_clustered(Xn, Y, traj, library, cfg, axes, dt, progress, y_scale):
         out[a] = (f.polysets_[a], f.y_ref_[a], info)
         if progress is not None:
             progress(a, None)
-    return out
+    return out, f.payload_
 
 
 def recording_digest(rec: Recording) -> str:
@@ -546,6 +552,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     t0 = time.perf_counter()
     ctx = mp.get_context("fork") if jobs > 1 and hasattr(os, "fork") else None
     results = {}
+    payload_range = None   # a continuous payload range (context_terms "continuous")
     th_final = {}  # issue 12: consolidation and the coverage rule, axis by axis
     if cfg.mode == "merged":  # settled in the axis processes
         Y = np.column_stack([tau[:, a - 1] / y_scale[a] for a in axes])
@@ -554,8 +561,8 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
         th_final = {a: t for a, (_, t) in settled.items()}
     elif cfg.mode == "clustered":  # every axis at once
         Y = np.column_stack([tau[:, a - 1] / y_scale[a] for a in axes])
-        results = _fit_clustered(Xn, Y, traj, library, cfg, axes, spec.dt, progress,
-                                 [y_scale[a] for a in axes])
+        results, payload_range = _fit_clustered(Xn, Y, traj, library, cfg, axes, spec.dt,
+                                          progress, [y_scale[a] for a in axes])
         th_final = {a: cfg.th_of(a) for a in axes}
     elif ctx is None:
         for a in axes:
@@ -607,7 +614,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     cfg_dict = {k: v for k, v in vars(cfg).items()}
     model = PwmpModel(
         features=spec, normalizer=norm, library=library, axes=axis_models,
-        x_lo=lo - pad, x_hi=hi + pad,
+        x_lo=lo - pad, x_hi=hi + pad, payload=payload_range,
         metadata={"pwmp_version": __version__, "created_unix": time.time(),
                   "python": platform.python_version(), "fit_config": cfg_dict,
                   "fit_wall_seconds": wall, "jobs": jobs,

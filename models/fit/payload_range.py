@@ -1,0 +1,219 @@
+"""Continuous payload contexts: one payload mass per block, shared by every axis.
+
+Mode ``"clustered"`` with ``context_terms="continuous"`` (the rigid-body library: a
+URDF). A payload held by the last link changes its inertial parameters by Δθ_n = m·u
+(:mod:`pwmp.models.core.payload`), so axis a's torque is Φ_a(x)(w_a + m·T_a u), with
+T_a the coefficient change per unit Δθ_n
+(:meth:`~pwmp.models.core.rigid_body.RigidBodyLibrary.context_directions`), w_a the
+axis' coefficients at payload 0 and m constant over a block of ``block_rows`` rows.
+Alternating least squares on the blocks' sufficient statistics
+(:func:`~pwmp.models.fit.contexts.block_statistics`), every axis' squared error weighed
+by 1/s_a² (its mean squared error with one polynomial):
+
+1. u = the mass alone (u_0 = 1, a point mass at the last link's origin), m_b = 0;
+2. each block's m_b, one weighted least squares over all axes (w, u fixed);
+3. w_a of every axis and the shared u, one joint least squares (the m_b fixed), u
+   rescaled so that u_0 = 1: m is in kilograms;
+4. steps 2-3 until the joint cost changes by less than ``tol`` (at most ``max_iter``).
+
+The lightest blocks' mass (the ``range_quantile`` of the m_b) becomes payload 0 and the
+range [0, m_max] is padded by ``range_pad`` of its span on either side. Each axis gets
+its two polynomials P_0 = Φ w_a and P_1 = Φ (w_a + T_a u), and the model the
+:class:`~pwmp.models.core.payload.PayloadRange` whose weights are 1/σ_a², σ_a² the
+axis' mean squared residual at its blocks' masses.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.library import FeatureLibrary
+from pwmp.models.core.payload import PayloadRange
+from pwmp.models.core.polyset import PolynomialSet
+from pwmp.models.core.records import axis_th
+from pwmp.models.fit.algorithm import reference_scale
+from pwmp.models.fit.contexts import (
+    CHUNK_ROWS,
+    N_THETA,
+    _union_columns,
+    block_statistics,
+    blocks_of,
+    fit_inputs,
+)
+
+__all__ = ["PayloadRangeFitter"]
+
+class PayloadRangeFitter:
+    """One payload mass per block over a continuous range, shared by every axis.
+
+    Parameters
+    ----------
+    library : fitted rigid-body library (``context_directions``)
+    th : precision threshold of eq. (22), one or one per axis (reported: the rows
+        explained within it)
+    block_rows : rows of a block (one payload mass)
+    max_iter : most alternating steps
+    tol : relative change of the joint cost that stops them
+    ridge : ridge of each least squares, relative to its diagonal
+    range_quantile : quantile of the block masses taken as the range's ends
+    range_pad : padding of the range on either side, as a share of its span
+    progress : ``progress(axis, record)`` (Fig.-5 records, as the other fitters)
+    """
+
+    def __init__(self, library: FeatureLibrary, *, th: float = 0.3,
+                 block_rows: int = 62, max_iter: int = 50, tol: float = 1e-7,
+                 ridge: float = 1e-9, range_quantile: float = 0.005,
+                 range_pad: float = 0.1, progress=None):
+        self.library = library
+        self.th = th
+        self.block_rows = block_rows
+        self.max_iter = max_iter
+        self.tol = tol
+        self.ridge = ridge
+        self.range_quantile = range_quantile
+        self.range_pad = range_pad
+        self.progress = progress
+
+    def _validate(self, Xn, Y, groups, axes, y_scale):
+        if not hasattr(self.library, "context_directions"):
+            raise PwmpError("context_terms 'continuous' needs the rigid_body library (a "
+                            "URDF): only it knows the last link's parameters")
+        if self.block_rows < 1 or self.max_iter < 1 or not 0 <= self.range_quantile < 0.5:
+            raise PwmpError("continuous payload fit needs block_rows >= 1, max_iter >= 1 "
+                            "and 0 <= range_quantile < 0.5")
+        return fit_inputs(Xn, Y, groups, axes, y_scale, "continuous payload fit")
+
+    def fit(self, Xn: np.ndarray, Y: np.ndarray, groups: np.ndarray | None = None,
+            axes=None, y_scale=None) -> PayloadRangeFitter:
+        """Fit the payload range of every column of ``Y`` (n, T), ``axes`` their
+        1-based axis numbers, ``groups`` a trajectory id per row, ``y_scale`` the
+        torque each column's unit stands for (the masses are in kilograms)."""
+        t0 = time.perf_counter()
+        Xn, Y, groups, axes, y_scale = self._validate(Xn, Y, groups, axes, y_scale)
+        terms = [np.asarray(self.library.axis_terms(a), dtype=np.int64) for a in axes]
+        T = [self.library.context_directions(a, t)[0] / s for a, t, s
+             in zip(axes, terms, y_scale)]
+        blocks = blocks_of(groups, self.block_rows)
+        G, h, yy, counts = block_statistics(self.library, Xn, Y, blocks, terms)
+        if counts.size < 2:
+            raise PwmpError(f"continuous payload fit: {counts.size} block of "
+                            f"{self.block_rows} rows; record more data")
+        n = float(counts.sum())
+        # s_a²: each axis' mean squared error with one polynomial (the joint weights)
+        S0 = [g.sum(axis=0) for g in G]
+        H0 = [v.sum(axis=0) for v in h]
+        w = [self._solve(A, b) for A, b in zip(S0, H0)]
+        s2 = np.array([max(self._sse(G[a], h[a], yy[:, a], w[a], 0.0).sum() / n, 1e-300)
+                       for a in range(len(axes))])
+        u = np.zeros(N_THETA)
+        u[0] = 1.0
+        m = np.zeros(counts.size)
+        cost, self.n_iter_ = np.inf, 0
+        for it in range(1, self.max_iter + 1):
+            self.n_iter_ = it
+            m = self._masses(G, h, w, T, u, s2)
+            w, u = self._joint(G, h, T, m, s2)
+            scale = u[0] if abs(u[0]) > 1e-9 * np.linalg.norm(u) else np.linalg.norm(u)
+            u, m = u / scale, m * scale
+            new = sum(float(self._sse(G[a], h[a], yy[:, a], w[a], m, T[a] @ u).sum())
+                      / s2[a] for a in range(len(axes)))
+            if self.progress is not None:
+                self._report(axes, terms)
+            if abs(cost - new) <= self.tol * max(abs(new), 1e-300):
+                break
+            cost = new
+        m = self._masses(G, h, w, T, u, s2)
+        lo, hi = np.quantile(m, [self.range_quantile, 1.0 - self.range_quantile])
+        pad = self.range_pad * (hi - lo)
+        w = [wa + lo * (Ta @ u) for wa, Ta in zip(w, T)]   # the lightest blocks: 0 kg
+        m = m - lo
+        var = np.array([max(self._sse(G[a], h[a], yy[:, a], w[a], m, T[a] @ u).sum() / n,
+                            1e-300) for a in range(len(axes))])
+        self.payload_ = PayloadRange(lo=float(-pad), hi=float(hi - lo + pad),
+                                     weights=tuple(float(v) for v in 1.0 / var))
+        self.direction_ = u
+        self.masses_ = m[blocks]
+        self.cost_ = cost
+        self.n_blocks_ = int(counts.size)
+        self.axes_ = axes
+        self.terms_ = terms
+        self.polysets_ = {a: PolynomialSet(self.library, [t, t], [wa, wa + Ta @ u])
+                          for a, t, wa, Ta in zip(axes, terms, w, T)}
+        self.y_ref_ = {a: reference_scale(Y[:, k]) for k, a in enumerate(axes)}
+        self.remaining_ = dict(zip(axes, self._unexplained(Xn, Y)))
+        self.fit_seconds_ = time.perf_counter() - t0
+        return self
+
+    # -- the alternating steps ------------------------------------------------------
+    def _solve(self, A, b):
+        A = A + self.ridge * np.diag(np.maximum(np.diag(A), 1e-300))
+        try:
+            return np.linalg.solve(A, b)
+        except np.linalg.LinAlgError:
+            return np.linalg.lstsq(A, b, rcond=None)[0]
+
+    @staticmethod
+    def _sse(Ga, ha, yy_a, wa, m, ga=None) -> np.ndarray:
+        """Squared error (B,) of axis a's blocks at their masses m (ga = T_a u)."""
+        c = wa[None, :] + (0.0 if ga is None else np.outer(np.broadcast_to(m, ha.shape[:1]),
+                                                           ga))
+        return np.maximum(yy_a - 2.0 * np.einsum("bp,bp->b", ha, c)
+                          + np.einsum("bp,bpq,bq->b", c, Ga, c), 0.0)
+
+    @staticmethod
+    def _masses(G, h, w, T, u, s2) -> np.ndarray:
+        """Step 2: m_b = Σ_a gᵀ(h_ab − G_ab w_a)/s_a² / Σ_a gᵀG_ab g/s_a², g = T_a u."""
+        num = np.zeros(G[0].shape[0])
+        den = np.zeros_like(num)
+        for Ga, ha, wa, Ta, s in zip(G, h, w, T, s2):
+            g = Ta @ u
+            Gg = Ga @ g
+            num += (ha @ g - Gg @ wa) / s
+            den += (Gg @ g) / s
+        return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+
+    def _joint(self, G, h, T, m, s2):
+        """Step 3: (w_a of every axis, u) of the joint least squares at masses m."""
+        at = np.concatenate([[0], np.cumsum([Ga.shape[1] for Ga in G])]).astype(int)
+        dim = at[-1] + N_THETA
+        N, r = np.zeros((dim, dim)), np.zeros(dim)
+        uu = slice(at[-1], dim)
+        for a, (Ga, ha, Ta, s) in enumerate(zip(G, h, T, s2)):
+            wa = slice(at[a], at[a + 1])
+            S1 = np.tensordot(m, Ga, axes=1) @ Ta
+            N[wa, wa] += Ga.sum(axis=0) / s
+            N[wa, uu] += S1 / s
+            N[uu, wa] += S1.T / s
+            N[uu, uu] += Ta.T @ np.tensordot(m * m, Ga, axes=1) @ Ta / s
+            r[wa] += ha.sum(axis=0) / s
+            r[uu] += Ta.T @ (m @ ha) / s
+        z = self._solve(N, r)
+        return [z[at[a]:at[a + 1]] for a in range(len(G))], z[uu]
+
+    # -- reports ----------------------------------------------------------------------
+    def _unexplained(self, Xn, Y) -> list[int]:
+        """Rows of each axis not predicted within th (eq. 22 row by row) at the mass each
+        row estimates (:meth:`PayloadRange.errors`)."""
+        union, pos = _union_columns(self.terms_)
+        y_ref = np.array([self.y_ref_[a] for a in self.axes_])
+        th = np.array([axis_th(self.th, a) for a in self.axes_])
+        W = [np.stack(self.polysets_[a].coefs, axis=1) for a in self.axes_]
+        bad = np.zeros(len(self.axes_), dtype=np.int64)
+        for lo in range(0, Xn.shape[0], CHUNK_ROWS):
+            sl = slice(lo, min(Xn.shape[0], lo + CHUNK_ROWS))
+            Phi_u = self.library.evaluate(Xn[sl], union)
+            P = [Phi_u[:, p] @ Wa for p, Wa in zip(pos, W)]
+            d0 = np.column_stack([Y[sl, k] - Pk[:, 0] for k, Pk in enumerate(P)])
+            d1 = np.column_stack([Y[sl, k] - Pk[:, 1] for k, Pk in enumerate(P)])
+            e = self.payload_.errors(d0, d1)
+            bad += (e / y_ref > th).sum(axis=0)
+        return [int(b) for b in bad]
+
+    def _report(self, axes, terms):
+        for k, a in enumerate(axes):
+            self.progress(a, {"accepted": True, "iteration": self.n_iter_,
+                              "n_models": 2, "remaining_pct": float("nan"),
+                              "n_coeffs": int(2 * terms[k].size)})
