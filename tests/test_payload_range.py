@@ -196,3 +196,34 @@ def test_without_a_urdf_continuous_fails_in_one_line(tmp_path, capsys):
     assert rc != 0 and "Traceback" not in err
     last = err.strip().splitlines()[-1]
     assert "continuous" in last and "rigid_body library" in last, err
+
+
+def test_a_fault_episode_recomputes_every_axis_under_a_payload_range(continuous):
+    """One mass from all axes: a fault on the shoulder moves the other axes' residuals,
+    so a fault episode (pwmp.models.fit.autotune.run_episode, `--auto` and the zoo)
+    scores every axis' M under the fault, not the healthy M of the others."""
+    import copy
+    from dataclasses import replace
+
+    from pwmp.models.core.calibration import calibrate_model
+    from pwmp.models.fit import autotune as at
+    from pwmp.models.fit.fitting import training_matrix
+
+    u, _, model = continuous
+    m = copy.deepcopy(model)
+    calibrate_model(m, *training_matrix(u.fit, m.features))
+    cals = [a.calibration for a in m.axes]
+    tr = next(at.trajectories(m, u.fit.select_trajectories([1]), with_pred=False))
+    M_h, ind_h = at.healthy_metric(cals, tr)
+    L = tr.rows.size
+    a0, a1 = L // 3, 2 * L // 3
+    tau_f = tr.tau[:, 1].copy()
+    tau_f[a0:a1] *= 1.3
+    tau = tr.tau.copy()
+    tau[:, 1] = tau_f
+    M_f, _ = at.healthy_metric(cals, replace(tr, cand=m.detection_errors(tr.X, tau)))
+    others = [j for j in range(m.n_axes) if j != 1]
+    moved = np.nanmax(np.abs(M_f[a0:a1, others] - M_h[a0:a1, others]) / M_h[a0:a1, others])
+    assert moved > 0.05                       # the mass moved the other axes
+    r = at.run_episode(m, cals, M_h, ind_h, tr, 2, tau_f, a0, a1, 250)
+    assert r.detected and r.first_axis is not None

@@ -272,7 +272,8 @@ def run_episode(model, cals: list[AxisCalibration], M_h: np.ndarray, ind_h: np.n
 
     ``tau_fault_axis`` is τ_a of the trajectory's rows with the fault added on
     positions ``[start, stop)``; the other axes keep their healthy M (their input is
-    unchanged). The detector runs on every row before the fault, then in chunks over
+    unchanged), except under a payload range (:mod:`pwmp.models.core.payload`), whose
+    mass every axis estimates: there every axis' M is recomputed under the fault. The detector runs on every row before the fault, then in chunks over
     ``[start, stop + allowance)``, stopping at the faulty axis' first alarm onset.
     Unmonitored axes (no polynomial) stay unmonitored; a fault on one is refused.
     """
@@ -281,17 +282,24 @@ def run_episode(model, cals: list[AxisCalibration], M_h: np.ndarray, ind_h: np.n
     k = axis - 1
     if cals[k].unmonitored is not None:
         raise PwmpError(f"axis {axis} is not monitored (no polynomial): no episode")
-    if tr.pred is not None:
-        y = tau_fault_axis / model.axis(axis).y_scale
-        cand_f = np.abs(y[:, None] - tr.pred[k])
-    else:
+    if getattr(model, "payload", None) is not None:
+        # a payload range couples the axes (one mass from all of them): a fault on
+        # one axis moves the others' residuals, so every axis' M is recomputed
         tau = tr.tau.copy()
         tau[:, k] = tau_fault_axis
-        cand_f = model.detection_errors(tr.X, tau)[k]
-    M, ind = M_h.copy(), ind_h.copy()
-    m = metric_of(cals[k])
-    M[:, k] = m.update(cand_f)
-    ind[:, k] = m.last_in_domain
+        M, ind = healthy_metric(cals, replace(tr, cand=model.detection_errors(tr.X, tau)))
+    else:
+        if tr.pred is not None:
+            y = tau_fault_axis / model.axis(axis).y_scale
+            cand_f = np.abs(y[:, None] - tr.pred[k])
+        else:
+            tau = tr.tau.copy()
+            tau[:, k] = tau_fault_axis
+            cand_f = model.detection_errors(tr.X, tau)[k]
+        M, ind = M_h.copy(), ind_h.copy()
+        m = metric_of(cals[k])
+        M[:, k] = m.update(cand_f)
+        ind[:, k] = m.last_in_domain
     n_axes = M.shape[1]
     replay = [None if c.unmonitored is not None else ReplayMetric(M[:, j], ind[:, j])
               for j, c in enumerate(cals)]
