@@ -230,10 +230,9 @@ def check_payload_axes(payload: PayloadRange, axes) -> None:
     if len(payload.weights) != len(axes):
         raise PwmpError(f"payload range has {len(payload.weights)} weights for "
                         f"{len(axes)} axes")
-    bad = [a.axis for a in axes if a.n_models != 2]
-    if bad:
-        raise PwmpError(f"payload range: axis {bad[0]} holds "
-                        f"{axes[[a.axis for a in axes].index(bad[0])].n_models} "
+    bad = next((a for a in axes if a.n_models != 2), None)
+    if bad is not None:
+        raise PwmpError(f"payload range: axis {bad.axis} holds {bad.n_models} "
                         "polynomials, not the two P_0, P_1")
 
 

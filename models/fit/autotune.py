@@ -75,6 +75,12 @@ def _y_scale(model) -> np.ndarray:
     return np.array([model.axis(k).y_scale for k in range(1, model.n_axes + 1)])
 
 
+def _couples_axes(model) -> bool:
+    """Does one axis' torque enter another axis' residual? Under a payload range
+    (:mod:`pwmp.models.core.payload`), whose mass every axis estimates."""
+    return getattr(model, "payload", None) is not None
+
+
 def trajectories(model, rec: Recording, *, with_pred: bool = True) -> Iterator[Trajectory]:
     """Per-trajectory inputs of ``model`` on ``rec``, one trajectory at a time."""
     if rec.n_axes != model.n_axes:
@@ -90,7 +96,7 @@ def trajectories(model, rec: Recording, *, with_pred: bool = True) -> Iterator[T
         X, tau = X_all[ok], tau_all[ok]
         cand = model.detection_errors(X, tau)
         pred = None
-        if with_pred:
+        if with_pred and not _couples_axes(model):  # coupled errors are not |y − P|
             y = tau / scale
             # a shift beyond every |y − P| keeps y + D − P positive: P = y + D − cand
             big = [np.nanmax(c, initial=0.0) if c.size else 0.0 for c in cand]
@@ -273,7 +279,8 @@ def run_episode(model, cals: list[AxisCalibration], M_h: np.ndarray, ind_h: np.n
     ``tau_fault_axis`` is τ_a of the trajectory's rows with the fault added on
     positions ``[start, stop)``; the other axes keep their healthy M (their input is
     unchanged), except under a payload range (:mod:`pwmp.models.core.payload`), whose
-    mass every axis estimates: there every axis' M is recomputed under the fault. The detector runs on every row before the fault, then in chunks over
+    mass every axis estimates: there every axis' M is recomputed under the fault. The
+    detector runs on every row before the fault, then in chunks over
     ``[start, stop + allowance)``, stopping at the faulty axis' first alarm onset.
     Unmonitored axes (no polynomial) stay unmonitored; a fault on one is refused.
     """
@@ -282,20 +289,20 @@ def run_episode(model, cals: list[AxisCalibration], M_h: np.ndarray, ind_h: np.n
     k = axis - 1
     if cals[k].unmonitored is not None:
         raise PwmpError(f"axis {axis} is not monitored (no polynomial): no episode")
-    if getattr(model, "payload", None) is not None:
-        # a payload range couples the axes (one mass from all of them): a fault on
-        # one axis moves the others' residuals, so every axis' M is recomputed
+    coupled = _couples_axes(model)
+    if tr.pred is not None and not coupled:
+        y = tau_fault_axis / model.axis(axis).y_scale
+        cand_f = np.abs(y[:, None] - tr.pred[k])
+    else:
         tau = tr.tau.copy()
         tau[:, k] = tau_fault_axis
-        M, ind = healthy_metric(cals, replace(tr, cand=model.detection_errors(tr.X, tau)))
+        cands = model.detection_errors(tr.X, tau)
+        cand_f = cands[k]
+    if coupled:
+        # one mass from all axes: a fault on one moves the others' residuals, so
+        # every axis' M is recomputed
+        M, ind = healthy_metric(cals, replace(tr, cand=cands))
     else:
-        if tr.pred is not None:
-            y = tau_fault_axis / model.axis(axis).y_scale
-            cand_f = np.abs(y[:, None] - tr.pred[k])
-        else:
-            tau = tr.tau.copy()
-            tau[:, k] = tau_fault_axis
-            cand_f = model.detection_errors(tr.X, tau)[k]
         M, ind = M_h.copy(), ind_h.copy()
         m = metric_of(cals[k])
         M[:, k] = m.update(cand_f)

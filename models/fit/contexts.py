@@ -62,7 +62,8 @@ from pwmp.models.fit.algorithm import reference_scale
 from pwmp.models.fit.screening import _paths, subsample_rows
 from pwmp.models.fit.solvers import _constant_column
 
-__all__ = ["ContextClusterFitter", "block_statistics", "blocks_of", "fit_inputs"]
+__all__ = ["ContextClusterFitter", "block_statistics", "blocks_of", "fit_inputs",
+           "ridge_solve"]
 
 #: default span of a block, in seconds (FitConfig.block_s; the fitter takes rows)
 BLOCK_S = 0.25
@@ -184,6 +185,19 @@ def fit_inputs(Xn, Y, groups, axes, y_scale, what: str):
     if y_scale.shape != (Y.shape[1],) or not np.all(y_scale > 0):
         raise PwmpError("y_scale must give one positive scale per column of Y")
     return Xn, Y, groups, axes, y_scale
+
+
+def ridge_solve(A, b, ridge: float):
+    """(A + ``ridge``·diag(A)) x = b, the ridge of every least squares of the fitters of
+    all axes at once (A is changed in place); a diagonal entry below 1e-12 of the
+    largest counts as that floor, a singular system falls back to least squares."""
+    d = np.diag(A).copy()
+    scale = max(float(d.max(initial=0.0)), 1e-300)
+    A[np.diag_indices_from(A)] += ridge * np.maximum(d, 1e-12 * scale)
+    try:
+        return np.linalg.solve(A, b)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(A, b, rcond=None)[0]
 
 
 def block_statistics(library, Xn, Y, blocks, terms):
@@ -313,10 +327,6 @@ class ContextClusterFitter:
             out.append(np.unique(np.asarray(path, dtype=np.int64)))
         return out
 
-    def _block_stats(self, Xn, Y, blocks, terms):
-        """:func:`block_statistics` of this fitter's library (step 3)."""
-        return block_statistics(self.library, Xn, Y, blocks, terms)
-
     # -- EM -----------------------------------------------------------------------
     def _solve(self, st, members, pull=False):
         """Least squares of each axis on the blocks ``members`` (:meth:`_solve_all`)."""
@@ -398,14 +408,8 @@ class ContextClusterFitter:
         return [w0 + D @ u[v] for w0, D, v in zip(st.w0, st.maps, parts)]
 
     def _ridge_solve(self, A, b):
-        """(A + ``ridge``·diag(A)) x = b (the ridge of every least squares)."""
-        d = np.diag(A).copy()
-        scale = max(float(d.max(initial=0.0)), 1e-300)
-        A[np.diag_indices_from(A)] += self.ridge * np.maximum(d, 1e-12 * scale)
-        try:
-            return np.linalg.solve(A, b)
-        except np.linalg.LinAlgError:
-            return np.linalg.lstsq(A, b, rcond=None)[0]
+        """:func:`ridge_solve` with this fitter's ``ridge``."""
+        return ridge_solve(A, b, self.ridge)
 
     @staticmethod
     def _costs(W_all, st):
@@ -508,7 +512,7 @@ class ContextClusterFitter:
         Xn, Y, groups, axes, y_scale = self._validate(Xn, Y, groups, axes, y_scale)
         blocks = blocks_of(groups, self.block_rows)
         terms = self._axis_terms(Xn, Y, axes, blocks)
-        G, h, yy, counts = self._block_stats(Xn, Y, blocks, terms)
+        G, h, yy, counts = block_statistics(self.library, Xn, Y, blocks, terms)
         n_b = counts.size
         block_traj = groups[np.cumsum(counts) - 1]
         rng = np.random.default_rng(self.random_state)

@@ -232,12 +232,12 @@ def make_context_fitter(cfg: FitConfig, library, dt: float, progress=None):
     seconds at sample period ``dt``."""
     if not cfg.block_s > 0:
         raise PwmpError(f"block_s must be positive (got {cfg.block_s})")
+    block_rows = max(1, round(cfg.block_s / dt))
     if cfg.fit_context_terms == "continuous":
-        return PayloadRangeFitter(library, th=cfg.th,
-                                  block_rows=max(1, round(cfg.block_s / dt)),
+        return PayloadRangeFitter(library, th=cfg.th, block_rows=block_rows,
                                   progress=progress)
     return ContextClusterFitter(
-        library, th=cfg.th, q=cfg.q, block_rows=max(1, round(cfg.block_s / dt)),
+        library, th=cfg.th, q=cfg.q, block_rows=block_rows,
         max_contexts=cfg.max_contexts, min_gain=cfg.min_gain, min_share=cfg.min_share,
         shrink=cfg.shrink, per_axis=cfg.per_axis_contexts,
         context_terms=cfg.fit_context_terms, n_terms=cfg.max_terms,

@@ -42,6 +42,7 @@ from pwmp.models.fit.contexts import (
     block_statistics,
     blocks_of,
     fit_inputs,
+    ridge_solve,
 )
 
 __all__ = ["PayloadRangeFitter"]
@@ -105,12 +106,11 @@ class PayloadRangeFitter:
         # s_a²: each axis' mean squared error with one polynomial (the joint weights)
         S0 = [g.sum(axis=0) for g in G]
         H0 = [v.sum(axis=0) for v in h]
-        w = [self._solve(A, b) for A, b in zip(S0, H0)]
+        w = [ridge_solve(A, b, self.ridge) for A, b in zip(S0, H0)]
         s2 = np.array([max(self._sse(G[a], h[a], yy[:, a], w[a], 0.0).sum() / n, 1e-300)
                        for a in range(len(axes))])
         u = np.zeros(N_THETA)
         u[0] = 1.0
-        m = np.zeros(counts.size)
         cost, self.n_iter_ = np.inf, 0
         for it in range(1, self.max_iter + 1):
             self.n_iter_ = it
@@ -136,7 +136,6 @@ class PayloadRangeFitter:
                                      weights=tuple(float(v) for v in 1.0 / var))
         self.direction_ = u
         self.masses_ = m[blocks]
-        self.cost_ = cost
         self.n_blocks_ = int(counts.size)
         self.axes_ = axes
         self.terms_ = terms
@@ -148,13 +147,6 @@ class PayloadRangeFitter:
         return self
 
     # -- the alternating steps ------------------------------------------------------
-    def _solve(self, A, b):
-        A = A + self.ridge * np.diag(np.maximum(np.diag(A), 1e-300))
-        try:
-            return np.linalg.solve(A, b)
-        except np.linalg.LinAlgError:
-            return np.linalg.lstsq(A, b, rcond=None)[0]
-
     @staticmethod
     def _sse(Ga, ha, yy_a, wa, m, ga=None) -> np.ndarray:
         """Squared error (B,) of axis a's blocks at their masses m (ga = T_a u)."""
@@ -190,7 +182,7 @@ class PayloadRangeFitter:
             N[uu, uu] += Ta.T @ np.tensordot(m * m, Ga, axes=1) @ Ta / s
             r[wa] += ha.sum(axis=0) / s
             r[uu] += Ta.T @ (m @ ha) / s
-        z = self._solve(N, r)
+        z = ridge_solve(N, r, self.ridge)
         return [z[at[a]:at[a + 1]] for a in range(len(G))], z[uu]
 
     # -- reports ----------------------------------------------------------------------
