@@ -201,7 +201,7 @@ def plot(rows, path):
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--robots", default=",".join(n for n, _ in DEVELOPMENT),
-                   help="DEVELOPMENT robots (comma list; default all five)")
+                   help="DEVELOPMENT robots (comma list; default all of them)")
     p.add_argument("--windows", default=",".join(f"{w:g}" for w in WINDOWS_S),
                    help="stencil spans 2h·dt in seconds")
     p.add_argument("--tag", default="")

@@ -17,6 +17,13 @@ DEVELOPMENT: tuple[tuple[str, str | None], ...] = (
     ("ur5-1", "pick-place"),
     ("panda-1", "mixed"),
     ("ur3-2", "excitation"),
+    # Added 2026-12-17 (session 8), declared before any run on them: the five above
+    # have one tool, a discrete payload set and 125-250 Hz only; these three bring
+    # what the held-out arms have and the development list lacked: two tools (tool
+    # changes inside recordings), a continuous payload range, 1 kHz and 100 Hz loggers.
+    ("panda-3", "mixed"),            # two tools, discrete payloads, 1000 Hz
+    ("ur5-5", "pick-place,ptp"),     # two tools, four payloads, 100 Hz
+    ("panda-2", "ptp"),              # two tools, continuous payload range, 200 Hz
 )
 
 HELD_OUT: tuple[tuple[str, str | None], ...] = (

@@ -72,9 +72,13 @@ def run(args) -> int:
           f"{len(report['alarms'])} alarm interval(s)")
     if loud:
         print(loud)
-    if report["unmonitored"]:
-        print("not monitored (no polynomial): "
-              + ", ".join(f"axis {a}" for a in report["unmonitored"]))
+    left_out = set(report["not_fitted"])
+    if set(report["unmonitored"]) - left_out:
+        print("not monitored (no polynomial): " + ", ".join(
+            f"axis {a}" for a in report["unmonitored"] if a not in left_out))
+    if left_out:
+        print("not monitored (not in the model, fitted with --axes): "
+              + ", ".join(f"axis {a}" for a in sorted(left_out)))
     print(f"{'axis':>4} {'start row':>9} {'end row':>9} {'start s':>9} {'end s':>9} "
           f"{'peak M/η':>9} {'localised':>9}")
     for a in report["alarms"]:

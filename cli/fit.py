@@ -26,7 +26,7 @@ CONTEXT_TERMS = ("all", "payload", "continuous")  # pwmp.models.fit.contexts.CON
 _CONFIG_FIELDS = ("th", "degree", "library", "urdf", "urdf_joints", "axis_kinds",
                   "solver", "mode", "axes",
                   "seed", "jobs", "max_iter", "n_min", "merge_ratio", "block_s",
-                  "context_terms", "coverage_target")
+                  "context_terms", "shared_parameters", "coverage_target")
 
 
 def _mode_text(cfg) -> str:
@@ -34,7 +34,9 @@ def _mode_text(cfg) -> str:
     if cfg.fit_mode != "clustered":
         return cfg.fit_mode
     if cfg.fit_context_terms == "continuous":
-        return "clustered, a continuous payload range"
+        return ("clustered, a continuous payload range, "
+                + ("one set of inertial parameters" if cfg.shared_parameters
+                   else "free coefficients per axis"))
     return f"clustered, {cfg.fit_context_terms} contexts"
 
 
@@ -133,6 +135,11 @@ def add_arguments(parser) -> None:
                    "rigid_body library) or continuous (one payload mass over a "
                    "continuous range, estimated per sample from all axes; rigid_body "
                    "library)")
+    g.add_argument("--no-shared-parameters", dest="shared_parameters",
+                   action="store_const", const=False,
+                   help="continuous payload range: fit each axis' regressor "
+                   "coefficients on its own instead of one set of inertial parameters "
+                   "for all axes")
     g.add_argument("--merge-ratio", type=positive_float, metavar="R",
                    help="merged mode: a merge may raise M_q of eq. (22) to at most R "
                    "times that of its parts")

@@ -63,7 +63,7 @@ def render(model, rec, report, M, rows, path, *, max_points=20000, title=None):
                 left.axvspan(s * dt, e * dt, color="tab:red", alpha=0.2, lw=0)
                 right.axvspan(s * dt, e * dt, color="tab:red", alpha=0.08, lw=0)
         mstep = max(1, rows.size // max_points)
-        right.plot(rows[::mstep] * dt, M[::mstep, k], lw=0.7, color="tab:green",
+        right.plot(rows[::mstep] * dt, M[::mstep, i], lw=0.7, color="tab:green",
                    label="M")
         eta = axis_eta(a)
         if np.isfinite(eta):

@@ -131,6 +131,29 @@ def test_fit_options_reach_the_model(capsys, data, tmp_path):
     assert all(a.polyset.domains is None for a in model.axes)  # literal mode
 
 
+def test_a_model_of_some_axes_watches_those_and_says_the_others_are_left_out(
+        capsys, data, tmp_path):
+    """`pwmp fit --axes 1,3` then `pwmp detect` and the streaming pipeline: axes 2 and
+    4 are unmonitored and reported as not fitted, axes 1 and 3 get M."""
+    from pwmp.models.core.pipeline import RobotPipeline
+
+    path = tmp_path / "m.pwmp"
+    assert main(["fit", str(data), "-o", str(path), "--degree", "2", "--max-iter", "40",
+                 "--jobs", "1", "--axes", "1,3"]) == 0, capsys.readouterr().err
+    capsys.readouterr()
+    assert main(["detect", str(path), str(data), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["not_fitted"] == [2, 4] and set(rep["unmonitored"]) == {2, 4}
+    assert rep["out_of_domain"]["2"] is None and rep["out_of_domain"]["1"] is not None
+    assert main(["detect", str(path), str(data)]) == 0
+    assert "not in the model, fitted with --axes): axis 2, axis 4" in capsys.readouterr().out
+    rec = load_recording(data)
+    pipe = RobotPipeline(load_model(path))
+    assert pipe.unmonitored_axes == [2, 4]
+    out = pipe.update(rec.t[:400], rec.q[:400], rec.tau[:400])
+    assert np.isnan(out.M[:, [1, 3]]).all() and np.isfinite(out.M[-1, [0, 2]]).all()
+
+
 def test_fit_manipulator_library(capsys, data, tmp_path):
     path = tmp_path / "m.pwmp"
     rc = main(["fit", str(data), "-o", str(path), *FAST, "--library", "manipulator",

@@ -70,3 +70,6 @@ def test_the_check_reads_the_right_mode():
     assert (f"(`--context-terms {LIBRARY_CONTEXT_TERMS['rigid_body']}`, the default "
             "with a URDF; `payload`: discrete contexts") in flat
     assert f"`{FIT.fit_context_terms}` refits every coefficient)" in flat
+    assert FIT.shared_parameters and ("are one set of inertial parameters of every "
+                                      "link, identified from all torques together "
+                                      "(`--no-shared-parameters`: free per axis)") in flat

@@ -145,7 +145,7 @@ def test_report_intervals_and_shares():
     c = np.array([[0.1]] * 4 + [[np.nan]] * 6 + [[0.1]] * 2)
     rows = np.arange(12) + 100            # recording rows of the samples fed
     out = det.update(np.arange(12) * 0.01, [c])
-    rep = not_monitored_report(det, out.events, rows, [AxisModel(1, None, 1, 1)])
+    rep = not_monitored_report(det, out.events, rows)
     assert rep["not_monitored_intervals"] == [{"axis": 1, "start": 104, "end": 109}]
     assert rep["out_of_domain_share"] == {"1": 0.5}
     assert rep["not_monitored_share"] == {"1": 0.5}

@@ -122,6 +122,37 @@ def test_each_row_estimates_the_payload_it_holds(continuous):
                                atol=0.1 * span)
 
 
+def _theta_misfit(model) -> float:
+    """Relative misfit of one θ for every axis: the least squares of w_a·s_a = L_a θ
+    over all axes' regressor coefficients (both polynomials: P_1 − P_0 is the payload's
+    own change of θ_n, so P_0 alone is tested)."""
+    lib = model.library
+    rows, rhs = [], []
+    for a in model.axes:
+        terms = a.polyset.terms[0]
+        L, free = lib.parameter_map(a.axis, terms)
+        reg = np.setdiff1d(np.arange(terms.size), free)
+        rows.append(L[reg])
+        rhs.append(a.polyset.coefs[0][reg] * a.y_scale)
+    A, b = np.vstack(rows), np.concatenate(rhs)
+    theta = np.linalg.lstsq(A, b, rcond=None)[0]
+    return float(np.linalg.norm(A @ theta - b) / np.linalg.norm(b))
+
+
+def test_every_axis_shares_one_set_of_inertial_parameters(continuous, ur5_pick_place_data):
+    """By default the axes' regressor coefficients are one θ of every link (each link
+    identified by every torque it enters); with shared_parameters off each axis has
+    its own, which no single θ reproduces."""
+    _, cfg, model = continuous
+    assert cfg.shared_parameters and model.metadata["fit_config"]["shared_parameters"]
+    assert _theta_misfit(model) < 1e-6
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        free = fit_model(ur5_pick_place_data.fit,
+                         dataclasses.replace(cfg, shared_parameters=False))
+    assert _theta_misfit(free) > 1e-3
+
+
 def test_the_residual_plan_is_the_axis_by_axis_definition(continuous):
     """The residual plan of PwmpModel gives the bits of the axis-by-axis definition, on
     a batch and on the streaming agent's one-row calls."""
@@ -177,10 +208,19 @@ def test_cli_fits_a_continuous_range_and_info_reports_it(continuous, tmp_path, c
                cfg.urdf, "--context-terms", "continuous", "--jobs", "1", "--resample"])
     err = capsys.readouterr().err
     assert rc == 0, err
-    assert "clustered, a continuous payload range" in err
+    assert "clustered, a continuous payload range, one set of inertial parameters" in err
     assert main(["info", str(out)]) == 0
     text = capsys.readouterr().out
     assert "payload    a continuous range" in text and " kg " in text
+    free = tmp_path / "free.pwmp"
+    rc = main(["fit", str(data), "-o", str(free), "--library", "rigid_body", "--urdf",
+               cfg.urdf, "--no-shared-parameters", "--jobs", "1", "--resample"])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert "a continuous payload range, free coefficients per axis" in err
+    from pwmp.models.core.modelfile import load_model
+    assert load_model(free).metadata["fit_config"]["shared_parameters"] is False
+    assert load_model(out).metadata["fit_config"]["shared_parameters"] is True
 
 
 def test_without_a_urdf_continuous_fails_in_one_line(tmp_path, capsys):

@@ -206,6 +206,32 @@ def test_make_library_rejects_bad_settings():
 
 
 @pytest.mark.parametrize("kind", ["ur5", "panda"])
+def test_parameter_map_writes_every_links_parameters_in_each_axis_terms(kind):
+    """L θ on an axis' regressor terms is τ_a = Y_a θ for any θ of every link, and
+    the terms θ does not set are the constant, friction and armature ones."""
+    lib = _library(kind)
+    n = lib.chain_.n
+    q, qd, qdd = _states(n, 300, 5)
+    X = np.hstack([q, qd, qdd]) / _scale(n)
+    theta = np.random.default_rng(6).normal(size=10 * n)
+    Y = joint_torque_regressor(lib.chain_, q, qd, qdd)
+    for axis in range(1, n + 1):
+        terms = lib.axis_terms(axis)
+        L, free = lib.parameter_map(axis, terms)
+        assert L.shape == (terms.size, 10 * n)
+        want = Y[:, axis - 1, :] @ theta
+        assert_allclose(lib.evaluate(X, terms) @ (L @ theta), want,
+                        atol=1e-8 * max(1.0, np.abs(want).max()))
+        assert not L[free].any()
+        names = [lib.term_names(terms)[i] for i in free]
+        assert "1" in names and f"qd{axis}" in names and f"qdd{axis}" in names
+        assert not any(nm.startswith("Y") for nm in names), names
+        # the last link's columns are context_directions' T
+        T, _ = lib.context_directions(axis, terms)
+        assert_allclose(L[:, 10 * (n - 1):], T, atol=1e-9 * max(1.0, np.abs(T).max()))
+
+
+@pytest.mark.parametrize("kind", ["ur5", "panda"])
 def test_context_directions_write_a_last_link_change_in_each_axis_terms(kind):
     lib = _library(kind)
     n = lib.chain_.n

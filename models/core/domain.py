@@ -277,8 +277,7 @@ def axis_domain_features(model: Any, Xn: np.ndarray, tau: np.ndarray,
 
 # ----------------------------------------------------------------- offline report
 
-def not_monitored_report(det: Any, events: list, rows: np.ndarray,
-                         axes: list) -> dict[str, Any]:
+def not_monitored_report(det: Any, events: list, rows: np.ndarray) -> dict[str, Any]:
     """The domain part of ``pwmp detect``'s JSON, from a detector that ran over
     ``rows`` (recording row of each sample fed, in order) and its events.
 
@@ -291,10 +290,11 @@ def not_monitored_report(det: Any, events: list, rows: np.ndarray,
     n = max(int(det.n_samples), 1)
     unmonitored = set(det.unmonitored_axes)
     ood, nm = det.n_out_of_domain, det.n_not_monitored
-    ood_share = {str(a.axis): None if a.axis in unmonitored else float(ood[i]) / n
-                 for i, a in enumerate(axes)}
-    nm_share = {str(a.axis): None if a.axis in unmonitored else float(nm[i]) / n
-                for i, a in enumerate(axes)}
+    axes = range(1, len(ood) + 1)
+    ood_share = {str(a): None if a in unmonitored else float(ood[a - 1]) / n
+                 for a in axes}
+    nm_share = {str(a): None if a in unmonitored else float(nm[a - 1]) / n
+                for a in axes}
     rows = np.asarray(rows)
     intervals, open_ = [], {}
     for ev in events:

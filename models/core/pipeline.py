@@ -7,6 +7,8 @@ detector of :mod:`pwmp.models.core.detector`. numpy only.
 
 from __future__ import annotations
 
+import math
+
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
@@ -75,11 +77,33 @@ class AlarmCommands(Protocol):
     def reset_alarm(self, axis: int, t: float) -> list: ...
 
 
+def robot_axes(model: PwmpModel) -> list:
+    """Per axis of the robot (1 … n_axes), its :class:`AxisModel` or None: a fit of
+    ``--axes`` leaves the other axes out of the model, and the detector keeps them
+    unmonitored. A model whose axes are not distinct axes of the robot in order fails
+    in one line."""
+    numbers = [a.axis for a in model.axes]
+    if numbers != sorted(set(numbers)) or not set(numbers) <= set(
+            range(1, model.n_axes + 1)):
+        raise PwmpError(f"model axes {numbers} are not distinct axes 1..{model.n_axes} "
+                        "of the robot in order")
+    by = {a.axis: a for a in model.axes}
+    return [by.get(i) for i in range(1, model.n_axes + 1)]
+
+
+def robot_candidates(model: PwmpModel, cands: list) -> list:
+    """``model.detection_errors`` (one array per model axis) as the detector takes them:
+    one per robot axis, (k, 0) for an axis the model leaves out."""
+    k = cands[0].shape[0] if cands else 0
+    it = iter(cands)
+    return [np.empty((k, 0)) if a is None else next(it) for a in robot_axes(model)]
+
+
 def build_detector(model: PwmpModel, params: AlarmParams | None = None) -> Detector:
     """Detector with the model's calibrated metric and η on every axis that has a
-    polynomial; an axis without (n_m = 0) is left unmonitored (no metric, η NaN)."""
-    if [a.axis for a in model.axes] != list(range(1, model.n_axes + 1)):
-        raise PwmpError("the detector needs a model of every axis of the robot")
+    polynomial; an axis without (n_m = 0) or left out of the model (``--axes``) is left
+    unmonitored (no metric, η NaN)."""
+    axes = robot_axes(model)
     if not any(monitored(a) for a in model.axes):
         raise PwmpError(f"model {model.model_id}: no axis has a polynomial (n_m = 0 on "
                         "every axis): nothing to watch; refit with a larger th")
@@ -89,9 +113,10 @@ def build_detector(model: PwmpModel, params: AlarmParams | None = None) -> Detec
                         for a in missing)
         raise PwmpError(f"model {model.model_id} has no η calibration ({why}); "
                         "refit with `pwmp fit`")
-    return Detector(model.n_axes, [axis_metric(a) for a in model.axes],
-                    [axis_eta(a) for a in model.axes], params or AlarmParams(),
-                    model_id=model.model_id)
+    return Detector(model.n_axes,
+                    [None if a is None else axis_metric(a) for a in axes],
+                    [math.nan if a is None else axis_eta(a) for a in axes],
+                    params or AlarmParams(), model_id=model.model_id)
 
 
 class RobotPipeline:
@@ -154,7 +179,7 @@ class RobotPipeline:
         if self.uses_qd and qd is None:
             raise PwmpError("this model was trained with measured qd: send qd")
         t_c, x_c, tau_c = self.features.update(t, q, tau, qd if self.uses_qd else None)
-        cand = self.model.detection_errors(x_c, tau_c)
+        cand = robot_candidates(self.model, self.model.detection_errors(x_c, tau_c))
         out = self.detector.update(t_c, cand)
         return PipelineOutput(t=out.t, M=out.M, ratio=out.ratio, in_domain=out.in_domain,
                               eta=self.detector.eta, events=list(out.events))
@@ -167,7 +192,8 @@ def detect_recording(model: PwmpModel, rec, alarm_params: AlarmParams | None = N
     through the agent gives the same times. Buffers reset at each trajectory start.
     Returns ``(report, M, ratio, rows)`` where ``report`` is the JSON of ``pwmp detect``;
     its ``unmonitored`` lists the axes without polynomial (M and ρ NaN, no alarm,
-    ``out_of_domain`` null).
+    ``out_of_domain`` null), ``not_fitted`` those of them the model leaves out
+    (a fit of ``--axes``).
     """
     if rec.n_axes != model.n_axes:
         raise PwmpError(f"recording has {rec.n_axes} axes, model expects {model.n_axes}")
@@ -176,7 +202,8 @@ def detect_recording(model: PwmpModel, rec, alarm_params: AlarmParams | None = N
     rows = np.flatnonzero(valid)
     dt = model.features.dt
     events, Ms, Rs = [], [], []
-    cand_all = model.detection_errors(X[valid], model.features.torque(rec)[valid])
+    cand_all = robot_candidates(model, model.detection_errors(
+        X[valid], model.features.torque(rec)[valid]))
     traj = rec.trajectory[valid]
     for s in trajectory_slices(traj):
         det.reset_buffers()
@@ -188,12 +215,13 @@ def detect_recording(model: PwmpModel, rec, alarm_params: AlarmParams | None = N
     ratio = np.concatenate(Rs) if Rs else np.empty((0, model.n_axes))
     intervals = alarm_intervals(events, rec.n_samples, row_of_t=lambda t: int(round(t / dt)))
     unmonitored = det.unmonitored_axes
-    ood = {str(a.axis): None if a.axis in unmonitored else int(det.n_out_of_domain[i])
-           for i, a in enumerate(model.axes)}
+    ood = {str(i): None if i in unmonitored else int(det.n_out_of_domain[i - 1])
+           for i in range(1, model.n_axes + 1)}
     report = {"rows": rec.n_samples, "model_id": model.model_id,
               "alarms": [{k: iv[k] for k in ("axis", "start", "end", "peak_ratio",
                                              "localised_axis", "several")}
                          for iv in intervals],
               "out_of_domain": ood, "unmonitored": unmonitored,
-              **not_monitored_report(det, events, rows, model.axes)}
+              "not_fitted": [i for i, a in enumerate(robot_axes(model), 1) if a is None],
+              **not_monitored_report(det, events, rows)}
     return report, M, ratio, rows

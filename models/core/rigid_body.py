@@ -216,6 +216,22 @@ class RigidBodyLibrary(WrittenInPlace, FeatureLibrary):
         own = self.feature_axis_ == int(axis)
         return np.flatnonzero(~(used & ~own[None, :]).any(axis=1))
 
+    def _own_rows(self, axis: int, terms):
+        """Of ``terms``: the base feature of each term (−1: not a single feature), the
+        terms that are ``axis``'s own features, those of them that are regressor
+        columns, and on the probe states row ``axis`` of the full regressor with the
+        columns of those terms."""
+        check_is_fitted(self, "exponents_")
+        terms = np.asarray(terms, dtype=np.int64)
+        n_reg = self.columns_.shape[0]
+        base = np.where(self.exponents_[terms].sum(axis=1) == 1,
+                        np.argmax(self.exponents_[terms], axis=1), -1)
+        own = (base >= 0) & (self.feature_axis_[np.maximum(base, 0)] == int(axis))
+        reg = np.flatnonzero(own & (base < n_reg))
+        Y = joint_torque_regressor(self.chain_, *self._probe_states())[:, int(axis) - 1, :]
+        c = self.columns_[base[reg]]
+        return base, own, reg, Y, Y[:, 10 * c[:, 1] + c[:, 2]]
+
     def context_directions(self, axis: int, terms) -> tuple[np.ndarray, np.ndarray]:
         """What a hidden context may change in axis ``axis``'s coefficients on ``terms``
         (mode ``"clustered"``, ``context_terms="payload"``).
@@ -227,19 +243,10 @@ class RigidBodyLibrary(WrittenInPlace, FeatureLibrary):
         columns of that row, by least squares on the probe states), and the positions in
         ``terms`` of the joint's viscous and friction features.
         """
-        check_is_fitted(self, "exponents_")
-        terms = np.asarray(terms, dtype=np.int64)
-        n, a0 = self.chain_.n, int(axis) - 1
-        n_reg = self.columns_.shape[0]
-        base = np.where(self.exponents_[terms].sum(axis=1) == 1,
-                        np.argmax(self.exponents_[terms], axis=1), -1)
-        own = (base >= 0) & (self.feature_axis_[np.maximum(base, 0)] == int(axis))
-        reg = np.flatnonzero(own & (base < n_reg))
-        Y = joint_torque_regressor(self.chain_, *self._probe_states())[:, a0, :]
-        c = self.columns_[base[reg]]
-        kept = Y[:, 10 * c[:, 1] + c[:, 2]]
+        base, own, reg, Y, kept = self._own_rows(axis, terms)
+        n, n_reg = self.chain_.n, self.columns_.shape[0]
         last = Y[:, 10 * (n - 1):]
-        T = np.zeros((terms.size, 10))
+        T = np.zeros((base.size, 10))
         T[reg] = np.linalg.lstsq(kept, last, rcond=None)[0]
         miss = np.linalg.norm(last - kept @ T[reg]) / max(np.linalg.norm(last), 1e-300)
         if miss > 1e-6:
@@ -248,6 +255,23 @@ class RigidBodyLibrary(WrittenInPlace, FeatureLibrary):
         arm = n_reg + n * bool(self.viscous)           # armature features, if any
         rotor = (base >= arm) & (base < arm + n * bool(self.armature))
         return T, np.flatnonzero(own & (base >= n_reg) & ~rotor)
+
+    def parameter_map(self, axis: int, terms) -> tuple[np.ndarray, np.ndarray]:
+        """How the inertial parameters θ of every link (10 n, Pinocchio's order per
+        link) enter axis ``axis``'s coefficients on ``terms``: ``L`` (p, 10 n) with
+        coefficients = L θ on the axis' regressor terms (τ_a = Y_a θ written in the
+        columns the library kept, by least squares on the probe states), and the
+        positions of the other terms (constant, friction, armature), which θ does not
+        set. One θ for every axis is what makes the fit of all axes one identification
+        (:class:`~pwmp.models.fit.payload_range.PayloadRangeFitter`)."""
+        base, _, reg, Y, kept = self._own_rows(axis, terms)
+        L = np.zeros((base.size, Y.shape[1]))
+        L[reg] = np.linalg.lstsq(kept, Y, rcond=None)[0]
+        miss = np.linalg.norm(Y - kept @ L[reg]) / max(np.linalg.norm(Y), 1e-300)
+        if miss > 1e-6:
+            raise PwmpError(f"axis {axis}: its terms do not span its regressor row "
+                            f"(relative miss {miss:.1e})")
+        return L, np.setdiff1d(np.arange(base.size), reg)
 
     def periodic_columns(self) -> dict[int, float]:
         """Feature column → radians per normalised unit of each rotary joint (its

@@ -49,6 +49,7 @@ def _default(estimator, name: str):
 _cube = partial(_default, PiecewisePolynomialFitter)
 _merged = partial(_default, SegmentMergingFitter)
 _clustered = partial(_default, ContextClusterFitter)
+_payload = partial(_default, PayloadRangeFitter)
 
 #: the default mode of a library (others: "merged"). The rigid-body library's contexts
 #: (payload, tool) change inside a pick-and-place trajectory, which the merged mode's
@@ -97,7 +98,10 @@ class FitConfig:
     ``min_share``, ``shrink``, ``per_axis_contexts``, ``context_terms`` (mode
     ``"clustered"``): :class:`~pwmp.models.fit.contexts.ContextClusterFitter`
     (``per_axis_contexts`` its ``per_axis``), its blocks ``block_s`` seconds long;
-    ``context_terms`` empty: the library's (:data:`LIBRARY_CONTEXT_TERMS`). The remaining fields are those
+    ``context_terms`` empty: the library's (:data:`LIBRARY_CONTEXT_TERMS`);
+    ``shared_parameters`` (``context_terms="continuous"``): one set of inertial
+    parameters for all axes (:class:`~pwmp.models.fit.payload_range.PayloadRangeFitter`).
+    The remaining fields are those
     of :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`,
     :class:`~pwmp.models.fit.merging.SegmentMergingFitter` and
     :class:`~pwmp.models.core.features.FeatureSpec`; the fitters' fields take their
@@ -157,6 +161,7 @@ class FitConfig:
     shrink: float = _clustered("shrink")
     per_axis_contexts: bool = _clustered("per_axis")
     context_terms: str = ""
+    shared_parameters: bool = _payload("shared_parameters")
 
     def feature_spec(self, n_axes: int, dt: float, rec=None) -> FeatureSpec:
         """The features of this fit at sample period ``dt``: a stencil spanning
@@ -235,6 +240,7 @@ def make_context_fitter(cfg: FitConfig, library, dt: float, progress=None):
     block_rows = max(1, round(cfg.block_s / dt))
     if cfg.fit_context_terms == "continuous":
         return PayloadRangeFitter(library, th=cfg.th, block_rows=block_rows,
+                                  shared_parameters=cfg.shared_parameters,
                                   progress=progress)
     return ContextClusterFitter(
         library, th=cfg.th, q=cfg.q, block_rows=block_rows,

@@ -13,7 +13,12 @@ by 1/s_a² (its mean squared error with one polynomial):
 1. u = the mass alone (u_0 = 1, a point mass at the last link's origin), m_b = 0;
 2. each block's m_b, one weighted least squares over all axes (w, u fixed);
 3. w_a of every axis and the shared u, one joint least squares (the m_b fixed), u
-   rescaled so that u_0 = 1: m is in kilograms;
+   rescaled so that u_0 = 1: m is in kilograms. With ``shared_parameters`` (the
+   default) the axes' regressor coefficients are not free per axis but one set of
+   inertial parameters θ of every link, w_a = L_a θ + E_a f_a
+   (:meth:`~pwmp.models.core.rigid_body.RigidBodyLibrary.parameter_map`; f_a the
+   axis' constant, friction and armature): a link's parameters are identified by
+   every torque they enter, not by one axis' alone;
 4. steps 2-3 until the joint cost changes by less than ``tol`` (at most ``max_iter``).
 
 The lightest blocks' mass (the ``range_quantile`` of the m_b) becomes payload 0 and the
@@ -61,13 +66,26 @@ class PayloadRangeFitter:
     ridge : ridge of each least squares, relative to its diagonal
     range_quantile : quantile of the block masses taken as the range's ends
     range_pad : padding of the range on either side, as a share of its span
+    shared_parameters : one θ of every link for all axes (step 3), else free
+        regressor coefficients per axis
     progress : ``progress(axis, record)`` (Fig.-5 records, as the other fitters)
+
+    Attributes
+    ----------
+    polysets_ : {axis: PolynomialSet} of P_a0, P_a1
+    payload_ : the :class:`~pwmp.models.core.payload.PayloadRange`
+    direction_ : u (10,), Δθ_n per kilogram
+    parameters_ : θ (10 n,) at payload 0, in the library's units (None without
+        ``shared_parameters``); directions no torque excites stay near 0 (the ridge)
+    masses_ : the block mass of every row (kg)
+    remaining_ : {axis: rows not explained within th}
     """
 
     def __init__(self, library: FeatureLibrary, *, th: float = 0.3,
                  block_rows: int = 62, max_iter: int = 50, tol: float = 1e-7,
                  ridge: float = 1e-9, range_quantile: float = 0.005,
-                 range_pad: float = 0.1, progress=None):
+                 range_pad: float = 0.1, shared_parameters: bool = True,
+                 progress=None):
         self.library = library
         self.th = th
         self.block_rows = block_rows
@@ -76,6 +94,7 @@ class PayloadRangeFitter:
         self.ridge = ridge
         self.range_quantile = range_quantile
         self.range_pad = range_pad
+        self.shared_parameters = shared_parameters
         self.progress = progress
 
     def _validate(self, Xn, Y, groups, axes, y_scale):
@@ -97,6 +116,7 @@ class PayloadRangeFitter:
         terms = [np.asarray(self.library.axis_terms(a), dtype=np.int64) for a in axes]
         T = [self.library.context_directions(a, t)[0] / s for a, t, s
              in zip(axes, terms, y_scale)]
+        maps, n_th = self._parameter_maps(axes, terms, y_scale)
         blocks = blocks_of(groups, self.block_rows)
         G, h, yy, counts = block_statistics(self.library, Xn, Y, blocks, terms)
         if counts.size < 2:
@@ -115,7 +135,7 @@ class PayloadRangeFitter:
         for it in range(1, self.max_iter + 1):
             self.n_iter_ = it
             m = self._masses(G, h, w, T, u, s2)
-            w, u = self._joint(G, h, T, m, s2)
+            w, u, theta = self._joint(G, h, T, m, s2, maps, n_th)
             scale = u[0] if abs(u[0]) > 1e-9 * np.linalg.norm(u) else np.linalg.norm(u)
             u, m = u / scale, m * scale
             new = sum(float(self._sse(G[a], h[a], yy[:, a], w[a], m, T[a] @ u).sum())
@@ -135,6 +155,10 @@ class PayloadRangeFitter:
         self.payload_ = PayloadRange(lo=float(-pad), hi=float(hi - lo + pad),
                                      weights=tuple(float(v) for v in 1.0 / var))
         self.direction_ = u
+        if n_th:   # θ at payload 0: the lightest blocks' mass moved into θ_n
+            theta = theta.copy()
+            theta[-N_THETA:] += lo * u
+        self.parameters_ = theta if n_th else None
         self.masses_ = m[blocks]
         self.n_blocks_ = int(counts.size)
         self.axes_ = axes
@@ -167,23 +191,41 @@ class PayloadRangeFitter:
             den += (Gg @ g) / s
         return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
 
-    def _joint(self, G, h, T, m, s2):
-        """Step 3: (w_a of every axis, u) of the joint least squares at masses m."""
-        at = np.concatenate([[0], np.cumsum([Ga.shape[1] for Ga in G])]).astype(int)
+    def _parameter_maps(self, axes, terms, y_scale) -> tuple[list, int]:
+        """(per axis M_a = [L_a | E_a] (p_a, n_θ + f_a), n_θ), w_a = M_a (θ, f_a)
+        (step 3): L_a the coefficients per unit θ (in units of the axis' scale), E_a the
+        columns of the identity at the terms θ does not set; without
+        ``shared_parameters`` n_θ = 0 and M_a = I (every coefficient free)."""
+        if not self.shared_parameters:
+            return [np.eye(t.size) for t in terms], 0
+        maps = []
+        for a, t, s in zip(axes, terms, y_scale):
+            L, free = self.library.parameter_map(a, t)
+            E = np.zeros((t.size, free.size))
+            E[free, np.arange(free.size)] = 1.0
+            maps.append(np.hstack([L / s, E]))
+        return maps, L.shape[1]
+
+    def _joint(self, G, h, T, m, s2, maps, n_th):
+        """Step 3: (w_a of every axis, u, θ) of the joint least squares at masses m, in
+        the unknowns z = (θ, f_1, …, f_A, u) of :meth:`_parameter_maps`."""
+        at = n_th + np.concatenate([[0], np.cumsum([M.shape[1] - n_th for M in maps])])
+        at = at.astype(int)
         dim = at[-1] + N_THETA
         N, r = np.zeros((dim, dim)), np.zeros(dim)
-        uu = slice(at[-1], dim)
-        for a, (Ga, ha, Ta, s) in enumerate(zip(G, h, T, s2)):
-            wa = slice(at[a], at[a + 1])
-            S1 = np.tensordot(m, Ga, axes=1) @ Ta
-            N[wa, wa] += Ga.sum(axis=0) / s
-            N[wa, uu] += S1 / s
-            N[uu, wa] += S1.T / s
-            N[uu, uu] += Ta.T @ np.tensordot(m * m, Ga, axes=1) @ Ta / s
-            r[wa] += ha.sum(axis=0) / s
+        uu = np.arange(at[-1], dim)
+        for a, (Ga, ha, Ta, s, M) in enumerate(zip(G, h, T, s2, maps)):
+            z = np.concatenate([np.arange(n_th), np.arange(at[a], at[a + 1])])
+            S1 = M.T @ np.tensordot(m, Ga, axes=1) @ Ta
+            N[np.ix_(z, z)] += M.T @ Ga.sum(axis=0) @ M / s
+            N[np.ix_(z, uu)] += S1 / s
+            N[np.ix_(uu, z)] += S1.T / s
+            N[np.ix_(uu, uu)] += Ta.T @ np.tensordot(m * m, Ga, axes=1) @ Ta / s
+            r[z] += M.T @ ha.sum(axis=0) / s
             r[uu] += Ta.T @ (m @ ha) / s
         z = ridge_solve(N, r, self.ridge)
-        return [z[at[a]:at[a + 1]] for a in range(len(G))], z[uu]
+        return [M @ np.concatenate([z[:n_th], z[at[a]:at[a + 1]]])
+                for a, M in enumerate(maps)], z[uu], z[:n_th]
 
     # -- reports ----------------------------------------------------------------------
     def _unexplained(self, Xn, Y) -> list[int]:
