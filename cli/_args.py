@@ -81,6 +81,8 @@ def axes_list(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated axis list")
     if not axes or any(a <= 0 for a in axes):
         raise argparse.ArgumentTypeError(f"{text!r}: axes are numbered from 1")
+    if len(set(axes)) != len(axes):
+        raise argparse.ArgumentTypeError(f"{text!r} names an axis twice")
     return axes
 
 

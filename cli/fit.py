@@ -202,6 +202,7 @@ def _library_text(cfg) -> str:
 
 
 def _config(args):
+    from pwmp.models.core.errors import PwmpError
     from pwmp.models.fit.fitting import FitConfig
 
     given = {k: getattr(args, k) for k in _CONFIG_FIELDS
@@ -212,7 +213,11 @@ def _config(args):
         given["library"] = "rigid_body"   # the kinematics given: the regressor library
     given.update(_calibration_given(args))
     given.update(_features_given(args))
-    return FitConfig(**given)
+    cfg = FitConfig(**given)
+    if "shared_parameters" in given and cfg.fit_context_terms != "continuous":
+        raise PwmpError("--no-shared-parameters applies to the continuous payload range "
+                        "(a URDF, --context-terms continuous) only")
+    return cfg
 
 
 def _features_given(args) -> dict:

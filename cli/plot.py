@@ -51,7 +51,7 @@ def render(model, rec, report, M, rows, path, *, max_points=20000, title=None):
     dt = model.features.dt
     t_rows = np.arange(rec.n_samples) * dt
     step = max(1, rec.n_samples // max_points)
-    n = model.n_axes
+    n = len(model.axes)   # the axes the model holds (a fit of --axes: those only)
     fig, ax = plt.subplots(n, 2, figsize=(14, 2.2 * n + 1), sharex=True, squeeze=False)
     for k, a in enumerate(model.axes):
         i = a.axis - 1

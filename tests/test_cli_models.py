@@ -154,6 +154,21 @@ def test_a_model_of_some_axes_watches_those_and_says_the_others_are_left_out(
     assert np.isnan(out.M[:, [1, 3]]).all() and np.isfinite(out.M[-1, [0, 2]]).all()
 
 
+def test_fit_refuses_an_axis_twice_and_shared_parameters_without_a_payload_range(
+        capsys, data, tmp_path):
+    with pytest.raises(SystemExit):
+        main(["fit", str(data), "-o", str(tmp_path / "m.pwmp"), "--axes", "1,1"])
+    assert "'1,1' names an axis twice" in capsys.readouterr().err
+    assert main(["fit", str(data), "-o", str(tmp_path / "m.pwmp"),
+                 "--no-shared-parameters"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "applies to the continuous payload range" in err[0]
+    from pwmp.models.core.errors import PwmpError
+    from pwmp.models.fit.fitting import fit_model
+    with pytest.raises(PwmpError, match="name an axis twice"):
+        fit_model(load_recording(data), FitConfig(axes=[1, 1], jobs=1))
+
+
 def test_fit_manipulator_library(capsys, data, tmp_path):
     path = tmp_path / "m.pwmp"
     rc = main(["fit", str(data), "-o", str(path), *FAST, "--library", "manipulator",

@@ -153,6 +153,29 @@ def test_every_axis_shares_one_set_of_inertial_parameters(continuous, ur5_pick_p
     assert _theta_misfit(free) > 1e-3
 
 
+def test_the_fitters_parameters_are_its_payload_0_polynomials(continuous):
+    """PayloadRangeFitter.parameters_ (θ of every link at payload 0) gives P_0's
+    regressor coefficients of every axis through the library's parameter map."""
+    from pwmp.models.fit.payload_range import PayloadRangeFitter
+
+    u, _, model = continuous
+    X, valid = model.features.transform(u.fit)
+    scale = np.array([a.y_scale for a in model.axes])
+    Y = model.features.torque(u.fit)[valid] / scale
+    fit = PayloadRangeFitter(model.library, block_rows=62).fit(
+        model.normalise(X[valid]), Y, u.fit.trajectory[valid], None, scale)
+    assert fit.parameters_.shape == (10 * model.n_axes,)
+    for k, a in enumerate(fit.axes_):
+        ps = fit.polysets_[a]
+        L, free = model.library.parameter_map(a, ps.terms[0])
+        reg = np.setdiff1d(np.arange(ps.terms[0].size), free)
+        np.testing.assert_allclose(L[reg] @ fit.parameters_ / scale[k], ps.coefs[0][reg],
+                                   rtol=1e-8, atol=1e-10 * np.abs(ps.coefs[0]).max())
+    free_fit = PayloadRangeFitter(model.library, block_rows=62, shared_parameters=False)
+    assert free_fit.fit(model.normalise(X[valid]), Y, u.fit.trajectory[valid], None,
+                        scale).parameters_ is None
+
+
 def test_the_residual_plan_is_the_axis_by_axis_definition(continuous):
     """The residual plan of PwmpModel gives the bits of the axis-by-axis definition, on
     a batch and on the streaming agent's one-row calls."""

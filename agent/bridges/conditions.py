@@ -132,7 +132,8 @@ class Part9State:
 def message(robot: str, view: AxisView, faulty_axis: int | None) -> str:
     """The condition's Message: state, ratio M/η (peak), M, η and the localised axis."""
     if not view.monitored:
-        return f"{robot} axis {view.axis}: not monitored (no polynomial)"
+        return (f"{robot} axis {view.axis}: not monitored (no polynomial, or not in the "
+                "model)")
     state = "in alarm" if view.active else ("returned to normal, latched" if view.latched
                                             else "normal")
 

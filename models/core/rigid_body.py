@@ -270,7 +270,7 @@ class RigidBodyLibrary(WrittenInPlace, FeatureLibrary):
         miss = np.linalg.norm(Y - kept @ L[reg]) / max(np.linalg.norm(Y), 1e-300)
         if miss > 1e-6:
             raise PwmpError(f"axis {axis}: its terms do not span its regressor row "
-                            f"(relative miss {miss:.1e})")
+                            f"(relative miss {miss:.1e}); fit with --no-shared-parameters")
         return L, np.setdiff1d(np.arange(base.size), reg)
 
     def periodic_columns(self) -> dict[int, float]:

@@ -550,6 +550,9 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     bad = [a for a in axes if not 1 <= a <= rec.n_axes]
     if bad:
         raise PwmpError(f"unknown axis {bad[0]}: the recording has {rec.n_axes} axes")
+    if len(set(axes)) != len(axes):
+        raise PwmpError(f"axes {list(axes)} name an axis twice")
+    axes = sorted(axes)   # the model holds its axes in the robot's order
     y_scale = {}
     for a in axes:
         s = float(np.percentile(np.abs(tau[:, a - 1]), 99))
