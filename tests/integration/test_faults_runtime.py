@@ -189,7 +189,10 @@ def test_hot_reload_of_the_real_model_file(tmp_path, model_file, router_endpoint
     bad_files = {"truncated": good[: len(good) // 3], "bit-flipped": bytes(flipped),
                  "garbage": b"\x00not a model\xff" * 10,
                  "newer schema": _repack(outer, schema=99),
-                 "inconsistent": _repack(outer, {**body, "axes": body["axes"][:2]})}
+                 # axes out of the robot's order (a model of some axes, in order, is
+                 # valid: pwmp fit --axes)
+                 "inconsistent": _repack(outer, {**body, "axes": body["axes"][1::-1]
+                                                 + body["axes"][2:]})}
 
     rec = simulate(1, 12.0, seed=7)
     msgs = list(recording_messages(rec, batch=25))
