@@ -91,12 +91,15 @@ def robot_axes(model: PwmpModel) -> list:
     return [by.get(i) for i in range(1, model.n_axes + 1)]
 
 
-def robot_candidates(model: PwmpModel, cands: list) -> list:
+def robot_candidates(axes: list, cands: list) -> list:
     """``model.detection_errors`` (one array per model axis) as the detector takes them:
-    one per robot axis, (k, 0) for an axis the model leaves out."""
+    one per robot axis of ``axes`` (:func:`robot_axes`), (k, 0) for an axis the model
+    leaves out; ``cands`` itself when the model holds every axis."""
+    if len(cands) == len(axes):
+        return cands
     k = cands[0].shape[0] if cands else 0
     it = iter(cands)
-    return [np.empty((k, 0)) if a is None else next(it) for a in robot_axes(model)]
+    return [np.empty((k, 0)) if a is None else next(it) for a in axes]
 
 
 def build_detector(model: PwmpModel, params: AlarmParams | None = None) -> Detector:
@@ -125,6 +128,7 @@ class RobotPipeline:
     def __init__(self, model: PwmpModel, alarm_params: AlarmParams | None = None):
         self.model = model
         self.detector = build_detector(model, alarm_params)
+        self._axes = robot_axes(model)
         self.uses_qd = bool(model.metadata.get("training", {}).get("uses_qd", False))
         self.features = StreamingFeatures(model.features, has_qd=self.uses_qd)
 
@@ -179,7 +183,7 @@ class RobotPipeline:
         if self.uses_qd and qd is None:
             raise PwmpError("this model was trained with measured qd: send qd")
         t_c, x_c, tau_c = self.features.update(t, q, tau, qd if self.uses_qd else None)
-        cand = robot_candidates(self.model, self.model.detection_errors(x_c, tau_c))
+        cand = robot_candidates(self._axes, self.model.detection_errors(x_c, tau_c))
         out = self.detector.update(t_c, cand)
         return PipelineOutput(t=out.t, M=out.M, ratio=out.ratio, in_domain=out.in_domain,
                               eta=self.detector.eta, events=list(out.events))
@@ -202,7 +206,8 @@ def detect_recording(model: PwmpModel, rec, alarm_params: AlarmParams | None = N
     rows = np.flatnonzero(valid)
     dt = model.features.dt
     events, Ms, Rs = [], [], []
-    cand_all = robot_candidates(model, model.detection_errors(
+    axes = robot_axes(model)
+    cand_all = robot_candidates(axes, model.detection_errors(
         X[valid], model.features.torque(rec)[valid]))
     traj = rec.trajectory[valid]
     for s in trajectory_slices(traj):
@@ -222,6 +227,6 @@ def detect_recording(model: PwmpModel, rec, alarm_params: AlarmParams | None = N
                                              "localised_axis", "several")}
                          for iv in intervals],
               "out_of_domain": ood, "unmonitored": unmonitored,
-              "not_fitted": [i for i, a in enumerate(robot_axes(model), 1) if a is None],
+              "not_fitted": [i for i, a in enumerate(axes, 1) if a is None],
               **not_monitored_report(det, events, rows)}
     return report, M, ratio, rows

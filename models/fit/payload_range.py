@@ -126,7 +126,7 @@ class PayloadRangeFitter:
         # s_a²: each axis' mean squared error with one polynomial (the joint weights)
         S0 = [g.sum(axis=0) for g in G]
         H0 = [v.sum(axis=0) for v in h]
-        w = [ridge_solve(A, b, self.ridge) for A, b in zip(S0, H0)]
+        w = [ridge_solve(A.copy(), b, self.ridge) for A, b in zip(S0, H0)]
         s2 = np.array([max(self._sse(G[a], h[a], yy[:, a], w[a], 0.0).sum() / n, 1e-300)
                        for a in range(len(axes))])
         u = np.zeros(N_THETA)
@@ -135,7 +135,7 @@ class PayloadRangeFitter:
         for it in range(1, self.max_iter + 1):
             self.n_iter_ = it
             m = self._masses(G, h, w, T, u, s2)
-            w, u, theta = self._joint(G, h, T, m, s2, maps, n_th)
+            w, u, theta = self._joint(G, h, S0, H0, T, m, s2, maps, n_th)
             scale = u[0] if abs(u[0]) > 1e-9 * np.linalg.norm(u) else np.linalg.norm(u)
             u, m = u / scale, m * scale
             new = sum(float(self._sse(G[a], h[a], yy[:, a], w[a], m, T[a] @ u).sum())
@@ -206,22 +206,23 @@ class PayloadRangeFitter:
             maps.append(np.hstack([L / s, E]))
         return maps, L.shape[1]
 
-    def _joint(self, G, h, T, m, s2, maps, n_th):
+    def _joint(self, G, h, S0, H0, T, m, s2, maps, n_th):
         """Step 3: (w_a of every axis, u, θ) of the joint least squares at masses m, in
-        the unknowns z = (θ, f_1, …, f_A, u) of :meth:`_parameter_maps`."""
+        the unknowns z = (θ, f_1, …, f_A, u) of :meth:`_parameter_maps`; ``S0``, ``H0``
+        the per-axis sums of G and h over the blocks (the same at every step)."""
         at = n_th + np.concatenate([[0], np.cumsum([M.shape[1] - n_th for M in maps])])
         at = at.astype(int)
         dim = at[-1] + N_THETA
         N, r = np.zeros((dim, dim)), np.zeros(dim)
         uu = np.arange(at[-1], dim)
-        for a, (Ga, ha, Ta, s, M) in enumerate(zip(G, h, T, s2, maps)):
+        for a, (Ga, ha, Sa, Ha, Ta, s, M) in enumerate(zip(G, h, S0, H0, T, s2, maps)):
             z = np.concatenate([np.arange(n_th), np.arange(at[a], at[a + 1])])
             S1 = M.T @ np.tensordot(m, Ga, axes=1) @ Ta
-            N[np.ix_(z, z)] += M.T @ Ga.sum(axis=0) @ M / s
+            N[np.ix_(z, z)] += M.T @ Sa @ M / s
             N[np.ix_(z, uu)] += S1 / s
             N[np.ix_(uu, z)] += S1.T / s
             N[np.ix_(uu, uu)] += Ta.T @ np.tensordot(m * m, Ga, axes=1) @ Ta / s
-            r[z] += M.T @ ha.sum(axis=0) / s
+            r[z] += M.T @ Ha / s
             r[uu] += Ta.T @ (m @ ha) / s
         z = ridge_solve(N, r, self.ridge)
         return [M @ np.concatenate([z[:n_th], z[at[a]:at[a + 1]]])
