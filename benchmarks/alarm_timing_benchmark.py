@@ -303,7 +303,8 @@ def main():
     t_start = time.perf_counter()
 
     model, model_path = cached_model(n_train, args.refit)
-    cal_cfg = CalibrationConfig(**model.metadata["fit_config"].get("calibration", {}))
+    cal_cfg = CalibrationConfig(**model.metadata["fit_config"].get("calibration", {})
+                                ).resolved(model.features.dt)
     cal = simulate(n_cal, 30.0, seed=3)
     cals = at.calibrate_metrics(model, cal, [cal_cfg.metric], cal_cfg)[cal_cfg.metric]
     for a, c in zip(model.axes, cals):

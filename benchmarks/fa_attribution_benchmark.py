@@ -3,7 +3,7 @@
     python benchmarks/fa_attribution_benchmark.py [--robots scara-1,scara-2,ur5-1,ur3-2]
         [--fit-trajectories 8] [--rows-per-trajectory 1500] [--fa-hours 0.25]
         [--set [calibration.]KEY=VALUE ...] [--uncovered-fit] [--domain-pad F]
-        [--recalibrate] [--refit] [--tag T]
+        [--recalibrate] [--refit] [--kinematics] [--tag T]
 
 Per DEVELOPMENT robot (the zoo protocol: never a held-out one): fit with the defaults as
 the zoo benchmark does (``zoo_episodes.fit_measured``, the zoo's recording seeds and its
@@ -54,7 +54,7 @@ from pwmp.models.core.polyset import min_candidate
 from pwmp.models.fit import autotune as at
 from pwmp.models.fit.fitting import training_matrix
 from pwmp.models.sim.zoo import robot
-from zoo_benchmark import TRUTHS, fit_config_or_exit, simulated
+from zoo_benchmark import TRUTHS, fit_config_or_exit, robot_fit_config, simulated
 from zoo_episodes import calibration_split, fit_measured
 from zoo_robots import SEEDS, TrainedRange, fit_contexts
 from zoo_scoring import Scored, calibrate, oracle_factory, usable
@@ -96,6 +96,9 @@ def parse():
                    help="calibrate a cached model again with today's code")
     p.add_argument("--refit", action="store_true",
                    help="fit again even if the model is in the cache")
+    p.add_argument("--kinematics", action="store_true",
+                   help="fit the arms with their URDF (library rigid_body), as "
+                   "zoo_benchmark.py --kinematics")
     p.add_argument("--tag", default="")
     args = p.parse_args()
     args.fit_config = fit_config_or_exit(p, args.set)
@@ -246,9 +249,9 @@ def primary(r, window_s):
     return CAUSES[7][0]
 
 
-def fitted(fit_rec, args, name):
-    """``zoo_episodes.fit_measured``, its model kept under ``--cache`` (keyed by robot,
-    sizes and ``--set``) unless ``--refit``."""
+def fitted(fit_rec, args, name, cfg):
+    """``zoo_episodes.fit_measured`` with ``cfg``, its model kept under ``--cache``
+    (keyed by robot, sizes, ``--set`` and ``--kinematics``) unless ``--refit``."""
     import hashlib
     from pathlib import Path
 
@@ -260,12 +263,13 @@ def fitted(fit_rec, args, name):
                         or k.startswith("calibration.folds"))
     key = hashlib.sha1(repr((name, args.fit_trajectories, args.rows_per_trajectory,
                              refit_keys) + (("uncovered",) if args.uncovered_fit else ("cover",))
+                            + (("kinematics",) if args.kinematics else ())
                             ).encode()).hexdigest()[:12]
     path = Path(args.cache) / f"fa_model_{name}_{key}.pwmp" if args.cache else None
     if path is not None and path.exists() and not args.refit:
         model, info = loads(path.read_bytes()), {"cached": True}
     else:
-        model, info = fit_measured(fit_rec, args.fit_config, f"{name} defaults")
+        model, info = fit_measured(fit_rec, cfg, f"{name} defaults")
         if path is not None and model is not None:
             path.write_bytes(dumps(model)[0])
     if args.domain_pad is not None:   # the fit's pad is 5 % of the range on each side
@@ -292,7 +296,7 @@ def run_robot(name, motion, args):
     fit_rec, truth = simulated(bot, args.fit_trajectories, dur, SEEDS["fit"], motion,
                                cache=args.cache, contexts=cover)
     TRUTHS[fit_rec.source] = truth
-    model, info = fitted(fit_rec, args, name)
+    model, info = fitted(fit_rec, args, name, robot_fit_config(bot, args))
     poly_ids, cal_ids = calibration_split(fit_rec.trajectory_ids(), args.fit_config)
     cal_rec = fit_rec.select_trajectories(cal_ids)
     cals = usable([a.calibration for a in model.axes])

@@ -24,6 +24,7 @@ from pwmp.models.core.calibration import (
     metric_of,
 )
 from pwmp.models.core.detector import Detector
+from pwmp.models.core.recording import median_dt
 from pwmp.models.fit import autotune as at
 from pwmp.models.sim.oracle import ExactFeatures, OracleModel
 
@@ -122,7 +123,7 @@ def matched_factors(onsets: np.ndarray, target, factors=ETA_FACTORS) -> np.ndarr
 
 def calibrate(scored: Scored, rec, cfg: CalibrationConfig | None = None) -> list[dict]:
     """Per-axis calibration of a peer or the oracle on healthy ``rec`` (every trajectory)."""
-    cfg = cfg or CalibrationConfig()
+    cfg = (cfg or CalibrationConfig()).resolved(median_dt(rec))
     parts, trajs = [], []
     for k in rec.trajectory_ids():
         _, tr = scored.view(rec, k, with_pred=False)

@@ -242,7 +242,8 @@ def _window(text: str):
 
 # ------------------------------------------------------------------ calibration of η
 #: command-line destination -> CalibrationConfig field (the defaults live there)
-_CALIBRATION_FIELDS = {"fa": "fa", "r": "r", "window": "window", "metric": "metric",
+_CALIBRATION_FIELDS = {"fa": "fa", "r": "r", "window": "window", "window_s": "window_s",
+                       "metric": "metric",
                        "eta_method": "method", "quantile": "quantile",
                        "margin": "margin", "folds": "folds"}
 
@@ -252,6 +253,7 @@ def add_calibration_arguments(parser) -> None:
     pwmp.models.core.records.CalibrationConfig default (stored in the model)."""
     from pwmp.models.core.metrics import METRICS
     from pwmp.models.core.records import ETA_METHODS, CalibrationConfig
+    from pwmp.models.fit.fitting import NOISE_ROWS, FitConfig
 
     d = CalibrationConfig()
     c = parser.add_argument_group(
@@ -263,6 +265,9 @@ def add_calibration_arguments(parser) -> None:
                    help=f"windowed metric M of eq. (1) (default {d.metric})")
     c.add_argument("--window", type=positive_int, metavar="T",
                    help=f"window T of M in samples (default {d.window})")
+    c.add_argument("--window-s", type=positive_float, metavar="SECONDS", dest="window_s",
+                   help="window T of M in seconds instead, converted at the recording's "
+                   "rate (overrides --window)")
     c.add_argument("--eta-method", choices=ETA_METHODS,
                    help="rule for η: eq2 (eq. 2 with --fa, --r), quantile (--margin × "
                    "the --quantile of M) or trajmax (--margin × the --quantile of the "
@@ -283,6 +288,11 @@ def add_calibration_arguments(parser) -> None:
                    help="without cross-fitting: share of the trajectories (every "
                    "1/F-th) held out of the fit for η; 0: η on the training rows "
                    "(default pwmp.models.fit.fitting.FitConfig.calibration_holdout)")
+    c.add_argument("--noise-rows", choices=NOISE_ROWS,
+                   help="rows the noise scale σ(x) is learned on: fit (the polynomial-fit "
+                   "rows; η on every held-out row) or calibration (the first half of the "
+                   "held-out trajectories; η on the other half) (default "
+                   f"{FitConfig.noise_rows})")
 
 
 def _calibration_given(args) -> dict:
@@ -290,8 +300,9 @@ def _calibration_given(args) -> dict:
     cal = {f: getattr(args, k) for k, f in _CALIBRATION_FIELDS.items()
            if getattr(args, k, None) is not None}
     out = {"calibration": cal} if cal else {}
-    if getattr(args, "calibration_holdout", None) is not None:
-        out["calibration_holdout"] = args.calibration_holdout
+    for k in ("calibration_holdout", "noise_rows"):
+        if getattr(args, k, None) is not None:
+            out[k] = getattr(args, k)
     return out
 
 
@@ -304,7 +315,9 @@ def format_calibration(model) -> str:
              else "held-out trajectories" if meta else "training rows")
     head = (f"{'axis':>4} {'η':>9} {'rule':>14} {'FA asked':>9} {'FA on cal.':>10} "
             f"{'rows out':>8}")
-    lines = [f"η calibrated on {where}:", head, "-" * len(head)]
+    noise = model.metadata.get("noise_scale")
+    lines = [f"η calibrated on {where}" + (f"; noise scale σ(x) {noise}" if noise else "")
+             + ":", head, "-" * len(head)]
     for a in model.axes:
         c = a.calibration
         if not c.calibrated:

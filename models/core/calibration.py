@@ -70,6 +70,10 @@ def calibrate_axis(cand: np.ndarray, traj: np.ndarray,
     ``unmonitored`` when n_m = 0."""
     if np.shape(cand)[1] == 0:
         return AxisCalibration(unmonitored=NO_POLYNOMIAL, config=cfg)
+    if cfg.window_s:
+        # a caller's slip, not bad input: never turned into a calibration error record
+        raise ValueError("the metric window is still a time: calibrate with "
+                         "CalibrationConfig.resolved(dt)")
     e = min_candidate(cand)
     params = calibrate_metric_params(cfg.metric, e)
     factory = partial(make_metric, cfg.metric, cfg.window, **params)
@@ -146,20 +150,29 @@ def noise_split(traj: np.ndarray, window: int):
 
 def calibrate_model(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.ndarray,
                     cfg: CalibrationConfig | None = None, *,
-                    candidates: list[np.ndarray] | None = None) -> PwmpModel:
+                    candidates: list[np.ndarray] | None = None,
+                    noise_data: tuple[np.ndarray, np.ndarray] | None = None) -> PwmpModel:
     """Fill every axis' calibration from healthy features/torques (rows of ``traj``).
 
     ``candidates`` (one (n, ·) array per axis, in the model's units): the healthy
     candidate errors to calibrate on instead of the model's own on these rows — the
     out-of-fold residuals of :func:`pwmp.models.fit.crossfit.out_of_fold`. With
-    ``cfg.noise_scale`` the first half of the trajectories learns the noise scale
-    σ_a(x) and the other half calibrates η on e/σ (one trajectory: both on it), when
-    each half holds enough windows (:func:`noise_split`); otherwise every row
-    calibrates η on e itself. ``model.metadata["noise_scale"]`` says which.
+    ``cfg.noise_scale``, σ_a(x) is learned on ``noise_data`` = (X, τ) when given (the
+    polynomial-fit rows, ``FitConfig.noise_rows`` "fit": the shape of the healthy
+    scale over the state from every fit row, its level left to η) and η on every row
+    here; without it the first half of the trajectories learns σ_a(x) and the other
+    half calibrates η on e/σ (one trajectory: both on it), when each half holds enough
+    windows (:func:`noise_split`); otherwise every row calibrates η on e itself.
+    ``model.metadata["noise_scale"]`` says which.
     """
-    cfg = cfg or CalibrationConfig.from_dict(model.metadata.get("fit_config", {}).get(
-        "calibration", {}))
+    cfg = (cfg or CalibrationConfig.from_dict(model.metadata.get("fit_config", {}).get(
+        "calibration", {}))).resolved(model.features.dt)
     learns_noise = isinstance(model, PwmpModel)  # an oracle or a peer has no σ(x)
+    if cfg.noise_scale and learns_noise and noise_data is not None:
+        model.metadata["noise_scale"] = ("learned on the polynomial-fit rows (η on every "
+                                         "calibration row)")
+        fit_noise_scales(model, noise_data[0], noise_data[1], None, cfg.noise_floor)
+        return _calibrate_axes(model, X, tau, traj, cfg, candidates, learns_noise)
     split = noise_split(traj, cfg.window) if cfg.noise_scale and learns_noise else None
     if cfg.noise_scale and learns_noise:
         model.metadata["noise_scale"] = (
@@ -178,6 +191,11 @@ def calibrate_model(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.n
     elif learns_noise:
         for a in model.axes:
             a.noise = None
+    return _calibrate_axes(model, X, tau, traj, cfg, candidates, learns_noise)
+
+
+def _calibrate_axes(model, X, tau, traj, cfg, candidates, learns_noise):
+    """η of every axis on these rows, as the detector sees them (σ(x) already set)."""
     if candidates is None:
         errors = model.detection_errors(X, tau)
     else:  # as the detector sees them (an oracle or a peer has no σ(x))

@@ -13,7 +13,7 @@ a model id does not depend on the record types).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
 from pwmp.models.core.errors import PwmpError
@@ -52,11 +52,14 @@ class CalibrationConfig:
     every trajectory); below 2, one held-out share of the trajectories
     (``FitConfig.calibration_holdout``). ``noise_scale``: divide e by the healthy scale
     σ_a(x) (:class:`~pwmp.models.core.noise.NoiseScale`), never below ``noise_floor`` ×
-    its global scale. The one source of these defaults.
+    its global scale. ``window``: T of eq. (1) in samples; ``window_s`` > 0 gives it in
+    seconds instead, converted at the recording's sample period (:meth:`resolved`).
+    The one source of these defaults.
     """
 
     metric: str = "mean"
     window: int = 250
+    window_s: float = 0.0
     fa: float = 0.01
     r: int = 2
     method: str = "eq2"
@@ -66,12 +69,29 @@ class CalibrationConfig:
     folds: int = 0
     noise_floor: float = 0.25
 
+    def resolved(self, dt: float) -> CalibrationConfig:
+        """This config with the window in samples for the sample period ``dt``: itself
+        without ``window_s``, else ``window`` = round(``window_s`` / dt) (at least 1)
+        and ``window_s`` 0."""
+        if self.window_s == 0:
+            return self
+        if not (math.isfinite(self.window_s) and self.window_s > 0):
+            raise PwmpError(f"metric window must be a positive time, got "
+                            f"window_s={self.window_s!r}")
+        if not (math.isfinite(dt) and dt > 0):
+            raise PwmpError(f"sample period must be positive, got {dt}")
+        return replace(self, window=max(1, round(self.window_s / dt)), window_s=0.0)
+
     def to_dict(self) -> dict:
         """The file's map. ``margin`` only when it is not 1 (a file older than the key
-        means 1); ``folds`` never: which data η came from is the model's
-        ``metadata["calibration_data"]`` (``folds`` there when cross-fitted)."""
+        means 1); ``window_s`` only while it is not converted to samples (what the
+        detector uses, :meth:`resolved`; a file older than the key holds samples); ``folds``
+        never: which data η came from is the model's ``metadata["calibration_data"]``
+        (``folds`` there when cross-fitted)."""
         d = asdict(self)
         del d["folds"]
+        if d["window_s"] == 0.0:
+            del d["window_s"]
         if d["margin"] == 1.0:
             del d["margin"]
         if d["noise_floor"] == 0.25:   # what a file older than the key used

@@ -116,6 +116,7 @@ def trajectories(model, rec: Recording, *, with_pred: bool = True) -> Iterator[T
 def calibrate_metrics(model, rec: Recording, metrics: Sequence[str],
                       cfg: CalibrationConfig) -> dict[str, list[AxisCalibration]]:
     """Per metric, each axis' calibration (``calibrate_axis``) on healthy ``rec``."""
+    cfg = cfg.resolved(model.features.dt)
     X, valid = model.features.transform(rec)
     cands = model.detection_errors(X[valid], model.features.torque(rec)[valid])
     traj = rec.trajectory[valid]
@@ -421,7 +422,7 @@ def score_model(model, cal_rec: Recording, test_rec: Recording, cal_cfg: Calibra
     dirs = fault_directions(test_rec, kinds)
     exc = Excitation(cal_rec, excitation)
     qd_all = velocity(test_rec)
-    window = int(cal_cfg.window)
+    window = int(cal_cfg.resolved(model.features.dt).window)
     hits, delays, n = 0, [], 0
     hits_axis, n_axis = [0] * model.n_axes, [0] * model.n_axes
     for tr in trajectories(model, test_rec):
@@ -509,7 +510,9 @@ def autotune(rec: Recording, base: object | None = None, auto: AutoConfig | None
     cal_cfg = CalibrationConfig.from_dict(base.calibration)
     overrides = {k: v for k, v in (("fa", auto.fa), ("metric", auto.metric),
                                    ("window", auto.window)) if v is not None}
-    cal_cfg = replace(cal_cfg, **overrides)
+    if auto.window is not None:   # samples asked: a time in the base config yields
+        overrides["window_s"] = 0.0
+    cal_cfg = replace(cal_cfg, **overrides).resolved(median_dt(rec))
     print(f"pwmp fit --auto: {train_ids.size} training, {cal_ids.size} calibration, "
           f"{test_ids.size} fault-test trajectories; metric {cal_cfg.metric} "
           f"(T={cal_cfg.window}), FA {cal_cfg.fa:g}, r {cal_cfg.r}; faults "

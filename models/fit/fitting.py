@@ -101,6 +101,11 @@ class FitConfig:
     ``context_terms`` empty: the library's (:data:`LIBRARY_CONTEXT_TERMS`);
     ``shared_parameters`` (``context_terms="continuous"``): one set of inertial
     parameters for all axes (:class:`~pwmp.models.fit.payload_range.PayloadRangeFitter`).
+    ``noise_rows`` (with a calibration holdout): the rows the noise scale σ_a(x) is
+    learned on, ``"calibration"`` the first half of the held-out trajectories (η on the
+    other half; :func:`~pwmp.models.core.calibration.calibrate_model`) or ``"fit"`` the
+    polynomial-fit rows (η then on every held-out row: on the development arms a
+    half of the false alarms for 7 points of detection, docs/detection.md).
     The remaining fields are those
     of :class:`~pwmp.models.fit.algorithm.PiecewisePolynomialFitter`,
     :class:`~pwmp.models.fit.merging.SegmentMergingFitter` and
@@ -151,6 +156,7 @@ class FitConfig:
     jobs: int = 0
     calibration: dict = field(default_factory=dict)
     calibration_holdout: float = 0.25
+    noise_rows: str = "calibration"
     coverage_target: float = COVERAGE_TARGET
     consolidate: bool = True
     reuse_design: bool = False
@@ -513,6 +519,10 @@ def fit_library(cfg: FitConfig, n_axes: int, norm: Normalizer):
                         q_scale=norm.scale_[:n_axes], axis_kinds=kinds, **params)
 
 
+#: the rows σ_a(x) may be learned on (FitConfig.noise_rows)
+NOISE_ROWS = ("fit", "calibration")
+
+
 def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
               calibrate=None) -> PwmpModel:
     """Fit every requested axis of ``rec`` (Algorithm 1) and calibrate η.
@@ -527,6 +537,9 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     cfg = cfg or FitConfig()
     if cfg.fit_mode not in MODES:
         raise PwmpError(f"unknown mode {cfg.fit_mode!r} (choose from {MODES})")
+    if cfg.noise_rows not in NOISE_ROWS:
+        raise PwmpError(f"unknown noise_rows {cfg.noise_rows!r} (choose from "
+                        f"{', '.join(NOISE_ROWS)})")
     # the model stores the mode it ran
     cfg = replace(cfg, mode=cfg.fit_mode, context_terms=cfg.fit_context_terms)
     cal_rec = None
@@ -638,6 +651,8 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
             calibrate = partial(calibrate, candidates=out_of_fold(
                 model, rec, X, tau, traj, cfg, folds, fit_model))
         elif cal_rec is not None:
+            if cfg.noise_rows == "fit":   # σ(x) from the polynomial-fit rows
+                calibrate = partial(calibrate, noise_data=(X, tau))
             X, tau, traj = training_matrix(cal_rec, spec)
             model.metadata["calibration_data"] = {
                 "n_trajectories": int(np.unique(traj).size), "n_samples": int(X.shape[0]),
@@ -647,7 +662,8 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
                    if a.calibration.calibrated]
         lines = data_warnings(model.metadata["training"],
                               model.metadata.get("calibration_data"), dt=spec.dt,
-                              window=windows[0] if windows else CalibrationConfig.window)
+                              window=windows[0] if windows else CalibrationConfig.from_dict(
+                                  cfg.calibration).resolved(spec.dt).window)
         if lines:
             model.metadata["data_warnings"] = lines
             warn_data(lines)

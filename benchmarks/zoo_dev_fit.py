@@ -1,0 +1,61 @@
+"""The zoo's development fit of one arm, shared by the diagnostic benchmarks
+(``stencil_pair_benchmark.py``, ``residual_budget_benchmark.py``): the fit recording of
+``zoo_benchmark.py`` (seed 11, the contexts covered, 16 trajectories of 6000 rows)
+fitted with today's defaults and the arm's URDF (``--kinematics``), and the moving mean
+of eq. (1) over whole arrays."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from _common import OUT, log, save_json
+from pwmp.models.core.calibration import calibrate_model
+from pwmp.models.fit.fitting import FitConfig, fit_model
+from pwmp.models.sim.zoo import robot
+from zoo_benchmark import simulated
+from zoo_robots import SEEDS, fit_contexts, with_kinematics
+
+N_FIT, ROWS = 16, 6000
+
+
+def duration(bot) -> float:
+    """Seconds per trajectory (6000 rows, 6-30 s: the zoo benchmark's sizes)."""
+    return float(np.clip(ROWS / bot.rate_hz, 6.0, 30.0))
+
+
+def development_fit(name, motion, cache):
+    """(robot, fit recording, its truth, fitted and calibrated model, FitConfig)."""
+    bot = robot(name)
+    cfg = with_kinematics(FitConfig(), bot)
+    rec, truth = simulated(bot, N_FIT, duration(bot), SEEDS["fit"], motion, cache=cache,
+                           contexts=fit_contexts(bot, N_FIT, cfg.calibration_holdout))
+    return bot, rec, truth, fit_model(rec, cfg, calibrate=calibrate_model), cfg
+
+
+def false_alarm_chunk(bot, motion, chunk, cache):
+    """Chunk ``chunk`` (20 trajectories) of the zoo's healthy false-alarm recordings:
+    its seed and shift start, as ``zoo_benchmark.false_alarm_hours`` draws them."""
+    dur = duration(bot)
+    return simulated(bot, 20, dur, SEEDS["false_alarms"] * 1000 + chunk, motion,
+                     chunk * 20 * dur, cache)
+
+
+def moving_mean(e: np.ndarray, T: int) -> np.ndarray:
+    """M of eq. (1), metric ``mean``, on (n, A): (n − T + 1, A); NaN rows (out of
+    domain) count 0 (a crude stand-in for the detector's in-domain window, the same
+    for every residual compared)."""
+    x = np.where(np.isfinite(e), e, 0.0)
+    c = np.vstack([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
+    return (c[T:] - c[:-T]) / T
+
+
+def write_outputs(script: str, stem: str, tag: str, results: list, report) -> None:
+    """Print ``report(results, command)`` and write it to ``benchmarks/out/{stem}{tag}.md``
+    beside the JSON of the command and the results."""
+    cmd = " ".join([f"python benchmarks/{script}", *sys.argv[1:]])
+    text = report(results, cmd)
+    print(text)
+    (OUT / f"{stem}{tag}.md").write_text(text)
+    save_json(f"{stem}{tag}.json", {"command": cmd, "robots": results})
+    log(f"wrote {OUT / f'{stem}{tag}.md'}")

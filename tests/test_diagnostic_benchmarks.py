@@ -1,0 +1,44 @@
+"""Pure pieces of the development diagnostics (benchmarks/stencil_pair_benchmark.py,
+benchmarks/residual_budget_benchmark.py): the moving mean they score and the share of
+variance a term explains."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+sys.path.insert(0, str(BENCH))
+
+pytest.importorskip("pinocchio")   # the benchmarks import the zoo's arms
+
+from residual_budget_benchmark import explained  # noqa: E402
+from zoo_dev_fit import moving_mean  # noqa: E402
+
+from pwmp.models.core.metrics import windowed_metric  # noqa: E402
+
+
+def test_moving_mean_is_eq1s_mean_metric_on_complete_windows():
+    e = np.random.default_rng(0).exponential(0.1, (500, 3))
+    ours = moving_mean(e, 50)
+    ref = np.column_stack([windowed_metric(e[:, [a]], "mean", 50)[0] for a in range(3)])
+    assert ours.shape == (451, 3)
+    np.testing.assert_allclose(ours, ref[49:], rtol=1e-12)
+
+
+def test_moving_mean_counts_out_of_domain_rows_as_zero():
+    e = np.ones((10, 1))
+    e[3] = np.nan
+    assert moving_mean(e, 5)[:, 0].tolist() == [0.8, 0.8, 0.8, 0.8, 1.0, 1.0]
+
+
+def test_explained_share_of_variance():
+    rng = np.random.default_rng(1)
+    t = rng.standard_normal(2000)
+    r = 2.0 * t + 0.5 + 0.5 * rng.standard_normal(2000)
+    assert explained(r, t[:, None]) == pytest.approx(4.0 / 4.25, abs=0.03)
+    assert explained(r, rng.standard_normal((2000, 1))) < 0.01
+    assert np.isnan(explained(np.ones(10), t[:10, None]))
