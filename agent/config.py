@@ -194,7 +194,7 @@ _ALARM_TIMING = ("on_delay", "off_delay", "clear_ratio", "domain_delay")
 _ALARMS = AlarmParams()
 
 #: ``[detector]`` keys of earlier versions that nothing read: refused with the reason
-_CALIBRATED = ("window", "fa", "r")
+_CALIBRATED = ("window", "window_s", "fa", "r")
 
 SUBSCRIBE = ("auto", "robot", "prefix")
 SHARED_FROM = 8

@@ -276,12 +276,15 @@ def fitted(fit_rec, args, name, cfg):
         span = (model.x_hi - model.x_lo) / 1.1
         lo, hi = model.x_lo + 0.05 * span, model.x_hi - 0.05 * span
         model.x_lo, model.x_hi = lo - args.domain_pad * span, hi + args.domain_pad * span
-    if cal.folds < 2 and (cal != model.axes[0].calibration.config
+    stored = model.axes[0].calibration.config
+    if cal.folds < 2 and (cal.resolved(model.features.dt) != stored
                           or args.domain_pad is not None or args.recalibrate):
-        _, cal_ids = calibration_split(fit_rec.trajectory_ids(), args.fit_config)
+        poly_ids, cal_ids = calibration_split(fit_rec.trajectory_ids(), args.fit_config)
         X, tau, traj = training_matrix(fit_rec.select_trajectories(cal_ids),
                                        model.features)
-        calibrate_model(model, X, tau, traj, cal)
+        noise = (training_matrix(fit_rec.select_trajectories(poly_ids), model.features)[:2]
+                 if args.fit_config.noise_rows == "fit" else None)
+        calibrate_model(model, X, tau, traj, cal, noise_data=noise)
         log(f"  {name}: recalibrated with {cal}")
     return model, info
 

@@ -28,7 +28,8 @@ no noise scale) of:
 - **fitted, tool known** (arms with two tools): one model per tool, each fitted like
   the default on the fit rows of its tool (the default's stencil), each row scored by
   the model of the tool it ran with (in the default's y_scale units): what knowing
-  the tool would gain.
+  the tool would gain. It is compared with the default on the rows both cover
+  (**fitted, rows of tool known**; the share left out per axis is in the JSON).
 
 The model absorbs part of a term into its other columns, so the size of a term is not
 what it leaves: per axis, the share of the variance of the fitted model's signed
@@ -55,7 +56,7 @@ from zoo_dev_fit import development_fit, false_alarm_chunk, moving_mean, write_o
 from zoo_episodes import calibration_split
 
 PARTS = ("fitted", "oracle", "load friction", "warm-up", "fitted, load-corrected",
-         "fitted, tool known")
+         "fitted, tool known", "fitted, rows of tool known")
 #: smooth sign scale (rad/s) of the load-friction correction
 EPS = 0.01
 TERMS = ("load friction", "warm-up", "both")
@@ -168,6 +169,7 @@ def run_robot(name, motion, args):
     frec, truth = false_alarm_chunk(bot, motion, 0, args.cache)
     M = {p: [] for p in PARTS}
     rows = {"r": [], "load friction": [], "warm-up": []}
+    out_known, rows_seen = np.zeros(n, dtype=np.int64), 0
     for k in frec.trajectory_ids():
         sub = frec.select_trajectories([k])
         X, valid = model.features.transform(sub)
@@ -188,14 +190,19 @@ def run_robot(name, motion, args):
         corrected[~np.isfinite(e)] = np.nan
         known = (np.full_like(e, np.nan) if per_tool is None else
                  tool_known_errors(model, per_tool, X, tau, truth.tool[sel]))
+        both = np.isfinite(known) & np.isfinite(e)   # rows both models cover
+        known[~both] = np.nan
+        out_known += (~both).sum(axis=0)
+        rows_seen += e.shape[0]
         for p, v in zip(PARTS, (e, oracle / scale, np.abs(load) / scale,
-                                np.abs(warm) / scale, corrected, known)):
+                                np.abs(warm) / scale, corrected, known,
+                                np.where(both, e, np.nan))):
             M[p].append(moving_mean(v, T))
         for key, v in (("r", r), ("load friction", load / scale), ("warm-up", warm / scale)):
             rows[key].append(v[inside])
     rms = {p: np.sqrt(np.mean(np.vstack(v) ** 2, axis=0)).tolist() for p, v in M.items()}
     if per_tool is None:
-        rms["fitted, tool known"] = None
+        rms["fitted, tool known"] = rms["fitted, rows of tool known"] = None
     R, L, W = (np.vstack(rows[k]) for k in ("r", "load friction", "warm-up"))
     r2 = {"load friction": [explained(R[:, a], L[:, [a]]) for a in range(n)],
           "warm-up": [explained(R[:, a], W[:, [a]]) for a in range(n)],
@@ -205,6 +212,8 @@ def run_robot(name, motion, args):
         f"{np.round(rms['load friction'], 4).tolist()}")
     return {"robot": name, "rate_hz": bot.rate_hz, "window": T, "rms_M": rms, "r2": r2,
             "load_slopes": mu.tolist(),
+            "tool_known_rows_left_out": None if per_tool is None
+            else (out_known / rows_seen).tolist(),
             "hours": frec.n_samples * model.features.dt / 3600.0,
             "wall_s": time.perf_counter() - t0}
 
@@ -212,8 +221,9 @@ def run_robot(name, motion, args):
 def report(results, cmd):
     lines = [f"`{cmd}`", "",
              "RMS over windows of the moving mean M (units of y_scale, no noise scale) per "
-             "axis, on 20 healthy trajectories; the last column: load friction over fitted "
-             "per axis.", "",
+             "axis, on 20 healthy trajectories; then per axis the load friction, the "
+             "load-corrected fit and the tool-known models over the fitted model (the "
+             "last on the rows both cover), and the fitted μ of the correction.", "",
              "| robot (Hz, T) | " + " | ".join(PARTS) + " | load / fitted | corrected / fitted "
              "| tool known / fitted | μ per axis |",
              "|---|" + "---|" * (len(PARTS) + 4)]
@@ -226,7 +236,8 @@ def report(results, cmd):
                      + " | " + " ".join(f"{x:.2f}" for x in
                                         v["fitted, load-corrected"] / v["fitted"])
                      + " | " + " ".join(f"{x:.2f}" for x in
-                                        v["fitted, tool known"] / v["fitted"])
+                                        v["fitted, tool known"]
+                                        / v["fitted, rows of tool known"])
                      + " | " + " ".join(f"{x:.3f}" for x in r["load_slopes"]) + " |")
     lines += ["", "Share of the variance of the fitted model's signed residual explained by "
               "each term (R² per axis, rows in every axis' domain):", "",

@@ -72,6 +72,19 @@ def test_cli_fit_takes_the_window_in_seconds(tmp_path, capsys):
     m = load_model(out)
     assert m.metadata["fit_config"]["calibration"] == {"window_s": 0.2}
     assert m.axes[0].calibration.metric.window == 50       # 0.2 s at 250 Hz
+    assert main(["fit", str(data), "-o", str(out), "--degree", "2", "--max-iter", "60",
+                 "--axes", "1", "--window", "50", "--window-s", "0.4"]) == 0
+    capsys.readouterr()
+    assert load_model(out).axes[0].calibration.metric.window == 100   # the time wins
     with pytest.raises(SystemExit) as info:
         main(["fit", str(data), "-o", str(out), "--window-s", "-1"])
     assert info.value.code == 2 and "--window-s" in capsys.readouterr().err
+
+
+def test_a_bad_window_in_the_fit_config_fails_before_the_fit():
+    rec = simulate(4, 8.0, seed=5)
+    for bad in (-1.0, "half a second"):
+        with pytest.raises(PwmpError, match="positive time"):
+            fit_model(rec, FitConfig(degree=2, max_iter=60, axes=[1],
+                                     calibration={"window_s": bad}),
+                      calibrate=calibrate_model)

@@ -21,38 +21,48 @@ FIT = {"degree": 2, "max_iter": 60, "jobs": 1, "axes": [1, 2]}
 
 @pytest.fixture(scope="module")
 def rec():
-    return simulate(8, 12.0, seed=4)
+    # 16 trajectories of 30 s: 4 held out, 60 windows of 250 rows per half
+    return simulate(16, 30.0, seed=4)
 
 
-def test_fit_rows_learn_sigma_and_every_calibration_row_sets_eta(rec):
-    model = fit_model(rec, FitConfig(**FIT, noise_rows="fit"), calibrate=calibrate_model)
+@pytest.fixture(scope="module")
+def fits(rec):
+    return {rows: fit_model(rec, FitConfig(**FIT, noise_rows=rows), calibrate=calibrate_model)
+            for rows in ("calibration", "fit")}
+
+
+def test_default_splits_the_calibration_trajectories(fits):
+    assert FitConfig().noise_rows == "calibration"
+    model = fits["calibration"]
+    assert model.metadata["noise_scale"].startswith(
+        "learned on the first half of the calibration trajectories")
+    assert all(a.noise is not None for a in model.axes)
+
+
+def test_fit_rows_learn_sigma_and_every_calibration_row_sets_eta(rec, fits):
+    model = fits["fit"]
     assert model.metadata["noise_scale"].startswith("learned on the polynomial-fit rows")
     fit_ids, cal_ids = calibration_split(rec.trajectory_ids(), 0.25)
     Xf, tf, _ = training_matrix(rec.select_trajectories(fit_ids), model.features)
     Xc, tc, trc = training_matrix(rec.select_trajectories(cal_ids), model.features)
     again = calibrate_model(copy.deepcopy(model), Xc, tc, trc, noise_data=(Xf, tf))
-    for a, b in zip(model.axes, again.axes):
-        assert a.noise is not None
+    for a, b, c in zip(model.axes, again.axes, fits["calibration"].axes):
         assert np.array_equal(a.noise.table_, b.noise.table_)
         assert a.calibration == b.calibration
+        # another σ(x) than the one learned on half the calibration rows
+        assert not np.array_equal(a.noise.table_, c.noise.table_)
         # η on every calibration row: every complete window of the held-out rows
         assert a.calibration.eta.n_windows + a.calibration.eta.n_out_of_domain == (
             trc.size - np.unique(trc).size * (a.calibration.metric.window - 1))
+        assert c.calibration.eta.n_windows < a.calibration.eta.n_windows
 
 
-def test_default_keeps_the_split_of_the_calibration_trajectories(rec):
-    assert FitConfig().noise_rows == "calibration"
-    model = fit_model(rec, FitConfig(**FIT), calibrate=calibrate_model)
-    note = model.metadata["noise_scale"]
-    assert note.startswith("learned on the first half") or note.startswith("not learned")
-    fit = fit_model(rec, FitConfig(**FIT, noise_rows="fit"), calibrate=calibrate_model)
-    assert [a.calibration.eta.eta for a in fit.axes] != [
-        a.calibration.eta.eta for a in model.axes]
-
-
-def test_unknown_noise_rows_fails_in_one_line(rec):
+def test_bad_noise_rows_fail_in_one_line(rec):
     with pytest.raises(PwmpError, match="unknown noise_rows 'both'"):
         fit_model(rec, FitConfig(**FIT, noise_rows="both"), calibrate=calibrate_model)
+    with pytest.raises(PwmpError, match="needs the calibration holdout"):
+        fit_model(rec, FitConfig(**FIT, noise_rows="fit", calibration={"folds": 3}),
+                  calibrate=calibrate_model)
 
 
 def test_cli_fit_names_the_noise_rows(tmp_path, capsys):

@@ -73,14 +73,19 @@ class CalibrationConfig:
         """This config with the window in samples for the sample period ``dt``: itself
         without ``window_s``, else ``window`` = round(``window_s`` / dt) (at least 1)
         and ``window_s`` 0."""
-        if self.window_s == 0:
+        try:
+            window_s = float(self.window_s)
+        except (TypeError, ValueError):
+            raise PwmpError(f"metric window must be a positive time, got "
+                            f"window_s={self.window_s!r}") from None
+        if window_s == 0:
             return self
-        if not (math.isfinite(self.window_s) and self.window_s > 0):
+        if not (math.isfinite(window_s) and window_s > 0):
             raise PwmpError(f"metric window must be a positive time, got "
                             f"window_s={self.window_s!r}")
         if not (math.isfinite(dt) and dt > 0):
             raise PwmpError(f"sample period must be positive, got {dt}")
-        return replace(self, window=max(1, round(self.window_s / dt)), window_s=0.0)
+        return replace(self, window=max(1, round(window_s / dt)), window_s=0.0)
 
     def to_dict(self) -> dict:
         """The file's map. ``margin`` only when it is not 1 (a file older than the key

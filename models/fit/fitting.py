@@ -532,7 +532,9 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     ``folds`` ≥ 2 in ``cfg.calibration`` on the out-of-fold residuals of every
     trajectory (:mod:`pwmp.models.fit.crossfit`, passed as ``candidates=``), else on
     every ``1/cfg.calibration_holdout``-th trajectory, held out of the fit (when there
-    are at least 4), else on the training rows.
+    are at least 4; with ``cfg.noise_rows`` "fit" the polynomial-fit rows are passed as
+    ``noise_data=(X, tau)``), else on the training rows (``noise_rows`` then has
+    nothing to choose: ``metadata["noise_scale"]`` says what σ(x) was learned on).
     """
     cfg = cfg or FitConfig()
     if cfg.fit_mode not in MODES:
@@ -540,6 +542,10 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     if cfg.noise_rows not in NOISE_ROWS:
         raise PwmpError(f"unknown noise_rows {cfg.noise_rows!r} (choose from "
                         f"{', '.join(NOISE_ROWS)})")
+    cal_cfg = CalibrationConfig.from_dict(cfg.calibration)
+    if cfg.noise_rows == "fit" and cal_cfg.folds >= 2:
+        raise PwmpError("noise_rows 'fit' needs the calibration holdout: cross-fitting "
+                        "(folds >= 2) learns σ(x) from the out-of-fold residuals")
     # the model stores the mode it ran
     cfg = replace(cfg, mode=cfg.fit_mode, context_terms=cfg.fit_context_terms)
     cal_rec = None
@@ -551,6 +557,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
             cal_rec = rec.select_trajectories(cal_ids)
             rec = rec.select_trajectories(fit_ids)
     spec = cfg.feature_spec(rec.n_axes, median_dt(rec), rec)
+    cal_cfg.resolved(spec.dt)   # a bad metric window fails here, before the fit
     X, tau, traj = training_matrix(rec, spec)
     if X.shape[0] <= cfg.n_min:
         raise PwmpError(f"only {X.shape[0]} samples with complete features")
@@ -662,8 +669,8 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
                    if a.calibration.calibrated]
         lines = data_warnings(model.metadata["training"],
                               model.metadata.get("calibration_data"), dt=spec.dt,
-                              window=windows[0] if windows else CalibrationConfig.from_dict(
-                                  cfg.calibration).resolved(spec.dt).window)
+                              window=windows[0] if windows
+                              else cal_cfg.resolved(spec.dt).window)
         if lines:
             model.metadata["data_warnings"] = lines
             warn_data(lines)
