@@ -88,3 +88,12 @@ def test_a_bad_window_in_the_fit_config_fails_before_the_fit():
             fit_model(rec, FitConfig(degree=2, max_iter=60, axes=[1],
                                      calibration={"window_s": bad}),
                       calibrate=calibrate_model)
+
+
+def test_auto_scoring_converts_the_time_at_the_models_rate():
+    from pwmp.models.fit.autotune import calibrate_metrics
+
+    rec = simulate(4, 8.0, seed=3, rate_hz=125.0)
+    model = fit_model(rec, FitConfig(degree=2, max_iter=60, jobs=1, axes=[1]))
+    cals = calibrate_metrics(model, rec, ["mean", "count"], CalibrationConfig(window_s=0.4))
+    assert {c.metric.window for v in cals.values() for c in v} == {50}
