@@ -52,6 +52,7 @@ from pwmp.models.core.records import CalibrationConfig
 from pwmp.models.core.calibration import calibrate_model
 from pwmp.models.core.recording import Recording
 from pwmp.models.fit.fitting import fit_model, training_matrix
+from pwmp.models.sim.oracle import OracleModel
 from zoo_dev_fit import development_fit, false_alarm_chunk, moving_mean, write_outputs
 from zoo_episodes import calibration_split
 
@@ -180,10 +181,8 @@ def run_robot(name, motion, args):
         if not np.allclose(np.abs(r[inside]), e[inside], rtol=1e-9, atol=1e-12):
             raise SystemExit("residual_budget_benchmark: the signed residual does not "
                              "reproduce the model's e")
-        oracle = None
-        for c in bot.contexts(truth, k):
-            o = np.abs(tau - bot.inverse_dynamics(X[:, :n], X[:, n:2 * n], X[:, 2 * n:], c))
-            oracle = o if oracle is None else np.minimum(oracle, o)
+        oracle = OracleModel(model.features, scale, robot=bot,
+                             payloads=bot.contexts(truth, k)).residuals(X, tau)
         sel = np.flatnonzero(truth.trajectory == k)[valid]
         load, warm = _exact_parts(bot, truth, sel, float(truth.warmth[k]))
         corrected = np.abs(r - mu * load_term(model, X, tau))
@@ -194,7 +193,7 @@ def run_robot(name, motion, args):
         known[~both] = np.nan
         out_known += (~both).sum(axis=0)
         rows_seen += e.shape[0]
-        for p, v in zip(PARTS, (e, oracle / scale, np.abs(load) / scale,
+        for p, v in zip(PARTS, (e, oracle, np.abs(load) / scale,
                                 np.abs(warm) / scale, corrected, known,
                                 np.where(both, e, np.nan))):
             M[p].append(moving_mean(v, T))

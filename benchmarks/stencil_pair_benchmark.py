@@ -40,6 +40,7 @@ from eta_rules_benchmark import development_robots
 from pwmp.models.core.calibration import calibrate_axis
 from pwmp.models.core.polyset import min_candidate
 from pwmp.models.core.records import CalibrationConfig
+from pwmp.models.sim.oracle import OracleModel
 from zoo_dev_fit import development_fit, false_alarm_chunk, moving_mean, write_outputs
 from zoo_episodes import calibration_split
 
@@ -74,16 +75,11 @@ class Residuals:
         return X[ok], X2[ok], self.spec.torque(sub)[ok]
 
     def oracle(self, X, X2, tau, contexts):
-        """(e at h, e at the pair): min over the contexts (and the stencils)."""
-        n = self.bot.n_axes
-        e1 = e2 = None
-        for c in contexts:
-            p1 = self.bot.inverse_dynamics(X[:, :n], X[:, n:2 * n], X[:, 2 * n:], c)
-            p2 = self.bot.inverse_dynamics(X2[:, :n], X2[:, n:2 * n], X2[:, 2 * n:], c)
-            a, b = np.abs(tau - p1) / self.scale, np.abs(tau - p2) / self.scale
-            e1 = a if e1 is None else np.minimum(e1, a)
-            e2 = b if e2 is None else np.minimum(e2, b)
-        return e1, np.minimum(e1, e2)
+        """(e at h, e at the pair): the oracle's eq. (5) over the contexts, then the
+        smaller of the two stencils'."""
+        oracle = OracleModel(self.spec, self.scale, robot=self.bot, payloads=contexts)
+        e1 = oracle.residuals(X, tau)
+        return e1, np.minimum(e1, oracle.residuals(X2, tau))
 
     def fitted(self, X, X2, tau):
         e1 = np.column_stack([min_candidate(c) for c in self.model.detection_errors(X, tau)])

@@ -76,8 +76,7 @@ class CalibrationConfig:
         try:
             window_s = float(self.window_s)
         except (TypeError, ValueError):
-            raise PwmpError(f"metric window must be a positive time, got "
-                            f"window_s={self.window_s!r}") from None
+            window_s = math.nan   # not a number: refused below, with the value given
         if window_s == 0:
             return self
         if not (math.isfinite(window_s) and window_s > 0):

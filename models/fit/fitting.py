@@ -557,7 +557,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
             cal_rec = rec.select_trajectories(cal_ids)
             rec = rec.select_trajectories(fit_ids)
     spec = cfg.feature_spec(rec.n_axes, median_dt(rec), rec)
-    cal_cfg.resolved(spec.dt)   # a bad metric window fails here, before the fit
+    cal_cfg = cal_cfg.resolved(spec.dt)   # a bad metric window fails here, before the fit
     X, tau, traj = training_matrix(rec, spec)
     if X.shape[0] <= cfg.n_min:
         raise PwmpError(f"only {X.shape[0]} samples with complete features")
@@ -669,8 +669,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
                    if a.calibration.calibrated]
         lines = data_warnings(model.metadata["training"],
                               model.metadata.get("calibration_data"), dt=spec.dt,
-                              window=windows[0] if windows
-                              else cal_cfg.resolved(spec.dt).window)
+                              window=windows[0] if windows else cal_cfg.window)
         if lines:
             model.metadata["data_warnings"] = lines
             warn_data(lines)
