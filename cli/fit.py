@@ -26,7 +26,8 @@ CONTEXT_TERMS = ("all", "payload", "continuous")  # pwmp.models.fit.contexts.CON
 _CONFIG_FIELDS = ("th", "degree", "library", "urdf", "urdf_joints", "axis_kinds",
                   "solver", "mode", "axes",
                   "seed", "jobs", "max_iter", "n_min", "merge_ratio", "block_s",
-                  "context_terms", "shared_parameters", "coverage_target")
+                  "context_terms", "shared_parameters", "payload_directions",
+                  "coverage_target")
 
 
 def _mode_text(cfg) -> str:
@@ -36,7 +37,8 @@ def _mode_text(cfg) -> str:
     if cfg.fit_context_terms == "continuous":
         return ("clustered, a continuous payload range, "
                 + ("one set of inertial parameters" if cfg.shared_parameters
-                   else "free coefficients per axis"))
+                   else "free coefficients per axis")
+                + (", a second direction" if cfg.payload_directions == 2 else ""))
     return f"clustered, {cfg.fit_context_terms} contexts"
 
 
@@ -140,6 +142,10 @@ def add_arguments(parser) -> None:
                    help="continuous payload range: fit each axis' regressor "
                    "coefficients on its own instead of one set of inertial parameters "
                    "for all axes")
+    g.add_argument("--payload-directions", type=int, choices=(1, 2), metavar="K",
+                   help="continuous payload range: directions of the last link's "
+                   "parameters each sample estimates, 1 (a payload mass) or 2 (and a "
+                   "tool's second direction)")
     g.add_argument("--merge-ratio", type=positive_float, metavar="R",
                    help="merged mode: a merge may raise M_q of eq. (22) to at most R "
                    "times that of its parts")
@@ -180,13 +186,19 @@ def add_arguments(parser) -> None:
         "ones, inject the faults of eqs. (30)-(32) into others and keep the pair that "
         "detects most among those within the false-alarm constraint (ties: fewer "
         "coefficients); refused (exit 2, with what to change) when no pair detects "
-        "anything or none meets the constraint; --th/--degree are then ignored")
+        "anything or none meets the constraint; --th/--degree are then ignored. With a "
+        "URDF the candidates are the payload directions (--auto-directions) instead")
     a.add_argument("--auto", action="store_true",
-                   help="choose th and degree by measured detectability")
+                   help="choose th and degree (with a URDF: the payload directions) by "
+                   "measured detectability")
     a.add_argument("--auto-th", type=_float_list, metavar="T,T",
                    help="candidate th values (default 0.1,0.2,0.3)")
     a.add_argument("--auto-degree", type=_int_list, metavar="D,D",
                    help="candidate degrees (default 2,3)")
+    a.add_argument("--auto-directions", type=_int_list, metavar="K,K",
+                   help="with a URDF (a continuous payload range, where th and degree do "
+                   "not shape the fit): candidate payload directions instead of the "
+                   "(th, degree) grid (default 1,2)")
     from pwmp.models.fit.autochoice import MAX_FA_PER_HOUR  # numpy-free, light
 
     a.add_argument("--auto-max-fa", type=non_negative_float, metavar="F",
@@ -214,9 +226,11 @@ def _config(args):
     given.update(_calibration_given(args))
     given.update(_features_given(args))
     cfg = FitConfig(**given)
-    if "shared_parameters" in given and cfg.fit_context_terms != "continuous":
-        raise PwmpError("--no-shared-parameters applies to the continuous payload range "
-                        "(a URDF, --context-terms continuous) only")
+    for field, flag in (("shared_parameters", "--no-shared-parameters"),
+                        ("payload_directions", "--payload-directions")):
+        if field in given and cfg.fit_context_terms != "continuous":
+            raise PwmpError(f"{flag} applies to the continuous payload range (a URDF, "
+                            "--context-terms continuous) only")
     return cfg
 
 
@@ -402,6 +416,7 @@ def format_summary(model) -> str:
 
 def _auto_fit(args, rec, cfg):
     """``--auto``: :func:`pwmp.models.fit.autotune.autotune` over the requested grid."""
+    from pwmp.models.core.errors import PwmpError
     from pwmp.models.fit.autotune import AutoConfig, autotune
 
     grid = {}
@@ -411,7 +426,16 @@ def _auto_fit(args, rec, cfg):
         grid["degree"] = args.auto_degree
     if getattr(args, "auto_max_fa", None) is not None:
         grid["max_fa_per_hour"] = args.auto_max_fa
-    if args.th is not None or args.degree is not None:
+    if getattr(args, "auto_directions", None) is not None:
+        grid["directions"] = tuple(args.auto_directions)
+    continuous = cfg.fit_mode == "clustered" and cfg.fit_context_terms == "continuous"
+    if continuous and (args.auto_th is not None or args.auto_degree is not None):
+        print("pwmp fit: --auto-th/--auto-degree ignored: th and degree do not shape a "
+              "continuous payload range's fit (--auto-directions does)", file=sys.stderr)
+    elif not continuous and getattr(args, "auto_directions", None) is not None:
+        raise PwmpError("--auto-directions applies to the continuous payload range (a "
+                        "URDF) only")
+    if not continuous and (args.th is not None or args.degree is not None):
         print("pwmp fit: --auto chooses th and degree; --th/--degree ignored",
               file=sys.stderr)
     return autotune(rec, cfg, AutoConfig(**grid))

@@ -156,6 +156,11 @@ def format_info(info: dict) -> str:
         lines.append(f"payload    a continuous range {pay['lo']:.2f} .. {pay['hi']:.2f} kg "
                      "beyond the lightest trained (one mass per sample, from every axis; "
                      "P_0 and P_1 per axis)")
+        if pay.get("second"):
+            s_lo, s_hi = pay["second"]
+            lines.append(f"           and a second direction of the last link, "
+                         f"{s_lo:.2f} .. {s_hi:.2f} (0 .. 1 spans the trained ones; "
+                         "P_2 per axis)")
     head = (f"{'axis':>4} {'n_m':>5} {'#coeffs':>8} {'th':>5} {'expl %':>7} "
             f"{'y_scale':>10} {'y_ref':>7} {'fit s':>7}  calibration")
     lines += ["", head, "-" * len(head)]

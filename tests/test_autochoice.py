@@ -112,3 +112,57 @@ def test_cli_fit_auto_refusal_exits_2_with_one_line(tiny, tmp_path):
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(se):
         rc = main([*argv, "--auto-max-fa", "1e6"])
     assert rc == 0 and out.exists() and "<- chosen" in se.getvalue()
+
+
+def test_payload_direction_candidates_are_named_so_and_not_told_to_change_th():
+    """Under a continuous payload range th does not shape the fit: the candidates are
+    named by their payload directions and no refusal advises a th."""
+    loud = [replace(cand(0.3, 0.9, 63.8, per_axis_fa=(0, 7)), directions=1),
+            replace(cand(0.3, 0.5, 12.0, per_axis_fa=(1, 3)), directions=2)]
+    with pytest.raises(AutoRefused) as exc:
+        choose(loud, 1.0)
+    msg = str(exc.value)
+    assert "the lowest, payload directions 2, raises 12 per hour" in msg
+    assert "larger th" not in msg and "--th" not in msg and "--auto-max-fa" in msg
+    assert choose(loud, 100.0) is loud[0]
+    blind = [replace(cand(0.3, 0.0, 0.0, per_axis_det=(0, 1)), directions=k) for k in (1, 2)]
+    with pytest.raises(AutoRefused, match="the axes that never detect: 1\\)$"):
+        choose(blind, 1.0)
+    with pytest.raises(AutoRefused, match="^no payload direction count of the grid"):
+        choose([replace(cand(0.3, float("nan"), float("nan"), excluded="no polynomial"),
+                        directions=2)])
+
+
+def test_the_grid_is_the_payload_directions_under_a_continuous_range():
+    """A rigid-body continuous fit: one candidate per payload direction count, th and
+    degree the base's (said on the stream); otherwise the (th, degree) grid."""
+    cont = FitConfig(library="rigid_body", urdf="arm.urdf", th=[0.4, 0.5])
+    assert cont.fit_context_terms == "continuous"
+    out = io.StringIO()
+    grid = at._grid(cont, at.AutoConfig(), out)
+    assert grid == [(0.4, cont.degree, 1), (0.4, cont.degree, 2)]
+    assert "th and degree do not shape its fit" in out.getvalue()
+    assert at._grid(cont, at.AutoConfig(directions=(2, 2)), io.StringIO()) == \
+        [(0.4, cont.degree, 2)]
+    with pytest.raises(PwmpError, match="--auto-directions takes 1 and/or 2"):
+        at._grid(cont, at.AutoConfig(directions=(3,)), io.StringIO())
+    plain = at._grid(FitConfig(), at.AutoConfig(th=(0.1, 0.2), degree=(2,)), io.StringIO())
+    assert plain == [(0.1, 2, None), (0.2, 2, None)]
+    table = at.format_candidates([replace(cand(0.3, 0.5, 0.0), directions=2),
+                                  cand(0.2, 0.5, 0.0)])
+    rows = table.splitlines()
+    assert rows[0].split()[:3] == ["th", "deg", "dirs"]
+    assert rows[2].split()[2] == "2" and rows[3].split()[2] == "-"
+
+
+def test_cli_auto_directions_without_a_urdf_fails_in_one_line(tiny, tmp_path):
+    data = tmp_path / "d.csv"
+    save_recording(tiny, data)
+    se = io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(se):
+        rc = main(["fit", str(data), "-o", str(tmp_path / "m.pwmp"), "--auto",
+                   "--auto-directions", "1,2", "--jobs", "1"])
+    lines = se.getvalue().strip().splitlines()
+    assert rc != 0 and "Traceback" not in se.getvalue()
+    assert lines[-1].endswith("--auto-directions applies to the continuous payload "
+                              "range (a URDF) only")

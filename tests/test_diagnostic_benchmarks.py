@@ -1,6 +1,7 @@
 """Pure pieces of the development diagnostics (benchmarks/stencil_pair_benchmark.py,
-benchmarks/residual_budget_benchmark.py): the moving mean they score and the share of
-variance a term explains."""
+benchmarks/residual_budget_benchmark.py, benchmarks/auto_directions_benchmark.py): the
+moving mean they score, the share of variance a term explains and the report of
+--auto's payload-direction decisions."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ sys.path.insert(0, str(BENCH))
 
 pytest.importorskip("pinocchio")   # the benchmarks import the zoo's arms
 
+from auto_directions_benchmark import plot, report  # noqa: E402
 from residual_budget_benchmark import explained  # noqa: E402
 from zoo_dev_fit import moving_mean  # noqa: E402
 
@@ -42,3 +44,24 @@ def test_explained_share_of_variance():
     assert explained(r, t[:, None]) == pytest.approx(4.0 / 4.25, abs=0.03)
     assert explained(r, rng.standard_normal((2000, 1))) < 0.01
     assert np.isnan(explained(np.ones(10), t[:10, None]))
+
+
+def _decision(robot, chosen, dets, refused=None):
+    cands = [{"directions": k, "detection_rate": d, "n_episodes": 100,
+              "false_alarms_per_hour": 0.0, "median_delay": 1.5, "fit_seconds": 9.0}
+             for k, d in enumerate(dets, start=1)]
+    return {"robot": robot, "rate_hz": 100.0, "n_tools": 2, "candidates": cands,
+            "chosen": chosen, "refused": refused}
+
+
+def test_the_direction_report_marks_the_chosen_row_and_a_refusal(tmp_path):
+    rows = [_decision("ur5-5", 2, [0.292, 0.472]), _decision("panda-3", None, [],
+                                                             refused="no candidate")]
+    text = report(rows, "python benchmarks/auto_directions_benchmark.py")
+    lines = [ln for ln in text.splitlines() if ln.startswith("| ur5-5")]
+    assert len(lines) == 2
+    assert "| 1 | 29.2 |" in lines[0] and "chosen" not in lines[0]
+    assert "| 2 | 47.2 |" in lines[1] and lines[1].endswith("**chosen** |")
+    assert "| panda-3 |" in text and "refused: no candidate" in text
+    plot(rows, tmp_path / "d.png")
+    assert (tmp_path / "d.png").stat().st_size > 1000

@@ -25,6 +25,12 @@ def _merging_default(name: str):
     return inspect.signature(SegmentMergingFitter.__init__).parameters[name].default
 
 
+def _auto_default(name: str):
+    from pwmp.models.fit.autotune import AutoConfig
+
+    return getattr(AutoConfig(), name)
+
+
 FIT = FitConfig()
 CAL = CalibrationConfig()
 
@@ -46,6 +52,9 @@ QUOTED = [
       int(adequacy.MIN_FIT_SECONDS))),
     (r"labelled per ([\d.]+) s block", (FIT.block_s,)),
     (r"lowers the error of held-out blocks by ≥ (\d+) %", (round(100 * FIT.min_gain),)),
+    (r"Each sample estimates (\d) payload direction by default", (FIT.payload_directions,)),
+    (r"with a URDF chooses between (\d) and (\d) by measured detection",
+     tuple(_auto_default("directions"))),
     (r"off-delay of ([\d.]+) s below ([\d.]+)·η, on-delay ([\d.]+) s",
      (ALARM_DEFAULTS.off_delay, ALARM_DEFAULTS.clear_ratio, ALARM_DEFAULTS.on_delay)),
 ]

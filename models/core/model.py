@@ -65,8 +65,8 @@ class PwmpModel:
     use is not finite: the other features do not enter its polynomials, or barely.
 
     ``payload``: a continuous payload range (:mod:`pwmp.models.core.payload`); every
-    axis then holds the two polynomials P_a0, P_a1 and has one candidate error, with
-    the payload mass estimated per row from all axes. None: eq. (5), the min over each
+    axis then holds the polynomials P_a0, P_a1 (and P_a2 with a second direction) and
+    has one candidate error, with the payload mass estimated per row from all axes. None: eq. (5), the min over each
     axis' polynomials.
     """
 
@@ -190,14 +190,14 @@ class PwmpModel:
                 if self.payload is None:
                     err = a.polyset.candidate_errors(Xs, tau[:, a.axis - 1] / a.y_scale,
                                                      G)
-                else:   # signed: y − P_0, y − P_1 (PayloadRange.errors)
+                else:   # signed: y − P_0, y − P_1 (, y − P_2) (PayloadRange.errors)
                     err = (tau[:, a.axis - 1] / a.y_scale)[:, None] - a.polyset.predict_all(
                         Xs, G)
             err[~self.in_axis_domain(Xn, a)] = np.nan
             out.append(err)
         if self.payload is not None:
-            e = self.payload.errors(np.column_stack([d[:, 0] for d in out]),
-                                    np.column_stack([d[:, 1] for d in out]))
+            e = self.payload.errors(*(np.column_stack([d[:, j] for d in out])
+                                      for j in range(1 + self.payload.n_directions)))
             out = [e[:, k:k + 1] for k in range(len(out))]
         return out
 
@@ -225,15 +225,18 @@ class PwmpModel:
 
 
 def check_payload_axes(payload: PayloadRange, axes) -> None:
-    """A payload range needs one weight per axis and the two polynomials P_0, P_1 on
-    every axis (:mod:`pwmp.models.core.payload`); a one-line error otherwise."""
+    """A payload range needs one weight per axis and the polynomials P_0, P_1 (and P_2
+    with a second direction) on every axis (:mod:`pwmp.models.core.payload`); a
+    one-line error otherwise."""
     if len(payload.weights) != len(axes):
         raise PwmpError(f"payload range has {len(payload.weights)} weights for "
                         f"{len(axes)} axes")
-    bad = next((a for a in axes if a.n_models != 2), None)
+    k = 1 + payload.n_directions
+    bad = next((a for a in axes if a.n_models != k), None)
     if bad is not None:
+        names = ", ".join(f"P_{j}" for j in range(k))
         raise PwmpError(f"payload range: axis {bad.axis} holds {bad.n_models} "
-                        "polynomials, not the two P_0, P_1")
+                        f"polynomials, not the {k} {names}")
 
 
 class _ResidualPlan:
@@ -353,9 +356,10 @@ class _ResidualPlan:
             for k, (dom, uses) in enumerate(self.masks):
                 ok = inside[:, dom].all(axis=1) & finite[:, uses].all(axis=1)
                 err[~ok, self.bounds[k]:self.bounds[k + 1]] = np.nan
-        if self.payload is not None:   # signed y − P_0, y − P_1 of every axis
-            err = self.payload.errors(np.ascontiguousarray(err[:, 0::2]),
-                                      np.ascontiguousarray(err[:, 1::2]))
+        if self.payload is not None:   # signed y − P_0, y − P_1 (, y − P_2) of every axis
+            k = 1 + self.payload.n_directions
+            err = self.payload.errors(*(np.ascontiguousarray(err[:, j::k])
+                                        for j in range(k)))
         return err, Xn
 
     def _predict(self, Xs: np.ndarray, n: int) -> np.ndarray:

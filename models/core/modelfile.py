@@ -15,9 +15,10 @@ columns bounding the axis' training domain; files without it (written before) bo
 by every feature the axis' terms use.
 
 A model with a continuous payload range (:mod:`pwmp.models.core.payload`) stores it as
-``payload`` ({lo, hi, weights}) and is written as schema 2: its two polynomials per
-axis are P_0 and P_1 of one estimated mass, not eq. (5)'s candidates, so a reader of
-schema 1 (which would take their min) must refuse it. Every other model is schema 1.
+``payload`` ({lo, hi, weights}, and ``second`` [s_lo, s_hi] with a second direction)
+and is written as schema 2: its polynomials per axis are P_0, P_1 (and P_2) of one
+estimated mass (and coordinate), not eq. (5)'s candidates, so a reader of schema 1
+(which would take their min) must refuse it. Every other model is schema 1.
 
 th is stored once, in ``metadata.fit_config``. Files written before that also repeat
 it in each axis' ``fit`` map; it is read and dropped (the file is still schema 1:

@@ -20,6 +20,14 @@ its own polynomial. The weights w_a = 1/σ_a² are the axes' healthy residual va
 Rows out of an axis' domain leave that axis out of m̂ (NaN, as in eq. 5); a row with
 no axis left has m̂ NaN. Stateless: every row is estimated on its own (the streaming
 agent needs no buffer for it).
+
+A second direction (``second``, the range [s_lo, s_hi] of its coordinate): a tool
+change moves the last link's parameters along a direction of its own, Δθ_n = m·u + s·v,
+and each axis holds a third polynomial P_a2 (s one unit more), g2_a = P_a2 − P_a0. Each
+row then estimates (m̂, ŝ) by the same weighted least squares in two unknowns over the
+box [m_lo, m_hi] × [s_lo, s_hi] (a convex quadratic: its minimum is the free solution
+when it lies inside, else the best of the four edges' clipped one-dimensional ones),
+and e_a = |r_a − m̂·g_a − ŝ·g2_a|.
 """
 
 from __future__ import annotations
@@ -35,13 +43,15 @@ __all__ = ["PayloadRange"]
 
 @dataclass(frozen=True)
 class PayloadRange:
-    """The trained payload range [``lo``, ``hi``] (kg) and each axis' weight 1/σ_a²
-    (``weights``, in the model's axis order), of a model whose axes hold the two
-    polynomials P_a0, P_a1 of the module docstring."""
+    """The trained payload range [``lo``, ``hi``] (kg), each axis' weight 1/σ_a²
+    (``weights``, in the model's axis order) and, with a second direction, the range
+    ``second`` = (s_lo, s_hi) of its coordinate, of a model whose axes hold the
+    polynomials P_a0, P_a1 (and P_a2) of the module docstring."""
 
     lo: float
     hi: float
     weights: tuple[float, ...]
+    second: tuple[float, float] | None = None
 
     def __post_init__(self):
         w = np.asarray(self.weights, dtype=float)
@@ -49,6 +59,18 @@ class PayloadRange:
             raise PwmpError(f"payload range [{self.lo}, {self.hi}] kg is not a range")
         if w.ndim != 1 or w.size == 0 or not np.all(np.isfinite(w)) or np.any(w <= 0):
             raise PwmpError("payload range weights must be positive, one per axis")
+        if self.second is not None:
+            s = tuple(self.second)
+            if len(s) != 2 or not (np.isfinite(s[0]) and np.isfinite(s[1])
+                                   and s[0] <= s[1]):
+                raise PwmpError(f"payload range: second direction {self.second} is not "
+                                "a range")
+
+    @property
+    def n_directions(self) -> int:
+        """Directions of the last link's parameters each row estimates (1 or 2); an axis
+        holds one polynomial more."""
+        return 1 if self.second is None else 2
 
     def mass(self, r: np.ndarray, g: np.ndarray) -> np.ndarray:
         """m̂ per row of the residuals at payload 0 ``r`` and the per-kilogram changes
@@ -66,21 +88,83 @@ class PayloadRange:
         m[~ok.any(axis=1)] = np.nan
         return m
 
-    def errors(self, d0: np.ndarray, d1: np.ndarray) -> np.ndarray:
-        """e_a = |r_a − m̂·g_a| (n, A) from the signed residuals of both polynomials,
-        ``d0`` = y − P_0 and ``d1`` = y − P_1 (n, A) (so r = d0 and g = d0 − d1)."""
+    def latents(self, r: np.ndarray, g: np.ndarray,
+                g2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(m̂, ŝ) per row with a second direction: the box-constrained weighted least
+        squares of the module docstring (``g2`` the changes per unit of s); NaN on a row
+        with no axis in its domain."""
+        if self.second is None:
+            raise PwmpError("payload range: no second direction")
+        ok = np.isfinite(r) & np.isfinite(g) & np.isfinite(g2)
+        n = r.shape[0]
+        n11, n12, n22, b1, b2 = (np.zeros(n) for _ in range(5))
+        for a, w in enumerate(self.weights):   # fixed order: row and batch agree
+            ra = np.where(ok[:, a], r[:, a], 0.0)
+            ga = np.where(ok[:, a], g[:, a], 0.0)
+            ha = np.where(ok[:, a], g2[:, a], 0.0)
+            n11 += ga * ga * w
+            n12 += ga * ha * w
+            n22 += ha * ha * w
+            b1 += ra * ga * w
+            b2 += ra * ha * w
+        (m_lo, m_hi), (s_lo, s_hi) = (self.lo, self.hi), self.second
+
+        def cost(m, s):   # the weighted squared error less Σ w r² (the same per row)
+            return m * (m * n11 - 2.0 * b1) + s * (s * n22 - 2.0 * b2) + 2.0 * m * s * n12
+
+        def along_m(s):   # the best m at a fixed s, in the range
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return np.clip(np.where(n11 > 0, (b1 - n12 * s) / n11, m_lo), m_lo, m_hi)
+
+        def along_s(m):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return np.clip(np.where(n22 > 0, (b2 - n12 * m) / n22, s_lo), s_lo, s_hi)
+
+        det = n11 * n22 - n12 * n12
+        free = det > 1e-12 * n11 * n22
+        with np.errstate(divide="ignore", invalid="ignore"):
+            m0 = np.where(free, (n22 * b1 - n12 * b2) / det, m_lo)
+            s0 = np.where(free, (n11 * b2 - n12 * b1) / det, s_lo)
+        inside = free & (m0 >= m_lo) & (m0 <= m_hi) & (s0 >= s_lo) & (s0 <= s_hi)
+        m, s = m0, s0
+        best = np.where(inside, cost(m0, s0), np.inf)
+        for mc, sc in ((along_m(s_lo), np.full(n, s_lo)), (along_m(s_hi), np.full(n, s_hi)),
+                       (np.full(n, m_lo), along_s(m_lo)), (np.full(n, m_hi), along_s(m_hi))):
+            c = cost(mc, sc)
+            better = c < best
+            m, s, best = np.where(better, mc, m), np.where(better, sc, s), np.minimum(c, best)
+        empty = ~ok.any(axis=1)
+        m[empty] = np.nan
+        s[empty] = np.nan
+        return m, s
+
+    def errors(self, d0: np.ndarray, d1: np.ndarray, d2: np.ndarray | None = None
+               ) -> np.ndarray:
+        """e_a = |r_a − m̂·g_a (− ŝ·g2_a)| (n, A) from the signed residuals of the
+        polynomials, ``d0`` = y − P_0, ``d1`` = y − P_1 and with a second direction
+        ``d2`` = y − P_2 (n, A) (so r = d0, g = d0 − d1, g2 = d0 − d2)."""
         g = d0 - d1
-        m = self.mass(d0, g)
-        return np.abs(d0 - m[:, None] * g)
+        if self.second is None:
+            m = self.mass(d0, g)
+            return np.abs(d0 - m[:, None] * g)
+        if d2 is None:
+            raise PwmpError("payload range with a second direction needs P_2's residual")
+        g2 = d0 - d2
+        m, s = self.latents(d0, g, g2)
+        return np.abs(d0 - m[:, None] * g - s[:, None] * g2)
 
     def to_dict(self) -> dict:
         return {"lo": float(self.lo), "hi": float(self.hi),
-                "weights": [float(w) for w in self.weights]}
+                "weights": [float(w) for w in self.weights],
+                **({} if self.second is None
+                   else {"second": [float(v) for v in self.second]})}
 
     @classmethod
     def from_dict(cls, d: dict) -> PayloadRange:
         try:
+            second = d.get("second")
             return cls(float(d["lo"]), float(d["hi"]),
-                       tuple(float(w) for w in d["weights"]))
+                       tuple(float(w) for w in d["weights"]),
+                       None if second is None else tuple(float(v) for v in second))
         except (KeyError, TypeError, ValueError) as exc:
             raise PwmpError(f"payload range: {exc}") from None

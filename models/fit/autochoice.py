@@ -1,4 +1,6 @@
-"""The decision of ``pwmp fit --auto``: which measured (th, degree) candidate to keep.
+"""The decision of ``pwmp fit --auto``: which measured candidate to keep, a (th, degree)
+pair, or under a continuous payload range (where th and degree do not shape the fit) a
+number of payload directions.
 
 :mod:`pwmp.models.fit.autotune` measures every candidate (detection rate of the injected
 faults of eqs. (30)-(32), false alarms per hour on held-out healthy trajectories with η of
@@ -21,7 +23,7 @@ from typing import Any
 
 from pwmp.models.core.errors import PwmpError
 
-__all__ = ["MAX_FA_PER_HOUR", "AutoRefused", "choose", "rule_text"]
+__all__ = ["MAX_FA_PER_HOUR", "AutoRefused", "choose", "label", "rule_text"]
 
 #: default false-alarm constraint of ``--auto`` (alarm onsets per hour of healthy data)
 MAX_FA_PER_HOUR = 1.0
@@ -43,6 +45,18 @@ def _axes(values: Sequence[int]) -> str:
     return ", ".join(str(a) for a in values)
 
 
+def label(c: Any) -> str:
+    """What a candidate is: "th 0.3 degree 3", or "payload directions 2" for a
+    candidate of a continuous payload range (``directions`` set)."""
+    k = getattr(c, "directions", None)
+    return f"payload directions {k}" if k is not None else f"th {c.th:g} degree {c.degree}"
+
+
+def _th_shapes(cands: Sequence[Any]) -> bool:
+    """Does th shape these candidates' fits (not under a continuous payload range)?"""
+    return all(getattr(c, "directions", None) is None for c in cands)
+
+
 def choose(cands: Sequence[Any], max_fa_per_hour: float = MAX_FA_PER_HOUR,
            calibration_seconds: float = math.nan) -> Any:
     """The candidate to keep (see the module docstring), or :class:`AutoRefused`.
@@ -62,10 +76,12 @@ def choose(cands: Sequence[Any], max_fa_per_hour: float = MAX_FA_PER_HOUR,
     scored = [c for c in cands if c.excluded is None]
     if not scored:
         raise AutoRefused(
-            "no (th, degree) of the grid gives a polynomial on every axis ("
-            + "; ".join(f"th {c.th:g} degree {c.degree}: {c.excluded}" for c in cands)
-            + "); raise --auto-th, give the noisy axes their own th (--th per axis, "
-            "without --auto) or record more healthy data")
+            f"no {'(th, degree)' if _th_shapes(cands) else 'payload direction count'} "
+            "of the grid gives a polynomial on every axis ("
+            + "; ".join(f"{label(c)}: {c.excluded}" for c in cands) + "); "
+            + ("raise --auto-th, give the noisy axes their own th (--th per axis, "
+               "without --auto) or record more healthy data" if _th_shapes(cands)
+               else "record more healthy data"))
     cal = (f" (η rests on {calibration_seconds:.0f} s of calibration trajectories)"
            if math.isfinite(calibration_seconds) else "")
     detecting = [c for c in scored if c.detection_rate > 0]
@@ -81,9 +97,11 @@ def choose(cands: Sequence[Any], max_fa_per_hour: float = MAX_FA_PER_HOUR,
         raise AutoRefused(
             f"no candidate of {len(scored)} detects any of the injected faults "
             f"(0 of {max(c.n_episodes for c in scored)} episodes): record more healthy "
-            f"data{cal}, or fit without --auto with a th per axis (--th a,b,...) lower "
-            f"on the axes that never detect ({_axes(never) or 'none singled out'}) "
-            "if their M95 allows it")
+            f"data{cal}"
+            + (f", or fit without --auto with a th per axis (--th a,b,...) lower on the "
+               f"axes that never detect ({_axes(never) or 'none singled out'}) if their "
+               "M95 allows it" if _th_shapes(scored) else
+               f" (the axes that never detect: {_axes(never) or 'none singled out'})"))
     ok = [c for c in detecting if c.false_alarms_per_hour <= max_fa_per_hour]
     if not ok:
         best = min(detecting, key=lambda c: c.false_alarms_per_hour)
@@ -92,10 +110,11 @@ def choose(cands: Sequence[Any], max_fa_per_hour: float = MAX_FA_PER_HOUR,
                  if per_axis[a] > 0]
         raise AutoRefused(
             f"no detecting candidate meets the false-alarm constraint of "
-            f"{max_fa_per_hour:g} per hour (the lowest, th {best.th:g} degree "
-            f"{best.degree}, raises {best.false_alarms_per_hour:.3g} per hour, onsets on "
-            f"axes {_axes(noisy) or '-'}): record more healthy data{cal}, give those "
-            "axes a larger th (--th per axis, without --auto), or relax the constraint "
-            "(--auto-max-fa)")
+            f"{max_fa_per_hour:g} per hour (the lowest, {label(best)}, raises "
+            f"{best.false_alarms_per_hour:.3g} per hour, onsets on axes "
+            f"{_axes(noisy) or '-'}): record more healthy data{cal}, "
+            + ("give those axes a larger th (--th per axis, without --auto), "
+               if _th_shapes(detecting) else "")
+            + "or relax the constraint (--auto-max-fa)")
     return min(ok, key=lambda c: (-round(c.detection_rate, 9),
                                   c.false_alarms_per_hour, c.n_coeffs))

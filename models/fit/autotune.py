@@ -10,6 +10,13 @@ under the false-alarm constraint (:func:`pwmp.models.fit.autochoice.choose`): th
 detecting candidate among those within ``max_fa_per_hour``, or a refusal that says what to
 change. :func:`autotune` returns the chosen model with the table in ``metadata["auto"]``.
 
+Under a continuous payload range (a URDF, :mod:`pwmp.models.fit.payload_range`) th and
+degree do not shape the fit (the rigid-body library is linear in its regressor columns
+and th only reports the rows explained), so a (th, degree) grid would fit one model
+several times and "choose" among copies; the candidates are then the payload directions
+(``AutoConfig.directions``: the mass alone, or with a second direction of the last
+link), th and degree the base configuration's.
+
 The first half of the module is the detectability scoring shared with
 ``benchmarks/detection_benchmark.py``: per-trajectory candidate errors and predictions
 (:func:`trajectories`), per-metric calibration (:func:`calibrate_metrics`), alarm onsets
@@ -37,7 +44,7 @@ from pwmp.models.core.calibration import (
     metric_of,
 )
 from pwmp.models.core.errors import PwmpError
-from pwmp.models.fit.autochoice import MAX_FA_PER_HOUR, choose, rule_text
+from pwmp.models.fit.autochoice import MAX_FA_PER_HOUR, choose, label, rule_text
 from pwmp.models.sim.faults import fault_scales, inject_fault, velocity
 from pwmp.models.core.recording import Recording, median_dt
 
@@ -354,11 +361,14 @@ class AutoConfig:
     ``cal_fraction``/``test_fraction`` of the trajectories (the last ones) are held out
     for η and for the fault episodes; ``fa`` overrides the calibration's false-alarm
     level; ``max_fa_per_hour`` is the constraint on the measured false alarms
-    (:mod:`pwmp.models.fit.autochoice`).
+    (:mod:`pwmp.models.fit.autochoice`). ``directions``: the candidates under a
+    continuous payload range (the module docstring), which replace the (th, degree)
+    grid there.
     """
 
     th: tuple[float, ...] = (0.1, 0.2, 0.3)
     degree: tuple[int, ...] = (2, 3)
+    directions: tuple[int, ...] = (1, 2)
     faults: tuple[tuple[str, float], ...] = PAPER_FAULTS + (
         ("relative", 0.05), ("friction", 0.05), ("bias", 0.06))
     cal_fraction: float = 0.2
@@ -377,6 +387,7 @@ class AutoConfig:
 class Candidate:
     th: float
     degree: int
+    directions: int | None = None   # set under a continuous payload range
     n_coeffs: int = 0
     n_models: list = field(default_factory=list)
     detection_rate: float = math.nan
@@ -455,13 +466,14 @@ def score_model(model, cal_rec: Recording, test_rec: Recording, cal_cfg: Calibra
 
 
 def format_candidates(cands: Sequence[Candidate], chosen: Candidate | None = None) -> str:
-    head = (f"{'th':>5} {'deg':>3} {'#coefs':>7} {'n_m':>14} {'det %':>6} {'eps':>4} "
-            f"{'delay s':>7} {'FA/h':>6} {'FA inst':>8} {'fit s':>6}")
+    head = (f"{'th':>5} {'deg':>3} {'dirs':>4} {'#coefs':>7} {'n_m':>14} {'det %':>6} "
+            f"{'eps':>4} {'delay s':>7} {'FA/h':>6} {'FA inst':>8} {'fit s':>6}")
     lines = [head, "-" * len(head)]
     for c in cands:
         mark = ("  <- chosen" if c is chosen else
                 f"  excluded: {c.excluded}" if c.excluded else "")
-        lines.append(f"{c.th:>5g} {c.degree:>3} {c.n_coeffs:>7} "
+        dirs = "-" if c.directions is None else str(c.directions)
+        lines.append(f"{c.th:>5g} {c.degree:>3} {dirs:>4} {c.n_coeffs:>7} "
                      f"{','.join(map(str, c.n_models)):>14} "
                      f"{100 * c.detection_rate:>6.1f} {c.n_episodes:>4} "
                      f"{c.median_delay:>7.2f} {c.false_alarms_per_hour:>6.2f} "
@@ -471,7 +483,8 @@ def format_candidates(cands: Sequence[Candidate], chosen: Candidate | None = Non
 
 def autotune(rec: Recording, base: object | None = None, auto: AutoConfig | None = None,
              *, stream=None, params=None, progress=None):
-    """Fit every (th, degree) of ``auto``; keep the one :func:`choose` decides on.
+    """Fit every candidate of ``auto`` (each (th, degree), or under a continuous payload
+    range each number of payload directions); keep the one :func:`choose` decides on.
 
     Parameters
     ----------
@@ -518,48 +531,49 @@ def autotune(rec: Recording, base: object | None = None, auto: AutoConfig | None
           f"(T={cal_cfg.window}), FA {cal_cfg.fa:g}, r {cal_cfg.r}; faults "
           + ", ".join(f"{k} {s:g}" for k, s in auto.faults), file=stream, flush=True)
     results: list[tuple[Candidate, object]] = []
-    for th in auto.th:
-        for degree in auto.degree:
-            # a candidate is its th: the coverage rule's refits (which raise th) would
-            # score another candidate than the one the table names (the warning stays)
-            cfg = replace(base, th=float(th), degree=int(degree), calibration_holdout=0.0,
-                          calibration=cal_cfg.to_dict(), coverage_target=0.0)
-            t0 = time.perf_counter()
-            model = fit_model(train, cfg, progress=progress)
-            fit_s = time.perf_counter() - t0
-            empty = [a.axis for a in model.axes if a.n_models == 0]
-            why = (f"no polynomial on axes {empty}" if empty else None)
-            if why is None:
-                try:
-                    sc = score_model(model, cal_rec, test_rec, cal_cfg, auto.faults,
-                                     auto.span, params)
-                except PwmpError as exc:  # e.g. nothing in the calibration domain
-                    why = str(exc)
-            if why is not None:  # not a candidate: it cannot watch every axis
-                c = Candidate(th=float(th), degree=int(degree),
-                              n_coeffs=sum(a.n_coeffs for a in model.axes),
-                              n_models=[a.n_models for a in model.axes],
-                              fit_seconds=fit_s, excluded=why)
-                print(f"  th {th:g} degree {degree}: excluded ({why})", file=stream,
-                      flush=True)
-                results.append((c, None))
-                continue
-            fa = sc["false_alarms"]
-            c = Candidate(th=float(th), degree=int(degree),
+    for th, degree, dirs in _grid(base, auto, stream):
+        # a candidate is its th: the coverage rule's refits (which raise th) would
+        # score another candidate than the one the table names (the warning stays)
+        cfg = replace(base, th=float(th) if dirs is None else base.th,
+                      degree=int(degree), calibration_holdout=0.0,
+                      calibration=cal_cfg.to_dict(), coverage_target=0.0,
+                      **({} if dirs is None else {"payload_directions": int(dirs)}))
+        name = label(Candidate(th=float(th), degree=int(degree), directions=dirs))
+        t0 = time.perf_counter()
+        model = fit_model(train, cfg, progress=progress)
+        fit_s = time.perf_counter() - t0
+        empty = [a.axis for a in model.axes if a.n_models == 0]
+        why = (f"no polynomial on axes {empty}" if empty else None)
+        if why is None:
+            try:
+                sc = score_model(model, cal_rec, test_rec, cal_cfg, auto.faults,
+                                 auto.span, params)
+            except PwmpError as exc:  # e.g. nothing in the calibration domain
+                why = str(exc)
+        if why is not None:  # not a candidate: it cannot watch every axis
+            c = Candidate(th=float(th), degree=int(degree), directions=dirs,
                           n_coeffs=sum(a.n_coeffs for a in model.axes),
                           n_models=[a.n_models for a in model.axes],
-                          detection_rate=sc["detection_rate"], n_episodes=sc["n_episodes"],
-                          median_delay=sc["median_delay"],
-                          false_alarms_per_hour=fa["per_hour"],
-                          false_alarm_instants=fa["instants_rate"], fit_seconds=fit_s,
-                          detected_per_axis=sc["detected_per_axis"],
-                          episodes_per_axis=sc["episodes_per_axis"],
-                          false_alarm_onsets_per_axis=fa["onsets_per_axis"])
-            print(f"  th {th:g} degree {degree}: detection {100 * c.detection_rate:.1f} % "
-                  f"of {c.n_episodes}, {c.false_alarms_per_hour:.3g} false alarms/h, "
-                  f"{c.n_coeffs} coefficients, {fit_s:.1f} s",
-                  file=stream, flush=True)
-            results.append((c, model))
+                          fit_seconds=fit_s, excluded=why)
+            print(f"  {name}: excluded ({why})", file=stream, flush=True)
+            results.append((c, None))
+            continue
+        fa = sc["false_alarms"]
+        c = Candidate(th=float(th), degree=int(degree), directions=dirs,
+                      n_coeffs=sum(a.n_coeffs for a in model.axes),
+                      n_models=[a.n_models for a in model.axes],
+                      detection_rate=sc["detection_rate"], n_episodes=sc["n_episodes"],
+                      median_delay=sc["median_delay"],
+                      false_alarms_per_hour=fa["per_hour"],
+                      false_alarm_instants=fa["instants_rate"], fit_seconds=fit_s,
+                      detected_per_axis=sc["detected_per_axis"],
+                      episodes_per_axis=sc["episodes_per_axis"],
+                      false_alarm_onsets_per_axis=fa["onsets_per_axis"])
+        print(f"  {name}: detection {100 * c.detection_rate:.1f} % "
+              f"of {c.n_episodes}, {c.false_alarms_per_hour:.3g} false alarms/h, "
+              f"{c.n_coeffs} coefficients, {fit_s:.1f} s",
+              file=stream, flush=True)
+        results.append((c, model))
 
     cands = [c for c, _ in results]
     try:
@@ -570,7 +584,7 @@ def autotune(rec: Recording, base: object | None = None, auto: AutoConfig | None
         raise
     model = next(m for c, m in results if c is chosen)
     print(format_candidates(cands, chosen), file=stream, flush=True)
-    print(f"pwmp fit --auto: chose th {chosen.th:g}, degree {chosen.degree} "
+    print(f"pwmp fit --auto: chose {label(chosen).replace(' degree', ', degree')} "
           f"(detection {100 * chosen.detection_rate:.1f} %, "
           f"{chosen.false_alarms_per_hour:.3g} false alarms/h <= "
           f"{auto.max_fa_per_hour:g}, {chosen.n_coeffs} coefficients)", file=stream,
@@ -580,10 +594,29 @@ def autotune(rec: Recording, base: object | None = None, auto: AutoConfig | None
         "trajectories": {"train": train_ids.tolist(), "calibration": cal_ids.tolist(),
                          "fault_test": test_ids.tolist()},
         "candidates": [c.to_dict() for c in cands],
-        "chosen": {"th": chosen.th, "degree": chosen.degree},
+        "chosen": {"th": chosen.th, "degree": chosen.degree,
+                   **({} if chosen.directions is None
+                      else {"payload_directions": chosen.directions})},
         "rule": rule_text(auto.max_fa_per_hour),
     }
     model.metadata["calibration_data"] = {
         "n_trajectories": int(cal_ids.size), "n_samples": int(cal_rec.n_samples),
         "note": "trajectories held out of the fit (autotune calibration set)"}
     return model
+
+
+def _grid(base, auto: AutoConfig, stream) -> list[tuple[float, int, int | None]]:
+    """(th, degree, directions) of every candidate: the (th, degree) grid (directions
+    None), or under a continuous payload range the base's th and degree with each of
+    ``auto.directions`` (the module docstring; said on ``stream``)."""
+    if base.fit_mode == "clustered" and base.fit_context_terms == "continuous":
+        dirs = tuple(dict.fromkeys(int(k) for k in auto.directions))
+        if not dirs or any(k not in (1, 2) for k in dirs):
+            raise PwmpError(f"--auto-directions takes 1 and/or 2 (got "
+                            f"{list(auto.directions)})")
+        print(f"pwmp fit --auto: a continuous payload range: th and degree do not shape "
+              f"its fit, the candidates are its payload directions "
+              f"{', '.join(map(str, dirs))} (th {base.th_of(1):g})", file=stream,
+              flush=True)
+        return [(base.th_of(1), base.degree, k) for k in dirs]
+    return [(th, degree, None) for th in auto.th for degree in auto.degree]

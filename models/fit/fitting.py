@@ -100,7 +100,9 @@ class FitConfig:
     (``per_axis_contexts`` its ``per_axis``), its blocks ``block_s`` seconds long;
     ``context_terms`` empty: the library's (:data:`LIBRARY_CONTEXT_TERMS`);
     ``shared_parameters`` (``context_terms="continuous"``): one set of inertial
-    parameters for all axes (:class:`~pwmp.models.fit.payload_range.PayloadRangeFitter`).
+    parameters for all axes (:class:`~pwmp.models.fit.payload_range.PayloadRangeFitter`),
+    ``payload_directions`` its ``directions`` (2: a second direction of the last link's
+    parameters, a tool's, estimated per row beside the mass).
     ``noise_rows`` (with a calibration holdout): the rows the noise scale σ_a(x) is
     learned on, ``"calibration"`` the first half of the held-out trajectories (η on the
     other half; :func:`~pwmp.models.core.calibration.calibrate_model`) or ``"fit"`` the
@@ -168,6 +170,7 @@ class FitConfig:
     per_axis_contexts: bool = _clustered("per_axis")
     context_terms: str = ""
     shared_parameters: bool = _payload("shared_parameters")
+    payload_directions: int = _payload("directions")
 
     def feature_spec(self, n_axes: int, dt: float, rec=None) -> FeatureSpec:
         """The features of this fit at sample period ``dt``: a stencil spanning
@@ -247,6 +250,7 @@ def make_context_fitter(cfg: FitConfig, library, dt: float, progress=None):
     if cfg.fit_context_terms == "continuous":
         return PayloadRangeFitter(library, th=cfg.th, block_rows=block_rows,
                                   shared_parameters=cfg.shared_parameters,
+                                  directions=cfg.payload_directions,
                                   progress=progress)
     return ContextClusterFitter(
         library, th=cfg.th, q=cfg.q, block_rows=block_rows,
@@ -263,8 +267,10 @@ def _fit_clustered(Xn, Y, traj, library, cfg, axes, dt, progress, y_scale):
     payloads (``ur5-1``, pick-and-place, 6 × 10 s: shoulder M95 0.021 -> 0.187,
     sensitivity 5.0 -> 1.8, ``tests/test_contexts.py``); th does not shape the
     contexts, so an under-covered axis is reported, not refitted. Returns ``({axis:
-    (polyset, y_ref, FitInfo)}, PayloadRange or None)`` (``context_terms="continuous"``:
-    the model's payload range, :mod:`pwmp.models.core.payload`)."""
+    (polyset, y_ref, FitInfo)}, PayloadRange or None, metadata)``
+    (``context_terms="continuous"``: the model's payload range,
+    :mod:`pwmp.models.core.payload`, and its fit's ``payload_fit`` record: blocks,
+    iterations, directions and the share of the joint cost the second one removed)."""
     f = make_context_fitter(cfg, library, dt, progress).fit(Xn, Y, traj, axes=axes,
                                                             y_scale=y_scale)
     out = {}
@@ -279,7 +285,11 @@ def _fit_clustered(Xn, Y, traj, library, cfg, axes, dt, progress, y_scale):
         out[a] = (f.polysets_[a], f.y_ref_[a], info)
         if progress is not None:
             progress(a, None)
-    return out, f.payload_
+    if f.payload_ is None:
+        return out, None, {}
+    return out, f.payload_, {"payload_fit": {
+        "directions": int(f.directions), "n_blocks": int(f.n_blocks_),
+        "n_iter": int(f.n_iter_), "second_gain": float(f.gain_)}}
 
 
 def recording_digest(rec: Recording) -> str:
@@ -582,6 +592,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     ctx = mp.get_context("fork") if jobs > 1 and hasattr(os, "fork") else None
     results = {}
     payload_range = None   # a continuous payload range (context_terms "continuous")
+    fit_meta = {}          # what the joint fit reports beside it
     th_final = {}  # issue 12: consolidation and the coverage rule, axis by axis
     if cfg.mode == "merged":  # settled in the axis processes
         Y = np.column_stack([tau[:, a - 1] / y_scale[a] for a in axes])
@@ -590,8 +601,9 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
         th_final = {a: t for a, (_, t) in settled.items()}
     elif cfg.mode == "clustered":  # every axis at once
         Y = np.column_stack([tau[:, a - 1] / y_scale[a] for a in axes])
-        results, payload_range = _fit_clustered(Xn, Y, traj, library, cfg, axes, spec.dt,
-                                          progress, [y_scale[a] for a in axes])
+        results, payload_range, fit_meta = _fit_clustered(
+            Xn, Y, traj, library, cfg, axes, spec.dt, progress,
+            [y_scale[a] for a in axes])
         th_final = {a: cfg.th_of(a) for a in axes}
     elif ctx is None:
         for a in axes:
@@ -649,7 +661,8 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
                   "fit_wall_seconds": wall, "jobs": jobs,
                   "training": {"source": rec.source, "digest": recording_digest(rec),
                                "n_samples": int(X.shape[0]), "uses_qd": rec.qd is not None,
-                               "n_trajectories": int(np.unique(traj).size)}})
+                               "n_trajectories": int(np.unique(traj).size)},
+                  **fit_meta})
     # the features bounding each axis' domain (a joint that barely matters does not)
     for a, cols in zip(model.axes, axis_domain_features(model, Xn, tau)):
         a.domain_features = cols

@@ -26,6 +26,20 @@ range [0, m_max] is padded by ``range_pad`` of its span on either side. Each axi
 its two polynomials P_0 = Φ w_a and P_1 = Φ (w_a + T_a u), and the model the
 :class:`~pwmp.models.core.payload.PayloadRange` whose weights are 1/σ_a², σ_a² the
 axis' mean squared residual at its blocks' masses.
+
+With ``directions=2`` a second direction v of the last link's parameters (a tool whose
+centre of mass and inertia differ from a point mass's) follows step 4:
+
+5. v = the leading principal direction of the blocks' own last-link changes beyond
+   m_b·u (each block's Δθ_n by least squares over every axis, its component along u
+   removed, weighed by the block's information), s_b = 0;
+6. each block's (m_b, s_b), one weighted least squares in two unknowns;
+7. w_a, θ, u and v, one joint least squares (the latents fixed); steps 6-7 until the
+   joint cost changes by less than ``tol``.
+
+The coordinate s is scaled so that its ``range_quantile`` block values are 0 and 1,
+padded by ``range_pad``; each axis gets a third polynomial P_2 = Φ (w_a + T_a v).
+``gain_`` is the share of the joint weighted cost the second direction removes.
 """
 
 from __future__ import annotations
@@ -68,16 +82,20 @@ class PayloadRangeFitter:
     range_pad : padding of the range on either side, as a share of its span
     shared_parameters : one θ of every link for all axes (step 3), else free
         regressor coefficients per axis
+    directions : 1 (a payload mass) or 2 (and a second direction, steps 5-7)
     progress : ``progress(axis, record)`` (Fig.-5 records, as the other fitters)
 
     Attributes
     ----------
-    polysets_ : {axis: PolynomialSet} of P_a0, P_a1
+    polysets_ : {axis: PolynomialSet} of P_a0, P_a1 (, P_a2)
     payload_ : the :class:`~pwmp.models.core.payload.PayloadRange`
     direction_ : u (10,), Δθ_n per kilogram
+    second_direction_ : v (10,), Δθ_n per unit of s (None with one direction)
+    gain_ : share of the joint weighted cost removed by v (0 with one direction)
     parameters_ : θ (10 n,) at payload 0, in the library's units (None without
         ``shared_parameters``); directions no torque excites stay near 0 (the ridge)
     masses_ : the block mass of every row (kg)
+    second_ : the block coordinate s of every row (None with one direction)
     remaining_ : {axis: rows not explained within th}
     """
 
@@ -85,7 +103,7 @@ class PayloadRangeFitter:
                  block_rows: int = 62, max_iter: int = 50, tol: float = 1e-7,
                  ridge: float = 1e-9, range_quantile: float = 0.005,
                  range_pad: float = 0.1, shared_parameters: bool = True,
-                 progress=None):
+                 directions: int = 1, progress=None):
         self.library = library
         self.th = th
         self.block_rows = block_rows
@@ -95,6 +113,7 @@ class PayloadRangeFitter:
         self.range_quantile = range_quantile
         self.range_pad = range_pad
         self.shared_parameters = shared_parameters
+        self.directions = directions
         self.progress = progress
 
     def _validate(self, Xn, Y, groups, axes, y_scale):
@@ -104,6 +123,9 @@ class PayloadRangeFitter:
         if self.block_rows < 1 or self.max_iter < 1 or not 0 <= self.range_quantile < 0.5:
             raise PwmpError("continuous payload fit needs block_rows >= 1, max_iter >= 1 "
                             "and 0 <= range_quantile < 0.5")
+        if self.directions not in (1, 2):
+            raise PwmpError(f"continuous payload fit: directions is 1 or 2 (got "
+                            f"{self.directions!r})")
         return fit_inputs(Xn, Y, groups, axes, y_scale, "continuous payload fit")
 
     def fit(self, Xn: np.ndarray, Y: np.ndarray, groups: np.ndarray | None = None,
@@ -135,7 +157,7 @@ class PayloadRangeFitter:
         for it in range(1, self.max_iter + 1):
             self.n_iter_ = it
             m = self._masses(G, h, w, T, u, s2)
-            w, u, theta = self._joint(G, h, S0, H0, T, m, s2, maps, n_th)
+            w, (u,), theta = self._joint(G, h, S0, H0, T, [m], s2, maps, n_th)
             scale = u[0] if abs(u[0]) > 1e-9 * np.linalg.norm(u) else np.linalg.norm(u)
             u, m = u / scale, m * scale
             new = sum(float(self._sse(G[a], h[a], yy[:, a], w[a], m, T[a] @ u).sum())
@@ -146,25 +168,45 @@ class PayloadRangeFitter:
                 break
             cost = new
         m = self._masses(G, h, w, T, u, s2)
+        v = s = second = None
+        self.gain_ = 0.0
+        if self.directions == 2:
+            w, u, v, m, s, theta, self.gain_ = self._second(G, h, yy, S0, H0, T, w, u, m,
+                                                            s2, maps, n_th)
         lo, hi = np.quantile(m, [self.range_quantile, 1.0 - self.range_quantile])
         pad = self.range_pad * (hi - lo)
         w = [wa + lo * (Ta @ u) for wa, Ta in zip(w, T)]   # the lightest blocks: 0 kg
         m = m - lo
-        var = np.array([max(self._sse(G[a], h[a], yy[:, a], w[a], m, T[a] @ u).sum() / n,
+        if v is not None:   # s: its range quantiles at 0 and 1
+            s_lo, s_hi = np.quantile(s, [self.range_quantile, 1.0 - self.range_quantile])
+            span = s_hi - s_lo if s_hi > s_lo else 1.0
+            w = [wa + s_lo * (Ta @ v) for wa, Ta in zip(w, T)]
+            shift_theta = s_lo * v
+            v, s = v * span, (s - s_lo) / span
+            second = (-self.range_pad, 1.0 + self.range_pad)
+        var = np.array([max(self._sse(G[a], h[a], yy[:, a], w[a], m, T[a] @ u,
+                                      None if v is None else (s, T[a] @ v)).sum() / n,
                             1e-300) for a in range(len(axes))])
         self.payload_ = PayloadRange(lo=float(-pad), hi=float(hi - lo + pad),
-                                     weights=tuple(float(v) for v in 1.0 / var))
+                                     weights=tuple(float(x) for x in 1.0 / var),
+                                     second=second)
         self.direction_ = u
+        self.second_direction_ = v
         if n_th:   # θ at payload 0: the lightest blocks' mass moved into θ_n
             theta = theta.copy()
             theta[-N_THETA:] += lo * u
+            if v is not None:
+                theta[-N_THETA:] += shift_theta
         self.parameters_ = theta if n_th else None
         self.masses_ = m[blocks]
+        self.second_ = None if s is None else s[blocks]
         self.n_blocks_ = int(counts.size)
         self.axes_ = axes
         self.terms_ = terms
-        self.polysets_ = {a: PolynomialSet(self.library, [t, t], [wa, wa + Ta @ u])
-                          for a, t, wa, Ta in zip(axes, terms, w, T)}
+        self.polysets_ = {
+            a: PolynomialSet(self.library, [t] * (1 + self.directions),
+                             [wa, wa + Ta @ u] + ([] if v is None else [wa + Ta @ v]))
+            for a, t, wa, Ta in zip(axes, terms, w, T)}
         self.y_ref_ = {a: reference_scale(Y[:, k]) for k, a in enumerate(axes)}
         self.remaining_ = dict(zip(axes, self._unexplained(Xn, Y)))
         self.fit_seconds_ = time.perf_counter() - t0
@@ -172,10 +214,13 @@ class PayloadRangeFitter:
 
     # -- the alternating steps ------------------------------------------------------
     @staticmethod
-    def _sse(Ga, ha, yy_a, wa, m, ga=None) -> np.ndarray:
-        """Squared error (B,) of axis a's blocks at their masses m (ga = T_a u)."""
+    def _sse(Ga, ha, yy_a, wa, m, ga=None, second=None) -> np.ndarray:
+        """Squared error (B,) of axis a's blocks at their masses m (ga = T_a u) and,
+        with ``second`` = (s, T_a v), their coordinates s."""
         c = wa[None, :] + (0.0 if ga is None else np.outer(np.broadcast_to(m, ha.shape[:1]),
                                                            ga))
+        if second is not None:
+            c = c + np.outer(second[0], second[1])
         return np.maximum(yy_a - 2.0 * np.einsum("bp,bp->b", ha, c)
                           + np.einsum("bp,bpq,bq->b", c, Ga, c), 0.0)
 
@@ -206,27 +251,103 @@ class PayloadRangeFitter:
             maps.append(np.hstack([L / s, E]))
         return maps, L.shape[1]
 
-    def _joint(self, G, h, S0, H0, T, m, s2, maps, n_th):
-        """Step 3: (w_a of every axis, u, θ) of the joint least squares at masses m, in
-        the unknowns z = (θ, f_1, …, f_A, u) of :meth:`_parameter_maps`; ``S0``, ``H0``
-        the per-axis sums of G and h over the blocks (the same at every step)."""
+    def _joint(self, G, h, S0, H0, T, ms, s2, maps, n_th):
+        """Steps 3 and 7: (w_a of every axis, the directions, θ) of the joint least
+        squares at the latents ``ms`` (one (B,) array per direction, the masses first),
+        in the unknowns z = (θ, f_1, …, f_A, u (, v)) of :meth:`_parameter_maps`;
+        ``S0``, ``H0`` the per-axis sums of G and h over the blocks (the same at every
+        step)."""
         at = n_th + np.concatenate([[0], np.cumsum([M.shape[1] - n_th for M in maps])])
         at = at.astype(int)
-        dim = at[-1] + N_THETA
+        K = len(ms)
+        dim = at[-1] + K * N_THETA
         N, r = np.zeros((dim, dim)), np.zeros(dim)
-        uu = np.arange(at[-1], dim)
+        uu = [np.arange(at[-1] + k * N_THETA, at[-1] + (k + 1) * N_THETA)
+              for k in range(K)]
         for a, (Ga, ha, Sa, Ha, Ta, s, M) in enumerate(zip(G, h, S0, H0, T, s2, maps)):
             z = np.concatenate([np.arange(n_th), np.arange(at[a], at[a + 1])])
-            S1 = M.T @ np.tensordot(m, Ga, axes=1) @ Ta
             N[np.ix_(z, z)] += M.T @ Sa @ M / s
-            N[np.ix_(z, uu)] += S1 / s
-            N[np.ix_(uu, z)] += S1.T / s
-            N[np.ix_(uu, uu)] += Ta.T @ np.tensordot(m * m, Ga, axes=1) @ Ta / s
             r[z] += M.T @ Ha / s
-            r[uu] += Ta.T @ (m @ ha) / s
+            for k, mk in enumerate(ms):
+                S1 = M.T @ np.tensordot(mk, Ga, axes=1) @ Ta
+                N[np.ix_(z, uu[k])] += S1 / s
+                N[np.ix_(uu[k], z)] += S1.T / s
+                for j in range(k, K):
+                    C = Ta.T @ np.tensordot(mk * ms[j], Ga, axes=1) @ Ta / s
+                    N[np.ix_(uu[k], uu[j])] += C
+                    if j != k:
+                        N[np.ix_(uu[j], uu[k])] += C.T
+                r[uu[k]] += Ta.T @ (mk @ ha) / s
         z = ridge_solve(N, r, self.ridge)
-        return [M @ np.concatenate([z[:n_th], z[at[a]:at[a + 1]]])
-                for a, M in enumerate(maps)], z[uu], z[:n_th]
+        return ([M @ np.concatenate([z[:n_th], z[at[a]:at[a + 1]]])
+                 for a, M in enumerate(maps)], [z[k] for k in uu], z[:n_th])
+
+    # -- the second direction (steps 5-7) ---------------------------------------------
+    def _second(self, G, h, yy, S0, H0, T, w, u, m, s2, maps, n_th):
+        """Steps 5-7 from the one-direction fit (w, u, m): (w, u, v, m, s, θ, gain)."""
+        A = len(G)
+
+        def cost(w, u, v, m, s):
+            return sum(float(self._sse(G[a], h[a], yy[:, a], w[a], m, T[a] @ u,
+                                       None if v is None else (s, T[a] @ v)).sum()) / s2[a]
+                       for a in range(A))
+
+        one = cost(w, u, None, m, None)
+        v = self._initial_second(G, h, w, T, u, m, s2)
+        theta, old = None, np.inf
+        for _ in range(self.max_iter):
+            self.n_iter_ += 1
+            m, s = self._latents2(G, h, w, T, u, v, s2)
+            w, (u, v), theta = self._joint(G, h, S0, H0, T, [m, s], s2, maps, n_th)
+            scale = u[0] if abs(u[0]) > 1e-9 * np.linalg.norm(u) else np.linalg.norm(u)
+            u, m = u / scale, m * scale
+            norm = float(np.linalg.norm(v)) or 1.0
+            v, s = v / norm, s * norm
+            new = cost(w, u, v, m, s)
+            if abs(old - new) <= self.tol * max(abs(new), 1e-300):
+                break
+            old = new
+        m, s = self._latents2(G, h, w, T, u, v, s2)
+        return w, u, v, m, s, theta, float(1.0 - cost(w, u, v, m, s) / max(one, 1e-300))
+
+    def _initial_second(self, G, h, w, T, u, m, s2) -> np.ndarray:
+        """Step 5: v (10,), unit norm, the leading principal direction of the blocks'
+        last-link changes beyond m_b·u, their component along u removed."""
+        Nb = sum(np.einsum("pi,bpq,qj->bij", Ta, Ga, Ta) / sa
+                 for Ga, Ta, sa in zip(G, T, s2))
+        rb = sum(np.einsum("pi,bp->bi", Ta, ha - np.einsum("bpq,q->bp", Ga, wa)
+                           - m[:, None] * (Ga @ (Ta @ u))) / sa
+                 for Ga, ha, wa, Ta, sa in zip(G, h, w, T, s2))
+        info = np.trace(Nb, axis1=1, axis2=2)
+        ridge = 1e-6 * np.maximum(info, 1e-300) / N_THETA
+        D = np.linalg.solve(Nb + ridge[:, None, None] * np.eye(N_THETA), rb[..., None])[..., 0]
+        un = u / np.linalg.norm(u)
+        D = D - np.outer(D @ un, un)
+        D = D - np.average(D, axis=0, weights=info)
+        _, vecs = np.linalg.eigh((D * info[:, None]).T @ D)
+        return vecs[:, -1]
+
+    @staticmethod
+    def _latents2(G, h, w, T, u, v, s2) -> tuple[np.ndarray, np.ndarray]:
+        """Step 6: every block's (m_b, s_b), the weighted least squares of
+        :meth:`_masses` in two unknowns (m_b alone where the two directions are not
+        separable in the block)."""
+        n11, n12, n22, b1, b2 = (np.zeros(G[0].shape[0]) for _ in range(5))
+        for Ga, ha, wa, Ta, sa in zip(G, h, w, T, s2):
+            g, k = Ta @ u, Ta @ v
+            Gg, Gk = Ga @ g, Ga @ k
+            res = ha - Ga @ wa
+            n11 += Gg @ g / sa
+            n12 += Gg @ k / sa
+            n22 += Gk @ k / sa
+            b1 += res @ g / sa
+            b2 += res @ k / sa
+        det = n11 * n22 - n12 * n12
+        free = det > 1e-12 * np.maximum(n11 * n22, 1e-300)
+        safe = np.where(free, det, 1.0)
+        alone = np.where(n11 > 0, b1 / np.where(n11 > 0, n11, 1.0), 0.0)
+        return (np.where(free, (n22 * b1 - n12 * b2) / safe, alone),
+                np.where(free, (n11 * b2 - n12 * b1) / safe, 0.0))
 
     # -- reports ----------------------------------------------------------------------
     def _unexplained(self, Xn, Y) -> list[int]:
@@ -241,14 +362,15 @@ class PayloadRangeFitter:
             sl = slice(lo, min(Xn.shape[0], lo + CHUNK_ROWS))
             Phi_u = self.library.evaluate(Xn[sl], union)
             P = [Phi_u[:, p] @ Wa for p, Wa in zip(pos, W)]
-            d0 = np.column_stack([Y[sl, k] - Pk[:, 0] for k, Pk in enumerate(P)])
-            d1 = np.column_stack([Y[sl, k] - Pk[:, 1] for k, Pk in enumerate(P)])
-            e = self.payload_.errors(d0, d1)
+            e = self.payload_.errors(*(np.column_stack([Y[sl, k] - Pk[:, j]
+                                                        for k, Pk in enumerate(P)])
+                                       for j in range(1 + self.directions)))
             bad += (e / y_ref > th).sum(axis=0)
         return [int(b) for b in bad]
 
     def _report(self, axes, terms):
         for k, a in enumerate(axes):
             self.progress(a, {"accepted": True, "iteration": self.n_iter_,
-                              "n_models": 2, "remaining_pct": float("nan"),
-                              "n_coeffs": int(2 * terms[k].size)})
+                              "n_models": 1 + self.directions,
+                              "remaining_pct": float("nan"),
+                              "n_coeffs": int((1 + self.directions) * terms[k].size)})
