@@ -64,8 +64,11 @@ TERMS = ("load friction", "warm-up", "both")
 
 
 def signed_residual(model, X, tau):
-    """y − P_0 − m̂·(P_1 − P_0) per axis (n, A) of a payload-range model; its |·| is
-    ``model.candidate_errors`` on the rows in every axis' domain."""
+    """y − P_0 − m̂·(P_1 − P_0) per axis (n, A) of a one-direction payload-range model;
+    its |·| is ``model.candidate_errors`` on the rows in every axis' domain."""
+    if model.payload.n_directions != 1:
+        raise SystemExit("residual_budget_benchmark: the signed residual is written for "
+                         "one payload direction")
     Xn = model.normalise(X)
     Xs = np.where(np.isfinite(Xn), Xn, 0.0)
     G = model.library.base(Xs)

@@ -42,6 +42,14 @@ def _mode_text(cfg) -> str:
     return f"clustered, {cfg.fit_context_terms} contexts"
 
 
+def _directions_list(text: str) -> list[int]:
+    """``--auto-directions``: a comma list of 1 and/or 2."""
+    values = _int_list(text)
+    if not values or any(k not in (1, 2) for k in values):
+        raise argparse.ArgumentTypeError(f"takes 1 and/or 2, got {text!r}")
+    return values
+
+
 def _non_negative_int(text: str) -> int:
     value = int(text)
     if value < 0:
@@ -187,7 +195,8 @@ def add_arguments(parser) -> None:
         "detects most among those within the false-alarm constraint (ties: fewer "
         "coefficients); refused (exit 2, with what to change) when no pair detects "
         "anything or none meets the constraint; --th/--degree are then ignored. With a "
-        "URDF the candidates are the payload directions (--auto-directions) instead")
+        "URDF the candidates are the payload directions (--auto-directions) instead, "
+        "th and degree the fit's own and --payload-directions ignored")
     a.add_argument("--auto", action="store_true",
                    help="choose th and degree (with a URDF: the payload directions) by "
                    "measured detectability")
@@ -195,7 +204,7 @@ def add_arguments(parser) -> None:
                    help="candidate th values (default 0.1,0.2,0.3)")
     a.add_argument("--auto-degree", type=_int_list, metavar="D,D",
                    help="candidate degrees (default 2,3)")
-    a.add_argument("--auto-directions", type=_int_list, metavar="K,K",
+    a.add_argument("--auto-directions", type=_directions_list, metavar="K,K",
                    help="with a URDF (a continuous payload range, where th and degree do "
                    "not shape the fit): candidate payload directions instead of the "
                    "(th, degree) grid (default 1,2)")
@@ -228,9 +237,10 @@ def _config(args):
     cfg = FitConfig(**given)
     for field, flag in (("shared_parameters", "--no-shared-parameters"),
                         ("payload_directions", "--payload-directions")):
-        if field in given and cfg.fit_context_terms != "continuous":
+        if field in given and not (cfg.fit_mode == "clustered"
+                                   and cfg.fit_context_terms == "continuous"):
             raise PwmpError(f"{flag} applies to the continuous payload range (a URDF, "
-                            "--context-terms continuous) only")
+                            "mode clustered, --context-terms continuous) only")
     return cfg
 
 
@@ -435,6 +445,9 @@ def _auto_fit(args, rec, cfg):
     elif not continuous and getattr(args, "auto_directions", None) is not None:
         raise PwmpError("--auto-directions applies to the continuous payload range (a "
                         "URDF) only")
+    if continuous and getattr(args, "payload_directions", None) is not None:
+        print("pwmp fit: --auto compares the payload directions (--auto-directions); "
+              "--payload-directions ignored", file=sys.stderr)
     if not continuous and (args.th is not None or args.degree is not None):
         print("pwmp fit: --auto chooses th and degree; --th/--degree ignored",
               file=sys.stderr)

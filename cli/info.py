@@ -156,7 +156,7 @@ def format_info(info: dict) -> str:
         lines.append(f"payload    a continuous range {pay['lo']:.2f} .. {pay['hi']:.2f} kg "
                      "beyond the lightest trained (one mass per sample, from every axis; "
                      "P_0 and P_1 per axis)")
-        if pay.get("second"):
+        if pay.get("second"):   # one (mass, coordinate) per sample, P_2 as well
             s_lo, s_hi = pay["second"]
             lines.append(f"           and a second direction of the last link, "
                          f"{s_lo:.2f} .. {s_hi:.2f} (0 .. 1 spans the trained ones; "

@@ -166,3 +166,14 @@ def test_cli_auto_directions_without_a_urdf_fails_in_one_line(tiny, tmp_path):
     assert rc != 0 and "Traceback" not in se.getvalue()
     assert lines[-1].endswith("--auto-directions applies to the continuous payload "
                               "range (a URDF) only")
+
+
+def test_cli_auto_directions_takes_one_and_two_only(tiny, tmp_path):
+    data = tmp_path / "d.csv"
+    save_recording(tiny, data)
+    se = io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(se), \
+            pytest.raises(SystemExit):
+        main(["fit", str(data), "-o", str(tmp_path / "m.pwmp"), "--auto",
+              "--auto-directions", "1,3"])
+    assert "takes 1 and/or 2, got '1,3'" in se.getvalue()

@@ -217,8 +217,9 @@ def test_cli_fits_two_directions_and_info_reports_them(two_tools, tmp_path, caps
            "direction" in err
     assert main(["info", str(out)]) == 0
     assert "a second direction of the last link" in capsys.readouterr().out
-    rc = main(["fit", str(data), "-o", str(tmp_path / "m.pwmp"), "--mode", "merged",
-               "--payload-directions", "2", "--jobs", "1", "--resample"])
+    rc = main(["fit", str(data), "-o", str(tmp_path / "m.pwmp"), "--urdf", u.cfg.urdf,
+               "--mode", "merged", "--payload-directions", "2", "--jobs", "1",
+               "--resample"])
     last = capsys.readouterr().err.strip().splitlines()[-1]
     assert rc != 0 and "--payload-directions applies to the continuous" in last
 
@@ -264,3 +265,24 @@ def test_th_and_degree_do_not_shape_a_continuous_fit(two_tools):
         assert all(np.array_equal(c, d) for c, d in zip(x.polyset.coefs, y.polyset.coefs))
         assert all(np.array_equal(c, d) for c, d in zip(x.polyset.terms, y.polyset.terms))
     assert a.payload == u.one.payload
+
+
+def test_the_second_direction_carries_no_mass(two_tools):
+    """v_0 = 0 and u_0 = 1 (PayloadRangeFitter._massless): m stays in kilograms and s
+    changes the centre of mass and inertia alone, so the two latents do not trade
+    mass between them."""
+    from pwmp.models.fit.payload_range import PayloadRangeFitter
+
+    model = two_tools.two
+    X, valid = model.features.transform(two_tools.rec)
+    scale = np.array([a.y_scale for a in model.axes])
+    f = PayloadRangeFitter(model.library, block_rows=25, directions=2).fit(
+        model.normalise(X[valid]), model.features.torque(two_tools.rec)[valid] / scale,
+        two_tools.rec.trajectory[valid], None, scale)
+    assert f.direction_[0] == pytest.approx(1.0)
+    assert abs(f.second_direction_[0]) < 1e-12 * np.linalg.norm(f.second_direction_)
+    assert 0.0 < f.gain_ < 1.0
+    one = PayloadRangeFitter(model.library, block_rows=25)
+    one.fit(model.normalise(X[valid]), model.features.torque(two_tools.rec)[valid] / scale,
+            two_tools.rec.trajectory[valid], None, scale)
+    assert one.gain_ == 0.0 and one.second_direction_ is None and one.second_ is None

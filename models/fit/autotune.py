@@ -594,7 +594,8 @@ def autotune(rec: Recording, base: object | None = None, auto: AutoConfig | None
         "trajectories": {"train": train_ids.tolist(), "calibration": cal_ids.tolist(),
                          "fault_test": test_ids.tolist()},
         "candidates": [c.to_dict() for c in cands],
-        "chosen": {"th": chosen.th, "degree": chosen.degree,
+        "chosen": {"th": chosen.th if chosen.directions is None else base.th,
+                   "degree": chosen.degree,
                    **({} if chosen.directions is None
                       else {"payload_directions": chosen.directions})},
         "rule": rule_text(auto.max_fa_per_hour),

@@ -32,7 +32,9 @@ centre of mass and inertia differ from a point mass's) follows step 4:
 
 5. v = the leading principal direction of the blocks' own last-link changes beyond
    m_b·u (each block's Δθ_n by least squares over every axis, its component along u
-   removed, weighed by the block's information), s_b = 0;
+   removed, weighed by the block's information), s_b = 0;  v carries no mass (v_0 = 0,
+   its mass moved into m after every step: m stays in kilograms, s is a change of the
+   centre of mass and inertia alone);
 6. each block's (m_b, s_b), one weighted least squares in two unknowns;
 7. w_a, θ, u and v, one joint least squares (the latents fixed); steps 6-7 until the
    joint cost changes by less than ``tol``.
@@ -301,14 +303,23 @@ class PayloadRangeFitter:
             w, (u, v), theta = self._joint(G, h, S0, H0, T, [m, s], s2, maps, n_th)
             scale = u[0] if abs(u[0]) > 1e-9 * np.linalg.norm(u) else np.linalg.norm(u)
             u, m = u / scale, m * scale
-            norm = float(np.linalg.norm(v)) or 1.0
-            v, s = v / norm, s * norm
+            u, v, m, s = self._massless(u, v, m, s)
             new = cost(w, u, v, m, s)
             if abs(old - new) <= self.tol * max(abs(new), 1e-300):
                 break
             old = new
         m, s = self._latents2(G, h, w, T, u, v, s2)
         return w, u, v, m, s, theta, float(1.0 - cost(w, u, v, m, s) / max(one, 1e-300))
+
+    @staticmethod
+    def _massless(u, v, m, s):
+        """The same torques m·u + s·v with v carrying no mass (v_0 = 0, u_0 = 1: m stays
+        in kilograms, s is a change of the centre of mass and inertia alone) and v of
+        unit norm: v → v − v_0·u, m → m + v_0·s, then v, s rescaled."""
+        c = v[0] / u[0]
+        v, m = v - c * u, m + c * s
+        norm = float(np.linalg.norm(v)) or 1.0
+        return u, v / norm, m, s * norm
 
     def _initial_second(self, G, h, w, T, u, m, s2) -> np.ndarray:
         """Step 5: v (10,), unit norm, the leading principal direction of the blocks'
@@ -325,7 +336,8 @@ class PayloadRangeFitter:
         D = D - np.outer(D @ un, un)
         D = D - np.average(D, axis=0, weights=info)
         _, vecs = np.linalg.eigh((D * info[:, None]).T @ D)
-        return vecs[:, -1]
+        v = vecs[:, -1]
+        return self._massless(u, v, np.zeros(1), np.zeros(1))[1]
 
     @staticmethod
     def _latents2(G, h, w, T, u, v, s2) -> tuple[np.ndarray, np.ndarray]:
