@@ -237,8 +237,7 @@ def _config(args):
     cfg = FitConfig(**given)
     for field, flag in (("shared_parameters", "--no-shared-parameters"),
                         ("payload_directions", "--payload-directions")):
-        if field in given and not (cfg.fit_mode == "clustered"
-                                   and cfg.fit_context_terms == "continuous"):
+        if field in given and not cfg.payload_range:
             raise PwmpError(f"{flag} applies to the continuous payload range (a URDF, "
                             "mode clustered, --context-terms continuous) only")
     return cfg
@@ -438,7 +437,7 @@ def _auto_fit(args, rec, cfg):
         grid["max_fa_per_hour"] = args.auto_max_fa
     if getattr(args, "auto_directions", None) is not None:
         grid["directions"] = tuple(args.auto_directions)
-    continuous = cfg.fit_mode == "clustered" and cfg.fit_context_terms == "continuous"
+    continuous = cfg.payload_range
     if continuous and (args.auto_th is not None or args.auto_degree is not None):
         print("pwmp fit: --auto-th/--auto-degree ignored: th and degree do not shape a "
               "continuous payload range's fit (--auto-directions does)", file=sys.stderr)

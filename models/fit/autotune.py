@@ -610,7 +610,7 @@ def _grid(base, auto: AutoConfig, stream) -> list[tuple[float, int, int | None]]
     """(th, degree, directions) of every candidate: the (th, degree) grid (directions
     None), or under a continuous payload range the base's th and degree with each of
     ``auto.directions`` (the module docstring; said on ``stream``)."""
-    if base.fit_mode == "clustered" and base.fit_context_terms == "continuous":
+    if base.payload_range:
         dirs = tuple(dict.fromkeys(int(k) for k in auto.directions))
         if not dirs or any(k not in (1, 2) for k in dirs):
             raise PwmpError(f"--auto-directions takes 1 and/or 2 (got "

@@ -201,6 +201,13 @@ class FitConfig:
         (:data:`LIBRARY_CONTEXT_TERMS`, else ``"all"``)."""
         return self.context_terms or LIBRARY_CONTEXT_TERMS.get(self.library, "all")
 
+    @property
+    def payload_range(self) -> bool:
+        """Does this fit give a continuous payload range (mode ``"clustered"`` with
+        context terms ``"continuous"``, :mod:`pwmp.models.fit.payload_range`)? Only
+        then do ``shared_parameters`` and ``payload_directions`` apply."""
+        return self.fit_mode == "clustered" and self.fit_context_terms == "continuous"
+
     def th_of(self, axis: int) -> float:
         """th of a 1-based axis (:func:`axis_th`)."""
         return axis_th(self.th, axis)

@@ -162,8 +162,7 @@ class PayloadRangeFitter:
             w, (u,), theta = self._joint(G, h, S0, H0, T, [m], s2, maps, n_th)
             scale = u[0] if abs(u[0]) > 1e-9 * np.linalg.norm(u) else np.linalg.norm(u)
             u, m = u / scale, m * scale
-            new = sum(float(self._sse(G[a], h[a], yy[:, a], w[a], m, T[a] @ u).sum())
-                      / s2[a] for a in range(len(axes)))
+            new = self._cost(G, h, yy, T, s2, w, u, m)
             if self.progress is not None:
                 self._report(axes, terms)
             if abs(cost - new) <= self.tol * max(abs(new), 1e-300):
@@ -226,6 +225,14 @@ class PayloadRangeFitter:
         return np.maximum(yy_a - 2.0 * np.einsum("bp,bp->b", ha, c)
                           + np.einsum("bp,bpq,bq->b", c, Ga, c), 0.0)
 
+    @classmethod
+    def _cost(cls, G, h, yy, T, s2, w, u, m, v=None, s=None) -> float:
+        """The joint cost: Σ_a of axis a's squared error at the blocks' masses m (and
+        coordinates s along v) over s_a²."""
+        return sum(float(cls._sse(G[a], h[a], yy[:, a], w[a], m, T[a] @ u,
+                                  None if v is None else (s, T[a] @ v)).sum()) / s2[a]
+                   for a in range(len(G)))
+
     @staticmethod
     def _masses(G, h, w, T, u, s2) -> np.ndarray:
         """Step 2: m_b = Σ_a gᵀ(h_ab − G_ab w_a)/s_a² / Σ_a gᵀG_ab g/s_a², g = T_a u."""
@@ -287,14 +294,7 @@ class PayloadRangeFitter:
     # -- the second direction (steps 5-7) ---------------------------------------------
     def _second(self, G, h, yy, S0, H0, T, w, u, m, s2, maps, n_th):
         """Steps 5-7 from the one-direction fit (w, u, m): (w, u, v, m, s, θ, gain)."""
-        A = len(G)
-
-        def cost(w, u, v, m, s):
-            return sum(float(self._sse(G[a], h[a], yy[:, a], w[a], m, T[a] @ u,
-                                       None if v is None else (s, T[a] @ v)).sum()) / s2[a]
-                       for a in range(A))
-
-        one = cost(w, u, None, m, None)
+        one = self._cost(G, h, yy, T, s2, w, u, m)
         v = self._initial_second(G, h, w, T, u, m, s2)
         theta, old = None, np.inf
         for _ in range(self.max_iter):
@@ -304,12 +304,13 @@ class PayloadRangeFitter:
             scale = u[0] if abs(u[0]) > 1e-9 * np.linalg.norm(u) else np.linalg.norm(u)
             u, m = u / scale, m * scale
             u, v, m, s = self._massless(u, v, m, s)
-            new = cost(w, u, v, m, s)
+            new = self._cost(G, h, yy, T, s2, w, u, m, v, s)
             if abs(old - new) <= self.tol * max(abs(new), 1e-300):
                 break
             old = new
         m, s = self._latents2(G, h, w, T, u, v, s2)
-        return w, u, v, m, s, theta, float(1.0 - cost(w, u, v, m, s) / max(one, 1e-300))
+        return w, u, v, m, s, theta, float(
+            1.0 - self._cost(G, h, yy, T, s2, w, u, m, v, s) / max(one, 1e-300))
 
     @staticmethod
     def _massless(u, v, m, s):
