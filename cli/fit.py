@@ -27,7 +27,7 @@ _CONFIG_FIELDS = ("th", "degree", "library", "urdf", "urdf_joints", "axis_kinds"
                   "solver", "mode", "axes",
                   "seed", "jobs", "max_iter", "n_min", "merge_ratio", "block_s",
                   "context_terms", "shared_parameters", "payload_directions",
-                  "coverage_target")
+                  "load_friction", "coverage_target")
 
 
 def _mode_text(cfg) -> str:
@@ -38,7 +38,8 @@ def _mode_text(cfg) -> str:
         return ("clustered, a continuous payload range, "
                 + ("one set of inertial parameters" if cfg.shared_parameters
                    else "free coefficients per axis")
-                + (", a second direction" if cfg.payload_directions == 2 else ""))
+                + (", a second direction" if cfg.payload_directions == 2 else "")
+                + (", load-dependent friction" if cfg.load_friction else ""))
     return f"clustered, {cfg.fit_context_terms} contexts"
 
 
@@ -154,6 +155,10 @@ def add_arguments(parser) -> None:
                    help="continuous payload range: directions of the last link's "
                    "parameters each sample estimates, 1 (a payload mass) or 2 (and a "
                    "tool's second direction)")
+    g.add_argument("--load-friction", action="store_const", const=True,
+                   help="continuous payload range: identify a Coulomb friction growing "
+                   "with each joint's torque, mu_a*|P_a0(x)|*tanh(qd_a/eps), jointly "
+                   "with the polynomials (a second fit; mu_a in [0, 0.1])")
     g.add_argument("--merge-ratio", type=positive_float, metavar="R",
                    help="merged mode: a merge may raise M_q of eq. (22) to at most R "
                    "times that of its parts")
@@ -236,7 +241,8 @@ def _config(args):
     given.update(_features_given(args))
     cfg = FitConfig(**given)
     for field, flag in (("shared_parameters", "--no-shared-parameters"),
-                        ("payload_directions", "--payload-directions")):
+                        ("payload_directions", "--payload-directions"),
+                        ("load_friction", "--load-friction")):
         if field in given and not cfg.payload_range:
             raise PwmpError(f"{flag} applies to the continuous payload range (a URDF, "
                             "mode clustered, --context-terms continuous) only")

@@ -86,6 +86,8 @@ def describe(model, schema=None) -> dict:
         "training": meta.get("training"),
         "calibration_data": meta.get("calibration_data"),
         "payload": None if model.payload is None else model.payload.to_dict(),
+        "load_friction": (None if model.load_friction is None
+                          else model.load_friction.to_dict()),
         "data_warnings": list(meta.get("data_warnings", [])),
     }
 
@@ -161,6 +163,11 @@ def format_info(info: dict) -> str:
             lines.append(f"           and a second direction of the last link, "
                          f"{s_lo:.2f} .. {s_hi:.2f} (0 .. 1 spans the trained ones; "
                          "P_2 per axis)")
+    load = info.get("load_friction")
+    if load:   # mu_a per joint, 0 where the bound or no fit holds it
+        lines.append("friction   load-dependent, mu*|P_0|*tanh(qd/"
+                     f"{load['eps']:g}) with mu = "
+                     + " ".join(f"{v:.3f}" for v in load["mu"]))
     head = (f"{'axis':>4} {'n_m':>5} {'#coeffs':>8} {'th':>5} {'expl %':>7} "
             f"{'y_scale':>10} {'y_ref':>7} {'fit s':>7}  calibration")
     lines += ["", head, "-" * len(head)]

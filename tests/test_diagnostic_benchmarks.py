@@ -65,3 +65,15 @@ def test_the_direction_report_marks_the_chosen_row_and_a_refusal(tmp_path):
     assert "| panda-3 |" in text and "refused: no candidate" in text
     plot(rows, tmp_path / "d.png")
     assert (tmp_path / "d.png").stat().st_size > 1000
+
+
+def test_what_if_report_gives_every_case_per_axis_and_its_mean():
+    from what_if_benchmark import CASES
+    from what_if_benchmark import report as what_if_report
+
+    ratio = {c: [1.0 + k, 2.0 + k] for k, c in enumerate(CASES)}
+    text = what_if_report([{"robot": "ur5-1", "rate_hz": 250.0, "n_tools": 1,
+                            "ratio": ratio}], "python benchmarks/what_if_benchmark.py")
+    row = next(line for line in text.splitlines() if line.startswith("| ur5-1"))
+    assert row == ("| ur5-1 (250, 1) | 1.00 2.00 [1.50] | 2.00 3.00 [2.50] | "
+                   "3.00 4.00 [3.50] | 4.00 5.00 [4.50] |")

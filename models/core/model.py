@@ -17,6 +17,7 @@ from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.features import FeatureSpec, Normalizer
 from pwmp.models.core.library import FeatureLibrary
 from pwmp.models.core.noise import NoiseScale
+from pwmp.models.core.load_friction import LoadFriction
 from pwmp.models.core.payload import PayloadRange
 from pwmp.models.core.polyset import PolynomialSet, min_candidate
 from pwmp.models.core.records import AxisCalibration, FitInfo
@@ -68,6 +69,9 @@ class PwmpModel:
     axis then holds the polynomials P_a0, P_a1 (and P_a2 with a second direction) and
     has one candidate error, with the payload mass estimated per row from all axes. None: eq. (5), the min over each
     axis' polynomials.
+
+    ``load_friction``: every polynomial of axis a is offset by the load-dependent
+    friction μ_a·|P_a0(x)|·tanh(q̇_a/ε) (:mod:`pwmp.models.core.load_friction`).
     """
 
     features: FeatureSpec
@@ -79,10 +83,16 @@ class PwmpModel:
     metadata: dict = field(default_factory=dict)
     model_id: str = ""
     payload: PayloadRange | None = None
+    load_friction: LoadFriction | None = None
 
     def __post_init__(self):
         if self.payload is not None:
             check_payload_axes(self.payload, self.axes)
+        if self.load_friction is not None and self.payload is None:
+            raise PwmpError("load friction needs a payload range (its P_0 is the load)")
+        if self.load_friction is not None and len(self.load_friction.mu) != self.n_axes:
+            raise PwmpError(f"load friction holds {len(self.load_friction.mu)} joints, "
+                            f"the model {self.n_axes}")
 
     @property
     def n_axes(self) -> int:
@@ -191,8 +201,10 @@ class PwmpModel:
                     err = a.polyset.candidate_errors(Xs, tau[:, a.axis - 1] / a.y_scale,
                                                      G)
                 else:   # signed: y − P_0, y − P_1 (, y − P_2) (PayloadRange.errors)
-                    err = (tau[:, a.axis - 1] / a.y_scale)[:, None] - a.polyset.predict_all(
-                        Xs, G)
+                    P = a.polyset.predict_all(Xs, G)
+                    if self.load_friction is not None:
+                        P = P + self.load_friction.term(P[:, 0], X, a.axis)[:, None]
+                    err = (tau[:, a.axis - 1] / a.y_scale)[:, None] - P
             err[~self.in_axis_domain(Xn, a)] = np.nan
             out.append(err)
         if self.payload is not None:
@@ -257,7 +269,7 @@ class _ResidualPlan:
         norm = model.normalizer
         # what the plan was built from (checked by identity on every call)
         self.parts = (lib, norm, getattr(norm, "scale_", None), model.x_lo, model.x_hi,
-                      axes, model.payload)
+                      axes, model.payload, model.load_friction)
         self.axis_parts = [(a, a.axis, a.polyset, getattr(a.polyset, "_C", None),
                             a.y_scale, a.noise, a.domain_features) for a in axes]
         self.usable = (
@@ -305,6 +317,8 @@ class _ResidualPlan:
                                    dtype=np.intp)
         self.n_axes_model = len(axes)
         self.payload = model.payload
+        self.load_friction = model.load_friction
+        self.axis_numbers = [a.axis for a in axes]
         # the columns given out per axis: n_m (eq. 5's candidates) or one (payload range)
         out = [1] * len(axes) if self.payload is not None else self.n_models
         self.repeat = np.array(out, dtype=np.intp)
@@ -312,11 +326,11 @@ class _ResidualPlan:
 
     def built_for(self, model: PwmpModel) -> bool:
         """Is ``model`` still made of the parts this plan was built from?"""
-        lib, norm, scale, lo, hi, axes, payload = self.parts
+        lib, norm, scale, lo, hi, axes, payload, load = self.parts
         if model.library is not lib or model.normalizer is not norm \
                 or getattr(norm, "scale_", None) is not scale or model.x_lo is not lo \
                 or model.x_hi is not hi or model.axes is not axes \
-                or model.payload is not payload \
+                or model.payload is not payload or model.load_friction is not load \
                 or len(axes) != len(self.axis_parts):
             return False
         for a, (a0, axis, ps, C, y_scale, noise, dom) in zip(axes, self.axis_parts):
@@ -346,6 +360,10 @@ class _ResidualPlan:
         else:   # an excluded feature far out of range may overflow a term
             with np.errstate(over="ignore", invalid="ignore"):
                 P = self._predict(Xs, n)
+        if self.load_friction is not None:   # every polynomial of an axis, its P_0's term
+            for k, ax in enumerate(self.axis_numbers):
+                b0, b1 = self.bounds[k], self.bounds[k + 1]
+                P[:, b0:b1] += self.load_friction.term(P[:, b0], X, ax)[:, None]
         err = tau[:, self.col_tau] / self.col_scale - P
         if self.payload is None:
             err = np.abs(err)

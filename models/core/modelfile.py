@@ -18,7 +18,10 @@ A model with a continuous payload range (:mod:`pwmp.models.core.payload`) stores
 ``payload`` ({lo, hi, weights}, and ``second`` [s_lo, s_hi] with a second direction)
 and is written as schema 2: its polynomials per axis are P_0, P_1 (and P_2) of one
 estimated mass (and coordinate), not eq. (5)'s candidates, so a reader of schema 1
-(which would take their min) must refuse it. Every other model is schema 1.
+(which would take their min) must refuse it. A model with load-dependent friction
+(:mod:`pwmp.models.core.load_friction`) stores ``load_friction`` ({mu, eps}) and is
+written as schema 3: a reader of schema 2 would take its residuals on τ instead of the
+effective torque. Every other model is schema 1.
 
 th is stored once, in ``metadata.fit_config``. Files written before that also repeat
 it in each axis' ``fit`` map; it is read and dropped (the file is still schema 1:
@@ -38,6 +41,7 @@ import numpy as np
 from pwmp.models.core.errors import ModelFileError, PwmpError
 from pwmp.models.core.features import FeatureSpec, Normalizer
 from pwmp.models.core.library import FeatureLibrary
+from pwmp.models.core.load_friction import LoadFriction
 from pwmp.models.core.model import AxisModel, PwmpModel
 from pwmp.models.core.noise import NoiseScale
 from pwmp.models.core.payload import PayloadRange
@@ -46,9 +50,11 @@ from pwmp.models.core.polyset import PolynomialSet
 from pwmp.models.core.records import AxisCalibration, FitInfo
 
 FORMAT = "pwmp-model"
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 #: the schema of a model without a payload range (what every reader of schema 1 reads)
 SCHEMA_PLAIN = 1
+#: the schema of a model with a payload range and no load friction
+SCHEMA_PAYLOAD = 2
 MAX_FILE_BYTES = 256 * 1024 * 1024
 
 
@@ -66,6 +72,8 @@ def model_to_dict(model: PwmpModel) -> dict:
                      else {"domain_features": list(a.domain_features)})}
                  for a in model.axes],
         **({} if model.payload is None else {"payload": model.payload.to_dict()}),
+        **({} if model.load_friction is None
+           else {"load_friction": model.load_friction.to_dict()}),
         "metadata": model.metadata,
     }, keep_nonfinite=True)  # msgpack stores inf/nan exactly
 
@@ -87,7 +95,9 @@ def model_from_dict(d: dict, model_id: str = "") -> PwmpModel:
                      x_hi=np.asarray(d["x_hi"], dtype=float),
                      metadata=d.get("metadata", {}), model_id=model_id,
                      payload=(PayloadRange.from_dict(d["payload"]) if d.get("payload")
-                              else None))
+                              else None),
+                     load_friction=(LoadFriction.from_dict(d["load_friction"])
+                                    if d.get("load_friction") else None))
 
 
 def _domain_features(a: dict, library: FeatureLibrary) -> tuple[int, ...] | None:
@@ -119,7 +129,8 @@ def dumps(model: PwmpModel) -> tuple[bytes, str]:
     d = model_to_dict(model)
     body = msgpack.packb(d, use_bin_type=True)
     digest = hashlib.sha256(body).hexdigest()
-    schema = SCHEMA_PLAIN if model.payload is None else SCHEMA_VERSION
+    schema = (SCHEMA_VERSION if model.load_friction is not None
+              else SCHEMA_PLAIN if model.payload is None else SCHEMA_PAYLOAD)
     outer = msgpack.packb({"format": FORMAT, "schema": schema,
                            "sha256": digest, "body": body}, use_bin_type=True)
     return outer, model_id_of(d)

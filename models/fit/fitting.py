@@ -31,12 +31,13 @@ from pwmp.models.core.derivative_window import auto_half_width
 from pwmp.models.core.features import DERIVATIVE_WINDOW_S, FeatureSpec, Normalizer
 from pwmp.models.core.library import make_library
 from pwmp.models.fit.crossfit import n_folds, out_of_fold
-from pwmp.models.fit.contexts import BLOCK_S, ContextClusterFitter
+from pwmp.models.fit.contexts import BLOCK_S, CHUNK_ROWS, ContextClusterFitter
 from pwmp.models.fit.payload_range import PayloadRangeFitter
 from pwmp.models.fit.merging import SegmentMergingFitter
 from pwmp.models.core.model import AxisModel, PwmpModel
 from pwmp.models.core.domain import axis_domain_features
 from pwmp.models.core.records import FitInfo, axis_th
+from pwmp.models.core.load_friction import LOAD_FRICTION_EPS, LoadFriction, load_column
 from pwmp.models.core.recording import Recording, median_dt
 from pwmp.models.fit.solvers import make_solver
 
@@ -102,7 +103,10 @@ class FitConfig:
     ``shared_parameters`` (``context_terms="continuous"``): one set of inertial
     parameters for all axes (:class:`~pwmp.models.fit.payload_range.PayloadRangeFitter`),
     ``payload_directions`` its ``directions`` (2: a second direction of the last link's
-    parameters, a tool's, estimated per row beside the mass).
+    parameters, a tool's, estimated per row beside the mass). ``load_friction``
+    (continuous payload range): identify a Coulomb friction growing with the joint's
+    torque, μ_a·|τ_a|·tanh(q̇_a/ε) with ε = ``load_friction_eps`` rad/s, jointly with
+    the polynomials (:mod:`pwmp.models.core.load_friction`).
     ``noise_rows`` (with a calibration holdout): the rows the noise scale σ_a(x) is
     learned on, ``"calibration"`` the first half of the held-out trajectories (η on the
     other half; :func:`~pwmp.models.core.calibration.calibrate_model`) or ``"fit"`` the
@@ -171,6 +175,8 @@ class FitConfig:
     context_terms: str = ""
     shared_parameters: bool = _payload("shared_parameters")
     payload_directions: int = _payload("directions")
+    load_friction: bool = False
+    load_friction_eps: float = LOAD_FRICTION_EPS
 
     def feature_spec(self, n_axes: int, dt: float, rec=None) -> FeatureSpec:
         """The features of this fit at sample period ``dt``: a stencil spanning
@@ -205,7 +211,8 @@ class FitConfig:
     def payload_range(self) -> bool:
         """Does this fit give a continuous payload range (mode ``"clustered"`` with
         context terms ``"continuous"``, :mod:`pwmp.models.fit.payload_range`)? Only
-        then do ``shared_parameters`` and ``payload_directions`` apply."""
+        then do ``shared_parameters``, ``payload_directions`` and ``load_friction``
+        apply."""
         return self.fit_mode == "clustered" and self.fit_context_terms == "continuous"
 
     def th_of(self, axis: int) -> float:
@@ -267,7 +274,18 @@ def make_context_fitter(cfg: FitConfig, library, dt: float, progress=None):
         random_state=cfg.seed, progress=progress)
 
 
-def _fit_clustered(Xn, Y, traj, library, cfg, axes, dt, progress, y_scale):
+def _first_polynomials(results, axes, library, Xn) -> np.ndarray:
+    """(n, A) P_a0 of every fitted axis on the normalised rows ``Xn``."""
+    out = np.empty((Xn.shape[0], len(axes)))
+    for lo in range(0, Xn.shape[0], CHUNK_ROWS):
+        sl = slice(lo, lo + CHUNK_ROWS)
+        G = library.base(Xn[sl])
+        for k, a in enumerate(axes):
+            out[sl, k] = results[a][0].predict_all(Xn[sl], G)[:, 0]
+    return out
+
+
+def _fit_clustered(Xn, Y, traj, library, cfg, axes, dt, progress, y_scale, extra=None):
     """Mode ``"clustered"``: the contexts of every axis at once. Neither the post-fit
     consolidation nor the coverage rule runs: the contexts were kept on held-out
     evidence from all axes together, and consolidating them axis by axis merged real
@@ -277,9 +295,12 @@ def _fit_clustered(Xn, Y, traj, library, cfg, axes, dt, progress, y_scale):
     (polyset, y_ref, FitInfo)}, PayloadRange or None, metadata)``
     (``context_terms="continuous"``: the model's payload range,
     :mod:`pwmp.models.core.payload`, and its fit's ``payload_fit`` record: blocks,
-    iterations, directions and the share of the joint cost the second one removed)."""
-    f = make_context_fitter(cfg, library, dt, progress).fit(Xn, Y, traj, axes=axes,
-                                                            y_scale=y_scale)
+    iterations, directions and the share of the joint cost the second one removed).
+    ``extra``: the load-friction columns (:func:`load_column`), whose coefficients μ_a
+    the metadata's ``payload_fit`` then holds too."""
+    fitter = make_context_fitter(cfg, library, dt, progress)
+    f = (fitter.fit(Xn, Y, traj, axes=axes, y_scale=y_scale) if extra is None
+         else fitter.fit(Xn, Y, traj, axes=axes, y_scale=y_scale, extra=extra))
     out = {}
     for a in axes:
         info = FitInfo(n_iter=f.n_iter_, fit_seconds=f.fit_seconds_,
@@ -296,7 +317,8 @@ def _fit_clustered(Xn, Y, traj, library, cfg, axes, dt, progress, y_scale):
         return out, None, {}
     return out, f.payload_, {"payload_fit": {
         "directions": int(f.directions), "n_blocks": int(f.n_blocks_),
-        "n_iter": int(f.n_iter_), "second_gain": float(f.gain_)}}
+        "n_iter": int(f.n_iter_), "second_gain": float(f.gain_),
+        **({} if extra is None else {"load_friction": [float(v) for v in f.extra_coefs_]})}}
 
 
 def recording_digest(rec: Recording) -> str:
@@ -563,6 +585,13 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     if cfg.noise_rows == "fit" and cal_cfg.folds >= 2:
         raise PwmpError("noise_rows 'fit' needs the calibration holdout: cross-fitting "
                         "(folds >= 2) learns σ(x) from the out-of-fold residuals")
+    if cfg.load_friction and not cfg.payload_range:
+        raise PwmpError("load_friction needs the continuous payload range (the "
+                        "rigid_body library of a URDF, mode clustered)")
+    if cfg.load_friction and not (np.isfinite(cfg.load_friction_eps)
+                                  and cfg.load_friction_eps > 0):
+        raise PwmpError(f"load_friction_eps must be positive (got "
+                        f"{cfg.load_friction_eps})")
     # the model stores the mode it ran
     cfg = replace(cfg, mode=cfg.fit_mode, context_terms=cfg.fit_context_terms)
     cal_rec = None
@@ -599,6 +628,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     ctx = mp.get_context("fork") if jobs > 1 and hasattr(os, "fork") else None
     results = {}
     payload_range = None   # a continuous payload range (context_terms "continuous")
+    load_friction = None   # its load-dependent friction (cfg.load_friction)
     fit_meta = {}          # what the joint fit reports beside it
     th_final = {}  # issue 12: consolidation and the coverage rule, axis by axis
     if cfg.mode == "merged":  # settled in the axis processes
@@ -611,6 +641,16 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
         results, payload_range, fit_meta = _fit_clustered(
             Xn, Y, traj, library, cfg, axes, spec.dt, progress,
             [y_scale[a] for a in axes])
+        if cfg.load_friction:   # the second fit, on the first one's P_0 as the load
+            extra = load_column(_first_polynomials(results, axes, library, Xn),
+                                X[:, [rec.n_axes + a - 1 for a in axes]],
+                                float(cfg.load_friction_eps))
+            results, payload_range, fit_meta = _fit_clustered(
+                Xn, Y, traj, library, cfg, axes, spec.dt, progress,
+                [y_scale[a] for a in axes], extra)
+            mu = np.zeros(rec.n_axes)
+            mu[np.array(axes) - 1] = fit_meta["payload_fit"]["load_friction"]
+            load_friction = LoadFriction(tuple(mu), float(cfg.load_friction_eps))
         th_final = {a: cfg.th_of(a) for a in axes}
     elif ctx is None:
         for a in axes:
@@ -662,7 +702,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     cfg_dict = {k: v for k, v in vars(cfg).items()}
     model = PwmpModel(
         features=spec, normalizer=norm, library=library, axes=axis_models,
-        x_lo=lo - pad, x_hi=hi + pad, payload=payload_range,
+        x_lo=lo - pad, x_hi=hi + pad, payload=payload_range, load_friction=load_friction,
         metadata={"pwmp_version": __version__, "created_unix": time.time(),
                   "python": platform.python_version(), "fit_config": cfg_dict,
                   "fit_wall_seconds": wall, "jobs": jobs,

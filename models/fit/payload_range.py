@@ -66,7 +66,13 @@ from pwmp.models.fit.contexts import (
     ridge_solve,
 )
 
-__all__ = ["PayloadRangeFitter"]
+__all__ = ["MU_MAX", "PayloadRangeFitter"]
+
+#: the largest load-friction coefficient μ_a (:mod:`pwmp.models.core.load_friction`),
+#: a tenth of the load; μ_a ≥ 0 (friction grows with the load). Unbounded, the wrists'
+#: μ went to −1.3 and 0.25 on the development arms (panda-3, ur5-1), their held-out M
+#: 18 and 1.2 times the oracle's.
+MU_MAX = 0.1
 
 class PayloadRangeFitter:
     """One payload mass per block over a continuous range, shared by every axis.
@@ -99,6 +105,7 @@ class PayloadRangeFitter:
     masses_ : the block mass of every row (kg)
     second_ : the block coordinate s of every row (None with one direction)
     remaining_ : {axis: rows not explained within th}
+    extra_coefs_ : (T,) coefficients of ``fit``'s ``extra`` columns (None without)
     """
 
     def __init__(self, library: FeatureLibrary, *, th: float = 0.3,
@@ -131,18 +138,29 @@ class PayloadRangeFitter:
         return fit_inputs(Xn, Y, groups, axes, y_scale, "continuous payload fit")
 
     def fit(self, Xn: np.ndarray, Y: np.ndarray, groups: np.ndarray | None = None,
-            axes=None, y_scale=None) -> PayloadRangeFitter:
+            axes=None, y_scale=None, extra=None) -> PayloadRangeFitter:
         """Fit the payload range of every column of ``Y`` (n, T), ``axes`` their
         1-based axis numbers, ``groups`` a trajectory id per row, ``y_scale`` the
-        torque each column's unit stands for (the masses are in kilograms)."""
+        torque each column's unit stands for (the masses are in kilograms).
+        ``extra`` (n, T): one more regressor column per axis outside the library
+        (:func:`~pwmp.models.core.load_friction.load_column`), its coefficient free and
+        the same in every context (``extra_coefs_``); the polynomials then model
+        ``Y − extra_coefs_·extra``."""
         t0 = time.perf_counter()
         Xn, Y, groups, axes, y_scale = self._validate(Xn, Y, groups, axes, y_scale)
+        if extra is not None:
+            extra = np.asarray(extra, dtype=float)
+            if extra.shape != Y.shape or not np.all(np.isfinite(extra)):
+                raise PwmpError(f"continuous payload fit: extra columns of shape "
+                                f"{extra.shape} (finite), expected {Y.shape}")
+        k_x = self._k_x = 0 if extra is None else 1
         terms = [np.asarray(self.library.axis_terms(a), dtype=np.int64) for a in axes]
-        T = [self.library.context_directions(a, t)[0] / s for a, t, s
-             in zip(axes, terms, y_scale)]
-        maps, n_th = self._parameter_maps(axes, terms, y_scale)
+        T = [np.vstack([self.library.context_directions(a, t)[0] / s,
+                        np.zeros((k_x, N_THETA))])
+             for a, t, s in zip(axes, terms, y_scale)]
+        maps, n_th = self._parameter_maps(axes, terms, y_scale, k_x)
         blocks = blocks_of(groups, self.block_rows)
-        G, h, yy, counts = block_statistics(self.library, Xn, Y, blocks, terms)
+        G, h, yy, counts = block_statistics(self.library, Xn, Y, blocks, terms, extra)
         if counts.size < 2:
             raise PwmpError(f"continuous payload fit: {counts.size} block of "
                             f"{self.block_rows} rows; record more data")
@@ -204,10 +222,16 @@ class PayloadRangeFitter:
         self.n_blocks_ = int(counts.size)
         self.axes_ = axes
         self.terms_ = terms
+        p = [t.size for t in terms]
         self.polysets_ = {
             a: PolynomialSet(self.library, [t] * (1 + self.directions),
-                             [wa, wa + Ta @ u] + ([] if v is None else [wa + Ta @ v]))
-            for a, t, wa, Ta in zip(axes, terms, w, T)}
+                             [c[:pa] for c in [wa, wa + Ta @ u]
+                              + ([] if v is None else [wa + Ta @ v])])
+            for a, t, wa, Ta, pa in zip(axes, terms, w, T, p)}
+        self.extra_coefs_ = (None if extra is None
+                             else np.array([wa[pa] for wa, pa in zip(w, p)]))
+        if extra is not None:
+            Y = Y - self.extra_coefs_ * extra
         self.y_ref_ = {a: reference_scale(Y[:, k]) for k, a in enumerate(axes)}
         self.remaining_ = dict(zip(axes, self._unexplained(Xn, Y)))
         self.fit_seconds_ = time.perf_counter() - t0
@@ -245,19 +269,23 @@ class PayloadRangeFitter:
             den += (Gg @ g) / s
         return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
 
-    def _parameter_maps(self, axes, terms, y_scale) -> tuple[list, int]:
-        """(per axis M_a = [L_a | E_a] (p_a, n_θ + f_a), n_θ), w_a = M_a (θ, f_a)
+    def _parameter_maps(self, axes, terms, y_scale, k_x=0) -> tuple[list, int]:
+        """(per axis M_a = [L_a | E_a] (p_a + k_x, n_θ + f_a), n_θ), w_a = M_a (θ, f_a)
         (step 3): L_a the coefficients per unit θ (in units of the axis' scale), E_a the
-        columns of the identity at the terms θ does not set; without
-        ``shared_parameters`` n_θ = 0 and M_a = I (every coefficient free)."""
+        columns of the identity at the terms θ does not set and at the ``k_x`` extra
+        columns after the terms; without ``shared_parameters`` n_θ = 0 and M_a = I
+        (every coefficient free)."""
         if not self.shared_parameters:
-            return [np.eye(t.size) for t in terms], 0
+            return [np.eye(t.size + k_x) for t in terms], 0
         maps = []
         for a, t, s in zip(axes, terms, y_scale):
             L, free = self.library.parameter_map(a, t)
-            E = np.zeros((t.size, free.size))
+            free = np.concatenate([free, t.size + np.arange(k_x)])
+            E = np.zeros((t.size + k_x, free.size))
             E[free, np.arange(free.size)] = 1.0
-            maps.append(np.hstack([L / s, E]))
+            maps.append(np.vstack([L / s, np.zeros((k_x, L.shape[1]))]) if k_x
+                        else L / s)
+            maps[-1] = np.hstack([maps[-1], E])
         return maps, L.shape[1]
 
     def _joint(self, G, h, S0, H0, T, ms, s2, maps, n_th):
@@ -287,9 +315,30 @@ class PayloadRangeFitter:
                     if j != k:
                         N[np.ix_(uu[j], uu[k])] += C.T
                 r[uu[k]] += Ta.T @ (mk @ ha) / s
-        z = ridge_solve(N, r, self.ridge)
+        if self._k_x:   # μ_a, the last free unknown of each axis, bounded
+            z = self._bounded_solve(N, r, at[1:] - 1)
+        else:
+            z = ridge_solve(N, r, self.ridge)
         return ([M @ np.concatenate([z[:n_th], z[at[a]:at[a + 1]]])
                  for a, M in enumerate(maps)], [z[k] for k in uu], z[:n_th])
+
+    def _bounded_solve(self, N, r, idx) -> np.ndarray:
+        """The ridge least squares N z = r with the unknowns ``idx`` (the load-friction
+        coefficients μ_a) in [0, :data:`MU_MAX`]: those outside are fixed at the bound
+        they crossed and the others solved again, until none crosses (at most
+        ``len(idx)`` times)."""
+        z = ridge_solve(N.copy(), r, self.ridge)
+        fixed = np.zeros(N.shape[0], dtype=bool)
+        for _ in range(len(idx)):
+            out = idx[(z[idx] < 0.0) | (z[idx] > MU_MAX)]
+            if out.size == 0:
+                break
+            z[out] = np.clip(z[out], 0.0, MU_MAX)
+            fixed[out] = True
+            free = ~fixed
+            z[free] = ridge_solve(N[np.ix_(free, free)].copy(),
+                                  r[free] - N[np.ix_(free, fixed)] @ z[fixed], self.ridge)
+        return z
 
     # -- the second direction (steps 5-7) ---------------------------------------------
     def _second(self, G, h, yy, S0, H0, T, w, u, m, s2, maps, n_th):
