@@ -200,37 +200,42 @@ def ridge_solve(A, b, ridge: float):
         return np.linalg.lstsq(A, b, rcond=None)[0]
 
 
-def block_statistics(library, Xn, Y, blocks, terms, extra=None):
-    """Per axis (G (B, p, p), h (B, p)), yy (B, T) and rows per block (step 3) of the
-    columns of ``Y`` on their ``terms`` of ``library``; ``blocks`` ascending in row
-    order (:func:`blocks_of`). The library is evaluated once per chunk of about
-    :data:`CHUNK_ROWS` rows, on the union of the axes' terms. ``extra`` (n, T): one
-    more regressor column per column of ``Y``, after its terms (p + 1)."""
+def block_chunks(library, Xn, blocks, terms):
+    """Whole blocks about :data:`CHUNK_ROWS` rows at a time: (rows, Φ of the union of
+    the axes' ``terms`` on them, each axis' positions in that union, [(block, its
+    rows within the chunk)]); ``blocks`` ascending in row order (:func:`blocks_of`)."""
     counts = np.bincount(blocks)
-    n_b = counts.size
     stops = np.cumsum(counts)
     union, pos = _union_columns(terms)
-    k_x = 0 if extra is None else 1
-    G = [np.empty((n_b, t.size + k_x, t.size + k_x)) for t in terms]
-    h = [np.empty((n_b, t.size + k_x)) for t in terms]
-    yy = np.empty((n_b, Y.shape[1]))
     b0 = 0
-    while b0 < n_b:  # whole blocks, about CHUNK_ROWS rows at a time
+    while b0 < counts.size:
         lo = stops[b0] - counts[b0]
         b1 = max(b0 + 1, int(np.searchsorted(stops, lo + CHUNK_ROWS, "right")))
         hi = stops[b1 - 1]
-        Phi_u = library.evaluate(Xn[lo:hi], union)
-        for b in range(b0, b1):
-            r = slice(stops[b] - counts[b] - lo, stops[b] - lo)
-            yb = Y[lo:hi][r]
+        yield (slice(lo, hi), library.evaluate(Xn[lo:hi], union), pos,
+               [(b, slice(stops[b] - counts[b] - lo, stops[b] - lo))
+                for b in range(b0, b1)])
+        b0 = b1
+
+
+def block_statistics(library, Xn, Y, blocks, terms):
+    """Per axis (G (B, p, p), h (B, p)), yy (B, T) and rows per block (step 3) of the
+    columns of ``Y`` on their ``terms`` of ``library``; ``blocks`` ascending in row
+    order (:func:`blocks_of`). The library is evaluated once per chunk of about
+    :data:`CHUNK_ROWS` rows (:func:`block_chunks`), on the union of the axes' terms."""
+    counts = np.bincount(blocks)
+    n_b = counts.size
+    G = [np.empty((n_b, t.size, t.size)) for t in terms]
+    h = [np.empty((n_b, t.size)) for t in terms]
+    yy = np.empty((n_b, Y.shape[1]))
+    for rows, Phi_u, pos, parts in block_chunks(library, Xn, blocks, terms):
+        for b, r in parts:
+            yb = Y[rows][r]
             yy[b] = (yb ** 2).sum(axis=0)
             for k, p in enumerate(pos):
                 Phi = Phi_u[r][:, p]
-                if k_x:
-                    Phi = np.column_stack([Phi, extra[lo:hi][r, k]])
                 G[k][b] = Phi.T @ Phi
                 h[k][b] = Phi.T @ yb[:, k]
-        b0 = b1
     return G, h, yy, counts
 
 

@@ -31,7 +31,7 @@ from pwmp.models.core.derivative_window import auto_half_width
 from pwmp.models.core.features import DERIVATIVE_WINDOW_S, FeatureSpec, Normalizer
 from pwmp.models.core.library import make_library
 from pwmp.models.fit.crossfit import n_folds, out_of_fold
-from pwmp.models.fit.contexts import BLOCK_S, CHUNK_ROWS, ContextClusterFitter
+from pwmp.models.fit.contexts import BLOCK_S, ContextClusterFitter
 from pwmp.models.fit.payload_range import PayloadRangeFitter
 from pwmp.models.fit.merging import SegmentMergingFitter
 from pwmp.models.core.model import AxisModel, PwmpModel
@@ -274,17 +274,6 @@ def make_context_fitter(cfg: FitConfig, library, dt: float, progress=None):
         random_state=cfg.seed, progress=progress)
 
 
-def _first_polynomials(results, axes, library, Xn) -> np.ndarray:
-    """(n, A) P_a0 of every fitted axis on the normalised rows ``Xn``."""
-    out = np.empty((Xn.shape[0], len(axes)))
-    for lo in range(0, Xn.shape[0], CHUNK_ROWS):
-        sl = slice(lo, lo + CHUNK_ROWS)
-        G = library.base(Xn[sl])
-        for k, a in enumerate(axes):
-            out[sl, k] = results[a][0].predict_all(Xn[sl], G)[:, 0]
-    return out
-
-
 def _fit_clustered(Xn, Y, traj, library, cfg, axes, dt, progress, y_scale, extra=None):
     """Mode ``"clustered"``: the contexts of every axis at once. Neither the post-fit
     consolidation nor the coverage rule runs: the contexts were kept on held-out
@@ -296,8 +285,8 @@ def _fit_clustered(Xn, Y, traj, library, cfg, axes, dt, progress, y_scale, extra
     (``context_terms="continuous"``: the model's payload range,
     :mod:`pwmp.models.core.payload`, and its fit's ``payload_fit`` record: blocks,
     iterations, directions and the share of the joint cost the second one removed).
-    ``extra``: the load-friction columns (:func:`load_column`), whose coefficients μ_a
-    the metadata's ``payload_fit`` then holds too."""
+    ``extra``: the fitter's load-friction columns (:func:`load_column` of its first
+    P_0), whose coefficients μ_a the metadata's ``payload_fit`` then holds too."""
     fitter = make_context_fitter(cfg, library, dt, progress)
     f = (fitter.fit(Xn, Y, traj, axes=axes, y_scale=y_scale) if extra is None
          else fitter.fit(Xn, Y, traj, axes=axes, y_scale=y_scale, extra=extra))
@@ -638,16 +627,16 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
         th_final = {a: t for a, (_, t) in settled.items()}
     elif cfg.mode == "clustered":  # every axis at once
         Y = np.column_stack([tau[:, a - 1] / y_scale[a] for a in axes])
+        extra = None
+        if cfg.load_friction:   # the load: the first fit's P_0 (load_friction module)
+            qd, eps = X[:, [rec.n_axes + a - 1 for a in axes]], float(cfg.load_friction_eps)
+
+            def extra(p0, rows):
+                return load_column(p0, qd[rows], eps)
         results, payload_range, fit_meta = _fit_clustered(
             Xn, Y, traj, library, cfg, axes, spec.dt, progress,
-            [y_scale[a] for a in axes])
-        if cfg.load_friction:   # the second fit, on the first one's P_0 as the load
-            extra = load_column(_first_polynomials(results, axes, library, Xn),
-                                X[:, [rec.n_axes + a - 1 for a in axes]],
-                                float(cfg.load_friction_eps))
-            results, payload_range, fit_meta = _fit_clustered(
-                Xn, Y, traj, library, cfg, axes, spec.dt, progress,
-                [y_scale[a] for a in axes], extra)
+            [y_scale[a] for a in axes], extra)
+        if extra is not None:
             mu = np.zeros(rec.n_axes)
             mu[np.array(axes) - 1] = fit_meta["payload_fit"]["load_friction"]
             load_friction = LoadFriction(tuple(mu), float(cfg.load_friction_eps))

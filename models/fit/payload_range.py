@@ -60,6 +60,7 @@ from pwmp.models.fit.contexts import (
     CHUNK_ROWS,
     N_THETA,
     _union_columns,
+    block_chunks,
     block_statistics,
     blocks_of,
     fit_inputs,
@@ -142,28 +143,42 @@ class PayloadRangeFitter:
         """Fit the payload range of every column of ``Y`` (n, T), ``axes`` their
         1-based axis numbers, ``groups`` a trajectory id per row, ``y_scale`` the
         torque each column's unit stands for (the masses are in kilograms).
-        ``extra`` (n, T): one more regressor column per axis outside the library
-        (:func:`~pwmp.models.core.load_friction.load_column`), its coefficient free and
-        the same in every context (``extra_coefs_``); the polynomials then model
-        ``Y − extra_coefs_·extra``."""
+        ``extra(p0, rows)``: one more regressor column per axis outside the library,
+        from the first fit's P_0 ``p0`` (k, T) on the rows ``rows`` (a slice), e.g. the
+        load-friction column (:func:`~pwmp.models.core.load_friction.load_column`).
+        After the fit the library is evaluated once more to add them (on its P_0 at
+        the lightest blocks), and the fit runs again, the columns' coefficients
+        (``extra_coefs_``, the same in every context) bounded to [0, :data:`MU_MAX`];
+        the polynomials then model Y less that term."""
         t0 = time.perf_counter()
         Xn, Y, groups, axes, y_scale = self._validate(Xn, Y, groups, axes, y_scale)
-        if extra is not None:
-            extra = np.asarray(extra, dtype=float)
-            if extra.shape != Y.shape or not np.all(np.isfinite(extra)):
-                raise PwmpError(f"continuous payload fit: extra columns of shape "
-                                f"{extra.shape} (finite), expected {Y.shape}")
-        k_x = self._k_x = 0 if extra is None else 1
+        self._k_x = 0
         terms = [np.asarray(self.library.axis_terms(a), dtype=np.int64) for a in axes]
-        T = [np.vstack([self.library.context_directions(a, t)[0] / s,
-                        np.zeros((k_x, N_THETA))])
-             for a, t, s in zip(axes, terms, y_scale)]
-        maps, n_th = self._parameter_maps(axes, terms, y_scale, k_x)
+        T = [self.library.context_directions(a, t)[0] / s for a, t, s
+             in zip(axes, terms, y_scale)]
+        maps, n_th = self._parameter_maps(axes, terms, y_scale)
         blocks = blocks_of(groups, self.block_rows)
-        G, h, yy, counts = block_statistics(self.library, Xn, Y, blocks, terms, extra)
+        G, h, yy, counts = block_statistics(self.library, Xn, Y, blocks, terms)
         if counts.size < 2:
             raise PwmpError(f"continuous payload fit: {counts.size} block of "
                             f"{self.block_rows} rows; record more data")
+        self._solve(G, h, yy, counts, T, maps, n_th, axes, terms, blocks)
+        if extra is not None:   # the extra columns on P_0 at the lightest blocks, again
+            n_iter, self._k_x = self.n_iter_, 1
+            w0 = [self.polysets_[a].coefs[0] for a in axes]
+            G, h = self._with_extra(Xn, Y, blocks, terms, G, h, w0, extra)
+            T = [np.vstack([Ta, np.zeros((1, N_THETA))]) for Ta in T]
+            maps, n_th = self._parameter_maps(axes, terms, y_scale, 1)
+            self._solve(G, h, yy, counts, T, maps, n_th, axes, terms, blocks)
+            self.n_iter_ += n_iter
+        self.y_ref_ = {a: reference_scale(Y[:, k]) for k, a in enumerate(axes)}
+        self.remaining_ = dict(zip(axes, self._unexplained(Xn, Y, extra)))
+        self.fit_seconds_ = time.perf_counter() - t0
+        return self
+
+    def _solve(self, G, h, yy, counts, T, maps, n_th, axes, terms, blocks) -> None:
+        """Steps 1-7 on the blocks' statistics, and the attributes of the fit (all but
+        ``y_ref_``, ``remaining_`` and ``fit_seconds_``)."""
         n = float(counts.sum())
         # s_a²: each axis' mean squared error with one polynomial (the joint weights)
         S0 = [g.sum(axis=0) for g in G]
@@ -173,19 +188,9 @@ class PayloadRangeFitter:
                        for a in range(len(axes))])
         u = np.zeros(N_THETA)
         u[0] = 1.0
-        cost, self.n_iter_ = np.inf, 0
-        for it in range(1, self.max_iter + 1):
-            self.n_iter_ = it
-            m = self._masses(G, h, w, T, u, s2)
-            w, (u,), theta = self._joint(G, h, S0, H0, T, [m], s2, maps, n_th)
-            scale = u[0] if abs(u[0]) > 1e-9 * np.linalg.norm(u) else np.linalg.norm(u)
-            u, m = u / scale, m * scale
-            new = self._cost(G, h, yy, T, s2, w, u, m)
-            if self.progress is not None:
-                self._report(axes, terms)
-            if abs(cost - new) <= self.tol * max(abs(new), 1e-300):
-                break
-            cost = new
+        self.n_iter_ = 0
+        w, u, theta = self._one_direction(G, h, yy, S0, H0, T, s2, maps, n_th, w, u,
+                                          axes, terms)
         m = self._masses(G, h, w, T, u, s2)
         v = s = second = None
         self.gain_ = 0.0
@@ -228,16 +233,49 @@ class PayloadRangeFitter:
                              [c[:pa] for c in [wa, wa + Ta @ u]
                               + ([] if v is None else [wa + Ta @ v])])
             for a, t, wa, Ta, pa in zip(axes, terms, w, T, p)}
-        self.extra_coefs_ = (None if extra is None
-                             else np.array([wa[pa] for wa, pa in zip(w, p)]))
-        if extra is not None:
-            Y = Y - self.extra_coefs_ * extra
-        self.y_ref_ = {a: reference_scale(Y[:, k]) for k, a in enumerate(axes)}
-        self.remaining_ = dict(zip(axes, self._unexplained(Xn, Y)))
-        self.fit_seconds_ = time.perf_counter() - t0
-        return self
+        self.extra_coefs_ = (np.array([wa[pa] for wa, pa in zip(w, p)]) if self._k_x
+                             else None)
 
     # -- the alternating steps ------------------------------------------------------
+    def _one_direction(self, G, h, yy, S0, H0, T, s2, maps, n_th, w, u, axes, terms):
+        """Steps 2-4 from (w, u): (w, u, θ), ``n_iter_`` counting on."""
+        cost, theta = np.inf, None
+        for _ in range(self.max_iter):
+            self.n_iter_ += 1
+            m = self._masses(G, h, w, T, u, s2)
+            w, (u,), theta = self._joint(G, h, S0, H0, T, [m], s2, maps, n_th)
+            scale = u[0] if abs(u[0]) > 1e-9 * np.linalg.norm(u) else np.linalg.norm(u)
+            u, m = u / scale, m * scale
+            new = self._cost(G, h, yy, T, s2, w, u, m)
+            if self.progress is not None:
+                self._report(axes, terms)
+            if abs(cost - new) <= self.tol * max(abs(new), 1e-300):
+                break
+            cost = new
+        return w, u, theta
+
+    def _with_extra(self, Xn, Y, blocks, terms, G, h, w, extra):
+        """G, h of every axis with its ``extra`` column after its terms (p + 1), the
+        column computed from P_0 = Φ w_a of each chunk: one more evaluation of the
+        library."""
+        Gx = [np.zeros((g.shape[0], g.shape[1] + 1, g.shape[1] + 1)) for g in G]
+        hx = [np.zeros((v.shape[0], v.shape[1] + 1)) for v in h]
+        for a in range(len(G)):
+            Gx[a][:, :-1, :-1], hx[a][:, :-1] = G[a], h[a]
+        for rows, Phi_u, pos, parts in block_chunks(self.library, Xn, blocks, terms):
+            p0 = np.column_stack([Phi_u[:, p] @ wa for p, wa in zip(pos, w)])
+            c = extra(p0, rows)
+            if c.shape != p0.shape or not np.all(np.isfinite(c)):
+                raise PwmpError("continuous payload fit: the extra columns must be "
+                                "finite, one per axis")
+            for b, r in parts:
+                for k, p in enumerate(pos):
+                    ck = c[r, k]
+                    Gx[k][b, :-1, -1] = Gx[k][b, -1, :-1] = Phi_u[r][:, p].T @ ck
+                    Gx[k][b, -1, -1] = ck @ ck
+                    hx[k][b, -1] = ck @ Y[rows][r, k]
+        return Gx, hx
+
     @staticmethod
     def _sse(Ga, ha, yy_a, wa, m, ga=None, second=None) -> np.ndarray:
         """Squared error (B,) of axis a's blocks at their masses m (ga = T_a u) and,
@@ -412,9 +450,10 @@ class PayloadRangeFitter:
                 np.where(free, (n11 * b2 - n12 * b1) / safe, 0.0))
 
     # -- reports ----------------------------------------------------------------------
-    def _unexplained(self, Xn, Y) -> list[int]:
+    def _unexplained(self, Xn, Y, extra=None) -> list[int]:
         """Rows of each axis not predicted within th (eq. 22 row by row) at the mass each
-        row estimates (:meth:`PayloadRange.errors`)."""
+        row estimates (:meth:`PayloadRange.errors`), every P_j offset by the extra
+        columns' term on the final P_0 (as the model computes it)."""
         union, pos = _union_columns(self.terms_)
         y_ref = np.array([self.y_ref_[a] for a in self.axes_])
         th = np.array([axis_th(self.th, a) for a in self.axes_])
@@ -424,7 +463,11 @@ class PayloadRangeFitter:
             sl = slice(lo, min(Xn.shape[0], lo + CHUNK_ROWS))
             Phi_u = self.library.evaluate(Xn[sl], union)
             P = [Phi_u[:, p] @ Wa for p, Wa in zip(pos, W)]
-            e = self.payload_.errors(*(np.column_stack([Y[sl, k] - Pk[:, j]
+            y = Y[sl]
+            if extra is not None:
+                y = y - self.extra_coefs_ * extra(np.column_stack([Pk[:, 0] for Pk in P]),
+                                                  sl)
+            e = self.payload_.errors(*(np.column_stack([y[:, k] - Pk[:, j]
                                                         for k, Pk in enumerate(P)])
                                        for j in range(1 + self.directions)))
             bad += (e / y_ref > th).sum(axis=0)
