@@ -218,17 +218,21 @@ def block_chunks(library, Xn, blocks, terms):
         b0 = b1
 
 
-def block_statistics(library, Xn, Y, blocks, terms):
+def block_statistics(library, Xn, Y, blocks, terms, keep=None):
     """Per axis (G (B, p, p), h (B, p)), yy (B, T) and rows per block (step 3) of the
     columns of ``Y`` on their ``terms`` of ``library``; ``blocks`` ascending in row
     order (:func:`blocks_of`). The library is evaluated once per chunk of about
-    :data:`CHUNK_ROWS` rows (:func:`block_chunks`), on the union of the axes' terms."""
+    :data:`CHUNK_ROWS` rows (:func:`block_chunks`), on the union of the axes' terms;
+    ``keep`` (a list): each chunk appended to it, for a caller that needs Φ again."""
     counts = np.bincount(blocks)
     n_b = counts.size
     G = [np.empty((n_b, t.size, t.size)) for t in terms]
     h = [np.empty((n_b, t.size)) for t in terms]
     yy = np.empty((n_b, Y.shape[1]))
-    for rows, Phi_u, pos, parts in block_chunks(library, Xn, blocks, terms):
+    for chunk in block_chunks(library, Xn, blocks, terms):
+        if keep is not None:
+            keep.append(chunk)
+        rows, Phi_u, pos, parts = chunk
         for b, r in parts:
             yb = Y[rows][r]
             yy[b] = (yb ** 2).sum(axis=0)

@@ -60,7 +60,6 @@ from pwmp.models.fit.contexts import (
     CHUNK_ROWS,
     N_THETA,
     _union_columns,
-    block_chunks,
     block_statistics,
     blocks_of,
     fit_inputs,
@@ -158,7 +157,10 @@ class PayloadRangeFitter:
              in zip(axes, terms, y_scale)]
         maps, n_th = self._parameter_maps(axes, terms, y_scale)
         blocks = blocks_of(groups, self.block_rows)
-        G, h, yy, counts = block_statistics(self.library, Xn, Y, blocks, terms)
+        # with extra columns Φ is needed twice more: kept, not evaluated again (about
+        # 8·n·|union| bytes: 250 MB at 160 k rows of a 6-axis arm)
+        chunks = None if extra is None else []
+        G, h, yy, counts = block_statistics(self.library, Xn, Y, blocks, terms, chunks)
         if counts.size < 2:
             raise PwmpError(f"continuous payload fit: {counts.size} block of "
                             f"{self.block_rows} rows; record more data")
@@ -166,13 +168,13 @@ class PayloadRangeFitter:
         if extra is not None:   # the extra columns on P_0 at the lightest blocks, again
             n_iter, self._k_x = self.n_iter_, 1
             w0 = [self.polysets_[a].coefs[0] for a in axes]
-            G, h = self._with_extra(Xn, Y, blocks, terms, G, h, w0, extra)
+            G, h = self._with_extra(chunks, Y, G, h, w0, extra)
             T = [np.vstack([Ta, np.zeros((1, N_THETA))]) for Ta in T]
             maps, n_th = self._parameter_maps(axes, terms, y_scale, 1)
             self._solve(G, h, yy, counts, T, maps, n_th, axes, terms, blocks)
             self.n_iter_ += n_iter
         self.y_ref_ = {a: reference_scale(Y[:, k]) for k, a in enumerate(axes)}
-        self.remaining_ = dict(zip(axes, self._unexplained(Xn, Y, extra)))
+        self.remaining_ = dict(zip(axes, self._unexplained(Xn, Y, extra, chunks)))
         self.fit_seconds_ = time.perf_counter() - t0
         return self
 
@@ -254,15 +256,16 @@ class PayloadRangeFitter:
             cost = new
         return w, u, theta
 
-    def _with_extra(self, Xn, Y, blocks, terms, G, h, w, extra):
+    @staticmethod
+    def _with_extra(chunks, Y, G, h, w, extra):
         """G, h of every axis with its ``extra`` column after its terms (p + 1), the
-        column computed from P_0 = Φ w_a of each chunk: one more evaluation of the
-        library."""
+        column computed from P_0 = Φ w_a of each of the ``chunks`` kept by
+        :func:`block_statistics`."""
         Gx = [np.zeros((g.shape[0], g.shape[1] + 1, g.shape[1] + 1)) for g in G]
         hx = [np.zeros((v.shape[0], v.shape[1] + 1)) for v in h]
         for a in range(len(G)):
             Gx[a][:, :-1, :-1], hx[a][:, :-1] = G[a], h[a]
-        for rows, Phi_u, pos, parts in block_chunks(self.library, Xn, blocks, terms):
+        for rows, Phi_u, pos, parts in chunks:
             p0 = np.column_stack([Phi_u[:, p] @ wa for p, wa in zip(pos, w)])
             c = extra(p0, rows)
             if c.shape != p0.shape or not np.all(np.isfinite(c)):
@@ -284,8 +287,8 @@ class PayloadRangeFitter:
                                                            ga))
         if second is not None:
             c = c + np.outer(second[0], second[1])
-        return np.maximum(yy_a - 2.0 * np.einsum("bp,bp->b", ha, c)
-                          + np.einsum("bp,bpq,bq->b", c, Ga, c), 0.0)
+        quad = np.einsum("bp,bp->b", np.matmul(Ga, c[:, :, None])[:, :, 0], c)
+        return np.maximum(yy_a - 2.0 * np.einsum("bp,bp->b", ha, c) + quad, 0.0)
 
     @classmethod
     def _cost(cls, G, h, yy, T, s2, w, u, m, v=None, s=None) -> float:
@@ -450,18 +453,21 @@ class PayloadRangeFitter:
                 np.where(free, (n11 * b2 - n12 * b1) / safe, 0.0))
 
     # -- reports ----------------------------------------------------------------------
-    def _unexplained(self, Xn, Y, extra=None) -> list[int]:
+    def _unexplained(self, Xn, Y, extra=None, chunks=None) -> list[int]:
         """Rows of each axis not predicted within th (eq. 22 row by row) at the mass each
         row estimates (:meth:`PayloadRange.errors`), every P_j offset by the extra
-        columns' term on the final P_0 (as the model computes it)."""
+        columns' term on the final P_0 (as the model computes it); on the ``chunks``
+        of :func:`block_statistics` when kept."""
         union, pos = _union_columns(self.terms_)
         y_ref = np.array([self.y_ref_[a] for a in self.axes_])
         th = np.array([axis_th(self.th, a) for a in self.axes_])
         W = [np.stack(self.polysets_[a].coefs, axis=1) for a in self.axes_]
         bad = np.zeros(len(self.axes_), dtype=np.int64)
-        for lo in range(0, Xn.shape[0], CHUNK_ROWS):
-            sl = slice(lo, min(Xn.shape[0], lo + CHUNK_ROWS))
-            Phi_u = self.library.evaluate(Xn[sl], union)
+        if chunks is None:
+            chunks = ((sl, self.library.evaluate(Xn[sl], union)) for sl in
+                      (slice(lo, min(Xn.shape[0], lo + CHUNK_ROWS))
+                       for lo in range(0, Xn.shape[0], CHUNK_ROWS)))
+        for sl, Phi_u, *_ in chunks:
             P = [Phi_u[:, p] @ Wa for p, Wa in zip(pos, W)]
             y = Y[sl]
             if extra is not None:
