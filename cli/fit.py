@@ -155,10 +155,11 @@ def add_arguments(parser) -> None:
                    help="continuous payload range: directions of the last link's "
                    "parameters each sample estimates, 1 (a payload mass) or 2 (and a "
                    "tool's second direction)")
-    g.add_argument("--load-friction", action="store_const", const=True,
-                   help="continuous payload range: identify a Coulomb friction growing "
-                   "with each joint's torque, mu_a*|P_a0(x)|*tanh(qd_a/eps), jointly "
-                   "with the polynomials (a second fit; mu_a in [0, 0.1])")
+    g.add_argument("--no-load-friction", dest="load_friction", action="store_const",
+                   const=False,
+                   help="continuous payload range: do not identify the Coulomb friction "
+                   "growing with each joint's torque, mu_a*|P_a0(x)|*tanh(qd_a/eps) "
+                   "(identified by default with the polynomials, mu_a in [0, 0.1])")
     g.add_argument("--merge-ratio", type=positive_float, metavar="R",
                    help="merged mode: a merge may raise M_q of eq. (22) to at most R "
                    "times that of its parts")
@@ -242,7 +243,7 @@ def _config(args):
     cfg = FitConfig(**given)
     for field, flag in (("shared_parameters", "--no-shared-parameters"),
                         ("payload_directions", "--payload-directions"),
-                        ("load_friction", "--load-friction")):
+                        ("load_friction", "--no-load-friction")):
         if field in given and not cfg.payload_range:
             raise PwmpError(f"{flag} applies to the continuous payload range (a URDF, "
                             "mode clustered, --context-terms continuous) only")

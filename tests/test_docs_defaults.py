@@ -55,6 +55,8 @@ QUOTED = [
     (r"Each sample estimates (\d) payload direction by default", (FIT.payload_directions,)),
     (r"with a URDF chooses between (\d) and (\d) by measured detection",
      tuple(_auto_default("directions"))),
+    (r"identifies (by default|only when asked) a Coulomb friction growing",
+     ("by default" if FIT.load_friction else "only when asked",)),
     (r"off-delay of ([\d.]+) s below ([\d.]+)·η, on-delay ([\d.]+) s",
      (ALARM_DEFAULTS.off_delay, ALARM_DEFAULTS.clear_ratio, ALARM_DEFAULTS.on_delay)),
 ]

@@ -1,4 +1,5 @@
-"""Load-dependent friction (pwmp.models.core.load_friction, FitConfig.load_friction):
+"""Load-dependent friction (pwmp.models.core.load_friction, FitConfig.load_friction, on
+by default with a URDF):
 the term and its map, the bounded joint fit on a zoo arm whose simulator draws a
 friction growing with the load, the residual plan, the model file (schema 3), the CLI
 and `pwmp info`."""
@@ -61,8 +62,8 @@ def arm():
     cfg = FitConfig(library="rigid_body", urdf=str(urdf_path(bot.kind)), jobs=1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        plain = fit_model(rec, cfg)
-        load = fit_model(rec, dataclasses.replace(cfg, load_friction=True))
+        plain = fit_model(rec, dataclasses.replace(cfg, load_friction=False))
+        load = fit_model(rec, cfg)   # the default
     return SimpleNamespace(bot=bot, rec=rec, test=test, cfg=cfg, plain=plain, load=load)
 
 
@@ -127,14 +128,18 @@ def test_the_residual_plan_the_generic_path_and_the_file_agree(arm, tmp_path):
         dataclasses.replace(model, load_friction=LoadFriction((0.0, 0.0)))
 
 
-def test_load_friction_needs_the_continuous_payload_range(arm):
-    from pwmp.models.fit.fitting import fit_model
+def test_load_friction_is_the_default_of_the_continuous_payload_range_only(arm):
+    """Without a continuous payload range (merged mode, no URDF) the default has nothing
+    to offset: the model holds no term; a bad ε fails in one line."""
+    from pwmp.models.fit.fitting import FitConfig, fit_model
 
-    with pytest.raises(PwmpError, match="load_friction needs the continuous payload"):
-        fit_model(arm.rec, dataclasses.replace(arm.cfg, mode="merged", load_friction=True))
+    assert FitConfig().load_friction is True
+    merged = fit_model(arm.rec.select_trajectories(arm.rec.trajectory_ids()[:4]),
+                       dataclasses.replace(arm.cfg, library="manipulator", urdf="",
+                                           mode="merged", max_iter=20))
+    assert merged.load_friction is None and merged.payload is None
     with pytest.raises(PwmpError, match="load_friction_eps must be positive"):
-        fit_model(arm.rec, dataclasses.replace(arm.cfg, load_friction=True,
-                                               load_friction_eps=0.0))
+        fit_model(arm.rec, dataclasses.replace(arm.cfg, load_friction_eps=0.0))
 
 
 def test_cli_fits_load_friction_and_info_reports_it(arm, tmp_path, capsys):
@@ -145,14 +150,21 @@ def test_cli_fits_load_friction_and_info_reports_it(arm, tmp_path, capsys):
     save_recording(arm.rec, data)
     out = tmp_path / "load.pwmp"
     rc = main(["fit", str(data), "-o", str(out), "--urdf", arm.cfg.urdf,
-               "--load-friction", "--jobs", "1", "--resample"])
+               "--jobs", "1", "--resample"])
     err = capsys.readouterr().err
     assert rc == 0, err
     assert "load-dependent friction" in err
     assert main(["info", str(out)]) == 0
     text = capsys.readouterr().out
     assert "friction   load-dependent, mu*|P_0|*tanh(qd/0.01) with mu = " in text
+    off = tmp_path / "off.pwmp"
+    rc = main(["fit", str(data), "-o", str(off), "--urdf", arm.cfg.urdf,
+               "--no-load-friction", "--jobs", "1", "--resample"])
+    err = capsys.readouterr().err
+    assert rc == 0 and "load-dependent friction" not in err, err
+    assert main(["info", str(off)]) == 0
+    assert "load-dependent" not in capsys.readouterr().out
     rc = main(["fit", str(data), "-o", str(tmp_path / "m.pwmp"), "--urdf", arm.cfg.urdf,
-               "--mode", "merged", "--load-friction", "--jobs", "1", "--resample"])
+               "--mode", "merged", "--no-load-friction", "--jobs", "1", "--resample"])
     last = capsys.readouterr().err.strip().splitlines()[-1]
-    assert rc != 0 and "--load-friction applies to the continuous" in last
+    assert rc != 0 and "--no-load-friction applies to the continuous" in last

@@ -193,16 +193,18 @@ def test_the_residual_plan_is_the_axis_by_axis_definition(continuous):
         np.testing.assert_allclose(np.hstack(one)[0], np.hstack(batch)[i], rtol=1e-12)
 
 
-def test_the_model_file_is_schema_2_and_round_trips(continuous, tmp_path):
-    from pwmp.models.core.modelfile import SCHEMA_PAYLOAD, load_model, save_model
+def test_the_model_file_is_schema_2_or_3_and_round_trips(continuous, tmp_path):
+    from pwmp.models.core.modelfile import SCHEMA_PAYLOAD, SCHEMA_VERSION, load_model, save_model
 
     u, _, model = continuous
     path = tmp_path / "c.pwmp"
     save_model(model, path)
     outer = msgpack.unpackb(path.read_bytes(), raw=False)
-    assert outer["schema"] == SCHEMA_PAYLOAD == 2   # a schema-1 reader refuses it
+    assert outer["schema"] == (SCHEMA_VERSION if model.load_friction else SCHEMA_PAYLOAD)
+    assert SCHEMA_PAYLOAD == 2 < SCHEMA_VERSION   # a schema-1 reader refuses both
     back = load_model(path)
     assert back.payload == model.payload
+    assert back.load_friction == model.load_friction
     X, valid = model.features.transform(u.fit)
     X, tau = X[valid][:500], model.features.torque(u.fit)[valid][:500]
     assert all(np.array_equal(a, b, equal_nan=True) for a, b in

@@ -104,9 +104,9 @@ class FitConfig:
     parameters for all axes (:class:`~pwmp.models.fit.payload_range.PayloadRangeFitter`),
     ``payload_directions`` its ``directions`` (2: a second direction of the last link's
     parameters, a tool's, estimated per row beside the mass). ``load_friction``
-    (continuous payload range): identify a Coulomb friction growing with the joint's
-    torque, μ_a·|τ_a|·tanh(q̇_a/ε) with ε = ``load_friction_eps`` rad/s, jointly with
-    the polynomials (:mod:`pwmp.models.core.load_friction`).
+    (continuous payload range; ignored otherwise): identify a Coulomb friction growing
+    with the joint's torque, μ_a·|P_a0(x)|·tanh(q̇_a/ε) with ε = ``load_friction_eps``
+    rad/s, jointly with the polynomials (:mod:`pwmp.models.core.load_friction`).
     ``noise_rows`` (with a calibration holdout): the rows the noise scale σ_a(x) is
     learned on, ``"calibration"`` the first half of the held-out trajectories (η on the
     other half; :func:`~pwmp.models.core.calibration.calibrate_model`) or ``"fit"`` the
@@ -175,7 +175,10 @@ class FitConfig:
     context_terms: str = ""
     shared_parameters: bool = _payload("shared_parameters")
     payload_directions: int = _payload("directions")
-    load_friction: bool = False
+    #: on by default: on the development arms paper faults pooled 53 -> 57 %, lambda_r
+    #: 5 % 16 -> 30 %, false alarms 34 -> 30 per hour (docs/modelling.md §2i; held-out
+    #: arms reported in docs/zoo.md's eighth table)
+    load_friction: bool = True
     load_friction_eps: float = LOAD_FRICTION_EPS
 
     def feature_spec(self, n_axes: int, dt: float, rec=None) -> FeatureSpec:
@@ -574,10 +577,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     if cfg.noise_rows == "fit" and cal_cfg.folds >= 2:
         raise PwmpError("noise_rows 'fit' needs the calibration holdout: cross-fitting "
                         "(folds >= 2) learns σ(x) from the out-of-fold residuals")
-    if cfg.load_friction and not cfg.payload_range:
-        raise PwmpError("load_friction needs the continuous payload range (the "
-                        "rigid_body library of a URDF, mode clustered)")
-    if cfg.load_friction and not (np.isfinite(cfg.load_friction_eps)
+    if cfg.load_friction and cfg.payload_range and not (np.isfinite(cfg.load_friction_eps)
                                   and cfg.load_friction_eps > 0):
         raise PwmpError(f"load_friction_eps must be positive (got "
                         f"{cfg.load_friction_eps})")
@@ -628,7 +628,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     elif cfg.mode == "clustered":  # every axis at once
         Y = np.column_stack([tau[:, a - 1] / y_scale[a] for a in axes])
         extra = None
-        if cfg.load_friction:   # the load: the first fit's P_0 (load_friction module)
+        if cfg.load_friction and cfg.payload_range:   # the load: the first fit's P_0
             qd, eps = X[:, [rec.n_axes + a - 1 for a in axes]], float(cfg.load_friction_eps)
 
             def extra(p0, rows):
