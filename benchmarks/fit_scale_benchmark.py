@@ -25,8 +25,8 @@ rows). ``--cells 6x160000x64,...`` replaces the grid's cells (and keeps the base
 of their axis counts); ``--first-design`` runs each cell also with
 ``FitConfig(reuse_design=True)`` (coverage refits on the first fit's design);
 ``--kinematics`` runs each arm cell also with the rigid-body library on the arm's URDF
-(``FitConfig(library="rigid_body", urdf=...)``), ``--load-friction`` with the URDF and
-``load_friction=True``, ``--clustered`` the same in mode
+(``FitConfig(library="rigid_body", urdf=...)``), the URDF with
+``load_friction=False`` (``--no-load-friction``), ``--clustered`` the same in mode
 ``"clustered"``; ``--variants-only`` runs those variants without the plain cells. Writes
 ``benchmarks/out/fit_scale_benchmark{tag}.json``, ``.md`` and ``.png``.
 
@@ -63,7 +63,7 @@ BASELINES = {"whole library": {"screen_terms": 0}, "default": {},
              "first design": {"reuse_design": True},
              "kinematics": {"kinematics": True},
              "kinematics clustered": {"kinematics": True, "mode": "clustered"},
-             "kinematics load friction": {"kinematics": True, "load_friction": True}}
+             "kinematics no load friction": {"kinematics": True, "load_friction": False}}
 
 
 def grid(quick: bool):
@@ -293,13 +293,13 @@ def main():
     p.add_argument("--first-design", action="store_true",
                    help="also run every cell with FitConfig(reuse_design=True)")
     p.add_argument("--variants-only", action="store_true",
-                   help="run only the --first-design/--kinematics/--load-friction/"
+                   help="run only the --first-design/--kinematics/--no-load-friction/"
                    "--clustered variants")
     p.add_argument("--clustered", action="store_true",
                    help="also each arm cell with the URDF in mode clustered")
-    p.add_argument("--load-friction", action="store_true",
+    p.add_argument("--no-load-friction", action="store_true",
                    help="also each arm cell with the URDF and FitConfig(load_friction="
-                   "True)")
+                   "False), the default before load friction")
     p.add_argument("--kinematics", action="store_true",
                    help="also run every arm cell with the rigid-body library on the "
                    "arm's URDF (FitConfig(library='rigid_body', urdf=...))")
@@ -318,8 +318,8 @@ def main():
         cells += [c + ("kinematics",) for c in plain if c[0] != 4]
     if args.clustered:
         cells += [c + ("kinematics clustered",) for c in plain if c[0] != 4]
-    if args.load_friction:
-        cells += [c + ("kinematics load friction",) for c in plain if c[0] != 4]
+    if args.no_load_friction:
+        cells += [c + ("kinematics no load friction",) for c in plain if c[0] != 4]
     if args.variants_only:   # the variants of the cells, not the cells themselves
         cells = [c for c in cells if len(c) > 3]
     base = {}

@@ -4,8 +4,8 @@
     python benchmarks/what_if_benchmark.py [--robots ur5-1,panda-1,panda-3,ur5-5,panda-2]
         [--tag T]
 
-Per DEVELOPMENT arm (the zoo's fit recording and default fit, ``zoo_dev_fit``), the
-default model is fitted again on torques with a part of the simulator's exact torque
+Per DEVELOPMENT arm (the zoo's fit recording and fit, ``zoo_dev_fit``: the defaults
+without the load-friction term, what the library alone leaves), the model is fitted again on torques with a part of the simulator's exact torque
 removed, and scored on the first chunk of the zoo's healthy false-alarm recordings
 (20 trajectories) with the same part removed:
 

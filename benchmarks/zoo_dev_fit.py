@@ -1,7 +1,8 @@
 """The zoo's development fit of one arm, shared by the diagnostic benchmarks
 (``stencil_pair_benchmark.py``, ``residual_budget_benchmark.py``): the fit recording of
 ``zoo_benchmark.py`` (seed 11, the contexts covered, 16 trajectories of 6000 rows)
-fitted with today's defaults and the arm's URDF (``--kinematics``), and the moving mean
+fitted with the defaults (but :data:`DIAGNOSTIC_FIT`) and the arm's URDF
+(``--kinematics``), and the moving mean
 of eq. (1) over whole arrays."""
 
 from __future__ import annotations
@@ -17,6 +18,10 @@ from zoo_benchmark import simulated
 from zoo_robots import SEEDS, fit_contexts, with_kinematics
 
 N_FIT, ROWS = 16, 6000
+#: the diagnostics' fit: today's defaults as their figures in docs/zoo.md were measured,
+#: before load-dependent friction became the default (docs/modelling.md §2i); they ask
+#: what the library alone leaves, so the term stays off
+DIAGNOSTIC_FIT = {"load_friction": False}
 
 
 def duration(bot) -> float:
@@ -25,9 +30,10 @@ def duration(bot) -> float:
 
 
 def development_fit(name, motion, cache):
-    """(robot, fit recording, its truth, fitted and calibrated model, FitConfig)."""
+    """(robot, fit recording, its truth, fitted and calibrated model, FitConfig): the
+    defaults with :data:`DIAGNOSTIC_FIT`."""
     bot = robot(name)
-    cfg = with_kinematics(FitConfig(), bot)
+    cfg = with_kinematics(FitConfig(**DIAGNOSTIC_FIT), bot)
     rec, truth = simulated(bot, N_FIT, duration(bot), SEEDS["fit"], motion, cache=cache,
                            contexts=fit_contexts(bot, N_FIT, cfg.calibration_holdout))
     return bot, rec, truth, fit_model(rec, cfg, calibrate=calibrate_model), cfg

@@ -12,7 +12,8 @@ alone, so a fault in τ cannot move it. The measured |τ_a| in its place makes t
 relation implicit in τ, and its least squares degenerate: with μ_a → 1 the term cancels
 τ_a wherever τ_a and q̇_a share a sign (measured on the development arms: μ 0.8–1.5 on
 the Panda's first and last axes). μ_a is identified with the polynomials
-(``pwmp fit --load-friction``): a first fit gives P_a0, the second fits the
+(the default of ``pwmp fit`` with a URDF; ``--no-load-friction`` turns it off): a first
+fit gives P_a0, the second fits the
 polynomials and μ_a jointly on the column |P_a0|·tanh(q̇_a/ε)
 (:class:`~pwmp.models.fit.payload_range.PayloadRangeFitter`'s ``extra``).
 numpy only: the agent applies it per sample.

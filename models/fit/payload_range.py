@@ -166,21 +166,23 @@ class PayloadRangeFitter:
                             f"{self.block_rows} rows; record more data")
         self._solve(G, h, yy, counts, T, maps, n_th, axes, terms, blocks)
         if extra is not None:   # the extra columns on P_0 at the lightest blocks, again
-            n_iter, self._k_x = self.n_iter_, 1
+            self._k_x = 1
             w0 = [self.polysets_[a].coefs[0] for a in axes]
             G, h = self._with_extra(chunks, Y, G, h, w0, extra)
             T = [np.vstack([Ta, np.zeros((1, N_THETA))]) for Ta in T]
             maps, n_th = self._parameter_maps(axes, terms, y_scale, 1)
-            self._solve(G, h, yy, counts, T, maps, n_th, axes, terms, blocks)
-            self.n_iter_ += n_iter
+            self._solve(G, h, yy, counts, T, maps, n_th, axes, terms, blocks,
+                        n_iter=self.n_iter_)   # the progress counts on
         self.y_ref_ = {a: reference_scale(Y[:, k]) for k, a in enumerate(axes)}
         self.remaining_ = dict(zip(axes, self._unexplained(Xn, Y, extra, chunks)))
         self.fit_seconds_ = time.perf_counter() - t0
         return self
 
-    def _solve(self, G, h, yy, counts, T, maps, n_th, axes, terms, blocks) -> None:
+    def _solve(self, G, h, yy, counts, T, maps, n_th, axes, terms, blocks,
+               n_iter=0) -> None:
         """Steps 1-7 on the blocks' statistics, and the attributes of the fit (all but
-        ``y_ref_``, ``remaining_`` and ``fit_seconds_``)."""
+        ``y_ref_``, ``remaining_`` and ``fit_seconds_``); ``n_iter_`` counts on from
+        ``n_iter``."""
         n = float(counts.sum())
         # s_a²: each axis' mean squared error with one polynomial (the joint weights)
         S0 = [g.sum(axis=0) for g in G]
@@ -190,7 +192,7 @@ class PayloadRangeFitter:
                        for a in range(len(axes))])
         u = np.zeros(N_THETA)
         u[0] = 1.0
-        self.n_iter_ = 0
+        self.n_iter_ = n_iter
         w, u, theta = self._one_direction(G, h, yy, S0, H0, T, s2, maps, n_th, w, u,
                                           axes, terms)
         m = self._masses(G, h, w, T, u, s2)
