@@ -168,3 +168,16 @@ def test_cli_fits_load_friction_and_info_reports_it(arm, tmp_path, capsys):
                "--mode", "merged", "--no-load-friction", "--jobs", "1", "--resample"])
     last = capsys.readouterr().err.strip().splitlines()[-1]
     assert rc != 0 and "--no-load-friction applies to the continuous" in last
+
+
+def test_evaluate_gives_a_payload_range_the_one_polynomial_baseline(arm):
+    """Each row of a payload-range model has one polynomial (at its estimated mass), so
+    eq. (6)'s trivial baseline is that of one constant (inf), not of P_0 and P_1 as
+    two candidates; the zero predictor and the single regressor give the comparison."""
+    from pwmp.models.fit.evaluate import evaluate
+
+    report = evaluate(arm.load, arm.test)
+    for s in report["axes"].values():
+        assert s["n_models"] == 2
+        assert all(v == float("inf") for v in s["trivial"].values())
+        assert np.isfinite(s["baselines"]["zero"]["95"])
