@@ -29,11 +29,11 @@ def duration(bot) -> float:
     return float(np.clip(ROWS / bot.rate_hz, 6.0, 30.0))
 
 
-def development_fit(name, motion, cache):
+def development_fit(name, motion, cache, **overrides):
     """(robot, fit recording, its truth, fitted and calibrated model, FitConfig): the
-    defaults with :data:`DIAGNOSTIC_FIT`."""
+    defaults with :data:`DIAGNOSTIC_FIT` and ``overrides`` (FitConfig fields)."""
     bot = robot(name)
-    cfg = with_kinematics(FitConfig(**DIAGNOSTIC_FIT), bot)
+    cfg = with_kinematics(FitConfig(**(DIAGNOSTIC_FIT | overrides)), bot)
     rec, truth = simulated(bot, N_FIT, duration(bot), SEEDS["fit"], motion, cache=cache,
                            contexts=fit_contexts(bot, N_FIT, cfg.calibration_holdout))
     return bot, rec, truth, fit_model(rec, cfg, calibrate=calibrate_model), cfg
