@@ -247,3 +247,18 @@ def test_evaluate_without_baselines_scores_any_candidate_model(fitted):
     assert "nan" in format_table(rep)
     full = evaluate(model, test)
     assert all("baselines" in s for s in full["axes"].values())
+
+
+def test_evaluate_scores_a_duck_typed_model_without_a_payload_attribute(fitted):
+    """The zoo benchmark's oracles and peers have candidate errors but no ``payload``:
+    evaluate(..., baselines=False) scores them with eq. (6) over their candidates."""
+    from pwmp.models.fit.evaluate import evaluate
+    from pwmp.models.sim.oracle import OracleModel
+
+    model, test = fitted
+    oracle = OracleModel.from_model(model)
+    assert not hasattr(oracle, "payload")
+    rep = evaluate(oracle, test, baselines=False)
+    n_payloads = oracle.axes[0].n_models
+    assert n_payloads >= 2
+    assert all(np.isfinite(v) for s in rep["axes"].values() for v in s["trivial"].values())

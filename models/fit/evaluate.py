@@ -165,7 +165,8 @@ def evaluate(model: PwmpModel, rec: Recording, *, fault_size: float = 0.10,
         y = tau[:, a.axis - 1] / a.y_scale
         # eq. (6) compares n_m candidates; under a payload range each row has one
         # polynomial (at its estimated mass), not a min over P_0, P_1 (, P_2)
-        scores = axis_scores(e, y, 1 if model.payload is not None else a.n_models)
+        scores = axis_scores(e, y, 1 if getattr(model, "payload", None) is not None
+                             else a.n_models)
         # the rows the model is scored on; an axis without polynomial: the domain's
         if baselines:
             rows = np.isfinite(e) if np.isfinite(e).any() else domain
