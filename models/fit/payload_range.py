@@ -326,9 +326,7 @@ class PayloadRangeFitter:
             free = np.concatenate([free, t.size + np.arange(k_x)])
             E = np.zeros((t.size + k_x, free.size))
             E[free, np.arange(free.size)] = 1.0
-            maps.append(np.vstack([L / s, np.zeros((k_x, L.shape[1]))]) if k_x
-                        else L / s)
-            maps[-1] = np.hstack([maps[-1], E])
+            maps.append(np.hstack([np.vstack([L / s, np.zeros((k_x, L.shape[1]))]), E]))
         return maps, L.shape[1]
 
     def _joint(self, G, h, S0, H0, T, ms, s2, maps, n_th):
