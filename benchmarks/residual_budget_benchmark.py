@@ -40,20 +40,18 @@ benchmarks/out/residual_budget{tag}.md and .json.
 
 from __future__ import annotations
 
-import argparse
 import time
 from dataclasses import replace
 
 import numpy as np
-from _common import OUT, log
-from eta_rules_benchmark import development_robots
+from _common import log
 from pwmp.models.core.polyset import min_candidate
 from pwmp.models.core.records import CalibrationConfig
 from pwmp.models.core.calibration import calibrate_model
 from pwmp.models.core.recording import Recording
 from pwmp.models.fit.fitting import fit_model, training_matrix
 from pwmp.models.sim.oracle import OracleModel
-from zoo_dev_fit import development_fit, false_alarm_chunk, moving_mean, write_outputs
+from zoo_dev_fit import development_fit, false_alarm_chunk, moving_mean, diagnostic_main
 from zoo_episodes import calibration_split
 
 PARTS = ("fitted", "oracle", "load friction", "warm-up", "fitted, load-corrected",
@@ -255,14 +253,8 @@ def report(results, cmd):
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--robots", default="ur5-1,panda-1,panda-3,ur5-5,panda-2")
-    p.add_argument("--cache", default=str(OUT / "zoo_cache"))
-    p.add_argument("--tag", default="")
-    args = p.parse_args()
-    results = [run_robot(n, m, args)
-               for n, m in development_robots(args.robots, "residual_budget_benchmark")]
-    write_outputs("residual_budget_benchmark.py", "residual_budget", args.tag, results, report)
+    diagnostic_main(__doc__, "residual_budget_benchmark.py", "residual_budget",
+                    "ur5-1,panda-1,panda-3,ur5-5,panda-2", run_robot, report)
 
 
 if __name__ == "__main__":

@@ -30,18 +30,16 @@ Output: benchmarks/out/stencil_pair{tag}.md and .json.
 
 from __future__ import annotations
 
-import argparse
 import time
 from dataclasses import replace
 
 import numpy as np
-from _common import OUT, log
-from eta_rules_benchmark import development_robots
+from _common import log
 from pwmp.models.core.calibration import calibrate_axis
 from pwmp.models.core.polyset import min_candidate
 from pwmp.models.core.records import CalibrationConfig
 from pwmp.models.sim.oracle import OracleModel
-from zoo_dev_fit import development_fit, false_alarm_chunk, moving_mean, write_outputs
+from zoo_dev_fit import development_fit, false_alarm_chunk, moving_mean, diagnostic_main
 from zoo_episodes import calibration_split
 
 FAULTS = (("relative", 0.10), ("relative", 0.05), ("bias", 0.02))
@@ -178,21 +176,18 @@ def report(results, cmd):
     return "\n".join(lines) + "\n"
 
 
-def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--robots", default="ur5-5,panda-2,panda-3")
+def _options(p):
     p.add_argument("--short", type=float, default=0.5,
                    help="h' / h of the second stencil (default 0.5)")
     p.add_argument("--fa-chunks", type=int, default=1,
                    help="chunks of 20 false-alarm trajectories (default 1)")
-    p.add_argument("--cache", default=str(OUT / "zoo_cache"))
-    p.add_argument("--tag", default="")
-    args = p.parse_args()
-    if not 0.0 < args.short < 1.0:
-        p.error("--short must lie in (0, 1)")
-    robots = development_robots(args.robots, "stencil_pair_benchmark")
-    results = [run_robot(n, m, args) for n, m in robots]
-    write_outputs("stencil_pair_benchmark.py", "stencil_pair", args.tag, results, report)
+    return lambda args: (None if 0.0 < args.short < 1.0
+                         else "--short must lie in (0, 1)")
+
+
+def main():
+    diagnostic_main(__doc__, "stencil_pair_benchmark.py", "stencil_pair",
+                    "ur5-5,panda-2,panda-3", run_robot, report, _options)
 
 
 if __name__ == "__main__":

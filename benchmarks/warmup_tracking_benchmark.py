@@ -31,17 +31,15 @@ absorbs nothing). Output: benchmarks/out/warmup_tracking{tag}.md and .json.
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
-from _common import OUT, log
-from eta_rules_benchmark import development_robots
+from _common import log
 from pwmp.models.core.records import CalibrationConfig
 from pwmp.models.fit.fitting import training_matrix
 from pwmp.models.sim.oracle import OracleModel
 from residual_budget_benchmark import signed_residual
-from zoo_dev_fit import development_fit, false_alarm_chunk, moving_mean, write_outputs
+from zoo_dev_fit import development_fit, false_alarm_chunk, moving_mean, diagnostic_main
 from zoo_episodes import calibration_split
 
 FAULT_AXIS, FAULT_SIZE = 2, 0.10
@@ -183,19 +181,15 @@ def report(results, cmd):
     return "\n".join(lines) + "\n"
 
 
-def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--robots", default="ur5-1,panda-1")
+def _options(p):
     p.add_argument("--time-constant", type=float, default=300.0)
-    p.add_argument("--cache", default=str(OUT / "zoo_cache"))
-    p.add_argument("--tag", default="")
-    args = p.parse_args()
-    if not args.time_constant > 0:
-        p.error("--time-constant must be positive")
-    results = [run_robot(n, m, args)
-               for n, m in development_robots(args.robots, "warmup_tracking_benchmark")]
-    write_outputs("warmup_tracking_benchmark.py", "warmup_tracking", args.tag, results,
-                  report)
+    return lambda args: (None if args.time_constant > 0
+                         else "--time-constant must be positive")
+
+
+def main():
+    diagnostic_main(__doc__, "warmup_tracking_benchmark.py", "warmup_tracking",
+                    "ur5-1,panda-1", run_robot, report, _options)
 
 
 if __name__ == "__main__":

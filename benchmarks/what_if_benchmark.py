@@ -24,20 +24,18 @@ part. Output: benchmarks/out/what_if{tag}.md and .json.
 
 from __future__ import annotations
 
-import argparse
 import time
 from dataclasses import replace
 
 import numpy as np
-from _common import OUT, log
-from eta_rules_benchmark import development_robots
+from _common import log
 from pwmp.models.core.calibration import calibrate_model
 from pwmp.models.core.polyset import min_candidate
 from pwmp.models.core.records import CalibrationConfig
 from pwmp.models.fit.fitting import fit_model
 from pwmp.models.sim.oracle import OracleModel
 from residual_budget_benchmark import _exact_parts
-from zoo_dev_fit import development_fit, false_alarm_chunk, moving_mean, write_outputs
+from zoo_dev_fit import development_fit, false_alarm_chunk, moving_mean, diagnostic_main
 
 CASES = ("default", "warm known", "load known", "both known")
 
@@ -103,14 +101,8 @@ def report(results, cmd):
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--robots", default="ur5-1,panda-1,panda-3,ur5-5,panda-2")
-    p.add_argument("--cache", default=str(OUT / "zoo_cache"))
-    p.add_argument("--tag", default="")
-    args = p.parse_args()
-    results = [run_robot(n, m, args)
-               for n, m in development_robots(args.robots, "what_if_benchmark")]
-    write_outputs("what_if_benchmark.py", "what_if", args.tag, results, report)
+    diagnostic_main(__doc__, "what_if_benchmark.py", "what_if",
+                    "ur5-1,panda-1,panda-3,ur5-5,panda-2", run_robot, report)
 
 
 if __name__ == "__main__":

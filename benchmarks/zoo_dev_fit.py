@@ -7,10 +7,12 @@ of eq. (1) over whole arrays."""
 
 from __future__ import annotations
 
+import argparse
 import sys
 
 import numpy as np
 from _common import OUT, log, save_json
+from eta_rules_benchmark import development_robots
 from pwmp.models.core.calibration import calibrate_model
 from pwmp.models.fit.fitting import FitConfig, fit_model
 from pwmp.models.sim.zoo import robot
@@ -54,6 +56,26 @@ def moving_mean(e: np.ndarray, T: int) -> np.ndarray:
     x = np.where(np.isfinite(e), e, 0.0)
     c = np.vstack([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
     return (c[T:] - c[:-T]) / T
+
+
+def diagnostic_main(doc: str, script: str, stem: str, robots: str, run_robot, report,
+                    options=None) -> None:
+    """The command line of a development diagnostic: ``--robots`` (default ``robots``),
+    ``options(parser)`` adding the script's own and returning a check of the parsed
+    arguments (an error message or None), ``--cache``, ``--tag``; ``run_robot(name,
+    motion, args)`` on every development arm, then :func:`write_outputs`."""
+    p = argparse.ArgumentParser(description=doc.splitlines()[0])
+    p.add_argument("--robots", default=robots)
+    check = options(p) if options is not None else None
+    p.add_argument("--cache", default=str(OUT / "zoo_cache"))
+    p.add_argument("--tag", default="")
+    args = p.parse_args()
+    bad = check(args) if check is not None else None
+    if bad:
+        p.error(bad)
+    results = [run_robot(n, m, args)
+               for n, m in development_robots(args.robots, stem + "_benchmark")]
+    write_outputs(script, stem, args.tag, results, report)
 
 
 def write_outputs(script: str, stem: str, tag: str, results: list, report) -> None:
