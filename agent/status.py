@@ -123,6 +123,22 @@ class DomainStatus(_Section):
 
 
 @dataclass(frozen=True)
+class WarmupStatus(_Section):
+    """``status.warmup`` of a model that tracks the drives' warm-up
+    (:mod:`pwmp.models.core.warmup`): the estimate ŝ (the fit's coordinate units, 0 =
+    the fit trajectories' mean warmth) and the samples it has seen since the model was
+    loaded."""
+
+    estimate: float
+    samples: int
+
+    @classmethod
+    def of(cls, pipeline) -> WarmupStatus | None:
+        state = getattr(pipeline, "warmup", None)
+        return None if state is None else cls(float(state.value), int(state.n_rows))
+
+
+@dataclass(frozen=True)
 class AgentStatus:
     """One robot's ``agent/status`` reply."""
 
@@ -140,6 +156,7 @@ class AgentStatus:
     state_file: StateFileStatus
     axes: list[dict]
     domain: DomainStatus | None = None
+    warmup: WarmupStatus | None = None
 
     def to_dict(self) -> dict:
         c = self.counters
@@ -161,6 +178,7 @@ class AgentStatus:
             "state_file": self.state_file.to_dict(),
             "axes": list(self.axes),
             **({} if self.domain is None else {"domain": self.domain.to_dict()}),
+            **({} if self.warmup is None else {"warmup": self.warmup.to_dict()}),
         }
 
 
@@ -209,7 +227,8 @@ def robot_status(worker: AgentWorker, idx: int, bus: BusFigures) -> AgentStatus:
         state_file=StateFileStatus(bus.state_file, slot.counters.restored_axes,
                                    bus.state_saves, bus.state_errors[-5:]),
         axes=[o.message for o in worker.current_states(idx)],
-        domain=DomainStatus.of(slot.pipeline, slot.unmonitored))
+        domain=DomainStatus.of(slot.pipeline, slot.unmonitored),
+        warmup=WarmupStatus.of(slot.pipeline))
 
 
 def sample_status(robot_in: dict[str, int], agent_in: dict[str, int], joins: dict,

@@ -27,7 +27,9 @@ of their axis counts); ``--first-design`` runs each cell also with
 ``--kinematics`` runs each arm cell also with the rigid-body library on the arm's URDF
 (``FitConfig(library="rigid_body", urdf=...)``), the URDF with
 ``load_friction=False`` (``--no-load-friction``), ``--clustered`` the same in mode
-``"clustered"``; ``--variants-only`` runs those variants without the plain cells. Writes
+``"clustered"``, ``--warmup`` the URDF with its η calibration (as ``pwmp fit``) with and
+without the warm-up tracked; ``--variants-only`` runs those variants without the plain
+cells. Writes
 ``benchmarks/out/fit_scale_benchmark{tag}.json``, ``.md`` and ``.png``.
 
 ``--quality ROBOTS`` (comma list; ``builtin`` is the built-in SCARA): instead of the
@@ -63,7 +65,10 @@ BASELINES = {"whole library": {"screen_terms": 0}, "default": {},
              "first design": {"reuse_design": True},
              "kinematics": {"kinematics": True},
              "kinematics clustered": {"kinematics": True, "mode": "clustered"},
-             "kinematics no load friction": {"kinematics": True, "load_friction": False}}
+             "kinematics no load friction": {"kinematics": True, "load_friction": False},
+             "kinematics calibrated": {"kinematics": True, "calibrate": True},
+             "kinematics calibrated no warm-up": {"kinematics": True, "calibrate": True,
+                                                  "warmup_tracking": False}}
 
 
 def grid(quick: bool):
@@ -99,6 +104,7 @@ def _cpu() -> float:
 
 
 def _child(conn, axes, rows, pieces, overrides):
+    from pwmp.models.core.calibration import calibrate_model
     from pwmp.models.fit import merging
     from pwmp.models.fit.fitting import FitConfig, fit_model
     from pwmp.models.sim.zoo import robot
@@ -109,6 +115,7 @@ def _child(conn, axes, rows, pieces, overrides):
         rec = bot.simulate(pieces, rows / pieces / bot.rate_hz, 11, motion=motion)[0]
         overrides = dict(overrides or {})
         kinematics = overrides.pop("kinematics", False)
+        calibrate = calibrate_model if overrides.pop("calibrate", False) else None
         if "screen_terms" in overrides:  # the baseline: the fitter as it was
             screen_terms = overrides.pop("screen_terms")
             own = merging.SegmentMergingFitter.__init__
@@ -126,7 +133,8 @@ def _child(conn, axes, rows, pieces, overrides):
         merging.SegmentDesign.build = classmethod(spy)
         t0, c0 = time.perf_counter(), _cpu()
         cfg = FitConfig(**overrides)
-        model = fit_model(rec, with_kinematics(cfg, bot) if kinematics else cfg)
+        model = fit_model(rec, with_kinematics(cfg, bot) if kinematics else cfg,
+                          calibrate=calibrate)
         out = {"wall_s": time.perf_counter() - t0, "cpu_s": _cpu() - c0,
                "rows": int(rec.n_samples), "library_terms": model.library.n_terms,
                "screened_terms": terms[0] if terms else None,
@@ -294,12 +302,15 @@ def main():
                    help="also run every cell with FitConfig(reuse_design=True)")
     p.add_argument("--variants-only", action="store_true",
                    help="run only the --first-design/--kinematics/--no-load-friction/"
-                   "--clustered variants")
+                   "--clustered/--warmup variants")
     p.add_argument("--clustered", action="store_true",
                    help="also each arm cell with the URDF in mode clustered")
     p.add_argument("--no-load-friction", action="store_true",
                    help="also each arm cell with the URDF and FitConfig(load_friction="
                    "False), the default before load friction")
+    p.add_argument("--warmup", action="store_true",
+                   help="also each arm cell with the URDF and its calibration, as pwmp "
+                   "fit runs it, with and without FitConfig(warmup_tracking=...)")
     p.add_argument("--kinematics", action="store_true",
                    help="also run every arm cell with the rigid-body library on the "
                    "arm's URDF (FitConfig(library='rigid_body', urdf=...))")
@@ -320,6 +331,9 @@ def main():
         cells += [c + ("kinematics clustered",) for c in plain if c[0] != 4]
     if args.no_load_friction:
         cells += [c + ("kinematics no load friction",) for c in plain if c[0] != 4]
+    if args.warmup:   # calibrated, as pwmp fit: the warm-up is decided on η's rows
+        cells += [c + (v,) for c in plain if c[0] != 4
+                  for v in ("kinematics calibrated", "kinematics calibrated no warm-up")]
     if args.variants_only:   # the variants of the cells, not the cells themselves
         cells = [c for c in cells if len(c) > 3]
     base = {}

@@ -63,22 +63,12 @@ TERMS = ("load friction", "warm-up", "both")
 
 def signed_residual(model, X, tau):
     """y − P_0 − m̂·(P_1 − P_0) per axis (n, A) of a one-direction payload-range model
-    (every P_j offset by its load-friction term when it has one);
-    its |·| is ``model.candidate_errors`` on the rows in every axis' domain."""
+    (every P_j offset by its load-friction term when it has one):
+    :meth:`PwmpModel.signed_residuals`; its |·| is ``model.candidate_errors``."""
     if model.payload.n_directions != 1:
         raise SystemExit("residual_budget_benchmark: the signed residual is written for "
                          "one payload direction")
-    Xn = model.normalise(X)
-    Xs = np.where(np.isfinite(Xn), Xn, 0.0)
-    G = model.library.base(Xs)
-    P = [a.polyset.predict_all(Xs, G) for a in model.axes]
-    if model.load_friction is not None:   # every P_j offset by the term on P_0
-        P = [p + model.load_friction.term(p[:, 0], X, a.axis)[:, None]
-             for p, a in zip(P, model.axes)]
-    y = np.column_stack([tau[:, a.axis - 1] / a.y_scale for a in model.axes])
-    d0 = y - np.column_stack([p[:, 0] for p in P])
-    g = np.column_stack([p[:, 1] - p[:, 0] for p in P])
-    return d0 - model.payload.mass(d0, g)[:, None] * g
+    return model.signed_residuals(X, tau)
 
 
 def explained(r, terms):

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 import time
 from collections import defaultdict
+from dataclasses import replace
 
 import numpy as np
 from _common import log
@@ -47,7 +48,10 @@ def fit_measured(rec, cfg, label):
     model = loads(data)
     info = {"fit_wall_s": wall, "peak_rss_gb": rss / 2**30,
             "n_m": [a.n_models for a in model.axes],
-            "n_coeffs": int(sum(a.n_coeffs for a in model.axes))}
+            "n_coeffs": int(sum(a.n_coeffs for a in model.axes)),
+            **({} if "warmup" not in model.metadata else {"warmup": {
+                k: v for k, v in model.metadata["warmup"].items()
+                if k != "fit_coordinates"}})}
     log(f"  {label}: n_m {info['n_m']}, {info['n_coeffs']} coeffs, {wall:.1f} s, "
         f"{info['peak_rss_gb']:.2f} GB")
     return model, info
@@ -96,7 +100,9 @@ def episodes(models, cals, ep_rec, grid, excitation, params=None):
     onsets in the window or None, window s).
 
     One episode per trajectory, axis, kind and size, the fault over the middle third of
-    the trajectory (rows ``[L/3, 2L/3)``), healthy before and after. Detected: an onset
+    the trajectory (rows ``[L/3, 2L/3)``), healthy before and after; a model that tracks
+    the warm-up starts each trajectory with the estimate the shift's earlier healthy
+    trajectories left. Detected: an onset
     of the faulty axis in the window ``[fault start, fault end + ALLOWANCE_S)`` (an
     alarm already active at fault start is not one); the onsets are counted in the same
     window. ``params``: the :class:`~pwmp.models.core.alarms.AlarmParams` of every
@@ -109,10 +115,17 @@ def episodes(models, cals, ep_rec, grid, excitation, params=None):
     for s in models:
         t0 = time.perf_counter()
         c = cals[s.name]
+        # a warm-up estimate carried over the shift's trajectories, as the agent's
+        warm = ({} if getattr(s.model, "warmup", None) is None else
+                {tr.traj_id: tr.warm for tr in at.trajectories(s.model, ep_rec,
+                                                               with_pred=False)})
         for k in ep_rec.trajectory_ids():
             m, tr = s.view(ep_rec, k)
             if tr is None:
                 continue
+            if int(k) in warm:
+                tr = replace(tr, warm=warm[int(k)])
+                tr = replace(tr, cand=at.seen_errors(m, tr, tr.tau))
             L = tr.rows.size
             a0, a1 = L // 3, 2 * L // 3
             allowance = round(ALLOWANCE_S / m.features.dt)

@@ -358,6 +358,7 @@ def shared_views(models, rec):
         return out
 
     dt = None
+    warm = {}   # a model's warm-up estimate, carried over the trajectories in order
     for seg in rec.segments():
         k = int(rec.trajectory[seg.start])
         views = {}
@@ -372,8 +373,10 @@ def shared_views(models, rec):
                  else X_all[ok + seg.start])
             tau = rec.tau[ok + seg.start]
             dt = m.features.dt
+            kw = ({} if getattr(m, "warmup", None) is None else
+                  {"warmup": warm.setdefault(s.name, m.warmup.state(dt))})
             views[s.name] = at.Trajectory(k, ok, ok * dt, X, tau,
-                                          m.detection_errors(X, tau), None)
+                                          m.detection_errors(X, tau, **kw), None)
         yield k, views
 
 

@@ -16,6 +16,8 @@ from pathlib import Path
 
 from pwmp.cli._args import (add_recording_arguments, axes_list, interval, joint_names,
                             load_data, non_negative_float, positive_float, positive_int)
+from pwmp.models.core.warmup import WARMUP_TIME_CONSTANT_S
+from pwmp.models.fit.warmup import WARMUP_MIN_GAIN
 
 LIBRARIES = ("monomial", "manipulator", "rigid_body")
 SOLVERS = ("omp", "lassolarscv", "lassolarsic")
@@ -27,7 +29,7 @@ _CONFIG_FIELDS = ("th", "degree", "library", "urdf", "urdf_joints", "axis_kinds"
                   "solver", "mode", "axes",
                   "seed", "jobs", "max_iter", "n_min", "merge_ratio", "block_s",
                   "context_terms", "shared_parameters", "payload_directions",
-                  "load_friction", "coverage_target")
+                  "load_friction", "warmup_tracking", "coverage_target")
 
 
 def _mode_text(cfg) -> str:
@@ -39,7 +41,8 @@ def _mode_text(cfg) -> str:
                 + ("one set of inertial parameters" if cfg.shared_parameters
                    else "free coefficients per axis")
                 + (", a second direction" if cfg.payload_directions == 2 else "")
-                + (", load-dependent friction" if cfg.load_friction else ""))
+                + (", load-dependent friction" if cfg.load_friction else "")
+                + (", warm-up tracked" if cfg.warmup_tracking else ""))
     return f"clustered, {cfg.fit_context_terms} contexts"
 
 
@@ -160,6 +163,13 @@ def add_arguments(parser) -> None:
                    help="continuous payload range: do not identify the Coulomb friction "
                    "growing with each joint's torque, mu_a*|P_a0(x)|*tanh(qd_a/eps) "
                    "(identified by default with the polynomials, mu_a in [0, 0.1])")
+    g.add_argument("--warmup-tracking", action=argparse.BooleanOptionalAction,
+                   default=None,
+                   help="continuous payload range: fit the direction of the drives' "
+                   "warm-up (each joint's friction drifting together) and track it "
+                   f"online with a {WARMUP_TIME_CONSTANT_S:g} s time constant, when that "
+                   "lowers the calibration trajectories' residual by "
+                   f"{100 * WARMUP_MIN_GAIN:g} %% or more (on by default)")
     g.add_argument("--merge-ratio", type=positive_float, metavar="R",
                    help="merged mode: a merge may raise M_q of eq. (22) to at most R "
                    "times that of its parts")
@@ -243,7 +253,9 @@ def _config(args):
     cfg = FitConfig(**given)
     for field, flag in (("shared_parameters", "--no-shared-parameters"),
                         ("payload_directions", "--payload-directions"),
-                        ("load_friction", "--no-load-friction")):
+                        ("load_friction", "--no-load-friction"),
+                        ("warmup_tracking", "--warmup-tracking"
+                         if given.get("warmup_tracking") else "--no-warmup-tracking")):
         if field in given and not cfg.payload_range:
             raise PwmpError(f"{flag} applies to the continuous payload range (a URDF, "
                             "mode clustered, --context-terms continuous) only")
@@ -426,6 +438,10 @@ def format_summary(model) -> str:
                      + (f"{cal['n_trajectories']} held-out trajectories "
                         f"({cal['n_samples'] * dt:.0f} s)" if cal
                         else "the same rows (no held-out trajectories)"))
+    if "warmup" in meta and model.payload is not None:
+        from pwmp.models.fit.warmup import describe_warmup
+
+        lines.append(f"warm-up: {describe_warmup(meta['warmup'])}")
     warnings += [f"warning: {w}" for w in meta.get("data_warnings", [])]
     return "\n".join(lines + warnings)
 

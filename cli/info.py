@@ -88,6 +88,8 @@ def describe(model, schema=None) -> dict:
         "payload": None if model.payload is None else model.payload.to_dict(),
         "load_friction": (None if model.load_friction is None
                           else model.load_friction.to_dict()),
+        "warmup": (None if "warmup" not in meta else
+                   {k: v for k, v in meta["warmup"].items() if k != "fit_coordinates"}),
         "data_warnings": list(meta.get("data_warnings", [])),
     }
 
@@ -168,6 +170,11 @@ def format_info(info: dict) -> str:
         lines.append("friction   load-dependent, mu*|P_0|*tanh(qd/"
                      f"{load['eps']:g}) with mu = "
                      + " ".join(f"{v:.3f}" for v in load["mu"]))
+    warm = info.get("warmup")
+    if warm:   # tracked, or why not
+        from pwmp.models.fit.warmup import describe_warmup
+
+        lines.append(f"warm-up    {describe_warmup(warm)}")
     head = (f"{'axis':>4} {'n_m':>5} {'#coeffs':>8} {'th':>5} {'expl %':>7} "
             f"{'y_scale':>10} {'y_ref':>7} {'fit s':>7}  calibration")
     lines += ["", head, "-" * len(head)]

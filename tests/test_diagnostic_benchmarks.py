@@ -77,38 +77,3 @@ def test_what_if_report_gives_every_case_per_axis_and_its_mean():
     row = next(line for line in text.splitlines() if line.startswith("| ur5-1"))
     assert row == ("| ur5-1 (250, 1) | 1.00 2.00 [1.50] | 2.00 3.00 [2.50] | "
                    "3.00 4.00 [3.50] | 4.00 5.00 [4.50] |")
-
-
-def test_warmup_tracking_estimates_before_each_row_and_forgets():
-    """The forgetting-factor estimate: the first row is left as it is (no estimate yet),
-    a constant coordinate is then removed, and after a step the residual decays back
-    with the forgetting factor; the state carries over between calls."""
-    from warmup_tracking_benchmark import tracked
-
-    rng = np.random.default_rng(1)
-    g = rng.normal(size=(400, 3))
-    w = np.array([1.0, 2.0, 0.5])
-    r = 0.7 * g
-    state = [0.0, 0.0]
-    out = tracked(r, g, w, 0.99, state)
-    np.testing.assert_allclose(out[0], r[0])
-    assert np.abs(out[1:]).max() < 1e-12
-    step = tracked(1.2 * g, g, w, 0.99, state)      # the coordinate moves 0.7 -> 1.2
-    np.testing.assert_allclose(step[0], 0.5 * g[0])   # the old estimate, 0.7
-    assert np.abs(step[-50:]).max() < 0.05 * np.abs(g).max()
-    assert state[1] / state[0] == pytest.approx(1.2, rel=0.02)
-
-
-def test_warmup_direction_recovers_the_trajectories_coordinates():
-    from warmup_tracking_benchmark import warmup_direction
-
-    rng = np.random.default_rng(2)
-    n, traj = 3000, np.repeat(np.arange(10), 300)
-    F = [rng.normal(size=(n, 3)), rng.normal(size=(n, 2))]
-    c = [np.array([1.0, -0.5, 0.2]), np.array([0.3, 0.8])]
-    s = rng.uniform(0, 1, 10)
-    r = np.column_stack([s[traj] * (Fa @ ca) for Fa, ca in zip(F, c)])
-    r += 0.01 * rng.normal(size=r.shape)
-    _, got = warmup_direction(F, r, traj, np.array([1.0, 1.0]))
-    est = np.array([got[k] for k in range(10)])
-    assert abs(np.corrcoef(est, s)[0, 1]) > 0.99

@@ -17,6 +17,7 @@ from pwmp.models.core.calibration import CalibrationConfig
 from pwmp.models.fit import adequacy
 from pwmp.models.fit.fitting import FitConfig
 from pwmp.models.fit.merging import SegmentMergingFitter
+from pwmp.models.fit.warmup import WARMUP_MIN_GAIN
 
 README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
 
@@ -57,6 +58,11 @@ QUOTED = [
      tuple(_auto_default("directions"))),
     (r"identifies (by default|only when asked) a Coulomb friction growing",
      ("by default" if FIT.load_friction else "only when asked",)),
+    (r"tracks (by default|only when asked) the drives' warm-up online with a "
+     r"(\d+) s time constant, when that lowers the calibration trajectories' residual "
+     r"by (\d+) % or more",
+     ("by default" if FIT.warmup_tracking else "only when asked",
+      int(FIT.warmup_time_constant_s), round(100 * WARMUP_MIN_GAIN))),
     (r"off-delay of ([\d.]+) s below ([\d.]+)·η, on-delay ([\d.]+) s",
      (ALARM_DEFAULTS.off_delay, ALARM_DEFAULTS.clear_ratio, ALARM_DEFAULTS.on_delay)),
 ]

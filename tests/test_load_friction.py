@@ -100,7 +100,7 @@ def test_load_friction_lowers_the_held_out_residual_of_the_shoulder(arm):
 
 
 def test_the_residual_plan_the_generic_path_and_the_file_agree(arm, tmp_path):
-    from pwmp.models.core.modelfile import SCHEMA_VERSION, load_model, save_model
+    from pwmp.models.core.modelfile import SCHEMA_LOAD, load_model, save_model
 
     model = arm.load
     X, tau = _rows(model, arm.test)
@@ -116,7 +116,7 @@ def test_the_residual_plan_the_generic_path_and_the_file_agree(arm, tmp_path):
                            np.hstack(model.candidate_errors(X, tau)))
     path = tmp_path / "load.pwmp"
     save_model(model, path)
-    assert msgpack.unpackb(path.read_bytes(), raw=False)["schema"] == SCHEMA_VERSION == 3
+    assert msgpack.unpackb(path.read_bytes(), raw=False)["schema"] == SCHEMA_LOAD == 3
     back = load_model(path)
     assert back.load_friction == model.load_friction
     assert all(np.array_equal(a, b, equal_nan=True) for a, b in

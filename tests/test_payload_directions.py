@@ -166,7 +166,7 @@ def test_the_second_direction_explains_what_the_mass_leaves(two_tools):
 
 
 def test_the_residual_plan_and_the_model_file_hold_three_polynomials(two_tools, tmp_path):
-    from pwmp.models.core.modelfile import SCHEMA_PAYLOAD, SCHEMA_VERSION, load_model, save_model
+    from pwmp.models.core.modelfile import SCHEMA_LOAD, SCHEMA_PAYLOAD, load_model, save_model
 
     u = two_tools
     model = u.two
@@ -181,7 +181,7 @@ def test_the_residual_plan_and_the_model_file_hold_three_polynomials(two_tools, 
     path = tmp_path / "two.pwmp"
     save_model(model, path)
     assert msgpack.unpackb(path.read_bytes(), raw=False)["schema"] == (
-        SCHEMA_VERSION if model.load_friction else SCHEMA_PAYLOAD)
+        SCHEMA_LOAD if model.load_friction else SCHEMA_PAYLOAD)
     back = load_model(path)
     assert back.payload == model.payload
     assert all(np.array_equal(a, b, equal_nan=True) for a, b in

@@ -194,13 +194,13 @@ def test_the_residual_plan_is_the_axis_by_axis_definition(continuous):
 
 
 def test_the_model_file_is_schema_2_or_3_and_round_trips(continuous, tmp_path):
-    from pwmp.models.core.modelfile import SCHEMA_PAYLOAD, SCHEMA_VERSION, load_model, save_model
+    from pwmp.models.core.modelfile import SCHEMA_LOAD, SCHEMA_PAYLOAD, SCHEMA_VERSION, load_model, save_model
 
     u, _, model = continuous
     path = tmp_path / "c.pwmp"
     save_model(model, path)
     outer = msgpack.unpackb(path.read_bytes(), raw=False)
-    assert outer["schema"] == (SCHEMA_VERSION if model.load_friction else SCHEMA_PAYLOAD)
+    assert outer["schema"] == (SCHEMA_LOAD if model.load_friction else SCHEMA_PAYLOAD)
     assert SCHEMA_PAYLOAD == 2 < SCHEMA_VERSION   # a schema-1 reader refuses both
     back = load_model(path)
     assert back.payload == model.payload

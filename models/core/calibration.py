@@ -163,15 +163,26 @@ def calibrate_model(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.n
     here; without it the first half of the trajectories learns σ_a(x) and the other
     half calibrates η on e/σ (one trajectory: both on it), when each half holds enough
     windows (:func:`noise_split`); otherwise every row calibrates η on e itself.
-    ``model.metadata["noise_scale"]`` says which.
+    ``model.metadata["noise_scale"]`` says which. A model that tracks the warm-up
+    (:mod:`pwmp.models.core.warmup`) is calibrated on the errors the detector sees, in
+    the estimate's steady state on each trajectory (:meth:`PwmpModel.steady`; given
+    ``candidates`` are taken as they are).
     """
     cfg = (cfg or CalibrationConfig.from_dict(model.metadata.get("fit_config", {}).get(
         "calibration", {}))).resolved(model.features.dt)
     learns_noise = isinstance(model, PwmpModel)  # an oracle or a peer has no σ(x)
+    noise_candidates = None
+    if getattr(model, "warmup", None) is not None and candidates is None:
+        candidates = model.steady(model.candidate_errors, X, tau, traj)
+        if noise_data is not None:   # the fit rows, as one run
+            noise_candidates = model.steady(
+                model.candidate_errors, *noise_data,
+                np.zeros(noise_data[0].shape[0], dtype=np.int64))
     if cfg.noise_scale and learns_noise and noise_data is not None:
         model.metadata["noise_scale"] = ("learned on the polynomial-fit rows (η on every "
                                          "calibration row)")
-        fit_noise_scales(model, noise_data[0], noise_data[1], None, cfg.noise_floor)
+        fit_noise_scales(model, noise_data[0], noise_data[1], noise_candidates,
+                         cfg.noise_floor)
         return _calibrate_axes(model, X, tau, traj, cfg, candidates, learns_noise)
     split = noise_split(traj, cfg.window) if cfg.noise_scale and learns_noise else None
     if cfg.noise_scale and learns_noise:

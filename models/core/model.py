@@ -18,8 +18,10 @@ from pwmp.models.core.features import FeatureSpec, Normalizer
 from pwmp.models.core.library import FeatureLibrary
 from pwmp.models.core.noise import NoiseScale
 from pwmp.models.core.load_friction import LoadFriction
+from pwmp.models.core.warmup import WarmupState, WarmupTracker
 from pwmp.models.core.payload import PayloadRange
 from pwmp.models.core.polyset import PolynomialSet, min_candidate
+from pwmp.models.core.recording import trajectory_slices
 from pwmp.models.core.records import AxisCalibration, FitInfo
 
 
@@ -72,6 +74,12 @@ class PwmpModel:
 
     ``load_friction``: every polynomial of axis a is offset by the load-dependent
     friction μ_a·|P_a0(x)|·tanh(q̇_a/ε) (:mod:`pwmp.models.core.load_friction`).
+
+    ``warmup``: the drives' warm-up, tracked online (:mod:`pwmp.models.core.warmup`):
+    whoever streams rows keeps a :class:`~pwmp.models.core.warmup.WarmupState` and
+    passes it to the errors (``warmup=``), which then track the estimate over the rows
+    in order and correct each row with it; without a state they are the untracked
+    functions of their rows.
     """
 
     features: FeatureSpec
@@ -84,6 +92,7 @@ class PwmpModel:
     model_id: str = ""
     payload: PayloadRange | None = None
     load_friction: LoadFriction | None = None
+    warmup: WarmupTracker | None = None
 
     def __post_init__(self):
         if self.payload is not None:
@@ -93,6 +102,11 @@ class PwmpModel:
         if self.load_friction is not None and len(self.load_friction.mu) != self.n_axes:
             raise PwmpError(f"load friction holds {len(self.load_friction.mu)} joints, "
                             f"the model {self.n_axes}")
+        if self.warmup is not None and self.payload is None:
+            raise PwmpError("warm-up tracking needs a payload range (its signed residual)")
+        if self.warmup is not None and len(self.warmup.terms) != len(self.axes):
+            raise PwmpError(f"warm-up holds {len(self.warmup.terms)} axes, the model "
+                            f"{len(self.axes)}")
 
     @property
     def n_axes(self) -> int:
@@ -141,30 +155,72 @@ class PwmpModel:
             inside = (Xn[:, dom] >= self.x_lo[dom]) & (Xn[:, dom] <= self.x_hi[dom])
         return inside.all(axis=1) & np.isfinite(Xn[:, uses]).all(axis=1)
 
-    def candidate_errors(self, X: np.ndarray, tau: np.ndarray) -> list[np.ndarray]:
+    def candidate_errors(self, X: np.ndarray, tau: np.ndarray,
+                         warmup: WarmupState | None = None) -> list[np.ndarray]:
         """Per axis, |τ_a/y_scale − P_k(x)| (n, n_m) in normalised torque units.
 
         NaN where a polynomial's validity domain does not cover x, and for every
-        candidate of a row outside the training domain or with NaN features.
+        candidate of a row outside the training domain or with NaN features. With a
+        warm-up and its estimate ``warmup`` (consecutive rows; updated in place), every
+        row's τ_a is first corrected by clip(ŝ)·g_a(x) (:mod:`pwmp.models.core.warmup`).
         """
         X, tau = self._check_inputs(X, tau)
+        warm = warmup if self.warmup is not None else None
         plan = self._plan()
         if plan is None:
-            return self._candidate_errors_generic(X, tau)
-        err, _ = plan.errors(self, X, tau)
+            return self._candidate_errors_generic(X, tau, warm=warm)
+        err, _ = plan.errors(self, X, tau, warm=warm)
         return plan.split(err)
 
-    def detection_errors(self, X: np.ndarray, tau: np.ndarray) -> list[np.ndarray]:
-        """What the detector sees: candidate errors divided by each axis' healthy noise
-        scale σ_a(x) (:mod:`pwmp.models.core.noise`) when the model has one, else unchanged."""
+    def detection_errors(self, X: np.ndarray, tau: np.ndarray,
+                         warmup: WarmupState | None = None) -> list[np.ndarray]:
+        """What the detector sees: candidate errors (``warmup`` as there) divided by
+        each axis' healthy noise scale σ_a(x) (:mod:`pwmp.models.core.noise`) when the
+        model has one, else unchanged."""
         X, tau = self._check_inputs(X, tau)
+        warm = warmup if self.warmup is not None else None
         plan = self._plan()
         if plan is None:
-            return self._detection_errors_generic(X, tau)
-        err, Xn = plan.errors(self, X, tau)
+            return self._detection_errors_generic(X, tau, warm=warm)
+        err, Xn = plan.errors(self, X, tau, warm=warm)
         if plan.noise:
             err = err / plan.sigma(Xn)
         return plan.split(err)
+
+    def signed_residuals(self, X: np.ndarray, tau: np.ndarray,
+                         warmup: WarmupState | None = None) -> np.ndarray:
+        """r_a (n, A) of a payload-range model: its candidate error before the absolute
+        value (:meth:`PayloadRange.signed`; ``warmup`` as in :meth:`candidate_errors`),
+        NaN out of the axis' domain."""
+        X, tau = self._check_inputs(X, tau)
+        if self.payload is None:
+            raise PwmpError("signed residuals need a payload range (one candidate per "
+                            "axis)")
+        warm = warmup if self.warmup is not None else None
+        plan = self._plan()
+        if plan is None:
+            return np.column_stack(self._candidate_errors_generic(X, tau, signed=True,
+                                                                  warm=warm))
+        return plan.errors(self, X, tau, signed=True, warm=warm)[0]
+
+    def steady(self, errors, X: np.ndarray, tau: np.ndarray, traj: np.ndarray):
+        """``errors(X, τ, warmup=...)`` (one of this model's error methods) of healthy
+        rows, every trajectory (ids ``traj``) in the warm-up estimate's steady state:
+        the trajectory is run once from a new estimate, then again from where it ended,
+        and the second pass is returned (the agent after a long run in the same
+        conditions). Without a warm-up, ``errors(X, τ)``."""
+        if self.warmup is None:
+            return errors(X, tau)
+        parts = []
+        for sl in trajectory_slices(traj):
+            state = self.warmup.state(self.features.dt)
+            errors(X[sl], tau[sl], warmup=state)
+            parts.append(errors(X[sl], tau[sl], warmup=state))
+        if not parts:
+            return errors(X, tau)
+        if isinstance(parts[0], list):   # one (n, ·) array per axis
+            return [np.concatenate([p[k] for p in parts]) for k in range(len(parts[0]))]
+        return np.concatenate(parts)
 
     def _check_inputs(self, X, tau) -> tuple[np.ndarray, np.ndarray]:
         X = np.asarray(X, dtype=float)
@@ -188,8 +244,11 @@ class PwmpModel:
         self.__dict__["_plan_cache"] = plan
         return plan if plan.usable else None
 
-    def _candidate_errors_generic(self, X, tau) -> list[np.ndarray]:
-        """The definition, axis by axis (for duck-typed parts without a plan)."""
+    def _candidate_errors_generic(self, X, tau, signed=False,
+                                  warm=None) -> list[np.ndarray]:
+        """The definition, axis by axis (for duck-typed parts without a plan);
+        ``signed``: a payload range's residual before its absolute value; ``warm``: the
+        warm-up estimate (:func:`warmup_shift`)."""
         Xn = self.normalise(X)
         Xs = np.where(np.isfinite(Xn), Xn, 0.0)
         with np.errstate(over="ignore", invalid="ignore"):
@@ -207,14 +266,17 @@ class PwmpModel:
                     err = (tau[:, a.axis - 1] / a.y_scale)[:, None] - P
             err[~self.in_axis_domain(Xn, a)] = np.nan
             out.append(err)
+        if warm is not None:
+            warmup_shift(self, out, self.warmup.gains(self.library, Xs), warm)
         if self.payload is not None:
-            e = self.payload.errors(*(np.column_stack([d[:, j] for d in out])
-                                      for j in range(1 + self.payload.n_directions)))
+            rule = self.payload.signed if signed else self.payload.errors
+            e = rule(*(np.column_stack([d[:, j] for d in out])
+                       for j in range(1 + self.payload.n_directions)))
             out = [e[:, k:k + 1] for k in range(len(out))]
         return out
 
-    def _detection_errors_generic(self, X, tau) -> list[np.ndarray]:
-        return self.noise_scaled(X, self._candidate_errors_generic(X, tau))
+    def _detection_errors_generic(self, X, tau, warm=None) -> list[np.ndarray]:
+        return self.noise_scaled(X, self._candidate_errors_generic(X, tau, warm=warm))
 
     def noise_scaled(self, X: np.ndarray, cands: list[np.ndarray]) -> list[np.ndarray]:
         """Candidate errors ``cands`` (one (n, ·) per axis, rows of ``X``) divided by
@@ -234,6 +296,20 @@ class PwmpModel:
         """e of eq. (5) for every modelled axis: (n, n_model_axes), NaN out of domain."""
         cands = self.candidate_errors(X, tau)
         return np.stack([min_candidate(c) for c in cands], axis=1)
+
+
+def warmup_shift(model: PwmpModel, blocks: list[np.ndarray], g: np.ndarray,
+                 state: WarmupState) -> None:
+    """The warm-up correction of :mod:`pwmp.models.core.warmup`, in place: ``blocks``
+    the signed y − P_j of every axis (n, 1 + directions; NaN out of domain), ``g`` the
+    gains (n, A). ŝ is tracked on the payload range's signed residual of the rows, and
+    clip(ŝ)·g_a is taken from every column of axis a (y − P_j − ŝ·g_a)."""
+    k = 1 + model.payload.n_directions
+    r = model.payload.signed(*(np.column_stack([b[:, j] for b in blocks])
+                               for j in range(k)))
+    s = model.warmup.held(state.track(g, r, model.warmup.weights))
+    for a, b in enumerate(blocks):
+        b -= (s * g[:, a])[:, None]
 
 
 def check_payload_axes(payload: PayloadRange, axes) -> None:
@@ -269,7 +345,7 @@ class _ResidualPlan:
         norm = model.normalizer
         # what the plan was built from (checked by identity on every call)
         self.parts = (lib, norm, getattr(norm, "scale_", None), model.x_lo, model.x_hi,
-                      axes, model.payload, model.load_friction)
+                      axes, model.payload, model.load_friction, model.warmup)
         self.axis_parts = [(a, a.axis, a.polyset, getattr(a.polyset, "_C", None),
                             a.y_scale, a.noise, a.domain_features) for a in axes]
         self.usable = (
@@ -326,11 +402,12 @@ class _ResidualPlan:
 
     def built_for(self, model: PwmpModel) -> bool:
         """Is ``model`` still made of the parts this plan was built from?"""
-        lib, norm, scale, lo, hi, axes, payload, load = self.parts
+        lib, norm, scale, lo, hi, axes, payload, load, warm = self.parts
         if model.library is not lib or model.normalizer is not norm \
                 or getattr(norm, "scale_", None) is not scale or model.x_lo is not lo \
                 or model.x_hi is not hi or model.axes is not axes \
                 or model.payload is not payload or model.load_friction is not load \
+                or model.warmup is not warm \
                 or len(axes) != len(self.axis_parts):
             return False
         for a, (a0, axis, ps, C, y_scale, noise, dom) in zip(axes, self.axis_parts):
@@ -340,10 +417,11 @@ class _ResidualPlan:
                 return False
         return True
 
-    def errors(self, model: PwmpModel, X: np.ndarray,
-               tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(n, Σ n_m) candidate errors of every axis side by side, and the normalised
-        features."""
+    def errors(self, model: PwmpModel, X: np.ndarray, tau: np.ndarray,
+               signed: bool = False, warm=None) -> tuple[np.ndarray, np.ndarray]:
+        """(n, Σ n_m) candidate errors of every axis side by side (``signed``: a
+        payload range's before the absolute value; ``warm``: the warm-up estimate,
+        :func:`warmup_shift`), and the normalised features."""
         Xn = X / self.scale                          # Normalizer.transform
         inside = (Xn >= self.lo) & (Xn <= self.hi)   # (n, n_x)
         # with finite bounds a NaN or infinite feature is outside them anyway
@@ -356,10 +434,10 @@ class _ResidualPlan:
             Xs = Xn if finite.all() else np.where(finite, Xn, 0.0)
         n = X.shape[0]
         if all_ok:
-            P = self._predict(Xs, n)
+            P, G1 = self._predict(Xs, n)
         else:   # an excluded feature far out of range may overflow a term
             with np.errstate(over="ignore", invalid="ignore"):
-                P = self._predict(Xs, n)
+                P, G1 = self._predict(Xs, n)
         if self.load_friction is not None:   # every polynomial of an axis, its P_0's term
             for k, ax in enumerate(self.axis_numbers):
                 b0, b1 = self.bounds[k], self.bounds[k + 1]
@@ -374,14 +452,20 @@ class _ResidualPlan:
             for k, (dom, uses) in enumerate(self.masks):
                 ok = inside[:, dom].all(axis=1) & finite[:, uses].all(axis=1)
                 err[~ok, self.bounds[k]:self.bounds[k + 1]] = np.nan
+        if warm is not None:   # the payload range's blocks: one column per P_j
+            b = self.bounds
+            warmup_shift(model, [err[:, b[k]:b[k + 1]] for k in range(len(b) - 1)],
+                         model.warmup.gains(model.library, Xs, G1), warm)
         if self.payload is not None:   # signed y − P_0, y − P_1 (, y − P_2) of every axis
             k = 1 + self.payload.n_directions
-            err = self.payload.errors(*(np.ascontiguousarray(err[:, j::k])
-                                        for j in range(k)))
+            rule = self.payload.signed if signed else self.payload.errors
+            err = rule(*(np.ascontiguousarray(err[:, j::k]) for j in range(k)))
         return err, Xn
 
-    def _predict(self, Xs: np.ndarray, n: int) -> np.ndarray:
-        """(n, Σ n_m) values of every axis' polynomials."""
+    def _predict(self, Xs: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """(n, Σ n_m) values of every axis' polynomials, and the library's base with
+        its ones column (``base_ones``; None without terms)."""
+        G1 = None
         if self.n_terms:
             G1 = self.base_ones(Xs)
             cols = self.slot_cols
@@ -395,7 +479,7 @@ class _ResidualPlan:
             if m:
                 parts.append(phi[:, self.gather[k]] @ self.coefs[k])
         return (np.concatenate(parts, axis=1) if len(parts) > 1
-                else parts[0] if parts else np.empty((n, 0)))
+                else parts[0] if parts else np.empty((n, 0))), G1
 
     def sigma(self, Xn: np.ndarray) -> np.ndarray:
         """σ of every candidate column (one row, (Σ n_m,)) or of every row and column

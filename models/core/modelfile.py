@@ -21,7 +21,9 @@ estimated mass (and coordinate), not eq. (5)'s candidates, so a reader of schema
 (which would take their min) must refuse it. A model with load-dependent friction
 (:mod:`pwmp.models.core.load_friction`) stores ``load_friction`` ({mu, eps}) and is
 written as schema 3: a reader of schema 2 would take its residuals on τ instead of the
-effective torque. Every other model is schema 1.
+effective torque. A model that tracks the drives' warm-up (:mod:`pwmp.models.core.warmup`)
+stores ``warmup`` and is written as schema 4: a reader of schema 3 would leave the drift
+in its residuals. Every other model is schema 1.
 
 th is stored once, in ``metadata.fit_config``. Files written before that also repeat
 it in each axis' ``fit`` map; it is read and dropped (the file is still schema 1:
@@ -48,9 +50,12 @@ from pwmp.models.core.payload import PayloadRange
 from pwmp.models.core.plaindata import plain
 from pwmp.models.core.polyset import PolynomialSet
 from pwmp.models.core.records import AxisCalibration, FitInfo
+from pwmp.models.core.warmup import WarmupTracker
 
 FORMAT = "pwmp-model"
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
+#: the schema of a model with load friction and no warm-up tracking
+SCHEMA_LOAD = 3
 #: the schema of a model without a payload range (what every reader of schema 1 reads)
 SCHEMA_PLAIN = 1
 #: the schema of a model with a payload range and no load friction
@@ -74,6 +79,7 @@ def model_to_dict(model: PwmpModel) -> dict:
         **({} if model.payload is None else {"payload": model.payload.to_dict()}),
         **({} if model.load_friction is None
            else {"load_friction": model.load_friction.to_dict()}),
+        **({} if model.warmup is None else {"warmup": model.warmup.to_dict()}),
         "metadata": model.metadata,
     }, keep_nonfinite=True)  # msgpack stores inf/nan exactly
 
@@ -97,7 +103,9 @@ def model_from_dict(d: dict, model_id: str = "") -> PwmpModel:
                      payload=(PayloadRange.from_dict(d["payload"]) if d.get("payload")
                               else None),
                      load_friction=(LoadFriction.from_dict(d["load_friction"])
-                                    if d.get("load_friction") else None))
+                                    if d.get("load_friction") else None),
+                     warmup=(WarmupTracker.from_dict(d["warmup"]) if d.get("warmup")
+                             else None))
 
 
 def _domain_features(a: dict, library: FeatureLibrary) -> tuple[int, ...] | None:
@@ -129,7 +137,8 @@ def dumps(model: PwmpModel) -> tuple[bytes, str]:
     d = model_to_dict(model)
     body = msgpack.packb(d, use_bin_type=True)
     digest = hashlib.sha256(body).hexdigest()
-    schema = (SCHEMA_VERSION if model.load_friction is not None
+    schema = (SCHEMA_VERSION if model.warmup is not None
+              else SCHEMA_LOAD if model.load_friction is not None
               else SCHEMA_PLAIN if model.payload is None else SCHEMA_PAYLOAD)
     outer = msgpack.packb({"format": FORMAT, "schema": schema,
                            "sha256": digest, "body": body}, use_bin_type=True)

@@ -143,15 +143,20 @@ class PayloadRange:
         """e_a = |r_a − m̂·g_a (− ŝ·g2_a)| (n, A) from the signed residuals of the
         polynomials, ``d0`` = y − P_0, ``d1`` = y − P_1 and with a second direction
         ``d2`` = y − P_2 (n, A) (so r = d0, g = d0 − d1, g2 = d0 − d2)."""
+        return np.abs(self.signed(d0, d1, d2))
+
+    def signed(self, d0: np.ndarray, d1: np.ndarray, d2: np.ndarray | None = None
+               ) -> np.ndarray:
+        """r_a − m̂·g_a (− ŝ·g2_a) (n, A): :meth:`errors` before the absolute value."""
         g = d0 - d1
         if self.second is None:
             m = self.mass(d0, g)
-            return np.abs(d0 - m[:, None] * g)
+            return d0 - m[:, None] * g
         if d2 is None:
             raise PwmpError("payload range with a second direction needs P_2's residual")
         g2 = d0 - d2
         m, s = self.latents(d0, g, g2)
-        return np.abs(d0 - m[:, None] * g - s[:, None] * g2)
+        return d0 - m[:, None] * g - s[:, None] * g2
 
     def to_dict(self) -> dict:
         return {"lo": float(self.lo), "hi": float(self.hi),

@@ -123,7 +123,11 @@ def build_detector(model: PwmpModel, params: AlarmParams | None = None) -> Detec
 
 
 class RobotPipeline:
-    """Streaming residuals and alarms of one robot, one sample or batch at a time."""
+    """Streaming residuals and alarms of one robot, one sample or batch at a time.
+
+    A model that tracks the drives' warm-up keeps its estimate here
+    (:mod:`pwmp.models.core.warmup`): it starts at the model's load and survives
+    :meth:`reset` and :meth:`new_epoch` (a gap does not cool the drives)."""
 
     def __init__(self, model: PwmpModel, alarm_params: AlarmParams | None = None):
         self.model = model
@@ -131,6 +135,8 @@ class RobotPipeline:
         self._axes = robot_axes(model)
         self.uses_qd = bool(model.metadata.get("training", {}).get("uses_qd", False))
         self.features = StreamingFeatures(model.features, has_qd=self.uses_qd)
+        warm = getattr(model, "warmup", None)
+        self.warmup = None if warm is None else warm.state(model.features.dt)
 
     @property
     def n_axes(self) -> int:
@@ -183,7 +189,9 @@ class RobotPipeline:
         if self.uses_qd and qd is None:
             raise PwmpError("this model was trained with measured qd: send qd")
         t_c, x_c, tau_c = self.features.update(t, q, tau, qd if self.uses_qd else None)
-        cand = robot_candidates(self._axes, self.model.detection_errors(x_c, tau_c))
+        errs = (self.model.detection_errors(x_c, tau_c) if self.warmup is None else
+                self.model.detection_errors(x_c, tau_c, warmup=self.warmup))
+        cand = robot_candidates(self._axes, errs)
         out = self.detector.update(t_c, cand)
         return PipelineOutput(t=out.t, M=out.M, ratio=out.ratio, in_domain=out.in_domain,
                               eta=self.detector.eta, events=list(out.events))
@@ -193,7 +201,8 @@ def detect_recording(model: PwmpModel, rec, alarm_params: AlarmParams | None = N
     """Offline detection over a recording (the batch twin of :class:`RobotPipeline`).
 
     The timeline is the concatenated one, t = row · dt, so that a replay of the file
-    through the agent gives the same times. Buffers reset at each trajectory start.
+    through the agent gives the same times. Buffers reset at each trajectory start; a
+    warm-up estimate runs over every row in order, as the agent's.
     Returns ``(report, M, ratio, rows)`` where ``report`` is the JSON of ``pwmp detect``;
     its ``unmonitored`` lists the axes without polynomial (M and ρ NaN, no alarm,
     ``out_of_domain`` null), ``not_fitted`` those of them the model leaves out
@@ -207,8 +216,11 @@ def detect_recording(model: PwmpModel, rec, alarm_params: AlarmParams | None = N
     dt = model.features.dt
     events, Ms, Rs = [], [], []
     axes = robot_axes(model)
-    cand_all = robot_candidates(axes, model.detection_errors(
-        X[valid], model.features.torque(rec)[valid]))
+    tau = model.features.torque(rec)[valid]
+    warm = getattr(model, "warmup", None)
+    cand_all = robot_candidates(axes, model.detection_errors(X[valid], tau) if warm is None
+                                else model.detection_errors(X[valid], tau,
+                                                            warmup=warm.state(dt)))
     traj = rec.trajectory[valid]
     for s in trajectory_slices(traj):
         det.reset_buffers()

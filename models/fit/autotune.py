@@ -66,7 +66,9 @@ class Trajectory:
     detector's timeline (as :func:`pwmp.models.core.pipeline.detect_recording`), ``cand`` the
     healthy candidate errors per axis and ``pred`` the predictions P with
     ``cand = |τ/y_scale − P|`` (``None`` when the model's errors are not of that form:
-    the faulty errors are then recomputed by ``candidate_errors``).
+    the faulty errors are then recomputed by ``candidate_errors``). ``warm``: the
+    warm-up estimate at the trajectory's start (:mod:`pwmp.models.core.warmup`; None
+    without one), carried over the recording's earlier trajectories as the agent would.
     """
 
     traj_id: int
@@ -76,6 +78,15 @@ class Trajectory:
     tau: np.ndarray
     cand: list
     pred: list | None
+    warm: object = None
+
+
+def seen_errors(model, tr: Trajectory, tau: np.ndarray) -> list:
+    """The detector's errors of trajectory ``tr`` with torques ``tau``: the warm-up
+    tracked from the trajectory's start estimate (a copy) when the model has one."""
+    if tr.warm is not None:
+        return model.detection_errors(tr.X, tau, warmup=tr.warm.copy())
+    return model.detection_errors(tr.X, tau)
 
 
 def _y_scale(model) -> np.ndarray:
@@ -96,12 +107,16 @@ def trajectories(model, rec: Recording, *, with_pred: bool = True) -> Iterator[T
     tau_all = model.features.torque(rec)
     dt = model.features.dt
     scale = _y_scale(model)
+    warm = getattr(model, "warmup", None)
+    state = None if warm is None else warm.state(dt)
     for seg in rec.segments():
         ok = np.flatnonzero(valid[seg]) + seg.start
         if ok.size == 0:
             continue
         X, tau = X_all[ok], tau_all[ok]
-        cand = model.detection_errors(X, tau)
+        start = None if state is None else state.copy()
+        cand = (model.detection_errors(X, tau) if state is None
+                else model.detection_errors(X, tau, warmup=state))
         pred = None
         if with_pred and not _couples_axes(model):  # coupled errors are not |y − P|
             y = tau / scale
@@ -117,7 +132,8 @@ def trajectories(model, rec: Recording, *, with_pred: bool = True) -> Iterator[T
                         back, c, rtol=0, atol=tol, equal_nan=True):
                     pred = None
                     break
-        yield Trajectory(int(rec.trajectory[seg.start]), ok, ok * dt, X, tau, cand, pred)
+        yield Trajectory(int(rec.trajectory[seg.start]), ok, ok * dt, X, tau, cand, pred,
+                         start)
 
 
 def calibrate_metrics(model, rec: Recording, metrics: Sequence[str],
@@ -125,7 +141,10 @@ def calibrate_metrics(model, rec: Recording, metrics: Sequence[str],
     """Per metric, each axis' calibration (``calibrate_axis``) on healthy ``rec``."""
     cfg = cfg.resolved(model.features.dt)
     X, valid = model.features.transform(rec)
-    cands = model.detection_errors(X[valid], model.features.torque(rec)[valid])
+    warm = getattr(model, "warmup", None)
+    tau = model.features.torque(rec)[valid]
+    cands = (model.detection_errors(X[valid], tau) if warm is None else   # in order
+             model.detection_errors(X[valid], tau, warmup=warm.state(model.features.dt)))
     traj = rec.trajectory[valid]
     return {name: [calibrate_axis(c, traj, replace(cfg, metric=name)) for c in cands]
             for name in metrics}
@@ -304,7 +323,7 @@ def run_episode(model, cals: list[AxisCalibration], M_h: np.ndarray, ind_h: np.n
     else:
         tau = tr.tau.copy()
         tau[:, k] = tau_fault_axis
-        cands = model.detection_errors(tr.X, tau)
+        cands = seen_errors(model, tr, tau)
         cand_f = cands[k]
     if coupled:
         # one mass from all axes: a fault on one moves the others' residuals, so

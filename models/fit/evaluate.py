@@ -153,9 +153,13 @@ def evaluate(model: PwmpModel, rec: Recording, *, fault_size: float = 0.10,
     """
     X, tau, valid = model_inputs(model, rec)
     traj = rec.trajectory[valid]
-    cand = model.candidate_errors(X, tau)
-    faulty = model.candidate_errors(X, tau * (1.0 + fault_size))
-    det = model.detection_errors(X, tau)
+    # a warm-up tracked over the rows in order, as the detector would (the faulty copy
+    # tracked alike: what the estimate absorbs of the fault is lost)
+    warm = getattr(model, "warmup", None)
+    kw = (lambda: {}) if warm is None else (lambda: {"warmup": warm.state(model.features.dt)})
+    cand = model.candidate_errors(X, tau, **kw())
+    faulty = model.candidate_errors(X, tau * (1.0 + fault_size), **kw())
+    det = model.detection_errors(X, tau, **kw())
     if baselines:
         Xn = model.normalise(X)
         domain = model.in_training_domain(Xn) & np.isfinite(Xn).all(axis=1)

@@ -34,10 +34,12 @@ from pwmp.models.fit.crossfit import n_folds, out_of_fold
 from pwmp.models.fit.contexts import BLOCK_S, ContextClusterFitter
 from pwmp.models.fit.payload_range import PayloadRangeFitter
 from pwmp.models.fit.merging import SegmentMergingFitter
+from pwmp.models.fit.warmup import fit_warmup
 from pwmp.models.core.model import AxisModel, PwmpModel
 from pwmp.models.core.domain import axis_domain_features
 from pwmp.models.core.records import FitInfo, axis_th
 from pwmp.models.core.load_friction import LOAD_FRICTION_EPS, LoadFriction, load_column
+from pwmp.models.core.warmup import WARMUP_TIME_CONSTANT_S
 from pwmp.models.core.recording import Recording, median_dt
 from pwmp.models.fit.solvers import make_solver
 
@@ -107,6 +109,11 @@ class FitConfig:
     (continuous payload range; ignored otherwise): identify a Coulomb friction growing
     with the joint's torque, μ_a·|P_a0(x)|·tanh(q̇_a/ε) with ε = ``load_friction_eps``
     rad/s, jointly with the polynomials (:mod:`pwmp.models.core.load_friction`).
+    ``warmup_tracking`` (continuous payload range, a library naming each joint's
+    friction features, a calibration holdout; ignored otherwise): fit the direction of
+    the drives' warm-up and track it online with the time constant
+    ``warmup_time_constant_s`` when that lowers the calibration trajectories' residual
+    (:mod:`pwmp.models.fit.warmup`, :mod:`pwmp.models.core.warmup`).
     ``noise_rows`` (with a calibration holdout): the rows the noise scale σ_a(x) is
     learned on, ``"calibration"`` the first half of the held-out trajectories (η on the
     other half; :func:`~pwmp.models.core.calibration.calibrate_model`) or ``"fit"`` the
@@ -180,6 +187,11 @@ class FitConfig:
     #: arms reported in docs/zoo.md's eighth table)
     load_friction: bool = True
     load_friction_eps: float = LOAD_FRICTION_EPS
+    #: on by default: on the development arms paper faults pooled 57 -> 61 %, lambda_r
+    #: 5 % 30 -> 30 %, false alarms 30 -> 29 per hour (docs/modelling.md §2j; held-out
+    #: arms in docs/zoo.md's ninth table)
+    warmup_tracking: bool = True
+    warmup_time_constant_s: float = WARMUP_TIME_CONSTANT_S
 
     def feature_spec(self, n_axes: int, dt: float, rec=None) -> FeatureSpec:
         """The features of this fit at sample period ``dt``: a stencil spanning
@@ -581,6 +593,10 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
                                   and cfg.load_friction_eps > 0):
         raise PwmpError(f"load_friction_eps must be positive (got "
                         f"{cfg.load_friction_eps})")
+    if cfg.warmup_tracking and not (np.isfinite(cfg.warmup_time_constant_s)
+                                    and cfg.warmup_time_constant_s > 0):
+        raise PwmpError(f"warmup_time_constant_s must be positive (got "
+                        f"{cfg.warmup_time_constant_s})")
     # the model stores the mode it ran
     cfg = replace(cfg, mode=cfg.fit_mode, context_terms=cfg.fit_context_terms)
     cal_rec = None
@@ -702,6 +718,15 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     # the features bounding each axis' domain (a joint that barely matters does not)
     for a, cols in zip(model.axes, axis_domain_features(model, Xn, tau)):
         a.domain_features = cols
+    cal_rows = None if cal_rec is None or calibrate is None or folds else training_matrix(
+        cal_rec, spec)
+    if cfg.warmup_tracking and payload_range is not None:
+        model.warmup, model.metadata["warmup"] = fit_warmup(
+            model, X, tau, traj, cal_rows, cfg.warmup_time_constant_s)
+    elif cfg.warmup_tracking:   # recorded: why not
+        model.metadata["warmup"] = {
+            "tracked": False, "time_constant_s": float(cfg.warmup_time_constant_s),
+            "reason": "needs a continuous payload range (a URDF, mode clustered)"}
     if calibrate is not None:
         if folds:  # η from every trajectory's out-of-fold residuals
             calibrate = partial(calibrate, candidates=out_of_fold(
@@ -709,7 +734,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
         elif cal_rec is not None:
             if cfg.noise_rows == "fit":   # σ(x) from the polynomial-fit rows
                 calibrate = partial(calibrate, noise_data=(X, tau))
-            X, tau, traj = training_matrix(cal_rec, spec)
+            X, tau, traj = cal_rows
             model.metadata["calibration_data"] = {
                 "n_trajectories": int(np.unique(traj).size), "n_samples": int(X.shape[0]),
                 "note": "trajectories held out of the polynomial fit"}
