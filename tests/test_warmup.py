@@ -172,7 +172,7 @@ def arm():
     ctx = [Context(pays[k % len(pays)], 0, float(-T * np.log1p(-h[k])))
            for k in range(12)]
     rec, truth = bot.simulate(12, 12.0, seed=21, motion="pick-place", contexts=ctx)
-    test, test_truth = bot.simulate(6, 12.0, seed=22, motion="pick-place")
+    test, _ = bot.simulate(6, 12.0, seed=22, motion="pick-place")
     cfg = FitConfig(library="rigid_body", urdf=str(urdf_path(bot.kind)), jobs=1,
                     warmup_tracking=True)
     with warnings.catch_warnings():

@@ -9,16 +9,18 @@ trajectories (:mod:`pwmp.models.fit.warmup`), the torque is
 
 one coordinate s(t) for every axis. It is estimated by least squares with the forgetting
 factor λ = exp(−dt/τ_w) on the signed residuals r_a (weights w_a = 1/var r_a, from the
-fit), from a prior worth ``prior_rows`` rows at s = 0:
+fit), from a prior worth ``prior_s`` seconds of rows at s = 0:
 
     N_i = λ·N_{i−1} + Σ_a w_a·g_a,i²,   b_i = λ·b_{i−1} + Σ_a w_a·g_a,i·r_a,i,
     ŝ_i = b_{i−1} / N_{i−1},
 
-N_0 = ``prior_rows``·``gg_mean``, b_0 = 0. Row i is corrected with the estimate before
-its own update, held to the range of warm-up the fit trajectories spanned
-[``lo``, ``hi``] (as the payload's mass is held to its trained range):
-τ'_a = τ_a − clip(ŝ_i, lo, hi)·g_a·y_scale_a, and the detector sees the errors of τ'.
-So a friction change beyond any warm-up seen in training stays in the residual.
+N_0 = (``prior_s``/dt)·``gg_mean``, b_0 = 0. Row i is corrected with the estimate
+before its own update, held to the range of warm-up the fit trajectories spanned
+[``lo``, ``hi``] (as the payload's mass is held to its trained range): every signed
+error y_a − P_aj of the row loses clip(ŝ_i, lo, hi)·g_a (τ_a corrected by that much
+times y_scale_a), then the errors are formed as without it
+(:func:`pwmp.models.core.model.warmup_shift`). So a friction change beyond any warm-up
+seen in training stays in the residual.
 A fault on one axis moves ŝ only through its weight among all axes and its share of
 the last τ_w seconds; ``benchmarks/warmup_tracking_benchmark.py`` measures what it
 keeps. :class:`WarmupState` holds N and b: O(1) memory, updated one row at a time

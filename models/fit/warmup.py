@@ -4,16 +4,16 @@ After the polynomials (and the payload range, its load friction), the signed res
 r_a of every fit row holds what the drift of each joint's friction left: the
 polynomials took its mean over the fit trajectories. With F_a(x) the axis' own friction
 features and one coordinate s_k per fit trajectory, r_a ≈ s_k·F_a c_a is fitted by
-alternating least squares (:func:`warmup_direction`), starting from the leading
-principal direction of the trajectories' own friction changes, every axis weighed by
-w_a = 1/var r_a; the kept trajectories' coordinates, widened by a tenth of their span,
-bound the correction online. The direction is kept only if tracking it online
-(the estimate's steady state on each calibration trajectory,
-:meth:`~pwmp.models.core.model.PwmpModel.steady`, as η is calibrated) lowers
-the weighted squared residual of the calibration trajectories, held out of the fit, by
-at least
-``min_gain``; the model's ``metadata["warmup"]`` says what was measured and why it is
-or is not tracked.
+alternating least squares (:func:`warmup_direction`, on each trajectory's Gram and
+moments of F_a: one pass over the rows), starting from the leading principal direction
+of the trajectories' own friction changes, every axis weighed by w_a = 1/var r_a, and
+without the trajectories whose coordinate is an outlier (:func:`trimmed_direction`).
+The kept trajectories' coordinates, widened by a tenth of their span, bound the
+correction online. The direction is kept only if tracking it (the estimate's steady
+state on each calibration trajectory, :meth:`~pwmp.models.core.model.PwmpModel.steady`,
+as η is calibrated) lowers the weighted squared residual of the calibration
+trajectories, held out of the fit, by at least ``min_gain``; the model's
+``metadata["warmup"]`` says what was measured and why it is or is not tracked.
 """
 
 from __future__ import annotations
@@ -107,16 +107,20 @@ def trimmed_direction(F, r, traj, w, z: float = WARMUP_TRIM_Z, rounds: int = 3):
     (c, s of the kept trajectories, ids left out)."""
     stats = direction_statistics(F, r, traj)
     out: list[int] = []
+
+    def fit():
+        return warmup_direction(F, r, traj, w, stats=stats,
+                                keep=[int(k) for k in stats[0] if int(k) not in out])
     for _ in range(rounds):
-        keep = [int(k) for k in stats[0] if int(k) not in out]
-        c, s = warmup_direction(F, r, traj, w, stats=stats, keep=keep)
+        c, s = fit()
         v = np.array(list(s.values()))
         med = np.median(v)
         mad = np.median(np.abs(v - med))
         new = [int(k) for k, x in s.items() if mad > 0 and abs(x - med) > z * 1.4826 * mad]
-        if not new or len(keep) - len(new) < WARMUP_MIN_TRAJECTORIES:
-            break
+        if not new or len(s) - len(new) < WARMUP_MIN_TRAJECTORIES:
+            return c, s, sorted(out)
         out += new
+    c, s = fit()   # without the last round's outliers too
     return c, s, sorted(out)
 
 
