@@ -18,6 +18,7 @@ from pwmp.models.core.modelfile import dumps, loads
 from pwmp.models.fit import autotune as at
 from pwmp.models.fit.evaluate import axis_scores, evaluate
 from pwmp.models.fit.fitting import FitConfig, fit_model
+from pwmp.models.fit.warmup import warmup_summary
 from pwmp.models.fit.fitting import calibration_split as fitting_split
 from pwmp.models.sim.faults import velocity
 from zoo_scoring import Scored, count_onsets, measured
@@ -49,9 +50,8 @@ def fit_measured(rec, cfg, label):
     info = {"fit_wall_s": wall, "peak_rss_gb": rss / 2**30,
             "n_m": [a.n_models for a in model.axes],
             "n_coeffs": int(sum(a.n_coeffs for a in model.axes)),
-            **({} if "warmup" not in model.metadata else {"warmup": {
-                k: v for k, v in model.metadata["warmup"].items()
-                if k != "fit_coordinates"}})}
+            **({} if "warmup" not in model.metadata
+               else {"warmup": warmup_summary(model.metadata)})}
     log(f"  {label}: n_m {info['n_m']}, {info['n_coeffs']} coeffs, {wall:.1f} s, "
         f"{info['peak_rss_gb']:.2f} GB")
     return model, info

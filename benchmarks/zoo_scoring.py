@@ -25,6 +25,7 @@ from pwmp.models.core.calibration import (
 )
 from pwmp.models.core.detector import Detector
 from pwmp.models.core.recording import median_dt
+from pwmp.models.core.warmup import estimate_keywords, new_estimate
 from pwmp.models.fit import autotune as at
 from pwmp.models.sim.oracle import ExactFeatures, OracleModel
 
@@ -373,10 +374,10 @@ def shared_views(models, rec):
                  else X_all[ok + seg.start])
             tau = rec.tau[ok + seg.start]
             dt = m.features.dt
-            kw = ({} if getattr(m, "warmup", None) is None else
-                  {"warmup": warm.setdefault(s.name, m.warmup.state(dt))})
-            views[s.name] = at.Trajectory(k, ok, ok * dt, X, tau,
-                                          m.detection_errors(X, tau, **kw), None)
+            if s.name not in warm:
+                warm[s.name] = new_estimate(m)
+            views[s.name] = at.Trajectory(k, ok, ok * dt, X, tau, m.detection_errors(
+                X, tau, **estimate_keywords(warm[s.name])), None)
         yield k, views
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 from pwmp.cli._args import (add_recording_arguments, axes_list, interval, joint_names,
                             load_data, non_negative_float, positive_float, positive_int)
 from pwmp.models.core.warmup import WARMUP_TIME_CONSTANT_S
-from pwmp.models.fit.warmup import WARMUP_MIN_GAIN
+from pwmp.models.fit.warmup import WARMUP_MIN_GAIN, describe_warmup
 
 LIBRARIES = ("monomial", "manipulator", "rigid_body")
 SOLVERS = ("omp", "lassolarscv", "lassolarsic")
@@ -439,8 +439,6 @@ def format_summary(model) -> str:
                         f"({cal['n_samples'] * dt:.0f} s)" if cal
                         else "the same rows (no held-out trajectories)"))
     if "warmup" in meta and model.payload is not None:
-        from pwmp.models.fit.warmup import describe_warmup
-
         lines.append(f"warm-up: {describe_warmup(meta['warmup'])}")
     warnings += [f"warning: {w}" for w in meta.get("data_warnings", [])]
     return "\n".join(lines + warnings)

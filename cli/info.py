@@ -12,6 +12,7 @@ import json
 import sys
 
 from pwmp.cli.evaluate import strict_json
+from pwmp.models.fit.warmup import describe_warmup, warmup_summary
 
 
 def add_arguments(parser) -> None:
@@ -88,8 +89,7 @@ def describe(model, schema=None) -> dict:
         "payload": None if model.payload is None else model.payload.to_dict(),
         "load_friction": (None if model.load_friction is None
                           else model.load_friction.to_dict()),
-        "warmup": (None if "warmup" not in meta else
-                   {k: v for k, v in meta["warmup"].items() if k != "fit_coordinates"}),
+        "warmup": warmup_summary(meta),
         "data_warnings": list(meta.get("data_warnings", [])),
     }
 
@@ -172,8 +172,6 @@ def format_info(info: dict) -> str:
                      + " ".join(f"{v:.3f}" for v in load["mu"]))
     warm = info.get("warmup")
     if warm:   # tracked, or why not
-        from pwmp.models.fit.warmup import describe_warmup
-
         lines.append(f"warm-up    {describe_warmup(warm)}")
     head = (f"{'axis':>4} {'n_m':>5} {'#coeffs':>8} {'th':>5} {'expl %':>7} "
             f"{'y_scale':>10} {'y_ref':>7} {'fit s':>7}  calibration")

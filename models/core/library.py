@@ -68,7 +68,12 @@ def evaluate_monomials(G: np.ndarray, exponents: np.ndarray,
         slots = monomial_slots(exponents, n_g)
     if slots.shape[0] == 0:
         return np.ones((n, 0))
-    G1 = np.concatenate([G, np.ones((n, 1))], axis=1)
+    return slot_products(np.concatenate([G, np.ones((n, 1))], axis=1), slots)
+
+
+def slot_products(G1: np.ndarray, slots: np.ndarray) -> np.ndarray:
+    """Term j = Π_s G1[:, slots[j, s]] (n, n_t) of a base with its ones column ``G1``
+    (:func:`evaluate_monomials` once G1 is formed; ``slots`` with at least one term)."""
     out = G1[:, slots[:, 0]]
     for s in range(1, slots.shape[1]):
         out *= G1[:, slots[:, s]]

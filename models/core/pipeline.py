@@ -22,6 +22,7 @@ from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.features import StreamingFeatures
 from pwmp.models.core.model import PwmpModel
 from pwmp.models.core.recording import trajectory_slices
+from pwmp.models.core.warmup import estimate_keywords, new_estimate
 
 
 @dataclass
@@ -135,8 +136,7 @@ class RobotPipeline:
         self._axes = robot_axes(model)
         self.uses_qd = bool(model.metadata.get("training", {}).get("uses_qd", False))
         self.features = StreamingFeatures(model.features, has_qd=self.uses_qd)
-        warm = getattr(model, "warmup", None)
-        self.warmup = None if warm is None else warm.state(model.features.dt)
+        self.warmup = new_estimate(model)
 
     @property
     def n_axes(self) -> int:
@@ -189,9 +189,8 @@ class RobotPipeline:
         if self.uses_qd and qd is None:
             raise PwmpError("this model was trained with measured qd: send qd")
         t_c, x_c, tau_c = self.features.update(t, q, tau, qd if self.uses_qd else None)
-        errs = (self.model.detection_errors(x_c, tau_c) if self.warmup is None else
-                self.model.detection_errors(x_c, tau_c, warmup=self.warmup))
-        cand = robot_candidates(self._axes, errs)
+        cand = robot_candidates(self._axes, self.model.detection_errors(
+            x_c, tau_c, **estimate_keywords(self.warmup)))
         out = self.detector.update(t_c, cand)
         return PipelineOutput(t=out.t, M=out.M, ratio=out.ratio, in_domain=out.in_domain,
                               eta=self.detector.eta, events=list(out.events))
@@ -216,11 +215,9 @@ def detect_recording(model: PwmpModel, rec, alarm_params: AlarmParams | None = N
     dt = model.features.dt
     events, Ms, Rs = [], [], []
     axes = robot_axes(model)
-    tau = model.features.torque(rec)[valid]
-    warm = getattr(model, "warmup", None)
-    cand_all = robot_candidates(axes, model.detection_errors(X[valid], tau) if warm is None
-                                else model.detection_errors(X[valid], tau,
-                                                            warmup=warm.state(dt)))
+    cand_all = robot_candidates(axes, model.detection_errors(
+        X[valid], model.features.torque(rec)[valid],
+        **estimate_keywords(new_estimate(model))))
     traj = rec.trajectory[valid]
     for s in trajectory_slices(traj):
         det.reset_buffers()

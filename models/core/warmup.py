@@ -35,9 +35,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from pwmp.models.core.errors import PwmpError
+from pwmp.models.core.library import slot_products
 
 __all__ = ["WARMUP_PRIOR_S", "WARMUP_TIME_CONSTANT_S", "WarmupState", "WarmupTracker",
-           "term_columns"]
+           "estimate_keywords", "new_estimate", "term_columns"]
 
 #: τ_w, s: the forgetting time of the estimate (a drive warms over minutes)
 WARMUP_TIME_CONSTANT_S = 300.0
@@ -89,9 +90,8 @@ class WarmupTracker:
 
     def gains(self, library, Xs: np.ndarray, G1: np.ndarray | None = None) -> np.ndarray:
         """g (n, A) of every modelled axis on normalised rows ``Xs`` (finite), from the
-        library's base with its ones column ``G1`` when the caller has it (the terms'
-        monomials as :func:`~pwmp.models.core.library.evaluate_monomials` forms them:
-        one base for every axis, not one per axis)."""
+        library's base with its ones column ``G1`` when the caller has it (one base for
+        every axis, not one per axis: :func:`term_columns`)."""
         if G1 is None:
             G1 = library.base_ones(Xs)
         out = np.zeros((G1.shape[0], len(self.terms)))
@@ -132,14 +132,23 @@ class WarmupTracker:
 
 
 def term_columns(library, G1: np.ndarray, terms) -> np.ndarray:
-    """The library's terms ``terms`` (n, t) from its base with the ones column ``G1``:
-    :func:`~pwmp.models.core.library.evaluate_monomials`' products, without computing
-    the base again (a rigid-body base is the regressor, the costly part)."""
-    slots = library.slots_[np.asarray(terms, dtype=np.int64)]
-    phi = G1[:, slots[:, 0]]
-    for j in range(1, slots.shape[1]):
-        phi *= G1[:, slots[:, j]]
-    return phi
+    """The library's terms ``terms`` (n, t) from its base with the ones column ``G1``
+    (:func:`~pwmp.models.core.library.slot_products`), without computing the base again
+    (a rigid-body base is the regressor, the costly part)."""
+    return slot_products(G1, library.slots_[np.asarray(terms, dtype=np.int64)])
+
+
+def new_estimate(model) -> WarmupState | None:
+    """A new warm-up estimate for ``model``; None for a model without a warm-up, or a
+    stand-in that has none (an oracle, a peer)."""
+    warm = getattr(model, "warmup", None)
+    return None if warm is None else warm.state(model.features.dt)
+
+
+def estimate_keywords(state: WarmupState | None) -> dict:
+    """The error methods' keyword for the estimate ``state``: none without one, so a
+    model whose errors take no estimate (an oracle, a peer) is called as before."""
+    return {} if state is None else {"warmup": state}
 
 
 class WarmupState:

@@ -47,6 +47,7 @@ from pwmp.models.core.errors import PwmpError
 from pwmp.models.fit.autochoice import MAX_FA_PER_HOUR, choose, label, rule_text
 from pwmp.models.sim.faults import fault_scales, inject_fault, velocity
 from pwmp.models.core.recording import Recording, median_dt
+from pwmp.models.core.warmup import estimate_keywords, new_estimate
 
 #: least shift (normalised torque units) used to read the predictions P off candidate
 #: errors: for D > |y| + |y − P|, |y + D − P| = y + D − P, so P = y + D − cand(y + D).
@@ -84,9 +85,8 @@ class Trajectory:
 def seen_errors(model, tr: Trajectory, tau: np.ndarray) -> list:
     """The detector's errors of trajectory ``tr`` with torques ``tau``: the warm-up
     tracked from the trajectory's start estimate (a copy) when the model has one."""
-    if tr.warm is not None:
-        return model.detection_errors(tr.X, tau, warmup=tr.warm.copy())
-    return model.detection_errors(tr.X, tau)
+    return model.detection_errors(tr.X, tau, **estimate_keywords(
+        None if tr.warm is None else tr.warm.copy()))
 
 
 def _y_scale(model) -> np.ndarray:
@@ -107,16 +107,14 @@ def trajectories(model, rec: Recording, *, with_pred: bool = True) -> Iterator[T
     tau_all = model.features.torque(rec)
     dt = model.features.dt
     scale = _y_scale(model)
-    warm = getattr(model, "warmup", None)
-    state = None if warm is None else warm.state(dt)
+    state = new_estimate(model)
     for seg in rec.segments():
         ok = np.flatnonzero(valid[seg]) + seg.start
         if ok.size == 0:
             continue
         X, tau = X_all[ok], tau_all[ok]
         start = None if state is None else state.copy()
-        cand = (model.detection_errors(X, tau) if state is None
-                else model.detection_errors(X, tau, warmup=state))
+        cand = model.detection_errors(X, tau, **estimate_keywords(state))
         pred = None
         if with_pred and not _couples_axes(model):  # coupled errors are not |y − P|
             y = tau / scale
@@ -141,10 +139,8 @@ def calibrate_metrics(model, rec: Recording, metrics: Sequence[str],
     """Per metric, each axis' calibration (``calibrate_axis``) on healthy ``rec``."""
     cfg = cfg.resolved(model.features.dt)
     X, valid = model.features.transform(rec)
-    warm = getattr(model, "warmup", None)
-    tau = model.features.torque(rec)[valid]
-    cands = (model.detection_errors(X[valid], tau) if warm is None else   # in order
-             model.detection_errors(X[valid], tau, warmup=warm.state(model.features.dt)))
+    cands = model.detection_errors(X[valid], model.features.torque(rec)[valid],
+                                   **estimate_keywords(new_estimate(model)))   # in order
     traj = rec.trajectory[valid]
     return {name: [calibrate_axis(c, traj, replace(cfg, metric=name)) for c in cands]
             for name in metrics}

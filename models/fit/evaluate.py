@@ -23,6 +23,7 @@ from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.model import PwmpModel
 from pwmp.models.core.polyset import min_candidate
 from pwmp.models.core.recording import Recording, trajectory_slices
+from pwmp.models.core.warmup import estimate_keywords, new_estimate
 
 PERCENTILES = (50, 80, 90, 95, 99)
 TRIVIAL_PERCENTILES = (50, 90, 99)
@@ -155,8 +156,8 @@ def evaluate(model: PwmpModel, rec: Recording, *, fault_size: float = 0.10,
     traj = rec.trajectory[valid]
     # a warm-up tracked over the rows in order, as the detector would (the faulty copy
     # tracked alike: what the estimate absorbs of the fault is lost)
-    warm = getattr(model, "warmup", None)
-    kw = (lambda: {}) if warm is None else (lambda: {"warmup": warm.state(model.features.dt)})
+    def kw():
+        return estimate_keywords(new_estimate(model))
     cand = model.candidate_errors(X, tau, **kw())
     faulty = model.candidate_errors(X, tau * (1.0 + fault_size), **kw())
     det = model.detection_errors(X, tau, **kw())

@@ -718,8 +718,8 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     # the features bounding each axis' domain (a joint that barely matters does not)
     for a, cols in zip(model.axes, axis_domain_features(model, Xn, tau)):
         a.domain_features = cols
-    cal_rows = None if cal_rec is None or calibrate is None or folds else training_matrix(
-        cal_rec, spec)
+    # held-out calibration trajectories exist only with a calibration and no folds
+    cal_rows = None if cal_rec is None else training_matrix(cal_rec, spec)
     if cfg.warmup_tracking and payload_range is not None:
         model.warmup, model.metadata["warmup"] = fit_warmup(
             model, X, tau, traj, cal_rows, cfg.warmup_time_constant_s)

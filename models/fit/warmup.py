@@ -18,13 +18,15 @@ trajectories, held out of the fit, by at least ``min_gain``; the model's
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from pwmp.models.core.warmup import (WARMUP_PRIOR_S, WARMUP_TIME_CONSTANT_S, WarmupTracker,
                                      term_columns)
 
 __all__ = ["WARMUP_MIN_GAIN", "describe_warmup", "direction_statistics", "fit_warmup",
-           "friction_terms", "trimmed_direction", "warmup_direction"]
+           "friction_terms", "trimmed_direction", "warmup_direction", "warmup_summary"]
 
 #: the least share of the calibration trajectories' weighted squared residual that
 #: tracking must remove to be kept
@@ -53,15 +55,15 @@ def friction_terms(model) -> list[np.ndarray] | None:
 
 
 def direction_statistics(F: list[np.ndarray], r: np.ndarray, traj: np.ndarray):
-    """(trajectory ids, per axis the Grams F_ka'F_ka (K, f_a, f_a) and the moments
-    F_ka' r_ka (K, f_a) of every trajectory k): all the alternating least squares of
-    :func:`warmup_direction` needs (s_k is constant on a trajectory), one pass over the
-    rows."""
-    ids = np.unique(traj)
+    """(trajectory ids, their row counts, per axis the Grams F_ka'F_ka (K, f_a, f_a)
+    and the moments F_ka' r_ka (K, f_a) of every trajectory k): all the alternating
+    least squares of :func:`warmup_direction` needs (s_k is constant on a trajectory),
+    one pass over the rows."""
+    ids, counts = np.unique(traj, return_counts=True)
     sl = [traj == k for k in ids]
     G = [np.stack([Fa[m].T @ Fa[m] for m in sl]) for Fa in F]
     h = [np.stack([Fa[m].T @ r[m, a] for m in sl]) for a, Fa in enumerate(F)]
-    return ids, G, h
+    return ids, counts, G, h
 
 
 def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -69,19 +71,23 @@ def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def warmup_direction(F: list[np.ndarray], r: np.ndarray, traj: np.ndarray,
-                     w: np.ndarray, n_iter: int = 30, stats=None, keep=None):
+                     w: np.ndarray, n_iter: int = 30):
     """(c: per axis (f_a,), s: {trajectory: coordinate}) of r_a ≈ s_k·F_a c_a (ALS,
-    axes weighed by ``w``), s centred on the trajectories. ``stats``: the
-    :func:`direction_statistics` of (F, r, traj) when the caller has them; ``keep``:
-    the trajectory ids to fit on (all when None)."""
-    ids, G, h = stats if stats is not None else direction_statistics(F, r, traj)
+    axes weighed by ``w``), s centred on the trajectories."""
+    return _direction(direction_statistics(F, r, traj), w, n_iter)
+
+
+def _direction(stats, w: np.ndarray, n_iter: int = 30, keep=None):
+    """:func:`warmup_direction` from its :func:`direction_statistics`, on the
+    trajectory ids ``keep`` only (all when None)."""
+    ids, counts, G, h = stats
     use = np.ones(ids.size, dtype=bool) if keep is None else np.isin(ids, keep)
     ids = ids[use]
     G, h = [g[use] for g in G], [x[use] for x in h]
     # each trajectory's own least-squares friction change, all axes, measured as the
     # torque it makes (R_a: the Cholesky factor of the pooled Gram of F_a, per row), so
     # that a change the features barely see cannot lead the principal direction
-    rows = float(np.count_nonzero(np.isin(traj, ids)))
+    rows = float(counts[use].sum())
     R = [np.linalg.cholesky(g.sum(axis=0) / rows + 1e-12 * np.eye(g.shape[1])).T
          for g in G]
     D = np.array([np.concatenate([R[a] @ _solve(G[a][k], h[a][k]) * np.sqrt(w[a])
@@ -109,8 +115,7 @@ def trimmed_direction(F, r, traj, w, z: float = WARMUP_TRIM_Z, rounds: int = 3):
     out: list[int] = []
 
     def fit():
-        return warmup_direction(F, r, traj, w, stats=stats,
-                                keep=[int(k) for k in stats[0] if int(k) not in out])
+        return _direction(stats, w, keep=[int(k) for k in stats[0] if int(k) not in out])
     for _ in range(rounds):
         c, s = fit()
         v = np.array(list(s.values()))
@@ -122,6 +127,14 @@ def trimmed_direction(F, r, traj, w, z: float = WARMUP_TRIM_Z, rounds: int = 3):
         out += new
     c, s = fit()   # without the last round's outliers too
     return c, s, sorted(out)
+
+
+def warmup_summary(metadata: dict) -> dict | None:
+    """``metadata["warmup"]`` without the per-trajectory coordinates (what ``pwmp info``
+    and the zoo report); None when the fit recorded none."""
+    report = metadata.get("warmup")
+    return None if report is None else {k: v for k, v in report.items()
+                                        if k != "fit_coordinates"}
 
 
 def describe_warmup(report: dict) -> str:
@@ -175,11 +188,9 @@ def fit_warmup(model, X: np.ndarray, tau: np.ndarray, traj: np.ndarray,
                             float(max(s_all.max() + margin, 0.0)))
     Xc, tc, trc = cal
     before = _weighted_sse(model.signed_residuals(Xc, tc), w)
-    held, model.warmup = model.warmup, tracker
-    try:   # what the detector would see: the estimate's steady state per trajectory
-        after = _weighted_sse(model.steady(model.signed_residuals, Xc, tc, trc), w)
-    finally:
-        model.warmup = held
+    tracking = replace(model, warmup=tracker)
+    # what the detector would see: the estimate's steady state per trajectory
+    after = _weighted_sse(tracking.steady(tracking.signed_residuals, Xc, tc, trc), w)
     gain = 1.0 - after / before if before > 0 else 0.0
     report.update(gain=float(gain), fit_coordinates=[float(s_fit[k]) for k in sorted(s_fit)])
     if not gain >= min_gain:
