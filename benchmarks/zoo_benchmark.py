@@ -107,6 +107,13 @@ def parse():
     p.add_argument("--uncovered-fit", action="store_true",
                    help="the fit recording of before 2026-12-17: seed 11's drawn contexts, "
                    "not covering the robot's (zoo_robots.fit_contexts); for comparison")
+    p.add_argument("--commission-hours", type=float, default=0.0, metavar="H",
+                   help="also score every model with η re-set on H hours of another "
+                   "healthy shift of the robot (pwmp.models.fit.commission; rules "
+                   "COMMISSION_RULES), the polynomials and σ(x) unchanged (default 0: "
+                   "not)")
+    p.add_argument("--commission-max-rows", type=int, default=1_500_000, metavar="N",
+                   help="cap the commissioning rows per robot (hours = rows/rate)")
     p.add_argument("--tag", default="")
     args = p.parse_args()
     args.fit_config = fit_config_or_exit(p, args.set)
@@ -178,7 +185,7 @@ def sizes(args):
 
 
 def false_alarm_hours(bot, motion, models, cals, hours, dur, fit_model_, scan=(),
-                      cache=None, chunk=20, hours_of=None, trained=None):
+                      cache=None, chunk=20, hours_of=None, trained=None, extra=None):
     """Alarm onsets per hour of each model on ``hours`` of healthy data, streamed in
     chunks of ``chunk`` trajectories over the shift (memory O(chunk)); for the models
     in ``scan`` also the onsets per axis at every η factor of ``ETA_FACTORS``
@@ -186,13 +193,17 @@ def false_alarm_hours(bot, motion, models, cals, hours, dur, fit_model_, scan=()
     (``zoo_scoring.healthy_onsets_all``). ``hours_of``: fewer hours for some models
     ({name: hours}, whole chunks from the first; their hours are reported).
     ``trained``: the fit's :class:`zoo_robots.TrainedRange`; the onsets and hours of
-    the trajectories within it are reported apart (``*_inside``). Progress on
-    stderr: chunk i/n, elapsed, ETA."""
+    the trajectories within it are reported apart (``*_inside``). ``extra``: per-axis
+    η factor vectors of some models ({name: [vector, ...]}), whose onsets per axis come
+    back as ``onsets_extra`` (one row per vector). Progress on stderr: chunk i/n,
+    elapsed, ETA."""
     n_traj = max(1, math.ceil(hours * 3600.0 / dur))
     n_chunks = math.ceil(n_traj / chunk)
     tot = {s.name: np.zeros(fit_model_.n_axes, dtype=int) for s in models}
     at_f = {s.name: np.zeros((len(ETA_FACTORS), fit_model_.n_axes), dtype=int)
             for s in models if s.name in scan}
+    at_x = {n: np.zeros((len(v), fit_model_.n_axes), dtype=int)
+            for n, v in (extra or {}).items()}
     rows = dict.fromkeys(tot, 0)
     tot_in = {n: np.zeros_like(v) for n, v in tot.items()}
     rows_in = dict.fromkeys(tot, 0)
@@ -212,13 +223,15 @@ def false_alarm_hours(bot, motion, models, cals, hours, dur, fit_model_, scan=()
         inside = None if trained is None else [
             k for k in rec.trajectory_ids() if trained.holds(truth, int(k))]
         for name, r in healthy_onsets_all(use, cals, rec, scan=set(at_f),
-                                          inside=inside).items():
+                                          inside=inside, extra=extra).items():
             tot[name] += r["onsets"]
             rows[name] += r["rows"]
             tot_in[name] += r.get("onsets_inside", 0)
             rows_in[name] += r.get("rows_inside", 0)
             if name in at_f:
                 at_f[name] += r["onsets_at"]
+            if name in at_x:
+                at_x[name] += r["onsets_extra"]
         TRUTHS.pop(rec.source)
         spent["scoring"] += time.perf_counter() - ts
         now = time.perf_counter()
@@ -241,6 +254,8 @@ def false_alarm_hours(bot, motion, models, cals, hours, dur, fit_model_, scan=()
                           per_hour_inside=v.sum() / h if h else math.nan)
     for n, v in at_f.items():
         out[n]["onsets_at"] = v
+    for n, v in at_x.items():
+        out[n]["onsets_extra"] = v
     return out, spent
 
 
@@ -301,6 +316,62 @@ class Phases:
         self.t[name] = [round(time.perf_counter() - self._w, 2),
                         round(time.process_time() - self._c, 2)]
         self._mark()
+
+
+#: η rules of the commissioning shift (``--commission-hours``), label -> overrides of
+#: the fit's CalibrationConfig: eq. (2) as fitted, and the largest healthy M of the
+#: shift (trajmax, q 1) bare and with a margin
+COMMISSION_RULES = {"eq2": {}, "max": {"method": "trajmax", "quantile": 1.0},
+                    "max1.25": {"method": "trajmax", "quantile": 1.0, "margin": 1.25}}
+
+
+def commissioned_factors(bot, motion, models, cals, cal_cfg, args, dur):
+    """Per model (fitted and the oracles), one per-axis η factor vector per rule of
+    :data:`COMMISSION_RULES`: η re-set on ``--commission-hours`` of another healthy
+    shift (seed ``SEEDS["commission"]``, from the shift's start) over η as fitted.
+    The fitted model through the product's own
+    :func:`pwmp.models.core.calibration.recalibrate_eta` (σ(x) and the metric
+    unchanged, so a factor on the same M is exact); the oracles recalibrated by
+    :func:`zoo_scoring.calibrate` on the same shift."""
+    import copy
+
+    from pwmp.models.core.calibration import recalibrate_eta
+    from pwmp.models.fit.fitting import training_matrix
+
+    secs = min(args.commission_hours * 3600.0, args.commission_max_rows / bot.rate_hz)
+    n = max(1, math.ceil(secs / dur))
+    rec, truth = simulated(bot, n, dur, SEEDS["commission"], motion,
+                           0.0 if hasattr(bot, "effects") else None, args.cache)
+    TRUTHS[rec.source] = truth
+    out = {}
+    try:
+        for s in models:
+            if s.name not in ("fitted", *ORACLES):
+                continue
+            old = at.etas(cals[s.name])
+            vecs = []
+            for over in COMMISSION_RULES.values():
+                rule = dataclasses.replace(cal_cfg, **over)
+                if s.oracle_of is None:
+                    m = copy.deepcopy(s.model)
+                    recalibrate_eta(m, *training_matrix(rec, m.features), rule)
+                    new = usable([a.calibration for a in m.axes])
+                else:
+                    new = calibrate(s, rec, rule)
+                for c_new, c_old in zip(new, cals[s.name]):
+                    if c_new.metric is not None and c_old.metric is not None and \
+                            c_new.metric != c_old.metric:
+                        raise SystemExit(f"commissioning changed the metric of {s.name}: "
+                                         "a factor on the same M would not be exact")
+                f = at.etas(new) / old
+                vecs.append(np.where(np.isfinite(f), f, 1.0))
+            out[s.name] = vecs
+    finally:
+        TRUTHS.pop(rec.source, None)
+    log(f"  commissioning {bot.name}: {n} trajectories ({n * dur / 3600:.2f} h); "
+        + "; ".join(f"{k} {r}: η x {np.round(v, 2).tolist()}" for k, vs in out.items()
+                    for r, v in zip(COMMISSION_RULES, vs)))
+    return out, n * dur / 3600.0
 
 
 def robot_fit_config(bot, args) -> FitConfig:
@@ -372,12 +443,18 @@ def run_robot(name, motion, split, args):
     if args.fa_max_rows:
         hours = min(hours, args.fa_max_rows / bot.rate_hz / 3600.0)
     clock.done("episodes")
+    extra = None
+    if args.commission_hours > 0:
+        extra, res["commission_hours"] = commissioned_factors(
+            bot, motion, models, cals, CalibrationConfig.from_dict(cfg.calibration),
+            args, dur)
+        clock.done("commissioning")
     fa, spent = false_alarm_hours(bot, motion, models, cals, hours, dur, fitted,
                                   scan=set(ORACLES),
                                   cache=args.cache if args.fa_cache else None,
                                   hours_of=None if args.peer_fa_hours is None else
                                   {"hgb": min(hours, args.peer_fa_hours)},
-                                  trained=trained)
+                                  trained=trained, extra=extra)
     f = fa["fitted"]
     res["outside_trained_range"]["false_alarm_hours"] = (
         1.0 - f["hours_inside"] / f["hours"] if f["hours"] else math.nan)
@@ -397,6 +474,16 @@ def run_robot(name, motion, split, args):
                     "hours": fa[o]["hours"], "eta_factors": f.tolist(),
                     "per_hour": on.sum() / fa[o]["hours"] if fa[o]["hours"] else math.nan}
         matched.append(Scored(name, None, next(s for s in models if s.name == o).oracle_of))
+    for name, vecs in (extra or {}).items():   # η re-set on the commissioning shift
+        base = next(s for s in models if s.name == name)
+        for rule, f, on in zip(COMMISSION_RULES, vecs, fa[name].pop("onsets_extra")):
+            key = f"{name}+c:{rule}"
+            cals[key] = scaled(cals[name], f)
+            fa[key] = {"onsets": int(on.sum()), "per_axis": on.tolist(),
+                       "hours": fa[name]["hours"], "eta_factors": f.tolist(),
+                       "per_hour": on.sum() / fa[name]["hours"] if fa[name]["hours"]
+                       else math.nan}
+            matched.append(Scored(key, base.model, base.oracle_of))
     ep.update(episodes(matched, cals, sim["episodes"][0], FULL_GRID, excitation))
     res["episodes"] = {f"{n}|{k}|{s:g}": v for (n, k, s), v in
                        summarise_episodes(ep, [s.name for s in models + matched]).items()}

@@ -88,7 +88,17 @@ def _factor_cell(r, m):
     return f"{_f(_med(f))} [{_f(_worst(f))}]" if f else "-"
 
 
+def commissioned(results) -> tuple:
+    """The models scored with η re-set on a commissioning shift (``name+c:rule``,
+    ``zoo_benchmark.py --commission-hours``), in the order first met."""
+    out = []
+    for r in results:
+        out += [n for n in r.get("false_alarms", {}) if "+c:" in n and n not in out]
+    return tuple(out)
+
+
 def summary(results):
+    detectors = DETECTORS + commissioned(results)
     cols = [[r] for r in results]
     groups = {}
     for r in results:
@@ -117,7 +127,7 @@ def summary(results):
         row(f"{m} sensitivity median", lambda r, m=m: _f(_med(r.get(m, {}).get("sensitivity", []))))
     for label, kinds in (("paper faults", PAPER), ("relative 5 %", (("relative", 0.05),)),
                          ("relative 2 %", (("relative", 0.02),))):
-        for m in DETECTORS:
+        for m in detectors:
             row(f"{label}: {m} det % (of detectable)",
                 lambda r, m=m, k=kinds: _rate_cell([r], m, k),
                 lambda g, m=m, k=kinds: _rate_cell(g, m, k))
@@ -125,13 +135,14 @@ def summary(results):
         row(f"{m} median delay s (paper faults)", lambda r, m=m: _f(_med(
             [r.get("episodes", {}).get(f"{m}|{k}|{s:g}", {}).get("median_delay", math.nan)
              for k, s in PAPER])))
-    row("fitted localisation % (paper faults)", lambda r: _pct(
-        *[sum(r.get("episodes", {}).get(f"fitted|{k}|{s:g}", {}).get(x, 0) for k, s in PAPER)
-          for x in ("loc_ok", "loc_n")]))
+    for m in ("fitted", *(d for d in detectors if d.startswith("fitted+c:"))):
+        row(f"{m} localisation % (paper faults)", lambda r, m=m: _pct(
+            *[sum(r.get("episodes", {}).get(f"{m}|{k}|{s:g}", {}).get(x, 0)
+                  for k, s in PAPER) for x in ("loc_ok", "loc_n")]))
     row("fitted onsets per detected episode", lambda r: _f(_med(
         [r.get("episodes", {}).get(f"fitted|{k}|{s:g}", {}).get("onsets_per_episode",
                                                                  math.nan) for k, s in PAPER])))
-    for m in DETECTORS:
+    for m in detectors:
         row(f"{m} false alarms / h", lambda r, m=m: _fa_cell([r], m),
             lambda g, m=m: _fa_cell(g, m))
     for m in ("fitted", "oracle"):
@@ -140,7 +151,7 @@ def summary(results):
     row("fit contexts: payload / tools / warmth h", lambda r: _context_cells(r)[0])
     row("% outside trained range: FA hours / test / episode trajectories",
         lambda r: _context_cells(r)[1])
-    for m in ("oracle@fa", "oracle-x@fa"):
+    for m in ("oracle@fa", "oracle-x@fa", *commissioned(results)):
         row(f"{m} eta factor median [max]", lambda r, m=m: _factor_cell(r, m))
     return table(head, rows)
 
@@ -171,6 +182,46 @@ def rate_plot(results, path):
     ax[0].legend(fontsize=8)
     fig.suptitle("zoo benchmark: today's defaults vs literal Algorithm 1, HGB peer, oracle",
                  fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    log(f"wrote {path}")
+
+
+def commission_plot(results, path):
+    """Per robot, the trade-off of each η: paper faults detected against false alarms
+    per hour, the fit's η (open) and each commissioning rule (filled), fitted model
+    and oracle (``--commission-hours``)."""
+    import matplotlib.pyplot as plt
+
+    rules = sorted({n.split("+c:")[1] for n in commissioned(results)})
+    fig, axes = plt.subplots(1, len(results), figsize=(3.2 * len(results), 3.4),
+                             squeeze=False)
+    markers = dict(zip(["", *rules], "osD^v<>"))
+    for ax, r in zip(axes[0], results):
+        fa = r.get("false_alarms", {})
+        for base, colour in (("fitted", "C0"), ("oracle", "C3"), ("oracle-x", "C2")):
+            for rule in ["", *rules]:
+                m = base + (f"+c:{rule}" if rule else "")
+                d, e, _, _ = _ep(r, m, PAPER)
+                if m not in fa or not e:
+                    continue
+                h = fa[m].get("hours") or math.nan
+                ax.scatter(max(fa[m]["onsets"] / h, 0.05), 100 * d / e,
+                           marker=markers[rule], color=colour,
+                           facecolors="none" if not rule else colour,
+                           label=f"{base} {rule or 'fit η'}")
+        ax.set_xscale("log")
+        ax.set_xlim(0.03, 3000)
+        ax.set_xticks([0.05, 0.1, 1, 10, 100, 1000], ["0", "0.1", "1", "10", "100", "1k"],
+                      fontsize=7)
+        ax.minorticks_off()
+        ax.set_title(r["robot"], fontsize=9)
+        ax.set_xlabel("false alarms / h (none: at 0)", fontsize=8)
+        ax.set_ylim(0, 102)
+    axes[0][0].set_ylabel("paper faults detected %")
+    axes[0][-1].legend(fontsize=6, loc="lower right")
+    fig.suptitle("η of the fit against η re-set on a commissioning shift", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -224,4 +275,6 @@ def write_report(results, meta, tag) -> str:
     (OUT / f"zoo{tag}.md").write_text("\n".join(md) + "\n")
     log(f"wrote {OUT / f'zoo{tag}.md'}")
     rate_plot(results, OUT / f"zoo_rates{tag}.png")
+    if commissioned(results):
+        commission_plot(results, OUT / f"zoo_commission{tag}.png")
     return text

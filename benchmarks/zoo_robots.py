@@ -36,7 +36,9 @@ HELD_OUT: tuple[tuple[str, str | None], ...] = (
 )
 
 #: Recording seeds per role (never the same set twice).
-SEEDS = {"fit": 11, "test": 12, "episodes": 13, "false_alarms": 14}
+#: "commission" (added 2026-12-18, before any run with it): the healthy shift that
+#: re-sets η in zoo_benchmark.py --commission-hours
+SEEDS = {"fit": 11, "test": 12, "episodes": 13, "false_alarms": 14, "commission": 15}
 
 
 def with_kinematics(cfg, bot):

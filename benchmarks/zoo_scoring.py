@@ -275,7 +275,10 @@ class _OnsetCounter:
     states carried from one trajectory to the next (:func:`_onsets`)."""
 
     def __init__(self, cals, factors, params: AlarmParams):
-        self.eta, self.fs, self.params = at.etas(cals), [1.0, *factors], params
+        """``factors``: scalars, or per-axis vectors (one factor per axis)."""
+        self.eta, self.params = at.etas(cals), params
+        self.fs = [np.broadcast_to(np.asarray(f, dtype=float), self.eta.shape)
+                   for f in (1.0, *factors)]
         self.onsets = np.zeros((len(self.fs), len(cals)), dtype=int)
         self.active = _states(len(self.fs), len(cals), params)
         self.clock = 0.0
@@ -291,7 +294,7 @@ class _OnsetCounter:
         r_sm = np.where(ind, M, np.nan)
         for a in np.flatnonzero(np.isfinite(self.eta)):
             for i, f in enumerate(self.fs):
-                n_on, self.active[i, a] = _onsets(r_sm[:, a] / (self.eta[a] * f), t,
+                n_on, self.active[i, a] = _onsets(r_sm[:, a] / (self.eta[a] * f[a]), t,
                                                   self.params, self.active[i, a])
                 self.onsets[i, a] += n_on
 
@@ -381,20 +384,28 @@ def shared_views(models, rec):
         yield k, views
 
 
-def healthy_onsets_all(models, cals, rec, scan=(), params=None, inside=None) -> dict:
+def healthy_onsets_all(models, cals, rec, scan=(), params=None, inside=None,
+                       extra=None) -> dict:
     """:func:`healthy_onsets` of every model at once (``{name: result}``), from
     :func:`shared_views`; the models named in ``scan`` also at every factor of
-    :data:`ETA_FACTORS`. ``inside``: trajectory ids (those within the fit's trained
-    range of contexts), whose onsets per axis and rows are also counted apart
-    (``onsets_inside``, ``rows_inside``). Under an on-delay or latching each model runs
-    through :func:`healthy_onsets` (one Detector per factor; no ``inside`` counts)."""
+    :data:`ETA_FACTORS`, those in ``extra`` ({name: [per-axis factor vector, ...]})
+    at each of those vectors (``onsets_extra``, one row per vector). ``inside``:
+    trajectory ids (those within the fit's trained range of contexts), whose onsets
+    per axis and rows are also counted apart (``onsets_inside``, ``rows_inside``).
+    Under an on-delay or latching each model runs through :func:`healthy_onsets` (one
+    Detector per factor; no ``inside`` counts, no ``extra``)."""
     params = params or AlarmParams()
+    extra = extra or {}
     if not _vectorised(params):
+        if extra:
+            raise ValueError("per-axis η factors need the vectorised onset count")
         return {s.name: healthy_onsets(s, cals[s.name], rec, params,
                                        factors=ETA_FACTORS if s.name in scan else None)
                 for s in models}
-    counters = {s.name: _OnsetCounter(cals[s.name], ETA_FACTORS if s.name in scan else (),
-                                      params) for s in models}
+    n_scan = {s.name: len(ETA_FACTORS) if s.name in scan else 0 for s in models}
+    counters = {s.name: _OnsetCounter(
+        cals[s.name], (*(ETA_FACTORS if s.name in scan else ()), *extra.get(s.name, ())),
+        params) for s in models}
     rows = dict.fromkeys(counters, 0)
     rows_in = dict.fromkeys(counters, 0)
     on_in = {n: np.zeros_like(c.onsets[0]) for n, c in counters.items()}
@@ -409,7 +420,8 @@ def healthy_onsets_all(models, cals, rec, scan=(), params=None, inside=None) -> 
             if k in inside:
                 rows_in[name] += tr.rows.size
                 on_in[name] += c.onsets[0] - before
-    return {name: {"onsets": c.onsets[0], "onsets_at": c.onsets[1:], "rows": rows[name],
+    return {name: {"onsets": c.onsets[0], "onsets_at": c.onsets[1:1 + n_scan[name]],
+                   "onsets_extra": c.onsets[1 + n_scan[name]:], "rows": rows[name],
                    "onsets_inside": on_in[name], "rows_inside": rows_in[name],
                    "events": []} for name, c in counters.items()}
 

@@ -28,6 +28,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "simulate": ("pwmp.cli.simulate", "simulate the built-in SCARA robot to a CSV"),
     "inject": ("pwmp.cli.inject", "inject a fault of eqs. (30)-(32) into a recording"),
     "fit": ("pwmp.cli.fit", "fit a piece-wise polynomial model (Algorithm 1)"),
+    "calibrate": ("pwmp.cli.calibrate", "re-set η on a healthy commissioning run, no refit"),
     "evaluate": ("pwmp.cli.evaluate", "residual percentiles (22), MAE/MSE, sensitivity"),
     "info": ("pwmp.cli.info", "print a readable summary of a model file"),
     "detect": ("pwmp.cli.detect", "run the detector over a recording"),

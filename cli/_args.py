@@ -150,14 +150,30 @@ def add_recording_arguments(parser) -> None:
                         "steps starts a new trajectory; docs/connecting.md)")
 
 
-def load_data(args, n_axes: int | None = None, path=None):
+def load_data(args, n_axes: int | None = None, path=None, dt: float | None = None):
     """The recording ``args.data`` (or ``path``) names, through
     :func:`pwmp.models.io.load.load_any` with the options of
-    :func:`add_recording_arguments` (absent ones take their defaults)."""
+    :func:`add_recording_arguments` (absent ones take their defaults). ``dt``: the
+    sample period of the model the verb applies (``--resample`` then interpolates onto
+    that step); a recording sampled at another rate is refused in one line, since the
+    model's derivative stencil and windows count samples of ``dt``."""
+    from pwmp.models.core.errors import PwmpError
+    from pwmp.models.core.recording import median_dt
     from pwmp.models.io.load import load_any
 
-    return load_any(args.data if path is None else path,
-                    topic=getattr(args, "topic", None),
-                    joints=getattr(args, "joints", None),
-                    column_map=getattr(args, "column_map", None), n_axes=n_axes,
-                    resample=getattr(args, "resample", False))
+    resample = getattr(args, "resample", False)
+    rec = load_any(args.data if path is None else path,
+                   topic=getattr(args, "topic", None),
+                   joints=getattr(args, "joints", None),
+                   column_map=getattr(args, "column_map", None), n_axes=n_axes,
+                   resample=dt if (resample and dt is not None) else resample)
+    if dt is not None:
+        try:
+            got = median_dt(rec)
+        except PwmpError:   # no step at all: the features say so, naming the stencil
+            return rec
+        if not abs(got - dt) <= DT_TOLERANCE * dt:
+            raise PwmpError(f"{rec.source}: sampled every {1e3 * got:.4g} ms, the model "
+                            f"at {1e3 * dt:.4g} ms: record at the model's rate, or give "
+                            "--resample to interpolate onto it")
+    return rec

@@ -57,7 +57,7 @@ def run(args) -> int:
     from pwmp.models.core.modelfile import load_model
 
     model = load_model(args.model)
-    rec = load_data(args, n_axes=model.n_axes)
+    rec = load_data(args, n_axes=model.n_axes, dt=model.features.dt)
     params = alarm_params(args)
     report, *_ = detect_recording(model, rec, params)
     with_seconds(report, model.features.dt)

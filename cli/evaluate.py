@@ -61,7 +61,7 @@ def run(args) -> int:
     model = load_model(args.model)
     print(f"pwmp evaluate: model {model.model_id}, {model.n_axes} axes; reading "
           f"{args.data} ...", file=sys.stderr)
-    rec = load_data(args, n_axes=model.n_axes)
+    rec = load_data(args, n_axes=model.n_axes, dt=model.features.dt)
     report = evaluate(model, rec)
     line = mostly_out_line(report)
     if line:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from pwmp.cli._args import (add_recording_arguments, axes_list, interval, joint_names,
                             load_data, non_negative_float, positive_float, positive_int)
+from pwmp.cli._eta_args import add_eta_rule_arguments, eta_rule_given, save_and_print
 from pwmp.models.core.warmup import WARMUP_TIME_CONSTANT_S
 from pwmp.models.fit.warmup import WARMUP_MIN_GAIN, describe_warmup
 
@@ -283,18 +284,11 @@ def _window(text: str):
 
 
 # ------------------------------------------------------------------ calibration of η
-#: command-line destination -> CalibrationConfig field (the defaults live there)
-_CALIBRATION_FIELDS = {"fa": "fa", "r": "r", "window": "window", "window_s": "window_s",
-                       "metric": "metric",
-                       "eta_method": "method", "quantile": "quantile",
-                       "margin": "margin", "folds": "folds"}
-
-
 def add_calibration_arguments(parser) -> None:
-    """Options of η (eqs. 1-2): an option left out takes the
+    """Options of η (eqs. 1-2): the rule (:func:`add_eta_rule_arguments`) and which
+    healthy data it is computed on; an option left out takes the
     pwmp.models.core.records.CalibrationConfig default (stored in the model)."""
-    from pwmp.models.core.metrics import METRICS
-    from pwmp.models.core.records import ETA_METHODS, CalibrationConfig
+    from pwmp.models.core.records import CalibrationConfig
     from pwmp.models.fit.fitting import NOISE_ROWS, FitConfig
 
     d = CalibrationConfig()
@@ -303,25 +297,7 @@ def add_calibration_arguments(parser) -> None:
         "η is calibrated on healthy residuals the polynomials were not fitted on; an "
         "option left out takes the pwmp.models.core.records.CalibrationConfig default; "
         "the false-alarm rate it gives on those residuals is printed beside the request")
-    c.add_argument("--metric", choices=sorted(METRICS),
-                   help=f"windowed metric M of eq. (1) (default {d.metric})")
-    c.add_argument("--window", type=positive_int, metavar="T",
-                   help=f"window T of M in samples (default {d.window})")
-    c.add_argument("--window-s", type=positive_float, metavar="SECONDS", dest="window_s",
-                   help="window T of M in seconds instead, converted at the recording's "
-                   "rate (overrides --window)")
-    c.add_argument("--eta-method", choices=ETA_METHODS,
-                   help="rule for η: eq2 (eq. 2 with --fa, --r), quantile (--margin × "
-                   "the --quantile of M) or trajmax (--margin × the --quantile of the "
-                   f"per-trajectory maxima of M) (default {d.method})")
-    c.add_argument("--fa", type=interval(0.0, 1.0, "(]"), metavar="FA",
-                   help=f"false-alarm level FA of eq. (2) (default {d.fa:g})")
-    c.add_argument("--r", type=positive_int, metavar="R",
-                   help=f"moment order r of eq. (2) (default {d.r})")
-    c.add_argument("--quantile", type=interval(0.0, 1.0, "(]"), metavar="Q",
-                   help=f"quantile of the quantile/trajmax rules (default {d.quantile:g})")
-    c.add_argument("--margin", type=positive_float, metavar="X",
-                   help=f"factor on that quantile (default {d.margin:g})")
+    add_eta_rule_arguments(c)
     c.add_argument("--folds", type=_non_negative_int, metavar="K",
                    help="cross-fitting: K models fitted on K-1 folds of the trajectories "
                    "give every trajectory's out-of-fold residual for η; 0 or 1: one "
@@ -339,40 +315,14 @@ def add_calibration_arguments(parser) -> None:
 
 def _calibration_given(args) -> dict:
     """FitConfig fields of the calibration options given (the others keep defaults)."""
-    cal = {f: getattr(args, k) for k, f in _CALIBRATION_FIELDS.items()
-           if getattr(args, k, None) is not None}
+    cal = eta_rule_given(args)
+    if getattr(args, "folds", None) is not None:
+        cal["folds"] = args.folds
     out = {"calibration": cal} if cal else {}
     for k in ("calibration_holdout", "noise_rows"):
         if getattr(args, k, None) is not None:
             out[k] = getattr(args, k)
     return out
-
-
-def format_calibration(model) -> str:
-    """Per axis: η, its rule, the requested false-alarm level and the share of the
-    calibration instants with M ≥ η (out of fold when cross-fitted), and the calibration
-    rows no polynomial covered (left out of M)."""
-    meta = model.metadata.get("calibration_data") or {}
-    where = (f"out-of-fold residuals ({meta['folds']} folds)" if meta.get("folds")
-             else "held-out trajectories" if meta else "training rows")
-    head = (f"{'axis':>4} {'η':>9} {'rule':>14} {'FA asked':>9} {'FA on cal.':>10} "
-            f"{'rows out':>8}")
-    noise = model.metadata.get("noise_scale")
-    lines = [f"η calibrated on {where}" + (f"; noise scale σ(x) {noise}" if noise else "")
-             + ":", head, "-" * len(head)]
-    for a in model.axes:
-        c = a.calibration
-        if not c.calibrated:
-            lines.append(f"{a.axis:>4} {'-':>9} {c.unmonitored or c.error or '-'}")
-            continue
-        e = c.eta
-        rule = (f"eq2 r={e.r}" if e.method == "eq2"
-                else f"{e.method} x{e.margin:g}")
-        measured = c.train_false_alarm_rate
-        measured = float("nan") if measured is None else measured
-        lines.append(f"{a.axis:>4} {e.eta:>9.4g} {rule:>14} {e.fa:>9.4g} "
-                     f"{measured:>10.4g} {e.n_out_of_domain:>8}")
-    return "\n".join(lines)
 
 
 def _first_trajectories(rec, k: int):
@@ -479,7 +429,6 @@ def run(args) -> int:
     from pwmp.models.core.errors import PwmpError
     from pwmp.models.fit.adequacy import InsufficientDataWarning
     from pwmp.models.fit.fitting import ProgressPrinter, fit_model
-    from pwmp.models.core.modelfile import save_model
     from pwmp.models.io.load import joint_names
 
     out = Path(args.output)
@@ -507,11 +456,5 @@ def run(args) -> int:
                         joints=getattr(args, "joints", None))
     if names is not None:  # a ROS 2 agent maps JointState names to axes with these
         model.metadata["joint_names"] = list(names)
-    try:
-        model_id = save_model(model, out)
-    except OSError as exc:
-        raise PwmpError(f"cannot write {out}: {exc.strerror or exc}") from None
-    print(format_summary(model))
-    print(format_calibration(model))
-    print(f"model {model_id} written to {out} ({time.perf_counter() - t0:.1f} s)")
+    save_and_print(model, out, t0, format_summary(model))
     return 0

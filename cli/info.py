@@ -12,6 +12,7 @@ import json
 import sys
 
 from pwmp.cli.evaluate import strict_json
+from pwmp.cli._eta_args import describe_commissioning
 from pwmp.models.fit.warmup import describe_warmup, warmup_summary
 
 
@@ -86,6 +87,7 @@ def describe(model, schema=None) -> dict:
         "axes": axes,
         "training": meta.get("training"),
         "calibration_data": meta.get("calibration_data"),
+        "commissioning": meta.get("commissioning"),
         "payload": None if model.payload is None else model.payload.to_dict(),
         "load_friction": (None if model.load_friction is None
                           else model.load_friction.to_dict()),
@@ -155,6 +157,9 @@ def format_info(info: dict) -> str:
     lines.append(f"η from     {cal['n_trajectories']} held-out trajectories, "
                  f"{cal['n_samples']} samples" if cal else
                  "η from     the training rows (no held-out trajectories)")
+    comm = info.get("commissioning")
+    if comm:   # pwmp calibrate re-set η since
+        lines.append(f"η since    {describe_commissioning(comm)}")
     pay = info.get("payload")
     if pay:
         lines.append(f"payload    a continuous range {pay['lo']:.2f} .. {pay['hi']:.2f} kg "

@@ -104,7 +104,7 @@ def run(args) -> int:
     if not out.parent.is_dir():
         raise PwmpError(f"cannot write {out}: directory {out.parent} does not exist")
     model = load_model(args.model)
-    rec = load_data(args, n_axes=model.n_axes)
+    rec = load_data(args, n_axes=model.n_axes, dt=model.features.dt)
     params = alarm_params(args)
     report, M, _ratio, rows = detect_recording(model, rec, params)
     title = args.title or f"{Path(args.data).name} — model {model.model_id}"

@@ -76,7 +76,8 @@ def test_small_jitter_is_accepted_as_it_is(tmp_path):
     np.testing.assert_allclose(got.t, t, rtol=0, atol=1e-12)              # untouched
 
 
-@pytest.mark.parametrize("verb", ["detect", "evaluate", "plot", "inject", "import"])
+@pytest.mark.parametrize("verb", ["detect", "evaluate", "calibrate", "plot", "inject",
+                                  "import"])
 def test_every_reading_verb_refuses_with_the_hint_and_takes_resample(
         tmp_path, capsys, model_file, verb):
     rec = _healthy()
@@ -85,6 +86,8 @@ def test_every_reading_verb_refuses_with_the_hint_and_takes_resample(
                           tmp_path / "log.csv")
     argv = {"detect": ["detect", str(model_file), str(path)],
             "evaluate": ["evaluate", str(model_file), str(path)],
+            "calibrate": ["calibrate", str(model_file), str(path), "-o",
+                          str(tmp_path / "c.pwmp")],
             "plot": ["plot", str(model_file), str(path), "-o", str(tmp_path / "p.png")],
             "inject": ["inject", str(path), str(tmp_path / "f.csv"), "--kind", "bias",
                        "--axis", "1", "--size", "0.1", "--start", "1", "--end", "2"],
@@ -95,6 +98,26 @@ def test_every_reading_verb_refuses_with_the_hint_and_takes_resample(
     assert f"pwmp {verb}:" in err and "give --resample" in err
     assert len(err.strip().splitlines()[-1]) > 0 and "Traceback" not in err
     assert main([*argv, "--resample"]) == 0, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("verb", ["detect", "evaluate", "calibrate", "plot"])
+def test_a_model_verb_refuses_another_rate_and_resamples_onto_the_models(
+        tmp_path, capsys, model_file, verb):
+    """A recording at 500 Hz under a 250 Hz model: refused in one line (the stencil and
+    the windows count the model's samples), and with ``--resample`` interpolated onto
+    the model's step, not the recording's own."""
+    from pwmp.models.sim.simulate import simulate
+
+    path = save_recording(simulate(2, 10.0, seed=3, rate_hz=500.0), tmp_path / "fast.csv")
+    out = {"calibrate": ["-o", str(tmp_path / "c.pwmp")],
+           "plot": ["-o", str(tmp_path / "p.png")]}.get(verb, [])
+    argv = [verb, str(model_file), str(path), *out]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].endswith("sampled every 2 ms, the model at 4 ms: record at the "
+                            "model's rate, or give --resample to interpolate onto it"), err
+    assert main([*argv, "--resample"]) in (0, 1), capsys.readouterr().err
+    assert "Traceback" not in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------ online: the agent
@@ -142,3 +165,18 @@ def test_agent_a_step_over_one_and_a_half_periods_is_a_counted_gap(model_file):
     t[1500:] += 0.4 * dt                # a 1.4-period step: still continuous
     _, c = _agent_M(model_file, rec, t)
     assert c["gaps"] == 1 and c["direct"] == rec.n_samples
+
+
+def test_resample_onto_a_given_step():
+    """``resample`` = a step: every trajectory on t0 + k·step inside its own span."""
+    from pwmp.models.core.recording import check_timeline
+    from pwmp.models.sim.simulate import simulate
+
+    rec = simulate(2, 4.0, seed=3, rate_hz=500.0)
+    out = check_timeline(rec, resample=0.004)
+    for s in out.segments():
+        np.testing.assert_allclose(np.diff(out.t[s]), 0.004, rtol=1e-9)
+        assert out.t[s][0] == rec.t[rec.trajectory == out.trajectory[s.start]][0]
+    assert abs(out.n_samples - rec.n_samples / 2) <= 2
+    with pytest.raises(RecordingError, match="resampling step must be positive"):
+        check_timeline(rec, resample=-1.0)

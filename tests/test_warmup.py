@@ -358,3 +358,56 @@ def test_the_plan_and_the_definition_track_alike_and_one_row_is_a_batch(arm):
     assert whole.b == pytest.approx(rows.b, rel=1e-9, abs=1e-12)
     untracked = m.detection_errors(X, tau)
     assert not all(np.array_equal(u, b, equal_nan=True) for u, b in zip(untracked, batch))
+
+
+def test_commissioning_sees_the_estimate_the_detector_carries(arm):
+    """η re-set on a healthy shift (``recalibrate_eta``) is eq. (2) of the M the
+    detector computes there, the warm-up estimate carried over every row in order;
+    the estimate restarted per trajectory would give another η."""
+    import copy
+
+    from pwmp.models.core.calibration import recalibrate_eta
+    from pwmp.models.core.pipeline import detect_recording
+    from pwmp.models.core.threshold import eta_eq2
+    from pwmp.models.fit.fitting import training_matrix
+
+    m = copy.deepcopy(arm.model)
+    X, tau, traj = training_matrix(arm.test, m.features)
+    _, M, _, _ = detect_recording(arm.model, arm.test)
+    restarted = arm.model.steady(arm.model.detection_errors, X, tau, traj)
+    assert recalibrate_eta(m, X, tau, traj) == {}
+    for a, cand, cand_r in zip(m.axes, arm.model.detection_errors(
+            X, tau, warmup=arm.model.warmup.state(arm.model.features.dt)), restarted):
+        ood = np.isnan(cand).any(axis=1)
+        carried = eta_eq2(np.where(ood, np.nan, M[:, a.axis - 1]), 0.01, 2).eta
+        assert a.calibration.eta.eta == pytest.approx(carried, rel=1e-9)
+        assert not np.allclose(cand, cand_r, equal_nan=True)
+
+
+def test_errors_in_chunks_equal_one_batch(arm, monkeypatch):
+    """A long recording is evaluated in chunks of ``ERROR_CHUNK_ROWS`` rows (memory
+    bounded); the estimate carries over them row by row, so the errors are those of one
+    batch for all three error methods (to the last bits of BLAS, which rounds a chunk's
+    last row its own way)."""
+    import pwmp.models.core.model as model_mod
+    from pwmp.models.fit.fitting import training_matrix
+
+    m = arm.model
+    X, tau, _ = training_matrix(arm.test, m.features)
+
+    def run():
+        st = [m.warmup.state(m.features.dt) for _ in range(3)]
+        return (m.detection_errors(X, tau, warmup=st[0]),
+                m.candidate_errors(X, tau, warmup=st[1]),
+                m.signed_residuals(X, tau, warmup=st[2]), [s.value for s in st])
+
+    monkeypatch.setattr(model_mod, "ERROR_CHUNK_ROWS", 10 ** 9)
+    whole = run()
+    monkeypatch.setattr(model_mod, "ERROR_CHUNK_ROWS", 997)   # not a divisor
+    assert X.shape[0] > 5 * 997
+    chunked = run()
+    for a, b in zip([*whole[0], *whole[1], whole[2]], [*chunked[0], *chunked[1],
+                                                      chunked[2]]):
+        np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
+    assert chunked[3] == pytest.approx(whole[3], rel=1e-12)

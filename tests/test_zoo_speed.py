@@ -202,3 +202,67 @@ def test_false_alarm_pass_can_give_the_peer_fewer_hours(scored):
         assert part[name]["hours"] == full[name]["hours"]
     np.testing.assert_array_equal(part["oracle"]["onsets_at"], full["oracle"]["onsets_at"])
     assert set(spent) == {"simulation", "scoring"} and not zb.TRUTHS
+
+
+def test_per_axis_eta_factors_count_what_scaled_calibrations_count(scored):
+    """``extra`` (the commissioning's per-axis η factors) counts on the same M what a
+    model calibrated with η_a × f_a counts on its own."""
+    models, cals, rec = scored
+    f = np.array([0.5, 1.0, 2.0, 0.8])
+    together = zs.healthy_onsets_all(models, cals, rec, scan={"oracle"},
+                                     extra={"fitted": [f, 2 * f], "oracle": [f]})
+    for name, vecs in (("fitted", [f, 2 * f]), ("oracle", [f])):
+        s = next(m for m in models if m.name == name)
+        got = together[name]["onsets_extra"]
+        assert got.shape == (len(vecs), 4)
+        for row, v in zip(got, vecs):
+            alone = zs.healthy_onsets(s, zs.scaled(cals[name], v), rec)
+            np.testing.assert_array_equal(row, alone["onsets"])
+    assert together["oracle"]["onsets_at"].shape == (len(zs.ETA_FACTORS), 4)
+    assert together["hgb"]["onsets_extra"].shape == (0, 4)
+    assert together["fitted"]["onsets_extra"][0].sum() > 0   # something to count
+
+
+def test_commissioned_factors_are_the_products_recalibration(scored):
+    """``zoo_benchmark.commissioned_factors``: per rule, the fitted model's factor is η
+    of ``recalibrate_eta`` on the commissioning shift over η as fitted, an oracle's η
+    of ``zoo_scoring.calibrate`` on the same shift over its own."""
+    import copy
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    import zoo_benchmark as zb
+    from pwmp.models.core.calibration import CalibrationConfig, recalibrate_eta
+    from pwmp.models.fit.fitting import training_matrix
+
+    fitted, cals = scored[0][0], {"fitted": scored[1]["fitted"]}
+    bot = robot("scara")
+    scale = [a.y_scale for a in fitted.model.axes]
+    oracle = zs.Scored("oracle", None, zs.oracle_factory(bot, zb.TRUTHS,
+                                                         fitted.model.features, scale))
+    cal_rec, cal_truth = bot.simulate(2, 8.0, seed=3)
+    zb.TRUTHS[cal_rec.source] = cal_truth
+    cals["oracle"] = zs.calibrate(oracle, cal_rec)
+    args = SimpleNamespace(commission_hours=40.0 / 3600, commission_max_rows=10 ** 6,
+                           cache=None)
+    factors, hours = zb.commissioned_factors(bot, None, [fitted, oracle], cals,
+                                             CalibrationConfig(), args, 8.0)
+    assert sorted(factors) == ["fitted", "oracle"]
+    assert hours == pytest.approx(40.0 / 3600)
+    rec, truth = bot.simulate(5, 8.0, zb.SEEDS["commission"])
+    zb.TRUTHS[rec.source] = truth
+    try:
+        for i, over in enumerate(zb.COMMISSION_RULES.values()):
+            rule = replace(CalibrationConfig(), **over)
+            m = copy.deepcopy(fitted.model)
+            recalibrate_eta(m, *training_matrix(rec, m.features), rule)
+            np.testing.assert_allclose(
+                factors["fitted"][i] * zs.at.etas(cals["fitted"]),
+                [a.calibration.eta.eta for a in m.axes], rtol=1e-12)
+            np.testing.assert_allclose(
+                factors["oracle"][i] * zs.at.etas(cals["oracle"]),
+                zs.at.etas(zs.calibrate(oracle, rec, rule)), rtol=1e-12)
+    finally:
+        zb.TRUTHS.pop(rec.source, None)
+        zb.TRUTHS.pop(cal_rec.source, None)
+    assert not np.allclose(factors["fitted"][0], 1.0)   # the shift moved η

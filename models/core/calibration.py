@@ -40,6 +40,7 @@ from pwmp.models.core.threshold import (
     false_alarm_rate,
     windowed_metric_over_segments,
 )
+from pwmp.models.core.warmup import estimate_keywords, new_estimate
 
 __all__ = [
     "NOISE_MIN_WINDOWS",
@@ -57,6 +58,7 @@ __all__ = [
     "metric_of",
     "monitored",
     "noise_split",
+    "recalibrate_eta",
 ]
 
 
@@ -216,6 +218,30 @@ def _calibrate_axes(model, X, tau, traj, cfg, candidates, learns_noise):
             cand = cand[:, :0]  # no polynomial in the model: unmonitored, whatever the folds
         a.calibration = calibrate_axis_or_error(cand, traj, cfg)
     return model
+
+
+def recalibrate_eta(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.ndarray,
+                    cfg: CalibrationConfig | None = None) -> dict[int, str]:
+    """Re-set, in place, M's parameters and η (eq. 2, or the rule of ``cfg``) of every
+    monitored axis on further healthy rows of one continuous run (a commissioning shift
+    of the robot where it works, trajectory ids ``traj`` in time order), as the
+    detector sees them: e / σ_a(x) of the fit, the warm-up estimate carried over every
+    row in order (:func:`~pwmp.models.core.pipeline.detect_recording`). The
+    polynomials, σ(x), the domain and the warm-up stay; ``cfg`` None: each axis' own
+    rule. Returns the axes whose calibration was kept, with the reason (no valid M on
+    these rows: all out of domain, or runs shorter than the window)."""
+    kept = {}
+    errors = model.detection_errors(X, tau, **estimate_keywords(new_estimate(model)))
+    for a, cand in zip(model.axes, errors):
+        if not (monitored(a) and a.calibration.calibrated):
+            continue
+        own = cfg or a.calibration.config or CalibrationConfig()
+        new = calibrate_axis_or_error(cand, traj, own.resolved(model.features.dt))
+        if new.calibrated:
+            a.calibration = new
+        else:
+            kept[a.axis] = new.error or "not calibrated"
+    return kept
 
 
 def metric_of(cal: AxisCalibration):

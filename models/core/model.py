@@ -58,6 +58,27 @@ class AxisModel:
         return self.polyset.n_coeffs
 
 
+#: rows per call of the error methods on a long recording: the library's columns of a
+#: chunk are what the evaluation holds in memory (300 k rows of the built-in SCARA's
+#: degree-3 model: 1.97 GB above the start at once, 0.01 GB in 0.31 of the time in
+#: chunks of this size; ur5-1 with its URDF 0.99 -> 0.006 GB, 0.62 of the time:
+#: ``benchmarks/error_chunks_benchmark.py``, docs/benchmarks.md); the warm-up estimate
+#: carries over the chunks row by row
+ERROR_CHUNK_ROWS = 8192
+
+
+def _in_chunks(fn, X: np.ndarray, tau: np.ndarray, warm):
+    """``fn(X, τ, warm)`` over consecutive chunks of :data:`ERROR_CHUNK_ROWS` rows, the
+    results joined row-wise (one array per axis, or one array)."""
+    n, step = X.shape[0], ERROR_CHUNK_ROWS
+    if n <= step:
+        return fn(X, tau, warm)
+    parts = [fn(X[i:i + step], tau[i:i + step], warm) for i in range(0, n, step)]
+    if isinstance(parts[0], list):
+        return [np.concatenate([p[k] for p in parts]) for k in range(len(parts[0]))]
+    return np.concatenate(parts)
+
+
 @dataclass
 class PwmpModel:
     """A fitted piece-wise polynomial residual generator for every axis of a robot.
@@ -168,9 +189,10 @@ class PwmpModel:
         warm = warmup if self.warmup is not None else None
         plan = self._plan()
         if plan is None:
-            return self._candidate_errors_generic(X, tau, warm=warm)
-        err, _ = plan.errors(self, X, tau, warm=warm)
-        return plan.split(err)
+            return _in_chunks(lambda x, t, w: self._candidate_errors_generic(x, t, warm=w),
+                              X, tau, warm)
+        return _in_chunks(lambda x, t, w: plan.split(plan.errors(self, x, t, warm=w)[0]),
+                          X, tau, warm)
 
     def detection_errors(self, X: np.ndarray, tau: np.ndarray,
                          warmup: WarmupState | None = None) -> list[np.ndarray]:
@@ -181,11 +203,13 @@ class PwmpModel:
         warm = warmup if self.warmup is not None else None
         plan = self._plan()
         if plan is None:
-            return self._detection_errors_generic(X, tau, warm=warm)
-        err, Xn = plan.errors(self, X, tau, warm=warm)
-        if plan.noise:
-            err = err / plan.sigma(Xn)
-        return plan.split(err)
+            return _in_chunks(lambda x, t, w: self._detection_errors_generic(x, t, warm=w),
+                              X, tau, warm)
+
+        def scaled(x, t, w):
+            err, Xn = plan.errors(self, x, t, warm=w)
+            return plan.split(err / plan.sigma(Xn) if plan.noise else err)
+        return _in_chunks(scaled, X, tau, warm)
 
     def signed_residuals(self, X: np.ndarray, tau: np.ndarray,
                          warmup: WarmupState | None = None) -> np.ndarray:
@@ -199,9 +223,10 @@ class PwmpModel:
         warm = warmup if self.warmup is not None else None
         plan = self._plan()
         if plan is None:
-            return np.column_stack(self._candidate_errors_generic(X, tau, signed=True,
-                                                                  warm=warm))
-        return plan.errors(self, X, tau, signed=True, warm=warm)[0]
+            return _in_chunks(lambda x, t, w: np.column_stack(
+                self._candidate_errors_generic(x, t, signed=True, warm=w)), X, tau, warm)
+        return _in_chunks(lambda x, t, w: plan.errors(self, x, t, signed=True, warm=w)[0],
+                          X, tau, warm)
 
     def steady(self, errors, X: np.ndarray, tau: np.ndarray, traj: np.ndarray):
         """``errors(X, τ, warmup=...)`` (one of this model's error methods) of healthy

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import gzip
 import io
+import math
 import os
 import re
 import warnings
@@ -251,11 +252,12 @@ def load_recording(path, *, n_axes=None, dt_tolerance=0.05, resample=False) -> R
         Inside a trajectory every step must satisfy
         ``|dt - median_dt| <= dt_tolerance * median_dt``, where ``median_dt`` is the
         median step over all trajectories of the file.
-    resample : bool
+    resample : bool or float
         When True an irregular sampling is not an error: every trajectory is
         linearly interpolated (``np.interp``, per column) onto the uniform grid
         ``t0 + k * median_dt`` that fits inside its own time span; ``fault`` takes the
-        value of the nearest original sample.
+        value of the nearest original sample. A positive number is the grid's step
+        instead of ``median_dt`` (a model's sample period).
 
     Returns
     -------
@@ -307,12 +309,13 @@ def load_recording(path, *, n_axes=None, dt_tolerance=0.05, resample=False) -> R
 
 
 def check_timeline(rec: Recording, *, dt_tolerance: float = 0.05,
-                   resample: bool = False, row=None) -> Recording:
+                   resample: bool | float = False, row=None) -> Recording:
     """The timeline rules of :func:`load_recording` for a recording from any source.
 
     Contiguous trajectories, strictly increasing ``t`` inside each, and regular
     sampling (``|dt - median_dt| <= dt_tolerance * median_dt``) unless ``resample``,
-    which linearly interpolates every trajectory onto ``t0 + k * median_dt``. ``row``
+    which linearly interpolates every trajectory onto ``t0 + k * median_dt`` (a
+    positive number: onto ``t0 + k * resample``, a model's sample period). ``row``
     maps a 0-based row to the number named in errors (default: row + 1).
 
     Raises
@@ -321,7 +324,9 @@ def check_timeline(rec: Recording, *, dt_tolerance: float = 0.05,
         As :func:`load_recording` does, naming ``rec.source``.
     """
     _check_timeline(rec.source, rec, row or (lambda i: i + 1), dt_tolerance, resample)
-    return _resample(rec) if resample else rec
+    if not resample:
+        return rec
+    return _resample(rec, None if resample is True else float(resample))
 
 
 def _check_timeline(path, rec: Recording, lines, dt_tolerance, resample) -> None:
@@ -365,12 +370,16 @@ def median_dt(rec: Recording) -> float:
     return float(np.median(np.diff(rec.t)[inside]))
 
 
-def _resample(rec: Recording) -> Recording:
-    """Linear interpolation of every trajectory onto ``t0 + k * median_dt(rec)``."""
-    try:
-        dt = median_dt(rec)
-    except RecordingError:
-        return rec
+def _resample(rec: Recording, dt: float | None = None) -> Recording:
+    """Linear interpolation of every trajectory onto ``t0 + k * dt`` (None: the
+    recording's median step)."""
+    if dt is None:
+        try:
+            dt = median_dt(rec)
+        except RecordingError:
+            return rec
+    elif not (math.isfinite(dt) and dt > 0):
+        raise RecordingError(rec.source, f"resampling step must be positive, got {dt}")
     parts: dict[str, list] = {k: [] for k in ("t", "q", "tau", "qd", "qdd", "fault",
                                               "trajectory")}
     for s in rec.segments():
