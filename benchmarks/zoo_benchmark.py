@@ -29,6 +29,7 @@ import time
 import numpy as np
 from _common import OUT, SCHUNK, log, machine, save_json
 from detection_common import RegressorPeer
+from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.records import CalibrationConfig
 from pwmp.models.fit import autotune as at
 from pwmp.models.fit.fitting import FitConfig
@@ -332,7 +333,9 @@ def commissioned_factors(bot, motion, models, cals, cal_cfg, args, dur):
     The fitted model through the product's own
     :func:`pwmp.models.core.calibration.recalibrate_eta` (σ(x) and the metric
     unchanged, so a factor on the same M is exact); the oracles recalibrated by
-    :func:`zoo_scoring.calibrate` on the same shift."""
+    :func:`zoo_scoring.calibrate` on the same shift. Also returns the hours and the
+    fitted model with σ(x) learned again on the shift's first half and η (eq. 2) on
+    the rest (``recalibrate_eta(..., noise=True)``), a model of its own."""
     import copy
 
     from pwmp.models.core.calibration import recalibrate_eta
@@ -366,12 +369,23 @@ def commissioned_factors(bot, motion, models, cals, cal_cfg, args, dur):
                 f = at.etas(new) / old
                 vecs.append(np.where(np.isfinite(f), f, 1.0))
             out[s.name] = vecs
+        # σ(x) learned again on the first half of the shift, η (eq. 2) on the rest: M
+        # changes, so this one is scored as a model of its own
+        fitted = next(s for s in models if s.name == "fitted").model
+        relearned = copy.deepcopy(fitted)
+        try:
+            recalibrate_eta(relearned, *training_matrix(rec, relearned.features),
+                            cal_cfg, noise=True)
+        except PwmpError as exc:   # a shift too short for two halves: said, not scored
+            log(f"  commissioning {bot.name}: σ(x) not learned again: {exc}")
+            relearned = None
     finally:
         TRUTHS.pop(rec.source, None)
     log(f"  commissioning {bot.name}: {n} trajectories ({n * dur / 3600:.2f} h); "
         + "; ".join(f"{k} {r}: η x {np.round(v, 2).tolist()}" for k, vs in out.items()
                     for r, v in zip(COMMISSION_RULES, vs)))
-    return out, n * dur / 3600.0
+    return (out, n * dur / 3600.0,
+            None if relearned is None else Scored("fitted+c:eq2σ", relearned))
 
 
 def robot_fit_config(bot, args) -> FitConfig:
@@ -443,13 +457,16 @@ def run_robot(name, motion, split, args):
     if args.fa_max_rows:
         hours = min(hours, args.fa_max_rows / bot.rate_hz / 3600.0)
     clock.done("episodes")
-    extra = None
+    extra, relearned = None, []
     if args.commission_hours > 0:
-        extra, res["commission_hours"] = commissioned_factors(
+        extra, res["commission_hours"], r = commissioned_factors(
             bot, motion, models, cals, CalibrationConfig.from_dict(cfg.calibration),
             args, dur)
+        if r is not None:
+            relearned = [r]
+            cals[r.name] = usable([a.calibration for a in r.model.axes])
         clock.done("commissioning")
-    fa, spent = false_alarm_hours(bot, motion, models, cals, hours, dur, fitted,
+    fa, spent = false_alarm_hours(bot, motion, models + relearned, cals, hours, dur, fitted,
                                   scan=set(ORACLES),
                                   cache=args.cache if args.fa_cache else None,
                                   hours_of=None if args.peer_fa_hours is None else
@@ -484,6 +501,7 @@ def run_robot(name, motion, split, args):
                        "per_hour": on.sum() / fa[name]["hours"] if fa[name]["hours"]
                        else math.nan}
             matched.append(Scored(key, base.model, base.oracle_of))
+    matched += relearned
     ep.update(episodes(matched, cals, sim["episodes"][0], FULL_GRID, excitation))
     res["episodes"] = {f"{n}|{k}|{s:g}": v for (n, k, s), v in
                        summarise_episodes(ep, [s.name for s in models + matched]).items()}

@@ -58,8 +58,10 @@ def describe_commissioning(record: dict) -> str:
     """One line of ``metadata["commissioning"]``
     (:func:`pwmp.models.fit.commission.commission`): the healthy run that re-set η and
     the alarm intervals the detector raised on it at the fit's η and at the new one."""
+    sigma = (", σ(x) learned again on its first half" if record.get("noise_scale")
+             else "")
     return (f"η re-set on {record['seconds'] / 3600.0:.2f} h of healthy data "
-            f"({record['n_trajectories']} trajectories, {record['source']}): "
+            f"({record['n_trajectories']} trajectories, {record['source']}{sigma}): "
             f"{sum(record['alarms_before'])} alarm interval(s) at the fit's η, "
             f"{sum(record['alarms_after'])} at the new one")
 

@@ -3,9 +3,9 @@
 DATA is healthy operation of the robot where it works (an hour or a shift: the
 motions, payloads and warm-up it really has). Per axis it prints η before and after,
 the alarm intervals the detector raises on DATA at each, and the share of instants
-with M ≥ η; the polynomials, σ(x), the domain and the warm-up stay as fitted
-(:func:`pwmp.models.fit.commission.commission`). A rule option left out keeps each
-axis' own rule (the one it was fitted with).
+with M ≥ η; the polynomials, the domain and the warm-up stay as fitted, σ(x) too
+unless ``--noise-scale`` (:func:`pwmp.models.fit.commission.commission`). A rule option
+left out keeps each axis' own rule (the one it was fitted with).
 """
 
 from __future__ import annotations
@@ -27,6 +27,10 @@ def add_arguments(parser) -> None:
                         "rosbag2, MCAP, vendor log), same axes and rate")
     parser.add_argument("-o", "--output", required=True, metavar="OUT",
                         help="model file to write (may be MODEL itself)")
+    parser.add_argument("--noise-scale", action="store_true",
+                        help="learn the noise scale σ(x) again too, on the first half of "
+                        "DATA's trajectories, and η on the rest (default: σ(x) as "
+                        "fitted, η on every row)")
     add_recording_arguments(parser)
     add_eta_rule_arguments(parser.add_argument_group(
         "rule of η (eqs. 1-2)", "an option left out keeps each axis' own rule (the "
@@ -81,7 +85,7 @@ def run(args) -> int:
     print(f"pwmp calibrate: {rec.n_samples} rows, {rec.trajectory_ids().size} "
           "trajectories; detecting at the fit's η, re-setting η, detecting again ...",
           file=sys.stderr)
-    record = commission(model, rec, cfg)
+    record = commission(model, rec, cfg, noise=args.noise_scale)
     save_and_print(model, out, t0, describe_commissioning(record),
                    format_commissioning(record))
     return 0

@@ -166,3 +166,26 @@ def test_cli_calibrate_warns_when_the_run_is_short(model_file, tmp_path, capsys)
                  str(tmp_path / "m.pwmp")]) == 0
     out = capsys.readouterr().out
     assert "warning: η rests on 11 complete metric windows (fewer than 20)" in out, out
+
+
+def test_noise_scale_learned_again_on_the_first_half_and_eta_on_the_rest(model_file,
+                                                                         shift):
+    """``noise=True``: σ(x) from the first half of the run's trajectories, η on the
+    rest (as a fit's calibration splits its held-out trajectories); too short a run
+    for two halves is refused, the model untouched."""
+    from pwmp.models.core.calibration import NOISE_MIN_WINDOWS, noise_split
+
+    model = load_model(model_file)
+    X, tau, traj = training_matrix(shift, model.features)
+    recalibrate_eta(model, X, tau, traj, noise=True)
+    assert all(a.noise is not None for a in model.axes)
+    _, rest = noise_split(traj, 250)
+    for a in model.axes:   # η rests on the second half's windows only
+        assert a.calibration.eta.n_windows + a.calibration.eta.n_out_of_domain <= \
+            rest.sum()
+    short = load_model(model_file)
+    before = [axis_eta(a) for a in short.axes]
+    with pytest.raises(PwmpError, match=f"must hold {NOISE_MIN_WINDOWS} complete"):
+        recalibrate_eta(short, X[:3000], tau[:3000], traj[:3000], noise=True)
+    assert [axis_eta(a) for a in short.axes] == before
+    assert all(a.noise is None for a in short.axes)

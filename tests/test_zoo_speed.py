@@ -243,13 +243,13 @@ def test_commissioned_factors_are_the_products_recalibration(scored):
     cal_rec, cal_truth = bot.simulate(2, 8.0, seed=3)
     zb.TRUTHS[cal_rec.source] = cal_truth
     cals["oracle"] = zs.calibrate(oracle, cal_rec)
-    args = SimpleNamespace(commission_hours=40.0 / 3600, commission_max_rows=10 ** 6,
+    args = SimpleNamespace(commission_hours=80.0 / 3600, commission_max_rows=10 ** 6,
                            cache=None)
-    factors, hours = zb.commissioned_factors(bot, None, [fitted, oracle], cals,
-                                             CalibrationConfig(), args, 8.0)
+    factors, hours, relearned = zb.commissioned_factors(
+        bot, None, [fitted, oracle], cals, CalibrationConfig(), args, 8.0)
     assert sorted(factors) == ["fitted", "oracle"]
-    assert hours == pytest.approx(40.0 / 3600)
-    rec, truth = bot.simulate(5, 8.0, zb.SEEDS["commission"])
+    assert hours == pytest.approx(80.0 / 3600)
+    rec, truth = bot.simulate(10, 8.0, zb.SEEDS["commission"])
     zb.TRUTHS[rec.source] = truth
     try:
         for i, over in enumerate(zb.COMMISSION_RULES.values()):
@@ -266,3 +266,8 @@ def test_commissioned_factors_are_the_products_recalibration(scored):
         zb.TRUTHS.pop(rec.source, None)
         zb.TRUTHS.pop(cal_rec.source, None)
     assert not np.allclose(factors["fitted"][0], 1.0)   # the shift moved η
+    # σ(x) learned again on the shift's first half: a model of its own, the fit's kept
+    assert relearned.name == "fitted+c:eq2σ" and relearned.model is not fitted.model
+    assert all(a.noise is not None for a in relearned.model.axes)
+    assert relearned.model.metadata["noise_scale"].endswith("commissioning run's "
+                                                            "trajectories")

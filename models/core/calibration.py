@@ -221,17 +221,38 @@ def _calibrate_axes(model, X, tau, traj, cfg, candidates, learns_noise):
 
 
 def recalibrate_eta(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.ndarray,
-                    cfg: CalibrationConfig | None = None) -> dict[int, str]:
+                    cfg: CalibrationConfig | None = None, *,
+                    noise: bool = False) -> dict[int, str]:
     """Re-set, in place, M's parameters and η (eq. 2, or the rule of ``cfg``) of every
     monitored axis on further healthy rows of one continuous run (a commissioning shift
     of the robot where it works, trajectory ids ``traj`` in time order), as the
-    detector sees them: e / σ_a(x) of the fit, the warm-up estimate carried over every
-    row in order (:func:`~pwmp.models.core.pipeline.detect_recording`). The
-    polynomials, σ(x), the domain and the warm-up stay; ``cfg`` None: each axis' own
-    rule. Returns the axes whose calibration was kept, with the reason (no valid M on
-    these rows: all out of domain, or runs shorter than the window)."""
+    detector sees them: e / σ_a(x), the warm-up estimate carried over every row in
+    order (:func:`~pwmp.models.core.pipeline.detect_recording`). ``noise``: σ_a(x) is
+    learned again, on the first half of the run's trajectories, and η on the rest
+    (:func:`noise_split`; a run too short for both halves raises :class:`PwmpError`);
+    otherwise σ(x) stays as fitted. The polynomials, the domain and the warm-up stay;
+    ``cfg`` None: each axis' own rule. Returns the axes whose calibration was kept,
+    with the reason (no valid M on these rows: all out of domain, or runs shorter than
+    the window)."""
     kept = {}
-    errors = model.detection_errors(X, tau, **estimate_keywords(new_estimate(model)))
+    state = estimate_keywords(new_estimate(model))
+    if noise:
+        window = max((a.calibration.metric.window for a in model.axes
+                      if a.calibration.calibrated), default=0)
+        split = noise_split(traj, window) if window else None
+        if split is None:
+            raise PwmpError(f"cannot learn σ(x) and η on halves of this run: each half "
+                            f"must hold {NOISE_MIN_WINDOWS} complete metric windows")
+        first, rest = split
+        cands = model.candidate_errors(X, tau, **state)
+        floor = (cfg or CalibrationConfig()).noise_floor
+        fit_noise_scales(model, X[first], tau[first], [c[first] for c in cands], floor)
+        errors = model.noise_scaled(X[rest], [c[rest] for c in cands])
+        traj = traj[rest]
+        model.metadata["noise_scale"] = ("learned on the first half of the "
+                                         "commissioning run's trajectories")
+    else:
+        errors = model.detection_errors(X, tau, **state)
     for a, cand in zip(model.axes, errors):
         if not (monitored(a) and a.calibration.calibrated):
             continue

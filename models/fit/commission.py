@@ -37,9 +37,10 @@ def _alarms(model: PwmpModel, rec: Recording) -> list[int]:
 
 
 def commission(model: PwmpModel, rec: Recording,
-               cfg: CalibrationConfig | None = None) -> dict:
+               cfg: CalibrationConfig | None = None, *, noise: bool = False) -> dict:
     """Re-set η of every monitored axis of ``model`` (in place) on the healthy
-    recording ``rec``, by ``cfg`` (None: each axis' own rule). Returns the record also
+    recording ``rec``, by ``cfg`` (None: each axis' own rule); ``noise``: σ(x) learned
+    again too, on the first half of the run (:func:`recalibrate_eta`). Returns the record also
     stored as ``model.metadata["commissioning"]``: the recording (source, digest, rows,
     trajectories, seconds), η before and after per axis, the alarm intervals the
     detector raises on ``rec`` at each, the axes whose η was kept (with why), and the
@@ -60,7 +61,7 @@ def commission(model: PwmpModel, rec: Recording,
                         f"{model.features.width} samples)")
     before = [axis_eta(a) for a in model.axes]
     alarms_before = _alarms(model, rec)
-    kept = recalibrate_eta(model, X, tau, traj, cfg)
+    kept = recalibrate_eta(model, X, tau, traj, cfg, noise=noise)
     record = {
         "source": rec.source, "digest": recording_digest(rec),
         "n_samples": int(X.shape[0]), "n_trajectories": int(np.unique(traj).size),
@@ -69,7 +70,7 @@ def commission(model: PwmpModel, rec: Recording,
         "eta_after": _finite([axis_eta(a) for a in model.axes]),
         "alarms_before": alarms_before, "alarms_after": _alarms(model, rec),
         "kept": {str(a): why for a, why in kept.items()},
-        "min_windows": _windows(traj, model),
+        "min_windows": _windows(traj, model), "noise_scale": bool(noise),
     }
     model.metadata["commissioning"] = record
     return record
