@@ -51,6 +51,9 @@ def format_commissioning(record: dict) -> str:
             continue
         lines.append(f"{i + 1:>4} {b:>10.4g} {a:>10.4g} {record['alarms_before'][i]:>14} "
                      f"{record['alarms_after'][i]:>13}")
+    if record.get("noise_scale"):
+        lines.append("(σ(x) learned again: η after is in the new σ's units, not "
+                     "comparable with η before; the alarm counts are)")
     for axis, why in record["kept"].items():
         lines.append(f"warning: axis {axis}: η kept as fitted: {why}")
     if record["min_windows"] < NOISE_MIN_WINDOWS:

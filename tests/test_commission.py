@@ -189,3 +189,18 @@ def test_noise_scale_learned_again_on_the_first_half_and_eta_on_the_rest(model_f
         recalibrate_eta(short, X[:3000], tau[:3000], traj[:3000], noise=True)
     assert [axis_eta(a) for a in short.axes] == before
     assert all(a.noise is None for a in short.axes)
+
+
+def test_cli_calibrate_noise_scale_says_the_units_changed(model_file, shift, tmp_path,
+                                                          capsys):
+    data = tmp_path / "shift.csv"
+    save_recording(shift, data)
+    out = tmp_path / "s.pwmp"
+    assert main(["calibrate", str(model_file), str(data), "-o", str(out),
+                 "--noise-scale"]) == 0
+    text = capsys.readouterr().out
+    assert "σ(x) learned again on its first half" in text
+    assert "η after is in the new σ's units" in text
+    m = load_model(out)
+    assert m.metadata["commissioning"]["noise_scale"] is True
+    assert all(a.noise is not None for a in m.axes)

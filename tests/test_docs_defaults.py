@@ -1,6 +1,7 @@
-"""Defaults quoted in README come from the code: each phrase is read back and compared.
+"""Defaults quoted in README (and, for the commissioning and the chunked errors, in
+docs/) come from the code: each phrase is read back and compared.
 
-A default changed in the code without README (or the reverse) fails here, naming the
+A default changed in the code without the text (or the reverse) fails here, naming the
 phrase.
 """
 
@@ -90,3 +91,52 @@ def test_the_check_reads_the_right_mode():
     assert FIT.shared_parameters and ("are one set of inertial parameters of every "
                                       "link, identified from all torques together "
                                       "(`--no-shared-parameters`: free per axis)") in flat
+
+
+def _zoo_benchmark():
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import zoo_benchmark
+    import zoo_robots
+
+    return zoo_benchmark, zoo_robots
+
+
+def _docs_quoted(zoo_args):
+    """(file under docs/, phrase, the code's values) of the defaults the docs quote
+    for the commissioning (docs/detection.md, docs/zoo.md) and the chunked errors;
+    ``zoo_args``: zoo_benchmark.py's parsed defaults."""
+    import pwmp.models.core.model as model_mod
+    from pwmp.models.core.calibration import NOISE_MIN_WINDOWS
+
+    _, zr = _zoo_benchmark()
+    return [
+        ("benchmarks.md", r"\(`pwmp\.models\.core\.model`, (\d+)\)",
+         (model_mod.ERROR_CHUNK_ROWS,)),
+        ("detection.md", r"A run too short for (\d+) complete windows in each half",
+         (NOISE_MIN_WINDOWS,)),
+        ("detection.md", r"seed\s+`SEEDS\[\"commission\"\]` = (\d+)",
+         (zr.SEEDS["commission"],)),
+        ("zoo.md", r"`SEEDS\[\"commission\"\]` = (\d+)", (zr.SEEDS["commission"],)),
+        ("zoo.md", r"`--commission-max-rows` \(its cap, default ([\d.]+) M\)",
+         (zoo_args.commission_max_rows / 1e6,)),
+    ]
+
+
+def test_docs_defaults_are_the_code_defaults():
+    import sys
+
+    zb, _ = _zoo_benchmark()
+    argv, sys.argv = sys.argv, ["zoo_benchmark.py"]
+    try:
+        parsed = zb.parse()
+    finally:
+        sys.argv = argv
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    for name, phrase, values in _docs_quoted(parsed):
+        text = (docs / name).read_text().replace("\n  ", " ")
+        found = re.search(phrase, text)
+        assert found, f"docs/{name} no longer quotes {phrase!r}: update this table"
+        quoted = tuple(type(v)(g) for v, g in zip(values, found.groups()))
+        assert quoted == tuple(values), f"docs/{name} says {found.group(0)!r}"
