@@ -304,7 +304,7 @@ class SegmentMergingFitter:
         """
         if self.offset_terms <= 0 or not accepted:
             return [c + ("own",) for c in accepted], [m for _, _, m in rejected]
-        segs0, p0, _ = accepted[0]
+        _, p0, _ = accepted[0]
         base = np.zeros(self._n_cols)
         base[p0[0]] = p0[1]
         out, still = [accepted[0] + ("own",)], []
