@@ -204,3 +204,29 @@ def test_cli_calibrate_noise_scale_says_the_units_changed(model_file, shift, tmp
     m = load_model(out)
     assert m.metadata["commissioning"]["noise_scale"] is True
     assert all(a.noise is not None for a in m.axes)
+
+
+def test_a_fit_of_some_axes_reports_each_robot_axis_in_its_place():
+    """A fit of ``--axes 2,3``: η and the alarm counts line up per robot axis (1 … 4),
+    the axes left out of the model shown as not monitored."""
+    import warnings
+
+    from pwmp.cli.calibrate import format_commissioning
+    from pwmp.models.core.calibration import calibrate_model
+    from pwmp.models.fit.fitting import FitConfig, fit_model
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = fit_model(simulate(6, 20.0, seed=1),
+                          FitConfig(th=0.3, degree=2, jobs=1, max_iter=300, axes=[2, 3]),
+                          calibrate=calibrate_model)
+    eta2 = model.axis(2).calibration.eta.eta
+    rec = commission(model, simulate(6, 20.0, seed=7))
+    assert len(rec["eta_before"]) == len(rec["alarms_before"]) == 4
+    assert rec["eta_before"][0] is None and rec["eta_before"][3] is None
+    assert rec["eta_before"][1] == pytest.approx(eta2)
+    assert rec["eta_after"][1] == pytest.approx(model.axis(2).calibration.eta.eta)
+    lines = format_commissioning(rec).splitlines()
+    assert lines[2].split()[:2] == ["1", "-"] and "not monitored" in lines[2]
+    assert lines[3].split()[:2] == ["2", f"{eta2:.4g}"]
+    assert "not monitored" in lines[5]

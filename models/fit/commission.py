@@ -19,7 +19,7 @@ import numpy as np
 from pwmp.models.core.calibration import CalibrationConfig, axis_eta, recalibrate_eta
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.model import PwmpModel
-from pwmp.models.core.pipeline import detect_recording
+from pwmp.models.core.pipeline import detect_recording, robot_axes
 from pwmp.models.core.recording import Recording, median_dt
 from pwmp.models.fit.fitting import recording_digest, training_matrix
 from pwmp.models.io.timeline import DT_TOLERANCE
@@ -42,8 +42,8 @@ def commission(model: PwmpModel, rec: Recording,
     recording ``rec``, by ``cfg`` (None: each axis' own rule); ``noise``: σ(x) learned
     again too, on the first half of the run (:func:`recalibrate_eta`). Returns the record also
     stored as ``model.metadata["commissioning"]``: the recording (source, digest, rows,
-    trajectories, seconds), η before and after per axis, the alarm intervals the
-    detector raises on ``rec`` at each, the axes whose η was kept (with why), and the
+    trajectories, seconds), η before and after per axis of the robot, the alarm
+    intervals the detector raises on ``rec`` at each, the axes whose η was kept (with why), and the
     fewest complete metric windows the run holds for an axis (``min_windows``, per
     trajectory as :func:`~pwmp.models.core.calibration.noise_split` counts them)."""
     if rec.n_axes != model.n_axes:
@@ -59,15 +59,14 @@ def commission(model: PwmpModel, rec: Recording,
         raise PwmpError(f"{rec.source}: no row with complete features (trajectories "
                         f"shorter than the derivative stencil of "
                         f"{model.features.width} samples)")
-    before = [axis_eta(a) for a in model.axes]
+    before = _etas(model)
     alarms_before = _alarms(model, rec)
     kept = recalibrate_eta(model, X, tau, traj, cfg, noise=noise)
     record = {
         "source": rec.source, "digest": recording_digest(rec),
         "n_samples": int(X.shape[0]), "n_trajectories": int(np.unique(traj).size),
         "seconds": float(X.shape[0] * model.features.dt),
-        "eta_before": _finite(before),
-        "eta_after": _finite([axis_eta(a) for a in model.axes]),
+        "eta_before": before, "eta_after": _etas(model),
         "alarms_before": alarms_before, "alarms_after": _alarms(model, rec),
         "kept": {str(a): why for a, why in kept.items()},
         "min_windows": _windows(traj, model), "noise_scale": bool(noise),
@@ -87,6 +86,8 @@ def _windows(traj: np.ndarray, model: PwmpModel) -> int:
     return int((counts // w).sum())
 
 
-def _finite(values) -> list:
-    """Floats, None for NaN (an unmonitored axis): msgpack- and JSON-safe."""
-    return [float(v) if math.isfinite(v) else None for v in values]
+def _etas(model: PwmpModel) -> list:
+    """η per axis of the robot (1 … n_axes, as the alarm counts), None for an axis not
+    monitored or left out of the model (a fit of ``--axes``): msgpack- and JSON-safe."""
+    etas = [math.nan if a is None else axis_eta(a) for a in robot_axes(model)]
+    return [float(v) if math.isfinite(v) else None for v in etas]
