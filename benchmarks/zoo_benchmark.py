@@ -480,27 +480,25 @@ def run_robot(name, motion, split, args):
                     for k, v in spent.items()})
     # the oracles at the fitted model's false-alarm rate: per axis, the smallest η
     # factor with no more healthy onsets than the fitted model on the same data
+    def rescaled(name, key, f, on):
+        """Model ``name`` with η_a × f[a] as ``key``: its calibrations, its healthy
+        onsets ``on`` per axis (counted on the same M) and its Scored."""
+        base = next(s for s in models if s.name == name)
+        cals[key] = scaled(cals[name], f)
+        h = fa[name]["hours"]
+        fa[key] = {"onsets": int(on.sum()), "per_axis": on.tolist(), "hours": h,
+                   "eta_factors": f.tolist(), "per_hour": on.sum() / h if h else math.nan}
+        return Scored(key, base.model, base.oracle_of)
+
     matched = []
     for o in ORACLES:
         scan = fa[o].pop("onsets_at")
         f = matched_factors(scan, fa["fitted"]["per_axis"])
-        name = f"{o}@fa"
-        cals[name] = scaled(cals[o], f)
         on = np.array([scan[ETA_FACTORS.index(x), a] for a, x in enumerate(f)])
-        fa[name] = {"onsets": int(on.sum()), "per_axis": on.tolist(),
-                    "hours": fa[o]["hours"], "eta_factors": f.tolist(),
-                    "per_hour": on.sum() / fa[o]["hours"] if fa[o]["hours"] else math.nan}
-        matched.append(Scored(name, None, next(s for s in models if s.name == o).oracle_of))
+        matched.append(rescaled(o, f"{o}@fa", f, on))
     for name, vecs in (extra or {}).items():   # η re-set on the commissioning shift
-        base = next(s for s in models if s.name == name)
         for rule, f, on in zip(COMMISSION_RULES, vecs, fa[name].pop("onsets_extra")):
-            key = f"{name}+c:{rule}"
-            cals[key] = scaled(cals[name], f)
-            fa[key] = {"onsets": int(on.sum()), "per_axis": on.tolist(),
-                       "hours": fa[name]["hours"], "eta_factors": f.tolist(),
-                       "per_hour": on.sum() / fa[name]["hours"] if fa[name]["hours"]
-                       else math.nan}
-            matched.append(Scored(key, base.model, base.oracle_of))
+            matched.append(rescaled(name, f"{name}+c:{rule}", f, on))
     matched += relearned
     ep.update(episodes(matched, cals, sim["episodes"][0], FULL_GRID, excitation))
     res["episodes"] = {f"{n}|{k}|{s:g}": v for (n, k, s), v in

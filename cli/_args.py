@@ -157,8 +157,8 @@ def load_data(args, n_axes: int | None = None, path=None, dt: float | None = Non
     sample period of the model the verb applies (``--resample`` then interpolates onto
     that step); a recording sampled at another rate is refused in one line, since the
     model's derivative stencil and windows count samples of ``dt``."""
-    from pwmp.models.core.errors import PwmpError
-    from pwmp.models.core.recording import median_dt
+    from pwmp.models.core.errors import PwmpError, RecordingError
+    from pwmp.models.core.recording import sample_period_mismatch
     from pwmp.models.io.load import load_any
 
     resample = getattr(args, "resample", False)
@@ -169,11 +169,9 @@ def load_data(args, n_axes: int | None = None, path=None, dt: float | None = Non
                    resample=dt if (resample and dt is not None) else resample)
     if dt is not None:
         try:
-            got = median_dt(rec)
-        except PwmpError:   # no step at all: the features say so, naming the stencil
+            why = sample_period_mismatch(rec, dt, DT_TOLERANCE)
+        except RecordingError:   # no step at all: the features say so, naming the stencil
             return rec
-        if not abs(got - dt) <= DT_TOLERANCE * dt:
-            raise PwmpError(f"{rec.source}: sampled every {1e3 * got:.4g} ms, the model "
-                            f"at {1e3 * dt:.4g} ms: record at the model's rate, or give "
-                            "--resample to interpolate onto it")
+        if why:
+            raise PwmpError(f"{rec.source}: {why}")
     return rec

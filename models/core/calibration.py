@@ -55,6 +55,7 @@ __all__ = [
     "eta_of",
     "eta_rule",
     "fit_noise_scales",
+    "longest_window",
     "metric_of",
     "monitored",
     "noise_split",
@@ -220,6 +221,13 @@ def _calibrate_axes(model, X, tau, traj, cfg, candidates, learns_noise):
     return model
 
 
+def longest_window(model: PwmpModel) -> int:
+    """The longest metric window T (samples) of the model's calibrated axes; 0
+    without one."""
+    return max((a.calibration.metric.window for a in model.axes
+                if a.calibration.calibrated), default=0)
+
+
 def recalibrate_eta(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.ndarray,
                     cfg: CalibrationConfig | None = None, *,
                     noise: bool = False) -> dict[int, str]:
@@ -237,8 +245,7 @@ def recalibrate_eta(model: PwmpModel, X: np.ndarray, tau: np.ndarray, traj: np.n
     kept = {}
     state = estimate_keywords(new_estimate(model))
     if noise:
-        window = max((a.calibration.metric.window for a in model.axes
-                      if a.calibration.calibrated), default=0)
+        window = longest_window(model)
         split = noise_split(traj, window) if window else None
         if split is None:
             raise PwmpError(f"cannot learn σ(x) and η on halves of this run: each half "

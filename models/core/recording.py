@@ -370,6 +370,19 @@ def median_dt(rec: Recording) -> float:
     return float(np.median(np.diff(rec.t)[inside]))
 
 
+def sample_period_mismatch(rec: Recording, dt: float,
+                           dt_tolerance: float = 0.05) -> str | None:
+    """Why ``rec`` cannot go through a model sampled every ``dt`` s: its median step
+    differs from ``dt`` by more than ``dt_tolerance`` (the model's derivative stencil
+    and metric windows count samples of ``dt``); None when it matches. Raises
+    :class:`RecordingError` when no trajectory has two samples (no step at all)."""
+    got = median_dt(rec)
+    if abs(got - dt) <= dt_tolerance * dt:
+        return None
+    return (f"sampled every {1e3 * got:.4g} ms, the model at {1e3 * dt:.4g} ms: record "
+            "at the model's rate, or give --resample to interpolate onto it")
+
+
 def _resample(rec: Recording, dt: float | None = None) -> Recording:
     """Linear interpolation of every trajectory onto ``t0 + k * dt`` (None: the
     recording's median step)."""

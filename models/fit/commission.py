@@ -16,11 +16,12 @@ import math
 
 import numpy as np
 
-from pwmp.models.core.calibration import CalibrationConfig, axis_eta, recalibrate_eta
+from pwmp.models.core.calibration import (CalibrationConfig, axis_eta, longest_window,
+                                           recalibrate_eta)
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.model import PwmpModel
 from pwmp.models.core.pipeline import detect_recording, robot_axes
-from pwmp.models.core.recording import Recording, median_dt
+from pwmp.models.core.recording import Recording, sample_period_mismatch
 from pwmp.models.fit.fitting import recording_digest, training_matrix
 from pwmp.models.io.timeline import DT_TOLERANCE
 
@@ -48,12 +49,9 @@ def commission(model: PwmpModel, rec: Recording,
     trajectory as :func:`~pwmp.models.core.calibration.noise_split` counts them)."""
     if rec.n_axes != model.n_axes:
         raise PwmpError(f"recording has {rec.n_axes} axes, model expects {model.n_axes}")
-    dt = median_dt(rec)
-    if not abs(dt - model.features.dt) <= DT_TOLERANCE * model.features.dt:
-        raise PwmpError(f"recording sampled every {1e3 * dt:.4g} ms, the model at "
-                        f"{1e3 * model.features.dt:.4g} ms: commission on data at the "
-                        "model's rate (or resampled onto it: --resample, "
-                        "resample=model.features.dt in Python)")
+    why = sample_period_mismatch(rec, model.features.dt, DT_TOLERANCE)
+    if why:
+        raise PwmpError(f"recording {why} (resample=model.features.dt in Python)")
     X, tau, traj = training_matrix(rec, model.features)
     if X.shape[0] == 0:
         raise PwmpError(f"{rec.source}: no row with complete features (trajectories "
@@ -78,8 +76,7 @@ def commission(model: PwmpModel, rec: Recording,
 def _windows(traj: np.ndarray, model: PwmpModel) -> int:
     """Complete windows of the longest metric window of the model in the runs of
     ``traj`` (0 without a calibrated axis)."""
-    w = max((a.calibration.metric.window for a in model.axes
-             if a.calibration.calibrated), default=0)
+    w = longest_window(model)
     if not w:
         return 0
     _, counts = np.unique(traj, return_counts=True)
