@@ -66,7 +66,7 @@ class ReloadCounters:
 @dataclass
 class RobotCounters:
     """What the worker counts for one robot (``status.samples``, ``lag_s``,
-    ``commands``, ``model``, ``state_file.restored_axes``)."""
+    ``commands``, ``model``, ``state_file.restored_axes`` and ``restored_warmup``)."""
 
     n_axes: int
     processed: int = 0
@@ -79,6 +79,7 @@ class RobotCounters:
     commands_rejected: int = 0
     reload: ReloadCounters = field(default_factory=ReloadCounters)
     restored_axes: int = 0
+    restored_warmup: bool = False
 
     def __post_init__(self):
         if self.out_of_domain is None:

@@ -1,6 +1,12 @@
 """Alarm states kept across restarts: load and restore at start, save after
 transitions (the file format and its atomic write: :mod:`pwmp.agent.state`).
 
+A model that tracks the drives' warm-up also keeps its estimate ŝ: saved at least every
+:data:`WARMUP_SAVE_PERIOD_S` s while rows arrive, and resumed at start when the model's
+tracker is the same, forgotten over the time the agent was down
+(:meth:`pwmp.models.core.warmup.WarmupTracker.resume`); without it a restart forgets a
+warm shift's friction and the first rows are corrected as if the drives were cold.
+
 :class:`StatePersister` is shared by the worker thread (:meth:`StatePersister.offer`,
 after a step that changed an alarm state: the latest document wins) and its own
 thread (:meth:`StatePersister.run`), which writes; a save never blocks the worker.
@@ -10,12 +16,17 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from pathlib import Path
 
 from pwmp.agent import state as state_file
-from pwmp.agent.worker import AgentWorker, RobotSlot
+from pwmp.agent.worker import AgentWorker, RobotSlot, resume_warmup, warmup_snapshot
+from pwmp.models.core.errors import PwmpError
 
 log = logging.getLogger("pwmp.agent")
+
+#: s between two saves of a warm-up estimate (τ_w is minutes: a restart loses < 30 s)
+WARMUP_SAVE_PERIOD_S = 30.0
 
 
 def robot_key(robot: RobotSlot) -> str:
@@ -24,10 +35,16 @@ def robot_key(robot: RobotSlot) -> str:
 
 
 def state_doc(worker: AgentWorker) -> dict:
-    """Every robot's model id and per-axis states, as saved."""
-    return {robot_key(r): {"model_id": str(r.pipeline.model_id),
-                           "axes": state_file.capture_states(r.pipeline)}
-            for r in worker.robots}
+    """Every robot's model id, per-axis states and warm-up estimate, as saved."""
+    doc = {}
+    for r in worker.robots:
+        entry = {"model_id": str(r.pipeline.model_id),
+                 "axes": state_file.capture_states(r.pipeline)}
+        snap = warmup_snapshot(r.pipeline)
+        if snap is not None:
+            entry["warmup"] = snap
+        doc[robot_key(r)] = entry
+    return doc
 
 
 class StatePersister:
@@ -42,10 +59,15 @@ class StatePersister:
         Why a load, a restore or a save failed (``status.state_file.errors``).
     """
 
-    def __init__(self, path: Path | None):
+    def __init__(self, path: Path | None, warmup_period: float = WARMUP_SAVE_PERIOD_S,
+                 clock=time.monotonic, wall=time.time):
         self.path = path
         self.saves = 0
         self.errors: list[str] = []
+        self.warmup_period = float(warmup_period)
+        self._clock, self._wall = clock, wall
+        self._warm_offered: float | None = None
+        self._warm_rows: list[int] | None = None     # n_rows of the last offer
         self._lock = threading.Lock()
         self._doc: dict | None = None
         self._ready = threading.Event()
@@ -67,6 +89,7 @@ class StatePersister:
         entry = saved.get(robot_key(robot))
         if entry is None:
             return
+        self._restore_warmup(robot, entry)
         try:
             state_file.restore_states(robot.pipeline, entry["axes"], str(self.path))
         except state_file.StateFileError as exc:
@@ -76,11 +99,43 @@ class StatePersister:
         robot.counters.restored_axes = robot.n_axes
         log.info("%s: alarm states restored from %s", robot.cfg.name, self.path)
 
-    def offer(self, worker: AgentWorker) -> None:
-        """After a worker step: queue the current states for saving when one changed
-        (worker thread)."""
-        if self.path is None or not worker.take_dirty():
+    def _restore_warmup(self, robot: RobotSlot, entry: dict) -> None:
+        """Resume the saved warm-up estimate, if any and if the model's tracker is the
+        same (counted in ``restored_warmup``, or why not in ``errors``)."""
+        snap = entry.get("warmup")
+        if snap is None or warmup_snapshot(robot.pipeline) is None:
+            return      # nothing saved, or a model that tracks none: nothing to say
+        saved_at = entry.get("saved_at")
+        age = 0.0 if saved_at is None else max(self._wall() - float(saved_at), 0.0)
+        try:
+            value = resume_warmup(robot.pipeline, snap, age)
+        except PwmpError as exc:
+            self.errors.append(f"warm-up: {exc}")
+            log.warning("%s: warm-up estimate not restored (%s); it starts afresh",
+                        robot.cfg.name, exc)
             return
+        robot.counters.restored_warmup = True
+        log.info("%s: warm-up estimate restored from %s (saved %.0f s ago, now %.4g)",
+                 robot.cfg.name, self.path, age, value)
+
+    def offer(self, worker: AgentWorker, final: bool = False) -> None:
+        """After a worker step: queue the current states for saving when one changed,
+        or when a warm-up estimate has seen rows since it was last offered, at least
+        :attr:`warmup_period` s ago (``final``: at once; the agent's stop) (worker
+        thread, or the stopping thread once the worker has ended)."""
+        if self.path is None:
+            return
+        dirty = worker.take_dirty()
+        now = self._clock()
+        rows = [s["n_rows"] for s in map(warmup_snapshot, (r.pipeline for r in
+                                                            worker.robots)) if s]
+        warm_due = bool(rows) and rows != self._warm_rows and (
+            final or self._warm_offered is None
+            or now - self._warm_offered >= self.warmup_period)
+        if not (dirty or warm_due):
+            return
+        if warm_due:
+            self._warm_offered, self._warm_rows = now, rows
         doc = state_doc(worker)
         with self._lock:
             self._doc = doc

@@ -238,6 +238,8 @@ class AgentRuntime:
                 log.error("worker did not stop within %.1f s", timeout)
         self._shared.undeclare(_undeclare)   # channels, not callbacks: safe after
         self._out.close(timeout)             # after every queued output
+        if self._worker is not None and not self._worker.is_alive():
+            self._persister.offer(self.worker, final=True)   # the last warm-up
         self._persister.wake()
         for thread in self._threads:
             thread.join(timeout)

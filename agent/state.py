@@ -20,7 +20,15 @@ File format (JSON, human-readable for the operator)::
                                      "axes": [{"condition": "active", "acked": false,
                                                "latched": false, "severity": 2,
                                                "since": null, "active_since": 12.3,
-                                               "peak_ratio": 2.1}, ...]}}}
+                                               "peak_ratio": 2.1}, ...],
+                                     "warmup": {"tracker": "<digest>", "N": ...,
+                                                "b": ..., "n_rows": ...}}}}
+
+``warmup`` (a model that tracks the drives' warm-up only) is the estimate of
+:meth:`pwmp.models.core.warmup.WarmupTracker.snapshot`: restored at start when the
+model's tracker is the same, forgotten over the time the agent was down
+(:meth:`~pwmp.models.core.warmup.WarmupTracker.resume`). Readers of version 1 without
+it ignore the key.
 """
 
 from __future__ import annotations
@@ -116,7 +124,9 @@ def restore_states(pipeline, axes: list[dict], where: str = "<state>") -> None:
 
 
 def loads_state(data: bytes, where: str = "<state>") -> dict[str, dict]:
-    """Parse a state document; returns ``{robot_key: {"model_id", "n_axes", "axes"}}``.
+    """Parse a state document; returns ``{robot_key: {"model_id", "n_axes", "axes",
+    "warmup", "saved_at"}}`` (``warmup`` None when not saved, checked by the pipeline
+    that resumes it; ``saved_at`` the document's, None when missing).
 
     Raises
     ------
@@ -138,13 +148,17 @@ def loads_state(data: bytes, where: str = "<state>") -> dict[str, dict]:
     robots = doc.get("robots")
     if not isinstance(robots, dict):
         raise StateFileError(where, "'robots' must be a map")
+    saved_at = doc.get("saved_at")
+    if isinstance(saved_at, bool) or not isinstance(saved_at, int | float):
+        saved_at = None
     out = {}
     for key, entry in robots.items():
         if not isinstance(entry, dict) or not isinstance(entry.get("axes"), list) \
                 or not all(isinstance(a, dict) for a in entry["axes"]):
             raise StateFileError(where, f"robot {key!r}: 'axes' must be a list of maps")
         out[str(key)] = {"model_id": str(entry.get("model_id", "")),
-                         "n_axes": len(entry["axes"]), "axes": entry["axes"]}
+                         "n_axes": len(entry["axes"]), "axes": entry["axes"],
+                         "warmup": entry.get("warmup"), "saved_at": saved_at}
     return out
 
 

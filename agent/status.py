@@ -101,6 +101,8 @@ class StateFileStatus(_Section):
     restored_axes: int
     saves: int
     errors: list[str]
+    #: the warm-up estimate was resumed from the file at start
+    restored_warmup: bool = False
 
 
 @dataclass(frozen=True)
@@ -225,7 +227,8 @@ def robot_status(worker: AgentWorker, idx: int, bus: BusFigures) -> AgentStatus:
                            a.get("query_overflow", 0), a.get("reload_overflow", 0)),
         counters=slot.counters,
         state_file=StateFileStatus(bus.state_file, slot.counters.restored_axes,
-                                   bus.state_saves, bus.state_errors[-5:]),
+                                   bus.state_saves, bus.state_errors[-5:],
+                                   slot.counters.restored_warmup),
         axes=[o.message for o in worker.current_states(idx)],
         domain=DomainStatus.of(slot.pipeline, slot.unmonitored),
         warmup=WarmupStatus.of(slot.pipeline))

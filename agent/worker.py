@@ -138,6 +138,39 @@ def state_body(state: Any) -> dict:
     return body
 
 
+def warmup_snapshot(pipeline) -> dict | None:
+    """The pipeline's warm-up estimate as a plain map, None without one
+    (:meth:`pwmp.models.core.pipeline.RobotPipeline.warmup_snapshot`)."""
+    take = getattr(pipeline, "warmup_snapshot", None)
+    return None if take is None else take()
+
+
+def resume_warmup(pipeline, snap, age_s: float = 0.0) -> float:
+    """Continue the pipeline's warm-up estimate from ``snap`` taken ``age_s`` s ago;
+    returns ŝ. Raises PwmpError with the reason when it cannot."""
+    resume = getattr(pipeline, "resume_warmup", None)
+    if resume is None:
+        raise PwmpError("this pipeline tracks no warm-up")
+    return resume(snap, age_s)
+
+
+def carry_warmup(name: str, old, new) -> bool:
+    """Give a reloaded pipeline ``new`` the warm-up estimate of ``old`` when both
+    track the same one (a model recalibrated by ``pwmp calibrate`` does); logged
+    either way, returns whether it was carried."""
+    snap = warmup_snapshot(old)
+    if snap is None or warmup_snapshot(new) is None:
+        return False
+    try:
+        value = resume_warmup(new, snap)
+    except PwmpError as exc:
+        log.warning("%s: warm-up estimate not carried over (%s); it starts afresh",
+                    name, exc)
+        return False
+    log.info("%s: warm-up estimate carried over (%.4g)", name, value)
+    return True
+
+
 class Residuals:
     """The latest residual row of a robot not yet published (rate limit)."""
 
@@ -426,7 +459,8 @@ class AgentWorker:
 
     def swap(self, idx: int, pipeline: Pipeline) -> dict:
         """Put ``pipeline`` in place of robot ``idx``'s (between two steps), carrying
-        the alarm states over; returns the reload reply."""
+        the alarm states and the warm-up estimate over (:func:`carry_warmup`);
+        returns the reload reply."""
         robot = self.robots[idx]
         old_id = str(robot.pipeline.model_id)
         try:        # alarms the operator has not seen go away carry over
@@ -435,6 +469,7 @@ class AgentWorker:
         except Exception:
             log.warning("%s: alarm states not carried over", robot.cfg.name,
                         exc_info=True)
+        carry_warmup(robot.cfg.name, robot.pipeline, pipeline)
         robot.pipeline = pipeline
         robot.watch(pipeline)
         robot.input.joiner.params = sample_join(robot.join, pipeline)

@@ -58,12 +58,14 @@ def recordings(names):
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--robots", default="builtin," + ",".join(n for n, _ in DEVELOPMENT))
+    p.add_argument("--max-half-s", type=float, default=MAX_HALF_S,
+                   help=f"longest half width searched, s (default {MAX_HALF_S})")
     p.add_argument("--tag", default="")
     args = p.parse_args()
     rows = []
     for name, rec, qdd, dt in recordings([r for r in args.robots.split(",") if r]):
-        h_auto = auto_half_width(rec.q, rec.trajectory, dt)
-        hs = np.arange(2, max(3, round(MAX_HALF_S / dt)) + 1)
+        h_auto = auto_half_width(rec.q, rec.trajectory, dt, max_half_s=args.max_half_s)
+        hs = np.arange(2, max(3, round(args.max_half_s / dt)) + 1)
         mse = true_mse(rec.q, rec.trajectory, qdd, dt, hs)
         rel = (mse / mse.min(axis=0)).mean(axis=1)
         best = int(hs[np.argmin(rel)])

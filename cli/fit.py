@@ -388,7 +388,7 @@ def format_summary(model) -> str:
                      + (f"{cal['n_trajectories']} held-out trajectories "
                         f"({cal['n_samples'] * dt:.0f} s)" if cal
                         else "the same rows (no held-out trajectories)"))
-    if "warmup" in meta and model.payload is not None:
+    if "warmup" in meta:   # tracked, or why not: the line pwmp info prints
         lines.append(f"warm-up: {describe_warmup(meta['warmup'])}")
     warnings += [f"warning: {w}" for w in meta.get("data_warnings", [])]
     return "\n".join(lines + warnings)

@@ -2,11 +2,15 @@
 
 A real model fitted once per session (``model_file``, the fit of issue 4: 6 × 20 s
 simulated trajectories, th 0.3, degree 2), a faulty recording (``faulty``) and a zoo
-arm's pick-and-place recording with its URDF (``ur5_pick_place_data``).
+arm's pick-and-place recording with its URDF (``ur5_pick_place_data``) and a zoo arm
+fitted with its drives' warm-up tracked (``warm_arm``).
 """
 
 from __future__ import annotations
 
+import warnings
+
+import numpy as np
 import pytest
 
 
@@ -53,3 +57,34 @@ def ur5_pick_place_data():
     fit, truth = bot.simulate(6, 10.0, seed=11, motion="pick-place", contexts=ctx)
     cfg = FitConfig(library="rigid_body", urdf=str(urdf_path("ur5")), jobs=1)
     return SimpleNamespace(bot=bot, fit=fit, truth=truth, cfg=cfg)
+
+
+@pytest.fixture(scope="session")
+def warm_arm():
+    """ur5-1 (one tool, three payloads, 250 Hz; its simulator lowers each joint's
+    friction as the drives warm over a shift): 12 × 12 s of pick-and-place at warmth
+    spread over the shift (9 for the polynomials, 3 for η), fitted with the warm-up
+    tracked, and 6 healthy trajectories of another seed laid end to end over a shift."""
+    pytest.importorskip("pinocchio")
+    from types import SimpleNamespace
+
+    from pwmp.models.core.calibration import calibrate_model
+    from pwmp.models.fit.fitting import FitConfig, fit_model
+    from pwmp.models.sim.arms import urdf_path
+    from pwmp.models.sim.zoo import Context, robot
+
+    bot = robot("ur5-1")
+    pays = sorted(bot.payloads)
+    T = bot.effects.thermal_s
+    h = [(k * 7 % 12) / 12.0 * 0.95 for k in range(12)]   # warmth 0 .. 0.87, mixed
+    ctx = [Context(pays[k % len(pays)], 0, float(-T * np.log1p(-h[k])))
+           for k in range(12)]
+    rec, truth = bot.simulate(12, 12.0, seed=21, motion="pick-place", contexts=ctx)
+    test, _ = bot.simulate(6, 12.0, seed=22, motion="pick-place")
+    cfg = FitConfig(library="rigid_body", urdf=str(urdf_path(bot.kind)), jobs=1,
+                    warmup_tracking=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = fit_model(rec, cfg, calibrate=calibrate_model)
+    return SimpleNamespace(bot=bot, rec=rec, truth=truth, test=test, cfg=cfg,
+                           model=model)

@@ -105,10 +105,13 @@ def _zoo_benchmark():
 
 def _docs_quoted(zoo_args):
     """(file under docs/, phrase, the code's values) of the defaults the docs quote
-    for the commissioning (docs/detection.md, docs/zoo.md) and the chunked errors;
+    for the commissioning (docs/detection.md, docs/zoo.md), the chunked errors and the
+    saved warm-up estimate (docs/agent.md);
     ``zoo_args``: zoo_benchmark.py's parsed defaults."""
     import pwmp.models.core.model as model_mod
+    from pwmp.agent.persist import WARMUP_SAVE_PERIOD_S
     from pwmp.models.core.calibration import NOISE_MIN_WINDOWS
+    from pwmp.models.core.warmup import WARMUP_TIME_CONSTANT_S
 
     _, zr = _zoo_benchmark()
     return [
@@ -121,6 +124,9 @@ def _docs_quoted(zoo_args):
         ("zoo.md", r"`SEEDS\[\"commission\"\]` = (\d+)", (zr.SEEDS["commission"],)),
         ("zoo.md", r"`--commission-max-rows` \(its cap, default ([\d.]+) M\)",
          (zoo_args.commission_max_rows / 1e6,)),
+        ("agent.md", r"written at least every (\d+) s while rows arrive\s+"
+         r"\(`persist\.WARMUP_SAVE_PERIOD_S`\)", (int(WARMUP_SAVE_PERIOD_S),)),
+        ("agent.md", r"f = exp\(−down/(\d+) s\)", (int(WARMUP_TIME_CONSTANT_S),)),
     ]
 
 

@@ -152,34 +152,10 @@ def test_a_bad_record_or_period_fails_in_one_line():
 
 # ------------------------------------------------------------------ a fitted zoo arm
 @pytest.fixture(scope="module")
-def arm():
-    """ur5-1 (one tool, three payloads, 250 Hz; its simulator lowers each joint's
-    friction as the drives warm over a shift): 12 × 12 s of pick-and-place at warmth
-    spread over the shift (9 for the polynomials, 3 for η), fitted with the warm-up
-    tracked, and 6 healthy trajectories of another seed laid end to end over a shift."""
-    pytest.importorskip("pinocchio")
-    from types import SimpleNamespace
-
-    from pwmp.models.core.calibration import calibrate_model
-    from pwmp.models.fit.fitting import FitConfig, fit_model
-    from pwmp.models.sim.arms import urdf_path
-    from pwmp.models.sim.zoo import Context, robot
-
-    bot = robot("ur5-1")
-    pays = sorted(bot.payloads)
-    T = bot.effects.thermal_s
-    h = [(k * 7 % 12) / 12.0 * 0.95 for k in range(12)]   # warmth 0 .. 0.87, mixed
-    ctx = [Context(pays[k % len(pays)], 0, float(-T * np.log1p(-h[k])))
-           for k in range(12)]
-    rec, truth = bot.simulate(12, 12.0, seed=21, motion="pick-place", contexts=ctx)
-    test, _ = bot.simulate(6, 12.0, seed=22, motion="pick-place")
-    cfg = FitConfig(library="rigid_body", urdf=str(urdf_path(bot.kind)), jobs=1,
-                    warmup_tracking=True)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        model = fit_model(rec, cfg, calibrate=calibrate_model)
-    return SimpleNamespace(bot=bot, rec=rec, truth=truth, test=test, cfg=cfg,
-                           model=model)
+def arm(warm_arm):
+    """The session's warm-up arm (tests/conftest.py, shared with the agent's restart
+    test in tests/integration)."""
+    return warm_arm
 
 
 def test_the_fit_tracks_the_warmup_and_its_coordinates_follow_the_warmth(arm):
@@ -306,6 +282,23 @@ def test_without_a_payload_range_the_fit_records_why_it_does_not_track():
         "reason": "needs a continuous payload range (a URDF, mode clustered)"}
 
 
+def test_fit_summary_and_info_say_alike_why_the_warmup_is_not_tracked(tmp_path, capsys):
+    from pwmp.cli import main
+    from pwmp.models.core.recording import save_recording
+    from pwmp.models.sim.simulate import simulate
+
+    data = tmp_path / "scara.csv.gz"
+    save_recording(simulate(n_trajectories=4, duration=4.0, seed=3), data)
+    out = tmp_path / "scara.pwmp"
+    assert main(["fit", str(data), "-o", str(out), "--jobs", "1"]) == 0
+    summary = capsys.readouterr().out
+    assert main(["info", str(out)]) == 0
+    info = capsys.readouterr().out
+    why = "not tracked: needs a continuous payload range (a URDF, mode clustered)"
+    assert f"warm-up: {why}" in summary
+    assert f"warm-up    {why}" in info
+
+
 def test_cli_tracks_the_warmup_and_info_reports_it(arm, tmp_path, capsys):
     from pwmp.cli import main
     from pwmp.models.core.recording import save_recording
@@ -411,3 +404,191 @@ def test_errors_in_chunks_equal_one_batch(arm, monkeypatch):
         np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
     assert chunked[3] == pytest.approx(whole[3], rel=1e-12)
+
+
+# ----------------------------------------------------------- kept across restarts
+
+
+def test_a_snapshot_resumes_the_same_estimate_and_a_gap_forgets_it():
+    """``WarmupTracker.snapshot``/``resume``: no gap, the same N, b and rows; a gap of
+    age s forgets as the recursion does, towards a new estimate's prior:
+    N = f·N_s + (1 − f)·N_0, b = f·b_s with f = exp(−age/τ_w); hours start afresh."""
+    tr, dt = _tracker(), 0.004
+    st = tr.state(dt)
+    rng = np.random.default_rng(4)
+    st.track(rng.normal(size=(500, 2)), rng.normal(0.3, 1.0, size=(500, 2)), tr.weights)
+    snap = tr.snapshot(st)
+    assert snap["tracker"] == tr.digest() and snap["n_rows"] == 500
+    same = tr.resume(snap, dt)
+    assert (same.N, same.b, same.n_rows, same.lam) == (st.N, st.b, st.n_rows, st.lam)
+    n0 = tr.state(dt).N
+    f = math.exp(-60.0 / WARMUP_TIME_CONSTANT_S)
+    aged = tr.resume(snap, dt, age_s=60.0)
+    assert aged.N == pytest.approx(f * st.N + (1 - f) * n0, rel=1e-12)
+    assert aged.b == pytest.approx(f * st.b, rel=1e-12)
+    assert 0 < abs(aged.value) < abs(st.value)
+    assert abs(tr.resume(snap, dt, age_s=8 * 3600.0).value) < 1e-12 * abs(st.value)
+    assert tr.resume(snap, dt, age_s=-5.0).value == st.value     # a clock set back
+
+
+@pytest.mark.parametrize("change, match", [
+    (dict(tracker="0" * 16), "another fit"),
+    (dict(N=-1.0), "N must be >= 0"),
+    (dict(b=float("nan")), "b finite"),
+    (dict(n_rows=True), "n_rows a count"),
+    (dict(N="x"), "bad field"),
+])
+def test_a_snapshot_that_does_not_fit_is_refused_in_one_line(change, match):
+    tr = _tracker()
+    snap = tr.snapshot(tr.state(0.004)) | change
+    with pytest.raises(PwmpError, match=match):
+        tr.resume(snap, 0.004)
+    with pytest.raises(PwmpError, match="another fit"):     # other directions
+        _tracker(directions=((0.5, -1.0), (2.5,))).resume(tr.snapshot(tr.state(0.004)),
+                                                           0.004)
+
+
+def test_a_pipeline_resumed_from_a_snapshot_continues_the_estimate(arm):
+    """Split a run in two at a row: the second half in a pipeline resumed from the
+    first's snapshot gives the errors and estimate of one run (a restart loses
+    nothing of the estimate); a model recalibrated without a refit shares the tracker,
+    a pipeline of a model without one refuses it."""
+    from pwmp.models.core.pipeline import RobotPipeline
+    from pwmp.models.fit.fitting import training_matrix
+
+    m = arm.model
+    X, tau, _ = training_matrix(arm.test, m.features)
+    whole = m.warmup.state(m.features.dt)
+    e_whole = m.detection_errors(X, tau, warmup=whole)
+    first = RobotPipeline(m)
+    k = X.shape[0] // 2
+    e_first = m.detection_errors(X[:k], tau[:k], warmup=first.warmup)
+    snap = first.warmup_snapshot()
+    second = RobotPipeline(m)
+    assert second.resume_warmup(snap) == first.warmup.value != 0.0
+    e_second = m.detection_errors(X[k:], tau[k:], warmup=second.warmup)
+    for a, b1, b2 in zip(e_whole, e_first, e_second):
+        np.testing.assert_allclose(a, np.concatenate([b1, b2]), rtol=1e-12, atol=1e-15,
+                                   equal_nan=True)
+    assert second.warmup.value == pytest.approx(whole.value, rel=1e-12)
+    assert second.warmup.n_rows == whole.n_rows
+    from pwmp.models.core.modelfile import dumps, loads
+
+    def copy():
+        return loads(dumps(m)[0])
+    assert copy().warmup.digest() == m.warmup.digest()     # a file round trip
+    other = copy()
+    other.warmup = dataclasses.replace(m.warmup, hi=m.warmup.hi + 1.0)
+    with pytest.raises(PwmpError, match="another fit"):
+        RobotPipeline(other).resume_warmup(snap)
+    none = copy()
+    none.warmup = None
+    with pytest.raises(PwmpError, match="tracks no warm-up"):
+        RobotPipeline(none).resume_warmup(snap)
+
+
+def _agent_worker(model_path):
+    from pwmp.agent.config import parse_config
+    from pwmp.agent.runtime import default_pipeline_factory
+    from pwmp.agent.worker import AgentWorker
+
+    cfg = parse_config({"zenoh": {"mode": "client", "connect": ["tcp/127.0.0.1:9"]},
+                        "robots": [{"name": "r1", "model": str(model_path)}]})
+    return AgentWorker(cfg, [default_pipeline_factory(cfg.robots[0], cfg)])
+
+
+def test_the_agent_saves_the_estimate_and_resumes_it_after_a_restart(arm, tmp_path):
+    """The state file carries a tracking model's estimate: offered every
+    ``warmup_period`` s while rows arrive (not when idle), resumed at start forgotten
+    over the time the agent was down, ``state_file.restored_warmup`` in the status; a
+    file of another tracker is refused with the reason, the alarm states restored
+    still."""
+    from pwmp.agent import state as state_file
+    from pwmp.agent.persist import StatePersister
+    from pwmp.models.core.modelfile import save_model
+
+    save_model(arm.model, tmp_path / "arm.pwmp")
+    path = tmp_path / "agent-state.json"
+    clock, wall = [100.0], [5000.0]
+    worker = _agent_worker(tmp_path / "arm.pwmp")
+    pipe = worker.robots[0].pipeline
+    one = arm.test.select_trajectories([arm.test.trajectory_ids()[0]])
+    dt = arm.model.features.dt
+
+    def feed(lo, hi):
+        pipe.update(np.arange(lo, hi) * dt, one.q[lo:hi], one.tau[lo:hi])
+
+    saver = StatePersister(path, warmup_period=30.0, clock=lambda: clock[0],
+                           wall=lambda: wall[0])
+    feed(0, 1500)
+    saver.offer(worker)
+    saver.flush()
+    assert saver.saves == 1
+    saved = state_file.load_state(path)["robots/r1"]
+    assert saved["warmup"]["n_rows"] == pipe.warmup.n_rows > 0
+    feed(1500, 2500)
+    clock[0] += 10.0
+    saver.offer(worker)                 # rows, but within the period: not yet
+    saver.flush()
+    assert saver.saves == 1
+    clock[0] += 25.0
+    saver.offer(worker)
+    saver.flush()
+    assert saver.saves == 2
+    clock[0] += 60.0
+    saver.offer(worker)                 # idle since: nothing new to write
+    saver.flush()
+    assert saver.saves == 2
+    s_saved = pipe.warmup.value
+    assert s_saved != 0.0
+
+    wall[0] = state_file.load_state(path)["robots/r1"]["saved_at"] + 60.0
+    again = _agent_worker(tmp_path / "arm.pwmp")
+    loader = StatePersister(path, wall=lambda: wall[0])
+    loader.restore(again.robots[0], loader.load())
+    want = arm.model.warmup.resume(pipe.warmup_snapshot(), dt, 60.0).value
+    assert again.robots[0].pipeline.warmup.value == pytest.approx(want, rel=1e-6)
+    assert 0 < abs(want) < abs(s_saved)
+    assert again.robots[0].counters.restored_warmup is True
+    assert again.robots[0].counters.restored_axes == arm.model.n_axes
+    assert not loader.errors
+
+    doc = state_file.load_state(path)
+    entry = doc["robots/r1"]
+    entry["warmup"] = entry["warmup"] | {"tracker": "0" * 16}
+    state_file.save_state(path, {"robots/r1": {k: entry[k] for k in
+                                                ("model_id", "axes", "warmup")}})
+    third = _agent_worker(tmp_path / "arm.pwmp")
+    loader = StatePersister(path)
+    loader.restore(third.robots[0], loader.load())
+    assert third.robots[0].pipeline.warmup.value == 0.0
+    assert third.robots[0].counters.restored_warmup is False
+    assert third.robots[0].counters.restored_axes == arm.model.n_axes
+    assert loader.errors == ["warm-up: warm-up estimate of another fit (its tracker "
+                             "differs)"]
+
+
+def test_a_reload_carries_the_estimate_to_a_model_with_the_same_tracker(arm, tmp_path):
+    """SIGHUP after ``pwmp calibrate`` (η re-set, no refit): the new pipeline goes on
+    from the old estimate; a model with another tracker starts afresh."""
+    from pwmp.models.core.modelfile import dumps, loads, save_model
+    from pwmp.models.core.pipeline import RobotPipeline
+    from pwmp.models.fit.commission import commission
+
+    save_model(arm.model, tmp_path / "arm.pwmp")
+    worker = _agent_worker(tmp_path / "arm.pwmp")
+    one = arm.test.select_trajectories([arm.test.trajectory_ids()[0]])
+    pipe = worker.robots[0].pipeline
+    pipe.update(np.arange(one.n_samples) * arm.model.features.dt, one.q, one.tau)
+    recal = loads(dumps(arm.model)[0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        commission(recal, arm.test)          # what pwmp calibrate writes
+    recal = loads(dumps(recal)[0])
+    assert recal.model_id != arm.model.model_id
+    worker.swap(0, RobotPipeline(recal))
+    assert worker.robots[0].pipeline.warmup.value == pipe.warmup.value != 0.0
+    other = loads(dumps(arm.model)[0])
+    other.warmup = dataclasses.replace(other.warmup, hi=other.warmup.hi + 1.0)
+    worker.swap(0, RobotPipeline(other))
+    assert worker.robots[0].pipeline.warmup.value == 0.0

@@ -204,6 +204,7 @@ def test_status_keys_are_the_wire_contract(model_file):
     assert s["model"] == {"reloads": 0, "reload_rejected": {
         "unreadable": 0, "incompatible": 0, "invalid": 0, "error": 0},
         "last_reload_error": None}
-    assert list(s["state_file"]) == ["path", "restored_axes", "saves", "errors"]
+    assert list(s["state_file"]) == ["path", "restored_axes", "saves", "errors",
+                                     "restored_warmup"]
     assert len(s["axes"]) == worker.robots[0].n_axes
     assert s["v"] == wire.WIRE_SCHEMA

@@ -185,6 +185,23 @@ class RobotPipeline:
         :meth:`Detector.reset`."""
         return self.detector.reset(axis, t)
 
+    def warmup_snapshot(self) -> dict | None:
+        """The warm-up estimate as a plain map (None without one):
+        :meth:`pwmp.models.core.warmup.WarmupTracker.snapshot`."""
+        if self.warmup is None:
+            return None
+        return self.model.warmup.snapshot(self.warmup)
+
+    def resume_warmup(self, snap: dict, age_s: float = 0.0) -> float:
+        """Continue from a :meth:`warmup_snapshot` taken ``age_s`` s ago (another
+        process, or the model before a reload); returns the estimate ŝ now. Raises
+        PwmpError (the estimate unchanged) when this model tracks none or another one
+        (:meth:`~pwmp.models.core.warmup.WarmupTracker.resume`)."""
+        if self.warmup is None:
+            raise PwmpError("this model tracks no warm-up")
+        self.warmup = self.model.warmup.resume(snap, self.model.features.dt, age_s)
+        return self.warmup.value
+
     def update(self, t, q, tau, qd=None) -> PipelineOutput:
         if self.uses_qd and qd is None:
             raise PwmpError("this model was trained with measured qd: send qd")

@@ -29,6 +29,8 @@ keeps. :class:`WarmupState` holds N and b: O(1) memory, updated one row at a tim
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 from dataclasses import dataclass
 
@@ -111,6 +113,42 @@ class WarmupTracker:
             raise PwmpError(f"warm-up: sample period must be positive, got {dt}")
         lam = math.exp(-dt / self.time_constant_s)
         return WarmupState(lam, self.gg_mean * self.prior_s / dt)
+
+    def digest(self) -> str:
+        """A short hash of the fitted part: two models whose estimates mean the same
+        coordinate (a recalibrated η, a new id) share it."""
+        text = json.dumps(self.to_dict(), sort_keys=True, allow_nan=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def snapshot(self, state: WarmupState) -> dict:
+        """``state`` as a plain map with this tracker's :meth:`digest` (what the agent
+        saves and carries over a model reload)."""
+        return {"tracker": self.digest(), "N": float(state.N), "b": float(state.b),
+                "n_rows": int(state.n_rows)}
+
+    def resume(self, snap: dict, dt: float, age_s: float = 0.0) -> WarmupState:
+        """The estimate of :meth:`snapshot` ``snap`` after ``age_s`` seconds without
+        rows, forgotten over the gap as the recursion forgets, towards a new
+        estimate's prior N_0: with f = exp(−age/τ_w), N = f·N_s + (1 − f)·N_0 and
+        b = f·b_s. So a restart of a few seconds keeps ŝ, one of hours starts afresh
+        (the drives cooled). Raises PwmpError naming why ``snap`` does not fit."""
+        if not isinstance(snap, dict):
+            raise PwmpError("warm-up estimate: not a map")
+        if snap.get("tracker") != self.digest():
+            raise PwmpError("warm-up estimate of another fit (its tracker differs)")
+        try:
+            N, b, n = float(snap["N"]), float(snap["b"]), snap["n_rows"]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise PwmpError(f"warm-up estimate: bad field ({exc})") from None
+        if not (math.isfinite(N) and N >= 0 and math.isfinite(b)) \
+                or isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise PwmpError("warm-up estimate: N must be >= 0, b finite and "
+                            "n_rows a count")
+        out = self.state(dt)
+        f = math.exp(-max(float(age_s), 0.0) / self.time_constant_s) \
+            if math.isfinite(float(age_s)) else 0.0
+        out.N, out.b, out.n_rows = f * N + (1.0 - f) * out.N, f * b, n
+        return out
 
     def to_dict(self) -> dict:
         return {"terms": [list(t) for t in self.terms],
