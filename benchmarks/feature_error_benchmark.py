@@ -48,7 +48,7 @@ VARIANTS = ("exact", "q̈ est.", "q̇ est.", "features", "+ τ SG", "+ τ matche
 
 
 def matched_taps(half_width: int, polyorder: int) -> np.ndarray:
-    """w (2h + 1 taps, zero at both ends) with Σ_s c_s q_{t+s} = Σ_k w_k Δ²q_{t+k} for
+    """w (2h + 1 taps, zero at both ends to rounding) with Σ_s c_s q_{t+s} = Σ_k w_k Δ²q_{t+k} for
     the q̈ stencil c: w_s = b_{s−1}, b the running sum of the running sum of c."""
     c = savgol_stencils(half_width, polyorder)[1]
     w = np.zeros_like(c)

@@ -1,4 +1,5 @@
 """Pure pieces of the development diagnostics (benchmarks/stencil_pair_benchmark.py,
+benchmarks/feature_error_benchmark.py,
 benchmarks/residual_budget_benchmark.py, benchmarks/auto_directions_benchmark.py): the
 moving mean they score, the share of variance a term explains and the report of
 --auto's payload-direction decisions."""
@@ -77,3 +78,36 @@ def test_what_if_report_gives_every_case_per_axis_and_its_mean():
     row = next(line for line in text.splitlines() if line.startswith("| ur5-1"))
     assert row == ("| ur5-1 (250, 1) | 1.00 2.00 [1.50] | 2.00 3.00 [2.50] | "
                    "3.00 4.00 [3.50] | 4.00 5.00 [4.50] |")
+
+
+@pytest.mark.parametrize("h", [2, 4, 15, 25])
+def test_the_matched_kernel_is_what_the_qdd_stencil_applies_to_qdd(h):
+    """benchmarks/feature_error_benchmark.py: c = Δ²w for the q̈ taps c, so the stencil
+    on q equals w on the second difference of q; w is a symmetric smoothing kernel
+    (sums to 1, zero at both ends)."""
+    from feature_error_benchmark import matched_taps
+
+    from pwmp.models.core.features import apply_stencil, savgol_stencils
+
+    w = matched_taps(h, 3)
+    q = np.random.default_rng(h).standard_normal((200, 1)).cumsum(axis=0)
+    d2 = np.zeros_like(q)
+    d2[1:-1] = q[2:] - 2 * q[1:-1] + q[:-2]
+    np.testing.assert_allclose(apply_stencil(q, savgol_stencils(h, 3)[1]),
+                               apply_stencil(d2, w), rtol=1e-9, atol=1e-9)
+    assert w.sum() == pytest.approx(1.0)
+    assert abs(w[0]) < 1e-12 and abs(w[-1]) < 1e-12
+    np.testing.assert_allclose(w, w[::-1], atol=1e-12)
+
+
+def test_the_feature_error_report_gives_ratios_to_the_exact_motion():
+    from feature_error_benchmark import VARIANTS
+    from feature_error_benchmark import report as fe_report
+
+    var = {v: {"floor": [1.0 + k, 2.0 + 2 * k], "tail": [2.0 * (1 + k), 4.0 * (1 + k)]}
+           for k, v in enumerate(VARIANTS)}
+    text = fe_report([{"robot": "ur5-1", "rate_hz": 250.0, "h": 15, "window": 250,
+                       "variants": var, "qdd_slope": [1.01, 1.02]}], "cmd")
+    row = next(line for line in text.splitlines() if line.startswith("| ur5-1 (250, 15)"))
+    assert row.startswith("| ur5-1 (250, 15) | 2.00, 2.00 | 3.00, 3.00 |")
+    assert row.endswith("| 1.010–1.020 |")
