@@ -29,6 +29,7 @@ import time
 import numpy as np
 from _common import OUT, SCHUNK, log, machine, save_json
 from detection_common import RegressorPeer
+from pwmp.models.core.alarms import AlarmParams
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.records import CalibrationConfig
 from pwmp.models.fit import autotune as at
@@ -115,9 +116,17 @@ def parse():
                    "not)")
     p.add_argument("--commission-max-rows", type=int, default=1_500_000, metavar="N",
                    help="cap the commissioning rows per robot (hours = rows/rate)")
+    p.add_argument("--alarm", action="append", default=[], metavar="KEY=VALUE",
+                   help="override an AlarmParams default of every model's alarms "
+                   "(repeatable), e.g. --alarm on_delay=0.5; for tuning on DEVELOPMENT "
+                   "robots")
     p.add_argument("--tag", default="")
     args = p.parse_args()
     args.fit_config = fit_config_or_exit(p, args.set)
+    try:
+        args.alarm_params = alarm_params_of(args.alarm)
+    except ValueError as exc:
+        p.error(str(exc))
     args.cache = args.cache or None
     if args.jobs < 1:
         p.error("--jobs must be >= 1")
@@ -167,6 +176,27 @@ def fit_config_of(pairs) -> FitConfig:
     return dataclasses.replace(base, **over)
 
 
+def alarm_params_of(pairs) -> AlarmParams:
+    """``AlarmParams()`` with ``KEY=VALUE`` overrides; a ValueError names an unknown key
+    or a bad value (AlarmParams' own checks included)."""
+    base = AlarmParams()
+    over = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        if not sep:
+            raise ValueError(f"--alarm {pair!r}: expected KEY=VALUE")
+        if key not in {f.name for f in dataclasses.fields(AlarmParams)}:
+            raise ValueError(f"--alarm: unknown AlarmParams key {key!r}")
+        try:
+            over[key] = _coerce(key, text, getattr(base, key))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"--alarm {pair!r}: {exc}") from None
+    try:
+        return dataclasses.replace(base, **over)
+    except (PwmpError, ValueError) as exc:   # AlarmParams' own checks, in one line
+        raise ValueError(f"--alarm: {exc}") from None
+
+
 def fit_config_or_exit(parser, pairs) -> FitConfig:
     """:func:`fit_config_of`, a bad ``--set`` ending the parser in one line (exit 2)."""
     try:
@@ -186,7 +216,8 @@ def sizes(args):
 
 
 def false_alarm_hours(bot, motion, models, cals, hours, dur, fit_model_, scan=(),
-                      cache=None, chunk=20, hours_of=None, trained=None, extra=None):
+                      cache=None, chunk=20, hours_of=None, trained=None, extra=None,
+                      params=None):
     """Alarm onsets per hour of each model on ``hours`` of healthy data, streamed in
     chunks of ``chunk`` trajectories over the shift (memory O(chunk)); for the models
     in ``scan`` also the onsets per axis at every η factor of ``ETA_FACTORS``
@@ -196,7 +227,8 @@ def false_alarm_hours(bot, motion, models, cals, hours, dur, fit_model_, scan=()
     ``trained``: the fit's :class:`zoo_robots.TrainedRange`; the onsets and hours of
     the trajectories within it are reported apart (``*_inside``). ``extra``: per-axis
     η factor vectors of some models ({name: [vector, ...]}), whose onsets per axis come
-    back as ``onsets_extra`` (one row per vector). Progress on stderr: chunk i/n,
+    back as ``onsets_extra`` (one row per vector). ``params``: the alarms'
+    :class:`AlarmParams` (default ``AlarmParams()``). Progress on stderr: chunk i/n,
     elapsed, ETA."""
     n_traj = max(1, math.ceil(hours * 3600.0 / dur))
     n_chunks = math.ceil(n_traj / chunk)
@@ -223,7 +255,7 @@ def false_alarm_hours(bot, motion, models, cals, hours, dur, fit_model_, scan=()
             max(1, math.ceil((hours_of or {}).get(s.name, hours) * 3600.0 / dur)) / chunk)]
         inside = None if trained is None else [
             k for k in rec.trajectory_ids() if trained.holds(truth, int(k))]
-        for name, r in healthy_onsets_all(use, cals, rec, scan=set(at_f),
+        for name, r in healthy_onsets_all(use, cals, rec, scan=set(at_f), params=params,
                                           inside=inside, extra=extra).items():
             tot[name] += r["onsets"]
             rows[name] += r["rows"]
@@ -452,7 +484,8 @@ def run_robot(name, motion, split, args):
         res.setdefault(s.name, {}).update(m95=m95, sensitivity=sens)
     clock.done("peer fit, calibration, precision")
     excitation = at.Excitation(fit_rec)
-    ep = episodes(models, cals, sim["episodes"][0], FULL_GRID, excitation)
+    ep = episodes(models, cals, sim["episodes"][0], FULL_GRID, excitation,
+                  args.alarm_params)
     hours = args.fa_hours if args.fa_hours is not None else (0.25 if args.quick else 10.0)
     if args.fa_max_rows:
         hours = min(hours, args.fa_max_rows / bot.rate_hz / 3600.0)
@@ -471,7 +504,8 @@ def run_robot(name, motion, split, args):
                                   cache=args.cache if args.fa_cache else None,
                                   hours_of=None if args.peer_fa_hours is None else
                                   {"hgb": min(hours, args.peer_fa_hours)},
-                                  trained=trained, extra=extra)
+                                  trained=trained, extra=extra,
+                                  params=args.alarm_params)
     f = fa["fitted"]
     res["outside_trained_range"]["false_alarm_hours"] = (
         1.0 - f["hours_inside"] / f["hours"] if f["hours"] else math.nan)
@@ -500,7 +534,8 @@ def run_robot(name, motion, split, args):
         for rule, f, on in zip(COMMISSION_RULES, vecs, fa[name].pop("onsets_extra")):
             matched.append(rescaled(name, f"{name}+c:{rule}", f, on))
     matched += relearned
-    ep.update(episodes(matched, cals, sim["episodes"][0], FULL_GRID, excitation))
+    ep.update(episodes(matched, cals, sim["episodes"][0], FULL_GRID, excitation,
+                       args.alarm_params))
     res["episodes"] = {f"{n}|{k}|{s:g}": v for (n, k, s), v in
                        summarise_episodes(ep, [s.name for s in models + matched]).items()}
     res["false_alarms"] = fa
@@ -596,7 +631,7 @@ def main():
             results.append(s)
     meta = {"machine": machine(), "quick": args.quick, "split": args.split,
             "fa_hours": args.fa_hours, "jobs": args.jobs, "argv": sys.argv[1:], "wall_s": time.perf_counter() - t0,
-            "fit_config": vars(args.fit_config), "set": args.set,
+            "fit_config": vars(args.fit_config), "set": args.set, "alarm": args.alarm,
             "kinematics": args.kinematics, "grid": FULL_GRID,
             "schunk": args.schunk}
     text = write_report(results, meta, args.tag)

@@ -197,19 +197,33 @@ def hysteresis_onsets(ratio: np.ndarray, clear_ratio: float,
     return int(rows.size), active
 
 
-#: state of :func:`off_delay_onsets` between calls: (0 NORMAL | 1 ACTIVE | 2 CLEARING,
-#: the CLEARING's start time)
+#: state of :func:`off_delay_onsets` between calls: (0 NORMAL | 1 ACTIVE | 2 CLEARING
+#: | 3 PENDING, the CLEARING's or the PENDING's start time)
 NORMAL_STATE = (0, math.nan)
 
 
+def _run_start_times(flag: np.ndarray, tt: np.ndarray, carried: float | None):
+    """Per row, the time the run of ``flag`` rows it is in began (``carried`` for a run
+    that goes on from the last call), and the index of that run's first row."""
+    n = flag.size
+    starts = flag & ~np.concatenate([[False], flag[:-1]])
+    run0 = np.maximum.accumulate(np.where(starts, np.arange(n), 0))
+    since = tt[run0]
+    if carried is not None and flag[0]:
+        since = np.where(run0 == 0, carried, since)
+    return since, run0
+
+
 def off_delay_onsets(ratio: np.ndarray, t: np.ndarray, clear_ratio: float,
-                     off_delay: float, state=NORMAL_STATE) -> tuple[int, tuple]:
-    """Onsets of one axis under on-delay 0 and an off-delay (``alarms.next_state``:
-    NORMAL -> ACTIVE at ρ ≥ 1; ACTIVE -> CLEARING at ρ < clear_ratio; CLEARING -> ACTIVE
-    at ρ ≥ clear_ratio, -> NORMAL once ρ has stayed below it for ``off_delay`` s; NaN
-    holds everything, the CLEARING clock included), from ``state``: (onsets, state at
-    the end). Vectorised over the runs of low ρ, one search per onset (tested equal to
-    the ``Detector``'s onsets)."""
+                     off_delay: float, state=NORMAL_STATE,
+                     on_delay: float = 0.0) -> tuple[int, tuple]:
+    """Onsets of one axis under an off-delay and an on-delay (``alarms.next_state``:
+    NORMAL -> ACTIVE at ρ ≥ 1, through PENDING when ``on_delay`` > 0: ACTIVE once ρ has
+    stayed ≥ 1 for ``on_delay`` s, NORMAL at any ρ < 1; ACTIVE -> CLEARING at ρ <
+    clear_ratio; CLEARING -> ACTIVE at ρ ≥ clear_ratio, -> NORMAL once ρ has stayed below
+    it for ``off_delay`` s; NaN holds everything, the clocks included), from ``state``:
+    (onsets, state at the end). Vectorised over the runs of low and of high ρ, one
+    search per onset (tested equal to the ``Detector``'s onsets)."""
     with np.errstate(invalid="ignore"):
         valid = ~np.isnan(ratio)
         idx = np.flatnonzero(valid)
@@ -217,17 +231,17 @@ def off_delay_onsets(ratio: np.ndarray, t: np.ndarray, clear_ratio: float,
     if not idx.size:
         return 0, state
     tt = np.asarray(t, dtype=float)[idx]
-    n = idx.size
-    starts = low & ~np.concatenate([[False], low[:-1]])
-    run0 = np.maximum.accumulate(np.where(starts, np.arange(n), 0))
-    since = tt[run0]
     mode, carried = state
-    if mode == 2 and low[0]:          # the CLEARING of the last call goes on
-        since = np.where(run0 == 0, carried, since)
+    since, run0 = _run_start_times(low, tt, carried if mode == 2 else None)
     ok = low & (tt - since >= off_delay - TIME_TOLERANCE)
-    highs, oks = np.flatnonzero(high), np.flatnonzero(ok)
+    if on_delay > 0.0:    # PENDING: a high run long enough activates (once NORMAL)
+        h_since, h_run0 = _run_start_times(high, tt, carried if mode == 3 else None)
+        fire = high & (tt - h_since >= on_delay - TIME_TOLERANCE)
+    else:
+        fire = high
+    highs, oks = np.flatnonzero(fire), np.flatnonzero(ok)
     pos, onsets, last_on = 0, 0, -1
-    active = mode != 0
+    active = mode in (1, 2)
     while True:
         if not active:
             k = np.searchsorted(highs, pos)
@@ -241,6 +255,8 @@ def off_delay_onsets(ratio: np.ndarray, t: np.ndarray, clear_ratio: float,
                 break
             active, pos = False, int(oks[k]) + 1
     if not active:
+        if on_delay > 0.0 and high[-1] and h_run0[-1] >= pos:   # still PENDING
+            return onsets, (3, float(h_since[-1]))
         return onsets, NORMAL_STATE
     if low[-1] and run0[-1] > last_on:  # still below the clear ratio: CLEARING
         return onsets, (2, float(since[-1]))
@@ -248,13 +264,17 @@ def off_delay_onsets(ratio: np.ndarray, t: np.ndarray, clear_ratio: float,
 
 
 def _vectorised(params: AlarmParams) -> bool:
-    """Can the onsets be counted without a Detector? (on-delay 0, not latching)"""
-    return params.on_delay <= 0.0 and not params.latching
+    """Can the onsets be counted without a Detector? (not latching)"""
+    return not params.latching
+
+
+def _hysteresis_only(params: AlarmParams) -> bool:
+    return params.off_delay <= 0.0 and params.on_delay <= 0.0
 
 
 def _states(n_factors: int, n_axes: int, params: AlarmParams) -> np.ndarray:
     """Initial per (factor, axis) alarm states of the vectorised counts."""
-    if params.off_delay <= 0.0:
+    if _hysteresis_only(params):
         return np.zeros((n_factors, n_axes), dtype=bool)
     st = np.empty((n_factors, n_axes), dtype=object)
     st.fill(NORMAL_STATE)
@@ -262,11 +282,13 @@ def _states(n_factors: int, n_axes: int, params: AlarmParams) -> np.ndarray:
 
 
 def _onsets(ratio, t, params: AlarmParams, state):
-    """(onsets, state) of one axis: :func:`hysteresis_onsets` without off-delay, else
-    :func:`off_delay_onsets` (``state`` of the kind :func:`_states` made)."""
-    if params.off_delay <= 0.0:
+    """(onsets, state) of one axis: :func:`hysteresis_onsets` without off- and
+    on-delay, else :func:`off_delay_onsets` (``state`` of the kind :func:`_states`
+    made)."""
+    if _hysteresis_only(params):
         return hysteresis_onsets(ratio, params.clear_ratio, state)
-    return off_delay_onsets(ratio, t, params.clear_ratio, params.off_delay, state)
+    return off_delay_onsets(ratio, t, params.clear_ratio, params.off_delay, state,
+                            on_delay=params.on_delay)
 
 
 class _OnsetCounter:
@@ -304,11 +326,10 @@ def healthy_onsets(scored: Scored, cals, rec, params=None, only=None,
     """Alarm onsets on ``rec`` (buffers reset per trajectory): counts per axis, rows
     scored and the onset events (for a single trajectory ``only=[k]``: times on its own
     timeline). ``factors``: also the onsets per axis with η scaled by each factor
-    (``onsets_at``, one row per factor, from the same M). Under on-delay 0, without
-    latching and without events to report (``only`` None) the counts are vectorised
-    (:func:`hysteresis_onsets`, or :func:`off_delay_onsets` under an off-delay: the
-    detector's transitions, tested equal); otherwise one :class:`Detector` per factor
-    replays M."""
+    (``onsets_at``, one row per factor, from the same M). Without latching and without
+    events to report (``only`` None) the counts are vectorised (:func:`hysteresis_onsets`,
+    or :func:`off_delay_onsets` under an off- or on-delay: the detector's transitions,
+    tested equal); otherwise one :class:`Detector` per factor replays M."""
     params = params or AlarmParams()
     eta = at.etas(cals)
     fs = [1.0, *(factors or ())]
@@ -392,8 +413,8 @@ def healthy_onsets_all(models, cals, rec, scan=(), params=None, inside=None,
     at each of those vectors (``onsets_extra``, one row per vector). ``inside``:
     trajectory ids (those within the fit's trained range of contexts), whose onsets
     per axis and rows are also counted apart (``onsets_inside``, ``rows_inside``).
-    Under an on-delay or latching each model runs through :func:`healthy_onsets` (one
-    Detector per factor; no ``inside`` counts, no ``extra``)."""
+    Under latching each model runs through :func:`healthy_onsets` (one Detector per
+    factor; no ``inside`` counts, no ``extra``)."""
     params = params or AlarmParams()
     extra = extra or {}
     if not _vectorised(params):

@@ -177,10 +177,10 @@ def test_set_refuses_unknown_keys_and_bad_values(pair, word):
         zb.fit_config_of([pair])
 
 
-def _onsets_by_next_state(ratio, t, clear, off):
+def _onsets_by_next_state(ratio, t, clear, off, on=0.0):
     from pwmp.models.core.alarms import AlarmParams, AxisAlarmState, Condition, next_state
 
-    params = AlarmParams(off_delay=off, clear_ratio=clear)
+    params = AlarmParams(off_delay=off, clear_ratio=clear, on_delay=on)
     st, n = AxisAlarmState(), 0
     for r, ti in zip(ratio, t):
         new = next_state(st, float(r), float(ti), params)
@@ -197,22 +197,29 @@ def test_off_delay_onsets_follow_the_alarm_transition_table(seed):
     ratio = np.abs(np.cumsum(rng.normal(0, 0.15, 3000))) % 1.6
     ratio[rng.random(ratio.size) < 0.05] = np.nan
     t = np.arange(ratio.size) * 0.004
-    for clear, off in ((0.95, 0.1), (0.8, 0.5), (0.95, 3.0)):
-        want = _onsets_by_next_state(ratio, t, clear, off)
+    for clear, off, on in ((0.95, 0.1, 0.0), (0.8, 0.5, 0.0), (0.95, 3.0, 0.0),
+                           (0.95, 3.0, 0.05), (0.8, 0.0, 0.02), (0.95, 0.5, 0.02)):
+        want = _onsets_by_next_state(ratio, t, clear, off, on)
         # in one call, and in pieces with the state carried across them
-        n, _ = zs.off_delay_onsets(ratio, t, clear, off)
+        n, _ = zs.off_delay_onsets(ratio, t, clear, off, on_delay=on)
         state, total = zs.NORMAL_STATE, 0
         for part in np.array_split(np.arange(ratio.size), 7):
-            k, state = zs.off_delay_onsets(ratio[part], t[part], clear, off, state)
+            k, state = zs.off_delay_onsets(ratio[part], t[part], clear, off, state,
+                                           on_delay=on)
             total += k
-        assert want > 0 and n == want and total == want
+        assert want > 0 and n == want and total == want, (clear, off, on)
+    # an on-delay only ever removes onsets
+    assert (_onsets_by_next_state(ratio, t, 0.8, 0.0, 0.02)
+            < _onsets_by_next_state(ratio, t, 0.8, 0.0))
 
 
-def test_false_alarm_counts_under_an_off_delay_equal_the_detectors(calibrated_oracle):
+@pytest.mark.parametrize("on_delay", [0.0, 0.2])
+def test_false_alarm_counts_under_an_off_delay_equal_the_detectors(calibrated_oracle,
+                                                                   on_delay):
     from pwmp.models.core.alarms import AlarmParams
 
     s, cals, rec = calibrated_oracle
-    params = AlarmParams(off_delay=0.5, clear_ratio=0.95)
+    params = AlarmParams(off_delay=0.5, clear_ratio=0.95, on_delay=on_delay)
     fast = zs.healthy_onsets(s, cals, rec, params, factors=(0.2, 0.5))
     for f, row in zip((0.2, 0.5), fast["onsets_at"]):
         alone = zs.healthy_onsets(s, zs.scaled(cals, [f] * 4), rec, params,
@@ -241,3 +248,15 @@ def test_kinematics_gives_arms_their_urdf_and_leaves_scaras_alone():
     assert cfg.th == base.th and cfg.calibration == base.calibration
     assert robot_fit_config(scara, on) is base
     assert robot_fit_config(arm, argparse.Namespace(fit_config=base, kinematics=False)) is base
+
+
+def test_alarm_overrides_the_alarm_params_and_refuses_bad_ones():
+    from pwmp.models.core.alarms import AlarmParams
+
+    assert zb.alarm_params_of([]) == AlarmParams()
+    p = zb.alarm_params_of(["on_delay=0.5", "clear_ratio=0.9"])
+    assert (p.on_delay, p.clear_ratio, p.off_delay) == (0.5, 0.9, AlarmParams().off_delay)
+    for pair, word in (("on_delay", "KEY=VALUE"), ("nope=1", "unknown AlarmParams"),
+                       ("on_delay=x", "on_delay=x"), ("on_delay=-1", "delays must be")):
+        with pytest.raises(ValueError, match=word):
+            zb.alarm_params_of([pair])
