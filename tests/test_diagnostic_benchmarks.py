@@ -111,3 +111,22 @@ def test_the_feature_error_report_gives_ratios_to_the_exact_motion():
     row = next(line for line in text.splitlines() if line.startswith("| ur5-1 (250, 15)"))
     assert row.startswith("| ur5-1 (250, 15) | 2.00, 2.00 | 3.00, 3.00 |")
     assert row.endswith("| 1.010–1.020 |")
+
+
+def test_the_tradeoff_pools_every_robot_of_a_run():
+    """benchmarks/zoo_tradeoff.py: detected over excited and onsets over hours summed
+    over the robots; a model one robot lacks is not pooled; the σ variant is no rule."""
+    from zoo_tradeoff import pooled, rules_of
+
+    def robot(det, onsets, hours):
+        eps = {f"fitted|{k}|{s:g}": {"detected": det, "excited": 10, "detectable": 0,
+                                     "rel_rate": float("nan")}
+               for k, s in (("relative", 0.1), ("friction", 0.1), ("bias", 0.12))}
+        return {"episodes": eps, "false_alarms": {
+            "fitted": {"onsets": onsets, "hours": hours},
+            "fitted+c:eq2": {"onsets": 0, "hours": hours},
+            "fitted+c:eq2σ": {"onsets": 0, "hours": hours}}}
+    run = [robot(9, 3, 1.0), robot(3, 1, 3.0)]
+    assert pooled(run, "fitted") == (60.0, 1.0, 4, 4.0)    # (27 + 9) of 60
+    assert pooled(run, "oracle") is None
+    assert rules_of(run) == ["eq2"]
