@@ -1,8 +1,9 @@
 """Alarm states kept across restarts: load and restore at start, save after
 transitions (the file format and its atomic write: :mod:`pwmp.agent.state`).
 
-A model that tracks the drives' warm-up also keeps its estimate ŝ: saved at least every
-:data:`WARMUP_SAVE_PERIOD_S` s while rows arrive, and resumed at start when the model's
+A model that tracks the drives' warm-up also keeps its estimate ŝ: saved with the first
+step of new rows once :data:`WARMUP_SAVE_PERIOD_S` s have passed since the last (about
+every 30 s while rows arrive, never while idle), and resumed at start when the model's
 tracker is the same, forgotten over the time the agent was down
 (:meth:`pwmp.models.core.warmup.WarmupTracker.resume`); without it a restart forgets a
 warm shift's friction and the first rows are corrected as if the drives were cold.
@@ -15,6 +16,7 @@ thread (:meth:`StatePersister.run`), which writes; a save never blocks the worke
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from pathlib import Path
@@ -103,10 +105,11 @@ class StatePersister:
         """Resume the saved warm-up estimate, if any and if the model's tracker is the
         same (counted in ``restored_warmup``, or why not in ``errors``)."""
         snap = entry.get("warmup")
-        if snap is None or warmup_snapshot(robot.pipeline) is None:
+        if snap is None or getattr(robot.pipeline, "warmup", None) is None:
             return      # nothing saved, or a model that tracks none: nothing to say
-        saved_at = entry.get("saved_at")
-        age = 0.0 if saved_at is None else max(self._wall() - float(saved_at), 0.0)
+        saved_at = entry.get("saved_at")   # finite or None (state.loads_state)
+        # unknown: NaN, which forgets everything (the drives may have cooled)
+        age = math.nan if saved_at is None else max(self._wall() - saved_at, 0.0)
         try:
             value = resume_warmup(robot.pipeline, snap, age)
         except PwmpError as exc:
@@ -115,8 +118,9 @@ class StatePersister:
                         robot.cfg.name, exc)
             return
         robot.counters.restored_warmup = True
-        log.info("%s: warm-up estimate restored from %s (saved %.0f s ago, now %.4g)",
-                 robot.cfg.name, self.path, age, value)
+        log.info("%s: warm-up estimate restored from %s (saved %s, now %.4g)",
+                 robot.cfg.name, self.path, "at an unknown time" if math.isnan(age)
+                 else f"{age:.0f} s ago", value)
 
     def offer(self, worker: AgentWorker, final: bool = False) -> None:
         """After a worker step: queue the current states for saving when one changed,
@@ -127,8 +131,8 @@ class StatePersister:
             return
         dirty = worker.take_dirty()
         now = self._clock()
-        rows = [s["n_rows"] for s in map(warmup_snapshot, (r.pipeline for r in
-                                                            worker.robots)) if s]
+        rows = [w.n_rows for w in (getattr(r.pipeline, "warmup", None)
+                                   for r in worker.robots) if w is not None]
         warm_due = bool(rows) and rows != self._warm_rows and (
             final or self._warm_offered is None
             or now - self._warm_offered >= self.warmup_period)

@@ -239,7 +239,10 @@ class AgentRuntime:
         self._shared.undeclare(_undeclare)   # channels, not callbacks: safe after
         self._out.close(timeout)             # after every queued output
         if self._worker is not None and not self._worker.is_alive():
-            self._persister.offer(self.worker, final=True)   # the last warm-up
+            try:                                  # the last warm-up estimate
+                self._persister.offer(self.worker, final=True)
+            except Exception:                     # never keeps stop() from finishing
+                log.exception("final state document not built")
         self._persister.wake()
         for thread in self._threads:
             thread.join(timeout)

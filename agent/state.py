@@ -34,6 +34,7 @@ it ignore the key.
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 import time
@@ -126,7 +127,8 @@ def restore_states(pipeline, axes: list[dict], where: str = "<state>") -> None:
 def loads_state(data: bytes, where: str = "<state>") -> dict[str, dict]:
     """Parse a state document; returns ``{robot_key: {"model_id", "n_axes", "axes",
     "warmup", "saved_at"}}`` (``warmup`` None when not saved, checked by the pipeline
-    that resumes it; ``saved_at`` the document's, None when missing).
+    that resumes it; ``saved_at`` the document's, None when missing or not a finite
+    number).
 
     Raises
     ------
@@ -148,8 +150,13 @@ def loads_state(data: bytes, where: str = "<state>") -> dict[str, dict]:
     robots = doc.get("robots")
     if not isinstance(robots, dict):
         raise StateFileError(where, "'robots' must be a map")
-    saved_at = doc.get("saved_at")
-    if isinstance(saved_at, bool) or not isinstance(saved_at, int | float):
+    saved_at = doc.get("saved_at")      # a number that is a time, or unknown (None)
+    try:
+        saved_at = (float(saved_at) if isinstance(saved_at, int | float)
+                    and not isinstance(saved_at, bool) else None)
+    except OverflowError:               # an integer beyond any float
+        saved_at = None
+    if saved_at is not None and not math.isfinite(saved_at):
         saved_at = None
     out = {}
     for key, entry in robots.items():

@@ -124,7 +124,7 @@ def _docs_quoted(zoo_args):
         ("zoo.md", r"`SEEDS\[\"commission\"\]` = (\d+)", (zr.SEEDS["commission"],)),
         ("zoo.md", r"`--commission-max-rows` \(its cap, default ([\d.]+) M\)",
          (zoo_args.commission_max_rows / 1e6,)),
-        ("agent.md", r"written at least every (\d+) s while rows arrive\s+"
+        ("agent.md", r"written about every (\d+) s while rows arrive, no more often\s+"
          r"\(`persist\.WARMUP_SAVE_PERIOD_S`\)", (int(WARMUP_SAVE_PERIOD_S),)),
         ("agent.md", r"f = exp\(−down/(\d+) s\)", (int(WARMUP_TIME_CONSTANT_S),)),
     ]

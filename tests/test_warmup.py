@@ -437,15 +437,28 @@ def test_a_snapshot_resumes_the_same_estimate_and_a_gap_forgets_it():
     (dict(b=float("nan")), "b finite"),
     (dict(n_rows=True), "n_rows a count"),
     (dict(N="x"), "bad field"),
+    (dict(N=10 ** 400), "bad field"),          # an integer beyond any float
 ])
 def test_a_snapshot_that_does_not_fit_is_refused_in_one_line(change, match):
     tr = _tracker()
     snap = tr.snapshot(tr.state(0.004)) | change
     with pytest.raises(PwmpError, match=match):
         tr.resume(snap, 0.004)
+
+
+def test_a_snapshot_of_another_tracker_or_an_overflowed_estimate():
+    tr = _tracker()
     with pytest.raises(PwmpError, match="another fit"):     # other directions
         _tracker(directions=((0.5, -1.0), (2.5,))).resume(tr.snapshot(tr.state(0.004)),
                                                            0.004)
+    st = tr.state(0.004)
+    st.b = math.inf                             # an absurd torque overflowed the sums
+    assert tr.snapshot(st) is None
+    st = tr.state(0.004)
+    st.track(np.ones((3, 2)), np.full((3, 2), 0.5), tr.weights)
+    for age in (math.nan, math.inf):            # an unknown time down: start afresh
+        back = tr.resume(tr.snapshot(st), 0.004, age)
+        assert back.value == 0.0 and back.N == tr.state(0.004).N and back.n_rows == 3
 
 
 def test_a_pipeline_resumed_from_a_snapshot_continues_the_estimate(arm):
@@ -553,6 +566,22 @@ def test_the_agent_saves_the_estimate_and_resumes_it_after_a_restart(arm, tmp_pa
     assert again.robots[0].counters.restored_axes == arm.model.n_axes
     assert not loader.errors
 
+    # a save time that is no time (hand-edited, foreign): resumed as from long ago
+    import json as json_mod
+    raw = json_mod.loads(path.read_text())
+    for bad in ("Infinity", "NaN", "1" + "0" * 400, '"12:00"'):
+        text = json_mod.dumps(raw).replace(f'"saved_at": {raw["saved_at"]}',
+                                           f'"saved_at": {bad}')
+        assert bad in text
+        path.write_text(text)
+        fresh = _agent_worker(tmp_path / "arm.pwmp")
+        loader = StatePersister(path)
+        loader.restore(fresh.robots[0], loader.load())
+        assert fresh.robots[0].pipeline.warmup.value == 0.0, bad
+        assert fresh.robots[0].counters.restored_axes == arm.model.n_axes
+        assert not loader.errors
+    path.write_text(json_mod.dumps(raw))
+
     doc = state_file.load_state(path)
     entry = doc["robots/r1"]
     entry["warmup"] = entry["warmup"] | {"tracker": "0" * 16}
@@ -566,6 +595,46 @@ def test_the_agent_saves_the_estimate_and_resumes_it_after_a_restart(arm, tmp_pa
     assert third.robots[0].counters.restored_axes == arm.model.n_axes
     assert loader.errors == ["warm-up: warm-up estimate of another fit (its tracker "
                              "differs)"]
+
+
+def test_the_last_estimate_is_offered_at_stop_and_an_overflowed_one_is_left_out(
+        arm, tmp_path):
+    """``offer(final=True)`` (the agent's stop) writes the estimate of rows seen within
+    the period; an estimate whose sums overflowed is left out of the file and the
+    alarm states are still written."""
+    from pwmp.agent import state as state_file
+    from pwmp.agent.persist import StatePersister
+    from pwmp.models.core.modelfile import save_model
+
+    save_model(arm.model, tmp_path / "arm.pwmp")
+    path = tmp_path / "agent-state.json"
+    worker = _agent_worker(tmp_path / "arm.pwmp")
+    pipe = worker.robots[0].pipeline
+    one = arm.test.select_trajectories([arm.test.trajectory_ids()[0]])
+    dt = arm.model.features.dt
+    clock = [0.0]
+    saver = StatePersister(path, clock=lambda: clock[0])
+    pipe.update(np.arange(800) * dt, one.q[:800], one.tau[:800])
+    saver.offer(worker)
+    saver.flush()
+    pipe.update(np.arange(800, 1600) * dt, one.q[800:1600], one.tau[800:1600])
+    clock[0] += 1.0
+    saver.offer(worker)                       # within the period: nothing
+    saver.flush()
+    assert state_file.load_state(path)["robots/r1"]["warmup"]["n_rows"] < \
+        pipe.warmup.n_rows
+    saver.offer(worker, final=True)
+    saver.flush()
+    assert state_file.load_state(path)["robots/r1"]["warmup"]["n_rows"] == \
+        pipe.warmup.n_rows
+    pipe.warmup.b = math.inf
+    pipe.update(np.arange(1600, 1700) * dt, one.q[1600:1700], one.tau[1600:1700])
+    saver.offer(worker, final=True)
+    saver.flush()
+    assert saver.saves == 3 and not saver.errors
+    saved = state_file.load_state(path)["robots/r1"]
+    assert "warmup" not in saved or saved["warmup"] is None
+    assert len(saved["axes"]) == arm.model.n_axes
 
 
 def test_a_reload_carries_the_estimate_to_a_model_with_the_same_tracker(arm, tmp_path):

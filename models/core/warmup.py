@@ -33,6 +33,7 @@ import hashlib
 import json
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -117,36 +118,45 @@ class WarmupTracker:
     def digest(self) -> str:
         """A short hash of the fitted part: two models whose estimates mean the same
         coordinate (a recalibrated η, a new id) share it."""
+        return self._digest
+
+    @cached_property
+    def _digest(self) -> str:
         text = json.dumps(self.to_dict(), sort_keys=True, allow_nan=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
-    def snapshot(self, state: WarmupState) -> dict:
+    def snapshot(self, state: WarmupState) -> dict | None:
         """``state`` as a plain map with this tracker's :meth:`digest` (what the agent
-        saves and carries over a model reload)."""
-        return {"tracker": self.digest(), "N": float(state.N), "b": float(state.b),
-                "n_rows": int(state.n_rows)}
+        saves and carries over a model reload); None when N or b is not finite (an
+        absurd torque overflowed the sums): nothing worth keeping, nor writable."""
+        N, b = float(state.N), float(state.b)
+        if not (math.isfinite(N) and math.isfinite(b)):
+            return None
+        return {"tracker": self.digest(), "N": N, "b": b, "n_rows": int(state.n_rows)}
 
     def resume(self, snap: dict, dt: float, age_s: float = 0.0) -> WarmupState:
         """The estimate of :meth:`snapshot` ``snap`` after ``age_s`` seconds without
         rows, forgotten over the gap as the recursion forgets, towards a new
         estimate's prior N_0: with f = exp(−age/τ_w), N = f·N_s + (1 − f)·N_0 and
         b = f·b_s. So a restart of a few seconds keeps ŝ, one of hours starts afresh
-        (the drives cooled). Raises PwmpError naming why ``snap`` does not fit."""
+        (the drives cooled); an unknown age (NaN, inf) starts afresh. ``n_rows`` is
+        the saved count. Raises PwmpError naming why ``snap`` does not fit."""
         if not isinstance(snap, dict):
             raise PwmpError("warm-up estimate: not a map")
         if snap.get("tracker") != self.digest():
             raise PwmpError("warm-up estimate of another fit (its tracker differs)")
         try:
             N, b, n = float(snap["N"]), float(snap["b"]), snap["n_rows"]
-        except (KeyError, TypeError, ValueError) as exc:
+            age = float(age_s)
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
             raise PwmpError(f"warm-up estimate: bad field ({exc})") from None
         if not (math.isfinite(N) and N >= 0 and math.isfinite(b)) \
                 or isinstance(n, bool) or not isinstance(n, int) or n < 0:
             raise PwmpError("warm-up estimate: N must be >= 0, b finite and "
                             "n_rows a count")
         out = self.state(dt)
-        f = math.exp(-max(float(age_s), 0.0) / self.time_constant_s) \
-            if math.isfinite(float(age_s)) else 0.0
+        # an unknown age (NaN) or an infinite one forgets everything
+        f = math.exp(-max(age, 0.0) / self.time_constant_s) if math.isfinite(age) else 0.0
         out.N, out.b, out.n_rows = f * N + (1.0 - f) * out.N, f * b, n
         return out
 
