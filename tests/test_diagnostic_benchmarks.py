@@ -120,13 +120,15 @@ def test_the_tradeoff_pools_every_robot_of_a_run():
 
     def robot(det, onsets, hours):
         eps = {f"fitted|{k}|{s:g}": {"detected": det, "excited": 10, "detectable": 0,
-                                     "rel_rate": float("nan")}
+                                     "rel_rate": float("nan"), "loc_ok": det - 1,
+                                     "loc_n": det}
                for k, s in (("relative", 0.1), ("friction", 0.1), ("bias", 0.12))}
         return {"episodes": eps, "false_alarms": {
             "fitted": {"onsets": onsets, "hours": hours},
             "fitted+c:eq2": {"onsets": 0, "hours": hours},
             "fitted+c:eq2σ": {"onsets": 0, "hours": hours}}}
     run = [robot(9, 3, 1.0), robot(3, 1, 3.0)]
-    assert pooled(run, "fitted") == (60.0, 1.0, 4, 4.0)    # (27 + 9) of 60
+    # (27 + 9) of 60 detected; (24 + 6) of the 36 localised
+    assert pooled(run, "fitted") == (60.0, 1.0, 4, 4.0, pytest.approx(100 * 30 / 36))
     assert pooled(run, "oracle") is None
     assert rules_of(run) == ["eq2"]
