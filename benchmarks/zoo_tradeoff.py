@@ -24,11 +24,12 @@ from zoo_report import PAPER, _ep
 BASES = (("fitted", "-"), ("oracle", ":"))
 
 
-def pooled(results, model) -> tuple[float, float, int, float, float] | None:
-    """(paper faults detected %, false alarms per hour, onsets, hours, localised %) of
-    ``model`` over the robots of one run (localised: of the detected paper-fault
-    episodes, those localised to the faulty axis); None when a robot lacks it."""
-    d = e = on = ok = n = 0
+def pooled(results, model) -> tuple[float, float, int, float, float, float] | None:
+    """(paper faults detected %, false alarms per hour, onsets, hours, localised %,
+    λ_r 5 % detected %) of ``model`` over the robots of one run (localised: of the
+    detected paper-fault episodes, those localised to the faulty axis); None when a
+    robot lacks it."""
+    d = e = on = ok = n = d5 = e5 = 0
     hours = 0.0
     for r in results:
         fa = r.get("false_alarms", {}).get(model)
@@ -39,9 +40,13 @@ def pooled(results, model) -> tuple[float, float, int, float, float] | None:
         for kind, size in PAPER:
             s = r.get("episodes", {}).get(f"{model}|{kind}|{size:g}", {})
             ok, n = ok + s.get("loc_ok", 0), n + s.get("loc_n", 0)
+        r5, e5r, _, _ = _ep(r, model, (("relative", 0.05),))
+        d5, e5 = d5 + r5, e5 + e5r
     if not e or not hours:
         return None
-    return 100.0 * d / e, on / hours, on, hours, (100.0 * ok / n if n else float("nan"))
+    nan = float("nan")
+    return (100.0 * d / e, on / hours, on, hours, 100.0 * ok / n if n else nan,
+            100.0 * d5 / e5 if e5 else nan)
 
 
 def rules_of(results) -> list[str]:
@@ -74,7 +79,8 @@ def main() -> int:
             p.error(f"{path}: {exc}")
     lines = [f"`python benchmarks/zoo_tradeoff.py {' '.join(sys.argv[1:])}`", "",
              "Pooled over each run's robots: paper faults detected % / false alarms per "
-             "hour (onsets in hours) / localised % of the detected.", "",
+             "hour (onsets in hours) / localised % of the detected / λ_r 5 % detected %.",
+             "",
              "| run | model | fit's η | " + " | ".join(f"η re-set: {r}" for r in
                                                      rules_of(runs[0])) + " |",
              "|---|---|---|" + "---|" * len(rules_of(runs[0]))]
@@ -87,7 +93,7 @@ def main() -> int:
             pts = [pooled(results, base)] + [pooled(results, f"{base}+c:{r}")
                                              for r in rules]
             cells = ["–" if q is None else f"{q[0]:.0f} / {q[1]:.2g} ({q[2]} in "
-                     f"{q[3]:.1f} h) / {q[4]:.1f}" for q in pts]
+                     f"{q[3]:.1f} h) / {q[4]:.1f} / {q[5]:.0f}" for q in pts]
             lines.append(f"| {label} | {base} | " + " | ".join(cells) + " |")
             xy = sorted((max(q[1], 0.05), q[0]) for q in pts[1:] if q is not None)
             if xy:

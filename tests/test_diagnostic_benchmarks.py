@@ -6,6 +6,7 @@ moving mean they score, the share of variance a term explains and the report of
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -129,6 +130,8 @@ def test_the_tradeoff_pools_every_robot_of_a_run():
             "fitted+c:eq2σ": {"onsets": 0, "hours": hours}}}
     run = [robot(9, 3, 1.0), robot(3, 1, 3.0)]
     # (27 + 9) of 60 detected; (24 + 6) of the 36 localised
-    assert pooled(run, "fitted") == (60.0, 1.0, 4, 4.0, pytest.approx(100 * 30 / 36))
+    got = pooled(run, "fitted")
+    assert got[:4] == (60.0, 1.0, 4, 4.0) and got[4] == pytest.approx(100 * 30 / 36)
+    assert math.isnan(got[5])                      # no relative 5 % episodes here
     assert pooled(run, "oracle") is None
     assert rules_of(run) == ["eq2"]
