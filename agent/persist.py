@@ -22,7 +22,8 @@ import time
 from pathlib import Path
 
 from pwmp.agent import state as state_file
-from pwmp.agent.worker import AgentWorker, RobotSlot, resume_warmup, warmup_snapshot
+from pwmp.agent.worker import (AgentWorker, RobotSlot, resume_warmup, warmup_estimate,
+                               warmup_snapshot)
 from pwmp.models.core.errors import PwmpError
 
 log = logging.getLogger("pwmp.agent")
@@ -105,7 +106,7 @@ class StatePersister:
         """Resume the saved warm-up estimate, if any and if the model's tracker is the
         same (counted in ``restored_warmup``, or why not in ``errors``)."""
         snap = entry.get("warmup")
-        if snap is None or getattr(robot.pipeline, "warmup", None) is None:
+        if snap is None or warmup_estimate(robot.pipeline) is None:
             return      # nothing saved, or a model that tracks none: nothing to say
         saved_at = entry.get("saved_at")   # finite or None (state.loads_state)
         # unknown: NaN, which forgets everything (the drives may have cooled)
@@ -131,8 +132,8 @@ class StatePersister:
             return
         dirty = worker.take_dirty()
         now = self._clock()
-        rows = [w.n_rows for w in (getattr(r.pipeline, "warmup", None)
-                                   for r in worker.robots) if w is not None]
+        rows = [w.n_rows for w in (warmup_estimate(r.pipeline) for r in worker.robots)
+                if w is not None]
         warm_due = bool(rows) and rows != self._warm_rows and (
             final or self._warm_offered is None
             or now - self._warm_offered >= self.warmup_period)

@@ -13,7 +13,7 @@ from dataclasses import dataclass, fields
 
 from pwmp.agent import wire
 from pwmp.agent.counters import AXIS_BASE, INPUTS, RobotCounters
-from pwmp.agent.worker import AgentWorker
+from pwmp.agent.worker import AgentWorker, warmup_estimate
 
 
 class _Section:
@@ -136,7 +136,7 @@ class WarmupStatus(_Section):
 
     @classmethod
     def of(cls, pipeline) -> WarmupStatus | None:
-        state = getattr(pipeline, "warmup", None)
+        state = warmup_estimate(pipeline)
         return None if state is None else cls(float(state.value), int(state.n_rows))
 
 

@@ -138,6 +138,12 @@ def state_body(state: Any) -> dict:
     return body
 
 
+def warmup_estimate(pipeline):
+    """The pipeline's warm-up estimate (:class:`pwmp.models.core.warmup.WarmupState`),
+    None for a model that tracks none or a pipeline without the notion."""
+    return getattr(pipeline, "warmup", None)
+
+
 def warmup_snapshot(pipeline) -> dict | None:
     """The pipeline's warm-up estimate as a plain map, None without one
     (:meth:`pwmp.models.core.pipeline.RobotPipeline.warmup_snapshot`)."""
@@ -159,7 +165,7 @@ def carry_warmup(name: str, old, new) -> bool:
     track the same one (a model recalibrated by ``pwmp calibrate`` does); logged
     either way, returns whether it was carried."""
     snap = warmup_snapshot(old)
-    if snap is None or warmup_snapshot(new) is None:
+    if snap is None or warmup_estimate(new) is None:
         return False
     try:
         value = resume_warmup(new, snap)

@@ -235,7 +235,7 @@ def off_delay_onsets(ratio: np.ndarray, t: np.ndarray, clear_ratio: float,
     since, run0 = _run_start_times(low, tt, carried if mode == 2 else None)
     ok = low & (tt - since >= off_delay - TIME_TOLERANCE)
     if on_delay > 0.0:    # PENDING: a high run long enough activates (once NORMAL)
-        h_since, h_run0 = _run_start_times(high, tt, carried if mode == 3 else None)
+        h_since, _ = _run_start_times(high, tt, carried if mode == 3 else None)
         fire = high & (tt - h_since >= on_delay - TIME_TOLERANCE)
     else:
         fire = high
@@ -255,7 +255,7 @@ def off_delay_onsets(ratio: np.ndarray, t: np.ndarray, clear_ratio: float,
                 break
             active, pos = False, int(oks[k]) + 1
     if not active:
-        if on_delay > 0.0 and high[-1] and h_run0[-1] >= pos:   # still PENDING
+        if on_delay > 0.0 and high[-1]:   # a high run not yet long enough: PENDING
             return onsets, (3, float(h_since[-1]))
         return onsets, NORMAL_STATE
     if low[-1] and run0[-1] > last_on:  # still below the clear ratio: CLEARING

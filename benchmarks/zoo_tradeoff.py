@@ -18,7 +18,7 @@ import json
 import sys
 
 from _common import OUT, log
-from zoo_report import PAPER, _ep
+from zoo_report import PAPER, _ep, commissioned
 
 #: what each run is drawn with: the fitted model, the oracle on the features
 BASES = (("fitted", "-"), ("oracle", ":"))
@@ -52,11 +52,10 @@ def pooled(results, model) -> tuple[float, float, int, float, float, float] | No
 def rules_of(results) -> list[str]:
     """The commissioning rules the run scored, in the order first met."""
     out = []
-    for r in results:
-        for name in r.get("false_alarms", {}):
-            rule = name.split("+c:", 1)[1] if "+c:" in name else None
-            if rule and "σ" not in rule and rule not in out:
-                out.append(rule)
+    for name in commissioned(results):
+        rule = name.split("+c:", 1)[1]
+        if "σ" not in rule and rule not in out:
+            out.append(rule)
     return out
 
 
