@@ -52,7 +52,7 @@ from pwmp.models.core.calibration import CalibrationConfig, calibrate_model
 from pwmp.models.core.noise import NoiseScale
 from pwmp.models.core.polyset import min_candidate
 from pwmp.models.fit import autotune as at
-from pwmp.models.fit.fitting import training_matrix
+from pwmp.models.fit.fitting import domain_pads, training_matrix
 from pwmp.models.sim.zoo import robot
 from zoo_benchmark import TRUTHS, fit_config_or_exit, robot_fit_config, simulated
 from zoo_episodes import calibration_split, fit_measured
@@ -272,9 +272,10 @@ def fitted(fit_rec, args, name, cfg):
         model, info = fit_measured(fit_rec, cfg, f"{name} defaults")
         if path is not None and model is not None:
             path.write_bytes(dumps(model)[0])
-    if args.domain_pad is not None:   # the fit's pad is 5 % of the range on each side
-        span = (model.x_hi - model.x_lo) / 1.1
-        lo, hi = model.x_lo + 0.05 * span, model.x_hi - 0.05 * span
+    if args.domain_pad is not None:   # the training range, without the fit's pads
+        pads = domain_pads(cfg, model.n_axes)
+        span = (model.x_hi - model.x_lo) / (1 + 2 * pads)
+        lo, hi = model.x_lo + pads * span, model.x_hi - pads * span
         model.x_lo, model.x_hi = lo - args.domain_pad * span, hi + args.domain_pad * span
     stored = model.axes[0].calibration.config
     if cal.folds < 2 and (cal.resolved(model.features.dt) != stored

@@ -35,7 +35,8 @@ from pwmp.models.core.records import CalibrationConfig
 from pwmp.models.fit.fitting import fit_model
 from pwmp.models.sim.oracle import OracleModel
 from residual_budget_benchmark import _exact_parts
-from zoo_dev_fit import development_fit, false_alarm_chunk, moving_mean, diagnostic_main
+from zoo_dev_fit import (development_fit, diagnostic_main, false_alarm_chunk, moving_mean,
+                         ratio_cell)
 
 CASES = ("default", "warm known", "load known", "both known")
 
@@ -95,8 +96,7 @@ def report(results, cmd):
              "|---|" + "---|" * len(CASES)]
     for r in results:
         lines.append(f"| {r['robot']} ({r['rate_hz']:g}, {r['n_tools']}) | " + " | ".join(
-            " ".join(f"{v:.2f}" for v in r["ratio"][c]) + f" [{np.mean(r['ratio'][c]):.2f}]"
-            for c in CASES) + " |")
+            ratio_cell(r["ratio"][c]) for c in CASES) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -352,10 +352,13 @@ class Phases:
 
 
 #: η rules of the commissioning shift (``--commission-hours``), label -> overrides of
-#: the fit's CalibrationConfig: eq. (2) as fitted, and the largest healthy M of the
-#: shift (trajmax, q 1) bare and with a margin
+#: the fit's CalibrationConfig: eq. (2) as fitted, the largest healthy M of the shift
+#: (trajmax, q 1) bare and with a margin, and healthy alarm onsets per hour and axis
+#: from the tail of M (rate: 0.015 is about issue 12's 0.1 per hour of a 6-7 axis arm)
 COMMISSION_RULES = {"eq2": {}, "max": {"method": "trajmax", "quantile": 1.0},
-                    "max1.25": {"method": "trajmax", "quantile": 1.0, "margin": 1.25}}
+                    "max1.25": {"method": "trajmax", "quantile": 1.0, "margin": 1.25},
+                    "rate0.015": {"method": "rate", "rate_per_hour": 0.015},
+                    "rate0.15": {"method": "rate", "rate_per_hour": 0.15}}
 
 
 def commissioned_factors(bot, motion, models, cals, cal_cfg, args, dur):

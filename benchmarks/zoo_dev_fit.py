@@ -58,6 +58,11 @@ def moving_mean(e: np.ndarray, T: int) -> np.ndarray:
     return (c[T:] - c[:-T]) / T
 
 
+def ratio_cell(values) -> str:
+    """A report cell of per-axis ratios and their mean in brackets: "1.00 3.00 [2.00]"."""
+    return " ".join(f"{x:.2f}" for x in values) + f" [{np.mean(values):.2f}]"
+
+
 def diagnostic_main(doc: str, script: str, stem: str, robots: str, run_robot, report,
                     options=None) -> None:
     """The command line of a development diagnostic: ``--robots`` (default ``robots``),

@@ -11,7 +11,7 @@ from pwmp.cli._args import interval, positive_float, positive_int
 #: command-line destination -> CalibrationConfig field (only those given are passed)
 _RULE_FIELDS = {"fa": "fa", "r": "r", "window": "window", "window_s": "window_s",
                 "metric": "metric", "eta_method": "method", "quantile": "quantile",
-                "margin": "margin"}
+                "margin": "margin", "rate_per_hour": "rate_per_hour"}
 
 
 def add_eta_rule_arguments(group, own: bool = False) -> None:
@@ -35,8 +35,10 @@ def add_eta_rule_arguments(group, own: bool = False) -> None:
                        "recording's rate (overrides --window)")
     group.add_argument("--eta-method", choices=ETA_METHODS,
                        help="rule for η: eq2 (eq. 2 with --fa, --r), quantile (--margin "
-                       "× the --quantile of M) or trajmax (--margin × the --quantile of "
-                       "the per-trajectory maxima of M)" + default(d.method))
+                       "× the --quantile of M), trajmax (--margin × the --quantile of "
+                       "the per-trajectory maxima of M) or rate (--rate-per-hour "
+                       "healthy alarms per hour, from the tail of M's exceedances: "
+                       "an hour or more of healthy data)" + default(d.method))
     group.add_argument("--fa", type=interval(0.0, 1.0, "(]"), metavar="FA",
                        help="false-alarm level FA of eq. (2)" + default(f"{d.fa:g}"))
     group.add_argument("--r", type=positive_int, metavar="R",
@@ -46,6 +48,9 @@ def add_eta_rule_arguments(group, own: bool = False) -> None:
                        + default(f"{d.quantile:g}"))
     group.add_argument("--margin", type=positive_float, metavar="X",
                        help="factor on that quantile" + default(f"{d.margin:g}"))
+    group.add_argument("--rate-per-hour", type=positive_float, metavar="R",
+                       help="rate rule: healthy alarm onsets per hour on each axis "
+                       + default(f"{d.rate_per_hour:g}"))
 
 
 def eta_rule_given(args) -> dict:
@@ -93,8 +98,8 @@ def format_calibration(model) -> str:
             lines.append(f"{a.axis:>4} {'-':>9} {c.unmonitored or c.error or '-'}")
             continue
         e = c.eta
-        rule = (f"eq2 r={e.r}" if e.method == "eq2"
-                else f"{e.method} x{e.margin:g}")
+        rule = (f"eq2 r={e.r}" if e.method == "eq2" else "rate (per h)"
+                if e.method == "rate" else f"{e.method} x{e.margin:g}")
         measured = c.train_false_alarm_rate
         measured = float("nan") if measured is None else measured
         lines.append(f"{a.axis:>4} {e.eta:>9.4g} {rule:>14} {e.fa:>9.4g} "

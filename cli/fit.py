@@ -30,7 +30,8 @@ _CONFIG_FIELDS = ("th", "degree", "library", "urdf", "urdf_joints", "axis_kinds"
                   "solver", "mode", "axes",
                   "seed", "jobs", "max_iter", "n_min", "merge_ratio", "block_s",
                   "context_terms", "shared_parameters", "payload_directions",
-                  "load_friction", "warmup_tracking", "coverage_target")
+                  "load_friction", "warmup_tracking", "coverage_target",
+                  "derivative_domain_pad")
 
 
 def _mode_text(cfg) -> str:
@@ -106,6 +107,8 @@ _int_list = _list_of(positive_int, "integers")
 
 
 def add_arguments(parser) -> None:
+    from pwmp.models.fit.fitting import DOMAIN_PAD, FitConfig
+
     parser.add_argument("data", metavar="DATA", help="healthy recording (CSV[.gz])")
     add_recording_arguments(parser)
     parser.add_argument("-o", "--output", required=True, metavar="MODEL",
@@ -178,6 +181,11 @@ def add_arguments(parser) -> None:
                    help="share of an axis' training rows its polynomials must explain; "
                    "below it th of that axis is raised stepwise "
                    "(pwmp.models.fit.coverage; 0: only warn)")
+    g.add_argument("--derivative-domain-pad", type=non_negative_float, metavar="S",
+                   help="margin of the training domain beyond the training range of "
+                   "q̇ and q̈, a share of each one's span (positions keep "
+                   f"{DOMAIN_PAD:g}; default {FitConfig().derivative_domain_pad:g}): "
+                   "samples beyond it are not monitored")
     g.add_argument("--derivative-window", type=_window, metavar="SECONDS|auto",
                    dest="derivative_window_s",
                    help="span 2h·dt of the derivative stencil in seconds, the same at "

@@ -116,6 +116,11 @@ def _calibration_text(cal, monitored: bool = True) -> str:
     rule = eta["method"]
     if rule == "eq2":
         rule = f"eq. (2), FA {_fmt(eta['fa'], 'g')}, r {_fmt(eta['r'])}"
+    elif rule == "rate" and isinstance(eta.get("tail"), dict):
+        t = eta["tail"]
+        rule = (f"rate {_fmt(eta['fa'], 'g')} alarms/h, tail ξ {_fmt(t.get('xi'), '.3g')} "
+                f"over {_fmt(t.get('clusters'), '.0f')} clusters in "
+                f"{_fmt(t.get('hours'), '.2f')} h")
     parts = [f"η {_fmt(eta['eta'], '.4g')} ({rule})",
              f"metric {metric['name']} window {_fmt(metric['window'])}"]
     fa = cal.get("train_false_alarm_rate")

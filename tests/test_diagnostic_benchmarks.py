@@ -1,5 +1,5 @@
 """Pure pieces of the development diagnostics (benchmarks/stencil_pair_benchmark.py,
-benchmarks/feature_error_benchmark.py,
+benchmarks/feature_error_benchmark.py, benchmarks/model_limit_benchmark.py,
 benchmarks/residual_budget_benchmark.py, benchmarks/auto_directions_benchmark.py): the
 moving mean they score, the share of variance a term explains and the report of
 --auto's payload-direction decisions."""
@@ -135,3 +135,51 @@ def test_the_tradeoff_pools_every_robot_of_a_run():
     assert math.isnan(got[5])                      # no relative 5 % episodes here
     assert pooled(run, "oracle") is None
     assert rules_of(run) == ["eq2"]
+
+
+def test_a_mass_per_row_segment_is_the_models_own_residual(warm_arm):
+    """benchmarks/model_limit_benchmark.py: with every row its own segment the pooled
+    mass is the model's per-row m̂, so e is the model's own; one segment for the whole
+    trajectory pools it (another e, finite where the model's is)."""
+    from model_limit_benchmark import segment_mass_errors
+
+    model, test = warm_arm.model, warm_arm.test
+    sub = test.select_trajectories(test.trajectory_ids()[:1])
+    X, valid = model.features.transform(sub)
+    X, tau = X[valid], sub.tau[valid]
+    own = np.column_stack([c[:, 0] for c in model.candidate_errors(X, tau)])
+    per_row = segment_mass_errors(model, X, tau, np.arange(X.shape[0]))
+    np.testing.assert_allclose(per_row, own, rtol=1e-9, atol=1e-12)
+    pooled = segment_mass_errors(model, X, tau, np.zeros(X.shape[0], dtype=int))
+    assert np.isfinite(pooled[np.isfinite(own)]).all()
+    assert not np.allclose(pooled[np.isfinite(own)], own[np.isfinite(own)])
+    assert model.payload.__class__.__name__ == "PayloadRange"   # put back
+
+
+def test_exact_rows_give_the_truth_of_whole_trajectories(warm_arm):
+    from model_limit_benchmark import ExactRows
+
+    rec, truth, spec = warm_arm.rec, warm_arm.truth, warm_arm.model.features
+    exact = ExactRows(spec, rec, truth)
+    ids = rec.trajectory_ids()[[1, 3]]
+    sub = rec.select_trajectories(ids)
+    X, valid = exact.transform(sub)
+    rows = np.isin(rec.trajectory, ids)
+    np.testing.assert_array_equal(X[:, :rec.n_axes], truth.q[rows])
+    np.testing.assert_array_equal(X[:, 2 * rec.n_axes:], truth.qdd[rows])
+    np.testing.assert_array_equal(valid, spec.transform(sub)[1])
+    assert exact.half_width == spec.half_width and exact.torque(sub) is sub.tau
+    with pytest.raises(SystemExit, match="not whole trajectories"):
+        exact.transform(warm_arm.test)
+
+
+def test_the_model_limit_report_gives_each_ratio_and_its_mean():
+    from model_limit_benchmark import VARIANTS
+    from model_limit_benchmark import report as ml_report
+
+    ratio = {v: [1.0 + k, 3.0 + k] for k, v in enumerate(VARIANTS)}
+    text = ml_report([{"robot": "panda-2", "rate_hz": 200.0, "n_tools": 2,
+                       "rms_ratio": ratio, "tail_ratio": ratio}], "cmd")
+    row = next(line for line in text.splitlines() if line.startswith("| panda-2 (200, 2)"))
+    assert row == ("| panda-2 (200, 2) | 1.00 3.00 [2.00] | 2.00 4.00 [3.00] | "
+                   "3.00 5.00 [4.00] | 4.00 6.00 [5.00] |")

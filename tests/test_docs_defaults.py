@@ -110,6 +110,7 @@ def _docs_quoted(zoo_args):
     ``zoo_args``: zoo_benchmark.py's parsed defaults."""
     import pwmp.models.core.model as model_mod
     from pwmp.agent.persist import WARMUP_SAVE_PERIOD_S
+    from pwmp.models.core import threshold
     from pwmp.models.core.calibration import NOISE_MIN_WINDOWS
     from pwmp.models.core.warmup import WARMUP_TIME_CONSTANT_S
 
@@ -127,6 +128,15 @@ def _docs_quoted(zoo_args):
         ("agent.md", r"written about every (\d+) s while rows arrive, no more often\s+"
          r"\(`persist\.WARMUP_SAVE_PERIOD_S`\)", (int(WARMUP_SAVE_PERIOD_S),)),
         ("agent.md", r"f = exp\(−down/(\d+) s\)", (int(WARMUP_TIME_CONSTANT_S),)),
+        ("detection.md", r"with (\d+) clusters above it\s+\(`RATE_CLUSTERS`\)",
+         (threshold.RATE_CLUSTERS,)),
+        ("detection.md", r"shape ξ clipped to ±([\d.]+)\)", (threshold.RATE_XI[1],)),
+        ("detection.md", r"`CalibrationConfig\.rate_per_hour`\s+= ([\d.]+) per axis",
+         (CalibrationConfig().rate_per_hour,)),
+        ("detection.md", r"Fewer than (\d+)\s+clusters \(`RATE_MIN_CLUSTERS`\)",
+         (threshold.RATE_MIN_CLUSTERS,)),
+        ("detection.md", r"\(`derivative_domain_pad`, default (\d+) %, as q's `DOMAIN_PAD`\)",
+         (round(100 * FitConfig().derivative_domain_pad),)),
     ]
 
 

@@ -239,7 +239,7 @@ def test_each_axis_is_bounded_by_its_own_features():
 
 
 def test_domain_features_round_trip_and_enter_the_model_id():
-    model, Xn, tau = _model(coef_q2=1e-4)
+    model = _model(coef_q2=1e-4)[0]
     data, id_terms = dumps(model)
     assert loads(data).axes[0].domain_features is None
     model.axes[0].domain_features = (0, 2)
@@ -267,3 +267,39 @@ def test_the_docs_quote_the_code_defaults():
     assert f"`domain_delay` seconds (`AlarmParams`, {delay})" in wire_md
     assert f"`MOSTLY_OUT` = {domain.MOSTLY_OUT:g}" in agent
     assert f"`DOMAIN_IMPORTANCE` ({domain.DOMAIN_IMPORTANCE:g})" in agent
+    from pwmp.models.fit.fitting import DOMAIN_PAD, FitConfig
+
+    assert f"`DOMAIN_PAD` ({100 * DOMAIN_PAD:g} %)" in agent
+    pad = FitConfig().derivative_domain_pad
+    assert (f"(`FitConfig.derivative_domain_pad`,\ndefault {100 * pad:g} %)" in agent)
+
+
+def test_derivative_domain_pad_widens_the_motion_features_only():
+    """FitConfig.derivative_domain_pad: the box on q̇ and q̈ is their training range
+    widened by that share of their span on either side, q keeps DOMAIN_PAD; a row
+    beyond the narrow box is not monitored by the default model and is by the wide one;
+    a negative or non-finite share fails in one line."""
+    from dataclasses import replace
+
+    from pwmp.models.core.errors import PwmpError
+    from pwmp.models.fit.fitting import DOMAIN_PAD, FitConfig, fit_model
+    from pwmp.models.sim.simulate import simulate
+
+    rec = simulate(4, 8.0, seed=3)
+    base = FitConfig(th=0.5, degree=1, jobs=1, max_iter=30)
+    narrow = fit_model(rec, base)
+    wide = fit_model(rec, replace(base, derivative_domain_pad=0.5))
+    n = rec.n_axes
+    assert base.derivative_domain_pad == DOMAIN_PAD
+    np.testing.assert_allclose(wide.x_lo[:n], narrow.x_lo[:n])
+    np.testing.assert_allclose(wide.x_hi[:n], narrow.x_hi[:n])
+    np.testing.assert_allclose((wide.x_hi - wide.x_lo)[n:] / (narrow.x_hi - narrow.x_lo)[n:],
+                               (1 + 2 * 0.5) / (1 + 2 * DOMAIN_PAD))
+    centre = (narrow.x_lo + narrow.x_hi) / 2
+    row = centre.copy()
+    row[n] = narrow.x_hi[n] + 0.1 * (narrow.x_hi[n] - narrow.x_lo[n])   # q̇_1 beyond
+    for model, inside in ((narrow, False), (wide, True)):
+        assert model.in_axis_domain(row[None], model.axes[0]).tolist() == [inside]
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(PwmpError, match="derivative_domain_pad must be a share"):
+            fit_model(rec, replace(base, derivative_domain_pad=bad))

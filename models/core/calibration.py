@@ -36,6 +36,7 @@ from pwmp.models.core.threshold import (
     EtaCalibration,
     eta_eq2,
     eta_quantile,
+    eta_rate,
     eta_trajectory_max,
     false_alarm_rate,
     windowed_metric_over_segments,
@@ -94,6 +95,12 @@ def eta_rule(M: np.ndarray, traj: np.ndarray, cfg: CalibrationConfig) -> EtaCali
         return eta_trajectory_max(_segments(M, traj), cfg.quantile, cfg.margin)
     if cfg.method == "eq2":
         return eta_eq2(M, cfg.fa, cfg.r)
+    if cfg.method == "rate":
+        if not cfg.sample_period:   # a caller's slip, as a window still in seconds
+            raise ValueError("the rate rule needs the sample period: calibrate with "
+                             "CalibrationConfig.resolved(dt)")
+        return eta_rate(_segments(M, traj), cfg.sample_period, cfg.rate_per_hour,
+                        cfg.window)
     raise PwmpError(f"unknown η method {cfg.method!r} (choose from {ETA_METHODS})")
 
 

@@ -37,8 +37,9 @@ def _known(cls, d: Any, what: str, drop: tuple = ()) -> dict:
     return d
 
 
-#: the rules for η: eq. (2), a quantile of M, a quantile of the per-trajectory maxima
-ETA_METHODS = ("eq2", "quantile", "trajmax")
+#: the rules for η: eq. (2), a quantile of M, a quantile of the per-trajectory maxima,
+#: a rate of alarm onsets per hour (the tail of M's exceedances)
+ETA_METHODS = ("eq2", "quantile", "trajmax", "rate")
 
 
 @dataclass(frozen=True)
@@ -46,8 +47,11 @@ class CalibrationConfig:
     """Metric of eq. (1), the rule for η and the healthy data it is computed on.
 
     ``method``: ``"eq2"`` (eq. 2 with ``fa``, ``r``), ``"quantile"`` (``margin`` times
-    the ``quantile`` of M) or ``"trajmax"`` (``margin`` times the ``quantile`` of the
-    per-trajectory maxima of M); see :mod:`pwmp.models.core.threshold`. ``folds``: K of
+    the ``quantile`` of M), ``"trajmax"`` (``margin`` times the ``quantile`` of the
+    per-trajectory maxima of M) or ``"rate"`` (``rate_per_hour`` healthy alarm onsets
+    per hour on the axis, from the tail of M's exceedances: a run of an hour or more,
+    the commissioning's rule; the sample period ``sample_period`` is set by
+    :meth:`resolved`); see :mod:`pwmp.models.core.threshold`. ``folds``: K of
     the cross-fitting (:mod:`pwmp.models.fit.crossfit`: η from the out-of-fold M of
     every trajectory); below 2, one held-out share of the trajectories
     (``FitConfig.calibration_holdout``). ``noise_scale``: divide e by the healthy scale
@@ -68,11 +72,19 @@ class CalibrationConfig:
     margin: float = 1.0
     folds: int = 0
     noise_floor: float = 0.25
+    #: per axis: about 0.1 per hour on a 6- or 7-axis arm, issue 12's one false alarm
+    #: per 10 h of the robot
+    rate_per_hour: float = 0.015
+    sample_period: float = 0.0
 
     def resolved(self, dt: float) -> CalibrationConfig:
         """This config with the window in samples for the sample period ``dt``: itself
         without ``window_s``, else ``window`` = round(``window_s`` / dt) (at least 1)
         and ``window_s`` 0."""
+        if self.method == "rate" and self.sample_period != dt:   # the rule's hours
+            if not (isinstance(dt, int | float) and math.isfinite(dt) and dt > 0):
+                raise PwmpError(f"sample period must be positive, got {dt}")
+            return replace(self, sample_period=float(dt)).resolved(dt)
         try:
             window_s = float(self.window_s)
         except (TypeError, ValueError):
@@ -100,6 +112,8 @@ class CalibrationConfig:
             del d["margin"]
         if d["noise_floor"] == 0.25:   # what a file older than the key used
             del d["noise_floor"]
+        if d["method"] != "rate":      # only the rate rule reads them
+            del d["rate_per_hour"], d["sample_period"]
         return d
 
     @classmethod

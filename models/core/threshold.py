@@ -10,6 +10,9 @@ so the fraction of those same instances with ``M ≥ η`` is at most FA (a distr
 Chebyshev-type bound; on data unlike the training data it is no guarantee, hence
 :func:`false_alarm_rate` to report the measured rate beside the requested one).
 
+A rule in the units an operator counts, alarms per hour, is :func:`eta_rate`: the peaks
+over threshold of M's exceedance clusters, their excess a generalised Pareto tail.
+
 Windows never cross a trajectory: :func:`windowed_metric_over_segments` resets the metric
 between segments. Only numpy is imported: the streaming agent imports this module.
 """
@@ -29,6 +32,8 @@ __all__ = [
     "ThresholdError",
     "eta_eq2",
     "eta_quantile",
+    "eta_rate",
+    "exceedance_peaks",
     "eta_trajectory_max",
     "false_alarm_rate",
     "windowed_metric_over_segments",
@@ -66,6 +71,9 @@ class EtaCalibration:
         never in μ_M); 0 in files older than the field.
     n_trajectories : int or None
         Trajectories whose M entered η (``trajmax``: the number of maxima).
+    tail : dict or None
+        ``rate``: the fitted tail (``u``, ``xi``, ``sigma``, ``clusters`` above u,
+        ``hours`` of valid M); ``fa`` then holds the requested alarms per hour.
     """
 
     method: str
@@ -78,13 +86,14 @@ class EtaCalibration:
     margin: float = 1.0
     n_out_of_domain: int = 0
     n_trajectories: int | None = None
+    tail: dict | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The file's map; the fields added after schema 1 only when they differ from
         what an older file means by their absence (margin 1, no row out of domain)."""
         d = asdict(self)
         for k, absent in (("margin", 1.0), ("n_out_of_domain", 0),
-                          ("n_trajectories", None)):
+                          ("n_trajectories", None), ("tail", None)):
             if d[k] == absent:
                 del d[k]
         return d
@@ -104,6 +113,8 @@ class EtaCalibration:
                 n_out_of_domain=int(d.get("n_out_of_domain", 0)),
                 n_trajectories=(None if d.get("n_trajectories") is None
                                 else int(d["n_trajectories"])),
+                tail=(None if d.get("tail") is None
+                      else {str(k): float(v) for k, v in dict(d["tail"]).items()}),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ThresholdError(f"not an η calibration record: {exc!r}") from None
@@ -214,6 +225,108 @@ def eta_trajectory_max(M_segments: Iterable[np.ndarray], q: float,
     return EtaCalibration("trajmax", 1.0 - q, None, float(m.mean()), None,
                           margin * float(np.quantile(peaks, q)), int(m.size), margin,
                           n_trajectories=int(peaks.size))
+
+
+#: exceedance clusters above the tail's threshold u that :func:`eta_rate` fits on: u is
+#: the highest of :data:`RATE_LEVELS` (quantiles of M) with at least this many
+RATE_CLUSTERS = 20
+#: fewest clusters a tail is fitted on (at the lowest level); fewer: refused
+RATE_MIN_CLUSTERS = 5
+#: the quantiles of the valid M tried for u, highest first
+RATE_LEVELS = (0.999, 0.998, 0.995, 0.99, 0.98, 0.95, 0.9)
+#: bounds on the tail's shape ξ (a short run cannot tell a heavier or a bounded tail)
+RATE_XI = (-0.5, 0.5)
+
+
+def exceedance_peaks(M_segments: Iterable[np.ndarray], u: float, gap: int) -> np.ndarray:
+    """Peaks of the exceedance clusters of M over ``u``: runs of instants with M ≥ u
+    inside one segment, two runs fewer than ``gap`` instants apart one cluster
+    (declustering by runs, the metric's window: the instants of one window are not
+    independent). NaN instants are below ``u``."""
+    peaks = []
+    for seg in M_segments:
+        m = np.asarray(seg, dtype=float).ravel()
+        with np.errstate(invalid="ignore"):
+            idx = np.flatnonzero(m >= u)
+        if idx.size == 0:
+            continue
+        starts = np.concatenate([[0], np.flatnonzero(np.diff(idx) >= gap) + 1])
+        peaks.append(np.maximum.reduceat(m[idx], starts))
+    return np.concatenate(peaks) if peaks else np.zeros(0)
+
+
+def _gpd_pwm(excess: np.ndarray) -> tuple[float, float]:
+    """(ξ, σ) of a generalised Pareto excess by probability-weighted moments (Hosking &
+    Wallis 1987), ξ clipped to :data:`RATE_XI` (σ then refitted to the mean excess)."""
+    y = np.sort(excess)
+    n = y.size
+    a0 = float(y.mean())
+    a1 = float(np.mean((1.0 - (np.arange(1, n + 1) - 0.35) / n) * y))
+    d = a0 - 2.0 * a1
+    xi = -(a0 / d - 2.0) if d > 0 else RATE_XI[1]
+    xi = float(np.clip(xi, *RATE_XI))
+    return xi, max(a0 * (1.0 - xi), 1e-300)   # E[excess] = σ / (1 − ξ)
+
+
+def eta_rate(M_segments: Iterable[np.ndarray], dt: float, rate: float,
+             gap: int) -> EtaCalibration:
+    """η whose expected number of healthy alarm onsets per hour is ``rate``.
+
+    An alarm starts where M crosses η upwards, so the rate that matters is that of M's
+    exceedance clusters (:func:`exceedance_peaks`, clusters ``gap`` instants apart).
+    Over a high threshold u their peaks' excess follows a generalised Pareto law
+    (Pickands 1975) of shape ξ and scale σ (:func:`_gpd_pwm`); with λ_u clusters per
+    hour above u,
+
+        η = u + σ/ξ · ((λ_u / rate)^ξ − 1)        (u + σ·ln(λ_u / rate) at ξ = 0),
+
+    the level the tail crosses ``rate`` times per hour. u is the highest quantile of
+    :data:`RATE_LEVELS` with :data:`RATE_CLUSTERS` clusters above it; when the healthy
+    run is so short that even the lowest has fewer than :data:`RATE_MIN_CLUSTERS`,
+    :class:`ThresholdError`. A ``rate`` at or above λ_u gives the empirical level: the
+    smallest cluster peak that keeps ``rate`` × hours clusters above it.
+
+    Parameters
+    ----------
+    M_segments : iterable of ndarray
+        Healthy M of each trajectory of one run (NaN ignored).
+    dt : float
+        Sample period (s): the hours of valid M.
+    rate : float
+        Healthy alarm onsets per hour asked (per axis), > 0.
+    gap : int
+        Instants between two clusters (the metric window T).
+    """
+    rate = _number("rate", rate, lambda v: 0.0 < v < float("inf"), "a positive number")
+    dt = _number("dt", dt, lambda v: 0.0 < v < float("inf"), "a positive number")
+    if isinstance(gap, bool) or not isinstance(gap, int | np.integer) or gap < 1:
+        raise ThresholdError(f"gap must be an integer >= 1, got {gap!r}")
+    segs = [np.asarray(s, dtype=float).ravel() for s in M_segments]
+    m = _valid(np.concatenate(segs) if segs else np.zeros(0))
+    hours = m.size * dt / 3600.0
+    for q in RATE_LEVELS:
+        u = float(np.quantile(m, q))
+        peaks = exceedance_peaks(segs, u, int(gap))
+        if peaks.size >= RATE_CLUSTERS:
+            break
+    if peaks.size < RATE_MIN_CLUSTERS:
+        raise ThresholdError(
+            f"rate rule: {peaks.size} exceedance cluster(s) of M above its "
+            f"{100 * RATE_LEVELS[-1]:g} % quantile in {hours:.3g} h, at least "
+            f"{RATE_MIN_CLUSTERS} needed: record a longer healthy run or use eq2")
+    lam_u = peaks.size / hours
+    xi, sigma = _gpd_pwm(peaks - u)
+    if rate >= lam_u:
+        keep = max(1, int(np.floor(rate * hours)))
+        eta = float(np.sort(peaks)[::-1][min(keep, peaks.size) - 1])
+    elif abs(xi) < 1e-9:
+        eta = u + sigma * float(np.log(lam_u / rate))
+    else:
+        eta = u + sigma / xi * float((lam_u / rate) ** xi - 1.0)
+    return EtaCalibration("rate", rate, None, float(m.mean()), None, float(eta),
+                          int(m.size), tail={"u": u, "xi": xi, "sigma": sigma,
+                                             "clusters": float(peaks.size),
+                                             "hours": float(hours)})
 
 
 def false_alarm_rate(M: np.ndarray, eta: float) -> float:

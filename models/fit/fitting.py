@@ -44,6 +44,19 @@ from pwmp.models.core.recording import Recording, median_dt
 from pwmp.models.fit.solvers import make_solver
 
 
+#: the training domain's margin beyond each feature's training range, a share of its
+#: span (the positions'; q̇ and q̈ take ``FitConfig.derivative_domain_pad``)
+DOMAIN_PAD = 0.05
+
+
+def domain_pads(cfg: FitConfig, n_axes: int) -> np.ndarray:
+    """(3N,) the training domain's margin on each feature (q, q̇, q̈) beyond its training
+    range, as a share of its span: :data:`DOMAIN_PAD` on q, ``derivative_domain_pad``
+    on q̇ and q̈."""
+    return np.repeat([DOMAIN_PAD, cfg.derivative_domain_pad, cfg.derivative_domain_pad],
+                     n_axes)
+
+
 def _default(estimator, name: str):
     """The default of a fitter's parameter: the one source of FitConfig's defaults."""
     return inspect.signature(estimator).parameters[name].default
@@ -192,6 +205,7 @@ class FitConfig:
     #: arms in docs/zoo.md's ninth table)
     warmup_tracking: bool = True
     warmup_time_constant_s: float = WARMUP_TIME_CONSTANT_S
+    derivative_domain_pad: float = DOMAIN_PAD
 
     def feature_spec(self, n_axes: int, dt: float, rec=None) -> FeatureSpec:
         """The features of this fit at sample period ``dt``: a stencil spanning
@@ -597,6 +611,9 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
                                     and cfg.warmup_time_constant_s > 0):
         raise PwmpError(f"warmup_time_constant_s must be positive (got "
                         f"{cfg.warmup_time_constant_s})")
+    if not (np.isfinite(cfg.derivative_domain_pad) and cfg.derivative_domain_pad >= 0):
+        raise PwmpError(f"derivative_domain_pad must be a share >= 0 (got "
+                        f"{cfg.derivative_domain_pad})")
     # the model stores the mode it ran
     cfg = replace(cfg, mode=cfg.fit_mode, context_terms=cfg.fit_context_terms)
     cal_rec = None
@@ -615,7 +632,7 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
     norm = Normalizer().fit(X)
     Xn = norm.transform(X)
     lo, hi = Xn.min(axis=0), Xn.max(axis=0)
-    pad = 0.05 * (hi - lo)
+    pad = domain_pads(cfg, rec.n_axes) * (hi - lo)
     library = fit_library(cfg, rec.n_axes, norm)
     axes = cfg.axes or list(range(1, rec.n_axes + 1))
     bad = [a for a in axes if not 1 <= a <= rec.n_axes]
