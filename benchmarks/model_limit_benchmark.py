@@ -20,7 +20,13 @@ oracle on the same x (min over the trajectory's contexts):
 - **segment mass**: the features' model with the per-row payload estimate m̂ of
   :class:`~pwmp.models.core.payload.PayloadRange` replaced by one m̂ per segment of
   constant (payload, tool), the segments known from the simulator: what a payload
-  estimate that does not follow each row's noise would gain.
+  estimate that does not follow each row's noise would gain;
+- **2 directions**: the default with ``payload_directions`` 2 on the features, each row
+  estimating (m̂, ŝ) as the product does;
+- **2 directions, s slow**: that model with ŝ not estimated per row but tracked by a
+  forgetting-factor least squares of time constant :data:`SLOW_S` over the rows before
+  (m̂ per row given ŝ): a tool's coordinate, constant for tens of seconds, that would
+  absorb less of a fault (not in the product).
 
 Per axis the ratio of the RMS over windows of the moving mean M (eq. 1, |·| / y_scale,
 T = ``CalibrationConfig().window``), and of its 99.9th percentile, to the oracle's.
@@ -42,7 +48,10 @@ from pwmp.models.sim.oracle import OracleModel
 from zoo_dev_fit import (development_fit, diagnostic_main, false_alarm_chunk,
                          moving_mean, ratio_cell)
 
-VARIANTS = ("features", "exact x", "exact x, 2 directions", "segment mass")
+VARIANTS = ("features", "exact x", "exact x, 2 directions", "segment mass", "2 directions",
+            "2 directions, s slow")
+#: time constant (s) of the slowly tracked second coordinate (``slow_second_errors``)
+SLOW_S = 10.0
 #: the product's defaults (zoo_dev_fit's diagnostics turn load friction off)
 DEFAULTS = {"load_friction": True}
 
@@ -97,13 +106,8 @@ def segment_mass_errors(model, X, tau, segments):
     """e (n, A) of ``model`` with m̂ pooled over each value of ``segments`` (one label
     per row): the weighted least squares of :meth:`PayloadRange.mass` over the rows of
     the segment, clipped to the trained range."""
-    payload, rec = model.payload, _Recorder(model.payload)
-    model.payload = rec
-    try:   # the definition's path, which hands the payload range y − P_0 and y − P_1
-        model._candidate_errors_generic(X, tau)
-    finally:
-        model.payload = payload
-    d0, d1 = rec.parts[0], rec.parts[1]
+    payload = model.payload
+    d0, d1 = _signed_parts(model, X, tau)[:2]
     g = d0 - d1
     ok = np.isfinite(d0) & np.isfinite(g)
     w = np.asarray(payload.weights)
@@ -114,6 +118,48 @@ def segment_mass_errors(model, X, tau, segments):
         i = segments == s
         m[i] = np.clip(rg[i].sum() / max(gg[i].sum(), 1e-300), payload.lo, payload.hi)
     return np.abs(d0 - m[:, None] * g)
+
+
+def _signed_parts(model, X, tau):
+    """The y − P_j (n, A) of every polynomial j that the model hands its payload range."""
+    payload, rec = model.payload, _Recorder(model.payload)
+    model.payload = rec
+    try:   # the definition's path
+        model._candidate_errors_generic(X, tau)
+    finally:
+        model.payload = payload
+    return rec.parts
+
+
+def slow_second_errors(model, X, tau, time_constant_s, state=None):
+    """e (n, A) of a two-direction model with the second coordinate tracked over the
+    rows: before each row ŝ = clip(Σ λ^k Σ_a w_a r'_a g2_a / Σ λ^k Σ_a w_a g2_a²) over
+    the rows before it (r' = y − P_0 − m̂·g, λ = exp(−dt/τ)), then m̂ per row given ŝ
+    (the weighted least squares of :meth:`PayloadRange.mass`), clipped to the range.
+    ``state`` (a dict, updated in place) carries ŝ and its sums from one call to the
+    next (consecutive trajectories: the tool stays on)."""
+    p = model.payload
+    d0, d1, d2 = _signed_parts(model, X, tau)
+    g, g2 = d0 - d1, d0 - d2
+    w, lam = np.asarray(p.weights), np.exp(-model.features.dt / time_constant_s)
+    ok = np.isfinite(d0) & np.isfinite(g) & np.isfinite(g2)
+    r0, ga, ha = (np.where(ok, v, 0.0) for v in (d0, g, g2))
+    state = {} if state is None else state
+    (s_lo, s_hi) = p.second
+    s, num, den = (state.get(k, v) for k, v in (("s", 0.5 * (s_lo + s_hi)), ("num", 0.0),
+                                                 ("den", 0.0)))
+    e = np.empty_like(d0)
+    for i in range(d0.shape[0]):
+        gg = float(w @ ga[i] ** 2)
+        m = (np.clip(float(w @ ((r0[i] - s * ha[i]) * ga[i])) / gg, p.lo, p.hi)
+             if gg > 0 else p.lo)
+        e[i] = np.abs(d0[i] - m * g[i] - s * g2[i])
+        num = lam * num + float(w @ ((r0[i] - m * ga[i]) * ha[i]))
+        den = lam * den + float(w @ ha[i] ** 2)
+        if den > 0:
+            s = float(np.clip(num / den, s_lo, s_hi))
+    state.update(s=s, num=num, den=den)
+    return e
 
 
 def _errors(model, X, tau):
@@ -128,6 +174,7 @@ def run_robot(name, motion, args):
                          "range of one direction")
     exact = exact_fit(cfg, rec, truth)
     exact2 = exact_fit(cfg, rec, truth, payload_directions=2)
+    two = development_fit(name, motion, args.cache, **DEFAULTS, payload_directions=2)[3]
     frec, ftruth = false_alarm_chunk(bot, motion, 0, args.cache)
     T = CalibrationConfig().resolved(model.features.dt).window
     scale = np.array([a.y_scale for a in model.axes])
@@ -135,6 +182,7 @@ def run_robot(name, motion, args):
         return np.array([a.y_scale for a in m.axes]) / scale
     exact_x = ExactRows(model.features, frec, ftruth)
     M = {k: [] for k in (*VARIANTS, "oracle", "oracle-x")}
+    slow = {}   # the slow coordinate's state, over the chunk's trajectories in order
     for k in frec.trajectory_ids():
         sub = frec.select_trajectories([k])
         X, valid = model.features.transform(sub)
@@ -148,6 +196,9 @@ def run_robot(name, motion, args):
                        ("exact x", _errors(exact, Xe, tau) * in_units(exact)),
                        ("exact x, 2 directions", _errors(exact2, Xe, tau) * in_units(exact2)),
                        ("segment mass", segment_mass_errors(model, X, tau, seg)),
+                       ("2 directions", _errors(two, X, tau) * in_units(two)),
+                       ("2 directions, s slow",
+                        slow_second_errors(two, X, tau, SLOW_S, slow) * in_units(two)),
                        ("oracle", oracle.residuals(X, tau)),
                        ("oracle-x", oracle.residuals(Xe, tau))):
             M[key].append(moving_mean(e, T))
@@ -155,7 +206,8 @@ def run_robot(name, motion, args):
     rms = {k: np.sqrt(np.mean(v ** 2, axis=0)) for k, v in M.items()}
     tail = {k: np.percentile(v, 99.9, axis=0) for k, v in M.items()}
     ref = {"features": "oracle", "exact x": "oracle-x", "exact x, 2 directions": "oracle-x",
-           "segment mass": "oracle"}
+           "segment mass": "oracle", "2 directions": "oracle",
+           "2 directions, s slow": "oracle"}
     out = {"robot": name, "rate_hz": bot.rate_hz, "n_tools": getattr(bot, "n_tools", 1),
            "window": T, "rms_ratio": {}, "tail_ratio": {},
            "second_gain": exact2.metadata.get("payload_fit", {}).get("second_gain"),

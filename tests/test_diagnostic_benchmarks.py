@@ -181,5 +181,32 @@ def test_the_model_limit_report_gives_each_ratio_and_its_mean():
     text = ml_report([{"robot": "panda-2", "rate_hz": 200.0, "n_tools": 2,
                        "rms_ratio": ratio, "tail_ratio": ratio}], "cmd")
     row = next(line for line in text.splitlines() if line.startswith("| panda-2 (200, 2)"))
-    assert row == ("| panda-2 (200, 2) | 1.00 3.00 [2.00] | 2.00 4.00 [3.00] | "
-                   "3.00 5.00 [4.00] | 4.00 6.00 [5.00] |")
+    assert row == "| panda-2 (200, 2) | " + " | ".join(
+        f"{1.0 + k:.2f} {3.0 + k:.2f} [{2.0 + k:.2f}]" for k in range(len(VARIANTS))) + " |"
+    assert row.startswith("| panda-2 (200, 2) | 1.00 3.00 [2.00] | 2.00 4.00 [3.00] |")
+
+
+def test_the_slow_second_coordinate_converges_to_a_constant_tool(monkeypatch):
+    """benchmarks/model_limit_benchmark.py: rows made of a per-row mass along g and a
+    constant second coordinate s along g2 are explained once ŝ has converged (e → 0),
+    and the state carries ŝ to the next call, which then explains its rows at once."""
+    from types import SimpleNamespace
+
+    import model_limit_benchmark as ml
+
+    from pwmp.models.core.payload import PayloadRange
+
+    rng = np.random.default_rng(0)
+    n, A, s_true = 4000, 3, 0.7
+    g, g2 = rng.normal(size=(n, A)), rng.normal(size=(n, A))
+    m = rng.uniform(0.0, 2.0, size=n)
+    d0 = m[:, None] * g + s_true * g2
+    monkeypatch.setattr(ml, "_signed_parts", lambda model, X, tau: (d0, d0 - g, d0 - g2))
+    model = SimpleNamespace(payload=PayloadRange(-0.1, 2.1, (1.0, 2.0, 1.0), (-0.1, 1.1)),
+                            features=SimpleNamespace(dt=0.01))
+    state = {}
+    e = ml.slow_second_errors(model, None, None, 1.0, state)
+    assert e[:10].max() > 1e-3                    # ŝ starts mid-range
+    assert e[-100:].max() < 1e-9 and state["s"] == pytest.approx(s_true, abs=1e-9)
+    again = ml.slow_second_errors(model, None, None, 1.0, state)
+    assert again.max() < 1e-9
