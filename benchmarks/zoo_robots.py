@@ -24,6 +24,12 @@ DEVELOPMENT: tuple[tuple[str, str | None], ...] = (
     ("panda-3", "mixed"),            # two tools, discrete payloads, 1000 Hz
     ("ur5-5", "pick-place,ptp"),     # two tools, four payloads, 100 Hz
     ("panda-2", "ptp"),              # two tools, continuous payload range, 200 Hz
+    # Added 2026-12-18 (session 15), declared before any run on them: the tenth table
+    # put most of the held-out gap in the derivative features on ur10-101 and
+    # xarm7-101, kinds the list above lacks, where the development arms' features cost
+    # the oracle little. The first unused seed of each kind, its own motion.
+    ("ur10-2", None),                # two tools, continuous payload range, 100 Hz
+    ("xarm7-2", None),               # one tool, discrete payloads, 125 Hz
 )
 
 HELD_OUT: tuple[tuple[str, str | None], ...] = (

@@ -54,9 +54,15 @@ def add_eta_rule_arguments(group, own: bool = False) -> None:
 
 
 def eta_rule_given(args) -> dict:
-    """CalibrationConfig fields of the rule options given (the others left out)."""
-    return {f: getattr(args, k) for k, f in _RULE_FIELDS.items()
-            if getattr(args, k, None) is not None}
+    """CalibrationConfig fields of the rule options given (the others left out); an
+    option of the rate rule without ``--eta-method rate`` fails in one line."""
+    from pwmp.models.core.errors import PwmpError
+
+    given = {f: getattr(args, k) for k, f in _RULE_FIELDS.items()
+             if getattr(args, k, None) is not None}
+    if "rate_per_hour" in given and given.get("method") != "rate":
+        raise PwmpError("--rate-per-hour applies to --eta-method rate only")
+    return given
 
 
 def describe_commissioning(record: dict) -> str:
@@ -98,11 +104,12 @@ def format_calibration(model) -> str:
             lines.append(f"{a.axis:>4} {'-':>9} {c.unmonitored or c.error or '-'}")
             continue
         e = c.eta
-        rule = (f"eq2 r={e.r}" if e.method == "eq2" else "rate (per h)"
+        rule = (f"eq2 r={e.r}" if e.method == "eq2" else "rate"
                 if e.method == "rate" else f"{e.method} x{e.margin:g}")
         measured = c.train_false_alarm_rate
         measured = float("nan") if measured is None else measured
-        lines.append(f"{a.axis:>4} {e.eta:>9.4g} {rule:>14} {e.fa:>9.4g} "
+        asked = f"{e.fa:g}/h" if e.method == "rate" else f"{e.fa:.4g}"
+        lines.append(f"{a.axis:>4} {e.eta:>9.4g} {rule:>14} {asked:>9} "
                      f"{measured:>10.4g} {e.n_out_of_domain:>8}")
     return "\n".join(lines)
 

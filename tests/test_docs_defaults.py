@@ -133,8 +133,12 @@ def _docs_quoted(zoo_args):
         ("detection.md", r"shape ξ clipped to ±([\d.]+)\)", (threshold.RATE_XI[1],)),
         ("detection.md", r"`CalibrationConfig\.rate_per_hour`\s+= ([\d.]+) per axis",
          (CalibrationConfig().rate_per_hour,)),
-        ("detection.md", r"Fewer than (\d+)\s+clusters \(`RATE_MIN_CLUSTERS`\)",
+        ("detection.md", r"or with fewer than (\d+) clusters \(`RATE_MIN_CLUSTERS`\)",
          (threshold.RATE_MIN_CLUSTERS,)),
+        ("detection.md", r"shorter than ([\d.]+) h of valid M\s+\(`RATE_MIN_HOURS`\)",
+         (threshold.RATE_MIN_HOURS,)),
+        ("detection.md", r"when no quantile has\s+(\d+) clusters the one with the most",
+         (threshold.RATE_CLUSTERS,)),
         ("detection.md", r"\(`derivative_domain_pad`, default (\d+) %, as q's `DOMAIN_PAD`\)",
          (round(100 * FitConfig().derivative_domain_pad),)),
     ]

@@ -269,9 +269,10 @@ def test_the_docs_quote_the_code_defaults():
     assert f"`DOMAIN_IMPORTANCE` ({domain.DOMAIN_IMPORTANCE:g})" in agent
     from pwmp.models.fit.fitting import DOMAIN_PAD, FitConfig
 
-    assert f"`DOMAIN_PAD` ({100 * DOMAIN_PAD:g} %)" in agent
+    flat = " ".join(agent.split())   # the quotes, whatever the line breaks
+    assert f"`DOMAIN_PAD` ({100 * DOMAIN_PAD:g} %)" in flat
     pad = FitConfig().derivative_domain_pad
-    assert (f"(`FitConfig.derivative_domain_pad`,\ndefault {100 * pad:g} %)" in agent)
+    assert f"(`FitConfig.derivative_domain_pad`, default {100 * pad:g} %)" in flat
 
 
 def test_derivative_domain_pad_widens_the_motion_features_only():

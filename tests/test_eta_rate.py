@@ -16,7 +16,7 @@ from pwmp.models.core.calibration import CalibrationConfig, calibrate_axis, reca
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.modelfile import load_model
 from pwmp.models.core.recording import save_recording
-from pwmp.models.core.threshold import (RATE_MIN_CLUSTERS, EtaCalibration, ThresholdError,
+from pwmp.models.core.threshold import (RATE_MIN_HOURS, EtaCalibration, ThresholdError,
                                         _gpd_pwm, eta_rate, exceedance_peaks)
 from pwmp.models.fit.fitting import training_matrix
 from pwmp.models.sim.simulate import simulate
@@ -74,14 +74,52 @@ def test_fresh_healthy_data_alarms_about_the_rate_asked(rate):
 
 def test_a_run_too_short_or_a_bad_rate_is_refused_in_one_line():
     M = _healthy_M(np.random.default_rng(3), 1, rows=2000)
-    with pytest.raises(ThresholdError, match=f"at least {RATE_MIN_CLUSTERS} needed: "
+    with pytest.raises(ThresholdError, match=f"at least {RATE_MIN_HOURS:g} h needed: "
                        "record a longer healthy run or use eq2"):
         eta_rate(M, DT, 0.1, T)
+    # long enough, but M never leaves its floor twice: too few clusters at any level
+    flat = [np.r_[np.zeros(15000 * 40), 1.0, np.zeros(10)]]
+    with pytest.raises(ThresholdError, match="at most 1 exceedance cluster"):
+        eta_rate(flat, DT, 0.1, T)
     for bad in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(ThresholdError, match="rate must be a positive number"):
             eta_rate(M, DT, bad, T)
     with pytest.raises(ThresholdError, match="gap must be an integer"):
         eta_rate(M, DT, 0.1, 0)
+
+
+def test_the_level_with_the_most_clusters_is_taken_when_none_has_enough():
+    """Runs merge as the level falls: two segments of 0.25 h, each a plateau (7.5 % of
+    its rows) of 7 humps. Every level from the 0.95 quantile up sees the 14 humps apart;
+    the 0.9 quantile is the floor, one cluster per segment (2, fewer than the 5
+    needed). The tail is fitted on the 14, not refused on the 2."""
+    segs = []
+    for _ in range(2):
+        m = np.zeros(225000)
+        m[50000:66875] = 1.0 + 0.1 * np.abs(np.sin(np.pi * np.arange(16875) / 2500))
+        segs.append(m)
+    assert exceedance_peaks(segs, float(np.quantile(np.concatenate(segs), 0.9)), T).size == 2
+    cal = eta_rate(segs, DT, 1.0, T)
+    assert cal.tail["clusters"] == 14 and cal.tail["u"] > 1.09
+
+
+def test_a_rate_within_the_data_is_read_off_its_clusters():
+    """Asked for more alarms than the tail's threshold holds, η is the level that keeps
+    about that many clusters on the calibration run itself."""
+    segs = _healthy_M(np.random.default_rng(7), 60)
+    lam_u = eta_rate(segs, DT, 1.0, T).tail["clusters"] / 0.98   # hours of valid M
+    etas = []
+    for rate in (50.0, 100.0):
+        assert rate > lam_u
+        cal = eta_rate(segs, DT, rate, T)
+        got = exceedance_peaks(segs, cal.eta, T).size / cal.tail["hours"]
+        assert rate / 2 <= got <= rate * 1.5
+        etas.append(cal.eta)
+    assert etas[1] < etas[0]
+    # more than the lowest level's clusters per hour: capped there, η its lowest peak
+    capped = eta_rate(segs, DT, 1e4, T)
+    assert capped.eta <= etas[1]
+    assert exceedance_peaks(segs, capped.eta, T).size / capped.tail["hours"] < 1e4
 
 
 def test_the_record_round_trips_with_its_tail():
@@ -100,8 +138,13 @@ def test_the_config_stores_the_rate_only_for_the_rate_rule():
     assert res.sample_period == DT and res.window == cfg.window
     assert CalibrationConfig.from_dict(res.to_dict()) == res
     assert CalibrationConfig().resolved(DT) is not None
-    with pytest.raises(PwmpError, match="sample period must be positive"):
-        cfg.resolved(float("nan"))
+    for bad in (float("nan"), 0.0, True, "4 ms"):
+        with pytest.raises(PwmpError, match="sample period must be positive"):
+            cfg.resolved(bad)
+    assert cfg.resolved(np.float32(0.004)).sample_period == pytest.approx(DT)
+    assert cfg.resolved(np.int64(1)).sample_period == 1.0
+    assert "rate 0.5/h" == cfg.describe_rule()
+    assert CalibrationConfig().describe_rule() == "eq2 FA 0.01, r 2"
     cand = np.abs(np.random.default_rng(5).standard_normal((5000, 1)))
     with pytest.raises(ValueError, match="needs the sample period"):
         calibrate_axis(cand, np.zeros(5000, dtype=int), cfg)
@@ -109,8 +152,9 @@ def test_the_config_stores_the_rate_only_for_the_rate_rule():
 
 @pytest.fixture(scope="module")
 def long_shift():
-    """Ten minutes of healthy operation after the fit (30 × 20 s, another seed)."""
-    return simulate(30, 20.0, seed=7)
+    """Healthy operation after the fit (100 × 20 s, another seed): just over the
+    rule's shortest run of valid M (each trajectory's first window is not)."""
+    return simulate(100, 20.0, seed=7)
 
 
 def test_recalibrate_with_the_rate_rule_and_a_short_run_keeps_eta(model_file, long_shift):
@@ -127,7 +171,7 @@ def test_recalibrate_with_the_rate_rule_and_a_short_run_keeps_eta(model_file, lo
                for r, a in zip(rare.axes, model.axes))
     short = load_model(model_file)
     eta0 = [a.calibration.eta.eta for a in short.axes]
-    kept = recalibrate_eta(short, *training_matrix(simulate(1, 20.0, seed=7),
+    kept = recalibrate_eta(short, *training_matrix(simulate(30, 20.0, seed=7),
                                                    short.features), cfg)
     assert kept and all("record a longer healthy run" in why for why in kept.values())
     assert [a.calibration.eta.eta for a in short.axes if a.axis in kept] == \
@@ -142,7 +186,7 @@ def test_cli_calibrate_takes_the_rate_rule(model_file, long_shift, tmp_path, cap
                  "--eta-method", "rate", "--rate-per-hour", "5"])
     text = capsys.readouterr().out
     assert code == 0, text
-    assert "rate (per h)" in text
+    assert " rate       5/h " in text
     m = load_model(out)
     assert all(a.calibration.eta.method == "rate" and a.calibration.eta.fa == 5.0
                for a in m.axes)
@@ -155,3 +199,7 @@ def test_cli_calibrate_takes_the_rate_rule(model_file, long_shift, tmp_path, cap
     assert exit_.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].endswith("argument --rate-per-hour: '0' is not a positive finite number")
+    assert main(["calibrate", str(model_file), str(data), "-o", str(out),
+                 "--rate-per-hour", "1"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == "pwmp calibrate: --rate-per-hour applies to --eta-method rate only"

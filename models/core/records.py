@@ -13,6 +13,7 @@ a model id does not depend on the record types).
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
@@ -81,10 +82,12 @@ class CalibrationConfig:
         """This config with the window in samples for the sample period ``dt``: itself
         without ``window_s``, else ``window`` = round(``window_s`` / dt) (at least 1)
         and ``window_s`` 0."""
-        if self.method == "rate" and self.sample_period != dt:   # the rule's hours
-            if not (isinstance(dt, int | float) and math.isfinite(dt) and dt > 0):
-                raise PwmpError(f"sample period must be positive, got {dt}")
-            return replace(self, sample_period=float(dt)).resolved(dt)
+        if self.method == "rate":   # the rule counts hours: it needs the period
+            if isinstance(dt, bool) or not (isinstance(dt, numbers.Real)
+                                            and math.isfinite(dt) and dt > 0):
+                raise PwmpError(f"sample period must be positive, got {dt!r}")
+            if self.sample_period != dt:
+                return replace(self, sample_period=float(dt)).resolved(dt)
         try:
             window_s = float(self.window_s)
         except (TypeError, ValueError):
@@ -97,6 +100,14 @@ class CalibrationConfig:
         if not (math.isfinite(dt) and dt > 0):
             raise PwmpError(f"sample period must be positive, got {dt}")
         return replace(self, window=max(1, round(window_s / dt)), window_s=0.0)
+
+    def describe_rule(self) -> str:
+        """The rule for η in a few words, e.g. "eq2 FA 0.01, r 2" or "rate 0.015/h"."""
+        if self.method == "eq2":
+            return f"eq2 FA {self.fa:g}, r {self.r}"
+        if self.method == "rate":
+            return f"rate {self.rate_per_hour:g}/h"
+        return f"{self.method} q {self.quantile:g} x {self.margin:g}"
 
     def to_dict(self) -> dict:
         """The file's map. ``margin`` only when it is not 1 (a file older than the key

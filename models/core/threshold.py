@@ -51,7 +51,7 @@ class EtaCalibration:
     Attributes
     ----------
     method : str
-        ``"eq2"`` (eq. 2), ``"quantile"`` or ``"trajmax"``.
+        ``"eq2"`` (eq. 2), ``"quantile"``, ``"trajmax"`` or ``"rate"``.
     fa : float
         Requested false-alarm level (``1 − q`` for the quantile method).
     r : int or None
@@ -230,8 +230,11 @@ def eta_trajectory_max(M_segments: Iterable[np.ndarray], q: float,
 #: exceedance clusters above the tail's threshold u that :func:`eta_rate` fits on: u is
 #: the highest of :data:`RATE_LEVELS` (quantiles of M) with at least this many
 RATE_CLUSTERS = 20
-#: fewest clusters a tail is fitted on (at the lowest level); fewer: refused
+#: fewest clusters a tail is fitted on (at the level with the most); fewer: refused
 RATE_MIN_CLUSTERS = 5
+#: shortest healthy run (hours of valid M) the rule extrapolates from; shorter: refused
+#: (a minute's clusters say nothing of a rate per ten hours)
+RATE_MIN_HOURS = 0.5
 #: the quantiles of the valid M tried for u, highest first
 RATE_LEVELS = (0.999, 0.998, 0.995, 0.99, 0.98, 0.95, 0.9)
 #: bounds on the tail's shape ξ (a short run cannot tell a heavier or a bounded tail)
@@ -281,10 +284,15 @@ def eta_rate(M_segments: Iterable[np.ndarray], dt: float, rate: float,
         η = u + σ/ξ · ((λ_u / rate)^ξ − 1)        (u + σ·ln(λ_u / rate) at ξ = 0),
 
     the level the tail crosses ``rate`` times per hour. u is the highest quantile of
-    :data:`RATE_LEVELS` with :data:`RATE_CLUSTERS` clusters above it; when the healthy
-    run is so short that even the lowest has fewer than :data:`RATE_MIN_CLUSTERS`,
-    :class:`ThresholdError`. A ``rate`` at or above λ_u gives the empirical level: the
-    smallest cluster peak that keeps ``rate`` × hours clusters above it.
+    :data:`RATE_LEVELS` with :data:`RATE_CLUSTERS` clusters above it, else the one with
+    the most (runs merge as the level falls, so the count need not grow). A run of
+    fewer than :data:`RATE_MIN_HOURS` hours of valid M, or with fewer than
+    :data:`RATE_MIN_CLUSTERS` clusters at every level, is refused
+    (:class:`ThresholdError`). A ``rate`` at or above λ_u is read off the data: the
+    largest cluster peak with ``rate`` × hours clusters at or above it, at the highest
+    level that has that many (at most λ of the lowest level: the rate is capped there).
+    The detector's off-delay merges crossings closer than it, so its onsets per hour
+    are at most the clusters'.
 
     Parameters
     ----------
@@ -304,21 +312,27 @@ def eta_rate(M_segments: Iterable[np.ndarray], dt: float, rate: float,
     segs = [np.asarray(s, dtype=float).ravel() for s in M_segments]
     m = _valid(np.concatenate(segs) if segs else np.zeros(0))
     hours = m.size * dt / 3600.0
-    for q in RATE_LEVELS:
-        u = float(np.quantile(m, q))
-        peaks = exceedance_peaks(segs, u, int(gap))
-        if peaks.size >= RATE_CLUSTERS:
-            break
+    if hours < RATE_MIN_HOURS:
+        raise ThresholdError(
+            f"rate rule: {hours:.3g} h of valid M, at least {RATE_MIN_HOURS:g} h "
+            "needed: record a longer healthy run or use eq2")
+    levels = [(float(np.quantile(m, q)), None) for q in RATE_LEVELS]
+    levels = [(u, exceedance_peaks(segs, u, int(gap))) for u, _ in levels]
+    best = next((lv for lv in levels if lv[1].size >= RATE_CLUSTERS),
+                max(levels, key=lambda lv: lv[1].size))   # ties: the higher level
+    u, peaks = best
     if peaks.size < RATE_MIN_CLUSTERS:
         raise ThresholdError(
-            f"rate rule: {peaks.size} exceedance cluster(s) of M above its "
-            f"{100 * RATE_LEVELS[-1]:g} % quantile in {hours:.3g} h, at least "
-            f"{RATE_MIN_CLUSTERS} needed: record a longer healthy run or use eq2")
+            f"rate rule: at most {peaks.size} exceedance cluster(s) of M above its "
+            f"quantiles {RATE_LEVELS[0]:g}-{RATE_LEVELS[-1]:g} in {hours:.3g} h, at "
+            f"least {RATE_MIN_CLUSTERS} needed: record a longer healthy run or use eq2")
     lam_u = peaks.size / hours
     xi, sigma = _gpd_pwm(peaks - u)
-    if rate >= lam_u:
+    if rate >= lam_u:   # within the data: the empirical level, not the tail
         keep = max(1, int(np.floor(rate * hours)))
-        eta = float(np.sort(peaks)[::-1][min(keep, peaks.size) - 1])
+        enough = [p for _, p in levels if p.size >= keep]
+        pool = enough[0] if enough else levels[-1][1]
+        eta = float(np.sort(pool)[::-1][min(keep, pool.size) - 1])
     elif abs(xi) < 1e-9:
         eta = u + sigma * float(np.log(lam_u / rate))
     else:

@@ -543,7 +543,7 @@ def autotune(rec: Recording, base: object | None = None, auto: AutoConfig | None
     cal_cfg = replace(cal_cfg, **overrides).resolved(median_dt(rec))
     print(f"pwmp fit --auto: {train_ids.size} training, {cal_ids.size} calibration, "
           f"{test_ids.size} fault-test trajectories; metric {cal_cfg.metric} "
-          f"(T={cal_cfg.window}), FA {cal_cfg.fa:g}, r {cal_cfg.r}; faults "
+          f"(T={cal_cfg.window}), {cal_cfg.describe_rule()}; faults "
           + ", ".join(f"{k} {s:g}" for k, s in auto.faults), file=stream, flush=True)
     results: list[tuple[Candidate, object]] = []
     for th, degree, dirs in _grid(base, auto, stream):

@@ -129,7 +129,8 @@ def axis_scores(e: np.ndarray, y: np.ndarray, n_m: int) -> dict:
 
 
 def held_out_alarm_rate(axis_model, cand: np.ndarray, traj: np.ndarray) -> dict:
-    """Measured fraction of instants with M ≥ η on these data, beside the requested FA.
+    """Measured fraction of instants with M ≥ η on these data, beside the requested FA
+    (of the rule ``eta_method``: a share of instants, or alarms per hour for ``rate``).
 
     Empty when the axis has no calibration. Meaningful on healthy held-out data only.
     """
@@ -140,7 +141,7 @@ def held_out_alarm_rate(axis_model, cand: np.ndarray, traj: np.ndarray) -> dict:
 
     M = windowed_metric_over_segments(cal.metric.build,
                                       [cand[s] for s in trajectory_slices(traj)])
-    return {"eta": cal.eta.eta, "requested_fa": cal.eta.fa,
+    return {"eta": cal.eta.eta, "eta_method": cal.eta.method, "requested_fa": cal.eta.fa,
             "false_alarm_rate": false_alarm_rate(M, cal.eta.eta)}
 
 
