@@ -259,9 +259,13 @@ def test_commissioned_factors_are_the_products_recalibration(scored):
             np.testing.assert_allclose(
                 factors["fitted"][i] * zs.at.etas(cals["fitted"]),
                 [a.calibration.eta.eta for a in m.axes], rtol=1e-12)
+            # a rule the shift cannot feed (the rate rule wants 0.5 h) keeps the
+            # oracle's η, as recalibrate_eta keeps the fitted model's
+            new = zs.at.etas(zs.calibrate(oracle, rec, rule))
+            assert np.isfinite(new).all() == (over.get("method") != "rate")
             np.testing.assert_allclose(
                 factors["oracle"][i] * zs.at.etas(cals["oracle"]),
-                zs.at.etas(zs.calibrate(oracle, rec, rule)), rtol=1e-12)
+                np.where(np.isfinite(new), new, zs.at.etas(cals["oracle"])), rtol=1e-12)
     finally:
         zb.TRUTHS.pop(rec.source, None)
         zb.TRUTHS.pop(cal_rec.source, None)
