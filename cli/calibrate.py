@@ -72,11 +72,11 @@ def run(args) -> int:
     out = Path(args.output)
     if not out.parent.is_dir():
         raise PwmpError(f"cannot write {out}: directory {out.parent} does not exist")
+    given = eta_rule_given(args)   # a bad combination fails before anything is read
     model = load_model(args.model)
     print(f"pwmp calibrate: model {model.model_id}, {model.n_axes} axes; reading "
           f"{args.data} ...", file=sys.stderr)
     rec = load_data(args, n_axes=model.n_axes, dt=model.features.dt)
-    given = eta_rule_given(args)
     cfg = None
     if given:   # the given options over the model's stored rule
         stored = model.metadata.get("fit_config", {}).get("calibration", {})

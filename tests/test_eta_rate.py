@@ -202,4 +202,4 @@ def test_cli_calibrate_takes_the_rate_rule(model_file, long_shift, tmp_path, cap
     assert main(["calibrate", str(model_file), str(data), "-o", str(out),
                  "--rate-per-hour", "1"]) != 0
     err = capsys.readouterr().err.strip().splitlines()
-    assert err[-1] == "pwmp calibrate: --rate-per-hour applies to --eta-method rate only"
+    assert err == ["pwmp calibrate: --rate-per-hour applies to --eta-method rate only"]
