@@ -46,7 +46,7 @@ from pwmp.models.core.records import CalibrationConfig
 from pwmp.models.fit.fitting import FitConfig, fit_model
 from pwmp.models.sim.oracle import OracleModel
 from zoo_dev_fit import (development_fit, diagnostic_main, false_alarm_chunk,
-                         moving_mean, ratio_cell)
+                         moving_mean, ratio_table)
 
 VARIANTS = ("features", "exact x", "exact x, 2 directions", "segment mass", "2 directions",
             "2 directions, s slow")
@@ -226,16 +226,9 @@ def report(results, cmd):
              "RMS over windows of the moving mean M per axis over the oracle's on the same "
              "x (features: the oracle on the features; exact x: on the exact motion), 20 "
              "healthy trajectories per arm; the mean over the axes in brackets.", "",
-             "| arm (Hz, tools) | " + " | ".join(VARIANTS) + " |",
-             "|---|" + "---|" * len(VARIANTS)]
-    for r in results:
-        lines.append(f"| {r['robot']} ({r['rate_hz']:g}, {r['n_tools']}) | " + " | ".join(
-            ratio_cell(r["rms_ratio"][v]) for v in VARIANTS) + " |")
-    lines += ["", "The same for the 99.9th percentile of M (what sets η):", "",
-              "| arm | " + " | ".join(VARIANTS) + " |", "|---|" + "---|" * len(VARIANTS)]
-    for r in results:
-        lines.append(f"| {r['robot']} | " + " | ".join(
-            ratio_cell(r["tail_ratio"][v]) for v in VARIANTS) + " |")
+             *ratio_table(results, "arm (Hz, tools)", "rms_ratio", VARIANTS),
+             "", "The same for the 99.9th percentile of M (what sets η):", "",
+             *ratio_table(results, "arm", "tail_ratio", VARIANTS, lambda r: r["robot"])]
     return "\n".join(lines) + "\n"
 
 

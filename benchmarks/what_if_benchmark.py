@@ -36,7 +36,7 @@ from pwmp.models.fit.fitting import fit_model
 from pwmp.models.sim.oracle import OracleModel
 from residual_budget_benchmark import _exact_parts
 from zoo_dev_fit import (development_fit, diagnostic_main, false_alarm_chunk, moving_mean,
-                         ratio_cell)
+                         ratio_table)
 
 CASES = ("default", "warm known", "load known", "both known")
 
@@ -92,11 +92,7 @@ def report(results, cmd):
              "RMS over windows of M (eq. 1) of the default model refitted with a part of "
              "the simulator's torque removed, over the oracle's, per axis (mean over the "
              "axes in brackets), on 20 healthy trajectories.", "",
-             "| robot (Hz, tools) | " + " | ".join(CASES) + " |",
-             "|---|" + "---|" * len(CASES)]
-    for r in results:
-        lines.append(f"| {r['robot']} ({r['rate_hz']:g}, {r['n_tools']}) | " + " | ".join(
-            ratio_cell(r["ratio"][c]) for c in CASES) + " |")
+             *ratio_table(results, "robot (Hz, tools)", "ratio", CASES)]
     return "\n".join(lines) + "\n"
 
 

@@ -63,6 +63,19 @@ def ratio_cell(values) -> str:
     return " ".join(f"{x:.2f}" for x in values) + f" [{np.mean(values):.2f}]"
 
 
+def with_tools(r: dict) -> str:
+    """A report row's label: "robot (Hz, tools)"."""
+    return f"{r['robot']} ({r['rate_hz']:g}, {r['n_tools']})"
+
+
+def ratio_table(results, head: str, key: str, names, label=with_tools) -> list[str]:
+    """A markdown table of :func:`ratio_cell` cells: the header ``head`` then
+    ``names``, and one row per result, ``label(r)`` then ``r[key][name]`` per name."""
+    return ([f"| {head} | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+            + [f"| {label(r)} | " + " | ".join(ratio_cell(r[key][n]) for n in names)
+               + " |" for r in results])
+
+
 def diagnostic_main(doc: str, script: str, stem: str, robots: str, run_robot, report,
                     options=None) -> None:
     """The command line of a development diagnostic: ``--robots`` (default ``robots``),

@@ -316,8 +316,8 @@ def eta_rate(M_segments: Iterable[np.ndarray], dt: float, rate: float,
         raise ThresholdError(
             f"rate rule: {hours:.3g} h of valid M, at least {RATE_MIN_HOURS:g} h "
             "needed: record a longer healthy run or use eq2")
-    levels = [(float(np.quantile(m, q)), None) for q in RATE_LEVELS]
-    levels = [(u, exceedance_peaks(segs, u, int(gap))) for u, _ in levels]
+    levels = [(float(u), exceedance_peaks(segs, float(u), int(gap)))
+              for u in np.quantile(m, RATE_LEVELS)]
     best = next((lv for lv in levels if lv[1].size >= RATE_CLUSTERS),
                 max(levels, key=lambda lv: lv[1].size))   # ties: the higher level
     u, peaks = best

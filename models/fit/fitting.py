@@ -611,10 +611,10 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
                                     and cfg.warmup_time_constant_s > 0):
         raise PwmpError(f"warmup_time_constant_s must be positive (got "
                         f"{cfg.warmup_time_constant_s})")
-    pad = cfg.derivative_domain_pad
-    if isinstance(pad, bool) or not (isinstance(pad, int | float | np.floating)
-                                     and np.isfinite(pad) and pad >= 0):
-        raise PwmpError(f"derivative_domain_pad must be a share >= 0 (got {pad!r})")
+    share = cfg.derivative_domain_pad
+    if isinstance(share, bool) or not (isinstance(share, int | float | np.floating)
+                                       and np.isfinite(share) and share >= 0):
+        raise PwmpError(f"derivative_domain_pad must be a share >= 0 (got {share!r})")
     # the model stores the mode it ran
     cfg = replace(cfg, mode=cfg.fit_mode, context_terms=cfg.fit_context_terms)
     cal_rec = None
