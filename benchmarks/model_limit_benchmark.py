@@ -96,6 +96,7 @@ class _Recorder:
     def __init__(self, payload):
         self.payload, self.parts = payload, None
         self.n_directions = payload.n_directions
+        self.n_polynomials = payload.n_polynomials
 
     def errors(self, *parts):
         self.parts = parts

@@ -106,6 +106,10 @@ def parse():
                    "rigid_body, FitConfig.urdf): what a user who knows the arm's geometry "
                    "but not its masses, tools, payloads or friction gives; SCARAs and "
                    "recordings without a URDF keep the configured library")
+    p.add_argument("--declared-tools", action="store_true",
+                   help="with --kinematics, give each arm's fit the number of tools it "
+                   "changes between (FitConfig.payload_tools), as a user with a tool "
+                   "changer declares it; one-tool arms keep the default")
     p.add_argument("--uncovered-fit", action="store_true",
                    help="the fit recording of before 2026-12-17: seed 11's drawn contexts, "
                    "not covering the robot's (zoo_robots.fit_contexts); for comparison")
@@ -425,10 +429,14 @@ def commissioned_factors(bot, motion, models, cals, cal_cfg, args, dur):
 
 def robot_fit_config(bot, args) -> FitConfig:
     """The fitted model's FitConfig for ``bot``: ``args.fit_config``, with the arm's
-    URDF (library rigid_body) under ``--kinematics``."""
+    URDF (library rigid_body) under ``--kinematics`` and its tools under
+    ``--declared-tools``."""
     if not getattr(args, "kinematics", False):
         return args.fit_config
-    return with_kinematics(args.fit_config, bot)
+    cfg = with_kinematics(args.fit_config, bot)
+    if getattr(args, "declared_tools", False) and getattr(bot, "n_tools", 1) > 1:
+        cfg = dataclasses.replace(cfg, payload_tools=int(bot.n_tools))
+    return cfg
 
 
 def run_robot(name, motion, split, args):
@@ -635,7 +643,7 @@ def main():
     meta = {"machine": machine(), "quick": args.quick, "split": args.split,
             "fa_hours": args.fa_hours, "jobs": args.jobs, "argv": sys.argv[1:], "wall_s": time.perf_counter() - t0,
             "fit_config": vars(args.fit_config), "set": args.set, "alarm": args.alarm,
-            "kinematics": args.kinematics, "grid": FULL_GRID,
+            "kinematics": args.kinematics, "declared_tools": args.declared_tools, "grid": FULL_GRID,
             "schunk": args.schunk}
     text = write_report(results, meta, args.tag)
     print(text)

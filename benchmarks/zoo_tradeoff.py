@@ -76,13 +76,16 @@ def main() -> int:
             runs.append(json.loads(path.read_text())["robots"])
         except (OSError, ValueError, KeyError) as exc:
             p.error(f"{path}: {exc}")
+    table_rules = []   # the union of the runs' rules, a run without one shows "–" there
+    for results in runs:
+        table_rules += [r for r in rules_of(results) if r not in table_rules]
     lines = [f"`python benchmarks/zoo_tradeoff.py {' '.join(sys.argv[1:])}`", "",
              "Pooled over each run's robots: paper faults detected % / false alarms per "
              "hour (onsets in hours) / localised % of the detected / λ_r 5 % detected %.",
              "",
              "| run | model | fit's η | " + " | ".join(f"η re-set: {r}" for r in
-                                                     rules_of(runs[0])) + " |",
-             "|---|---|---|" + "---|" * len(rules_of(runs[0]))]
+                                                     table_rules) + " |",
+             "|---|---|---|" + "---|" * len(table_rules)]
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7.0, 4.6))
@@ -90,7 +93,7 @@ def main() -> int:
         rules = rules_of(results)
         for base, style in BASES:
             pts = [pooled(results, base)] + [pooled(results, f"{base}+c:{r}")
-                                             for r in rules]
+                                             for r in table_rules]
             cells = ["–" if q is None else f"{q[0]:.0f} / {q[1]:.2g} ({q[2]} in "
                      f"{q[3]:.1f} h) / {q[4]:.1f} / {q[5]:.0f}" for q in pts]
             lines.append(f"| {label} | {base} | " + " | ".join(cells) + " |")

@@ -18,6 +18,7 @@ from pwmp.cli._args import (add_recording_arguments, axes_list, interval, joint_
                             load_data, non_negative_float, positive_float, positive_int)
 from pwmp.cli._eta_args import add_eta_rule_arguments, eta_rule_given, save_and_print
 from pwmp.models.core.warmup import WARMUP_TIME_CONSTANT_S
+from pwmp.models.fit.payload_range import MAX_TOOLS, MIN_TOOL_GAIN, describe_tools
 from pwmp.models.fit.warmup import WARMUP_MIN_GAIN, describe_warmup
 
 LIBRARIES = ("monomial", "manipulator", "rigid_body")
@@ -30,7 +31,7 @@ _CONFIG_FIELDS = ("th", "degree", "library", "urdf", "urdf_joints", "axis_kinds"
                   "solver", "mode", "axes",
                   "seed", "jobs", "max_iter", "n_min", "merge_ratio", "block_s",
                   "context_terms", "shared_parameters", "payload_directions",
-                  "load_friction", "warmup_tracking", "coverage_target",
+                  "payload_tools", "load_friction", "warmup_tracking", "coverage_target",
                   "derivative_domain_pad")
 
 
@@ -43,6 +44,7 @@ def _mode_text(cfg) -> str:
                 + ("one set of inertial parameters" if cfg.shared_parameters
                    else "free coefficients per axis")
                 + (", a second direction" if cfg.payload_directions == 2 else "")
+                + (f", up to {cfg.payload_tools} tools" if cfg.payload_tools > 1 else "")
                 + (", load-dependent friction" if cfg.load_friction else "")
                 + (", warm-up tracked" if cfg.warmup_tracking else ""))
     return f"clustered, {cfg.fit_context_terms} contexts"
@@ -162,6 +164,13 @@ def add_arguments(parser) -> None:
                    help="continuous payload range: directions of the last link's "
                    "parameters each sample estimates, 1 (a payload mass) or 2 (and a "
                    "tool's second direction)")
+    g.add_argument("--payload-tools", type=int, choices=range(1, MAX_TOOLS + 1),
+                   metavar="K",
+                   help="continuous payload range: tools the robot changes, each with "
+                   "its own offset of the last link's parameters and its own payload "
+                   "direction; each sample picks one (kept when they remove "
+                   f"{MIN_TOOL_GAIN:g} "
+                   "of the fit's cost, else one tool; default 1)")
     g.add_argument("--no-load-friction", dest="load_friction", action="store_const",
                    const=False,
                    help="continuous payload range: do not identify the Coulomb friction "
@@ -262,6 +271,7 @@ def _config(args):
     cfg = FitConfig(**given)
     for field, flag in (("shared_parameters", "--no-shared-parameters"),
                         ("payload_directions", "--payload-directions"),
+                        ("payload_tools", "--payload-tools"),
                         ("load_friction", "--no-load-friction"),
                         ("warmup_tracking", "--warmup-tracking"
                          if given.get("warmup_tracking") else "--no-warmup-tracking")):
@@ -398,6 +408,8 @@ def format_summary(model) -> str:
                         else "the same rows (no held-out trajectories)"))
     if "warmup" in meta:   # tracked, or why not: the line pwmp info prints
         lines.append(f"warm-up: {describe_warmup(meta['warmup'])}")
+    if "tools_asked" in meta.get("payload_fit", {}):
+        lines.append(f"tools: {describe_tools(meta['payload_fit'])}")
     warnings += [f"warning: {w}" for w in meta.get("data_warnings", [])]
     return "\n".join(lines + warnings)
 
@@ -417,6 +429,9 @@ def _auto_fit(args, rec, cfg):
     if getattr(args, "auto_directions", None) is not None:
         grid["directions"] = tuple(args.auto_directions)
     continuous = cfg.payload_range
+    if continuous and cfg.payload_tools > 1:
+        raise PwmpError("--auto compares the payload directions, and tools take one "
+                        "direction: drop --auto or --payload-tools")
     if continuous and (args.auto_th is not None or args.auto_degree is not None):
         print("pwmp fit: --auto-th/--auto-degree ignored: th and degree do not shape a "
               "continuous payload range's fit (--auto-directions does)", file=sys.stderr)

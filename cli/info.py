@@ -13,6 +13,7 @@ import sys
 
 from pwmp.cli.evaluate import strict_json
 from pwmp.cli._eta_args import describe_commissioning
+from pwmp.models.fit.payload_range import describe_tools
 from pwmp.models.fit.warmup import describe_warmup, warmup_summary
 
 
@@ -92,6 +93,8 @@ def describe(model, schema=None) -> dict:
         "load_friction": (None if model.load_friction is None
                           else model.load_friction.to_dict()),
         "warmup": warmup_summary(meta),
+        "tools": (describe_tools(meta["payload_fit"])
+                  if "tools_asked" in meta.get("payload_fit", {}) else None),
         "data_warnings": list(meta.get("data_warnings", [])),
     }
 
@@ -166,7 +169,13 @@ def format_info(info: dict) -> str:
     if comm:   # pwmp calibrate re-set η since
         lines.append(f"η since    {describe_commissioning(comm)}")
     pay = info.get("payload")
-    if pay:
+    if pay and pay.get("tools"):   # a pair of polynomials per tool, one tool per sample
+        ranges = [(pay["lo"], pay["hi"]), *pay["tools"]]
+        lines.append(f"payload    {len(ranges)} tools, each sample picking one and its "
+                     "mass (from every axis; P_2k and P_2k+1 per axis): "
+                     + ", ".join(f"tool {k} {lo:.2f} .. {hi:.2f} kg"
+                                 for k, (lo, hi) in enumerate(ranges)))
+    elif pay:
         lines.append(f"payload    a continuous range {pay['lo']:.2f} .. {pay['hi']:.2f} kg "
                      "beyond the lightest trained (one mass per sample, from every axis; "
                      "P_0 and P_1 per axis)")
@@ -175,6 +184,8 @@ def format_info(info: dict) -> str:
             lines.append(f"           and a second direction of the last link, "
                          f"{s_lo:.2f} .. {s_hi:.2f} (0 .. 1 spans the trained ones; "
                          "P_2 per axis)")
+    if info.get("tools"):   # asked: kept, or why one tool stays
+        lines.append(f"tools      {info['tools']}")
     load = info.get("load_friction")
     if load:   # mu_a per joint, 0 where the bound or no fit holds it
         lines.append("friction   load-dependent, mu*|P_0|*tanh(qd/"

@@ -2,8 +2,9 @@
 
 A real model fitted once per session (``model_file``, the fit of issue 4: 6 × 20 s
 simulated trajectories, th 0.3, degree 2), a faulty recording (``faulty``) and a zoo
-arm's pick-and-place recording with its URDF (``ur5_pick_place_data``) and a zoo arm
-fitted with its drives' warm-up tracked (``warm_arm``).
+arm's pick-and-place recording with its URDF (``ur5_pick_place_data``), a two-tool zoo
+arm's recording with its default fit (``two_tool_arm``) and a zoo arm fitted with its
+drives' warm-up tracked (``warm_arm``).
 """
 
 from __future__ import annotations
@@ -38,6 +39,53 @@ def faulty():
     return inject_fault(simulate(2, 20.0, seed=5), "bias", 1, 2.0, 10.0, 22.0)
 
 
+
+
+@pytest.fixture(scope="session")
+def two_tool_arm():
+    """ur5-5 (two tools, four payloads, 100 Hz), 8 × 12 s alternating the tools and
+    taking each payload: the robot, the recording, its truth, the FitConfig with the
+    arm's URDF and the default fit (one direction, one tool)."""
+    from types import SimpleNamespace
+
+    pytest.importorskip("pinocchio")
+    from pwmp.models.fit.fitting import FitConfig, fit_model
+    from pwmp.models.sim.arms import urdf_path
+    from pwmp.models.sim.zoo import Context, robot
+
+    bot = robot("ur5-5")
+    assert bot.n_tools == 2
+    pays = sorted(bot.payloads)
+    ctx = [Context(pays[k % len(pays)], k % 2, None) for k in range(8)]
+    rec, truth = bot.simulate(8, 12.0, seed=11, motion="pick-place", contexts=ctx)
+    cfg = FitConfig(library="rigid_body", urdf=str(urdf_path(bot.kind)), jobs=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        one = fit_model(rec, cfg)
+    return SimpleNamespace(bot=bot, rec=rec, truth=truth, cfg=cfg, one=one)
+
+
+@pytest.fixture(scope="session")
+def two_tool_fit(two_tool_arm):
+    """``fit(**overrides)``: ``two_tool_arm`` with ``two``, its fit with those FitConfig
+    overrides (fitted once per session)."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    from pwmp.models.fit.fitting import fit_model
+
+    cache = {}
+
+    def fit(**overrides):
+        key = tuple(sorted(overrides.items()))
+        if key not in cache:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                two = fit_model(two_tool_arm.rec,
+                                dataclasses.replace(two_tool_arm.cfg, **overrides))
+            cache[key] = SimpleNamespace(**vars(two_tool_arm), two=two)
+        return cache[key]
+    return fit
 
 
 @pytest.fixture(scope="session")

@@ -137,6 +137,20 @@ def test_the_tradeoff_pools_every_robot_of_a_run():
     assert rules_of(run) == ["eq2"]
 
 
+def test_the_tool_gain_report_gives_the_gain_the_shares_and_the_sensitivities():
+    from tool_gain_benchmark import report as tool_report
+
+    sens = {"one tool": [0.2, 0.4], "tools": [0.5, 0.7], "oracle": [1.0, 0.8]}
+    rows = [{"robot": "ur5-5", "rate_hz": 100.0, "n_tools": 2, "gain": 0.126, "kept": 2,
+             "shares": [0.58, 0.42], "agreement": 0.7, "sensitivity": sens},
+            {"robot": "ur5-1", "rate_hz": 250.0, "n_tools": 1, "gain": 0.05, "kept": 1,
+             "shares": None, "agreement": None, "sensitivity": sens}]
+    lines = tool_report(rows, "cmd").splitlines()
+    assert "| ur5-5 (100, 2) | 12.6 % | 2 (58 / 42 %) | 70 % | 0.30 | 0.60 | 0.90 |" \
+        in lines
+    assert "| ur5-1 (250, 1) | 5.0 % | 1 | – | 0.30 | 0.60 | 0.90 |" in lines
+
+
 def test_a_mass_per_row_segment_is_the_models_own_residual(warm_arm):
     """benchmarks/model_limit_benchmark.py: with every row its own segment the pooled
     mass is the model's per-row m̂, so e is the model's own; one segment for the whole

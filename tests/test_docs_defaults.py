@@ -18,6 +18,7 @@ from pwmp.models.core.calibration import CalibrationConfig
 from pwmp.models.fit import adequacy
 from pwmp.models.fit.fitting import FitConfig
 from pwmp.models.fit.merging import SegmentMergingFitter
+from pwmp.models.fit.payload_range import MIN_TOOL_GAIN
 from pwmp.models.fit.warmup import WARMUP_MIN_GAIN
 
 README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
@@ -55,6 +56,8 @@ QUOTED = [
     (r"labelled per ([\d.]+) s block", (FIT.block_s,)),
     (r"lowers the error of held-out blocks by ≥ (\d+) %", (round(100 * FIT.min_gain),)),
     (r"Each sample estimates (\d) payload direction by default", (FIT.payload_directions,)),
+    (r"the tools are kept when they remove ≥ (\d+) % of the fit's cost",
+     (round(100 * MIN_TOOL_GAIN),)),
     (r"with a URDF chooses between (\d) and (\d) by measured detection",
      tuple(_auto_default("directions"))),
     (r"identifies (by default|only when asked) a Coulomb friction growing",
@@ -112,6 +115,7 @@ def _docs_quoted(zoo_args):
     from pwmp.agent.persist import WARMUP_SAVE_PERIOD_S
     from pwmp.models.core import threshold
     from pwmp.models.core.calibration import NOISE_MIN_WINDOWS
+    from pwmp.models.fit import payload_range
     from pwmp.models.core.warmup import WARMUP_TIME_CONSTANT_S
 
     _, zr = _zoo_benchmark()
@@ -141,6 +145,9 @@ def _docs_quoted(zoo_args):
          (threshold.RATE_CLUSTERS,)),
         ("detection.md", r"\(`derivative_domain_pad`, default (\d+) %, as q's `DOMAIN_PAD`\)",
          (round(100 * FitConfig().derivative_domain_pad),)),
+        ("modelling.md", r"`MIN_TOOL_GAIN` = (\d+) % of the one-direction fit's joint cost",
+         (round(100 * payload_range.MIN_TOOL_GAIN),)),
+        ("modelling.md", r"at most `MAX_TOOLS` = (\d+) tools", (payload_range.MAX_TOOLS,)),
     ]
 
 

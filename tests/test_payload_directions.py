@@ -6,14 +6,17 @@ file, the residual plan, the CLI and `pwmp info`."""
 from __future__ import annotations
 
 import dataclasses
+import sys
 import warnings
+from pathlib import Path
 
-import msgpack
 import numpy as np
 import pytest
-
 from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.payload import PayloadRange
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _payload_models import check_plan_and_file  # noqa: E402
 
 RNG = np.random.default_rng(3)
 
@@ -103,28 +106,10 @@ def test_a_second_direction_needs_the_third_residual():
 
 # ------------------------------------------------------------- a two-tool arm, fitted
 @pytest.fixture(scope="module")
-def two_tools():
-    """ur5-5 (two tools, four payloads, 100 Hz), 8 × 12 s alternating the tools and
-    taking each payload: the default fit with the arm's URDF, with one and with two
+def two_tools(two_tool_fit):
+    """conftest's ``two_tool_arm`` (ur5-5, 8 × 12 s) fitted with one and with two
     directions."""
-    pytest.importorskip("pinocchio")
-    from types import SimpleNamespace
-
-    from pwmp.models.fit.fitting import FitConfig, fit_model
-    from pwmp.models.sim.arms import urdf_path
-    from pwmp.models.sim.zoo import Context, robot
-
-    bot = robot("ur5-5")
-    assert bot.n_tools == 2
-    pays = sorted(bot.payloads)
-    ctx = [Context(pays[k % len(pays)], k % 2, None) for k in range(8)]
-    rec, truth = bot.simulate(8, 12.0, seed=11, motion="pick-place", contexts=ctx)
-    cfg = FitConfig(library="rigid_body", urdf=str(urdf_path(bot.kind)), jobs=1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        one = fit_model(rec, cfg)
-        two = fit_model(rec, dataclasses.replace(cfg, payload_directions=2))
-    return SimpleNamespace(bot=bot, rec=rec, truth=truth, cfg=cfg, one=one, two=two)
+    return two_tool_fit(payload_directions=2)
 
 
 def _signed(model, rec):
@@ -166,30 +151,13 @@ def test_the_second_direction_explains_what_the_mass_leaves(two_tools):
 
 
 def test_the_residual_plan_and_the_model_file_hold_three_polynomials(two_tools, tmp_path):
-    from pwmp.models.core.modelfile import SCHEMA_LOAD, SCHEMA_PAYLOAD, load_model, save_model
+    from pwmp.models.core.modelfile import SCHEMA_LOAD, SCHEMA_PAYLOAD, SCHEMA_WARMUP
 
-    u = two_tools
-    model = u.two
-    X, valid = model.features.transform(u.rec)
-    X, tau = X[valid][:400], model.features.torque(u.rec)[valid][:400]
-    batch = model.detection_errors(X, tau)
-    generic = model._detection_errors_generic(X, tau)
-    assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(batch, generic))
-    for i in (0, 123, 399):
-        one = model.detection_errors(X[i:i + 1], tau[i:i + 1])
-        np.testing.assert_allclose(np.hstack(one)[0], np.hstack(batch)[i], rtol=1e-12)
-    path = tmp_path / "two.pwmp"
-    save_model(model, path)
-    assert msgpack.unpackb(path.read_bytes(), raw=False)["schema"] == (
-        SCHEMA_LOAD if model.load_friction else SCHEMA_PAYLOAD)
-    back = load_model(path)
-    assert back.payload == model.payload
-    assert all(np.array_equal(a, b, equal_nan=True) for a, b in
-               zip(back.candidate_errors(X, tau), model.candidate_errors(X, tau)))
-    two_only = dataclasses.replace(model.axes[0], polyset=type(model.axes[0].polyset)(
-        model.library, model.axes[0].polyset.terms[:2], model.axes[0].polyset.coefs[:2]))
-    with pytest.raises(PwmpError, match="axis 1 holds 2 polynomials, not the 3"):
-        dataclasses.replace(model, axes=[two_only] + model.axes[1:])
+    model = two_tools.two
+    assert model.payload.n_polynomials == 3
+    check_plan_and_file(model, two_tools.rec, tmp_path,
+                        SCHEMA_WARMUP if model.warmup is not None else
+                        SCHEMA_LOAD if model.load_friction else SCHEMA_PAYLOAD)
 
 
 def test_the_fitter_refuses_a_third_direction(two_tools):

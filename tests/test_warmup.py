@@ -209,11 +209,11 @@ def test_a_fault_on_one_axis_moves_the_estimate_by_a_share_of_it(arm):
 
 
 def test_the_model_file_is_schema_4_and_round_trips(arm, tmp_path):
-    from pwmp.models.core.modelfile import SCHEMA_LOAD, SCHEMA_VERSION, load_model, save_model
+    from pwmp.models.core.modelfile import SCHEMA_LOAD, SCHEMA_WARMUP, load_model, save_model
 
     path = tmp_path / "m.pwmp"
     save_model(arm.model, path)
-    assert msgpack.unpackb(path.read_bytes(), raw=False)["schema"] == SCHEMA_VERSION == 4
+    assert msgpack.unpackb(path.read_bytes(), raw=False)["schema"] == SCHEMA_WARMUP == 4
     assert SCHEMA_LOAD == 3
     back = load_model(path)
     assert back.warmup == arm.model.warmup

@@ -296,7 +296,7 @@ class PwmpModel:
         if self.payload is not None:
             rule = self.payload.signed if signed else self.payload.errors
             e = rule(*(np.column_stack([d[:, j] for d in out])
-                       for j in range(1 + self.payload.n_directions)))
+                       for j in range(self.payload.n_polynomials)))
             out = [e[:, k:k + 1] for k in range(len(out))]
         return out
 
@@ -329,7 +329,7 @@ def warmup_shift(model: PwmpModel, blocks: list[np.ndarray], g: np.ndarray,
     the signed y − P_j of every axis (n, 1 + directions; NaN out of domain), ``g`` the
     gains (n, A). ŝ is tracked on the payload range's signed residual of the rows, and
     clip(ŝ)·g_a is taken from every column of axis a (y − P_j − ŝ·g_a)."""
-    k = 1 + model.payload.n_directions
+    k = model.payload.n_polynomials
     r = model.payload.signed(*(np.column_stack([b[:, j] for b in blocks])
                                for j in range(k)))
     s = model.warmup.held(state.track(g, r, model.warmup.weights))
@@ -339,12 +339,12 @@ def warmup_shift(model: PwmpModel, blocks: list[np.ndarray], g: np.ndarray,
 
 def check_payload_axes(payload: PayloadRange, axes) -> None:
     """A payload range needs one weight per axis and the polynomials P_0, P_1 (and P_2
-    with a second direction) on every axis (:mod:`pwmp.models.core.payload`); a
+    with a second direction, or a pair per tool) on every axis (:mod:`pwmp.models.core.payload`); a
     one-line error otherwise."""
     if len(payload.weights) != len(axes):
         raise PwmpError(f"payload range has {len(payload.weights)} weights for "
                         f"{len(axes)} axes")
-    k = 1 + payload.n_directions
+    k = payload.n_polynomials
     bad = next((a for a in axes if a.n_models != k), None)
     if bad is not None:
         names = ", ".join(f"P_{j}" for j in range(k))
@@ -482,7 +482,7 @@ class _ResidualPlan:
             warmup_shift(model, [err[:, b[k]:b[k + 1]] for k in range(len(b) - 1)],
                          model.warmup.gains(model.library, Xs, G1), warm)
         if self.payload is not None:   # signed y − P_0, y − P_1 (, y − P_2) of every axis
-            k = 1 + self.payload.n_directions
+            k = self.payload.n_polynomials
             rule = self.payload.signed if signed else self.payload.errors
             err = rule(*(np.ascontiguousarray(err[:, j::k]) for j in range(k)))
         return err, Xn

@@ -23,7 +23,9 @@ estimated mass (and coordinate), not eq. (5)'s candidates, so a reader of schema
 written as schema 3: a reader of schema 2 would take its residuals on τ instead of the
 effective torque. A model that tracks the drives' warm-up (:mod:`pwmp.models.core.warmup`)
 stores ``warmup`` and is written as schema 4: a reader of schema 3 would leave the drift
-in its residuals. Every other model is schema 1.
+in its residuals. A payload range with tools (``payload.tools``, a pair of polynomials
+per tool) is written as schema 5: a reader of schema 4 would take the second tool's
+pair for a second direction. Every other model is schema 1.
 
 th is stored once, in ``metadata.fit_config``. Files written before that also repeat
 it in each axis' ``fit`` map; it is read and dropped (the file is still schema 1:
@@ -53,7 +55,9 @@ from pwmp.models.core.records import AxisCalibration, FitInfo
 from pwmp.models.core.warmup import WarmupTracker
 
 FORMAT = "pwmp-model"
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
+#: the schema of a model that tracks the drives' warm-up (and has no tools)
+SCHEMA_WARMUP = 4
 #: the schema of a model with load friction and no warm-up tracking
 SCHEMA_LOAD = 3
 #: the schema of a model without a payload range (what every reader of schema 1 reads)
@@ -137,7 +141,8 @@ def dumps(model: PwmpModel) -> tuple[bytes, str]:
     d = model_to_dict(model)
     body = msgpack.packb(d, use_bin_type=True)
     digest = hashlib.sha256(body).hexdigest()
-    schema = (SCHEMA_VERSION if model.warmup is not None
+    schema = (SCHEMA_VERSION if model.payload is not None and model.payload.tools
+              else SCHEMA_WARMUP if model.warmup is not None
               else SCHEMA_LOAD if model.load_friction is not None
               else SCHEMA_PLAIN if model.payload is None else SCHEMA_PAYLOAD)
     outer = msgpack.packb({"format": FORMAT, "schema": schema,

@@ -118,7 +118,10 @@ class FitConfig:
     ``shared_parameters`` (``context_terms="continuous"``): one set of inertial
     parameters for all axes (:class:`~pwmp.models.fit.payload_range.PayloadRangeFitter`),
     ``payload_directions`` its ``directions`` (2: a second direction of the last link's
-    parameters, a tool's, estimated per row beside the mass). ``load_friction``
+    parameters, a tool's, estimated per row beside the mass), ``payload_tools`` its
+    ``tools`` (K ≥ 2: a tool of its own offset and payload direction per block, each
+    row picking one; kept when they remove ``min_tool_gain`` of the joint cost, the
+    metadata's ``payload_fit`` saying how many). ``load_friction``
     (continuous payload range; ignored otherwise): identify a Coulomb friction growing
     with the joint's torque, μ_a·|P_a0(x)|·tanh(q̇_a/ε) with ε = ``load_friction_eps``
     rad/s, jointly with the polynomials (:mod:`pwmp.models.core.load_friction`).
@@ -195,6 +198,7 @@ class FitConfig:
     context_terms: str = ""
     shared_parameters: bool = _payload("shared_parameters")
     payload_directions: int = _payload("directions")
+    payload_tools: int = _payload("tools")
     #: on by default: on the development arms paper faults pooled 53 -> 57 %, lambda_r
     #: 5 % 16 -> 30 %, false alarms 34 -> 30 per hour (docs/modelling.md §2i; held-out
     #: arms reported in docs/zoo.md's eighth table)
@@ -294,7 +298,7 @@ def make_context_fitter(cfg: FitConfig, library, dt: float, progress=None):
         return PayloadRangeFitter(library, th=cfg.th, block_rows=block_rows,
                                   shared_parameters=cfg.shared_parameters,
                                   directions=cfg.payload_directions,
-                                  progress=progress)
+                                  tools=cfg.payload_tools, progress=progress)
     return ContextClusterFitter(
         library, th=cfg.th, q=cfg.q, block_rows=block_rows,
         max_contexts=cfg.max_contexts, min_gain=cfg.min_gain, min_share=cfg.min_share,
@@ -335,7 +339,11 @@ def _fit_clustered(Xn, Y, traj, library, cfg, axes, dt, progress, y_scale, extra
         return out, None, {}
     return out, f.payload_, {"payload_fit": {
         "directions": int(f.directions), "n_blocks": int(f.n_blocks_),
-        "n_iter": int(f.n_iter_), "second_gain": float(f.gain_),
+        "n_iter": int(f.n_iter_), "max_iter": int(f.max_iter),
+        "converged": bool(f.converged_), "second_gain": float(f.gain_),
+        **({} if f.tools == 1 else {"tools": int(f.tools_), "tools_asked": int(f.tools),
+                                    "min_tool_gain": float(f.min_tool_gain),
+                                    "tool_shares": [float(x) for x in f.tool_shares_]}),
         **({} if extra is None else {"load_friction": [float(v) for v in f.extra_coefs_]})}}
 
 
@@ -762,7 +770,18 @@ def fit_model(rec: Recording, cfg: FitConfig | None = None, *, progress=None,
         lines = data_warnings(model.metadata["training"],
                               model.metadata.get("calibration_data"), dt=spec.dt,
                               window=windows[0] if windows else cal_cfg.window)
+        lines += unsettled_payload_fit(model.metadata.get("payload_fit", {}))
         if lines:
             model.metadata["data_warnings"] = lines
             warn_data(lines)
     return model
+
+
+def unsettled_payload_fit(fit: dict) -> list[str]:
+    """The line a payload fit that stopped on its iteration cap gets (none when its
+    alternations settled): its latents may be under-determined by the data."""
+    if fit.get("converged", True):
+        return []
+    return [f"the payload fit stopped at its {fit['max_iter']} alternating steps before "
+            "its joint cost settled: its directions or tools may not be determined by "
+            "this data"]

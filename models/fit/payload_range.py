@@ -42,6 +42,25 @@ centre of mass and inertia differ from a point mass's) follows step 4:
 The coordinate s is scaled so that its ``range_quantile`` block values are 0 and 1,
 padded by ``range_pad``; each axis gets a third polynomial P_2 = Φ (w_a + T_a v).
 ``gain_`` is the share of the joint weighted cost the second direction removes.
+
+With ``tools=K`` (K ≥ 2; not with ``directions=2``) the last link's change is one of K
+tools', Δθ_n = c_k + m·u_k (a tool's own offset c_k, c_0 = 0, and its own payload
+direction u_k, u_k0 = 1: a tool moves the centre of mass of what it holds), one tool
+and one mass per block, after step 4:
+
+5'. the blocks' own last-link changes beyond m_b·u (step 5's) split at the quantiles of
+    their leading principal direction: K tools of equal share, c_k = 0, u_k = u;
+6'. each block's mass along every tool (step 2 from w_a + T_a c_k), the block taking the
+    tool of the least joint cost;
+7'. w_a, θ, every u_k and c_k, one joint least squares (the latents fixed: m_b along
+    its tool's u, 1 along its c); steps 6'-7' until the joint cost changes by less
+    than ``tol``.
+
+The tools are kept when they remove at least ``min_tool_gain`` of the joint cost of
+the one-direction fit (``gain_``) and each keeps a block, else the fit stays at one
+tool (``tools_`` 1). Each
+tool's masses get their own range (``range_quantile``, ``range_pad``), and each axis a
+pair P_a,2k = Φ(w_a + T_a(c_k + lo_k u_k)), P_a,2k+1 = P_a,2k + Φ T_a u_k per tool.
 """
 
 from __future__ import annotations
@@ -66,13 +85,31 @@ from pwmp.models.fit.contexts import (
     ridge_solve,
 )
 
-__all__ = ["MU_MAX", "PayloadRangeFitter"]
+__all__ = ["MAX_TOOLS", "MIN_TOOL_GAIN", "MU_MAX", "PayloadRangeFitter", "describe_tools"]
 
 #: the largest load-friction coefficient μ_a (:mod:`pwmp.models.core.load_friction`),
 #: a tenth of the load; μ_a ≥ 0 (friction grows with the load). Unbounded, the wrists'
 #: μ went to −1.3 and 0.25 on the development arms (panda-3, ur5-1), their held-out M
 #: 18 and 1.2 times the oracle's.
 MU_MAX = 0.1
+#: the most tools of a fit (``tools``): each costs 20 unknowns and a pair of polynomials
+MAX_TOOLS = 4
+#: least share of the one-direction fit's joint cost the tools must remove to be kept
+#: (in-sample on the development arms' fit recordings: 0.10, 0.19 and 0.29 with two
+#: tools, ur10-2, ur5-5, panda-2; 0.05 on ur5-1, one tool; docs/modelling.md §2k)
+MIN_TOOL_GAIN = 0.08
+
+def describe_tools(fit: dict) -> str:
+    """One line on the tools of a fit's ``payload_fit`` record (tools asked): kept, with
+    their shares of the rows, or why one tool stays."""
+    gain = 100.0 * fit["second_gain"]
+    if fit.get("tools", 1) > 1:
+        shares = " / ".join(f"{100.0 * x:.0f}" for x in fit["tool_shares"])
+        return (f"{fit['tools']} kept (they remove {gain:.1f} % of the fit's cost; "
+                f"{shares} % of the rows)")
+    return (f"1 kept: {fit['tools_asked']} removed {gain:.1f} % of the fit's cost, under "
+            f"the {100.0 * fit.get('min_tool_gain', MIN_TOOL_GAIN):g} % that keeps them")
+
 
 class PayloadRangeFitter:
     """One payload mass per block over a continuous range, shared by every axis.
@@ -91,6 +128,8 @@ class PayloadRangeFitter:
     shared_parameters : one θ of every link for all axes (step 3), else free
         regressor coefficients per axis
     directions : 1 (a payload mass) or 2 (and a second direction, steps 5-7)
+    tools : K, the tools of steps 5'-7' (1: none)
+    min_tool_gain : least share of the joint cost the tools must remove to be kept
     progress : ``progress(axis, record)`` (Fig.-5 records, as the other fitters)
 
     Attributes
@@ -99,7 +138,13 @@ class PayloadRangeFitter:
     payload_ : the :class:`~pwmp.models.core.payload.PayloadRange`
     direction_ : u (10,), Δθ_n per kilogram
     second_direction_ : v (10,), Δθ_n per unit of s (None with one direction)
-    gain_ : share of the joint weighted cost removed by v (0 with one direction)
+    gain_ : share of the joint weighted cost removed by v, or by the tools (0 with
+        one direction and one tool)
+    tools_ : tools kept (1 when ``tools`` is 1 or their gain is under ``min_tool_gain``)
+    tool_shares_ : share of the rows of each kept tool's blocks
+    tool_of_ : the tool of every row's block (None with one tool)
+    converged_ : every alternation of the last fit stopped on ``tol``, not on
+        ``max_iter``
     parameters_ : θ (10 n,) at payload 0, in the library's units (None without
         ``shared_parameters``); directions no torque excites stay near 0 (the ridge)
     masses_ : the block mass of every row (kg)
@@ -112,7 +157,8 @@ class PayloadRangeFitter:
                  block_rows: int = 62, max_iter: int = 50, tol: float = 1e-7,
                  ridge: float = 1e-9, range_quantile: float = 0.005,
                  range_pad: float = 0.1, shared_parameters: bool = True,
-                 directions: int = 1, progress=None):
+                 directions: int = 1, tools: int = 1, min_tool_gain: float = MIN_TOOL_GAIN,
+                 progress=None):
         self.library = library
         self.th = th
         self.block_rows = block_rows
@@ -123,6 +169,8 @@ class PayloadRangeFitter:
         self.range_pad = range_pad
         self.shared_parameters = shared_parameters
         self.directions = directions
+        self.tools = tools
+        self.min_tool_gain = min_tool_gain
         self.progress = progress
 
     def _validate(self, Xn, Y, groups, axes, y_scale):
@@ -135,6 +183,16 @@ class PayloadRangeFitter:
         if self.directions not in (1, 2):
             raise PwmpError(f"continuous payload fit: directions is 1 or 2 (got "
                             f"{self.directions!r})")
+        if (isinstance(self.tools, bool) or not isinstance(self.tools, (int, np.integer))
+                or not 1 <= self.tools <= MAX_TOOLS):
+            raise PwmpError(f"continuous payload fit: tools is an integer in 1..{MAX_TOOLS} "
+                            f"(got {self.tools!r})")
+        if self.tools > 1 and self.directions != 1:
+            raise PwmpError("continuous payload fit: tools need one payload direction "
+                            "(directions 1)")
+        if not 0 <= self.min_tool_gain < 1:
+            raise PwmpError(f"continuous payload fit: min_tool_gain must be in [0, 1) "
+                            f"(got {self.min_tool_gain!r})")
         return fit_inputs(Xn, Y, groups, axes, y_scale, "continuous payload fit")
 
     def fit(self, Xn: np.ndarray, Y: np.ndarray, groups: np.ndarray | None = None,
@@ -193,14 +251,23 @@ class PayloadRangeFitter:
         u = np.zeros(N_THETA)
         u[0] = 1.0
         self.n_iter_ = n_iter
+        self.converged_ = True
         w, u, theta = self._one_direction(G, h, yy, S0, H0, T, s2, maps, n_th, w, u,
                                           axes, terms)
         m = self._masses(G, h, w, T, u, s2)
         v = s = second = None
         self.gain_ = 0.0
+        self.tools_, self.tool_shares_, self.tool_of_ = 1, [1.0], None
         if self.directions == 2:
             w, u, v, m, s, theta, self.gain_ = self._second(G, h, yy, S0, H0, T, w, u, m,
                                                             s2, maps, n_th)
+        elif self.tools > 1:
+            fit = self._tool_fit(G, h, yy, S0, H0, T, w, u, m, s2, maps, n_th, axes,
+                                 terms)
+            if fit[-1] >= self.min_tool_gain and np.unique(fit[4]).size == self.tools:
+                self._finish_tools(G, h, yy, counts, T, blocks, axes, terms, n_th, *fit)
+                return
+            self.gain_ = fit[-1]
         lo, hi = np.quantile(m, [self.range_quantile, 1.0 - self.range_quantile])
         pad = self.range_pad * (hi - lo)
         w = [wa + lo * (Ta @ u) for wa, Ta in zip(w, T)]   # the lightest blocks: 0 kg
@@ -225,18 +292,22 @@ class PayloadRangeFitter:
             theta[-N_THETA:] += lo * u
             if v is not None:
                 theta[-N_THETA:] += shift_theta
+        self.second_ = None if s is None else s[blocks]
+        self._set_fit(theta, n_th, m, blocks, counts, axes, terms, w,
+                      [[wa, wa + Ta @ u] + ([] if v is None else [wa + Ta @ v])
+                       for wa, Ta in zip(w, T)])
+
+    def _set_fit(self, theta, n_th, m, blocks, counts, axes, terms, w, coefs) -> None:
+        """The attributes every fit sets: θ, the rows' masses, the polynomials (``coefs``
+        per axis: its P_j's coefficients, the extra columns' after the terms)."""
         self.parameters_ = theta if n_th else None
         self.masses_ = m[blocks]
-        self.second_ = None if s is None else s[blocks]
         self.n_blocks_ = int(counts.size)
         self.axes_ = axes
         self.terms_ = terms
         p = [t.size for t in terms]
-        self.polysets_ = {
-            a: PolynomialSet(self.library, [t] * (1 + self.directions),
-                             [c[:pa] for c in [wa, wa + Ta @ u]
-                              + ([] if v is None else [wa + Ta @ v])])
-            for a, t, wa, Ta, pa in zip(axes, terms, w, T, p)}
+        self.polysets_ = {a: PolynomialSet(self.library, [t] * len(c), [ck[:pa] for ck in c])
+                          for a, t, c, pa in zip(axes, terms, coefs, p)}
         self.extra_coefs_ = (np.array([wa[pa] for wa, pa in zip(w, p)]) if self._k_x
                              else None)
 
@@ -256,6 +327,8 @@ class PayloadRangeFitter:
             if abs(cost - new) <= self.tol * max(abs(new), 1e-300):
                 break
             cost = new
+        else:
+            self.converged_ = False
         return w, u, theta
 
     @staticmethod
@@ -398,6 +471,8 @@ class PayloadRangeFitter:
             if abs(old - new) <= self.tol * max(abs(new), 1e-300):
                 break
             old = new
+        else:
+            self.converged_ = False
         m, s = self._latents2(G, h, w, T, u, v, s2)
         return w, u, v, m, s, theta, float(
             1.0 - self._cost(G, h, yy, T, s2, w, u, m, v, s) / max(one, 1e-300))
@@ -415,14 +490,7 @@ class PayloadRangeFitter:
     def _initial_second(self, G, h, w, T, u, m, s2) -> np.ndarray:
         """Step 5: v (10,), unit norm, the leading principal direction of the blocks'
         last-link changes beyond m_b·u, their component along u removed."""
-        Nb = sum(np.einsum("pi,bpq,qj->bij", Ta, Ga, Ta) / sa
-                 for Ga, Ta, sa in zip(G, T, s2))
-        rb = sum(np.einsum("pi,bp->bi", Ta, ha - np.einsum("bpq,q->bp", Ga, wa)
-                           - m[:, None] * (Ga @ (Ta @ u))) / sa
-                 for Ga, ha, wa, Ta, sa in zip(G, h, w, T, s2))
-        info = np.trace(Nb, axis1=1, axis2=2)
-        ridge = 1e-6 * np.maximum(info, 1e-300) / N_THETA
-        D = np.linalg.solve(Nb + ridge[:, None, None] * np.eye(N_THETA), rb[..., None])[..., 0]
+        D, info = self._block_changes(G, h, w, T, u, m, s2)
         un = u / np.linalg.norm(u)
         D = D - np.outer(D @ un, un)
         D = D - np.average(D, axis=0, weights=info)
@@ -452,6 +520,119 @@ class PayloadRangeFitter:
         return (np.where(free, (n22 * b1 - n12 * b2) / safe, alone),
                 np.where(free, (n11 * b2 - n12 * b1) / safe, 0.0))
 
+    # -- tools (steps 5'-7') ----------------------------------------------------------
+    def _tool_fit(self, G, h, yy, S0, H0, T, w, u, m, s2, maps, n_th, axes, terms):
+        """Steps 5'-7' from the one-direction fit (w, u, m): (w, U, C, m, labels, θ,
+        gain), U and C the tools' directions and offsets (C[0] = 0)."""
+        K, B = self.tools, G[0].shape[0]
+        one = self._cost(G, h, yy, T, s2, w, u, m)
+        lead = self._initial_second(G, h, w, T, u, m, s2)
+        proj = self._block_changes(G, h, w, T, u, m, s2)[0] @ lead
+        lab = np.searchsorted(np.quantile(proj, np.linspace(0, 1, K + 1)[1:-1]), proj)
+        U = [u.copy() for _ in range(K)]
+        C = [np.zeros(N_THETA) for _ in range(K)]
+        theta, old, new = None, np.inf, one
+        for it in range(self.max_iter):
+            self.n_iter_ += 1
+            if it:   # step 6' (the first pass keeps step 5''s split and masses)
+                costs, ms = self._tool_latents(G, h, yy, T, w, U, C, s2)
+                lab = costs.argmin(axis=0)
+                m = ms[lab, np.arange(B)]
+            lat = ([np.where(lab == k, m, 0.0) for k in range(K)]
+                   + [(lab == k).astype(float) for k in range(1, K)])
+            w, dirs, theta = self._joint(G, h, S0, H0, T, lat, s2, maps, n_th)
+            U, C = list(dirs[:K]), [np.zeros(N_THETA), *dirs[K:]]
+            for k in range(K):   # u_k0 = 1: m in kilograms along every tool
+                norm = float(np.linalg.norm(U[k]))
+                if not (lab == k).any() or not norm > 0:
+                    U[k] = U[0] if k else u
+                    continue
+                scale = U[k][0] if abs(U[k][0]) > 1e-9 * norm else norm
+                U[k] = U[k] / scale
+                m = np.where(lab == k, m * scale, m)
+            new = self._tool_cost(G, h, yy, T, s2, w, U, C, m, lab)
+            if self.progress is not None:
+                self._report(axes, terms, 2 * K)
+            if abs(old - new) <= self.tol * max(abs(new), 1e-300):
+                break
+            old = new
+        else:
+            self.converged_ = False
+        return w, U, C, m, lab, theta, float(1.0 - new / max(one, 1e-300))
+
+    @staticmethod
+    def _block_changes(G, h, w, T, u, m, s2) -> tuple[np.ndarray, np.ndarray]:
+        """(B, 10): each block's own Δθ_n beyond m_b·u, by least squares over every axis
+        (a small ridge on each block's information), and that information (B,) (the
+        trace of its normal matrix)."""
+        Nb = sum(np.einsum("pi,bpq,qj->bij", Ta, Ga, Ta) / sa
+                 for Ga, Ta, sa in zip(G, T, s2))
+        rb = sum(np.einsum("pi,bp->bi", Ta, ha - np.einsum("bpq,q->bp", Ga, wa)
+                           - m[:, None] * (Ga @ (Ta @ u))) / sa
+                 for Ga, ha, wa, Ta, sa in zip(G, h, w, T, s2))
+        info = np.trace(Nb, axis1=1, axis2=2)
+        ridge = 1e-6 * np.maximum(info, 1e-300) / N_THETA
+        return np.linalg.solve(Nb + ridge[:, None, None] * np.eye(N_THETA),
+                               rb[..., None])[..., 0], info
+
+    def _tool_latents(self, G, h, yy, T, w, U, C, s2) -> tuple[np.ndarray, np.ndarray]:
+        """Step 6': (K, B) joint costs and masses of every block along every tool."""
+        costs, ms = [], []
+        for Uk, Ck in zip(U, C):
+            base = [wa + Ta @ Ck for wa, Ta in zip(w, T)]
+            mk = self._masses(G, h, base, T, Uk, s2)
+            ms.append(mk)
+            costs.append(sum(self._sse(G[a], h[a], yy[:, a], base[a], mk, T[a] @ Uk) / s2[a]
+                             for a in range(len(G))))
+        return np.array(costs), np.array(ms)
+
+    @classmethod
+    def _tool_cost(cls, G, h, yy, T, s2, w, U, C, m, lab) -> float:
+        """The joint cost of the blocks at their tools and masses."""
+        total = 0.0
+        for k, (Uk, Ck) in enumerate(zip(U, C)):
+            sel = lab == k
+            if sel.any():
+                total += sum(float(cls._sse(G[a][sel], h[a][sel], yy[sel, a],
+                                            w[a] + T[a] @ Ck, m[sel], T[a] @ Uk).sum())
+                             / s2[a] for a in range(len(G)))
+        return total
+
+    def _finish_tools(self, G, h, yy, counts, T, blocks, axes, terms, n_th,
+                      w, U, C, m, lab, theta, gain) -> None:
+        """The attributes of a fit that kept its tools: each tool's range from its own
+        blocks' masses, its pair of polynomials, and the weights 1/σ_a² at the blocks'
+        tools and masses."""
+        K, n = len(U), float(counts.sum())
+        ranges, lows, coefs = [], [], [[] for _ in axes]
+        sse = np.zeros(len(axes))
+        for k in range(K):
+            sel = lab == k
+            mk = m[sel] if sel.any() else np.zeros(1)
+            lo, hi = np.quantile(mk, [self.range_quantile, 1.0 - self.range_quantile])
+            pad = self.range_pad * (hi - lo)
+            ranges.append((float(-pad), float(hi - lo + pad)))
+            lows.append(lo)
+            m = np.where(sel, m - lo, m)
+            for a, (wa, Ta) in enumerate(zip(w, T)):
+                base = wa + Ta @ (C[k] + lo * U[k])
+                coefs[a] += [base, base + Ta @ U[k]]
+                if sel.any():
+                    sse[a] += self._sse(G[a][sel], h[a][sel], yy[sel, a], base, m[sel],
+                                        Ta @ U[k]).sum()
+        var = np.maximum(sse / n, 1e-300)
+        if n_th:   # θ with tool 0 at its lightest blocks' mass
+            theta = theta.copy()
+            theta[-N_THETA:] += lows[0] * U[0]
+        self.payload_ = PayloadRange(lo=ranges[0][0], hi=ranges[0][1],
+                                     weights=tuple(float(x) for x in 1.0 / var),
+                                     tools=tuple(ranges[1:]))
+        self.gain_, self.tools_ = gain, K
+        self.tool_shares_ = [float(counts[lab == k].sum() / n) for k in range(K)]
+        self.tool_of_ = lab[blocks]
+        self.direction_, self.second_direction_, self.second_ = U[0], None, None
+        self._set_fit(theta, n_th, m, blocks, counts, axes, terms, w, coefs)
+
     # -- reports ----------------------------------------------------------------------
     def _unexplained(self, Xn, Y, extra=None, chunks=None) -> list[int]:
         """Rows of each axis not predicted within th (eq. 22 row by row) at the mass each
@@ -475,13 +656,13 @@ class PayloadRangeFitter:
                                                   sl)
             e = self.payload_.errors(*(np.column_stack([y[:, k] - Pk[:, j]
                                                         for k, Pk in enumerate(P)])
-                                       for j in range(1 + self.directions)))
+                                       for j in range(self.payload_.n_polynomials)))
             bad += (e / y_ref > th).sum(axis=0)
         return [int(b) for b in bad]
 
-    def _report(self, axes, terms):
+    def _report(self, axes, terms, n_models=None):
+        n_models = n_models or 1 + self.directions
         for k, a in enumerate(axes):
             self.progress(a, {"accepted": True, "iteration": self.n_iter_,
-                              "n_models": 1 + self.directions,
-                              "remaining_pct": float("nan"),
-                              "n_coeffs": int((1 + self.directions) * terms[k].size)})
+                              "n_models": n_models, "remaining_pct": float("nan"),
+                              "n_coeffs": int(n_models * terms[k].size)})
