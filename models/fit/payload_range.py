@@ -94,9 +94,10 @@ __all__ = ["MAX_TOOLS", "MIN_TOOL_GAIN", "MU_MAX", "PayloadRangeFitter", "descri
 MU_MAX = 0.1
 #: the most tools of a fit (``tools``): each costs 20 unknowns and a pair of polynomials
 MAX_TOOLS = 4
-#: least share of the one-direction fit's joint cost the tools must remove to be kept
-#: (in-sample on the development arms' fit recordings: 0.10, 0.19 and 0.29 with two
-#: tools, ur10-2, ur5-5, panda-2; 0.05 on ur5-1, one tool; docs/modelling.md §2k)
+#: least share of the one-direction fit's joint cost the tools must remove to be kept:
+#: a check on the user's declaration, not a detector (benchmarks/tool_gain_benchmark.py
+#: on the development arms: 8-22 % with two tools, 12-21 % with one; docs/modelling.md
+#: §2k)
 MIN_TOOL_GAIN = 0.08
 
 def describe_tools(fit: dict) -> str:
