@@ -491,7 +491,12 @@ class PayloadRangeFitter:
     def _initial_second(self, G, h, w, T, u, m, s2) -> np.ndarray:
         """Step 5: v (10,), unit norm, the leading principal direction of the blocks'
         last-link changes beyond m_b·u, their component along u removed."""
-        D, info = self._block_changes(G, h, w, T, u, m, s2)
+        return self._leading_change(*self._block_changes(G, h, w, T, u, m, s2), u)
+
+    def _leading_change(self, D, info, u) -> np.ndarray:
+        """v (10,), unit norm, no mass: the information-weighted leading principal
+        direction of the blocks' own changes ``D`` (B, 10) with their component along u
+        and their mean removed (step 5 on :meth:`_block_changes`)."""
         un = u / np.linalg.norm(u)
         D = D - np.outer(D @ un, un)
         D = D - np.average(D, axis=0, weights=info)
@@ -527,8 +532,8 @@ class PayloadRangeFitter:
         gain), U and C the tools' directions and offsets (C[0] = 0)."""
         K, B = self.tools, G[0].shape[0]
         one = self._cost(G, h, yy, T, s2, w, u, m)
-        lead = self._initial_second(G, h, w, T, u, m, s2)
-        proj = self._block_changes(G, h, w, T, u, m, s2)[0] @ lead
+        D, info = self._block_changes(G, h, w, T, u, m, s2)
+        proj = D @ self._leading_change(D, info, u)
         lab = np.searchsorted(np.quantile(proj, np.linspace(0, 1, K + 1)[1:-1]), proj)
         U = [u.copy() for _ in range(K)]
         C = [np.zeros(N_THETA) for _ in range(K)]
