@@ -41,19 +41,17 @@ import time
 import numpy as np
 from _common import log
 from pwmp.models.core.calibration import calibrate_model
-from pwmp.models.core.polyset import min_candidate
 from pwmp.models.core.records import CalibrationConfig
 from pwmp.models.fit.fitting import FitConfig, fit_model
 from pwmp.models.sim.oracle import OracleModel
-from zoo_dev_fit import (development_fit, diagnostic_main, false_alarm_chunk,
-                         moving_mean, ratio_table)
+from zoo_dev_fit import (PRODUCT_FIT, development_fit, diagnostic_main,
+                         false_alarm_chunk, min_errors, moving_mean, ratio_table,
+                         signed_parts)
 
 VARIANTS = ("features", "exact x", "exact x, 2 directions", "segment mass", "2 directions",
             "2 directions, s slow")
 #: time constant (s) of the slowly tracked second coordinate (``slow_second_errors``)
 SLOW_S = 10.0
-#: the product's defaults (zoo_dev_fit's diagnostics turn load friction off)
-DEFAULTS = {"load_friction": True}
 
 
 class ExactRows:
@@ -90,25 +88,12 @@ def exact_fit(cfg: FitConfig, rec, truth, **overrides):
     return fit_model(rec, ExactMotion(**(fields | overrides)), calibrate=calibrate_model)
 
 
-class _Recorder:
-    """Stands for a model's PayloadRange and keeps the signed residuals it is given."""
-
-    def __init__(self, payload):
-        self.payload, self.parts = payload, None
-        self.n_directions = payload.n_directions
-        self.n_polynomials = payload.n_polynomials
-
-    def errors(self, *parts):
-        self.parts = parts
-        return self.payload.errors(*parts)
-
-
 def segment_mass_errors(model, X, tau, segments):
     """e (n, A) of ``model`` with m̂ pooled over each value of ``segments`` (one label
     per row): the weighted least squares of :meth:`PayloadRange.mass` over the rows of
     the segment, clipped to the trained range."""
     payload = model.payload
-    d0, d1 = _signed_parts(model, X, tau)[:2]
+    d0, d1 = signed_parts(model, X, tau)[:2]
     g = d0 - d1
     ok = np.isfinite(d0) & np.isfinite(g)
     w = np.asarray(payload.weights)
@@ -121,17 +106,6 @@ def segment_mass_errors(model, X, tau, segments):
     return np.abs(d0 - m[:, None] * g)
 
 
-def _signed_parts(model, X, tau):
-    """The y − P_j (n, A) of every polynomial j that the model hands its payload range."""
-    payload, rec = model.payload, _Recorder(model.payload)
-    model.payload = rec
-    try:   # the definition's path
-        model._candidate_errors_generic(X, tau)
-    finally:
-        model.payload = payload
-    return rec.parts
-
-
 def slow_second_errors(model, X, tau, time_constant_s, state=None):
     """e (n, A) of a two-direction model with the second coordinate tracked over the
     rows: before each row ŝ = clip(Σ λ^k Σ_a w_a r'_a g2_a / Σ λ^k Σ_a w_a g2_a²) over
@@ -140,7 +114,7 @@ def slow_second_errors(model, X, tau, time_constant_s, state=None):
     ``state`` (a dict, updated in place) carries ŝ and its sums from one call to the
     next (consecutive trajectories: the tool stays on)."""
     p = model.payload
-    d0, d1, d2 = _signed_parts(model, X, tau)
+    d0, d1, d2 = signed_parts(model, X, tau)
     g, g2 = d0 - d1, d0 - d2
     w, lam = np.asarray(p.weights), np.exp(-model.features.dt / time_constant_s)
     ok = np.isfinite(d0) & np.isfinite(g) & np.isfinite(g2)
@@ -163,19 +137,15 @@ def slow_second_errors(model, X, tau, time_constant_s, state=None):
     return e
 
 
-def _errors(model, X, tau):
-    return np.column_stack([min_candidate(c) for c in model.candidate_errors(X, tau)])
-
-
 def run_robot(name, motion, args):
     t0 = time.perf_counter()
-    bot, rec, truth, model, cfg = development_fit(name, motion, args.cache, **DEFAULTS)
+    bot, rec, truth, model, cfg = development_fit(name, motion, args.cache, **PRODUCT_FIT)
     if model.payload is None or model.payload.n_directions != 1:
         raise SystemExit(f"model_limit_benchmark: {name} is not fitted with a payload "
                          "range of one direction")
     exact = exact_fit(cfg, rec, truth)
     exact2 = exact_fit(cfg, rec, truth, payload_directions=2)
-    two = development_fit(name, motion, args.cache, **DEFAULTS, payload_directions=2)[3]
+    two = development_fit(name, motion, args.cache, **PRODUCT_FIT, payload_directions=2)[3]
     frec, ftruth = false_alarm_chunk(bot, motion, 0, args.cache)
     T = CalibrationConfig().resolved(model.features.dt).window
     scale = np.array([a.y_scale for a in model.axes])
@@ -193,11 +163,11 @@ def run_robot(name, motion, args):
                         axis=0, return_inverse=True)[1].ravel()
         oracle = OracleModel(model.features, scale, robot=bot,
                              payloads=bot.contexts(ftruth, k))
-        for key, e in (("features", _errors(model, X, tau)),
-                       ("exact x", _errors(exact, Xe, tau) * in_units(exact)),
-                       ("exact x, 2 directions", _errors(exact2, Xe, tau) * in_units(exact2)),
+        for key, e in (("features", min_errors(model, X, tau)),
+                       ("exact x", min_errors(exact, Xe, tau) * in_units(exact)),
+                       ("exact x, 2 directions", min_errors(exact2, Xe, tau) * in_units(exact2)),
                        ("segment mass", segment_mass_errors(model, X, tau, seg)),
-                       ("2 directions", _errors(two, X, tau) * in_units(two)),
+                       ("2 directions", min_errors(two, X, tau) * in_units(two)),
                        ("2 directions, s slow",
                         slow_second_errors(two, X, tau, SLOW_S, slow) * in_units(two)),
                        ("oracle", oracle.residuals(X, tau)),

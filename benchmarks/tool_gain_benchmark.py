@@ -29,45 +29,19 @@ import time
 
 import numpy as np
 from _common import log
-from pwmp.models.core.polyset import min_candidate
 from pwmp.models.core.records import CalibrationConfig
 from pwmp.models.sim.oracle import OracleModel
-from zoo_dev_fit import development_fit, diagnostic_main, false_alarm_chunk, moving_mean
+from zoo_dev_fit import (PRODUCT_FIT, development_fit, diagnostic_main, false_alarm_chunk,
+                         min_errors, moving_mean, signed_parts)
 
-#: the product's defaults (zoo_dev_fit's diagnostics turn load friction off)
-DEFAULTS = {"load_friction": True}
 #: the relative fault of the sensitivity column (the paper's λ_r)
 FAULT = 0.10
 
 
-def _errors(model, X, tau):
-    return np.column_stack([min_candidate(c) for c in model.candidate_errors(X, tau)])
-
-
-def _parts(model, X, tau):
-    """The y − P_j (n, A) of every polynomial j of a tool model, as its payload range
-    takes them (the definition's path)."""
-    payload, got = model.payload, {}
-
-    class Recorder:
-        n_polynomials = payload.n_polynomials
-
-        def errors(self, *parts):
-            got["parts"] = parts
-            return payload.errors(*parts)
-
-    model.payload = Recorder()
-    try:
-        model._candidate_errors_generic(X, tau)
-    finally:
-        model.payload = payload
-    return got["parts"]
-
-
 def run_robot(name, motion, args):
     t0 = time.perf_counter()
-    bot, _, _, one, _ = development_fit(name, motion, args.cache, **DEFAULTS)
-    tools = development_fit(name, motion, args.cache, **DEFAULTS,
+    bot, _, _, one, _ = development_fit(name, motion, args.cache, **PRODUCT_FIT)
+    tools = development_fit(name, motion, args.cache, **PRODUCT_FIT,
                             payload_tools=args.tools)[3]
     fit = tools.metadata["payload_fit"]
     frec, ftruth = false_alarm_chunk(bot, motion, 0, args.cache)
@@ -84,8 +58,8 @@ def run_robot(name, motion, args):
         rows = np.flatnonzero(ftruth.trajectory == k)[valid]
         oracle = OracleModel(one.features, scale, robot=bot,
                              payloads=bot.contexts(ftruth, k))
-        fns = {"one tool": lambda t: _errors(one, X, t),
-               "tools": lambda t: _errors(tools, X, t)
+        fns = {"one tool": lambda t: min_errors(one, X, t),
+               "tools": lambda t: min_errors(tools, X, t)
                * np.array([a.y_scale for a in tools.axes]) / scale,
                "oracle": lambda t: oracle.residuals(X, t)}
         for key, fn in fns.items():
@@ -97,7 +71,7 @@ def run_robot(name, motion, args):
                 cols.append(moving_mean(fn(t), T)[:, a])
             faulted[key].append(np.column_stack(cols))
         if tools.payload.tools is not None:
-            picked = tools.payload.tool_of(*_parts(tools, X, tau))
+            picked = tools.payload.tool_of(*signed_parts(tools, X, tau))
             agree.append((picked, np.asarray(ftruth.tool)[rows]))
     out = {"robot": name, "rate_hz": bot.rate_hz, "n_tools": int(getattr(bot, "n_tools", 1)),
            "gain": float(fit["second_gain"]), "kept": int(fit.get("tools", 1)),

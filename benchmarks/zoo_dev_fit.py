@@ -14,6 +14,7 @@ import numpy as np
 from _common import OUT, log, save_json
 from eta_rules_benchmark import development_robots
 from pwmp.models.core.calibration import calibrate_model
+from pwmp.models.core.polyset import min_candidate
 from pwmp.models.fit.fitting import FitConfig, fit_model
 from pwmp.models.sim.zoo import robot
 from zoo_benchmark import simulated
@@ -24,6 +25,8 @@ N_FIT, ROWS = 16, 6000
 #: before load-dependent friction became the default (docs/modelling.md §2i); they ask
 #: what the library alone leaves, so the term stays off
 DIAGNOSTIC_FIT = {"load_friction": False}
+#: the product's defaults, for the diagnostics that ask what the product leaves
+PRODUCT_FIT = {"load_friction": True}
 
 
 def duration(bot) -> float:
@@ -56,6 +59,35 @@ def moving_mean(e: np.ndarray, T: int) -> np.ndarray:
     x = np.where(np.isfinite(e), e, 0.0)
     c = np.vstack([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
     return (c[T:] - c[:-T]) / T
+
+
+def min_errors(model, X, tau) -> np.ndarray:
+    """e (n, A) of eq. (5) of ``model`` on rows (X, tau), NaN out of domain."""
+    return np.column_stack([min_candidate(c) for c in model.candidate_errors(X, tau)])
+
+
+class _Recorder:
+    """Stands for a model's PayloadRange and keeps the signed residuals it is given."""
+
+    def __init__(self, payload):
+        self.payload, self.parts = payload, None
+        self.n_directions = payload.n_directions
+        self.n_polynomials = payload.n_polynomials
+
+    def errors(self, *parts):
+        self.parts = parts
+        return self.payload.errors(*parts)
+
+
+def signed_parts(model, X, tau):
+    """The y − P_j (n, A) of every polynomial j that the model hands its payload range."""
+    payload, rec = model.payload, _Recorder(model.payload)
+    model.payload = rec
+    try:   # the definition's path
+        model._candidate_errors_generic(X, tau)
+    finally:
+        model.payload = payload
+    return rec.parts
 
 
 def ratio_cell(values) -> str:

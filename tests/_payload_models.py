@@ -1,6 +1,7 @@
-"""Checks shared by the payload-range tests (a second direction, tools): the residual
-plan against its definition, one row against a batch, the model file's round trip and
-its schema, and the refusal of an axis short of a polynomial."""
+"""Checks shared by the payload-range tests (a second direction, tools): each
+polynomial's signed residual on a recording, and the residual plan against its
+definition, one row against a batch, the model file's round trip and its schema, and
+the refusal of an axis short of a polynomial."""
 
 from __future__ import annotations
 
@@ -10,6 +11,23 @@ import msgpack
 import numpy as np
 import pytest
 from pwmp.models.core.errors import PwmpError
+
+
+def polynomial_residuals(model, rec) -> tuple[list[np.ndarray], np.ndarray]:
+    """([y − P_j (n, A) for every polynomial j], the rows with features) of ``model``
+    on ``rec``: what its payload range is handed, the load-friction term included (on
+    P_0, as the model computes it), before the domain test."""
+    X, valid = model.features.transform(rec)
+    X = X[valid]
+    tau = model.features.torque(rec)[valid]
+    Xn = model.normalise(X)
+    d = []
+    for a in model.axes:
+        P = a.polyset.predict_all(Xn)
+        if model.load_friction is not None:
+            P = P + model.load_friction.term(P[:, 0], X, a.axis)[:, None]
+        d.append(tau[:, a.axis - 1:a.axis] / a.y_scale - P)
+    return [np.column_stack([x[:, j] for x in d]) for j in range(d[0].shape[1])], valid
 
 
 def check_plan_and_file(model, rec, tmp_path, schema: int) -> None:

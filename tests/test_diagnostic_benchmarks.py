@@ -215,7 +215,7 @@ def test_the_slow_second_coordinate_converges_to_a_constant_tool(monkeypatch):
     g, g2 = rng.normal(size=(n, A)), rng.normal(size=(n, A))
     m = rng.uniform(0.0, 2.0, size=n)
     d0 = m[:, None] * g + s_true * g2
-    monkeypatch.setattr(ml, "_signed_parts", lambda model, X, tau: (d0, d0 - g, d0 - g2))
+    monkeypatch.setattr(ml, "signed_parts", lambda model, X, tau: (d0, d0 - g, d0 - g2))
     model = SimpleNamespace(payload=PayloadRange(-0.1, 2.1, (1.0, 2.0, 1.0), (-0.1, 1.1)),
                             features=SimpleNamespace(dt=0.01))
     state = {}

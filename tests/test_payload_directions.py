@@ -16,7 +16,7 @@ from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.payload import PayloadRange
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _payload_models import check_plan_and_file  # noqa: E402
+from _payload_models import check_plan_and_file, polynomial_residuals  # noqa: E402
 
 RNG = np.random.default_rng(3)
 
@@ -112,14 +112,6 @@ def two_tools(two_tool_fit):
     return two_tool_fit(payload_directions=2)
 
 
-def _signed(model, rec):
-    X, valid = model.features.transform(rec)
-    tau = model.features.torque(rec)[valid]
-    d = [tau[:, a.axis - 1:a.axis] / a.y_scale - a.polyset.predict_all(
-        model.normalise(X[valid])) for a in model.axes]
-    return [np.column_stack([x[:, j] for x in d]) for j in range(d[0].shape[1])], valid
-
-
 def test_the_mass_still_follows_the_payload_beside_the_second_direction(two_tools):
     """m̂ of every row (from all axes at once, beside ŝ): with each tool, the median per
     payload lies within 10 % of the payload span of its true offset from the lightest
@@ -128,7 +120,7 @@ def test_the_mass_still_follows_the_payload_beside_the_second_direction(two_tool
     pr = u.two.payload
     assert pr.n_directions == 2 and pr.second == (-0.1, 1.1)
     assert {a.n_models for a in u.two.axes} == {3}
-    (d0, d1, d2), valid = _signed(u.two, u.rec)
+    (d0, d1, d2), valid = polynomial_residuals(u.two, u.rec)
     m, s = pr.latents(d0, d0 - d1, d0 - d2)
     assert np.all((s >= -0.1) & (s <= 1.1))
     tool, held = np.asarray(u.truth.tool)[valid], np.asarray(u.truth.payload_kg)[valid]

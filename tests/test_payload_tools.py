@@ -14,7 +14,7 @@ from pwmp.models.core.errors import PwmpError
 from pwmp.models.core.payload import PayloadRange
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _payload_models import check_plan_and_file  # noqa: E402
+from _payload_models import check_plan_and_file, polynomial_residuals  # noqa: E402
 
 RNG = np.random.default_rng(5)
 W = (1.0, 2.0, 3.0, 0.5)
@@ -127,23 +127,6 @@ def arm(two_tool_fit):
     return two_tool_fit(payload_tools=2)
 
 
-def _parts(model, rec):
-    X, valid = model.features.transform(rec)
-    tau = model.features.torque(rec)[valid]
-    cands = model._candidate_errors_generic(X[valid], tau, signed=True)
-    d = [tau[:, a.axis - 1:a.axis] / a.y_scale - a.polyset.predict_all(
-        model.normalise(X[valid])) for a in model.axes]
-    if model.load_friction is not None:   # the fitted P_j carry the load-friction term
-        d = [x - model.load_friction.term(
-            a.polyset.predict_all(model.normalise(X[valid]))[:, 0], X[valid],
-            a.axis)[:, None] for x, a in zip(d, model.axes)]
-    signed = np.hstack(cands)
-    parts = [np.column_stack([x[:, j] for x in d]) for j in range(d[0].shape[1])]
-    for x in parts:   # out of an axis' domain, as the model's
-        x[~np.isfinite(signed)] = np.nan
-    return parts, valid, signed
-
-
 def test_the_fit_keeps_both_tools_and_the_rows_pick_the_true_one(arm):
     """Two tools kept (their gain over the 8 % that keeps them, both used), and the
     tool each row picks is the true tool on ≥ 75 % of the rows (measured 81 %; the
@@ -153,7 +136,12 @@ def test_the_fit_keeps_both_tools_and_the_rows_pick_the_true_one(arm):
     assert min(fit["tool_shares"]) > 0.2
     pr = arm.two.payload
     assert pr.n_tools == 2 and {a.n_models for a in arm.two.axes} == {4}
-    d, valid, signed = _parts(arm.two, arm.rec)
+    d, valid = polynomial_residuals(arm.two, arm.rec)
+    X = arm.two.features.transform(arm.rec)[0][valid]
+    signed = np.hstack(arm.two._candidate_errors_generic(
+        X, arm.two.features.torque(arm.rec)[valid], signed=True))
+    for x in d:   # out of an axis' domain, as the model's
+        x[~np.isfinite(signed)] = np.nan
     np.testing.assert_allclose(pr.signed(*d), signed, rtol=1e-9, atol=1e-12)
     assert np.isfinite(signed).mean() > 0.9
     tool = np.asarray(arm.truth.tool)[valid]
